@@ -15,6 +15,7 @@ import typer
 from handover_cli import __version__
 from handover_cli.console import Reporter
 from handover_cli.errors import HandoverError
+from handover_cli.learning import catalog
 
 app = typer.Typer(
     name="handover",
@@ -244,14 +245,25 @@ def label_cmd(
 
 
 # Training options shared by `train` and `eval`; None means "the preset's value".
-_PRESET = typer.Option("default", "--preset", metavar="default|paper", help="Training recipe (see the README).")
-_HIDDEN = typer.Option(None, "--hidden", metavar="N,N,...", help="Hidden layer sizes (default 128,64; paper 512-...).")
-_LR = typer.Option(None, "--lr", metavar="LR", help="Adam learning rate (default 2e-3; paper 1e-6).")
-_EPOCHS = typer.Option(None, "--epochs", metavar="N", help="Most epochs (default 300; paper 500 relative, 100 abs.).")
-_BATCH = typer.Option(None, "--batch-size", metavar="N", help="Frames per step (default 128; paper 64).")
-_DECAY = typer.Option(None, "--weight-decay", metavar="W", help="Adam weight decay (default 1e-4; paper 0).")
-_PATIENCE = typer.Option(None, "--patience", metavar="N", help="Early-stopping patience (default 20 epochs; 0: none).")
-_VAL = typer.Option(None, "--val-fraction", metavar="F", help="Training part held out for early stopping (0.15).")
+_PRESET = typer.Option(
+    "default", "--preset", metavar="default|paper", help="MLP recipe; paper = the authors' (and --method mlp)."
+)
+_HIDDEN = typer.Option(None, "--hidden", metavar="N,N,...", help="MLP hidden sizes (default 256,128; paper 512-...).")
+_LR = typer.Option(None, "--lr", metavar="LR", help="MLP Adam learning rate (default 2e-3; paper 1e-6).")
+_EPOCHS = typer.Option(None, "--epochs", metavar="N", help="MLP epochs (default 120; paper 500 relative, 100 abs.).")
+_BATCH = typer.Option(None, "--batch-size", metavar="N", help="MLP frames per step (default 128; paper 64).")
+_DECAY = typer.Option(None, "--weight-decay", metavar="W", help="MLP Adam weight decay (default 0).")
+_PATIENCE = typer.Option(None, "--patience", metavar="N", help="MLP early-stopping patience (default 0: none).")
+_VAL = typer.Option(None, "--val-fraction", metavar="F", help="Training part held out for early stopping (0).")
+_CONTEXT = typer.Option(
+    None, "--context", metavar="K", help="Add the mean and delta of each input over the K previous frames of its video."
+)
+_WITHOUT = typer.Option(
+    [], "--without", metavar="|".join(catalog.MODULES), help="Leave out one module's feature columns (repeatable)."
+)
+_AUGMENT = typer.Option(
+    [], "--augment", metavar="mirror", help="Train on mirrored copies too (the other hand, the mirrored room)."
+)
 _RULE = typer.Option(
     None, "--no-object-rule/--no-no-object-rule", help="No detected object => not a handover (default: on)."
 )
@@ -268,12 +280,18 @@ def _image_extra(options: list[str], no_pretrained: bool) -> dict | None:
     return parse_image_options([*options, *(["pretrained=false"] if no_pretrained else [])]) or None
 
 
+_REPRESENTATION_HELP = "Feature representation: " + catalog.listing(catalog.REPRESENTATIONS) + "."
+_METHOD_HELP = "Classifier: " + catalog.listing(catalog.METHODS) + "."
+
+
 @command("train", aliases=("train-mlp",))
 def train_cmd(
     feats: Path = typer.Argument(..., metavar="FEATS_JSON", help="A labelled feature store (legacy layout too)."),
     output: Path = typer.Option(..., "--output", "-o", metavar="RUN_DIR", help="model.pt, config.json, ... go here."),
-    representation: str = typer.Option("relative", "--representation", "-r", help="Feature representation."),
-    method: str = typer.Option("mlp", "--method", help="Classifier."),
+    representation: str = typer.Option(
+        catalog.DEFAULT_REPRESENTATION, "--representation", "-r", metavar="NAME", help=_REPRESENTATION_HELP
+    ),
+    method: str | None = typer.Option(None, "--method", metavar="NAME", help=_METHOD_HELP),
     preset: str = _PRESET,
     hidden: str | None = _HIDDEN,
     lr: float | None = _LR,
@@ -290,11 +308,13 @@ def train_cmd(
     device: str | None = _DEVICE,
     image_option: list[str] = _IMAGE_OPTION,
     no_pretrained: bool = _NO_PRETRAINED,
+    context: int | None = _CONTEXT,
+    without: list[str] = _WITHOUT,
+    augment: list[str] = _AUGMENT,
 ) -> None:
     """Train the handover classifier on a labelled feature store.
 
     Writes RUN_DIR/model.pt, config.json, metrics.json (training and validation scores) and curves.png.
-    Representations: relative, absolute, relative-kwan2020, absolute-kwan2020, normalised.
     """
     from handover_cli.learning.features import get_representation
     from handover_cli.learning.presets import make_config, parse_hidden
@@ -304,7 +324,7 @@ def train_cmd(
         preset, get_representation(representation).name, method, hidden=parse_hidden(hidden), lr=lr, epochs=epochs,
         batch_size=batch_size, weight_decay=weight_decay, patience=patience, val_fraction=val_fraction,
         no_object_rule=no_object_rule, seed=seed, device=device, extra=_image_extra(image_option, no_pretrained),
-        val_split_by=val_split_by,
+        val_split_by=val_split_by, context=context, without=without or None, augment=augment or None,
     )  # fmt: skip
     train(feats, output, config, reporter())
 
@@ -313,14 +333,20 @@ def train_cmd(
 def eval_cmd(
     feats: Path = typer.Argument(..., metavar="FEATS_JSON", help="A labelled feature store (legacy layout too)."),
     output: Path = typer.Option(..., "--output", "-o", metavar="RUN_DIR", help="splits.json, metrics.json, ... here."),
-    splits: int = typer.Option(5, "--splits", metavar="N", help="Number of train/test splits (folds by video)."),
+    splits: str = typer.Option(
+        "5", "--splits", metavar="N|loo", help="Number of splits (folds by video); loo: leave one video out."
+    ),
     split_by: str | None = typer.Option(
-        None, "--split-by", metavar="frame|video|both", help="frame: the paper's protocol (default); video: new videos."
+        None,
+        "--split-by",
+        metavar="frame|video|paper|both",
+        help="frame: random 80/20, balanced test set (default); video: whole videos held out; paper: the authors' "
+        "split (each class of video 80/20); both: frame and video.",
     ),
     representation: list[str] = typer.Option(
-        ["relative"], "--representation", "-r", metavar="NAME[,NAME]|all", help="Representations (repeatable)."
+        [catalog.DEFAULT_REPRESENTATION], "--representation", "-r", metavar="NAME[,NAME]|all", help=_REPRESENTATION_HELP
     ),
-    method: list[str] = typer.Option(["mlp"], "--method", metavar="NAME[,NAME]|all", help="Methods (repeatable)."),
+    method: list[str] = typer.Option([], "--method", metavar="NAME[,NAME]|all", help=_METHOD_HELP),
     preset: str = _PRESET,
     seed: int = typer.Option(0, "--seed", help="Seed of the splits and of every fit."),
     splits_file: Path | None = typer.Option(
@@ -338,11 +364,16 @@ def eval_cmd(
     device: str | None = _DEVICE,
     image_option: list[str] = _IMAGE_OPTION,
     no_pretrained: bool = _NO_PRETRAINED,
+    context: int | None = _CONTEXT,
+    without: list[str] = _WITHOUT,
+    augment: list[str] = _AUGMENT,
 ) -> None:
     """Evaluate representations and methods over repeated, saved train/test splits.
 
     Writes RUN_DIR/splits.json, metrics.json, roc.png and confusion.png (with --split-by both: one set in
-    RUN_DIR/frame/ and one in RUN_DIR/video/) and prints mean ± std over the splits on stderr.
+    RUN_DIR/frame/ and one in RUN_DIR/video/) and prints mean ± std over the splits on stderr. Every result is
+    scored twice: rule (a frame without a detected object counts as label 0, the paper's) and stored (the
+    stored label, end to end).
     """
     from handover_cli.learning.presets import parse_hidden
     from handover_cli.stages.evaluate import evaluate
@@ -350,7 +381,8 @@ def eval_cmd(
     overrides = dict(
         hidden=parse_hidden(hidden), lr=lr, epochs=epochs, batch_size=batch_size, weight_decay=weight_decay,
         patience=patience, val_fraction=val_fraction, no_object_rule=no_object_rule, device=device,
-        extra=_image_extra(image_option, no_pretrained),
+        extra=_image_extra(image_option, no_pretrained), context=context, without=without or None,
+        augment=augment or None,
     )  # fmt: skip
     evaluate(
         feats, output, representations=representation, methods=method, split_by=split_by, n_splits=splits, seed=seed,

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
 from handover_cli import __version__
 from handover_cli.errors import SchemaError
@@ -158,6 +158,16 @@ class FrameRecord(Strict):
     object_detection: ObjectDetection = Field(default_factory=ObjectDetection)
     keypoint_detection: KeypointDetection = Field(default_factory=KeypointDetection)
     head_pose_estimation: HeadPoseEstimation = Field(default_factory=HeadPoseEstimation)
+    # The previous frame of the same video, for temporal context (`learning.inputs.link_videos`); not stored.
+    _previous: FrameRecord | None = PrivateAttr(default=None)
+
+    @property
+    def previous(self) -> FrameRecord | None:
+        return self._previous
+
+    @previous.setter
+    def previous(self, record: FrameRecord | None) -> None:
+        self._previous = record
 
     @property
     def key(self) -> str:
@@ -231,13 +241,13 @@ class TrainConfig(Strict):
     representation: str = "relative"
     method: str = "mlp"
     preset: str = "default"
-    hidden: list[int] = [128, 64]
+    hidden: list[int] = [256, 128]
     lr: float = 2e-3
-    weight_decay: float = 1e-4
+    weight_decay: float = 0.0
     batch_size: int = 128
-    epochs: int = 300
-    patience: int = Field(default=20, description="early-stopping patience in epochs; 0 disables it")
-    val_fraction: float = Field(default=0.15, description="part of the training split held out for early stopping")
+    epochs: int = 120
+    patience: int = Field(default=0, description="early-stopping patience in epochs; 0 disables it")
+    val_fraction: float = Field(default=0.0, description="part of the training split held out for early stopping")
     val_split_by: Literal["frame", "video"] = Field(
         default="frame", description="the early-stopping part: random frames, or whole videos (eval by video uses this)"
     )
@@ -247,6 +257,13 @@ class TrainConfig(Strict):
     seed: int = 0
     device: str = "cpu"
     extra: dict[str, Any] = Field(default={}, description="method-specific settings (image baselines)")
+    context: int = Field(
+        default=0, ge=0, le=100, description="previous frames of the video whose mean and delta are added"
+    )
+    without: list[Literal["object", "keypoints", "head-pose", "confidences"]] = Field(
+        default=[], description="perception modules whose feature columns are left out (ablation)"
+    )
+    augment: list[Literal["mirror"]] = Field(default=[], description="training copies: mirror = the other hand")
 
 
 class RunConfig(Artifact):
@@ -262,7 +279,7 @@ class Split(Strict):
 
 class SplitsFile(Artifact):
     kind: Literal["splits"] = "splits"
-    split_by: Literal["frame", "video"]
+    split_by: Literal["frame", "video", "paper"]
     n_splits: int
     seed: int
     test_fraction: float = 0.2
@@ -283,17 +300,44 @@ class SplitMetrics(MetricValues):
     confusion: list[list[int]] = Field(description="[[tn, fp], [fn, tp]]")
 
 
+class VideoResult(Strict):
+    """One test video, its frames pooled over the splits that held it out."""
+
+    video: str
+    n: int
+    label_share: float = Field(description="share of its frames that are handovers, under this scoring")
+    accuracy: float
+    mean_probability: float
+
+
+class Interval(Strict):
+    """A percentile bootstrap interval over test videos (videos drawn with replacement, frames pooled)."""
+
+    level: float = 0.95
+    resamples: int
+    seed: int
+    accuracy: list[float] = Field(description="[low, high]")
+    roc_auc: list[float] = Field(default=[], description="[low, high]; [] when no resample held both classes")
+
+
 class MethodResult(Strict):
     representation: str
     method: str
+    scoring: Literal["rule", "stored"] = Field(
+        default="stored",
+        description="rule: a frame with no detected object counts as label 0 (the paper's); stored: the stored label",
+    )
     mean: MetricValues
     std: MetricValues
+    pooled: MetricValues | None = Field(default=None, description="over the test predictions of all splits")
     splits: list[SplitMetrics]
+    per_video: list[VideoResult] = Field(default=[], description="by video only")
+    interval: Interval | None = Field(default=None, description="by video only")
 
 
 class Metrics(Artifact):
     kind: Literal["metrics"] = "metrics"
-    split_by: Literal["frame", "video"]
+    split_by: Literal["frame", "video", "paper"]
     n_splits: int
     seed: int
     results: list[MethodResult] = []

@@ -163,11 +163,108 @@ def _normalised(record: FrameRecord) -> list[float]:
     return list(values.values())
 
 
+def _side_of_holding_arm(points: np.ndarray, centre: np.ndarray | None) -> int:
+    """+1 for the person's left arm, -1 for the right: the wrist nearer the object, else the more extended arm.
+    Mirroring the scene swaps the arms and so the sign, which keeps every side-signed feature unchanged."""
+    if centre is not None:
+        left, right = (float(np.linalg.norm(points[wrist] - centre)) for wrist in (L_WRIST, R_WRIST))
+        if left != right:
+            return 1 if left < right else -1
+    left, right = (
+        float(np.linalg.norm(points[w] - points[s])) for s, w in ((L_SHOULDER, L_WRIST), (R_SHOULDER, R_WRIST))
+    )
+    return 1 if left >= right else -1
+
+
+ARMS = {1: (L_SHOULDER, L_ELBOW, L_WRIST), -1: (R_SHOULDER, R_ELBOW, R_WRIST)}
+ARM_FEATURES = (
+    "upper_arm", "forearm", "extension", "extension_ratio", "elbow_cosine", "wrist_object_distance",
+    "wrist_dx", "wrist_dy", "elbow_dy", "wrist_confidence", "elbow_confidence",
+)  # fmt: skip
+INVARIANT_NAMES = (
+    ["object_present", "person_present", "face_present", "object_w", "object_h", "object_size"]
+    + ["object_dx", "object_dy", "object_dy_nose", "shoulder_over_height", "shoulder_over_width", "eye_distance"]
+    + [f"{arm}_{name}" for arm in ("holding", "other") for name in ARM_FEATURES]
+    + ["mean_confidence", "yaw_to_holding_side", "abs_yaw", "pitch_scaled", "roll_to_holding_side"]
+)
+
+
+def _invariant(record: FrameRecord) -> list[float]:
+    """Camera-invariant features: every length in shoulder widths (scale), every position relative to the body
+    (translation), arms named holding/other and x and angles signed towards the holding side (mirror)."""
+    values = dict.fromkeys(INVARIANT_NAMES, 0.0)
+    box, points, angles = object_box(record), _points(record), head_angles(record)
+    centre = None if box is None else np.asarray([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+    values["object_present"] = float(box is not None)
+    if points is None:
+        return list(values.values())
+    side = _side_of_holding_arm(points, centre)
+    if angles is not None:
+        yaw, pitch, roll = angles
+        values.update(face_present=1.0, yaw_to_holding_side=side * yaw / 90, abs_yaw=abs(yaw) / 90)
+        values.update(pitch_scaled=pitch / 90, roll_to_holding_side=side * roll / 90)
+    keypoints = person_keypoints(record)
+    detection = record.keypoint_detection
+    person = detection.pred_boxes[detection.selected]
+    scale = body_scale(points, person)
+    confidences = [_sigmoid(keypoints[i][2] / CONFIDENCE_SCALE) for i in UPPER_BODY]
+    middle = (points[L_SHOULDER] + points[R_SHOULDER]) / 2
+    values.update(
+        person_present=1.0,
+        shoulder_over_height=scale / max(1.0, person[3] - person[1]),
+        shoulder_over_width=scale / max(1.0, person[2] - person[0]),
+        eye_distance=float(np.linalg.norm(points[1] - points[2])) / scale,
+        mean_confidence=float(np.mean(confidences)),
+    )
+    if centre is not None:
+        width, height = box[2] - box[0], box[3] - box[1]
+        values.update(object_w=width / scale, object_h=height / scale, object_size=math.sqrt(width * height) / scale)
+        values.update(
+            object_dx=side * (centre[0] - middle[0]) / scale,
+            object_dy=(centre[1] - middle[1]) / scale,
+            object_dy_nose=(centre[1] - points[0][1]) / scale,
+        )
+    for arm, arm_side in (("holding", side), ("other", -side)):
+        shoulder, elbow, wrist = ARMS[arm_side]
+        upper = float(np.linalg.norm(points[elbow] - points[shoulder]))
+        fore = float(np.linalg.norm(points[wrist] - points[elbow]))
+        reach = float(np.linalg.norm(points[wrist] - points[shoulder]))
+        arm_values = {
+            "upper_arm": upper / scale,
+            "forearm": fore / scale,
+            "extension": reach / scale,
+            "extension_ratio": reach / (upper + fore) if upper + fore > 1e-9 else 0.0,
+            "elbow_cosine": _elbow_cosine(points[shoulder], points[elbow], points[wrist]),
+            "wrist_object_distance": 0.0 if centre is None else float(np.linalg.norm(points[wrist] - centre)) / scale,
+            "wrist_dx": side * (points[wrist][0] - points[shoulder][0]) / scale,
+            "wrist_dy": (points[wrist][1] - points[shoulder][1]) / scale,
+            "elbow_dy": (points[elbow][1] - points[shoulder][1]) / scale,
+            "wrist_confidence": confidences[wrist],
+            "elbow_confidence": confidences[elbow],
+        }
+        values.update({f"{arm}_{name}": value for name, value in arm_values.items()})
+    return list(values.values())
+
+
+# What `--without MODULE` (catalog.MODULES) removes: the columns computed from that module's output. A column
+# that combines two modules (keypoints relative to the object) goes with the object; the no-object rule is a
+# switch of its own.
+def feature_module(name: str) -> str:
+    """The perception module whose output a column is computed from (one of MODULES)."""
+    if name.endswith("confidence"):
+        return "confidences"
+    if name == "face_present" or name.split("_")[0] in ("yaw", "pitch", "roll", "abs"):
+        return "head-pose"
+    keypoint_to_object = any(name.startswith(f"{keypoint}_d") for keypoint in KEYPOINTS)
+    return "object" if "object" in name or keypoint_to_object else "keypoints"
+
+
 @dataclass(frozen=True)
 class Representation:
     name: str
     names: list[str]
     compute: Callable[[FrameRecord], list[float]]
+    camera_invariant: bool = False
 
 
 def _paper_representation(name: str, relative: bool, corner: bool) -> Representation:
@@ -177,6 +274,7 @@ def _paper_representation(name: str, relative: bool, corner: bool) -> Representa
 REPRESENTATIONS: dict[str, Representation] = {
     rep.name: rep
     for rep in [
+        Representation("invariant", list(INVARIANT_NAMES), _invariant, camera_invariant=True),
         _paper_representation("relative", relative=True, corner=False),
         _paper_representation("absolute", relative=False, corner=False),
         _paper_representation("relative-kwan2020", relative=True, corner=True),

@@ -17,6 +17,7 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError, first_line
 from handover_cli.learning.image_methods import IMAGE_FITS, IMAGE_LOADERS
 from handover_cli.learning.mlp import CHECKPOINT, MLPPredictor, fit_mlp
+from handover_cli.learning.sklearn_methods import SKLEARN_FITS, SKLEARN_LOADERS
 from handover_cli.schemas import FrameRecord, TrainConfig
 
 
@@ -34,9 +35,13 @@ class Predictor(Protocol):
 
 Fit = Callable[[Sequence[FrameRecord], TrainConfig, Path, Reporter], Predictor]
 
-METHODS: dict[str, Fit] = {"mlp": fit_mlp, **IMAGE_FITS}
+METHODS: dict[str, Fit] = {"mlp": fit_mlp, **SKLEARN_FITS, **IMAGE_FITS}
 # checkpoint dict, run folder -> predictor
-LOADERS: dict[str, Callable[[dict, Path], Predictor]] = {"mlp": MLPPredictor.from_checkpoint, **IMAGE_LOADERS}
+LOADERS: dict[str, Callable[[dict, Path], Predictor]] = {
+    "mlp": MLPPredictor.from_checkpoint,
+    **SKLEARN_LOADERS,
+    **IMAGE_LOADERS,
+}
 # Methods that read the frames' pixels, not a feature representation: `eval` fits them once per split and
 # records their representation as "image".
 IMAGE_METHODS: set[str] = set(IMAGE_FITS)

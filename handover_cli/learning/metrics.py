@@ -8,9 +8,14 @@ from typing import Any
 import numpy as np
 from sklearn.metrics import accuracy_score, confusion_matrix, f1_score, precision_score, recall_score, roc_auc_score
 
-from handover_cli.schemas import FrameRecord, MetricValues, SplitMetrics
+from handover_cli.learning.features import object_mask
+from handover_cli.schemas import FrameRecord, Interval, MetricValues, SplitMetrics, VideoResult
 
 METRIC_NAMES = ("accuracy", "precision", "recall", "f1", "roc_auc")
+# rule: the paper's protocol (the authors relabel no-object frames 0 before splitting, test set included);
+# stored: end to end, a handover whose object the detector missed is a miss.
+SCORINGS = ("rule", "stored")
+BOOTSTRAP_RESAMPLES = 1000
 
 
 def metric_values(labels: np.ndarray, probabilities: np.ndarray, threshold: float = 0.5) -> dict[str, Any]:
@@ -30,14 +35,61 @@ def metric_values(labels: np.ndarray, probabilities: np.ndarray, threshold: floa
     }
 
 
-def record_labels(records: Sequence[FrameRecord]) -> np.ndarray:
-    """The stored labels (the truth; the no-object rule is the predictor's business, not the score's)."""
-    return np.asarray([record.label for record in records], dtype=int)
+def record_labels(records: Sequence[FrameRecord], scoring: str = "stored") -> np.ndarray:
+    """The truth under `scoring`: the stored labels, or (rule) 0 wherever no object was detected."""
+    labels = np.asarray([record.label for record in records], dtype=int)
+    return np.where(object_mask(records), labels, 0) if scoring == "rule" else labels
 
 
-def score(predictor, records: Sequence[FrameRecord]) -> dict[str, Any]:
-    """`metric_values` of `predictor` on labelled `records`, at the predictor's threshold."""
-    return metric_values(record_labels(records), predictor.predict_proba(records), predictor.config.threshold)
+def pooled_values(labels: np.ndarray, probabilities: np.ndarray, threshold: float) -> MetricValues:
+    values = metric_values(labels, probabilities, threshold)
+    return MetricValues(**{name: values[name] for name in METRIC_NAMES})
+
+
+def per_video(videos: np.ndarray, labels: np.ndarray, probabilities: np.ndarray, threshold: float) -> list[VideoResult]:
+    results = []
+    for video in sorted(set(videos.tolist())):
+        members = videos == video
+        truth, scores = labels[members], probabilities[members]
+        results.append(
+            VideoResult(
+                video=video,
+                n=int(members.sum()),
+                label_share=float(truth.mean()),
+                accuracy=float(((scores >= threshold) == truth).mean()),
+                mean_probability=float(scores.mean()),
+            )
+        )
+    return results
+
+
+def video_bootstrap(
+    videos: np.ndarray, labels: np.ndarray, probabilities: np.ndarray, threshold: float, seed: int
+) -> Interval:
+    """95 % percentile interval of pooled accuracy and ROC-AUC, drawing whole test videos with replacement."""
+    names = sorted(set(videos.tolist()))
+    members = [np.flatnonzero(videos == name) for name in names]
+    rng = np.random.default_rng([seed, 2])
+    accuracies, aucs = [], []
+    correct = (probabilities >= threshold) == labels
+    for _ in range(BOOTSTRAP_RESAMPLES):
+        rows = np.concatenate([members[i] for i in rng.integers(0, len(names), len(names))])
+        accuracies.append(correct[rows].mean())
+        if len(np.unique(labels[rows])) == 2:
+            aucs.append(roc_auc_score(labels[rows], probabilities[rows]))
+    bounds = [2.5, 97.5]
+    return Interval(
+        resamples=BOOTSTRAP_RESAMPLES,
+        seed=seed,
+        accuracy=[float(v) for v in np.percentile(accuracies, bounds)],
+        roc_auc=[float(v) for v in np.percentile(aucs, bounds)] if aucs else [],
+    )
+
+
+def score(predictor, records: Sequence[FrameRecord], scoring: str = "stored") -> dict[str, Any]:
+    """`metric_values` of `predictor` on labelled `records` under `scoring`, at the predictor's threshold."""
+    labels = record_labels(records, scoring)
+    return metric_values(labels, predictor.predict_proba(records), predictor.config.threshold)
 
 
 def split_metrics(values: dict[str, Any], n_train: int) -> SplitMetrics:

@@ -17,7 +17,8 @@ from torch import nn
 from handover_cli.console import Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError
-from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, feature_matrix, training_labels
+from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, training_labels
+from handover_cli.learning.inputs import classifier_inputs, training_records
 from handover_cli.schemas import FrameRecord, TrainConfig
 from handover_cli.store import atomic_write_bytes
 
@@ -156,7 +157,7 @@ class MLPPredictor:
         self.history = history or History()
 
     def inputs(self, records: Sequence[FrameRecord]) -> np.ndarray:
-        x, _ = feature_matrix(records, self.config.representation)
+        x, _ = classifier_inputs(records, self.config)
         return self.standardiser.transform(x) if self.standardiser is not None else x
 
     def predict_proba(self, records: Sequence[FrameRecord]) -> np.ndarray:
@@ -205,7 +206,6 @@ class MLPPredictor:
 def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter) -> MLPPredictor:
     """Train on `records` (status ok, labelled). Same config and records -> the same weights, bit for bit."""
     del store_dir  # features live in the records; image methods need the folder
-    x, names = feature_matrix(records, config.representation)
     y = training_labels(records, config.no_object_rule)
     if len(np.unique(y)) < 2:
         raise InputError("the training frames hold one class only (after the no-object rule); label both classes")
@@ -215,21 +215,25 @@ def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
     by_video = config.val_split_by == "video" and len(set(videos)) >= MIN_VIDEOS_TO_VALIDATE_BY_VIDEO
     groups = videos if by_video else None
     val = validation_part(y, config.val_fraction, config.seed, groups)
-    standardiser = Standardiser.fit(x[~val]) if config.standardize else None
-    inputs = standardiser.transform(x) if standardiser is not None else x
+    # Augmented copies join the fitted part only: early stopping is judged on real frames.
+    fitted = training_records([record for record, held in zip(records, val, strict=True) if not held], config)
+    x_fit, names = classifier_inputs(fitted, config)
+    x_val, _ = classifier_inputs([record for record, held in zip(records, val, strict=True) if held], config)
+    y_fit, y_val = training_labels(fitted, config.no_object_rule), y[val]
+    standardiser = Standardiser.fit(x_fit) if config.standardize else None
+    if standardiser is not None:
+        x_fit, x_val = standardiser.transform(x_fit), standardiser.transform(x_val)
     history = History(val_keys=[record.key for record, held in zip(records, val, strict=True) if held])
 
     with fixed_threads():
         torch.manual_seed(config.seed)
         generator = torch.Generator().manual_seed(config.seed)
-        model = MLP(inputs.shape[1], config.hidden).to(device)
+        model = MLP(x_fit.shape[1], config.hidden).to(device)
         # fused: one kernel for all parameters, a third faster on CPU than the per-tensor loop, same numbers
         optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True)
         loss_fn = nn.BCEWithLogitsLoss()
-        x_train = torch.from_numpy(inputs[~val]).to(device)
-        y_train = torch.from_numpy(y[~val]).to(device)
-        x_val = torch.from_numpy(inputs[val]).to(device)
-        y_val = torch.from_numpy(y[val]).to(device)
+        x_train, y_train = torch.from_numpy(x_fit).to(device), torch.from_numpy(y_fit).to(device)
+        x_val, y_val = torch.from_numpy(x_val).to(device), torch.from_numpy(y_val).to(device)
         best_loss, best_state, stale = float("inf"), None, 0
         with reporter.progress(config.epochs, f"training {config.representation} MLP", unit="epochs") as advance:
             for epoch in range(config.epochs):

@@ -8,6 +8,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from handover_cli.errors import InputError
+from handover_cli.learning.catalog import DEFAULT_METHOD, DEFAULT_REPRESENTATION
 from handover_cli.schemas import TrainConfig
 
 # The authors' released recipe: five hidden layers (their paper's text says four), raw inputs with the −999
@@ -24,7 +25,7 @@ PAPER = {
 PAPER_EPOCHS = {"absolute": 100, "relative": 500}
 
 PRESETS: dict[str, str] = {
-    "default": "ours: standardised inputs with missing flags, a small network, Adam 1e-3, weight decay, early stopping",
+    "default": "ours: standardised inputs with missing flags, 256-128 ReLU, Adam 2e-3, batch 128, 120 epochs",
     "paper": "the authors' recipe: 512-1024-2048-1024-512, unscaled inputs, Adam 1e-6, batch 64, 500/100 epochs",
 }
 
@@ -38,10 +39,17 @@ def preset_values(preset: str, representation: str) -> dict[str, Any]:
     return {**PAPER, "epochs": epochs}
 
 
+def default_method(preset: str) -> str:
+    """The method when none is named: the paper preset is the MLP's recipe, so it means the MLP."""
+    return "mlp" if preset == "paper" else DEFAULT_METHOD
+
+
 def make_config(
-    preset: str = "default", representation: str = "relative", method: str = "mlp", **overrides: Any
+    preset: str = "default", representation: str = DEFAULT_REPRESENTATION, method: str | None = None, **overrides: Any
 ) -> TrainConfig:
-    """The preset's TrainConfig for this representation and method; overrides that are None are ignored."""
+    """The preset's TrainConfig for this representation and method (None: `default_method`); overrides that are
+    None are ignored."""
+    method = method or default_method(preset)
     given = {name: value for name, value in overrides.items() if value is not None}
     try:
         config = TrainConfig(

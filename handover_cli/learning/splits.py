@@ -1,5 +1,6 @@
-"""Train/test splits: the paper's by-frame protocol (random 80/20, class-balanced test set) and by-video folds
-(whole videos held out, so no frame of a test video is ever trained on)."""
+"""Train/test splits: by frame (random 80/20, class-balanced test set), the authors' own split (`paper`: each
+class of video 80/20 at random), and by-video folds (whole videos held out, so no frame of a test video is ever
+trained on; leave-one-out is one fold per video)."""
 
 from __future__ import annotations
 
@@ -23,11 +24,13 @@ def make_splits(
         raise InputError(f"--test-fraction {test_fraction}: must be between 0 and 1")
     if split_by == "frame":
         splits = frame_splits(records, n_splits, seed, test_fraction)
+    elif split_by == "paper":
+        splits = paper_splits(records, n_splits, seed, test_fraction)
     elif split_by == "video":
         splits = video_splits(records, n_splits, seed)
         test_fraction = 1 / n_splits
     else:
-        raise InputError(f"--split-by {split_by!r}: choose frame or video")
+        raise InputError(f"--split-by {split_by!r}: choose frame, video or paper")
     return SplitsFile(split_by=split_by, n_splits=n_splits, seed=seed, test_fraction=test_fraction, splits=splits)
 
 
@@ -49,6 +52,31 @@ def frame_splits(records: Sequence[FrameRecord], n_splits: int, seed: int, test_
             test[rng.choice(members, size=per_class, replace=False)] = True
         splits.append(Split(index=index, train=keys[~test].tolist(), test=keys[test].tolist()))
     return splits
+
+
+def paper_splits(records: Sequence[FrameRecord], n_splits: int, seed: int, test_fraction: float) -> list[Split]:
+    """The authors' split (`train_MLP_localize.py`): the frames of the handover videos and those of the other
+    videos (by each video's majority label) each go test_fraction to test at random; frames of every video
+    sit on both sides, and the test set keeps the data's class balance."""
+    by_video: dict[str, list[FrameRecord]] = defaultdict(list)
+    for record in records:
+        by_video[record.video_name].append(record)
+    majority = {video: _majority(rows) for video, rows in by_video.items()}
+    keys = np.asarray([record.key for record in records])
+    blocks = [np.flatnonzero([majority[r.video_name] == kind for r in records]) for kind in (1, 0)]
+    rng = np.random.default_rng(seed)
+    splits = []
+    for index in range(n_splits):
+        test = np.zeros(len(records), dtype=bool)
+        for block in blocks:
+            take = min(int(round(test_fraction * len(block))), max(0, len(block) - 1))
+            test[rng.choice(block, size=take, replace=False)] = True
+        splits.append(Split(index=index, train=keys[~test].tolist(), test=keys[test].tolist()))
+    return splits
+
+
+def n_videos(records: Sequence[FrameRecord]) -> int:
+    return len({record.video_name for record in records})
 
 
 def video_splits(records: Sequence[FrameRecord], n_splits: int, seed: int) -> list[Split]:

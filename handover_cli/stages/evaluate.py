@@ -1,4 +1,5 @@
-"""`handover eval`: representations × methods, each fitted and scored on every one of a set of saved splits.
+"""`handover eval`: representations × methods, each fitted and scored on every one of a set of saved splits,
+under both scorings (`rule`, the paper's; `stored`, end to end).
 
 runs/NAME/ splits.json, metrics.json, roc.png, confusion.png; with `--split-by both`, one such set in
 runs/NAME/frame/ and one in runs/NAME/video/, and a table contrasting the two protocols.
@@ -16,11 +17,21 @@ from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
+from handover_cli.learning.catalog import DEFAULT_REPRESENTATION
 from handover_cli.learning.features import REPRESENTATIONS
 from handover_cli.learning.methods import IMAGE_METHODS, METHODS
-from handover_cli.learning.metrics import METRIC_NAMES, metric_values, record_labels, split_metrics, summarise
-from handover_cli.learning.presets import expand_choices, make_config
-from handover_cli.learning.splits import check_splits, make_splits
+from handover_cli.learning.metrics import (
+    SCORINGS,
+    metric_values,
+    per_video,
+    pooled_values,
+    record_labels,
+    split_metrics,
+    summarise,
+    video_bootstrap,
+)
+from handover_cli.learning.presets import default_method, expand_choices, make_config
+from handover_cli.learning.splits import check_splits, make_splits, n_videos
 from handover_cli.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -37,21 +48,45 @@ from handover_cli.stages.train import fit_method, usable_frames
 from handover_cli.store import atomic_write_json, ensure_dir, read_json, validate
 
 PROTOCOLS = ("frame", "video")
+SPLIT_BY = ("frame", "video", "paper", "both")
 IMAGE_REPRESENTATION = "image"
+# Leaving whole videos out: these results also get a per-video table and a bootstrap interval over videos.
+BY_VIDEO = ("video",)
 
 
 @dataclass
 class Job:
-    """One representation × method, fitted on every split."""
+    """One representation × method, fitted on every split; its test predictions kept for every scoring."""
 
     config: TrainConfig
-    splits: list[SplitMetrics] = field(default_factory=list)
-    labels: list[np.ndarray] = field(default_factory=list)
+    tests: list[list[FrameRecord]] = field(default_factory=list)
     probabilities: list[np.ndarray] = field(default_factory=list)
+    n_train: list[int] = field(default_factory=list)
 
     @property
     def name(self) -> str:
         return f"{self.config.representation} / {self.config.method}"
+
+    def labels(self, scoring: str) -> list[np.ndarray]:
+        return [record_labels(test, scoring) for test in self.tests]
+
+    def split_scores(self, scoring: str) -> list[SplitMetrics]:
+        return [
+            split_metrics(metric_values(labels, probabilities, self.config.threshold), n_train)
+            for labels, probabilities, n_train in zip(
+                self.labels(scoring), self.probabilities, self.n_train, strict=True
+            )
+        ]
+
+
+def parse_splits(value: str | int) -> int | str:
+    """`--splits`: a number of splits, or `loo` (one fold per video)."""
+    text = str(value).strip().lower()
+    if text == "loo":
+        return "loo"
+    if not text.isdigit() or len(text) > 6 or int(text) < 1:
+        raise InputError(f"--splits {value!r}: give a number of splits from 1 to 999999, or loo (one video out)")
+    return int(text)
 
 
 def load_splits(path: Path) -> SplitsFile:
@@ -66,10 +101,10 @@ def evaluate(
     store_path: Path,
     out_dir: Path,
     *,
-    representations: Sequence[str] = ("relative",),
-    methods: Sequence[str] = ("mlp",),
+    representations: Sequence[str] = (DEFAULT_REPRESENTATION,),
+    methods: Sequence[str] = (),
     split_by: str | None = None,
-    n_splits: int = 5,
+    n_splits: int | str = 5,
     seed: int = 0,
     test_fraction: float = 0.2,
     preset: str = "default",
@@ -77,10 +112,16 @@ def evaluate(
     splits_file: Path | None = None,
     reporter: Reporter = QUIET,
 ) -> dict[str, Metrics]:
-    """Metrics per protocol ("frame", "video"). `representations`/`methods` accept comma lists and "all"."""
+    """Metrics per protocol ("frame", "video", "paper"). `representations`/`methods` accept comma lists and
+    "all"; no method means the preset's default; `n_splits` "loo" holds out one video per split."""
     store_path, out_dir = Path(store_path), Path(out_dir)
     representations = expand_choices(representations, list(REPRESENTATIONS), "representation")
-    methods = expand_choices(methods, list(METHODS), "method")
+    methods = expand_choices(methods or [default_method(preset)], list(METHODS), "method")
+    n_splits = parse_splits(n_splits)
+    if split_by is not None and split_by not in SPLIT_BY:
+        raise InputError(f"--split-by {split_by!r}: choose from {', '.join(SPLIT_BY)}")
+    if n_splits == "loo" and split_by not in (None, "video"):
+        raise InputError(f"--splits loo holds out one video per split: use it with --split-by video, not {split_by}")
     overrides = {name: value for name, value in (overrides or {}).items() if value is not None}
     _, records, excluded = usable_frames(store_path, reporter)
     by_key = {record.key: record for record in records}
@@ -94,6 +135,8 @@ def evaluate(
         plan = {saved.split_by: saved}
         inputs.append(input_file(splits_file))
     else:
+        if n_splits == "loo":
+            split_by, n_splits = "video", n_videos(records)
         protocols = PROTOCOLS if split_by == "both" else (split_by or "frame",)
         plan = {protocol: make_splits(records, protocol, n_splits, seed, test_fraction) for protocol in protocols}
 
@@ -137,35 +180,53 @@ def _run(jobs: list[Job], splits: SplitsFile, by_key: dict[str, FrameRecord], st
                 train = [by_key[key] for key in split.train]
                 test = [by_key[key] for key in split.test]
                 # Each split its own seed, all derived from the one recorded seed; by video, early stopping
-                # also holds out whole videos, so it picks the epoch that carries over to unseen people.
+                # (when on) also holds out whole videos, so it picks the epoch that carries over to unseen people.
+                # The fit sees the training frames only: every choice it makes is made without the test fold.
                 config = job.config.model_copy(
-                    update={"seed": job.config.seed + split.index, "val_split_by": splits.split_by}
+                    update={"seed": job.config.seed + split.index, "val_split_by": _val_split_by(splits.split_by)}
                 )
                 try:
                     predictor = fit_method(train, config, store_path, QUIET)
                 except InputError as err:
                     raise InputError(f"{splits.split_by} split {split.index}, {job.name}: {err}") from err
-                labels = record_labels(test)
-                probabilities = predictor.predict_proba(test)
-                job.splits.append(split_metrics(metric_values(labels, probabilities, config.threshold), len(train)))
-                job.labels.append(labels)
-                job.probabilities.append(probabilities)
+                job.tests.append(test)
+                job.probabilities.append(predictor.predict_proba(test))
+                job.n_train.append(len(train))
                 advance()
 
 
+def _val_split_by(split_by: str) -> str:
+    return "video" if split_by in BY_VIDEO else "frame"
+
+
+def _result(job: Job, scoring: str, by_video: bool, seed: int) -> MethodResult:
+    splits = job.split_scores(scoring)
+    mean, std = summarise(splits)
+    labels, probabilities = np.concatenate(job.labels(scoring)), np.concatenate(job.probabilities)
+    threshold = job.config.threshold
+    extra = {}
+    if by_video:
+        videos = np.asarray([record.video_name for test in job.tests for record in test])
+        extra = {
+            "per_video": per_video(videos, labels, probabilities, threshold),
+            "interval": video_bootstrap(videos, labels, probabilities, threshold, seed),
+        }
+    return MethodResult(
+        representation=job.config.representation,
+        method=job.config.method,
+        scoring=scoring,
+        mean=mean,
+        std=std,
+        pooled=pooled_values(labels, probabilities, threshold),
+        splits=splits,
+        **extra,
+    )
+
+
 def _write(folder: Path, splits: SplitsFile, jobs: list[Job], meta: ArtifactMeta) -> Metrics:
-    results = []
-    for job in jobs:
-        mean, std = summarise(job.splits)
-        results.append(
-            MethodResult(
-                representation=job.config.representation,
-                method=job.config.method,
-                mean=mean,
-                std=std,
-                splits=job.splits,
-            )
-        )
+    by_video = splits.split_by in BY_VIDEO
+    pairs = [(job, scoring) for job in jobs for scoring in SCORINGS]
+    results = [_result(job, scoring, by_video, splits.seed) for job, scoring in pairs]
     metrics = Metrics(
         split_by=splits.split_by, n_splits=len(splits.splits), seed=splits.seed, results=results, meta=meta
     )
@@ -173,23 +234,30 @@ def _write(folder: Path, splits: SplitsFile, jobs: list[Job], meta: ArtifactMeta
     atomic_write_json(folder / "splits.json", splits.model_copy(update={"meta": splits_meta}))
     atomic_write_json(folder / "metrics.json", metrics)
     title = f"by {splits.split_by}, {len(splits.splits)} splits pooled"
-    roc_curves(
-        [(_label(job), np.concatenate(job.labels), np.concatenate(job.probabilities)) for job in jobs],
-        folder / "roc.png",
-        f"ROC, {title}",
-    )
+    curves = [
+        (
+            f"{job.name}, {scoring} (AUC {_auc(result)})",
+            np.concatenate(job.labels(scoring)),
+            np.concatenate(job.probabilities),
+        )
+        for (job, scoring), result in zip(pairs, results, strict=True)
+    ]
+    roc_curves(curves, folder / "roc.png", f"ROC, {title}")
     confusion_matrices(
-        [(job.name, np.sum([split.confusion for split in job.splits], axis=0)) for job in jobs],
+        [(f"{result.representation} / {result.method}, {result.scoring}", _confusion(result)) for result in results],
         folder / "confusion.png",
         f"confusion, {title}",
     )
     return metrics
 
 
-def _label(job: Job) -> str:
-    mean, std = summarise(job.splits)
-    auc = "-" if mean.roc_auc is None else f"{mean.roc_auc:.3f} ± {std.roc_auc:.3f}"
-    return f"{job.name} (AUC {auc})"
+def _confusion(result: MethodResult) -> np.ndarray:
+    return np.sum([split.confusion for split in result.splits], axis=0)
+
+
+def _auc(result: MethodResult) -> str:
+    pooled = result.pooled
+    return "-" if pooled is None or pooled.roc_auc is None else f"{pooled.roc_auc:.3f}"
 
 
 def _pm(mean: float | None, std: float | None) -> str:
@@ -197,32 +265,55 @@ def _pm(mean: float | None, std: float | None) -> str:
 
 
 def _table(metrics: Metrics, jobs: list[Job], folder: Path) -> Table:
+    """One row per representation × method: both scorings' accuracy side by side, the rest under rule scoring
+    (the paper's); by video, pooled values with the bootstrap interval over videos."""
     sizes = metrics.results[0].splits[0] if metrics.results else None
     frames = f", {sizes.n_train} train / {sizes.n_test} test frames in split 0" if sizes else ""
+    by_video = metrics.split_by in BY_VIDEO
     table = Table(
         title=f"by {metrics.split_by}: mean ± std over {metrics.n_splits} splits{frames} -> {folder}",
         title_justify="left",
     )
-    for column in ("representation", "method", "accuracy", "precision", "recall", "F1", "ROC-AUC", "Σ tn fp / fn tp"):
+    columns = ["representation", "method", "accuracy (rule)", "accuracy (stored)", "precision", "recall", "F1"]
+    columns += ["ROC-AUC (rule)", "ROC-AUC (stored)"]
+    if by_video:
+        columns += ["pooled accuracy (rule) [95 % CI]", "pooled ROC-AUC (rule) [95 % CI]"]
+    for column in columns:
         table.add_column(column)
-    for result, job in zip(metrics.results, jobs, strict=True):
-        (tn, fp), (fn, tp) = np.sum([split.confusion for split in job.splits], axis=0).tolist()
-        cells = [_pm(getattr(result.mean, name), getattr(result.std, name)) for name in METRIC_NAMES]
-        table.add_row(result.representation, result.method, *cells, f"{tn} {fp} / {fn} {tp}")
+    results = {(r.representation, r.method, r.scoring): r for r in metrics.results}
+    for job in jobs:
+        key = (job.config.representation, job.config.method)
+        rule, stored = results[(*key, "rule")], results[(*key, "stored")]
+        cells = [_pm(rule.mean.accuracy, rule.std.accuracy), _pm(stored.mean.accuracy, stored.std.accuracy)]
+        cells += [_pm(getattr(rule.mean, name), getattr(rule.std, name)) for name in ("precision", "recall", "f1")]
+        cells += [_pm(rule.mean.roc_auc, rule.std.roc_auc), _pm(stored.mean.roc_auc, stored.std.roc_auc)]
+        if by_video:
+            cells += [
+                _ci(rule.pooled.accuracy, rule.interval.accuracy),
+                _ci(rule.pooled.roc_auc, rule.interval.roc_auc),
+            ]
+        table.add_row(*key, *cells)
     return table
+
+
+def _ci(value: float | None, interval: list[float]) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.3f} [{interval[0]:.3f}, {interval[1]:.3f}]" if interval else f"{value:.3f}"
 
 
 def _contrast(frame: Metrics, video: Metrics) -> Table:
     """Side by side; ROC-AUC does not depend on the class balance of the test sets (by-video ones are not
     balanced), so its gap is the fair measure of what frames of already-seen videos add."""
     table = Table(
-        title="by frame (the paper's protocol) against by video (people and rooms never seen in training)",
+        title="by frame against by video (people and rooms never seen in training), rule scoring",
         title_justify="left",
     )
     columns = ["representation", "method", "accuracy by frame", "accuracy by video", "ROC-AUC by frame"]
     for column in [*columns, "ROC-AUC by video", "AUC gap"]:
         table.add_column(column)
-    for by_frame, by_video in zip(frame.results, video.results, strict=True):
+    rule = [(a, b) for a, b in zip(frame.results, video.results, strict=True) if a.scoring == "rule"]
+    for by_frame, by_video in rule:
         aucs = by_frame.mean.roc_auc, by_video.mean.roc_auc
         gap = "-" if None in aucs else f"{aucs[0] - aucs[1]:+.3f}"
         table.add_row(

@@ -26,7 +26,8 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.drawing import annotate_frame
 from handover_cli.errors import InputError, OutputError
 from handover_cli.frames import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
-from handover_cli.learning.features import feature_matrix, has_object
+from handover_cli.learning.features import has_object
+from handover_cli.learning.inputs import classifier_inputs, link_videos
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
 from handover_cli.perception.objects import resolve_classes
@@ -259,6 +260,7 @@ class _Predicting:
         """`records` in the order to write them (each video in frame order); `images` one RGB image (or None)
         per record to annotate, None for no annotation; `files` each record's image path relative to `self.base`."""
         ok = [record for record in records if record.ok]
+        link_videos(ok)
         probabilities = iter(self.predictor.predict_proba(ok).tolist() if ok else [])
         values = iter(self._feature_rows(ok))
         events = self.emit_events(from_video)
@@ -300,7 +302,7 @@ class _Predicting:
     def _feature_rows(self, records: Sequence[FrameRecord]) -> list[dict[str, float]]:
         if not self.features or not records:
             return [{} for _ in records]
-        matrix, names = feature_matrix(records, self.predictor.config.representation)
+        matrix, names = classifier_inputs(records, self.predictor.config)
         return [dict(zip(names, (round(float(v), 4) for v in row), strict=True)) for row in matrix]
 
     def _smoother(self, video: str) -> Smoother:

@@ -12,6 +12,7 @@ from rich.table import Table
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
+from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
 from handover_cli.plots import training_curves
@@ -37,6 +38,7 @@ def usable_frames(store_path: Path, reporter: Reporter) -> tuple[FeatureStore, l
     if not frames:
         raise InputError(f"{store_path}: the store holds no frames; run `handover extract` on some frames first")
     ok = [record for record in frames if record.ok]
+    link_videos(ok)  # unlabelled frames still give their successors temporal context
     if not ok:
         raise InputError(
             f"{store_path}: none of its {len(frames)} frames has status ok; fix the frames, re-run `handover extract`"

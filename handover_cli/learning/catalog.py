@@ -1,0 +1,30 @@
+"""The names `train` and `eval` accept, with one line each, importable without numpy or torch so that the
+command line's help can list them. The registries (`features.REPRESENTATIONS`, `methods.METHODS`) are checked
+against these names by the tests."""
+
+from __future__ import annotations
+
+REPRESENTATIONS = {
+    "invariant": "ours (default): lengths in shoulder widths, positions relative to the body, holding/other arm",
+    "relative": "the paper's 26: object present, keypoints minus the object centre, head angles",
+    "absolute": "the paper's 29: object centre and size, keypoints in pixels, head angles",
+    "relative-kwan2020": "the authors' code: keypoints minus the box's top-left corner",
+    "absolute-kwan2020": "the authors' code: box as x1 y1 x2 y2",
+    "normalised": "scale-free, but left and right as filmed (the earlier default)",
+}
+METHODS = {
+    "hgb": "histogram gradient boosting, scikit-learn (default)",
+    "mlp": "the paper's classifier, a multi-layer perceptron (torch); --preset paper is the authors' recipe",
+    "logreg": "logistic regression on standardised inputs, scikit-learn",
+    "e2e-alexnet": "image baseline: AlexNet on the frames (torchvision)",
+    "e2e-resnet50": "image baseline: ResNet-50 on the frames (torchvision)",
+    "skeleton-resnet50": "image baseline: ResNet-50 on rendered skeleton images",
+}
+MODULES = ("object", "keypoints", "head-pose", "confidences")
+AUGMENTATIONS = ("mirror",)
+DEFAULT_REPRESENTATION = "invariant"
+DEFAULT_METHOD = "hgb"
+
+
+def listing(names: dict[str, str]) -> str:
+    return ", ".join(names)

@@ -1,0 +1,171 @@
+"""Two scikit-learn classifiers beside the MLP: `logreg` (logistic regression on standardised inputs) and `hgb`
+(histogram gradient boosting). Their checkpoints hold plain tensors, never a pickle, so `model.pt` stays
+loadable with `torch.load(weights_only=True)`; prediction from those tensors equals scikit-learn's (tested).
+"""
+
+from __future__ import annotations
+
+import io
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from sklearn.ensemble import HistGradientBoostingClassifier
+from sklearn.linear_model import LogisticRegression
+
+from handover_cli.console import Reporter
+from handover_cli.errors import InputError
+from handover_cli.learning.features import apply_no_object_rule, training_labels
+from handover_cli.learning.inputs import classifier_inputs, training_records
+from handover_cli.learning.mlp import CHECKPOINT, CHECKPOINT_FORMAT, Standardiser
+from handover_cli.schemas import FrameRecord, TrainConfig
+from handover_cli.store import atomic_write_bytes
+
+# scikit-learn's defaults, written out so a newer scikit-learn cannot change a recorded run; no internal early
+# stopping, so nothing is chosen from a validation part the caller did not make.
+HGB_SETTINGS = {"max_iter": 100, "learning_rate": 0.1, "max_leaf_nodes": 31, "min_samples_leaf": 20}
+LOGREG_SETTINGS = {"C": 1.0, "max_iter": 2000}
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    return (1.0 / (1.0 + np.exp(-np.clip(z, -60.0, 60.0)))).astype(np.float32)
+
+
+class SklearnPredictor(ABC):
+    """A fitted classifier as arrays: `parameters` (name -> array) and the logit computed from them."""
+
+    method: str
+    parameter_names: tuple[str, ...]
+
+    def __init__(self, config: TrainConfig, feature_names: list[str], parameters: dict[str, np.ndarray]):
+        self.config = config
+        self.feature_names = feature_names
+        self.parameters = parameters
+
+    @abstractmethod
+    def logits(self, x: np.ndarray) -> np.ndarray:
+        """Log-odds of a handover for input rows `x` [n, d]."""
+
+    def predict_proba(self, records: Sequence[FrameRecord]) -> np.ndarray:
+        x, _ = classifier_inputs(records, self.config)
+        probabilities = _sigmoid(self.logits(x)) if len(x) else np.zeros(0, dtype=np.float32)
+        return apply_no_object_rule(probabilities, records, self.config.no_object_rule)
+
+    def checkpoint(self) -> dict:
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "method": self.method,
+            "parameters": {
+                name: torch.from_numpy(np.ascontiguousarray(value)) for name, value in self.parameters.items()
+            },
+            "representation": self.config.representation,
+            "feature_names": list(self.feature_names),
+            "threshold": self.config.threshold,
+            "label_rule": {"positive": "handover", "no_object_rule": self.config.no_object_rule},
+            "config": self.config.model_dump(),
+        }
+
+    def save(self, run_dir: Path) -> None:
+        buffer = io.BytesIO()
+        torch.save(self.checkpoint(), buffer)
+        atomic_write_bytes(Path(run_dir) / CHECKPOINT, buffer.getvalue())
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: dict, run_dir: Path) -> SklearnPredictor:
+        del run_dir
+        config = TrainConfig.model_validate(checkpoint["config"])
+        parameters = {name: value.numpy() for name, value in checkpoint["parameters"].items()}
+        missing = sorted(set(cls.parameter_names) - set(parameters))
+        if missing:
+            raise KeyError(f"parameter {missing[0]!r} missing")
+        return cls(config, list(checkpoint["feature_names"]), parameters)
+
+
+class LogisticPredictor(SklearnPredictor):
+    method = "logreg"
+    parameter_names = ("mean", "std", "flagged", "coef", "intercept")
+
+    def logits(self, x: np.ndarray) -> np.ndarray:
+        p = self.parameters
+        standardiser = Standardiser(p["mean"], p["std"], [int(i) for i in p["flagged"]])
+        return standardiser.transform(x).astype(np.float64) @ p["coef"] + p["intercept"][0]
+
+
+class BoostedTreesPredictor(SklearnPredictor):
+    """The trees as flat node arrays (children as global node indices, `roots` the first node of each tree);
+    a sample goes left where x[feature] <= threshold, or where it is NaN and missing values go left."""
+
+    method = "hgb"
+    parameter_names = ("roots", "feature", "threshold", "missing_left", "left", "right", "leaf", "value", "baseline")
+
+    def logits(self, x: np.ndarray) -> np.ndarray:
+        p = self.parameters
+        x = x.astype(np.float64)
+        node = np.tile(p["roots"], (len(x), 1))
+        rows = np.arange(len(x))[:, None]
+        while True:
+            inner = ~p["leaf"][node]
+            if not inner.any():
+                break
+            values = x[rows, p["feature"][node]]
+            left = np.where(np.isnan(values), p["missing_left"][node], values <= p["threshold"][node])
+            node = np.where(inner, np.where(left, p["left"][node], p["right"][node]), node)
+        return p["value"][node].sum(axis=1) + p["baseline"][0]
+
+
+def _tree_arrays(model: HistGradientBoostingClassifier) -> dict[str, np.ndarray]:
+    trees = [predictors[0].nodes for predictors in model._predictors]
+    offsets = np.cumsum([0] + [len(nodes) for nodes in trees[:-1]])
+    nodes = np.concatenate(trees)
+    shift = np.repeat(offsets, [len(t) for t in trees])
+    if nodes["is_categorical"].any():
+        raise InputError("hgb: categorical splits are not supported")
+    return {
+        "roots": offsets.astype(np.int64),
+        "feature": nodes["feature_idx"].astype(np.int64),
+        "threshold": nodes["num_threshold"].astype(np.float64),
+        "missing_left": nodes["missing_go_to_left"].astype(bool),
+        "left": (nodes["left"] + shift).astype(np.int64),
+        "right": (nodes["right"] + shift).astype(np.int64),
+        "leaf": nodes["is_leaf"].astype(bool),
+        "value": nodes["value"].astype(np.float64),
+        "baseline": np.asarray(model._baseline_prediction, dtype=np.float64).ravel(),
+    }
+
+
+def _fit_data(records: Sequence[FrameRecord], config: TrainConfig) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    fitted = training_records(records, config)
+    x, names = classifier_inputs(fitted, config)
+    y = training_labels(fitted, config.no_object_rule)
+    if len(np.unique(y)) < 2:
+        raise InputError("the training frames hold one class only (after the no-object rule); label both classes")
+    return x, y.astype(int), names
+
+
+def fit_hgb(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter):
+    del store_dir, reporter
+    x, y, names = _fit_data(records, config)
+    model = HistGradientBoostingClassifier(**HGB_SETTINGS, early_stopping=False, random_state=config.seed)
+    model.fit(x, y)
+    return BoostedTreesPredictor(config, names, _tree_arrays(model))
+
+
+def fit_logreg(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter):
+    del store_dir, reporter
+    x, y, names = _fit_data(records, config)
+    standardiser = Standardiser.fit(x)
+    model = LogisticRegression(**LOGREG_SETTINGS, random_state=config.seed).fit(standardiser.transform(x), y)
+    parameters = {
+        "mean": standardiser.mean,
+        "std": standardiser.std,
+        "flagged": np.asarray(standardiser.flagged, dtype=np.int64),
+        "coef": model.coef_[0].astype(np.float64),
+        "intercept": model.intercept_.astype(np.float64),
+    }
+    return LogisticPredictor(config, names, parameters)
+
+
+SKLEARN_FITS = {"logreg": fit_logreg, "hgb": fit_hgb}
+SKLEARN_LOADERS = {"logreg": LogisticPredictor.from_checkpoint, "hgb": BoostedTreesPredictor.from_checkpoint}
