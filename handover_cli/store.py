@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -81,6 +82,30 @@ def atomic_open(path: Path, mode: str = "wb") -> Iterator[IO]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def lock_path(path: Path) -> Path:
+    """`FEATS.lock` beside the store `FEATS` (e.g. `feats.json.lock`); it is never removed, so that every process
+    locks the same file."""
+    path = Path(path)
+    return path.with_name(path.name + ".lock")
+
+
+@contextmanager
+def store_lock(path: Path) -> Iterator[None]:
+    """Hold the exclusive OS lock of the store `path` (an flock on `lock_path(path)`) for the block: every
+    writer of a store and of the files beside it that belong to it takes it, then re-reads what it changes."""
+    lock = lock_path(path)
+    ensure_dir(lock.parent)
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, FILE_MODE)
+    except OSError as err:
+        raise OutputError(f"{lock}: cannot create the lock file ({err.strerror}); choose a writable location") from err
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -1,8 +1,9 @@
 """The browser labeller's HTTP server (standard library only).
 
 Routes: `/` and `/static/*` (the page), `GET /api/frames` (every frame's key and label), `GET /api/frame?key=K`
-(one frame's detections), `POST /api/labels` `{"keys": [...], "label": 0|1|null}` (saved at once: audit trail,
-then store), `GET /files/<path>` (images inside the dataset folder only).
+(one frame's detections), `POST /api/labels` `{"keys": [...], "label": 0|1|null}` (saved at once, under the
+store's lock and onto the files as they are then: audit trail, then store), `GET /files/<path>` (images inside
+the dataset folder only, never to another site's page).
 
 Every answer the server gives on its own is JSON (`{"error": "..."}` for 4xx); no request can crash it.
 """
@@ -82,16 +83,9 @@ class LabellerServer(ThreadingHTTPServer):
     def fresh_book(self) -> LabelBook:
         """The book, re-read when another process (say `handover label --csv`) wrote the files meanwhile."""
         if self.book.changed_on_disk():
-            self.book = LabelBook.open(
-                self.book.store_path or self.book.target, frames=_frames_option(self.book), notice=self.notice
-            )
+            self.book.reread()
             self.notice("the labels changed on disk; reloaded them")
         return self.book
-
-
-def _frames_option(book: LabelBook) -> Path | None:
-    store_dir = book.store_path.parent if book.store_path is not None else book.root
-    return None if os.path.abspath(book.root) == os.path.abspath(store_dir) else book.root
 
 
 def make_server(
@@ -247,7 +241,7 @@ class LabellerHandler(BaseHTTPRequestHandler):
     def _labels(self, query: dict) -> None:
         keys, label = self._label_request()
         with self.server.lock:
-            book = self.server.fresh_book()
+            book = self.server.book  # apply() re-reads the files under the store's lock
             unknown = [key for key in keys if key not in book.index]
             if unknown:
                 raise ApiError(
@@ -283,6 +277,10 @@ class LabellerHandler(BaseHTTPRequestHandler):
             body = json.loads(raw.decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as err:
             raise ApiError(HTTPStatus.BAD_REQUEST, f"body is not valid JSON ({err})") from None
+        except RecursionError:
+            raise ApiError(HTTPStatus.BAD_REQUEST, "body is nested too deeply") from None
+        except ValueError:  # an integer longer than Python converts (sys.get_int_max_str_digits)
+            raise ApiError(HTTPStatus.BAD_REQUEST, "body is not valid JSON (a number has too many digits)") from None
         if not isinstance(body, dict):
             raise ApiError(HTTPStatus.BAD_REQUEST, 'body must be an object {"keys": [...], "label": 0|1|null}')
         extra = sorted(set(body) - {"keys", "label"})
@@ -300,6 +298,9 @@ class LabellerHandler(BaseHTTPRequestHandler):
     # --- images, from inside the dataset folder only ---
 
     def _file(self, raw: str) -> None:
+        # A page on another site may not even learn whether an image exists (an <img> probe).
+        if (self.headers.get("Sec-Fetch-Site") or "").strip().lower() == "cross-site":
+            raise ApiError(HTTPStatus.FORBIDDEN, "files are not served to other sites")
         lowered = raw.lower()
         if any(code in lowered for code in ("%2f", "%5c", "%00")):
             raise ApiError(HTTPStatus.NOT_FOUND, "no such file (encoded separators are not accepted)")
@@ -322,15 +323,20 @@ class LabellerHandler(BaseHTTPRequestHandler):
             raise ApiError(HTTPStatus.FORBIDDEN, "outside the dataset folder")
         if not path.is_file():
             raise ApiError(HTTPStatus.NOT_FOUND, "no such file")
+        kind = IMAGE_TYPES.get(path.suffix.lower())
+        if kind is None:  # a link named like an image, to a file that is not one (feats.json)
+            raise ApiError(HTTPStatus.NOT_FOUND, "no such image (only image files are served)")
         info = path.stat()
         etag = f'"{info.st_mtime_ns:x}-{info.st_size:x}"'
+        headers = {"ETag": etag, "Cross-Origin-Resource-Policy": "same-origin"}
         if self.headers.get("If-None-Match") == etag:
             self.send_response(HTTPStatus.NOT_MODIFIED)
-            self.send_header("ETag", etag)
+            for name, value in headers.items():
+                self.send_header(name, value)
             self.send_header("Content-Length", "0")
             self.end_headers()
             return
-        self._send(HTTPStatus.OK, path.read_bytes(), IMAGE_TYPES[suffix], {"ETag": etag})
+        self._send(HTTPStatus.OK, path.read_bytes(), kind, headers)
 
 
 _ALL_ROUTES = {"/": "GET, HEAD", "/api/frames": "GET, HEAD", "/api/frame": "GET, HEAD", "/api/labels": "POST"}

@@ -7,6 +7,9 @@ was given or writes nothing (`partial=True` applies the valid part and reports t
 Write order: the audit trail first, then the store. The audit is the journal: on every open, a label the audit
 records but the store lacks (a crash between the two writes, or a re-created store) is rolled forward onto the
 store, so a crash can neither lose a label nor leave the two files contradicting each other.
+
+Every write holds the store's OS lock (`store.store_lock`) and re-reads both files under it first, so writers in
+other processes (the CLI, a running labeller) never drop each other's labels.
 """
 
 from __future__ import annotations
@@ -34,21 +37,28 @@ from handover_cli.schemas import (
     load_feature_store,
     now_iso,
 )
-from handover_cli.store import atomic_write_json, read_json, validate
+from handover_cli.store import atomic_write_json, read_json, store_lock, validate
 
 AUDIT_NAME = "labels.json"
 FOLDER_STORE = "."  # LabelsAudit.store of a frames folder's labels (no feature store)
 CSV_LABELS = {"0": 0, "1": 1}
+CSV_HEADER_LABELS = {"label", "labels"}  # a first row whose label cell is one of these (any case) is the header
 OPTION_LABELS = {"0": 0, "1": 1, "u": None}
 MAX_SHOWN_PROBLEMS = 20
-_NUMBER = re.compile(r"^[+-]?\d+(\.\d*)?$")
-_KEY = re.compile(r"^(?P<video>.+)/(?P<frame>\d+)$")
-_STEM_KEY = re.compile(r"^(?P<video>.+)_(?P<frame>\d+)$")
+MAX_FRAME_DIGITS = 18  # frame numbers fit in 64 bits; longer digit strings are no frame (and int() may refuse them)
+MAX_SHOWN_CHARS = 60
+_KEY = re.compile(rf"^(?P<video>.+)/(?P<frame>\d{{1,{MAX_FRAME_DIGITS}}})$")
+_STEM_KEY = re.compile(rf"^(?P<video>.+)_(?P<frame>\d{{1,{MAX_FRAME_DIGITS}}})$")
 _RANGE = re.compile(r"^(?P<video>.+):(?P<start>\d+)-(?P<end>\d+)=(?P<label>[^=]*)$")
 
 
 def label_text(label: Label | None) -> str:
     return "u" if label is None else str(label)
+
+
+def _shown(text: str) -> str:
+    """`text` quoted for a problem line, cut short so that one hostile cell cannot flood the terminal."""
+    return repr(text if len(text) <= MAX_SHOWN_CHARS else text[:MAX_SHOWN_CHARS] + "…")
 
 
 def current_user() -> str:
@@ -151,13 +161,23 @@ class LabelBook:
             book = _open_folder(path, notice)
         else:
             book = _open_store(path, output, frames, notice)
-        book._load_audit(notice)
+        disk = book._disk_state()
+        restored = book._load_audit()
+        book._disk = disk
+        if restored and book.store is not None and not book.legacy:
+            book.apply([])
+            notice(
+                f"{book.store_path}: restored {len(restored)} labels recorded in {book.audit_path.name} that "
+                "the store lacked (an interrupted write, or a re-created store)"
+            )
         return book
 
-    def _load_audit(self, notice: Callable[[str], None]) -> None:
+    def _load_audit(self) -> list[str]:
+        """Roll the audit trail forward onto the labels read from the store; returns the keys it changed."""
+        self.audit = LabelsAudit(store=self.audit_owner)
+        self.foreign_audit = None
         if self.create or not self.audit_path.exists():
-            self._remember_disk()
-            return
+            return []
         data = read_json(self.audit_path, "labels audit")
         audit = validate(self.audit_path, LabelsAudit, data)
         if audit.store != self.audit_owner:
@@ -166,20 +186,36 @@ class LabelBook:
                 f"{self.audit_path}: is the audit trail of {audit.store!r}, not {self.audit_owner!r}; "
                 "keep each feature store in its own folder"
             )
-            self._remember_disk()
-            return
+            return []
         self.audit = audit
         replayed = replay(audit)
         restored = [key for key, label in replayed.items() if key in self.index and self.index[key].label != label]
         for key in restored:
             self._set(key, replayed[key])
-        if restored and self.store is not None and not self.legacy:
-            atomic_write_json(self.store_path, self.store)
-            notice(
-                f"{self.store_path}: restored {len(restored)} labels recorded in {self.audit_path.name} that "
-                "the store lacked (an interrupted write, or a re-created store)"
-            )
-        self._remember_disk()
+        return restored
+
+    def reread(self) -> list[str]:
+        """Take the labels from the files as they are now (another process may have written them): the store's,
+        then the audit trail rolled forward onto them. Returns the keys the audit changed."""
+        disk = self._disk_state()
+        if self.create:
+            _refuse_existing_output(self.store_path)
+        elif self.store is not None:
+            store = load_feature_store(self.store_path)
+            records = store.by_key()
+            if records.keys() != self.index.keys():
+                raise InputError(
+                    f"{self.store_path}: its frames changed since it was opened (re-extracted?); run the command again"
+                )
+            self.store, self.records = store, records
+            for entry in self.entries:
+                entry.label = records[entry.key].label
+        else:
+            for entry in self.entries:
+                entry.label = None
+        restored = self._load_audit()
+        self._disk = disk
+        return restored
 
     # --- reading ---
 
@@ -234,36 +270,39 @@ class LabelBook:
             )
 
     def apply(self, assignments: Iterable[Assignment], user: str | None = None) -> list[LabelEvent]:
-        """Journal then store every assignment that changes a label; returns the events written."""
+        """Under the store's lock, re-read the files, then journal and store every assignment that changes a
+        label there (and any label the journal restored); returns the events written."""
         self.check_writable()
-        user = user or current_user()
-        time = now_iso()
-        events = []
-        for assignment in assignments:
-            previous = self.index[assignment.key].label
-            if previous != assignment.label:
-                events.append(
-                    LabelEvent(
-                        key=assignment.key,
-                        label=assignment.label,
-                        previous=previous,
-                        source=assignment.source,
-                        user=user,
-                        time=time,
+        assignments = list(assignments)
+        with store_lock(self.store_path or self.audit_path):
+            restored = self.reread()
+            self.check_writable()
+            user = user or current_user()
+            time = now_iso()
+            events = []
+            for assignment in assignments:
+                previous = self.index[assignment.key].label
+                if previous != assignment.label:
+                    events.append(
+                        LabelEvent(
+                            key=assignment.key,
+                            label=assignment.label,
+                            previous=previous,
+                            source=assignment.source,
+                            user=user,
+                            time=time,
+                        )
                     )
-                )
-        if not events and not self.create:
-            return []
-        audit = self.audit.model_copy(update={"events": [*self.audit.events, *events]})
-        atomic_write_json(self.audit_path, audit)
-        self.audit = audit
-        for event in events:
-            self._set(event.key, event.label)
-        if self.store is not None:
-            atomic_write_json(self.store_path, self.store)
-        self.create = False
-        self.legacy = False
-        self._remember_disk()
+            if events or self.create:
+                audit = self.audit.model_copy(update={"events": [*self.audit.events, *events]})
+                atomic_write_json(self.audit_path, audit)
+                self.audit = audit
+                for event in events:
+                    self._set(event.key, event.label)
+            if self.store is not None and (events or restored or self.create):
+                atomic_write_json(self.store_path, self.store)
+            self.create = False
+            self._remember_disk()
         return events
 
     def changed_on_disk(self) -> bool:
@@ -305,19 +344,29 @@ def _inside(path: Path, root: Path) -> str | None:
     return Path(relative).as_posix()
 
 
+def _is_legacy_list(path: Path) -> bool:
+    """The authors' list file itself (a bare JSON list), never written over; a store normalised from it keeps
+    `meta.legacy_source` but is a store like any other."""
+    with open(path, "rb") as handle:
+        return handle.read(4096).lstrip()[:1] == b"["
+
+
+def _refuse_existing_output(store_path: Path) -> None:
+    """`-o` makes a new store with its own audit trail; it never takes over an existing one."""
+    if store_path.exists():
+        raise OutputError(
+            f"{store_path}: exists; label it in place (handover label {store_path} ...) or choose a new -o path"
+        )
+    if (store_path.parent / AUDIT_NAME).exists():
+        raise OutputError(f"{store_path.parent / AUDIT_NAME}: exists already; write the new store into its own folder")
+
+
 def _open_store(path: Path, output: Path | None, frames: Path | None, notice) -> LabelBook:
     store = load_feature_store(path, notice=notice)
-    legacy = store.meta.legacy_source is not None and output is None
+    legacy = output is None and store.meta.legacy_source is not None and _is_legacy_list(path)
     store_path = Path(output) if output is not None else path
     if output is not None:
-        if store_path.exists():
-            raise OutputError(
-                f"{store_path}: exists; label it in place (handover label {store_path} ...) or choose a new -o path"
-            )
-        if (store_path.parent / AUDIT_NAME).exists():
-            raise OutputError(
-                f"{store_path.parent / AUDIT_NAME}: exists already; write the new store into its own folder"
-            )
+        _refuse_existing_output(store_path)
     store_dir = path.parent
     if output is not None and os.path.abspath(store_path.parent) != os.path.abspath(store_dir):
         # Files are relative to the store: re-base them for the new location.
@@ -405,11 +454,11 @@ class _NameIndex:
         if len(tails) == 1:
             return tails[0], None
         if len(tails) > 1:
-            return None, f"{text!r} matches {len(tails)} frames ({_sample(tails)}); give the video/frame key"
+            return None, f"{_shown(text)} matches {len(tails)} frames ({_sample(tails)}); give the video/frame key"
         stem = _STEM_KEY.match(Path(path).stem) if "." in Path(path).name else None
         if stem and frame_key(stem["video"], int(stem["frame"])) in book.index:
             return frame_key(stem["video"], int(stem["frame"])), None
-        return None, f"unknown frame {text!r} (not in {book.target.name})"
+        return None, f"unknown frame {_shown(text)} (not in {book.target.name})"
 
 
 def _sample(keys: list[str], n: int = 3) -> str:
@@ -465,7 +514,7 @@ class _Layer:
 
 def csv_layer(path: Path, book: LabelBook) -> tuple[dict[str, Assignment], list[Problem]]:
     """Rows `frame,label` (frame: key, file or file name) or `video,frame,label`; a first row whose label cell
-    is not a number is a header. Labels are 0 or 1."""
+    is the word `label` is a header, any other row is data. Labels are 0 or 1."""
     path = Path(path)
     layer = _Layer(repeats_are_problems=True)
     try:
@@ -497,8 +546,8 @@ def csv_layer(path: Path, book: LabelBook) -> tuple[dict[str, Assignment], list[
                         f"{where}: expected 2 columns (frame, label) or 3 (video, frame, label), got {width}; "
                         "labels are matched by frame, never by their position in the file"
                     )
-                if not _NUMBER.match(cells[-1]):
-                    continue  # header
+                if cells[-1].lower() in CSV_HEADER_LABELS:
+                    continue
             if len(cells) != width:
                 layer.report(where, f"expected {width} columns like the first row, got {len(cells)}")
                 continue
@@ -508,7 +557,7 @@ def csv_layer(path: Path, book: LabelBook) -> tuple[dict[str, Assignment], list[
                 layer.report(where, why)
                 continue
             if cells[-1] not in CSV_LABELS:
-                layer.report(where, f"label {cells[-1]!r} is not 0 or 1")
+                layer.report(where, f"label {_shown(cells[-1])} is not 0 or 1")
                 continue
             layer.add(key, CSV_LABELS[cells[-1]], f"csv:{path}:{line}", where, f"line {line}")
     except csv.Error as err:
@@ -520,12 +569,12 @@ def csv_layer(path: Path, book: LabelBook) -> tuple[dict[str, Assignment], list[
 
 def _option_label(option: str, text: str) -> tuple[Label | None, Problem | None]:
     if text not in OPTION_LABELS:
-        return None, Problem(option, f"label {text!r} is not 0, 1 or u")
+        return None, Problem(option, f"label {_shown(text)} is not 0, 1 or u")
     return OPTION_LABELS[text], None
 
 
 def _unknown_video(book: LabelBook, video: str) -> str:
-    return f"no video {video!r} in {book.target.name} (videos: {_sample(book.videos(), 6)})"
+    return f"no video {_shown(video)} in {book.target.name} (videos: {_sample(book.videos(), 6)})"
 
 
 def video_layer(values: Iterable[str], book: LabelBook) -> tuple[dict[str, Assignment], list[Problem]]:
@@ -558,6 +607,9 @@ def ranges_layer(values: Iterable[str], book: LabelBook) -> tuple[dict[str, Assi
         if not match:
             layer.report(option, "expected NAME:START-END=0|1|u, e.g. cam1:100-250=1")
             continue
+        if max(len(match["start"]), len(match["end"])) > MAX_FRAME_DIGITS:
+            layer.report(option, f"frame numbers have at most {MAX_FRAME_DIGITS} digits")
+            continue
         video, start, end = match["video"], int(match["start"]), int(match["end"])
         label, problem = _option_label(option, match["label"].strip())
         if problem is None and start > end:
@@ -567,7 +619,7 @@ def ranges_layer(values: Iterable[str], book: LabelBook) -> tuple[dict[str, Assi
             problem = Problem(option, _unknown_video(book, video))
         keys = [entry.key for entry in in_video if start <= entry.frame <= end]
         if problem is None and not keys:
-            problem = Problem(option, f"no frame of {video!r} has an index in {start}-{end}")
+            problem = Problem(option, f"no frame of {_shown(video)} has an index in {start}-{end}")
         if problem is not None:
             layer.problems.append(problem)
             continue
