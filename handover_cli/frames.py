@@ -65,6 +65,11 @@ class ImageTask:
     frame: int
     time_s: float | None
     path: Path
+    name: str | None = None  # see FrameRecord.name
+
+    @property
+    def key(self) -> str:
+        return frame_key(self.video_name, self.frame, self.name)
 
 
 @dataclass(frozen=True)
@@ -91,7 +96,7 @@ class FramePlan:
             if isinstance(task, VideoTask):
                 yield from (frame_key(task.video_name, index) for index in task.indices)
             else:
-                yield frame_key(task.video_name, task.frame)
+                yield task.key
 
 
 @dataclass
@@ -205,18 +210,25 @@ def parse_frame_index(path: Path) -> int | None:
 
 
 def _image_tasks(paths: list[Path], video_name_of: Callable[[Path], str]) -> list[ImageTask]:
-    """Group by video name; frame indices from the file names when they are all present and unique,
-    else the position in natural name order."""
+    """Group by video name. When every file name of a group ends in a number and no two the same, that number
+    is the frame index and key (`cam/10`); otherwise every frame of the group is named by its file name
+    (`cam/b.png`, unique in its folder), its index being only its position in natural name order.
+
+    A name, not a position, so adding a file never moves another frame's key (and labels). A named key is
+    never a bare number, so it cannot meet a key of the positional scheme older versions used for such
+    groups (`cam/1`): old labels keyed that way stay unmatched rather than land on another image."""
     groups: dict[str, list[Path]] = {}
     for path in paths:
         groups.setdefault(video_name_of(path), []).append(path)
     tasks = []
-    for name in sorted(groups):
-        files = sorted(groups[name], key=lambda p: _natural_key(p.name))
+    for video in sorted(groups):
+        files = sorted(groups[video], key=lambda p: _natural_key(p.name))
         indices = [parse_frame_index(p) for p in files]
         if None in indices or len(set(indices)) != len(indices):
-            indices = list(range(len(files)))
-        tasks.extend(sorted((ImageTask(name, i, None, p) for i, p in zip(indices, files, strict=True)), key=_by_frame))
+            tasks.extend(ImageTask(video, i, None, p, name=p.name) for i, p in enumerate(files))
+        else:
+            numbered = (ImageTask(video, i, None, p) for i, p in zip(indices, files, strict=True))
+            tasks.extend(sorted(numbered, key=_by_frame))
     return tasks
 
 
@@ -246,9 +258,8 @@ def _drop_repeated_files(tasks: list[ImageTask | VideoTask]) -> list[ImageTask |
 def _check_unique_keys(tasks: list[ImageTask | VideoTask]) -> None:
     owner: dict[str, Path] = {}
     for task in tasks:
-        indices = task.indices if isinstance(task, VideoTask) else (task.frame,)
-        for index in indices:
-            key = frame_key(task.video_name, index)
+        keys = [frame_key(task.video_name, i) for i in task.indices] if isinstance(task, VideoTask) else [task.key]
+        for key in keys:
             if key in owner and owner[key] != task.path:
                 raise InputError(
                     f"frame {key} comes from both {owner[key]} and {task.path}; "
@@ -336,7 +347,11 @@ def relative_file(path: Path, base_dir: Path) -> str:
 def load_image_frame(task: ImageTask, base_dir: Path, skip: SkipCheck | None = None) -> Frame:
     """Read, hash and decode one image file; a failure becomes the record's status."""
     record = FrameRecord(
-        video_name=task.video_name, frame=task.frame, file=relative_file(task.path, base_dir), time_s=task.time_s
+        video_name=task.video_name,
+        frame=task.frame,
+        name=task.name,
+        file=relative_file(task.path, base_dir),
+        time_s=task.time_s,
     )
     try:
         data = task.path.read_bytes()

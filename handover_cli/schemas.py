@@ -147,7 +147,12 @@ class HeadPoseEstimation(Strict):
 
 class FrameRecord(Strict):
     video_name: str
-    frame: int = Field(ge=0, description="frame index in its video")
+    frame: int = Field(ge=0, description="frame index in its video (a named frame: its position, for order only)")
+    name: str | None = Field(
+        default=None,
+        description="a named frame's file name, its key within the video (images of a plain folder whose names "
+        "are not all uniquely numbered); None: the key is the frame index",
+    )
     file: str | None = Field(default=None, description="image path relative to the store; None in legacy files")
     sha256: str | None = None
     width: int | None = None
@@ -161,16 +166,17 @@ class FrameRecord(Strict):
 
     @property
     def key(self) -> str:
-        """The frame's identity everywhere (labels, splits, predictions): `<video>/<frame index>`."""
-        return frame_key(self.video_name, self.frame)
+        """The frame's identity everywhere (labels, splits, predictions): `<video>/<frame index>`, or
+        `<video>/<file name>` for a named frame."""
+        return frame_key(self.video_name, self.frame, self.name)
 
     @property
     def ok(self) -> bool:
         return self.status == "ok"
 
 
-def frame_key(video_name: str, frame: int) -> str:
-    return f"{video_name}/{frame}"
+def frame_key(video_name: str, frame: int, name: str | None = None) -> str:
+    return f"{video_name}/{frame if name is None else name}"
 
 
 class ModelInfo(Strict):

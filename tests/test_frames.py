@@ -182,6 +182,7 @@ def test_frame_records_carry_identity_hash_and_status(tmp_path):
     assert frame.record.model_dump(exclude={"object_detection", "keypoint_detection", "head_pose_estimation"}) == {
         "video_name": "v",
         "frame": 7,
+        "name": None,
         "file": "v/v_000007.png",
         "sha256": sha256_file(good),
         "width": 8,
@@ -215,7 +216,7 @@ def test_folder_video_names_and_indices(tmp_path):
     assert len(plan) == 4
 
 
-def test_indices_fall_back_to_sorted_position(tmp_path):
+def test_frames_not_all_uniquely_numbered_are_named_by_file_in_sorted_position(tmp_path):
     write_png(tmp_path / "v" / "img2.png")
     write_png(tmp_path / "v" / "img10.png")
     write_png(tmp_path / "v" / "cover.png")
@@ -223,7 +224,8 @@ def test_indices_fall_back_to_sorted_position(tmp_path):
     write_png(tmp_path / "w" / "y_5.png")
     plan = plan_frames([tmp_path])
     files = [task.path.name for task in plan.tasks]
-    assert keys(plan) == ["v/0", "v/1", "v/2", "w/0", "w/1"]
+    assert keys(plan) == ["v/cover.png", "v/img2.png", "v/img10.png", "w/x_5.png", "w/y_5.png"]
+    assert [task.frame for task in plan.tasks] == [0, 1, 2, 0, 1]
     assert files == ["cover.png", "img2.png", "img10.png", "x_5.png", "y_5.png"]
 
 
@@ -265,10 +267,10 @@ def test_image_files_take_their_folder_name(tmp_path):
     a = write_png(tmp_path / "a" / "a_000004.png")
     b = write_png(tmp_path / "b" / "pic.png")
     plan = plan_frames([b, a, a])
-    assert keys(plan) == ["a/4", "b/0"]
+    assert keys(plan) == ["a/4", "b/pic.png"]
     write_png(tmp_path / "f" / "v" / "v_1.png")
-    assert keys(plan_frames([tmp_path / "f", b])) == ["v/1", "b/0"]
-    assert keys(plan_frames([b, tmp_path / "f"])) == ["b/0", "v/1"]
+    assert keys(plan_frames([tmp_path / "f", b])) == ["v/1", "b/pic.png"]
+    assert keys(plan_frames([b, tmp_path / "f"])) == ["b/pic.png", "v/1"]
 
 
 def test_a_bad_manifest_is_one_line(tmp_path):

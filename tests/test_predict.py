@@ -326,7 +326,7 @@ def test_images_and_a_folder_with_fake_modules(trained, lookup, tmp_path):
     assert [(line["key"], line["file"]) for line in lines] == [
         ("clip/0", "frames/clip/clip_000000.jpg"),
         ("clip/10", "frames/clip/clip_000010.jpg"),
-        (f"{tmp_path.name}/0", "one.png"),
+        (f"{tmp_path.name}/one.png", "one.png"),
     ]
     assert [line["probability"] for line in lines] == pytest.approx(
         [lookup["p_negative"], lookup["p_positive"], lookup["p_positive"]], abs=1e-6

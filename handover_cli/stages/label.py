@@ -19,6 +19,7 @@ import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.table import Table
 
@@ -34,7 +35,10 @@ from handover_cli.schemas import (
     load_feature_store,
     now_iso,
 )
-from handover_cli.store import atomic_write_json, read_json, validate
+from handover_cli.store import atomic_write_json, read_json, sha256_file, validate
+
+if TYPE_CHECKING:
+    from handover_cli.frames import ImageTask
 
 AUDIT_NAME = "labels.json"
 FOLDER_STORE = "."  # LabelsAudit.store of a frames folder's labels (no feature store)
@@ -330,11 +334,8 @@ def _open_store(path: Path, output: Path | None, frames: Path | None, notice) ->
     entries = []
     for record in sorted(store.frames, key=lambda r: (r.video_name, r.frame)):
         image = _inside(store_dir / record.file, root) if record.file else None
-        entries.append(
-            FrameEntry(
-                record.key, record.video_name, record.frame, record.file, image or found.get(record.key), record.label
-            )
-        )
+        image = image or _found_image(record, found.get(record.key), root)
+        entries.append(FrameEntry(record.key, record.video_name, record.frame, record.file, image, record.label))
     return LabelBook(
         target=path,
         entries=entries,
@@ -348,28 +349,38 @@ def _open_store(path: Path, output: Path | None, frames: Path | None, notice) ->
     )
 
 
-def _folder_images(folder: Path, notice) -> dict[str, str]:
-    """Frame key -> image path relative to `folder`, keyed exactly as `handover extract` keys the folder."""
+def _folder_images(folder: Path, notice) -> dict[str, ImageTask]:
+    """Frame key -> the image inside `folder`, keyed exactly as `handover extract` keys the folder."""
     from handover_cli.frames import ImageTask, plan_frames
 
     plan = plan_frames([folder])
     if plan.skipped:
         notice(f"{folder}: {len(plan.skipped)} files that are not images were skipped")
-    images = {}
-    for task in plan.tasks:
-        if isinstance(task, ImageTask):
-            relative = _inside(task.path, folder)
-            if relative is not None:
-                images[frame_key(task.video_name, task.frame)] = relative
-    return images
+    return {
+        task.key: task for task in plan.tasks if isinstance(task, ImageTask) and _inside(task.path, folder) is not None
+    }
+
+
+def _found_image(record: FrameRecord, task: ImageTask | None, root: Path) -> str | None:
+    """The folder's image of the store's frame with the same key; refused when the store knows the frame's
+    hash and the file's differs (the folder changed, or it is another folder): a label never lands on
+    another image."""
+    if task is None:
+        return None
+    if record.sha256 is not None and sha256_file(task.path) != record.sha256:
+        raise InputError(
+            f"{task.path}: is not the image of frame {record.key} in the store (its sha256 differs); "
+            "give the frames folder the store was extracted from, or re-extract it"
+        )
+    return _inside(task.path, root)
 
 
 def _open_folder(folder: Path, notice) -> LabelBook:
     images = _folder_images(folder, notice)
     entries = []
-    for key, image in images.items():
-        video, frame = key.rsplit("/", 1)
-        entries.append(FrameEntry(key, video, int(frame), image, image, None))
+    for key, task in images.items():
+        image = _inside(task.path, folder)
+        entries.append(FrameEntry(key, task.video_name, task.frame, image, image, None))
     entries.sort(key=lambda e: (e.video, e.frame))
     return LabelBook(
         target=folder, entries=entries, root=folder, audit_path=folder / AUDIT_NAME, audit_owner=FOLDER_STORE

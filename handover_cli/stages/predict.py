@@ -31,7 +31,7 @@ from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predict
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
 from handover_cli.perception.objects import resolve_classes
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, load_feature_store
-from handover_cli.store import atomic_open, ensure_dir, read_json
+from handover_cli.store import atomic_open, ensure_dir, read_json, sha256_bytes
 from handover_cli.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -344,9 +344,16 @@ def _store_images(
     records: Sequence[FrameRecord], sources: Sequence[Path | None], summary: PredictSummary
 ) -> Iterator[np.ndarray | None]:
     """Each record's image as RGB, read when its turn comes (a store may hold thousands); a missing or
-    unreadable one is None and is listed in `summary.missing_images`."""
+    unreadable one is None and is listed in `summary.missing_images`. An image file whose hash is not the
+    record's is refused: the store's detections would be drawn on another picture."""
     for record, source in zip(records, sources, strict=True):
-        image = cv2.imread(str(source), cv2.IMREAD_COLOR) if source is not None and source.is_file() else None
+        data = source.read_bytes() if source is not None and source.is_file() else b""
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
+        if image is not None and record.sha256 is not None and sha256_bytes(data) != record.sha256:
+            raise InputError(
+                f"{source}: is not the image of frame {record.key} in the store (its sha256 differs); "
+                "restore the frames the store was extracted from, or re-extract it"
+            )
         if image is None:
             summary.missing_images.append(str(source or f"{record.key} (no file in the store)"))
             yield None
