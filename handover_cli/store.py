@@ -5,7 +5,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -54,31 +56,118 @@ def ensure_dir(path: Path) -> Path:
     return path
 
 
+# A temp file of an atomic write: `.NAME.PID-RANDOM.tmp`; before the pid was in the name, `.NAME.RANDOM.tmp`.
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?:(?P<pid>\d+)-)?[a-z0-9_]{8}\.tmp$")
+# A temp file without a pid is only taken as abandoned when nothing has written it for this long.
+STALE_UNNAMED_TEMP_S = 3600.0
+
+
+@contextmanager
+def _naming(path: Path) -> Iterator[None]:
+    """An OSError while writing `path` (ENOSPC from write or fsync names no file) as one line naming it."""
+    try:
+        yield
+    except OSError as err:
+        raise OutputError(
+            f"{path}: cannot write ({err.strerror or err}); free some space or choose another location"
+        ) from err
+
+
+class _Writer:
+    """The temp file's handle, whose write errors name the file being written."""
+
+    def __init__(self, handle: IO, path: Path):
+        self._handle, self._path = handle, path
+
+    def write(self, data):
+        with _naming(self._path):
+            return self._handle.write(data)
+
+    def __getattr__(self, name: str):
+        return getattr(self._handle, name)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    except OverflowError:  # no process can have it
+        return False
+    return True
+
+
+def remove_stale_temps(path: Path) -> list[Path]:
+    """Delete the temp files that killed atomic writes of `path` left beside it: those whose writer's pid is
+    no longer running, and old-style ones (no pid) untouched for STALE_UNNAMED_TEMP_S. A live writer's temp,
+    and every other file, is left alone. Returns what was removed."""
+    removed = []
+    try:
+        names = os.listdir(path.parent)
+    except OSError:
+        return removed
+    for name in names:
+        match = _TEMP.match(name)
+        if match is None or match["name"] != path.name:
+            continue
+        temp = path.parent / name
+        try:
+            if match["pid"] is not None:
+                stale = not _pid_alive(int(match["pid"]))
+            else:
+                stale = time.time() - temp.stat().st_mtime > STALE_UNNAMED_TEMP_S
+            if stale:
+                temp.unlink()
+                removed.append(temp)
+        except OSError:  # gone already, or not ours to remove: leave it
+            continue
+    return removed
+
+
+def _close_quietly(handle: IO) -> None:
+    try:
+        handle.close()
+    except OSError:  # closing flushes again; the error that ended the write is the one reported
+        pass
+
+
 @contextmanager
 def atomic_open(path: Path, mode: str = "wb") -> Iterator[IO]:
     """A handle on a temp file in `path`'s folder; on a clean exit it is fsynced and renamed over `path`
-    (then the folder is fsynced), on any error removed: readers see the old file or the new one, never half."""
+    (then the folder is fsynced), on any error removed: readers see the old file or the new one, never half.
+    Temp files that killed writes of `path` left behind are removed first; OS errors name `path`."""
     path = Path(path)
     if path.is_dir():
         raise OutputError(f"{path}: is a folder; give a file path")
     ensure_dir(path.parent)
+    remove_stale_temps(path)
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp")
     except OSError as err:
         raise OutputError(f"{path}: cannot write ({err.strerror}); choose a writable location") from err
+    handle = None
     try:
-        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as handle:
+        handle = os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"}))
+        with _naming(path):
             os.fchmod(handle.fileno(), FILE_MODE)
-            yield handle
+        yield _Writer(handle, path)
+        with _naming(path):
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+            handle.close()
+            os.replace(tmp, path)
+            dir_fd = os.open(path.parent, os.O_RDONLY)
+            try:
+                os.fsync(dir_fd)
+            finally:
+                os.close(dir_fd)
     except BaseException:
+        if handle is not None:
+            _close_quietly(handle)
+        else:
+            os.close(fd)
         Path(tmp).unlink(missing_ok=True)
         raise
 
@@ -134,46 +223,87 @@ def validate(path: Path, model: type[M], data) -> M:
         raise SchemaError(validation_message(path, err)) from err
 
 
+def _json_object(line: bytes) -> dict | None:
+    """One whole sidecar line as an object, or None when it is cut, not UTF-8, not JSON or not an object."""
+    if not line.endswith(b"\n"):
+        return None
+    try:
+        row = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return row if isinstance(row, dict) else None
+
+
 def load_artifact(path: Path, model: type[M], what: str = "file") -> M:
     return validate(Path(path), model, read_json(path, what))
 
 
 class Sidecar:
-    """Append-only JSON-lines file: each line is written and fsynced whole, so a kill loses at most
-    the line in flight; a torn last line is ignored on read."""
+    """Append-only JSON-lines file of objects, each line written and fsynced whole, so a kill loses at most the
+    lines in flight.
+
+    Reading keeps the lines up to the first one that is not a whole JSON object: cut (no newline), not UTF-8,
+    not JSON, or JSON but not an object (`[1, 2]`, `"x"`). That line and every one after it are a torn tail
+    (a kill or crash mid-append): dropped, and cut off before the next append, so what they held is redone.
+    The exception is line 1, the header: a whole line 1 that is not an object means the file is not a sidecar
+    at all (someone else's file under this name), which is an error, never silently replaced."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
+        self._scanned = False
 
-    def read(self) -> Iterator[dict]:
+    def read(self) -> list[dict]:
+        return self._scan()[0]
+
+    def _scan(self) -> tuple[list[dict], int]:
+        """The rows of the good part and its length in bytes."""
+        rows: list[dict] = []
+        good = 0
         if not self.path.exists():
-            return
-        with open(self.path, encoding="utf-8") as handle:
+            return rows, good
+        with open(self.path, "rb") as handle:
             for line in handle:
-                if not line.endswith("\n"):
+                row = _json_object(line)
+                if row is None:
+                    if not rows and line.endswith(b"\n"):
+                        raise OutputError(
+                            f"{self.path}: line 1 is not a JSON object, so this is not a resume file; "
+                            "remove it or pass --overwrite"
+                        )
                     break
-                try:
-                    yield json.loads(line)
-                except json.JSONDecodeError:
-                    break
+                rows.append(row)
+                good += len(line)
+        return rows, good
 
     def append(self, rows: list[dict]) -> None:
         if not rows:
             return
-        self._truncate_torn_tail()
-        payload = "".join(json.dumps(row) + "\n" for row in rows)
-        with open(self.path, "a", encoding="utf-8") as handle:
+        self._cut_torn_tail()
+        payload = "".join(json.dumps(row) + "\n" for row in rows).encode("utf-8")
+        self._scanned = False  # until the write is known whole
+        with _naming(self.path), open(self.path, "ab") as handle:
             handle.write(payload)
             handle.flush()
             os.fsync(handle.fileno())
+        self._scanned = True
 
-    def _truncate_torn_tail(self) -> None:
+    def _cut_torn_tail(self) -> None:
+        """The whole file is scanned once (bad lines may sit before the end); after this object's own whole
+        appends only a cut last line is possible, which the last byte shows."""
         if not self.path.exists():
             return
-        with open(self.path, "rb+") as handle:
-            data = handle.read()
-            if data and not data.endswith(b"\n"):
-                handle.truncate(data.rfind(b"\n") + 1)
+        if self._scanned:
+            with open(self.path, "rb") as handle:
+                handle.seek(0, os.SEEK_END)
+                if handle.tell() == 0:
+                    return
+                handle.seek(-1, os.SEEK_END)
+                if handle.read(1) == b"\n":
+                    return
+        good = self._scan()[1]
+        if good != self.path.stat().st_size:
+            os.truncate(self.path, good)
+        self._scanned = True
 
     def remove(self) -> None:
         self.path.unlink(missing_ok=True)

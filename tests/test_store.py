@@ -26,8 +26,11 @@ def test_failed_write_leaves_the_old_file_and_no_temp(tmp_path, monkeypatch, ste
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(store.os, step, fail)
-    with pytest.raises(OSError, match="No space left"):
+    with pytest.raises(OutputError) as caught:
         atomic_write_bytes(target, b"new" * 1000)
+    assert str(caught.value) == (
+        f"{target}: cannot write (No space left on device); free some space or choose another location"
+    )
     assert target.read_bytes() == b"old, whole"
     assert leftovers(tmp_path) == []
 

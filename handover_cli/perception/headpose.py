@@ -24,6 +24,9 @@ FACE_MARGIN = 0.2  # of the face box's width/height, added on every side
 CROP_SIZE = 224
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+# facenet-pytorch's default smallest face; MTCNN's image pyramid is empty (torch.cat of nothing) for an
+# image whose shorter side is under it, and no face that size fits in one anyway.
+MTCNN_MIN_FACE = 20
 # The re-packaged layout (`{"params": state_dict}`) leaves out this vestigial layer.
 FC_FINETUNE_KEYS = frozenset({"fc_finetune.weight", "fc_finetune.bias"})
 
@@ -130,12 +133,15 @@ class HeadPoseEstimator:
         self.device, self.precision = device, precision
 
     def detect_faces(self, images: list[np.ndarray]) -> list[list[tuple[list[float], float]]]:
-        """Per image, (box, probability) of each face >= face_prob. MTCNN batches images of equal size only."""
+        """Per image, (box, probability) of each face >= face_prob. MTCNN batches images of equal size only;
+        an image smaller than its smallest face has none."""
         faces: list[list[tuple[list[float], float]]] = [[] for _ in images]
         by_shape: dict[tuple[int, ...], list[int]] = {}
+        smallest = getattr(self.mtcnn, "min_face_size", MTCNN_MIN_FACE)
         for index, image in enumerate(images):
             check_image(image)
-            by_shape.setdefault(image.shape, []).append(index)
+            if min(image.shape[:2]) >= smallest:
+                by_shape.setdefault(image.shape, []).append(index)
         for indices in by_shape.values():
             boxes, probs = self.mtcnn.detect(np.stack([images[i] for i in indices]))
             for index, image_boxes, image_probs in zip(indices, boxes, probs, strict=True):

@@ -25,7 +25,7 @@ from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.devices import resolve_device
-from handover_cli.errors import InputError, MissingWeightsError, OutputError
+from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line
 from handover_cli.frames import (
     MANIFEST_NAME,
     Frame,
@@ -228,10 +228,29 @@ def _process(
             advance(len(batch))
 
 
+@dataclass(frozen=True)
+class _ModuleFailure:
+    status: str
+
+
+def _detect(role: str, module, images: list[np.ndarray]) -> list:
+    """One module on a batch. When the batch fails, each image goes alone, so one image the model cannot take
+    becomes that frame's error status instead of ending the run (and every re-run) at the same frame. User
+    errors (HandoverError) and interrupts still end the run."""
+    try:
+        return module(images)
+    except HandoverError:
+        raise
+    except Exception as err:
+        if len(images) == 1:
+            return [_ModuleFailure(f"error: {role} failed ({type(err).__name__}: {first_line(err)})")]
+    return [_detect(role, module, [image])[0] for image in images]
+
+
 def _finish(batch: list[Frame], modules: dict, done: dict[tuple[str, str], FrameRecord]) -> list[_Item]:
     images = [frame.rgb for frame in batch if frame.rgb is not None]
     results = iter(
-        zip(modules["object"](images), modules["keypoints"](images), modules["headpose"](images), strict=True)
+        zip(*(_detect(role, modules[role], images) for role in ("object", "keypoints", "headpose")), strict=True)
         if images
         else ()
     )
@@ -242,8 +261,12 @@ def _finish(batch: list[Frame], modules: dict, done: dict[tuple[str, str], Frame
         elif frame.rgb is None:
             items.append(_Item(frame.record, None, fresh=True))
         else:
-            objects, people, faces = next(results)
-            items.append(_Item(_with_detections(frame, objects, people, faces), frame.rgb, fresh=True))
+            detections = next(results)
+            failure = next((d for d in detections if isinstance(d, _ModuleFailure)), None)
+            if failure is not None:
+                items.append(_Item(frame.record.model_copy(update={"status": failure.status}), None, fresh=True))
+            else:
+                items.append(_Item(_with_detections(frame, *detections), frame.rgb, fresh=True))
     return items
 
 
@@ -326,14 +349,17 @@ def _open_sidecar(
     sidecar = Sidecar(sidecar_path(output))
     if overwrite:
         sidecar.remove()
-    rows = list(sidecar.read())
+    rows = sidecar.read()  # a torn tail is dropped; a file whose line 1 is not an object is refused
+    foreign = OutputError(f"{sidecar.path}: not a resumable extract run; remove it or pass --overwrite")
+    if rows and rows[0].get("kind") != SIDECAR_KIND:
+        raise foreign
     if len(rows) <= 1:  # nothing done yet (or a torn header): start afresh whatever the settings were
         sidecar.remove()
         sidecar.append([{"kind": SIDECAR_KIND, "version": SIDECAR_VERSION, "settings": settings}])
         return sidecar, {}
     header = rows[0]
-    if header.get("kind") != SIDECAR_KIND or header.get("version") != SIDECAR_VERSION:
-        raise OutputError(f"{sidecar.path}: not a resumable extract run; remove it or pass --overwrite")
+    if header.get("version") != SIDECAR_VERSION:
+        raise foreign
     if header.get("settings") != settings:
         changed = _changes(header.get("settings") or {}, settings)
         raise InputError(
