@@ -102,7 +102,8 @@ def _pid_alive(pid: int) -> bool:
 def remove_stale_temps(path: Path) -> list[Path]:
     """Delete the temp files that killed atomic writes of `path` left beside it: those whose writer's pid is
     no longer running, and old-style ones (no pid) untouched for STALE_UNNAMED_TEMP_S. A live writer's temp,
-    and every other file, is left alone. Returns what was removed."""
+    and every other file, is left alone. A wrong guess (a writer on another host or in another pid namespace)
+    costs that writer its rename, never a file: a target is only ever replaced whole. Returns what was removed."""
     removed = []
     try:
         names = os.listdir(path.parent)
