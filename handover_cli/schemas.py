@@ -2,7 +2,7 @@
 legacy feature-store layout (a bare JSON list with inconsistent shapes).
 
 Conventions: every list is a list (empty is `[]`), every box is [x1, y1, x2, y2] in original-image
-pixels, every number is a plain float, and every file carries `schema_version`, `kind` and `meta`
+pixels, every number is a plain finite float (NaN and infinities are refused on load), and every file carries `schema_version`, `kind` and `meta`
 (toolkit version, creation time, producing command and config, sha256 of its inputs).
 """
 
@@ -13,12 +13,12 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from handover_cli import __version__
 from handover_cli.errors import SchemaError
 from handover_cli.selection import largest_index, select_face
-from handover_cli.store import read_json, sha256_file, validate
+from handover_cli.store import read_json, sha256_file, validate, validation_message
 from handover_cli.vocab import COCO_CATEGORIES, COCO_KEYPOINT_NAMES
 
 SCHEMA_VERSION = 1
@@ -29,7 +29,8 @@ Label = Literal[0, 1]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # NaN and infinities are not JSON and poison every fit and score downstream: refused in every artifact.
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 # --- provenance -----------------------------------------------------------------------------------
@@ -249,6 +250,27 @@ class TrainConfig(Strict):
     extra: dict[str, Any] = Field(default={}, description="method-specific settings (image baselines)")
 
 
+class CheckpointHeader(BaseModel):
+    """What every method's `model.pt` holds besides its weights, checked on load whatever the method; the
+    method's own entries (state_dict, ...) are its loader's to check."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
+
+    format: int
+    method: str
+    representation: str | None = Field(default=None, description="feature methods; image methods have none")
+    threshold: float = Field(ge=0, le=1)
+    config: TrainConfig
+
+    @model_validator(mode="after")
+    def _agrees_with_config(self):
+        for name in ("method", "representation", "threshold"):
+            value = getattr(self, name)
+            if value is not None and value != getattr(self.config, name):
+                raise ValueError(f"{name} {value!r} disagrees with config.{name} {getattr(self.config, name)!r}")
+        return self
+
+
 class RunConfig(Artifact):
     kind: Literal["run_config"] = "run_config"
     train: TrainConfig
@@ -404,7 +426,23 @@ def load_feature_store(path: Path, notice=None) -> FeatureStore:
         kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
         raise SchemaError(f"{path}: not a feature store (kind {kind!r}); give the JSON that `handover extract` wrote")
     check_schema_version(path, data)
-    return validate(path, FeatureStore, data)
+    return _validate_store(path, data)
+
+
+def _validate_store(path: Path, data: dict) -> FeatureStore:
+    """Validate, naming the frame by its key (not its position) when the problem is in one frame's record."""
+    try:
+        return FeatureStore.model_validate(data)
+    except ValidationError as err:
+        loc = err.errors()[0]["loc"]
+        frames = data.get("frames")
+        # Not when the key itself is the problem (missing, or not a video name and a frame index).
+        if len(loc) >= 3 and loc[0] == "frames" and loc[2] not in ("video_name", "frame") and isinstance(frames, list):
+            record = frames[loc[1]]
+            if isinstance(record, dict) and {"video_name", "frame"} <= record.keys():
+                key = frame_key(record["video_name"], record["frame"])
+                raise SchemaError(validation_message(f"{path}: frame {key}", err)) from err
+        raise SchemaError(validation_message(path, err)) from err
 
 
 def check_schema_version(path: Path, data: dict) -> None:
@@ -531,7 +569,7 @@ def normalise_legacy(items: list, path: Path, object_class: str = "apple") -> Fe
                 raise SchemaError(f"{path}: legacy item {position}: field '{field}' is missing")
         try:
             frames.append(_legacy_record(item, object_class))
-        except (TypeError, ValueError) as err:
+        except (TypeError, ValueError, OverflowError) as err:
             raise SchemaError(f"{path}: legacy item {position} ({item['video_name']}/{item['frame']}): {err}") from err
     meta = StoreMeta(
         object_classes=[object_class],
@@ -539,4 +577,4 @@ def normalise_legacy(items: list, path: Path, object_class: str = "apple") -> Fe
         inputs=[input_file(path)],
         config={"legacy": True, "object_class": object_class},
     )
-    return validate(path, FeatureStore, {"meta": meta.model_dump(), "frames": frames})
+    return _validate_store(path, {"meta": meta.model_dump(), "frames": frames})

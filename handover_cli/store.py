@@ -92,14 +92,19 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def dump_json(data: BaseModel | dict | list) -> str:
-    if isinstance(data, BaseModel):
-        return data.model_dump_json(indent=1) + "\n"
-    return json.dumps(data, indent=1) + "\n"
+def dump_json(data: BaseModel | dict | list, indent: int | None = 1) -> str:
+    """JSON text, refusing NaN and infinities (ValueError): pydantic would write them as null, json as NaN,
+    and neither is a plain finite number that every reader accepts."""
+    plain = data.model_dump(mode="json") if isinstance(data, BaseModel) else data
+    return json.dumps(plain, indent=indent, ensure_ascii=False, allow_nan=False) + "\n"
 
 
 def atomic_write_json(path: Path, data: BaseModel | dict | list) -> None:
-    atomic_write_text(path, dump_json(data))
+    try:
+        text = dump_json(data)
+    except ValueError as err:
+        raise OutputError(f"{path}: not written: a value is NaN or infinite, which JSON cannot hold; please report this bug") from err
+    atomic_write_text(path, text)
 
 
 def read_json(path: Path, what: str = "file"):
@@ -119,12 +124,17 @@ def read_json(path: Path, what: str = "file"):
         raise InputError(f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})") from err
 
 
-def validation_message(path: Path, err: ValidationError) -> str:
-    """The first problem, as `file: field.path: message (+N more)`."""
+def first_problem(err: ValidationError) -> str:
+    """The first problem, as `field 'field.path': message (+N more)`."""
     first = err.errors()[0]
     where = ".".join(str(part) for part in first["loc"]) or "<top level>"
     more = f" (+{err.error_count() - 1} more)" if err.error_count() > 1 else ""
-    return f"{path}: field '{where}': {first['msg']}{more}"
+    return f"field '{where}': {first['msg']}{more}"
+
+
+def validation_message(path: Path | str, err: ValidationError) -> str:
+    """`file: field 'field.path': message (+N more)`."""
+    return f"{path}: {first_problem(err)}"
 
 
 def validate(path: Path, model: type[M], data) -> M:

@@ -187,7 +187,10 @@ def test_unknown_fields_are_rejected_with_their_path(tmp_path, where):
     with pytest.raises(SchemaError) as caught:
         load_feature_store(path)
     location = ".".join(map(str, [*where, "surprise"]))
-    assert str(caught.value) == f"{path}: field '{location}': Extra inputs are not permitted"
+    record = data["frames"][1]
+    # A problem inside one frame's record names that frame by its key too.
+    frame = f": frame {record['video_name']}/{record['frame']}" if where[:1] == ("frames",) else ""
+    assert str(caught.value) == f"{path}{frame}: field '{location}': Extra inputs are not permitted"
 
 
 @pytest.mark.parametrize("kind", ["frames_manifest", "labels", "run_config", "splits", "metrics"])
@@ -210,19 +213,19 @@ def test_every_artifact_rejects_unknown_fields(tmp_path, kind):
             "field 'frames.0.frame': Input should be greater than or equal to 0",
         ),
         (lambda d: d["frames"][0].pop("video_name"), "field 'frames.0.video_name': Field required"),
-        (lambda d: d["frames"][0].update(label=2), "field 'frames.0.label': Input should be 0 or 1"),
+        (lambda d: d["frames"][0].update(label=2), "frame clip/0: field 'frames.0.label': Input should be 0 or 1"),
         (
             lambda d: d["frames"][0]["object_detection"]["pred_boxes"][0].pop(),
-            "field 'frames.0.object_detection.pred_boxes.0': List should have at least 4 items after validation, not 3",
+            "frame clip/0: field 'frames.0.object_detection.pred_boxes.0': List should have at least 4 items after validation, not 3",
         ),
         (
             lambda d: d["frames"][0]["keypoint_detection"].update(selected=3),
-            "field 'frames.0.keypoint_detection': Value error, keypoint_detection.selected=3 but there are 1 "
+            "frame clip/0: field 'frames.0.keypoint_detection': Value error, keypoint_detection.selected=3 but there are 1 "
             "detections",
         ),
         (
             lambda d: d["frames"][0]["object_detection"]["scores"].pop(),
-            "field 'frames.0.object_detection': Value error, pred_boxes, scores and labels must have one entry per "
+            "frame clip/0: field 'frames.0.object_detection': Value error, pred_boxes, scores and labels must have one entry per "
             "detection",
         ),
         (
@@ -413,7 +416,7 @@ def test_normalised_legacy_store_round_trips_as_a_current_store(tmp_path):
         ),
         (
             lambda items: items[0]["keypoint_detection"].update(scores=[0.9, 0.8]),
-            "field 'frames.0.keypoint_detection': Value error, pred_boxes, scores and pred_keypoints must have one "
+            "frame vid1/0: field 'frames.0.keypoint_detection': Value error, pred_boxes, scores and pred_keypoints must have one "
             "entry per person",
         ),
     ],

@@ -249,7 +249,9 @@ def test_load_predictor_explains_a_missing_or_damaged_run(tmp_path):
     torch.save({"method": "mlp"}, tmp_path / "model.pt")
     with pytest.raises(InputError) as err:
         load_predictor(tmp_path)
-    assert str(err.value) == f"{tmp_path / 'model.pt'}: damaged mlp checkpoint (KeyError: 'config'); train it again"
+    assert str(err.value) == (
+        f"{tmp_path / 'model.pt'}: damaged mlp checkpoint (field 'format': Field required (+2 more)); train it again"
+    )
 
 
 def test_parse_hidden():

@@ -197,6 +197,14 @@ def feature_matrix(records: Sequence[FrameRecord], representation: str) -> tuple
     rep = get_representation(representation)
     rows = [rep.compute(record) for record in records]
     matrix = np.asarray(rows, dtype=np.float32).reshape(len(rows), len(rep.names))
+    bad = np.argwhere(~np.isfinite(matrix))
+    if len(bad):
+        # Finite store values too large for float32 (or squared in a distance) overflow; never fit or predict on them.
+        row, column = bad[0]
+        raise InputError(
+            f"frame {records[row].key}: feature {rep.names[column]} is not finite; its detections hold numbers too "
+            "large to compute with, re-run `handover extract` on it"
+        )
     return matrix, list(rep.names)
 
 

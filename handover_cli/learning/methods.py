@@ -12,12 +12,14 @@ from typing import Protocol
 
 import numpy as np
 import torch
+from pydantic import ValidationError
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, first_line
 from handover_cli.learning.image_methods import IMAGE_FITS, IMAGE_LOADERS
 from handover_cli.learning.mlp import CHECKPOINT, MLPPredictor, fit_mlp
-from handover_cli.schemas import FrameRecord, TrainConfig
+from handover_cli.schemas import CheckpointHeader, FrameRecord, TrainConfig
+from handover_cli.store import first_problem
 
 
 class Predictor(Protocol):
@@ -55,8 +57,24 @@ def load_predictor(run_dir: Path) -> Predictor:
     if method not in LOADERS:
         raise InputError(f"{path}: checkpoint of unknown method {method!r}; known: {', '.join(LOADERS)}")
     try:
+        CheckpointHeader.model_validate(checkpoint)
+        _check_finite(checkpoint)
         return LOADERS[method](checkpoint, run_dir)
-    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+    except ValidationError as err:
+        raise InputError(f"{path}: damaged {method} checkpoint ({first_problem(err)}); train it again") from err
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as err:
         raise InputError(
             f"{path}: damaged {method} checkpoint ({type(err).__name__}: {first_line(err)}); train it again"
         ) from err
+
+
+def _check_finite(value, where: str = "checkpoint") -> None:
+    """Every float tensor of any method's checkpoint is finite: one NaN weight makes every probability NaN."""
+    if isinstance(value, dict):
+        for name, item in value.items():
+            _check_finite(item, f"{where}.{name}")
+    elif isinstance(value, list | tuple):
+        for index, item in enumerate(value):
+            _check_finite(item, f"{where}.{index}")
+    elif isinstance(value, torch.Tensor) and value.is_floating_point() and not torch.isfinite(value).all():
+        raise ValueError(f"{where} holds NaN or infinite values")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import io
+import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -17,7 +18,13 @@ from torch import nn
 from handover_cli.console import Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError
-from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, feature_matrix, training_labels
+from handover_cli.learning.features import (
+    ANGLE_SENTINEL,
+    REPRESENTATIONS,
+    apply_no_object_rule,
+    feature_matrix,
+    training_labels,
+)
 from handover_cli.schemas import FrameRecord, TrainConfig
 from handover_cli.store import atomic_write_bytes
 
@@ -195,11 +202,33 @@ class MLPPredictor:
     def from_checkpoint(cls, checkpoint: dict, run_dir: Path) -> MLPPredictor:
         config = TrainConfig.model_validate(checkpoint["config"])
         args = checkpoint["model_args"]
-        model = MLP(int(args["n_inputs"]), [int(size) for size in args["hidden"]])
-        model.load_state_dict(checkpoint["state_dict"])
         normalisation = checkpoint["normalisation"]
         standardiser = Standardiser.from_dict(normalisation) if normalisation is not None else None
-        return cls(config, model, list(checkpoint["feature_names"]), standardiser)
+        feature_names = list(checkpoint["feature_names"])
+        _check_inputs(config.representation, feature_names, standardiser, int(args["n_inputs"]))
+        model = MLP(int(args["n_inputs"]), [int(size) for size in args["hidden"]])
+        model.load_state_dict(checkpoint["state_dict"])
+        return cls(config, model, feature_names, standardiser)
+
+
+def _check_inputs(representation: str, names: list[str], standardiser: Standardiser | None, n_inputs: int) -> None:
+    """The weights' input width is what the representation and the standardiser make of a frame (ValueError)."""
+    if representation not in REPRESENTATIONS:
+        raise ValueError(f"config.representation {representation!r} is not one of {', '.join(REPRESENTATIONS)}")
+    columns = REPRESENTATIONS[representation].names
+    if names != columns:
+        raise ValueError(f"feature_names are not the {len(columns)} features of representation {representation!r}")
+    flags = 0
+    if standardiser is not None:
+        if not standardiser.mean.shape == standardiser.std.shape == (len(columns),):
+            raise ValueError(f"normalisation mean and std must hold {len(columns)} values, one per feature")
+        if not all(0 <= index < len(columns) for index in standardiser.flagged):
+            raise ValueError(f"normalisation.flagged holds a column outside 0..{len(columns) - 1}")
+        flags = len(standardiser.flagged)
+    if n_inputs != len(columns) + flags:
+        raise ValueError(
+            f"model_args.n_inputs is {n_inputs} but representation {representation!r} gives {len(columns) + flags} inputs"
+        )
 
 
 def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter) -> MLPPredictor:
@@ -244,6 +273,8 @@ def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
                     optimiser.step()
                     total += loss.item() * len(batch)
                 history.train_loss.append(total / len(order))
+                if not math.isfinite(history.train_loss[-1]):
+                    raise InputError(f"training diverged at epoch {epoch + 1} (the loss is not finite); lower --lr")
                 advance()
                 if not len(x_val):
                     continue

@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import itertools
-import json
 import os
 import sys
 from collections.abc import Iterable, Iterator, Sequence
@@ -31,7 +30,7 @@ from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predict
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
 from handover_cli.perception.objects import resolve_classes
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, load_feature_store
-from handover_cli.store import atomic_open, ensure_dir, read_json
+from handover_cli.store import atomic_open, dump_json, ensure_dir, read_json
 from handover_cli.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -317,7 +316,14 @@ class _Predicting:
             self.summary.handover += decision
 
     def _write(self, line: PredictionLine | OnsetEvent) -> None:
-        self.out.write(json.dumps(line.model_dump(mode="json")) + "\n")
+        try:
+            text = dump_json(line, indent=None)
+        except ValueError as err:
+            raise OutputError(
+                f"frame {line.video_name}/{line.frame}: a value is NaN or infinite, which JSON cannot hold; "
+                "please report this bug"
+            ) from err
+        self.out.write(text)
 
     def relative(self, path: Path | None) -> str | None:
         return None if path is None else os.path.relpath(Path(path).resolve(), self.base)

@@ -71,15 +71,13 @@ def train(store_path: Path, out_dir: Path, config: TrainConfig, reporter: Report
     store, records, excluded = usable_frames(store_path, reporter)
     ensure_dir(out_dir)
     predictor = fit_method(records, config, store_path, reporter)
-    predictor.save(out_dir)
     meta = {
         "store": str(store_path),
         "object_classes": list(store.meta.object_classes),
         "n_frames": len(records),
         "n_excluded": excluded,
     }
-    atomic_write_json(out_dir / "config.json", RunConfig(train=config, meta=_meta(store_path, meta)))
-
+    # Scored before anything is written: a run that fails leaves no model.pt behind to be used.
     history = getattr(predictor, "history", None)
     held = set(getattr(history, "val_keys", []))
     fitted = [record for record in records if record.key not in held]
@@ -94,6 +92,8 @@ def train(store_path: Path, out_dir: Path, config: TrainConfig, reporter: Report
         training=split_metrics(score(predictor, fitted), n_train=len(fitted)),
         validation=split_metrics(score(predictor, validation), n_train=len(fitted)) if validation else None,
     )
+    predictor.save(out_dir)
+    atomic_write_json(out_dir / "config.json", RunConfig(train=config, meta=_meta(store_path, meta)))
     atomic_write_json(out_dir / "metrics.json", metrics)
     if history is not None and history.train_loss:
         training_curves(
