@@ -484,10 +484,9 @@ def finetune_detector_cmd(
     seed: int = typer.Option(0, "--seed", help="Seed of the held-out split, shuffling and flips."),
 ) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""
-    from handover_cli.schemas import FinetuneConfig
-    from handover_cli.stages.finetune_detector import finetune_detector, parse_arch
+    from handover_cli.stages.finetune_detector import finetune_config, finetune_detector, parse_arch
 
-    config = FinetuneConfig(
+    config = finetune_config(
         coco=str(coco),
         images=str(images),
         categories=category,

@@ -35,3 +35,12 @@ def first_line(err: BaseException) -> str:
     """The first line of an exception's message (its type name when it has none), for one-line errors."""
     text = str(err).strip()
     return text.splitlines()[0] if text else type(err).__name__
+
+
+def option_error(err, renames: dict[str, str] | None = None) -> InputError:
+    """A pydantic ValidationError of a config built from command-line values -> one line naming the option."""
+    first = err.errors()[0]
+    name = str(first["loc"][0]) if first["loc"] else "option"
+    option = (renames or {}).get(name, "--" + name.replace("_", "-"))
+    got = f" (got {first['input']!r})" if "input" in first and not isinstance(first["input"], dict) else ""
+    return InputError(f"{option}: {first['msg']}{got}")

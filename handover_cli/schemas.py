@@ -2,8 +2,9 @@
 legacy feature-store layout (a bare JSON list with inconsistent shapes).
 
 Conventions: every list is a list (empty is `[]`), every box is [x1, y1, x2, y2] in original-image
-pixels, every number is a plain finite float (NaN and infinities are refused on load), and every file carries `schema_version`, `kind` and `meta`
-(toolkit version, creation time, producing command and config, sha256 of its inputs).
+pixels, every number is a plain finite float (NaN and infinities are refused on load), and every file
+carries `schema_version`, `kind` and `meta` (toolkit version, creation time, producing command and
+config, sha256 of its inputs).
 """
 
 from __future__ import annotations
@@ -22,6 +23,10 @@ from handover_cli.store import read_json, sha256_file, validate, validation_mess
 from handover_cli.vocab import COCO_CATEGORIES, COCO_KEYPOINT_NAMES
 
 SCHEMA_VERSION = 1
+# The detector's input sides (--min-size / --max-size): a smaller input breaks the detector's feature pyramid.
+MIN_DETECTOR_SIDE, MAX_DETECTOR_SIDE = 32, 8192
+# Seeds numpy and torch both take.
+MAX_SEED = 2**32 - 1
 
 Box = Annotated[list[float], Field(min_length=4, max_length=4, description="[x1, y1, x2, y2] in pixels")]
 Keypoint = Annotated[list[float], Field(min_length=3, max_length=3, description="[x, y, score]")]
@@ -245,7 +250,7 @@ class TrainConfig(Strict):
     standardize: bool = True
     no_object_rule: bool = Field(default=True, description="a frame with no detected object is never a handover")
     threshold: float = 0.5
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, le=MAX_SEED)
     device: str = "cpu"
     extra: dict[str, Any] = Field(default={}, description="method-specific settings (image baselines)")
 

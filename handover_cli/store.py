@@ -103,7 +103,9 @@ def atomic_write_json(path: Path, data: BaseModel | dict | list) -> None:
     try:
         text = dump_json(data)
     except ValueError as err:
-        raise OutputError(f"{path}: not written: a value is NaN or infinite, which JSON cannot hold; please report this bug") from err
+        raise OutputError(
+            f"{path}: not written: a value is NaN or infinite, which JSON cannot hold; please report this bug"
+        ) from err
     atomic_write_text(path, text)
 
 

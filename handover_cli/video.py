@@ -36,6 +36,10 @@ _EPS = 1e-6
 # Containers without a stored count (mkv, webm) estimate it from duration x fps, which can be one frame
 # high; a shortfall of at most this many frames is taken as that estimate, not as damage.
 COUNT_TOLERANCE = 1
+# Bounds of the frame-selection options (`probe_video` takes no video above 1000 frames per second).
+MAX_EVERY = 1_000_000
+MIN_FPS, MAX_FPS = 1e-4, 1000.0
+MAX_SECONDS = 1e7
 
 
 @dataclass(frozen=True)
@@ -97,7 +101,7 @@ def probe_video(path: Path) -> VideoInfo:
     try:
         fps = capture.get(cv2.CAP_PROP_FPS)
         frame_count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-        if not (math.isfinite(fps) and 0 < fps <= 1000):
+        if not (math.isfinite(fps) and 0 < fps <= MAX_FPS):
             raise InputError(f"{path}: video has no usable frame rate ({fps}); re-encode it at a constant frame rate")
         ok, first = capture.read()
         if not ok:
@@ -117,18 +121,27 @@ def probe_video(path: Path) -> VideoInfo:
 
 
 def check_selection(every: int = 1, fps: float | None = None, start: float | None = None, end: float | None = None):
-    """Reject option values and combinations that select nothing sensible, naming the option."""
+    """Reject option values and combinations that select nothing sensible, naming the option. The bounds keep
+    the frame arithmetic finite: a huge --fps makes endless ticks per frame, a tiny one or an infinite time
+    overflows."""
     if every < 1:
         raise InputError(f"--every must be at least 1 (got {every})")
+    if every > MAX_EVERY:
+        raise InputError(f"--every must be at most {MAX_EVERY} (got {every})")
     if fps is not None:
         if not (math.isfinite(fps) and fps > 0):
             raise InputError(f"--fps must be a positive number (got {fps})")
+        if not MIN_FPS <= fps <= MAX_FPS:
+            raise InputError(f"--fps must be between {MIN_FPS:g} and {MAX_FPS:g} frames per second (got {fps})")
         if every != 1:
             raise InputError(
                 "--every and --fps cannot be combined: --every keeps every Nth frame, --fps resamples by time"
             )
     if start is not None and not start >= 0:
         raise InputError(f"--start must be at least 0 seconds (got {start})")
+    for option, value in (("--start", start), ("--end", end)):
+        if value is not None and value > MAX_SECONDS:
+            raise InputError(f"{option} must be at most {MAX_SECONDS:g} seconds (got {value})")
     if end is not None and not end > (start or 0.0):
         raise InputError(f"--end ({end}) must be after --start ({start or 0.0})")
 

@@ -216,17 +216,18 @@ def test_every_artifact_rejects_unknown_fields(tmp_path, kind):
         (lambda d: d["frames"][0].update(label=2), "frame clip/0: field 'frames.0.label': Input should be 0 or 1"),
         (
             lambda d: d["frames"][0]["object_detection"]["pred_boxes"][0].pop(),
-            "frame clip/0: field 'frames.0.object_detection.pred_boxes.0': List should have at least 4 items after validation, not 3",
+            "frame clip/0: field 'frames.0.object_detection.pred_boxes.0': List should have at least 4 items after "
+            "validation, not 3",
         ),
         (
             lambda d: d["frames"][0]["keypoint_detection"].update(selected=3),
-            "frame clip/0: field 'frames.0.keypoint_detection': Value error, keypoint_detection.selected=3 but there are 1 "
-            "detections",
+            "frame clip/0: field 'frames.0.keypoint_detection': Value error, keypoint_detection.selected=3 but there "
+            "are 1 detections",
         ),
         (
             lambda d: d["frames"][0]["object_detection"]["scores"].pop(),
-            "frame clip/0: field 'frames.0.object_detection': Value error, pred_boxes, scores and labels must have one entry per "
-            "detection",
+            "frame clip/0: field 'frames.0.object_detection': Value error, pred_boxes, scores and labels must have one "
+            "entry per detection",
         ),
         (
             lambda d: d["frames"][1].update(frame=0),
@@ -416,8 +417,8 @@ def test_normalised_legacy_store_round_trips_as_a_current_store(tmp_path):
         ),
         (
             lambda items: items[0]["keypoint_detection"].update(scores=[0.9, 0.8]),
-            "frame vid1/0: field 'frames.0.keypoint_detection': Value error, pred_boxes, scores and pred_keypoints must have one "
-            "entry per person",
+            "frame vid1/0: field 'frames.0.keypoint_detection': Value error, pred_boxes, scores and pred_keypoints "
+            "must have one entry per person",
         ),
     ],
 )

@@ -196,7 +196,8 @@ def feature_matrix(records: Sequence[FrameRecord], representation: str) -> tuple
     """float32 [n, d] features of `records` and the d column names."""
     rep = get_representation(representation)
     rows = [rep.compute(record) for record in records]
-    matrix = np.asarray(rows, dtype=np.float32).reshape(len(rows), len(rep.names))
+    with np.errstate(over="ignore"):  # an overflow is reported just below, naming the frame
+        matrix = np.asarray(rows, dtype=np.float32).reshape(len(rows), len(rep.names))
     bad = np.argwhere(~np.isfinite(matrix))
     if len(bad):
         # Finite store values too large for float32 (or squared in a distance) overflow; never fit or predict on them.

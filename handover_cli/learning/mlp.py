@@ -226,8 +226,9 @@ def _check_inputs(representation: str, names: list[str], standardiser: Standardi
             raise ValueError(f"normalisation.flagged holds a column outside 0..{len(columns) - 1}")
         flags = len(standardiser.flagged)
     if n_inputs != len(columns) + flags:
+        expected = len(columns) + flags
         raise ValueError(
-            f"model_args.n_inputs is {n_inputs} but representation {representation!r} gives {len(columns) + flags} inputs"
+            f"model_args.n_inputs is {n_inputs} but representation {representation!r} gives {expected} inputs"
         )
 
 

@@ -23,6 +23,11 @@ PAPER = {
 }
 PAPER_EPOCHS = {"absolute": 100, "relative": 500}
 
+# Upper bounds of the numeric options, far beyond any useful value: past them a run never ends or cannot allocate.
+MAX_EPOCHS = 1_000_000
+MAX_BATCH = 1_000_000
+MAX_WIDTH = 65_536
+
 PRESETS: dict[str, str] = {
     "default": "ours: standardised inputs with missing flags, a small network, Adam 1e-3, weight decay, early stopping",
     "paper": "the authors' recipe: 512-1024-2048-1024-512, unscaled inputs, Adam 1e-6, batch 64, 500/100 epochs",
@@ -56,13 +61,17 @@ def make_config(
         raise InputError(f"{option} {first.get('input')!r}: {first['msg']}") from None
     checks = [
         (config.lr > 0, f"--lr {config.lr}: must be positive"),
-        (config.epochs >= 1, f"--epochs {config.epochs}: must be at least 1"),
-        (config.batch_size >= 1, f"--batch-size {config.batch_size}: must be at least 1"),
+        (1 <= config.epochs <= MAX_EPOCHS, f"--epochs {config.epochs}: must be 1 to {MAX_EPOCHS}"),
+        (1 <= config.batch_size <= MAX_BATCH, f"--batch-size {config.batch_size}: must be 1 to {MAX_BATCH}"),
         (config.weight_decay >= 0, f"--weight-decay {config.weight_decay}: must not be negative"),
         (config.patience >= 0, f"--patience {config.patience}: must not be negative"),
         (0 <= config.val_fraction < 1, f"--val-fraction {config.val_fraction}: must be in [0, 1)"),
         (0 < config.threshold < 1, f"--threshold {config.threshold}: must be between 0 and 1"),
         (all(size >= 1 for size in config.hidden), f"--hidden {config.hidden}: layer sizes must be positive"),
+        (
+            all(size <= MAX_WIDTH for size in config.hidden),
+            f"--hidden {config.hidden}: layer sizes are at most {MAX_WIDTH}",
+        ),
     ]
     for ok, message in checks:
         if not ok:

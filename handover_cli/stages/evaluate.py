@@ -20,7 +20,7 @@ from handover_cli.learning.features import REPRESENTATIONS
 from handover_cli.learning.methods import IMAGE_METHODS, METHODS
 from handover_cli.learning.metrics import METRIC_NAMES, metric_values, record_labels, split_metrics, summarise
 from handover_cli.learning.presets import expand_choices, make_config
-from handover_cli.learning.splits import check_splits, make_splits
+from handover_cli.learning.splits import check_split_options, check_splits, make_splits
 from handover_cli.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -82,6 +82,9 @@ def evaluate(
     representations = expand_choices(representations, list(REPRESENTATIONS), "representation")
     methods = expand_choices(methods, list(METHODS), "method")
     overrides = {name: value for name, value in (overrides or {}).items() if value is not None}
+    # Every option is checked before the store is read.
+    configs = _configs(representations, methods, preset, overrides, seed)
+    check_split_options(n_splits, test_fraction)
     _, records, excluded = usable_frames(store_path, reporter)
     by_key = {record.key: record for record in records}
 
@@ -107,7 +110,7 @@ def evaluate(
     }
     results: dict[str, Metrics] = {}
     for protocol, splits in plan.items():
-        jobs = _jobs(representations, methods, preset, overrides, seed)
+        jobs = [Job(config) for config in configs]
         _run(jobs, splits, by_key, store_path, reporter)
         folder = ensure_dir(out_dir / protocol if len(plan) > 1 else out_dir)
         meta = ArtifactMeta(config={**settings, "split_by": protocol}, inputs=list(inputs))
@@ -119,15 +122,15 @@ def evaluate(
     return results
 
 
-def _jobs(
+def _configs(
     representations: Sequence[str], methods: Sequence[str], preset: str, overrides: dict[str, Any], seed: int
-) -> list[Job]:
+) -> list[TrainConfig]:
     """Configs built (and so validated) before any fitting starts."""
-    jobs = []
+    configs = []
     for method in methods:
         names = [IMAGE_REPRESENTATION] if method in IMAGE_METHODS else representations
-        jobs += [Job(make_config(preset, name, method, **{**overrides, "seed": seed})) for name in names]
-    return jobs
+        configs += [make_config(preset, name, method, **{**overrides, "seed": seed}) for name in names]
+    return configs
 
 
 def _run(jobs: list[Job], splits: SplitsFile, by_key: dict[str, FrameRecord], store_path: Path, reporter: Reporter):

@@ -25,7 +25,7 @@ from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.devices import resolve_device
-from handover_cli.errors import InputError, MissingWeightsError, OutputError
+from handover_cli.errors import InputError, MissingWeightsError, OutputError, option_error
 from handover_cli.frames import (
     MANIFEST_NAME,
     Frame,
@@ -36,6 +36,8 @@ from handover_cli.frames import (
     relative_file,
 )
 from handover_cli.schemas import (
+    MAX_DETECTOR_SIDE,
+    MIN_DETECTOR_SIDE,
     FeatureStore,
     FrameRecord,
     HeadPose,
@@ -49,6 +51,7 @@ from handover_cli.schemas import (
 )
 from handover_cli.selection import largest_index, select_face
 from handover_cli.store import Sidecar, atomic_write_json, ensure_dir, sha256_bytes
+from handover_cli.video import check_selection
 
 SIDECAR_KIND = "extract_sidecar"
 SIDECAR_VERSION = 1
@@ -71,10 +74,14 @@ class ExtractConfig(Strict):
     headpose_weights: str | None = None
     device: Literal["auto", "cpu", "cuda", "mps"] = "auto"
     precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
-    batch_size: int = Field(default=4, ge=1)
-    workers: int = Field(default=2, ge=0, description="threads decoding frames ahead of the models; 0 = inline")
-    min_size: int | None = Field(default=None, ge=1, description="detector input's shorter side (torchvision: 800)")
-    max_size: int | None = Field(default=None, ge=1, description="detector input's longer side cap (1333)")
+    batch_size: int = Field(default=4, ge=1, le=1024)
+    workers: int = Field(default=2, ge=0, le=64, description="threads decoding frames ahead of the models; 0 = inline")
+    min_size: int | None = Field(
+        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's shorter side (800)"
+    )
+    max_size: int | None = Field(
+        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's longer side cap (1333)"
+    )
     every: int = Field(default=1, ge=1, description="video inputs: every Nth frame")
     fps: float | None = Field(default=None, gt=0, description="video inputs: resample to this rate")
     start: float | None = Field(default=None, ge=0, description="video inputs: from this time (s)")
@@ -88,13 +95,14 @@ def extract_config(**options: Any) -> ExtractConfig:
     """An ExtractConfig from command-line values; a bad value is one line naming the option."""
     values = {name: str(value) if isinstance(value, Path) else value for name, value in options.items()}
     try:
-        return ExtractConfig(**values)
+        config = ExtractConfig(**values)
     except ValidationError as err:
-        first = err.errors()[0]
-        name = str(first["loc"][0]) if first["loc"] else "option"
-        option = "--object-class" if name == "object_classes" else "--" + name.replace("_", "-")
-        got = f" (got {first['input']!r})" if "input" in first and not isinstance(first["input"], dict) else ""
-        raise InputError(f"{option}: {first['msg']}{got}") from err
+        raise option_error(err, {"object_classes": "--object-class"}) from err
+    # Up front, whatever the inputs: a bad value is reported before any model loads.
+    check_selection(config.every, config.fps, config.start, config.end)
+    if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
+        raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
+    return config
 
 
 class ExtractSummary(Strict):

@@ -764,6 +764,8 @@ def serve_labeller(
     """Serve the browser labeller until interrupted; `announce` gets the page's URL once it listens."""
     from handover_cli.labeller.server import make_server
 
+    if not 0 <= port <= 65535:
+        raise InputError(f"--port {port}: must be 0 to 65535 (0 picks a free one)")
     book = LabelBook.open(target, output=output, frames=frames, notice=reporter.notice)
     book.check_writable()
     server = make_server(book, host=host, port=port, user=user, notice=reporter.notice)

@@ -13,6 +13,8 @@ from handover_cli.schemas import FrameRecord, load_feature_store
 from handover_cli.skeleton_image import render_skeleton, source_size_of
 from handover_cli.store import atomic_write_bytes, ensure_dir
 
+MAX_SIZE = 4096
+
 
 def skeleton_png_path(out_dir: Path, record: FrameRecord) -> Path:
     """`<out>/<video>/<frame>.png`, so a file's path is its frame key plus `.png`."""
@@ -45,6 +47,8 @@ def render_skeleton_images(
     """Render every frame of the store into `out_dir`; returns the written paths, in store order."""
     if size < 16:
         raise InputError(f"--size {size}: too small to draw on; use at least 16 pixels")
+    if size > MAX_SIZE:
+        raise InputError(f"--size {size}: too large; use at most {MAX_SIZE} pixels")
     store = load_feature_store(Path(feats), reporter.notice)
     if not store.frames:
         raise InputError(f"{feats}: the feature store has no frames; nothing to render")
