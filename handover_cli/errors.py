@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pydantic import ValidationError
+
 
 class HandoverError(Exception):
     """Something the user can fix. `str(err)` is the whole message shown to them."""
@@ -37,7 +42,7 @@ def first_line(err: BaseException) -> str:
     return text.splitlines()[0] if text else type(err).__name__
 
 
-def option_error(err, renames: dict[str, str] | None = None) -> InputError:
+def option_error(err: ValidationError, renames: dict[str, str] | None = None) -> InputError:
     """A pydantic ValidationError of a config built from command-line values -> one line naming the option."""
     first = err.errors()[0]
     name = str(first["loc"][0]) if first["loc"] else "option"

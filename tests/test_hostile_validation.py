@@ -8,6 +8,7 @@ import math
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from conftest import Cli
@@ -21,6 +22,7 @@ from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.mlp import fit_mlp
 from handover_cli.learning.presets import make_config
 from handover_cli.schemas import TrainConfig, load_feature_store
+from handover_cli.stages import predict as predict_stage
 from handover_cli.stages import train as train_stage
 from handover_cli.store import atomic_write_json
 from handover_cli.synthetic import legacy_items, synthetic_store, write_store
@@ -91,9 +93,13 @@ def test_any_non_finite_number_of_a_legacy_file_is_refused_naming_the_frame(data
             load_feature_store(legacy)
     item = items[path[0]]
     message = str(caught.value)
-    # The legacy layout is normalised first (face boxes become corners), so the field is the normalised one.
+    # The legacy layout is normalised first, so the field is the normalised one; a face box's x or y is in two
+    # corners (x, x + w), so it counts twice.
     assert message.startswith(f"{legacy}: frame {item['video_name']}/{item['frame']}: field 'frames.{path[0]}.")
-    assert message.endswith("': Input should be a finite number")
+    assert message.split("': ", 1)[1] in (
+        "Input should be a finite number",
+        "Input should be a finite number (+1 more)",
+    )
 
 
 def test_train_on_a_store_with_one_nan_keypoint_is_one_line_and_writes_no_model(tmp_path, store_data):
@@ -418,3 +424,21 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
 def test_every_numeric_option_is_bounded_up_front_in_one_line(tmp_path, args, message):
     result = Cli()(*(arg.format(tmp=tmp_path) for arg in args))
     assert _one_error_line(result) == f"error: {message}"
+
+
+class _NanPredictor:
+    config = TrainConfig()
+
+    def predict_proba(self, records):
+        return np.full(len(records), np.nan, dtype=np.float32)
+
+
+def test_predict_never_writes_a_nan_probability(tmp_path, monkeypatch):
+    feats = write_store(synthetic_store(1, 6, seed=0), tmp_path / "feats.json")
+    monkeypatch.setattr(predict_stage, "load_model", lambda run_dir: _NanPredictor())
+    out = tmp_path / "predictions.jsonl"
+    with pytest.raises(InputError) as caught:
+        predict_stage.predict([feats], predict_stage.PredictConfig(model=tmp_path, output=out))
+    first = next(record for record in load_feature_store(feats).frames if record.ok)
+    assert str(caught.value) == f"frame {first.key}: the model's probability is not finite; train the model again"
+    assert not out.exists()

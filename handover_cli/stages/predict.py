@@ -258,7 +258,11 @@ class _Predicting:
         """`records` in the order to write them (each video in frame order); `images` one RGB image (or None)
         per record to annotate, None for no annotation; `files` each record's image path relative to `self.base`."""
         ok = [record for record in records if record.ok]
-        probabilities = iter(self.predictor.predict_proba(ok).tolist() if ok else [])
+        scores = self.predictor.predict_proba(ok) if ok else np.zeros(0, dtype=np.float32)
+        bad = np.flatnonzero(~np.isfinite(scores))
+        if len(bad):  # never a NaN line, nor a NaN silently decided as 0
+            raise InputError(f"frame {ok[bad[0]].key}: the model's probability is not finite; train the model again")
+        probabilities = iter(scores.tolist())
         values = iter(self._feature_rows(ok))
         events = self.emit_events(from_video)
         images = itertools.repeat(None, len(records)) if images is None else images
@@ -316,14 +320,7 @@ class _Predicting:
             self.summary.handover += decision
 
     def _write(self, line: PredictionLine | OnsetEvent) -> None:
-        try:
-            text = dump_json(line, indent=None)
-        except ValueError as err:
-            raise OutputError(
-                f"frame {line.video_name}/{line.frame}: a value is NaN or infinite, which JSON cannot hold; "
-                "please report this bug"
-            ) from err
-        self.out.write(text)
+        self.out.write(dump_json(line, indent=None))
 
     def relative(self, path: Path | None) -> str | None:
         return None if path is None else os.path.relpath(Path(path).resolve(), self.base)
