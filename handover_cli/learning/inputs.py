@@ -12,7 +12,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from handover_cli.learning.features import ANGLE_SENTINEL, feature_matrix, feature_module
+from handover_cli.learning.features import ANGLE_SENTINEL, REPRESENTATIONS, feature_matrix, feature_module
 from handover_cli.schemas import FrameRecord, TrainConfig
 
 # COCO keypoint order with left and right swapped (nose stays).
@@ -36,6 +36,18 @@ def input_names(config: TrainConfig, names: Sequence[str]) -> list[str]:
     if not config.context:
         return kept
     return kept + [f"{name}_mean{config.context}" for name in kept] + [f"{name}_delta{config.context}" for name in kept]
+
+
+def check_input_names(config: TrainConfig, names: Sequence[str]) -> list[str]:
+    """`names` (a checkpoint's) are the inputs `config` makes; else ValueError (a damaged checkpoint)."""
+    if config.representation not in REPRESENTATIONS:
+        raise ValueError(f"config.representation {config.representation!r} is not one of {', '.join(REPRESENTATIONS)}")
+    expected = input_names(config, REPRESENTATIONS[config.representation].names)
+    if list(names) != expected:
+        raise ValueError(
+            f"feature_names are not the {len(expected)} inputs of representation {config.representation!r}"
+        )
+    return expected
 
 
 def classifier_inputs(records: Sequence[FrameRecord], config: TrainConfig) -> tuple[np.ndarray, list[str]]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import io
+import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from handover_cli.console import Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError
 from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, training_labels
-from handover_cli.learning.inputs import classifier_inputs, training_records
+from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
 from handover_cli.schemas import FrameRecord, TrainConfig
 from handover_cli.store import atomic_write_bytes
 
@@ -196,11 +197,30 @@ class MLPPredictor:
     def from_checkpoint(cls, checkpoint: dict, run_dir: Path) -> MLPPredictor:
         config = TrainConfig.model_validate(checkpoint["config"])
         args = checkpoint["model_args"]
-        model = MLP(int(args["n_inputs"]), [int(size) for size in args["hidden"]])
-        model.load_state_dict(checkpoint["state_dict"])
         normalisation = checkpoint["normalisation"]
         standardiser = Standardiser.from_dict(normalisation) if normalisation is not None else None
-        return cls(config, model, list(checkpoint["feature_names"]), standardiser)
+        feature_names = list(checkpoint["feature_names"])
+        _check_inputs(config, feature_names, standardiser, int(args["n_inputs"]))
+        model = MLP(int(args["n_inputs"]), [int(size) for size in args["hidden"]])
+        model.load_state_dict(checkpoint["state_dict"])
+        return cls(config, model, feature_names, standardiser)
+
+
+def _check_inputs(config: TrainConfig, names: list[str], standardiser: Standardiser | None, n_inputs: int) -> None:
+    """The weights' input width is what the config's inputs and the standardiser make of a frame (ValueError)."""
+    columns = check_input_names(config, names)
+    flags = 0
+    if standardiser is not None:
+        if not standardiser.mean.shape == standardiser.std.shape == (len(columns),):
+            raise ValueError(f"normalisation mean and std must hold {len(columns)} values, one per feature")
+        if not all(0 <= index < len(columns) for index in standardiser.flagged):
+            raise ValueError(f"normalisation.flagged holds a column outside 0..{len(columns) - 1}")
+        flags = len(standardiser.flagged)
+    if n_inputs != len(columns) + flags:
+        expected = len(columns) + flags
+        raise ValueError(
+            f"model_args.n_inputs is {n_inputs} but representation {config.representation!r} gives {expected} inputs"
+        )
 
 
 def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter) -> MLPPredictor:
@@ -248,6 +268,8 @@ def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
                     optimiser.step()
                     total += loss.item() * len(batch)
                 history.train_loss.append(total / len(order))
+                if not math.isfinite(history.train_loss[-1]):
+                    raise InputError(f"training diverged at epoch {epoch + 1} (the loss is not finite); lower --lr")
                 advance()
                 if not len(x_val):
                     continue

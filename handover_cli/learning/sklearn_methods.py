@@ -18,7 +18,7 @@ from sklearn.linear_model import LogisticRegression
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.learning.features import apply_no_object_rule, training_labels
-from handover_cli.learning.inputs import classifier_inputs, training_records
+from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
 from handover_cli.learning.mlp import CHECKPOINT, CHECKPOINT_FORMAT, Standardiser
 from handover_cli.schemas import FrameRecord, TrainConfig
 from handover_cli.store import atomic_write_bytes
@@ -80,7 +80,10 @@ class SklearnPredictor(ABC):
         missing = sorted(set(cls.parameter_names) - set(parameters))
         if missing:
             raise KeyError(f"parameter {missing[0]!r} missing")
-        return cls(config, list(checkpoint["feature_names"]), parameters)
+        names = check_input_names(config, checkpoint["feature_names"])
+        predictor = cls(config, names, parameters)
+        predictor.logits(np.zeros((1, len(names)), dtype=np.float32))  # shapes that disagree fail here, not later
+        return predictor
 
 
 class LogisticPredictor(SklearnPredictor):

@@ -31,7 +31,7 @@ from handover_cli.learning.metrics import (
     video_bootstrap,
 )
 from handover_cli.learning.presets import default_method, expand_choices, make_config
-from handover_cli.learning.splits import check_splits, make_splits, n_videos
+from handover_cli.learning.splits import check_split_options, check_splits, make_splits, n_videos
 from handover_cli.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -84,9 +84,9 @@ def parse_splits(value: str | int) -> int | str:
     text = str(value).strip().lower()
     if text == "loo":
         return "loo"
-    if not text.isdigit() or len(text) > 6 or int(text) < 1:
-        raise InputError(f"--splits {value!r}: give a number of splits from 1 to 999999, or loo (one video out)")
-    return int(text)
+    if not text.lstrip("-").isdigit():
+        raise InputError(f"--splits {value!r}: give a number of splits, or loo (leave one video out)")
+    return int(text[:12])  # bounded: check_split_options names the limit
 
 
 def load_splits(path: Path) -> SplitsFile:
@@ -123,6 +123,9 @@ def evaluate(
     if n_splits == "loo" and split_by not in (None, "video"):
         raise InputError(f"--splits loo holds out one video per split: use it with --split-by video, not {split_by}")
     overrides = {name: value for name, value in (overrides or {}).items() if value is not None}
+    # Every option is checked before the store is read.
+    configs = _configs(representations, methods, preset, overrides, seed)
+    check_split_options(1 if n_splits == "loo" else n_splits, test_fraction)
     _, records, excluded = usable_frames(store_path, reporter)
     by_key = {record.key: record for record in records}
 
@@ -150,7 +153,7 @@ def evaluate(
     }
     results: dict[str, Metrics] = {}
     for protocol, splits in plan.items():
-        jobs = _jobs(representations, methods, preset, overrides, seed)
+        jobs = [Job(config) for config in configs]
         _run(jobs, splits, by_key, store_path, reporter)
         folder = ensure_dir(out_dir / protocol if len(plan) > 1 else out_dir)
         meta = ArtifactMeta(config={**settings, "split_by": protocol}, inputs=list(inputs))
@@ -162,15 +165,15 @@ def evaluate(
     return results
 
 
-def _jobs(
+def _configs(
     representations: Sequence[str], methods: Sequence[str], preset: str, overrides: dict[str, Any], seed: int
-) -> list[Job]:
+) -> list[TrainConfig]:
     """Configs built (and so validated) before any fitting starts."""
-    jobs = []
+    configs = []
     for method in methods:
         names = [IMAGE_REPRESENTATION] if method in IMAGE_METHODS else representations
-        jobs += [Job(make_config(preset, name, method, **{**overrides, "seed": seed})) for name in names]
-    return jobs
+        configs += [make_config(preset, name, method, **{**overrides, "seed": seed}) for name in names]
+    return configs
 
 
 def _run(jobs: list[Job], splits: SplitsFile, by_key: dict[str, FrameRecord], store_path: Path, reporter: Reporter):

@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import itertools
-import json
 import os
 import sys
 from collections.abc import Iterable, Iterator, Sequence
@@ -32,7 +31,7 @@ from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predict
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
 from handover_cli.perception.objects import resolve_classes
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, load_feature_store
-from handover_cli.store import atomic_open, ensure_dir, read_json, sha256_bytes
+from handover_cli.store import atomic_open, dump_json, ensure_dir, read_json, sha256_bytes
 from handover_cli.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -261,7 +260,11 @@ class _Predicting:
         per record to annotate, None for no annotation; `files` each record's image path relative to `self.base`."""
         ok = [record for record in records if record.ok]
         link_videos(ok)
-        probabilities = iter(self.predictor.predict_proba(ok).tolist() if ok else [])
+        scores = self.predictor.predict_proba(ok) if ok else np.zeros(0, dtype=np.float32)
+        bad = np.flatnonzero(~np.isfinite(scores))
+        if len(bad):  # never a NaN line, nor a NaN silently decided as 0
+            raise InputError(f"frame {ok[bad[0]].key}: the model's probability is not finite; train the model again")
+        probabilities = iter(scores.tolist())
         values = iter(self._feature_rows(ok))
         events = self.emit_events(from_video)
         images = itertools.repeat(None, len(records)) if images is None else images
@@ -319,7 +322,7 @@ class _Predicting:
             self.summary.handover += decision
 
     def _write(self, line: PredictionLine | OnsetEvent) -> None:
-        self.out.write(json.dumps(line.model_dump(mode="json")) + "\n")
+        self.out.write(dump_json(line, indent=None))
 
     def relative(self, path: Path | None) -> str | None:
         return None if path is None else os.path.relpath(Path(path).resolve(), self.base)
