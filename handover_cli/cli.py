@@ -26,6 +26,8 @@ app = typer.Typer(
 )
 models_app = typer.Typer(help="List and fetch the pretrained weights the perception modules use.", no_args_is_help=True)
 app.add_typer(models_app, name="models")
+datasets_app = typer.Typer(help="List and fetch public datasets (downloaded, checked by sha256).", no_args_is_help=True)
+app.add_typer(datasets_app, name="datasets")
 
 _state = {"quiet": False, "debug": False}
 
@@ -448,6 +450,42 @@ def models_fetch_cmd(
 
     for path in fetch_models(names or [], url, headpose_weights, reporter()):
         typer.echo(str(path))
+
+
+_DATASETS_ROOT = typer.Option(
+    Path("datasets"), "--root", metavar="DIR", help="Datasets live in DIR/<name>/ (default: ./datasets)."
+)
+
+
+@command("list", target=datasets_app)
+def datasets_list_cmd(
+    as_json: bool = typer.Option(False, "--json", help="JSON on stdout instead of TSV."),
+    root: Path = _DATASETS_ROOT,
+) -> None:
+    """Each known dataset, where it goes, and whether it is present (sha256 checked).
+
+    stdout: tab-separated `name file size_bytes sha256 status path url description` with a header line
+    (or `--json`); status is present, missing or mismatch. A table for humans on stderr.
+    """
+    from handover_cli.datasets import list_datasets
+
+    typer.echo(list_datasets(as_json, root, reporter()), nl=False)
+
+
+@command("fetch", target=datasets_app)
+def datasets_fetch_cmd(
+    name: str = typer.Argument(..., metavar="NAME", help="A dataset `handover datasets list` names, e.g. kwan2020."),
+    root: Path = _DATASETS_ROOT,
+    url: str | None = typer.Option(None, "--url", metavar="URL", help="A mirror; the pinned sha256 still applies."),
+) -> None:
+    """Download a dataset to DIR/<name>/ (needs the network), checked against its pinned sha256.
+
+    A file already there is checked and kept; one with another hash is refused, never overwritten.
+    Prints the file's path on stdout.
+    """
+    from handover_cli.datasets import fetch
+
+    typer.echo(str(fetch(name, root, url, reporter=reporter()).path))
 
 
 @command("render-skeleton")

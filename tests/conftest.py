@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -10,6 +12,7 @@ import torch.hub
 from standin_weights import StandinWeights, write_standin_weights
 from typer.testing import CliRunner
 
+from handover_cli import datasets
 from handover_cli.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,3 +71,18 @@ def standin_torch_home(standin_weights, monkeypatch) -> StandinWeights:
     monkeypatch.setenv("TORCH_HOME", str(standin_weights.torch_home))
     monkeypatch.setenv("HANDOVER_HOPENET_WEIGHTS", str(standin_weights.hopenet))
     return standin_weights
+
+
+@pytest.fixture
+def pin_kwan2020(monkeypatch):
+    """`pin_kwan2020(payload, url)`: the registry's kwan2020 entry pinned to a small payload, so tests never
+    serve or download the real file. Returns the patched entry."""
+
+    def pin(payload: bytes, url: str = "http://127.0.0.1:9/unused") -> datasets.DatasetSpec:
+        entry = replace(
+            datasets.DATASETS["kwan2020"], url=url, sha256=hashlib.sha256(payload).hexdigest(), size=len(payload)
+        )
+        monkeypatch.setitem(datasets.DATASETS, "kwan2020", entry)
+        return entry
+
+    return pin

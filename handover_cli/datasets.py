@@ -1,0 +1,207 @@
+"""The dataset registry: public datasets the toolkit downloads for its users (pinned URL, sha256, size) and
+`fetch`, the only code here that touches the network. Files are downloaded, never redistributed."""
+
+from __future__ import annotations
+
+import hashlib
+import http.client
+import json
+import urllib.error
+import urllib.request
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from rich.table import Table
+
+from handover_cli.console import QUIET, Reporter
+from handover_cli.errors import HandoverError, InputError
+from handover_cli.store import atomic_open, sha256_file
+
+DEFAULT_ROOT = Path("datasets")
+CHUNK = 1 << 16
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    name: str
+    url: str
+    sha256: str
+    size: int
+    file_name: str
+    description: str
+
+    def path(self, root: Path = DEFAULT_ROOT) -> Path:
+        return Path(root) / self.name / self.file_name
+
+
+DATASETS: dict[str, DatasetSpec] = {
+    spec.name: spec
+    for spec in (
+        DatasetSpec(
+            "kwan2020",
+            "https://raw.githubusercontent.com/junwenkwan/human-robot-handover/"
+            "92b458d2124de17f6de5e9b28d881d834f21ff59/json/post_processing.json",
+            "34b6af8807544ad6596f4a264b7f88d73a8f16897eff2b658151811aca9de1d6",
+            3_589_230,
+            "post_processing.json",
+            "Kwan, Tan & Cosgun's released feature store: 25 videos, 2,358 frames, authors' release, "
+            "no licence stated: downloaded, never redistributed",
+        ),
+    )
+}
+
+
+def spec(name: str) -> DatasetSpec:
+    if name not in DATASETS:
+        raise InputError(f"unknown dataset {name!r}; known datasets: {', '.join(DATASETS)}")
+    return DATASETS[name]
+
+
+def _describe(size: int, digest: str) -> str:
+    return f"{size} bytes, sha256 {digest}"
+
+
+def _check_present(item: DatasetSpec, path: Path) -> str | None:
+    """None when the file at `path` is the pinned one, else what it is instead (for the refusal line)."""
+    size, digest = path.stat().st_size, sha256_file(path)
+    return None if (size, digest) == (item.size, item.sha256) else _describe(size, digest)
+
+
+@dataclass(frozen=True)
+class DatasetStatus:
+    name: str
+    file: str
+    size_bytes: int
+    sha256: str
+    status: str  # present (verified) | missing | mismatch (a file of another size or hash)
+    path: str
+    url: str
+    description: str
+
+
+def status(root: Path = DEFAULT_ROOT) -> list[DatasetStatus]:
+    rows = []
+    for item in DATASETS.values():
+        path = item.path(root)
+        state = "missing" if not path.is_file() else "present" if _check_present(item, path) is None else "mismatch"
+        rows.append(
+            DatasetStatus(
+                item.name, item.file_name, item.size, item.sha256, state, str(path), item.url, item.description
+            )
+        )
+    return rows
+
+
+TSV_COLUMNS = ("name", "file", "size_bytes", "sha256", "status", "path", "url", "description")
+
+
+def list_datasets(as_json: bool = False, root: Path = DEFAULT_ROOT, reporter: Reporter = QUIET) -> str:
+    """What `handover datasets list` prints on stdout: TSV with a header (or JSON); a table for humans on stderr."""
+    rows = status(root)
+    table = Table(title="datasets")
+    table.add_column("dataset", no_wrap=True)
+    table.add_column("status", no_wrap=True)
+    table.add_column("MiB", justify="right", no_wrap=True)
+    table.add_column("path", overflow="fold")
+    table.add_column("what", overflow="fold")
+    colour = {"present": "green", "missing": "red", "mismatch": "yellow"}
+    for row in rows:
+        state = f"[{colour[row.status]}]{row.status}[/{colour[row.status]}]"
+        table.add_row(row.name, state, f"{row.size_bytes / 2**20:.1f}", row.path, row.description)
+    reporter.print(table)
+    if as_json:
+        return json.dumps([asdict(row) for row in rows], indent=2) + "\n"
+    lines = ["\t".join(TSV_COLUMNS)]
+    lines += ["\t".join(str(value) for value in asdict(row).values()) for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def find_dataset(name: str, roots: Sequence[Path] = (DEFAULT_ROOT,)) -> Path | None:
+    """The dataset's file under the first of `roots` where it is present and verified, else None."""
+    item = spec(name)
+    for root in roots:
+        path = item.path(root)
+        if path.is_file() and _check_present(item, path) is None:
+            return path
+    return None
+
+
+@dataclass(frozen=True)
+class FetchResult:
+    name: str
+    path: Path
+    status: str  # fetched | present
+
+
+def _reason(err: BaseException) -> str:
+    """A network failure in a few words: `HTTP 404 Not Found`, `Connection refused`, `timed out`."""
+    if isinstance(err, urllib.error.HTTPError):
+        return f"HTTP {err.code} {err.reason}"
+    if isinstance(err, urllib.error.URLError):
+        err = err.reason if isinstance(err.reason, BaseException) else OSError(str(err.reason))
+    if isinstance(err, TimeoutError):
+        return "timed out"
+    return (err.strerror if isinstance(err, OSError) else None) or str(err) or type(err).__name__
+
+
+def _unreachable(item: DatasetSpec, source: str, path: Path, err: BaseException) -> HandoverError:
+    return HandoverError(
+        f"cannot download {item.name} from {source} ({_reason(err)}); check the network, "
+        f"or download it elsewhere and copy it to {path}"
+    )
+
+
+def fetch(
+    name: str,
+    root: Path = DEFAULT_ROOT,
+    url: str | None = None,
+    timeout: float = 60.0,
+    reporter: Reporter = QUIET,
+) -> FetchResult:
+    """Download dataset `name` to `root/<name>/<file>` from `url` (default: its pinned URL), streamed into a temp
+    file beside the target and hashed while written; only a file with the pinned size and sha256 is renamed
+    into place. A file already there is checked, never overwritten."""
+    item = spec(name)
+    path = item.path(root)
+    source = url or item.url
+    if path.is_file():
+        found = _check_present(item, path)
+        if found is not None:
+            raise InputError(
+                f"{path}: present but not the pinned {item.name} file ({found}; expected "
+                f"{_describe(item.size, item.sha256)}); left as it is: move or delete it, then run "
+                f"`handover datasets fetch {item.name}` again"
+            )
+        reporter.notice(f"{item.name}: already present at {path} (sha256 verified); nothing downloaded")
+        return FetchResult(item.name, path, "present")
+    try:
+        response = urllib.request.urlopen(source, timeout=timeout)
+    except ValueError as err:
+        raise InputError(f"--url {source}: not a URL urllib can open ({err})") from err
+    except (OSError, http.client.HTTPException) as err:
+        raise _unreachable(item, source, path, err) from err
+    reporter.notice(f"{item.name}: downloading {source} to {path}")
+    with response, atomic_open(path) as handle:
+        digest, size = hashlib.sha256(), 0
+        # One byte past the pinned size is enough to refuse, so a wrong URL cannot fill the disk.
+        while size <= item.size:
+            try:
+                block = response.read(min(CHUNK, item.size + 1 - size))
+            except (OSError, http.client.HTTPException) as err:
+                raise _unreachable(item, source, path, err) from err
+            if not block:
+                break
+            digest.update(block)
+            handle.write(block)
+            size += len(block)
+        if size <= item.size and getattr(response, "length", None):  # announced bytes that never came
+            raise _unreachable(item, source, path, ConnectionError(f"connection closed after {size} bytes"))
+        if size != item.size or digest.hexdigest() != item.sha256:
+            found = f"more than {item.size} bytes" if size > item.size else _describe(size, digest.hexdigest())
+            raise InputError(
+                f"{source}: not the pinned {item.name} file ({found}; expected {_describe(item.size, item.sha256)}); "
+                f"nothing was kept: check --url, or copy the right file to {path}"
+            )
+    reporter.notice(f"{item.name}: written to {path} (sha256 verified)")
+    return FetchResult(item.name, path, "fetched")

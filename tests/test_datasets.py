@@ -1,0 +1,284 @@
+"""`handover datasets`: the registry, and `fetch` against a file server on 127.0.0.1 serving a small payload
+pinned in place of kwan2020 (the real file is never served nor downloaded here)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import socket
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import pytest
+
+from handover_cli import datasets
+from handover_cli.errors import HandoverError, InputError
+
+SHARED_DATASETS = Path(__file__).resolve().parents[2] / "shared" / "datasets"
+PAYLOAD = b'[{"video_name": "video_1_ml.json", "frame": 0}]\n'
+WRONG = PAYLOAD.replace(b"0}", b"1}")
+
+
+class Server:
+    """Serves `routes` (path -> (body, Content-Length)); every request's path is recorded."""
+
+    def __init__(self):
+        self.routes: dict[str, tuple[bytes, int]] = {}
+        self.requests: list[str] = []
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_GET(self):
+                server.requests.append(self.path)
+                if self.path not in server.routes:
+                    self.send_error(404)
+                    return
+                body, length = server.routes[self.path]
+                self.send_response(200)
+                self.send_header("Content-Length", str(length))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def log_message(self, *args):
+                pass
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.thread = threading.Thread(target=self.httpd.serve_forever, args=(0.01,), daemon=True)
+        self.thread.start()
+
+    def serve(self, path: str, body: bytes, length: int | None = None) -> str:
+        self.routes[path] = (body, len(body) if length is None else length)
+        return self.url(path)
+
+    def url(self, path: str) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}{path}"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self.thread.join()
+
+
+@pytest.fixture
+def server(monkeypatch):
+    for name in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
+        monkeypatch.delenv(name, raising=False)
+    served = Server()
+    yield served
+    served.close()
+
+
+@pytest.fixture
+def closed_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_fetch_writes_the_verified_file_then_finds_it_present_without_a_request(server, pin_kwan2020, tmp_path):
+    pin_kwan2020(PAYLOAD, server.serve("/post_processing.json", PAYLOAD))
+    root = tmp_path / "datasets"
+
+    first = datasets.fetch("kwan2020", root)
+    second = datasets.fetch("kwan2020", root)
+
+    path = root / "kwan2020" / "post_processing.json"
+    assert (first.status, first.path) == ("fetched", path)
+    assert (second.status, second.path) == ("present", path)
+    assert path.read_bytes() == PAYLOAD
+    assert [p.name for p in path.parent.iterdir()] == ["post_processing.json"]  # no temp file left
+    assert server.requests == ["/post_processing.json"]
+
+
+def test_cli_fetch_prints_the_path_and_says_when_already_present(cli, server, pin_kwan2020, tmp_path, monkeypatch):
+    pin_kwan2020(PAYLOAD, server.serve("/post_processing.json", PAYLOAD))
+    monkeypatch.chdir(tmp_path)
+
+    first = cli("datasets", "fetch", "kwan2020")
+    second = cli("datasets", "fetch", "kwan2020")
+
+    assert (first.exit_code, first.stdout) == (0, "datasets/kwan2020/post_processing.json\n")
+    assert (tmp_path / "datasets" / "kwan2020" / "post_processing.json").read_bytes() == PAYLOAD
+    assert (second.exit_code, second.stdout) == (0, "datasets/kwan2020/post_processing.json\n")
+    assert second.stderr == (
+        "kwan2020: already present at datasets/kwan2020/post_processing.json (sha256 verified); nothing downloaded\n"
+    )
+    assert server.requests == ["/post_processing.json"]
+
+
+def test_url_option_fetches_from_a_mirror_under_the_pinned_hash(cli, server, pin_kwan2020, tmp_path):
+    pin_kwan2020(PAYLOAD)  # the pinned URL points at a closed port: only the mirror can answer
+    mirror = server.serve("/mirror/post_processing.json", PAYLOAD)
+
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--url", mirror)
+
+    assert result.exit_code == 0
+    assert (tmp_path / "kwan2020" / "post_processing.json").read_bytes() == PAYLOAD
+
+
+@pytest.mark.parametrize(
+    "body, found",
+    [
+        (WRONG, f"{len(WRONG)} bytes, sha256 {hashlib.sha256(WRONG).hexdigest()}"),
+        (PAYLOAD[:-1], f"{len(PAYLOAD) - 1} bytes, sha256 {hashlib.sha256(PAYLOAD[:-1]).hexdigest()}"),
+        (PAYLOAD + b" " * 100_000, f"more than {len(PAYLOAD)} bytes"),
+    ],
+    ids=["other-hash", "short", "too-long"],
+)
+def test_a_download_that_is_not_the_pinned_file_is_refused_and_nothing_is_kept(
+    cli, server, pin_kwan2020, tmp_path, body, found
+):
+    url = server.serve("/post_processing.json", body)
+    entry = pin_kwan2020(PAYLOAD, url)
+    path = tmp_path / "kwan2020" / "post_processing.json"
+
+    result = cli("-q", "datasets", "fetch", "kwan2020", "--root", tmp_path)
+
+    assert result.exit_code == 1
+    assert result.stderr == (
+        f"error: {url}: not the pinned kwan2020 file ({found}; expected {len(PAYLOAD)} bytes, sha256 "
+        f"{entry.sha256}); nothing was kept: check --url, or copy the right file to {path}\n"
+    )
+    assert list(path.parent.iterdir()) == []
+
+
+def test_an_unreachable_host_names_the_url_and_where_to_copy_the_file(cli, pin_kwan2020, tmp_path, closed_port):
+    url = f"http://127.0.0.1:{closed_port}/post_processing.json"
+    pin_kwan2020(PAYLOAD, url)
+    path = tmp_path / "kwan2020" / "post_processing.json"
+
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path)
+
+    assert result.exit_code == 1
+    assert result.stdout == ""
+    assert result.stderr == (
+        f"error: cannot download kwan2020 from {url} (Connection refused); check the network, "
+        f"or download it elsewhere and copy it to {path}\n"
+    )
+    assert not path.parent.exists()
+
+
+def test_an_http_error_names_its_status(server, pin_kwan2020, tmp_path):
+    url = server.url("/gone.json")
+    pin_kwan2020(PAYLOAD, url)
+    path = tmp_path / "kwan2020" / "post_processing.json"
+
+    with pytest.raises(HandoverError) as raised:
+        datasets.fetch("kwan2020", tmp_path)
+
+    assert str(raised.value) == (
+        f"cannot download kwan2020 from {url} (HTTP 404 Not Found); check the network, "
+        f"or download it elsewhere and copy it to {path}"
+    )
+
+
+def test_a_connection_lost_mid_download_keeps_nothing(server, pin_kwan2020, tmp_path):
+    url = server.serve("/post_processing.json", PAYLOAD[:10], length=len(PAYLOAD))
+    pin_kwan2020(PAYLOAD, url)
+
+    with pytest.raises(HandoverError) as raised:
+        datasets.fetch("kwan2020", tmp_path)
+
+    assert str(raised.value) == (
+        f"cannot download kwan2020 from {url} (connection closed after 10 bytes); check the network, "
+        f"or download it elsewhere and copy it to {tmp_path / 'kwan2020' / 'post_processing.json'}"
+    )
+
+    assert list((tmp_path / "kwan2020").iterdir()) == []
+
+
+def test_a_url_urllib_cannot_open_names_the_option(cli, pin_kwan2020, tmp_path):
+    pin_kwan2020(PAYLOAD)
+
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--url", "mirror/post_processing.json")
+
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --url mirror/post_processing.json: not a URL urllib can open "
+        "(unknown url type: 'mirror/post_processing.json')\n",
+    )
+
+
+def test_a_present_file_with_another_hash_is_refused_and_left_as_it_is(cli, server, pin_kwan2020, tmp_path):
+    entry = pin_kwan2020(PAYLOAD, server.serve("/post_processing.json", PAYLOAD))
+    path = tmp_path / "kwan2020" / "post_processing.json"
+    path.parent.mkdir()
+    path.write_bytes(WRONG)
+
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path)
+
+    assert result.exit_code == 1
+    assert result.stderr == (
+        f"error: {path}: present but not the pinned kwan2020 file ({len(WRONG)} bytes, sha256 "
+        f"{hashlib.sha256(WRONG).hexdigest()}; expected {len(PAYLOAD)} bytes, sha256 {entry.sha256}); "
+        "left as it is: move or delete it, then run `handover datasets fetch kwan2020` again\n"
+    )
+    assert path.read_bytes() == WRONG
+    assert server.requests == []
+
+
+def test_an_unknown_dataset_names_the_known_ones(cli):
+    result = cli("datasets", "fetch", "nope")
+
+    assert (result.exit_code, result.stderr) == (1, "error: unknown dataset 'nope'; known datasets: kwan2020\n")
+
+
+def test_list_reports_missing_present_and_mismatch(cli, pin_kwan2020, tmp_path):
+    entry = pin_kwan2020(PAYLOAD)
+    path = tmp_path / "kwan2020" / "post_processing.json"
+
+    def row(status: str) -> str:
+        fields = (entry.name, entry.file_name, entry.size, entry.sha256, status, path, entry.url, entry.description)
+        return "\t".join(map(str, fields))
+
+    header = "name\tfile\tsize_bytes\tsha256\tstatus\tpath\turl\tdescription"
+    missing = cli("-q", "datasets", "list", "--root", tmp_path)
+    path.parent.mkdir()
+    path.write_bytes(WRONG)
+    mismatch = cli("-q", "datasets", "list", "--root", tmp_path)
+    path.write_bytes(PAYLOAD)
+    present = cli("-q", "datasets", "list", "--root", tmp_path, "--json")
+
+    assert missing.stdout == f"{header}\n{row('missing')}\n"
+    assert mismatch.stdout == f"{header}\n{row('mismatch')}\n"
+    assert json.loads(present.stdout) == [
+        {
+            "name": "kwan2020",
+            "file": "post_processing.json",
+            "size_bytes": len(PAYLOAD),
+            "sha256": entry.sha256,
+            "status": "present",
+            "path": str(path),
+            "url": entry.url,
+            "description": entry.description,
+        }
+    ]
+
+
+def test_the_registry_describes_kwan2020_as_downloaded_never_redistributed():
+    entry = datasets.DATASETS["kwan2020"]
+    assert "25 videos, 2,358 frames, authors' release, no licence stated: downloaded, never redistributed" in (
+        entry.description
+    )
+    assert entry.path() == Path("datasets/kwan2020/post_processing.json")
+
+
+def test_find_dataset_returns_the_first_verified_copy(pin_kwan2020, tmp_path):
+    pin_kwan2020(PAYLOAD)
+    wrong, good, missing = tmp_path / "wrong", tmp_path / "good", tmp_path / "missing"
+    for root, body in ((wrong, WRONG), (good, PAYLOAD)):
+        (root / "kwan2020").mkdir(parents=True)
+        (root / "kwan2020" / "post_processing.json").write_bytes(body)
+
+    assert datasets.find_dataset("kwan2020", (missing, wrong, good)) == good / "kwan2020" / "post_processing.json"
+    assert datasets.find_dataset("kwan2020", (missing, wrong)) is None
+    with pytest.raises(InputError, match="^unknown dataset 'x'"):
+        datasets.find_dataset("x")
+
+
+def test_the_pinned_size_and_hash_match_the_shared_copy():
+    shared = SHARED_DATASETS / "kwan2020" / "post_processing.json"
+    if not shared.is_file():
+        pytest.skip(f"{shared} is not present (shared datasets missing)")
+    assert datasets.find_dataset("kwan2020", (SHARED_DATASETS,)) == shared
