@@ -2,7 +2,8 @@
 
 Each step runs the real `handover` command in a subprocess and prints it first, so the demo doubles as
 a transcript a new user can copy. Without pretrained weights and without network, it stops at `extract`
-with one line per missing weight file (printed by `extract` itself) and says so.
+with one line per missing weight file (printed by `extract` itself) and says so; where the authors' released
+kwan2020 feature store is at hand, it then evaluates on it, so a newcomer still sees numbers from real recordings.
 """
 
 from __future__ import annotations
@@ -15,11 +16,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from handover_cli.datasets import DEFAULT_ROOT, find_dataset
 from handover_cli.errors import MissingWeightsError
 
 CLIP_FPS = 10
 CLIP_SECONDS = 6
 CLIP_SIZE = (320, 240)
+# Where the demo looks for kwan2020: where `handover datasets fetch` puts it, then the team's shared copy.
+DATASET_ROOTS = (DEFAULT_ROOT, Path(__file__).resolve().parents[1].parent / "shared" / "datasets")
 
 
 def write_clip(path: Path) -> Path:
@@ -47,7 +51,7 @@ def run_step(args: list[str]) -> int:
     return subprocess.run([sys.executable, "-m", "handover_cli", *args], check=False).returncode
 
 
-def run_demo(workdir: Path, fetch: bool = True) -> int:
+def run_demo(workdir: Path, fetch: bool = True, dataset_roots: tuple[Path, ...] = DATASET_ROOTS) -> int:
     """`fetch=False` never tries the network (tests)."""
     clip = write_clip(workdir / "clip.mp4")
     frames, feats, run = workdir / "frames", workdir / "feats.json", workdir / "run"
@@ -64,7 +68,7 @@ def run_demo(workdir: Path, fetch: bool = True) -> int:
             "fetched; copy them where each line says, then run `make demo` again.",
             flush=True,
         )
-        return 0
+        return _eval_kwan2020(workdir, dataset_roots)
     if code:
         return code
     half = CLIP_FPS * CLIP_SECONDS // 2
@@ -82,6 +86,22 @@ def run_demo(workdir: Path, fetch: bool = True) -> int:
             return code
     print(f"demo finished: outputs in {workdir}/ (the generated clip shows no real person, so its numbers "
           "only show that every stage runs).", flush=True)  # fmt: skip
+    return 0
+
+
+def _eval_kwan2020(workdir: Path, roots: tuple[Path, ...]) -> int:
+    """Without weights, real numbers still: `eval` on the authors' released features, whole videos held out."""
+    store = find_dataset("kwan2020", roots)
+    if store is None:
+        print("To see numbers from real recordings without the weights, run `handover datasets fetch kwan2020` "
+              "(the authors' released features), then `make demo` again.", flush=True)  # fmt: skip
+        return 0
+    print(f"The authors' released features are at {store}: evaluating on them instead (whole videos held out).",
+          flush=True)  # fmt: skip
+    if code := run_step(["eval", str(store), "--split-by", "video", "-o", str(workdir / "kwan2020-eval")]):
+        return code
+    print(f"demo finished: metrics of the classifier on unseen videos of kwan2020 in {workdir}/kwan2020-eval/.",
+          flush=True)  # fmt: skip
     return 0
 
 
