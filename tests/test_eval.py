@@ -15,7 +15,7 @@ from handover_cli.schemas import FrameRecord, SplitMetrics
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.synthetic import legacy_items, synthetic_store, write_store
 
-FAST = ["--epochs", "40", "--hidden", "32", "--splits", "3"]
+FAST = ["--method", "mlp", "--epochs", "40", "--hidden", "32", "--splits", "3"]
 METRIC_KEYS = {"accuracy", "precision", "recall", "f1", "roc_auc"}
 
 
@@ -56,9 +56,11 @@ def test_eval_writes_metrics_shaped_as_specified(both):
         metrics = json.loads((folder / "metrics.json").read_text())
         assert {"schema_version", "split_by", "n_splits", "seed", "results"} <= set(metrics)
         assert (metrics["split_by"], metrics["n_splits"], metrics["seed"]) == (protocol, 3, 0)
-        assert [(r["representation"], r["method"]) for r in metrics["results"]] == [
-            ("relative", "mlp"),
-            ("normalised", "mlp"),
+        assert [(r["representation"], r["method"], r["scoring"]) for r in metrics["results"]] == [
+            ("relative", "mlp", "rule"),
+            ("relative", "mlp", "stored"),
+            ("normalised", "mlp", "rule"),
+            ("normalised", "mlp", "stored"),
         ]
         for result in metrics["results"]:
             assert set(result["mean"]) == METRIC_KEYS and set(result["std"]) == METRIC_KEYS
@@ -86,7 +88,8 @@ def test_eval_prints_the_table_and_the_protocol_contrast(both):
     text = result.stderr
     assert "by frame: mean ± std over 3 splits" in text
     assert "by video: mean ± std over 3 splits" in text
-    assert "by frame (the paper's protocol) against by video (people and rooms never seen in training)" in text
+    assert "by frame against by video (people and rooms never seen in training), rule scoring" in text
+    assert "accuracy (rule)" in text and "accuracy (stored)" in text
     assert "Σ tn fp / fn tp" in text
     assert "AUC gap" in text
 
@@ -168,9 +171,9 @@ def test_fewer_videos_than_folds_is_one_clear_line(cli, tmp_path):
 @pytest.mark.parametrize(
     "args,message",
     [
-        (["-r", "relative,pixels"], "error: unknown representation 'pixels'; choose from relative, absolute, "
-         "relative-kwan2020, absolute-kwan2020, normalised, all"),
-        (["--split-by", "room"], "error: --split-by 'room': choose frame or video"),
+        (["-r", "relative,pixels"], "error: unknown representation 'pixels'; choose from invariant, relative, "
+         "absolute, relative-kwan2020, absolute-kwan2020, normalised, all"),
+        (["--split-by", "room"], "error: --split-by 'room': choose from frame, video, paper, both"),
         (["--splits", "0"], "error: --splits 0: must be at least 1"),
     ],
 )  # fmt: skip
@@ -257,7 +260,8 @@ def test_method_all_covers_every_registered_feature_method(store_path, tmp_path)
         store_path, tmp_path / "run", methods=["mlp"], representations=["all"], split_by="frame", n_splits=1,
         overrides={"epochs": 2, "hidden": [4]}, reporter=QUIET,
     )["frame"].results  # fmt: skip
-    assert [r.representation for r in results] == [
+    assert [r.representation for r in results if r.scoring == "rule"] == [
+        "invariant",
         "relative",
         "absolute",
         "relative-kwan2020",

@@ -125,13 +125,13 @@ def test_a_training_run_that_fails_after_the_fit_leaves_no_model(tmp_path, monke
 
     monkeypatch.setattr(train_stage, "score", failing_score)
     with pytest.raises(InputError, match="^scoring failed$"):
-        train_stage.train(feats, tmp_path / "run", make_config(epochs=2, hidden=[8]), QUIET)
+        train_stage.train(feats, tmp_path / "run", make_config(epochs=2, hidden=[8], method="mlp"), QUIET)
     assert list((tmp_path / "run").iterdir()) == []
 
 
 def test_a_diverging_fit_is_one_line_not_a_nan_model():
     records = [record for record in synthetic_store(2, 10, seed=0).frames if record.ok]
-    config = make_config(epochs=50, hidden=[8], lr=1e30, standardize=False)
+    config = make_config(representation="relative", epochs=50, hidden=[8], lr=1e30, standardize=False, method="mlp")
     with pytest.raises(InputError) as caught:
         fit_mlp(records, config, Path("."), QUIET)
     assert str(caught.value) == "training diverged at epoch 2 (the loss is not finite); lower --lr"
@@ -166,7 +166,8 @@ def test_json_artifacts_never_hold_non_finite_numbers(tmp_path, value):
 @pytest.fixture(scope="module")
 def checkpoint() -> dict:
     records = [record for record in synthetic_store(2, 10, seed=0).frames if record.ok]
-    return fit_mlp(records, make_config(epochs=2, hidden=[8]), Path("."), QUIET).checkpoint()
+    config = make_config(representation="relative", epochs=2, hidden=[8], method="mlp")
+    return fit_mlp(records, config, Path("."), QUIET).checkpoint()
 
 
 def _set_absolute(checkpoint: dict) -> None:

@@ -190,7 +190,8 @@ def test_all_methods_through_eval(store, tmp_path):
     results = evaluate(feats, tmp_path / "eval", methods=["all"], n_splits=2, overrides={"extra": extra, "epochs": 5})
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     rows = {(row["representation"], row["method"]) for row in metrics["results"]}
-    assert {("image", name) for name in IMAGE_FITS} | {("relative", "mlp")} == rows
+    feature_methods = {("invariant", name) for name in ("mlp", "logreg", "hgb")}
+    assert {("image", name) for name in IMAGE_FITS} | feature_methods == rows
     assert results["frame"].n_splits == 2
     assert all(len(row["splits"]) == 2 for row in metrics["results"])
 
@@ -206,7 +207,7 @@ def test_all_methods_through_the_eval_command(cli, store, tmp_path):
                  *[arg for option in options for arg in ("--image-option", option)])  # fmt: skip
     assert result.exit_code == 0, result.stderr
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
-    assert {row["method"] for row in metrics["results"]} == {"mlp", *IMAGE_FITS}
+    assert {row["method"] for row in metrics["results"]} == {"mlp", "logreg", "hgb", *IMAGE_FITS}
 
 
 def test_train_stage_saves_an_image_method_run(store, tmp_path):

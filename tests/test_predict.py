@@ -30,7 +30,7 @@ def trained(tmp_path_factory):
     folder = tmp_path_factory.mktemp("trained")
     store = synthetic_store(n_videos=4, frames_per_video=20, seed=3, p_bad=0.1)
     store_path = write_store(store, folder / "feats.json")
-    config = make_config(representation="relative", hidden=[16], epochs=100, patience=0, val_fraction=0.0)
+    config = make_config(representation="relative", hidden=[16], epochs=100, patience=0, val_fraction=0.0, method="mlp")
     run_dir = folder / "runs" / "small"
     train(store_path, run_dir, config, QUIET)
     # the same fit in memory (training is deterministic): what the saved checkpoint must reproduce

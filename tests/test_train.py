@@ -18,7 +18,7 @@ from handover_cli.schemas import FeatureStore, TrainConfig
 from handover_cli.stages.train import train
 from handover_cli.synthetic import legacy_items, synthetic_store, write_store
 
-FAST = ["--epochs", "40", "--hidden", "32,16"]
+FAST = ["--method", "mlp", "--epochs", "40", "--hidden", "32,16", "--val-fraction", "0.15", "--patience", "20"]
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,7 @@ def unseen():
 @pytest.fixture(scope="module")
 def run_dir(store_path, tmp_path_factory):
     run = tmp_path_factory.mktemp("runs") / "mlp"
-    config = make_config(representation="normalised", epochs=60, hidden=[32, 16])
+    config = make_config(representation="normalised", epochs=60, hidden=[32, 16], method="mlp")
     train(store_path, run, config, QUIET)
     return run
 
@@ -75,7 +75,10 @@ def test_checkpoint_loads_with_weights_only_and_holds_what_predict_needs(run_dir
 
 def test_round_trip_through_load_predictor_gives_the_same_probabilities(store_path, unseen, tmp_path):
     fitted = fit_mlp(
-        records_of(store_path), make_config(representation="relative", epochs=10), store_path.parent, QUIET
+        records_of(store_path),
+        make_config(representation="relative", epochs=10, method="mlp"),
+        store_path.parent,
+        QUIET,
     )
     fitted.save(tmp_path)
     loaded = load_predictor(tmp_path)
@@ -100,7 +103,7 @@ def test_no_object_frames_get_probability_zero(run_dir, unseen):
 
 def test_same_seed_same_numbers_other_seed_other_numbers(store_path, unseen):
     records = records_of(store_path)
-    config = make_config(epochs=15, hidden=[16], seed=3)
+    config = make_config(epochs=15, hidden=[16], seed=3, method="mlp")
     first = fit_mlp(records, config, store_path.parent, QUIET)
     second = fit_mlp(records, config, store_path.parent, QUIET)
     assert first.history.train_loss == second.history.train_loss
@@ -111,7 +114,7 @@ def test_same_seed_same_numbers_other_seed_other_numbers(store_path, unseen):
 
 def test_results_do_not_depend_on_the_callers_thread_count(store_path, unseen):
     records = records_of(store_path)
-    config = make_config(epochs=5, hidden=[16])
+    config = make_config(epochs=5, hidden=[16], method="mlp")
     previous = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
@@ -194,7 +197,7 @@ def other_version(tmp_path):
         (
             lambda tmp: write(tmp, synthetic_store(2, 10)),
             ["--representation", "pixels"],
-            "error: unknown representation 'pixels'; choose from relative, absolute, relative-kwan2020, "
+            "error: unknown representation 'pixels'; choose from invariant, relative, absolute, relative-kwan2020, "
             "absolute-kwan2020, normalised, all",
         ),
         (
@@ -276,7 +279,7 @@ def test_validation_by_video_is_empty_when_a_part_would_lack_a_class():
 
 def test_fit_with_validation_by_video_never_validates_on_a_training_video():
     records = [record for record in synthetic_store(12, 10, seed=0).frames if record.ok]
-    config = make_config(epochs=5, hidden=[16], val_split_by="video", val_fraction=0.25)
+    config = make_config(epochs=5, hidden=[16], val_split_by="video", val_fraction=0.25, method="mlp")
     predictor = fit_mlp(records, config, Path("."), QUIET)
     held = {key.split("/")[0] for key in predictor.history.val_keys}
     trained = {record.video_name for record in records if record.key not in set(predictor.history.val_keys)}
@@ -285,7 +288,7 @@ def test_fit_with_validation_by_video_never_validates_on_a_training_video():
 
 def test_with_fewer_than_ten_videos_validation_stays_by_frame(store_path):
     records = records_of(store_path)  # 8 videos
-    config = make_config(epochs=5, hidden=[16], val_split_by="video", val_fraction=0.25)
+    config = make_config(epochs=5, hidden=[16], val_split_by="video", val_fraction=0.25, method="mlp")
     predictor = fit_mlp(records, config, store_path.parent, QUIET)
     held = {key.split("/")[0] for key in predictor.history.val_keys}
     trained = {record.video_name for record in records if record.key not in set(predictor.history.val_keys)}

@@ -45,7 +45,7 @@ def check_input_names(config: TrainConfig, names: Sequence[str]) -> list[str]:
     expected = input_names(config, REPRESENTATIONS[config.representation].names)
     if list(names) != expected:
         raise ValueError(
-            f"feature_names are not the {len(expected)} inputs of representation {config.representation!r}"
+            f"feature_names are not the {len(expected)} features of representation {config.representation!r}"
         )
     return expected
 

@@ -277,8 +277,8 @@ def _table(metrics: Metrics, jobs: list[Job], folder: Path) -> Table:
         title=f"by {metrics.split_by}: mean ± std over {metrics.n_splits} splits{frames} -> {folder}",
         title_justify="left",
     )
-    columns = ["representation", "method", "accuracy (rule)", "accuracy (stored)", "precision", "recall", "F1"]
-    columns += ["ROC-AUC (rule)", "ROC-AUC (stored)"]
+    columns = ["representation", "method", "accuracy (rule)", "accuracy (stored)", "F1 (rule)"]
+    columns += ["ROC-AUC (rule)", "ROC-AUC (stored)", "Σ tn fp / fn tp (rule)"]
     if by_video:
         columns += ["pooled accuracy (rule) [95 % CI]", "pooled ROC-AUC (rule) [95 % CI]"]
     for column in columns:
@@ -288,8 +288,9 @@ def _table(metrics: Metrics, jobs: list[Job], folder: Path) -> Table:
         key = (job.config.representation, job.config.method)
         rule, stored = results[(*key, "rule")], results[(*key, "stored")]
         cells = [_pm(rule.mean.accuracy, rule.std.accuracy), _pm(stored.mean.accuracy, stored.std.accuracy)]
-        cells += [_pm(getattr(rule.mean, name), getattr(rule.std, name)) for name in ("precision", "recall", "f1")]
-        cells += [_pm(rule.mean.roc_auc, rule.std.roc_auc), _pm(stored.mean.roc_auc, stored.std.roc_auc)]
+        (tn, fp), (fn, tp) = _confusion(rule).tolist()
+        cells += [_pm(rule.mean.f1, rule.std.f1), _pm(rule.mean.roc_auc, rule.std.roc_auc)]
+        cells += [_pm(stored.mean.roc_auc, stored.std.roc_auc), f"{tn} {fp} / {fn} {tp}"]
         if by_video:
             cells += [
                 _ci(rule.pooled.accuracy, rule.interval.accuracy),
