@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy.stats import rankdata
 from sklearn.metrics import accuracy_score, confusion_matrix, f1_score, precision_score, recall_score, roc_auc_score
 
 from handover_cli.learning.features import object_mask
@@ -63,6 +64,17 @@ def per_video(videos: np.ndarray, labels: np.ndarray, probabilities: np.ndarray,
     return results
 
 
+def rank_auc(labels: np.ndarray, scores: np.ndarray) -> float | None:
+    """ROC-AUC as the Mann-Whitney statistic (ties count half), as roc_auc_score gives, at a fraction of its
+    cost; None with one class."""
+    positives = int(labels.sum())
+    negatives = len(labels) - positives
+    if not positives or not negatives:
+        return None
+    ranks = rankdata(scores)
+    return float((ranks[labels == 1].sum() - positives * (positives + 1) / 2) / (positives * negatives))
+
+
 def video_bootstrap(
     videos: np.ndarray, labels: np.ndarray, probabilities: np.ndarray, threshold: float, seed: int
 ) -> Interval:
@@ -75,8 +87,9 @@ def video_bootstrap(
     for _ in range(BOOTSTRAP_RESAMPLES):
         rows = np.concatenate([members[i] for i in rng.integers(0, len(names), len(names))])
         accuracies.append(correct[rows].mean())
-        if len(np.unique(labels[rows])) == 2:
-            aucs.append(roc_auc_score(labels[rows], probabilities[rows]))
+        auc = rank_auc(labels[rows], probabilities[rows])
+        if auc is not None:
+            aucs.append(auc)
     bounds = [2.5, 97.5]
     return Interval(
         resamples=BOOTSTRAP_RESAMPLES,
