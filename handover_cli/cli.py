@@ -271,7 +271,7 @@ _RULE = typer.Option(
 )
 _DEVICE = typer.Option(None, "--device", metavar="cpu|cuda", help="Where the MLP trains (cpu).")
 _IMAGE_OPTION = typer.Option(
-    [], "--image-option", metavar="NAME=VALUE", help="Image baselines' settings, repeatable (see the README)."
+    [], "--image-option", metavar="NAME=VALUE", help="Image baselines' settings, repeatable (see the docs: Baselines)."
 )
 _NO_PRETRAINED = typer.Option(False, "--no-pretrained", help="Image baselines: from scratch, not ImageNet weights.")
 

@@ -140,7 +140,7 @@ def cpu_has_fast_bf16() -> bool:
 
 
 def resolve_precision(requested: str, device: torch.device) -> str:
-    """`auto`: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32 (see docs/sections/extract.md)."""
+    """`auto`: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32 (see docs/perception.md, "Precision")."""
     if requested == "auto":
         if device.type == "cuda":
             return "fp16"
