@@ -1,9 +1,10 @@
-# Set-up and everyday tasks. `make install demo` sets everything up; `make test` runs the tests.
+# Set-up and everyday tasks. `make install demo` sets everything up; `make test` runs the tests; `make docs` builds
+# the documentation site into site/.
 PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: install test test-slow lint bench demo clean
+.PHONY: install test test-slow lint bench demo docs clean
 
 install: $(VENV)/.installed
 
@@ -30,5 +31,9 @@ bench: install
 demo: install
 	$(PY) -m handover_cli.demo demo
 
+# --strict: a broken link or anchor fails the build; the reference pages are generated (docs/hooks.py).
+docs: install
+	$(PY) -m mkdocs build --strict --site-dir site
+
 clean:
-	rm -rf demo .pytest_cache .ruff_cache
+	rm -rf demo site .pytest_cache .ruff_cache
