@@ -140,3 +140,14 @@ def annotate_frame(
         i = objects.selected
         draw_object(canvas, objects.pred_boxes[i], objects.labels[i], objects.scores[i])
     return draw_banner(canvas, probability, decision, record.status)
+
+
+def draw_status(image: np.ndarray, text: str) -> np.ndarray:
+    """One line of text on a dark strip across the bottom (the live preview's fps and latency)."""
+    scale = max(0.4, image.shape[0] / 900)
+    thickness = max(1, line_width(image) // 2)
+    (_, height), baseline = cv2.getTextSize(text, FONT, scale, thickness)
+    top = image.shape[0] - height - baseline - 8
+    cv2.rectangle(image, (0, top), (image.shape[1] - 1, image.shape[0] - 1), (0, 0, 0), cv2.FILLED)
+    cv2.putText(image, text, (6, image.shape[0] - baseline - 4), FONT, scale, TEXT_COLOUR, thickness, cv2.LINE_AA)
+    return image

@@ -418,6 +418,23 @@ class OnsetEvent(Strict):
     video_name: str
 
 
+class LiveTiming(Strict):
+    """When a live frame was captured (its read returned) and decided, as Unix times in seconds, and the
+    latency between the two (measured on a monotonic clock)."""
+
+    captured_at: float
+    decided_at: float
+    latency_s: float = Field(ge=0)
+
+
+class LivePredictionLine(LiveTiming, PredictionLine):
+    """A `PredictionLine` of a camera or stream (`predict --camera/--source`): every old field, plus timing."""
+
+
+class LiveOnsetEvent(LiveTiming, OnsetEvent):
+    """An `OnsetEvent` of a camera or stream, with the timing of the frame that caused it."""
+
+
 # --- detector fine-tuning (finetune-detector) ------------------------------------------------------
 
 

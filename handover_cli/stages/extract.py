@@ -186,14 +186,19 @@ def default_modules(config: ExtractConfig) -> dict:
     )
 
 
-def _setup(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None) -> _Setup:
-    """Everything that can fail cheaply, before any model loads: weights first, then device and inputs."""
+def _checked_modules(config: ExtractConfig, modules: dict | None) -> tuple[dict, torch.device, str]:
+    """The modules, device and precision, or the cheap failure (missing weights first) before any model loads."""
     modules = default_modules(config) if modules is None else modules
     missing = [line for module in modules.values() for line in module.missing_weights()]
     if missing:
         raise MissingWeightsError(missing)
     device = resolve_device(config.device)
-    precision = resolve_precision(config.precision, device)
+    return modules, device, resolve_precision(config.precision, device)
+
+
+def _setup(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None) -> _Setup:
+    """Everything that can fail cheaply, before any model loads: weights first, then device and inputs."""
+    modules, device, precision = _checked_modules(config, modules)
     plan = plan_frames([Path(p) for p in inputs], config.slice_options())
     return _Setup(modules, plan, device, precision)
 
@@ -335,6 +340,19 @@ def iter_extract(
     for batch in _process(setup, config, Path(base_dir), reporter):
         for item in batch:
             yield item.record, item.rgb
+
+
+def load_modules(config: ExtractConfig, *, modules: dict | None = None, reporter: Reporter = QUIET) -> dict:
+    """The three perception modules, loaded, for frames that arrive one at a time (`detect_frame`)."""
+    modules, device, precision = _checked_modules(config, modules)
+    _load(_Setup(modules, FramePlan(), device, precision), reporter)
+    return modules
+
+
+def detect_frame(record: FrameRecord, rgb: np.ndarray, modules: dict) -> FrameRecord:
+    """One decoded frame through the loaded modules: its record with detections selected, or the error status
+    of a module that failed on it."""
+    return _finish([Frame(record, rgb)], modules, {})[0].record
 
 
 # --- the stage -----------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ line follows the frame where a video's decision changes. Progress and notices go
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import itertools
@@ -230,7 +231,7 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
-class _Predicting:
+class PredictSession:
     """Classifies records, smooths per video, writes lines and events, and annotates."""
 
     def __init__(self, predictor: Predictor, config: PredictConfig, out: TextIO, annotator: Annotator | None):
@@ -245,6 +246,7 @@ class _Predicting:
         self.summary = PredictSummary()
         self._smoothers: dict[str, Smoother] = {}
         self._detectors: dict[str, OnsetDetector] = {}
+        self._recent: dict[str, collections.deque[FrameRecord]] = {}
 
     def emit_events(self, from_video: bool) -> bool:
         return self.events if self.events is not None else from_video or self.smoothing.method != "none"
@@ -260,47 +262,73 @@ class _Predicting:
         per record to annotate, None for no annotation; `files` each record's image path relative to `self.base`."""
         ok = [record for record in records if record.ok]
         link_videos(ok)
-        scores = self.predictor.predict_proba(ok) if ok else np.zeros(0, dtype=np.float32)
-        bad = np.flatnonzero(~np.isfinite(scores))
-        if len(bad):  # never a NaN line, nor a NaN silently decided as 0
-            raise InputError(f"frame {ok[bad[0]].key}: the model's probability is not finite; train the model again")
-        probabilities = iter(scores.tolist())
+        probabilities = iter(self._probabilities(ok))
         values = iter(self._feature_rows(ok))
         events = self.emit_events(from_video)
         images = itertools.repeat(None, len(records)) if images is None else images
         for record, image, file in zip(records, images, files, strict=True):
-            probability = decision = smoothed = None
-            features: dict[str, float] = {}
-            if record.ok:
-                probability = next(probabilities)
-                features = next(values)
-                smoothed, decision = self._smoother(record.video_name).update(probability)
-            self._write(
-                PredictionLine(
-                    key=record.key,
-                    video_name=record.video_name,
-                    frame=record.frame,
-                    file=file,
-                    time_s=record.time_s,
-                    status=record.status,
-                    has_object=has_object(record) if record.ok else None,
-                    probability=probability,
-                    smoothed=smoothed,
-                    decision=decision,
-                    features=features,
-                )
-            )
+            probability, features = (next(probabilities), next(values)) if record.ok else (None, {})
+            line, event = self.decide(record, file, probability, features, events)
+            self._write(line)
+            decision = line.decision
             self._count(decision)
-            if decision is not None and events:
-                event = self._detector(record.video_name).update(decision, record.frame, record.time_s)
-                if event is not None:
-                    self._write(OnsetEvent(**event))
-                    self.summary.events += 1
+            if event is not None:
+                self._write(event)
+                self.summary.events += 1
             if self.annotator is not None and image is not None:
                 if from_video:
                     self.annotator.video_frame(record, image, probability, decision)
                 else:
                     self.annotator.image(record, image, probability, decision)
+
+    def classify_next(self, record: FrameRecord, events: bool) -> tuple[PredictionLine, OnsetEvent | None]:
+        """One frame of a stream, frames arriving in order: its temporal context is the stream's previous
+        frames (only as many as the model's context looks back, so a long run holds no chain of records)."""
+        if not record.ok:
+            return self.decide(record, None, None, {}, events)
+        recent = self._recent.setdefault(record.video_name, collections.deque())
+        record.previous = recent[-1] if recent else None
+        recent.append(record)
+        if len(recent) > getattr(self.predictor.config, "context", 0) + 1:
+            recent.popleft()
+            recent[0].previous = None
+        (probability,) = self._probabilities([record])
+        (features,) = self._feature_rows([record])
+        return self.decide(record, None, probability, features, events)
+
+    def decide(
+        self, record: FrameRecord, file: str | None, probability: float | None, features: dict[str, float], events: bool
+    ) -> tuple[PredictionLine, OnsetEvent | None]:
+        """A classified record's line (smoothed in its video's state) and the onset event it causes, if any."""
+        smoothed = decision = None
+        if record.ok:
+            smoothed, decision = self._smoother(record.video_name).update(probability)
+        line = PredictionLine(
+            key=record.key,
+            video_name=record.video_name,
+            frame=record.frame,
+            file=file,
+            time_s=record.time_s,
+            status=record.status,
+            has_object=has_object(record) if record.ok else None,
+            probability=probability,
+            smoothed=smoothed,
+            decision=decision,
+            features=features,
+        )
+        event = None
+        if decision is not None and events:
+            found = self._detector(record.video_name).update(decision, record.frame, record.time_s)
+            event = OnsetEvent(**found) if found is not None else None
+        return line, event
+
+    def _probabilities(self, records: Sequence[FrameRecord]) -> list[float]:
+        scores = self.predictor.predict_proba(records) if records else np.zeros(0, dtype=np.float32)
+        bad = np.flatnonzero(~np.isfinite(scores))
+        if len(bad):  # never a NaN line, nor a NaN silently decided as 0
+            key = records[bad[0]].key
+            raise InputError(f"frame {key}: the model's probability is not finite; train the model again")
+        return scores.tolist()
 
     def _feature_rows(self, records: Sequence[FrameRecord]) -> list[dict[str, float]]:
         if not self.features or not records:
@@ -336,7 +364,7 @@ def in_video_order(records: Iterable[FrameRecord]) -> list[FrameRecord]:
     return [record for frames in videos.values() for record in sorted(frames, key=lambda r: r.frame)]
 
 
-def _predict_store(path: Path, session: _Predicting, reporter: Reporter) -> None:
+def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> None:
     store = load_feature_store(path, notice=reporter.notice)
     check_object_classes(store.meta.object_classes, session.trained_classes, str(path), reporter)
     records = in_video_order(store.frames)
@@ -366,18 +394,26 @@ def _store_images(
             yield cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
+def perception_config(config: PredictConfig, trained: Sequence[str], reporter: Reporter) -> ExtractConfig:
+    """The extraction options for pixels: the model's object classes (`trained`) unless --object-class was given."""
+    from handover_cli.stages.extract import ExtractConfig
+
+    extract = config.extract or ExtractConfig()
+    if trained and "object_classes" not in extract.model_fields_set:
+        extract = extract.model_copy(update={"object_classes": list(trained)})
+    requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
+    check_object_classes(requested, trained, "--object-class", reporter)
+    return extract
+
+
 def _predict_media(
-    paths: Sequence[Path], session: _Predicting, config: PredictConfig, reporter: Reporter, modules: dict | None
+    paths: Sequence[Path], session: PredictSession, config: PredictConfig, reporter: Reporter, modules: dict | None
 ) -> None:
     """One extraction run over consecutive image/folder/video inputs, so the models load once. A video's
     records have the video file as their `file`, which is how they are told from images."""
-    from handover_cli.stages.extract import ExtractConfig, iter_extract
+    from handover_cli.stages.extract import iter_extract
 
-    extract = config.extract or ExtractConfig()
-    if session.trained_classes and "object_classes" not in extract.model_fields_set:
-        extract = extract.model_copy(update={"object_classes": session.trained_classes})
-    requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
-    check_object_classes(requested, session.trained_classes, "--object-class", reporter)
+    extract = perception_config(config, session.trained_classes, reporter)
     annotate = session.annotator is not None
     frames = iter_extract(paths, extract, modules=modules, base_dir=session.base, reporter=reporter)
     for record, image in frames:
@@ -405,7 +441,7 @@ def predict(
     predictor = load_model(config.model)
     annotator = Annotator(config.annotate) if config.annotate is not None else None
     with output_stream(config.output) as out:
-        session = _Predicting(predictor, config, out, annotator)
+        session = PredictSession(predictor, config, out, annotator)
         try:
             for is_store, group in itertools.groupby(kinds, key=lambda item: item[1] == "store"):
                 paths = [path for path, _kind in group]
