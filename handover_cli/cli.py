@@ -394,8 +394,9 @@ def eval_cmd(
 
 @command("predict")
 def predict_cmd(
+    ctx: typer.Context,
     inputs: list[Path] = typer.Argument(
-        ..., metavar="INPUT...", help="Images, frames folders, videos or feature stores (feats.json, legacy too)."
+        None, metavar="INPUT...", help="Images, frames folders, videos or feature stores (feats.json, legacy too)."
     ),
     model: Path = typer.Option(..., "--model", "-m", metavar="RUN_DIR", help="A run folder `handover train` wrote."),
     output: Path | None = typer.Option(
@@ -432,28 +433,63 @@ def predict_cmd(
     fps: float | None = _FPS,
     start: float | None = _START,
     end: float | None = _END,
+    camera: int | None = typer.Option(None, "--camera", metavar="N", help="Live: the local camera N (OpenCV)."),
+    source: str | None = typer.Option(
+        None, "--source", metavar="URL", help="Live: an RTSP/HTTP stream, or a video file (see --realtime)."
+    ),
+    realtime: bool = typer.Option(False, "--realtime", help="Live: play a --source file at its own frame rate."),
+    max_latency: float | None = typer.Option(
+        None, "--max-latency", metavar="S", help="Live: skip a frame older than S seconds when its turn comes."
+    ),
+    stall_timeout: float = typer.Option(
+        5.0, "--stall-timeout", metavar="S", help="Live: fail when no frame arrives for S seconds."
+    ),
+    events_only: bool = typer.Option(False, "--events-only", help="Live: print only handover_start/_end lines."),
+    preview: int | None = typer.Option(
+        None, "--preview", metavar="PORT", help="Live: annotated frames as an MJPEG page on 127.0.0.1:PORT."
+    ),
+    profile: str = typer.Option(
+        "accurate", "--profile", metavar="accurate|fast", help="Perception speed (options given still win)."
+    ),
 ) -> None:
-    """Classify images, folders, videos or feature stores with a trained model.
+    """Classify images, folders, videos or feature stores with a trained model; or a live camera or stream.
 
     One JSON line per frame on stdout (or -o FILE); onset events as lines with an "event" field.
     Images and videos go through the same perception modules and options as `handover extract`.
+    Live (--camera/--source): the newest frame is processed, each line carries captured_at, decided_at and
+    latency_s; Ctrl-C stops with a summary.
     """
     from handover_cli.learning.temporal import SmoothingConfig
     from handover_cli.stages.extract import extract_config
     from handover_cli.stages.predict import PredictConfig, predict
 
-    extraction = extract_config(
+    perception = dict(
         detector=detector, detector_weights=detector_weights, object_score=object_score, person_score=person_score,
         face_prob=face_prob, headpose_weights=headpose_weights, device=device, precision=precision,
         batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size, every=every, fps=fps,
         start=start, end=end, **({"object_classes": object_class} if object_class else {}),
     )  # fmt: skip
+    from handover_cli.live.pipeline import check_live_options, profile_options
+
+    # typer vendors its own click: compare the source's name, not the enum
+    given = {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
+    live = check_live_options(given)
+    perception = profile_options(profile, perception, given)
     smoothing = SmoothingConfig(method=smooth, ema_alpha=ema_alpha, on=on, off=off, min_frames=min_frames)
     config = PredictConfig(
         model=model, output=output, annotate=annotate, smoothing=smoothing, events=events, features=features,
-        extract=extraction,
+        extract=extract_config(**perception),
     )  # fmt: skip
-    predict(inputs, config, reporter=reporter())
+    if not live:
+        predict(inputs or [], config, reporter=reporter())
+        return
+    from handover_cli.live.pipeline import LiveOptions, live_predict, source_opener
+
+    options = LiveOptions(
+        max_latency=max_latency, stall_timeout=stall_timeout, events_only=events_only, preview_port=preview
+    )
+    opener = source_opener(camera, source, realtime, inputs or [], annotate)
+    live_predict(opener, config, options, reporter=reporter())
 
 
 @command("list", target=models_app)

@@ -1,0 +1,294 @@
+"""`handover predict --camera N | --source URL`: the live loop with bounded latency.
+
+The reader thread (`sources.Reader`) keeps the newest frame; the loop takes it when it is free, skips it when
+it is older than `--max-latency`, runs perception and the model on it, smooths, and writes one JSON line per
+frame (a `LivePredictionLine`, flushed) and the `handover_start` / `handover_end` events (`LiveOnsetEvent`).
+Each line carries the frame's capture time, decision time and latency. Source faults end the run in one line
+with the output complete up to the last frame; Ctrl-C ends it with a one-line summary.
+"""
+
+from __future__ import annotations
+
+import collections
+import functools
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from handover_cli.console import QUIET, Reporter
+from handover_cli.drawing import annotate_frame, draw_status
+from handover_cli.errors import InputError, first_line
+from handover_cli.live.preview import Preview
+from handover_cli.live.sources import (
+    Captured,
+    Ended,
+    Latest,
+    Reader,
+    Source,
+    SourceFault,
+    Stalled,
+    open_camera,
+    open_stream,
+)
+from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
+from handover_cli.stages.predict import (
+    PredictConfig,
+    PredictSession,
+    ReaderGone,
+    load_model,
+    output_stream,
+    perception_config,
+    trained_object_classes,
+)
+from handover_cli.store import dump_json
+
+# Perception options per `--profile`, for those not given on the command line. `fast`: the MobileNet detector and
+# a 320-px shorter side for both detectors (see benchmarks/live_latency.py for what each measures).
+PROFILES: dict[str, dict] = {
+    "accurate": {},
+    "fast": {"detector": "mobilenet", "min_size": 320, "max_size": 512},
+}
+# Latency percentiles are over the most recent frames, so a run of days holds bounded memory.
+LATENCY_WINDOW = 100_000
+# The preview's fps is over the last this many processed frames.
+FPS_WINDOW = 30
+
+Perceive = Callable[[FrameRecord, np.ndarray], FrameRecord]
+
+
+def profile_options(profile: str, options: dict, given: set[str]) -> dict:
+    """`options` with the profile's value for every option the user did not give."""
+    if profile not in PROFILES:
+        raise InputError(f"--profile {profile}: unknown profile; choose one of {', '.join(PROFILES)}")
+    return {**options, **{name: value for name, value in PROFILES[profile].items() if name not in given}}
+
+
+LIVE_SOURCES = ("camera", "source")
+LIVE_ONLY = ("realtime", "max_latency", "stall_timeout", "events_only", "preview")
+
+
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def check_live_options(given: set[str]) -> bool:
+    """Whether the run is live (`given`: the options on the command line); one line for a live-only option
+    without a live source, or both sources."""
+    sources = [name for name in LIVE_SOURCES if name in given]
+    if len(sources) == 2:
+        raise InputError("--camera and --source: give one live source, not both")
+    stray = next((name for name in LIVE_ONLY if name in given), None)
+    if not sources and stray is not None:
+        raise InputError(f"{_option(stray)}: only for live input; add --camera N or --source URL")
+    return bool(sources)
+
+
+def source_opener(
+    camera: int | None, url: str | None, realtime: bool, inputs: Sequence[Path], annotate: Path | None
+) -> Callable[[], Source]:
+    """What opens the live source, once the options are checked (one line each)."""
+    if inputs:
+        raise InputError(f"{inputs[0]}: INPUT is not taken with --camera/--source; give one or the other")
+    if annotate is not None:
+        raise InputError("--annotate: not for live input; watch a live run with --preview PORT")
+    if camera is not None:
+        if camera < 0:
+            raise InputError(f"--camera {camera}: must be a camera index, 0 or more")
+        if realtime:
+            raise InputError("--realtime: plays a --source video file at its own rate; a camera is live already")
+        return lambda: open_camera(camera)
+    if realtime and "://" in url:
+        raise InputError("--realtime: plays a --source video file at its own rate; a stream is live already")
+    return lambda: open_stream(url, realtime)
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    max_latency: float | None = None
+    stall_timeout: float = 5.0
+    events_only: bool = False
+    preview_port: int | None = None
+
+    def __post_init__(self):
+        if self.max_latency is not None and not (math.isfinite(self.max_latency) and self.max_latency > 0):
+            raise InputError(f"--max-latency {self.max_latency}: must be a positive number of seconds")
+        if not (math.isfinite(self.stall_timeout) and self.stall_timeout > 0):
+            raise InputError(f"--stall-timeout {self.stall_timeout}: must be a positive number of seconds")
+        if self.preview_port is not None and not 0 <= self.preview_port <= 65535:
+            raise InputError(f"--preview {self.preview_port}: must be a port, 0 to 65535 (0 picks a free one)")
+
+
+@dataclass
+class LiveSummary:
+    processed: int = 0
+    dropped: int = 0  # replaced by a newer frame before the pipeline was free
+    skipped: int = 0  # older than --max-latency when their turn came
+    events: int = 0
+    interrupted: bool = False
+    latency_total: float = 0.0
+    latencies: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=LATENCY_WINDOW))
+    decided: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=FPS_WINDOW))
+
+    def add(self, latency: float, decided_mono: float) -> None:
+        self.processed += 1
+        self.latency_total += latency
+        self.latencies.append(latency)
+        self.decided.append(decided_mono)
+
+    @property
+    def mean_latency(self) -> float:
+        return self.latency_total / self.processed if self.processed else 0.0
+
+    @property
+    def p95_latency(self) -> float:
+        return float(np.percentile(self.latencies, 95)) if self.latencies else 0.0
+
+    @property
+    def fps(self) -> float:
+        span = self.decided[-1] - self.decided[0] if len(self.decided) > 1 else 0.0
+        return (len(self.decided) - 1) / span if span > 0 else 0.0
+
+    def line(self) -> str:
+        how = "stopped (Ctrl-C)" if self.interrupted else "source ended"
+        return (
+            f"{how}: {self.processed} frames processed, {self.dropped} dropped, {self.skipped} skipped "
+            f"(older than --max-latency), {self.events} events; "
+            f"latency mean {self.mean_latency:.3f} s, p95 {self.p95_latency:.3f} s"
+        )
+
+
+def _fault(source: Source, ended: Ended, frames: int) -> SourceFault:
+    if ended.error is not None:
+        why = first_line(ended.error)
+        return SourceFault(f"{source.label}: failed after {frames} frames ({why}); check the camera or stream")
+    if source.kind == "camera":
+        return SourceFault(
+            f"{source.label}: the camera stopped delivering frames after {frames} (unplugged?); reconnect it"
+        )
+    return SourceFault(f"{source.label}: the stream ended after {frames} frames; check the sender and run again")
+
+
+def run_live(
+    source: Source,
+    session: PredictSession,
+    perceive: Perceive,
+    options: LiveOptions,
+    *,
+    preview: Preview | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> LiveSummary:
+    """Process `source` until it ends (a file: the normal end), fails (SourceFault) or Ctrl-C; lines go to
+    `session.out`. `clock`: the monotonic clock that stamps frames and measures latencies."""
+    latest = Latest(lossless=not source.paced)
+    reader = Reader(source, latest, clock).start()
+    summary = LiveSummary()
+    events = session.emit_events(from_video=True)
+    try:
+        while True:
+            try:
+                frame = latest.take(options.stall_timeout)
+            except Stalled:
+                raise SourceFault(
+                    f"{source.label}: no frame for {options.stall_timeout:g} s (--stall-timeout); "
+                    "check the camera or stream, or raise --stall-timeout"
+                ) from None
+            except Ended as ended:
+                if ended.error is None and source.kind == "file":
+                    break
+                raise _fault(source, ended, reader.read) from None
+            if options.max_latency is not None and clock() - frame.mono > options.max_latency:
+                summary.skipped += 1
+                continue
+            _step(frame, source, session, perceive, options, events, summary, preview, latest, clock)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+    finally:
+        # a read still blocked (a stalled stream) keeps its capture: releasing it under the read is unsafe
+        if reader.stop():
+            source.close()
+        summary.dropped = latest.dropped
+    return summary
+
+
+def _step(
+    frame: Captured,
+    source: Source,
+    session: PredictSession,
+    perceive: Perceive,
+    options: LiveOptions,
+    events: bool,
+    summary: LiveSummary,
+    preview: Preview | None,
+    latest: Latest,
+    clock: Callable[[], float],
+) -> None:
+    height, width = frame.image.shape[:2]
+    record = FrameRecord(
+        video_name=source.name, frame=frame.index, time_s=round(frame.time_s, 3), width=width, height=height
+    )
+    rgb = cv2.cvtColor(frame.image, cv2.COLOR_BGR2RGB)
+    record = perceive(record, rgb)
+    line, event = session.classify_next(record, events)
+    decided = clock()
+    latency = max(0.0, decided - frame.mono)
+    # decided_at from the monotonic latency: a wall-clock step (NTP) cannot make a latency negative
+    timing = {
+        "captured_at": round(frame.wall, 6),
+        "decided_at": round(frame.wall + latency, 6),
+        "latency_s": round(latency, 6),
+    }
+    if not options.events_only:
+        session.out.write(dump_json(LivePredictionLine(**line.model_dump(), **timing), indent=None))
+    if event is not None:
+        session.out.write(dump_json(LiveOnsetEvent(**event.model_dump(), **timing), indent=None))
+        summary.events += 1
+    summary.add(latency, decided)
+    if preview is not None:
+        drawn = annotate_frame(rgb, record, line.probability, line.decision)
+        status = f"{summary.fps:.1f} fps   latency {latency:.2f} s   dropped {latest.dropped}"
+        preview.show(draw_status(drawn, status))
+
+
+def live_predict(
+    open_source: Callable[[], Source],
+    config: PredictConfig,
+    options: LiveOptions,
+    *,
+    modules: dict | None = None,
+    reporter: Reporter = QUIET,
+) -> LiveSummary:
+    """Load the model and the perception modules, open the source, and run until it ends, fails or Ctrl-C.
+    A fault (SourceFault) is raised after `-o` FILE is written complete up to the last frame."""
+    from handover_cli.stages.extract import detect_frame, load_modules
+
+    predictor = load_model(config.model)
+    extract = perception_config(config, trained_object_classes(config.model), reporter)
+    modules = load_modules(extract, modules=modules, reporter=reporter)
+    preview = Preview(options.preview_port).start() if options.preview_port is not None else None
+    if preview is not None:
+        reporter.notice(f"preview: {preview.url}")
+    fault: SourceFault | None = None
+    try:
+        with output_stream(config.output) as out:
+            session = PredictSession(predictor, config, out, None)
+            source = open_source()  # a missing camera leaves no -o file: the error leaves the block
+            try:
+                perceive = functools.partial(detect_frame, modules=modules)
+                summary = run_live(source, session, perceive, options, preview=preview)
+            except SourceFault as err:  # the lines so far are kept: leave the block normally, raise after
+                fault = err
+            except ReaderGone:
+                reporter.notice("stdout was closed by its reader; stopped")
+                return LiveSummary()
+    finally:
+        if preview is not None:
+            preview.close()
+    if fault is not None:
+        raise fault
+    reporter.notice(summary.line())
+    return summary

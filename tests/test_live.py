@@ -1,0 +1,353 @@
+"""The live path (`predict --camera/--source`) with fake sources, a fake clock and fake perception: no camera,
+no models. The stepped source delivers frames only when the fake perception asks, so which frame the pipeline
+takes next, and every latency, is fixed by the test rather than by the machine's speed."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import threading
+import time
+import urllib.request
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from handover_cli.errors import InputError
+from handover_cli.live import pipeline, sources
+from handover_cli.live.pipeline import LiveOptions, run_live
+from handover_cli.live.preview import Preview
+from handover_cli.live.sources import Captured, Ended, Latest, Stalled
+from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine
+from handover_cli.stages import extract
+from handover_cli.stages.predict import PredictConfig, PredictSession
+
+
+@pytest.fixture(autouse=True)
+def brief_stop(monkeypatch):
+    """A fake source blocked in a read (a stall, a Ctrl-C) is left at once instead of after a second."""
+    monkeypatch.setattr(sources, "STOP_WAIT", 0.05)
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def advance(self, seconds: float) -> None:
+        self.now += seconds
+
+
+def numbered(index: int) -> np.ndarray:
+    return np.full((24, 32, 3), index % 256, np.uint8)
+
+
+class SteppedSource:
+    """Frame 0 at once, then frames only as `deliver(n)` releases them; `deliver` returns once they are handed
+    to the pipeline. After `total` frames, `then`: "end" (read returns None), "block" (a stall), "corrupt", or an
+    exception to raise (an unplugged device)."""
+
+    label, name, fps, paced = "--camera 7", "camera7", 30.0, True
+
+    def __init__(self, total: int, kind: str = "file", then="end"):
+        self.total, self.kind, self.then = total, kind, then
+        self.index = self.ready = 0
+        self.promised = 1
+        self.closed = False
+        self.changed = threading.Condition()
+
+    def read(self):
+        with self.changed:
+            self.ready = self.index  # every frame returned so far has been handed over
+            self.changed.notify_all()
+            if self.index >= self.total:
+                if self.then == "block":
+                    self.changed.wait_for(lambda: self.closed)
+                    return None
+                if self.then == "corrupt":
+                    return np.zeros((0, 4), np.uint8)
+                if isinstance(self.then, BaseException):
+                    raise self.then
+                return None
+            self.changed.wait_for(lambda: self.index < self.promised or self.closed)
+            if self.closed:
+                return None
+            self.index += 1
+            return numbered(self.index - 1)
+
+    def deliver(self, n: int) -> None:
+        with self.changed:
+            self.promised += n
+            self.changed.notify_all()
+            assert self.changed.wait_for(lambda: self.ready >= min(self.promised, self.total), timeout=10)
+
+    def close(self) -> None:
+        with self.changed:
+            self.closed = True
+            self.changed.notify_all()
+
+
+class FakePredictor:
+    """P(handover) by frame index."""
+
+    def __init__(self, probabilities: dict[int, float] | None = None):
+        self.config = SimpleNamespace(threshold=0.5, method="mlp", context=0)
+        self.probabilities = probabilities or {}
+
+    def predict_proba(self, records) -> np.ndarray:
+        return np.array([self.probabilities.get(r.frame, 0.25) for r in records], dtype=np.float32)
+
+
+def stepping(source: SteppedSource, clock: FakeClock, script: list[int], compute: float = 0.1, stop_at=None):
+    """A fake perception taking `compute` s of fake time; while it works on its k-th frame, `script[k]` new
+    frames arrive (at its start). Ctrl-C at frame `stop_at`."""
+    steps = iter(script)
+
+    def perceive(record, rgb, modules=None):
+        if record.frame == stop_at:
+            raise KeyboardInterrupt
+        assert rgb[0, 0, 0] == record.frame % 256  # the pixels are the frame's
+        source.deliver(next(steps, 0))
+        clock.advance(compute)
+        return record
+
+    return perceive
+
+
+def run(tmp_path, source, script, options=LiveOptions(), probabilities=None, compute=0.1, stop_at=None):
+    clock = FakeClock()
+    out = io.StringIO()
+    session = PredictSession(FakePredictor(probabilities), PredictConfig(model=tmp_path, features=False), out, None)
+    perceive = stepping(source, clock, script, compute, stop_at)
+    summary = run_live(source, session, perceive, options, clock=clock)
+    return summary, [json.loads(line) for line in out.getvalue().splitlines()]
+
+
+def test_the_latest_slot_keeps_the_newest_frame_and_counts_the_rest():
+    latest = Latest()
+    for index in range(5):
+        latest.put(Captured(index, numbered(index), 0.0, 0.0, 0.0))
+    assert latest.take(0).index == 4
+    assert latest.dropped == 4
+    with pytest.raises(Stalled):
+        latest.take(0)
+    latest.end()
+    with pytest.raises(Ended):
+        latest.take(0)
+
+
+def test_the_pipeline_takes_the_newest_frame_and_counts_drops(tmp_path):
+    source = SteppedSource(total=8)
+    summary, lines = run(tmp_path, source, script=[3, 1, 2, 1])
+    assert [line["frame"] for line in lines] == [0, 3, 4, 6, 7]
+    assert (summary.processed, summary.dropped, summary.skipped) == (5, 3, 0)
+    # frame 0 waited for nothing; each later one arrived as the previous frame's 0.1 s of work began
+    assert [line["latency_s"] for line in lines] == [0.1, 0.2, 0.2, 0.2, 0.2]
+    for line in lines:
+        LivePredictionLine.model_validate(line)
+        assert line["decided_at"] == pytest.approx(line["captured_at"] + line["latency_s"], abs=1e-5)
+    assert summary.line() == (
+        "source ended: 5 frames processed, 3 dropped, 0 skipped (older than --max-latency), 0 events; "
+        "latency mean 0.180 s, p95 0.200 s"
+    )
+
+
+def test_a_frame_older_than_max_latency_is_skipped_and_counted(tmp_path):
+    source = SteppedSource(total=2)
+    # frame 1 arrives at the start of frame 0's 1 s of work: 1 s old when its turn comes
+    summary, lines = run(tmp_path, source, script=[1], options=LiveOptions(max_latency=0.5), compute=1.0)
+    assert [line["frame"] for line in lines] == [0]
+    assert (summary.processed, summary.dropped, summary.skipped) == (1, 0, 1)
+
+
+def test_events_follow_their_frame_in_order_and_events_only_prints_just_them(tmp_path):
+    probabilities = {1: 0.75, 2: 0.75, 3: 0.25}
+    summary, lines = run(tmp_path, SteppedSource(total=5), script=[1, 1, 1, 1], probabilities=probabilities)
+    kinds = [(line.get("event", "frame"), line["frame"]) for line in lines]
+    assert kinds == [
+        ("frame", 0), ("frame", 1), ("handover_start", 1), ("frame", 2), ("frame", 3), ("handover_end", 3),
+        ("frame", 4),
+    ]  # fmt: skip
+    assert summary.events == 2
+    start = lines[2]
+    LiveOnsetEvent.model_validate(start)
+    assert (start["captured_at"], start["latency_s"]) == (lines[1]["captured_at"], lines[1]["latency_s"])
+
+    options = LiveOptions(events_only=True)
+    _, only = run(tmp_path, SteppedSource(total=5), script=[1, 1, 1, 1], options=options, probabilities=probabilities)
+    assert [(line["event"], line["frame"]) for line in only] == [("handover_start", 1), ("handover_end", 3)]
+
+
+def test_ctrl_c_ends_the_loop_with_a_summary(tmp_path):
+    summary, lines = run(tmp_path, SteppedSource(total=4, kind="camera"), script=[1, 1, 1], stop_at=2)
+    assert [line["frame"] for line in lines] == [0, 1]
+    assert summary.interrupted
+    assert summary.line() == (
+        "stopped (Ctrl-C): 2 frames processed, 0 dropped, 0 skipped (older than --max-latency), 0 events; "
+        "latency mean 0.150 s, p95 0.195 s"
+    )
+
+
+# --- faults and Ctrl-C through the command line ----------------------------------------------------
+
+
+@pytest.fixture
+def live_cli(cli, monkeypatch, tmp_path):
+    """`live_cli(source, script, *options)`: `predict --camera 7 -o out.jsonl` on `source` with the fakes
+    (source None: the real camera lookup)."""
+
+    def invoke(source, script, *options, stop_at=None):
+        clock = FakeClock()
+        monkeypatch.setattr(pipeline, "load_model", lambda path: FakePredictor())
+        monkeypatch.setattr(extract, "load_modules", lambda config, modules=None, reporter=None: {})
+        monkeypatch.setattr(extract, "detect_frame", stepping(source, clock, script, stop_at=stop_at))
+        if source is not None:
+            monkeypatch.setattr(pipeline, "open_camera", lambda index: source)
+        out = tmp_path / "out.jsonl"
+        result = cli("predict", "--camera", "7", "--model", tmp_path, "-o", out, "--no-features", *options)
+        lines = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else None
+        return result, lines
+
+    return invoke
+
+
+def test_a_stall_is_one_line_and_the_output_is_complete(live_cli):
+    result, lines = live_cli(SteppedSource(total=3, then="block"), [1, 1], "--stall-timeout", "0.2")
+    assert result.exit_code == 4
+    assert result.stderr == (
+        "error: --camera 7: no frame for 0.2 s (--stall-timeout); "
+        "check the camera or stream, or raise --stall-timeout\n"
+    )
+    assert [line["frame"] for line in lines] == [0, 1, 2]
+
+
+def test_an_unplugged_camera_is_one_line_and_the_output_is_complete(live_cli):
+    result, lines = live_cli(SteppedSource(total=2, kind="camera"), [1])
+    assert result.exit_code == 4
+    assert result.stderr == (
+        "error: --camera 7: the camera stopped delivering frames after 2 (unplugged?); reconnect it\n"
+    )
+    assert [line["frame"] for line in lines] == [0, 1]
+
+
+@pytest.mark.parametrize(
+    ("then", "why"),
+    [
+        (OSError("device disconnected"), "device disconnected"),
+        ("corrupt", "frame 2 is corrupt: shape (0, 4) is not H x W x 3"),
+    ],
+)
+def test_a_failing_or_corrupt_source_is_one_line(live_cli, then, why):
+    result, lines = live_cli(SteppedSource(total=2, kind="stream", then=then), [1])
+    assert result.exit_code == 4
+    assert result.stderr == f"error: --camera 7: failed after 2 frames ({why}); check the camera or stream\n"
+    assert [line["frame"] for line in lines] == [0, 1]
+
+
+def test_ctrl_c_on_the_command_line_exits_cleanly_with_one_summary_line(live_cli):
+    result, lines = live_cli(SteppedSource(total=4, kind="camera"), [1, 1, 1], stop_at=2)
+    assert result.exit_code == 0
+    assert re.fullmatch(
+        r"stopped \(Ctrl-C\): 2 frames processed, 0 dropped, 0 skipped \(older than --max-latency\), 0 events; "
+        r"latency mean \d+\.\d{3} s, p95 \d+\.\d{3} s\n",
+        result.stderr,
+    )
+    assert [line["frame"] for line in lines] == [0, 1]
+
+
+def test_a_missing_camera_is_one_line_and_writes_no_output(live_cli, monkeypatch):
+    class Closed:
+        def __init__(self, index):
+            pass
+
+        def isOpened(self):
+            return False
+
+    monkeypatch.setattr(sources.cv2, "VideoCapture", Closed)
+    result, lines = live_cli(None, [])
+    assert result.exit_code == 4
+    assert result.stderr == "error: --camera 7: no camera opens at this index; check that it is plugged in and free\n"
+    assert lines is None
+
+
+def test_live_options_are_checked_up_front_in_one_line(cli, tmp_path):
+    cases = {
+        ("--max-latency", "1"): "error: --max-latency: only for live input; add --camera N or --source URL\n",
+        ("--camera", "0", "--source", "a.mp4"): "error: --camera and --source: give one live source, not both\n",
+        ("--camera", "0", "--max-latency", "0"): "error: --max-latency 0.0: must be a positive number of seconds\n",
+        ("--camera", "0", "--profile", "turbo"): (
+            "error: --profile turbo: unknown profile; choose one of accurate, fast\n"
+        ),
+        ("--camera", "0", "--realtime"): (
+            "error: --realtime: plays a --source video file at its own rate; a camera is live already\n"
+        ),
+    }
+    for options, line in cases.items():
+        result = cli("predict", "--model", tmp_path, *options)
+        assert (result.exit_code, result.stderr) == (1, line), options
+
+
+def test_profiles_fill_only_the_options_not_given():
+    options = {"detector": "resnet50", "min_size": None, "max_size": 640}
+    fast = pipeline.profile_options("fast", options, given={"max_size"})
+    assert fast == {"detector": "mobilenet", "min_size": 320, "max_size": 640}
+    assert pipeline.profile_options("accurate", options, given=set()) == options
+    with pytest.raises(InputError):
+        pipeline.profile_options("turbo", options, given=set())
+
+
+# --- the preview -----------------------------------------------------------------------------------
+
+
+def test_the_preview_serves_the_page_the_newest_frame_and_an_mjpeg_stream():
+    preview = Preview(0).start()
+    try:
+        preview.show(np.full((20, 30, 3), (255, 0, 0), np.uint8))
+        page = urllib.request.urlopen(preview.url, timeout=5).read().decode()
+        assert '<img id="live" src="/stream.mjpg"' in page
+        frame = urllib.request.urlopen(preview.url + "frame.jpg", timeout=5)
+        assert frame.headers["Content-Type"] == "image/jpeg"
+        assert frame.read()[:2] == b"\xff\xd8"
+        with urllib.request.urlopen(preview.url + "stream.mjpg", timeout=5) as stream:
+            assert stream.headers["Content-Type"] == "multipart/x-mixed-replace; boundary=handover-frame"
+            assert stream.readline() == b"--handover-frame\r\n"
+            assert stream.readline() == b"Content-Type: image/jpeg\r\n"
+    finally:
+        preview.close()
+
+
+def test_a_busy_preview_port_is_one_line():
+    first = Preview(0)
+    port = first.server.server_address[1]
+    try:
+        with pytest.raises(Exception) as err:
+            Preview(port)
+        assert str(err.value) == (
+            f"--preview {port}: cannot listen on 127.0.0.1:{port} (Address already in use); choose another port"
+        )
+    finally:
+        first.server.server_close()
+
+
+def test_a_file_not_played_in_real_time_gives_every_frame(tmp_path):
+    """Without --realtime a file is read as fast as the pipeline takes frames: nothing is dropped."""
+    import cv2
+
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (32, 24))
+    for index in range(6):
+        writer.write(numbered(index * 40))
+    writer.release()
+    source = sources.open_stream(str(path))
+    assert (source.kind, source.paced, source.name) == ("file", False, "clip")
+    out = io.StringIO()
+    session = PredictSession(FakePredictor(), PredictConfig(model=tmp_path, features=False), out, None)
+    summary = run_live(source, session, lambda record, rgb: (time.sleep(0.01), record)[1], LiveOptions())
+    lines = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert [line["frame"] for line in lines] == list(range(6))
+    assert [line["time_s"] for line in lines] == [round(i / 30, 3) for i in range(6)]
+    assert summary.dropped == 0
