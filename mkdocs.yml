@@ -41,6 +41,7 @@ nav:
       - Baselines: baselines.md
       - Reproducing the paper: paper.md
       - Deployment: deployment.md
+      - Live camera: live.md
       - Datasets: datasets.md
   - Reliability: reliability.md
   - Benchmarks: benchmarks.md
