@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from sklearn.ensemble import HistGradientBoostingClassifier
 from sklearn.linear_model import LogisticRegression
+from threadpoolctl import threadpool_limits
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
@@ -138,6 +139,12 @@ def _tree_arrays(model: HistGradientBoostingClassifier) -> dict[str, np.ndarray]
     }
 
 
+def one_thread():
+    """One OpenMP/BLAS thread while fitting: the gradient sums of boosting then never depend on the machine's
+    cores (as `mlp.fixed_threads`), and on a busy machine OpenMP's spinning threads made a fit 10x slower."""
+    return threadpool_limits(limits=1)
+
+
 def _fit_data(records: Sequence[FrameRecord], config: TrainConfig) -> tuple[np.ndarray, np.ndarray, list[str]]:
     fitted = training_records(records, config)
     x, names = classifier_inputs(fitted, config)
@@ -151,7 +158,8 @@ def fit_hgb(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
     del store_dir, reporter
     x, y, names = _fit_data(records, config)
     model = HistGradientBoostingClassifier(**HGB_SETTINGS, early_stopping=False, random_state=config.seed)
-    model.fit(x, y)
+    with one_thread():
+        model.fit(x, y)
     return BoostedTreesPredictor(config, names, _tree_arrays(model))
 
 
@@ -159,7 +167,8 @@ def fit_logreg(records: Sequence[FrameRecord], config: TrainConfig, store_dir: P
     del store_dir, reporter
     x, y, names = _fit_data(records, config)
     standardiser = Standardiser.fit(x)
-    model = LogisticRegression(**LOGREG_SETTINGS, random_state=config.seed).fit(standardiser.transform(x), y)
+    with one_thread():
+        model = LogisticRegression(**LOGREG_SETTINGS, random_state=config.seed).fit(standardiser.transform(x), y)
     parameters = {
         "mean": standardiser.mean,
         "std": standardiser.std,
