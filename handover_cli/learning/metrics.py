@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy.stats import rankdata
 from sklearn.metrics import accuracy_score, confusion_matrix, f1_score, precision_score, recall_score, roc_auc_score
 
 from handover_cli.learning.features import object_mask
@@ -63,6 +64,17 @@ def per_video(videos: np.ndarray, labels: np.ndarray, probabilities: np.ndarray,
     return results
 
 
+def rank_auc(labels: np.ndarray, scores: np.ndarray) -> float:
+    """ROC-AUC as the Mann-Whitney statistic (mid-ranks for ties): roc_auc_score's value without its input
+    checks, which made the bootstrap's thousand calls take seconds per result."""
+    positive = labels == 1
+    n_positive = int(positive.sum())
+    ranks = rankdata(scores)
+    return float(
+        (ranks[positive].sum() - n_positive * (n_positive + 1) / 2) / (n_positive * (len(labels) - n_positive))
+    )
+
+
 def video_bootstrap(
     videos: np.ndarray, labels: np.ndarray, probabilities: np.ndarray, threshold: float, seed: int
 ) -> Interval:
@@ -76,7 +88,7 @@ def video_bootstrap(
         rows = np.concatenate([members[i] for i in rng.integers(0, len(names), len(names))])
         accuracies.append(correct[rows].mean())
         if len(np.unique(labels[rows])) == 2:
-            aucs.append(roc_auc_score(labels[rows], probabilities[rows]))
+            aucs.append(rank_auc(labels[rows], probabilities[rows]))
     bounds = [2.5, 97.5]
     return Interval(
         resamples=BOOTSTRAP_RESAMPLES,
