@@ -4,22 +4,549 @@ module ablation, the help's names and old artifacts."""
 
 from __future__ import annotations
 
+import json
+from collections import Counter
+
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from sklearn.ensemble import HistGradientBoostingClassifier
+from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import roc_auc_score
 from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
+from test_features import BOX, frame
 
 from handover_cli.console import QUIET
-from handover_cli.learning import sklearn_methods
-from handover_cli.learning.metrics import rank_auc, video_bootstrap
+from handover_cli.learning import catalog, features, sklearn_methods
+from handover_cli.learning.features import ANGLE_SENTINEL, INVARIANT_NAMES, feature_matrix, training_labels
+from handover_cli.learning.inputs import classifier_inputs, input_names, link_videos, mirror_record, mirrored
+from handover_cli.learning.methods import METHODS, load_predictor
+from handover_cli.learning.metrics import rank_auc, record_labels, score
+from handover_cli.learning.mlp import Standardiser, fit_mlp
 from handover_cli.learning.presets import make_config
-from handover_cli.synthetic import synthetic_store
+from handover_cli.learning.splits import make_splits
+from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile
+from handover_cli.stages.evaluate import evaluate
+from handover_cli.store import atomic_write_json
+from handover_cli.synthetic import synthetic_store, write_store
 
 
-def usable(store) -> list:
+def usable(store) -> list[FrameRecord]:
     return [record for record in store.frames if record.ok and record.label is not None]
+
+
+@pytest.fixture(scope="module")
+def store_path(tmp_path_factory):
+    return write_store(synthetic_store(6, 20, seed=0), tmp_path_factory.mktemp("store") / "feats.json")
+
+
+@pytest.fixture(scope="module")
+def store_records(store_path) -> list[FrameRecord]:
+    return usable(FeatureStore.model_validate_json(store_path.read_text()))
+
+
+class Fixed:
+    """A predictor whose probabilities are given per frame key (0.5 for any other frame)."""
+
+    def __init__(self, config, probabilities: dict[str, float]):
+        self.config = config
+        self.probabilities = probabilities
+
+    def predict_proba(self, records):
+        return np.asarray([self.probabilities.get(record.key, 0.5) for record in records], dtype=np.float32)
+
+    def save(self, run_dir):
+        raise AssertionError("eval never saves a model")
+
+
+def register_fixed(monkeypatch, probabilities: dict[str, float] | None = None) -> list:
+    """`--method fixed`: a fake method; returns the list of (fitted keys, config) of each fit."""
+    fits = []
+
+    def fit(records, config, store_dir, reporter):
+        fits.append(([record.key for record in records], config))
+        return Fixed(config, probabilities or {})
+
+    monkeypatch.setitem(METHODS, "fixed", fit)
+    return fits
+
+
+def hand_made(video: str, index: int, label: int, with_object: bool = True, **detections) -> FrameRecord:
+    record = frame(objects=(BOX,) if with_object else (), label=label, **detections)
+    return record.model_copy(update={"video_name": video, "frame": index})
+
+
+# --- scoring both ways ----------------------------------------------------------------------------------
+
+# (video, frame, stored label, object detected, fixed probability); rule truth is 0 where no object.
+TINY = [
+    ("a", 0, 1, True, 0.9),  # right both ways
+    ("a", 1, 1, False, 0.0),  # missed object: right under rule, a miss under stored
+    ("a", 2, 1, True, 0.3),  # wrong both ways
+    ("a", 3, 0, True, 0.6),  # wrong both ways
+    ("b", 0, 0, False, 0.0),  # right both ways
+    ("b", 1, 0, True, 0.2),  # right both ways
+    ("b", 2, 1, False, 0.1),  # missed object: right under rule, a miss under stored
+    ("b", 3, 1, True, 0.8),  # right both ways
+]
+TINY_PROBABILITIES = {f"{video}/{index}": p for video, index, _, _, p in TINY}
+
+
+def tiny_records() -> list[FrameRecord]:
+    return [hand_made(video, index, label, present) for video, index, label, present, _ in TINY]
+
+
+def test_record_labels_and_accuracy_under_each_scoring():
+    records = tiny_records()
+    assert record_labels(records, "rule").tolist() == [1, 0, 1, 0, 0, 0, 0, 1]
+    assert record_labels(records, "stored").tolist() == [1, 1, 1, 0, 0, 0, 1, 1]
+    predictor = Fixed(make_config(), TINY_PROBABILITIES)
+    rule, stored = score(predictor, records, "rule"), score(predictor, records, "stored")
+    assert (rule["accuracy"], stored["accuracy"]) == (0.75, 0.5)
+    assert rule["confusion"] == [[4, 1], [1, 2]] and stored["confusion"] == [[2, 1], [3, 2]]
+    assert rule["roc_auc"] == pytest.approx(14 / 15) and stored["roc_auc"] == pytest.approx(9.5 / 15)
+
+
+def test_eval_gives_rule_and_stored_results_with_the_exact_numbers(monkeypatch, tmp_path):
+    training = [hand_made("c", index, index % 2) for index in range(4)]
+    store = write_store(FeatureStore(frames=[*tiny_records(), *training]), tmp_path / "feats.json")
+    splits = tmp_path / "splits.json"
+    test_keys = [f"{video}/{index}" for video, index, *_ in TINY]
+    atomic_write_json(
+        splits,
+        SplitsFile(
+            split_by="video",
+            n_splits=1,
+            seed=0,
+            splits=[Split(index=0, train=[r.key for r in training], test=test_keys)],
+        ),
+    )
+    fits = register_fixed(monkeypatch, TINY_PROBABILITIES)
+    results = evaluate(store, tmp_path / "run", methods=["fixed"], splits_file=splits)["video"].results
+    assert [(r.representation, r.method, r.scoring) for r in results] == [
+        ("invariant", "fixed", "rule"),
+        ("invariant", "fixed", "stored"),
+    ]
+    rule, stored = results
+    assert [fitted for fitted, _ in fits] == [["c/0", "c/1", "c/2", "c/3"]]
+    assert (rule.mean.accuracy, stored.mean.accuracy) == (0.75, 0.5)
+    assert (rule.pooled.accuracy, stored.pooled.accuracy) == (0.75, 0.5)
+    assert rule.pooled.roc_auc == pytest.approx(14 / 15) and stored.pooled.roc_auc == pytest.approx(9.5 / 15)
+    assert rule.splits[0].confusion == [[4, 1], [1, 2]] and stored.splits[0].confusion == [[2, 1], [3, 2]]
+    assert (rule.splits[0].n_train, rule.splits[0].n_test) == (4, 8)
+    by_video = {
+        scoring.scoring: [(v.video, v.n, v.label_share, v.accuracy) for v in scoring.per_video] for scoring in results
+    }
+    assert by_video == {
+        "rule": [("a", 4, 0.5, 0.5), ("b", 4, 0.25, 1.0)],
+        "stored": [("a", 4, 0.75, 0.25), ("b", 4, 0.5, 0.75)],
+    }
+    assert [v.mean_probability for v in rule.per_video] == pytest.approx([0.45, 0.275])
+    for result in results:
+        assert result.interval.accuracy[0] <= result.pooled.accuracy <= result.interval.accuracy[1]
+    written = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert [(r["scoring"], r["mean"]["accuracy"]) for r in written["results"]] == [("rule", 0.75), ("stored", 0.5)]
+
+
+# --- no fold leak, and the split kinds ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("split_by,n_splits", [("frame", 3), ("video", 3), ("paper", 3), ("video", "loo")])
+def test_a_fit_never_sees_a_test_frame_and_the_threshold_is_the_configs(
+    monkeypatch, tmp_path, store_path, store_records, split_by, n_splits
+):
+    rng = np.random.default_rng(0)
+    probabilities = {record.key: float(rng.random()) for record in store_records}
+    fits = register_fixed(monkeypatch, probabilities)
+    metrics = evaluate(store_path, tmp_path, methods=["fixed"], split_by=split_by, n_splits=n_splits)[split_by]
+    splits = SplitsFile.model_validate_json((tmp_path / "splits.json").read_text())
+    assert len(fits) == len(splits.splits) == (6 if n_splits == "loo" else 3)
+    by_key = {record.key: record for record in store_records}
+    rule = [result for result in metrics.results if result.scoring == "rule"][0]
+    for (fitted, config), split, scored in zip(fits, splits.splits, rule.splits, strict=True):
+        assert set(fitted) == set(split.train) and not set(fitted) & set(split.test)
+        assert config.threshold == 0.5
+        test = [by_key[key] for key in split.test]
+        decisions = np.asarray([probabilities[key] for key in split.test]) >= 0.5
+        truth = record_labels(test, "rule")
+        assert scored.confusion == [
+            [int(((truth == 0) & ~decisions).sum()), int(((truth == 0) & decisions).sum())],
+            [int(((truth == 1) & ~decisions).sum()), int(((truth == 1) & decisions).sum())],
+        ]
+
+
+@pytest.mark.parametrize("split_by", ["frame", "video"])
+def test_mlp_early_stopping_validates_on_training_frames_only(monkeypatch, tmp_path, split_by):
+    store = write_store(synthetic_store(20, 5, seed=1), tmp_path / "feats.json")
+    original, seen = METHODS["mlp"], []
+
+    def spy(records, config, store_dir, reporter):
+        predictor = original(records, config, store_dir, reporter)
+        seen.append(({record.key for record in records}, predictor.history.val_keys, config.val_split_by))
+        return predictor
+
+    monkeypatch.setitem(METHODS, "mlp", spy)
+    overrides = {"epochs": 3, "hidden": [8], "patience": 2, "val_fraction": 0.2}
+    evaluate(store, tmp_path / "run", methods=["mlp"], split_by=split_by, n_splits=2, overrides=overrides)
+    splits = SplitsFile.model_validate_json((tmp_path / "run" / "splits.json").read_text())
+    for (fitted, val_keys, val_split_by), split in zip(seen, splits.splits, strict=True):
+        assert val_keys and set(val_keys) < fitted == set(split.train)
+        assert not set(val_keys) & set(split.test)
+        assert val_split_by == split_by
+        if split_by == "video":  # 10 training videos: early stopping holds out whole videos
+            held = {key.split("/")[0] for key in val_keys}
+            assert not held & {key.split("/")[0] for key in fitted - set(val_keys)}
+
+
+def test_loo_is_one_split_per_video_each_testing_one_whole_video(monkeypatch, tmp_path, store_path, store_records):
+    register_fixed(monkeypatch)
+    metrics = evaluate(store_path, tmp_path, methods=["fixed"], n_splits="loo")["video"]
+    splits = SplitsFile.model_validate_json((tmp_path / "splits.json").read_text())
+    frames = {}
+    for record in store_records:
+        frames.setdefault(record.video_name, set()).add(record.key)
+    assert metrics.n_splits == splits.n_splits == len(splits.splits) == len(frames) == 6
+    tested = [set(split.test) for split in splits.splits]
+    assert sorted(map(sorted, tested)) == sorted(map(sorted, frames.values()))
+    assert len(metrics.results[0].per_video) == 6
+
+
+def labelled(labels_by_video: dict[str, list[int]]) -> list[FrameRecord]:
+    return [
+        FrameRecord(video_name=video, frame=index, label=label)
+        for video, labels in labels_by_video.items()
+        for index, label in enumerate(labels)
+    ]
+
+
+def test_paper_split_takes_a_fifth_of_each_class_of_video_seeded():
+    videos = {f"p{i}": [1] * 55 for i in range(3)} | {"mixed": [1] * 35 + [0] * 25}
+    videos |= {f"n{i}": [0] * 57 for i in range(4)}
+    records = labelled(videos)
+    positive_videos = {"p0", "p1", "p2", "mixed"}  # by majority label: 225 frames; the others 228
+    splits = make_splits(records, "paper", 3, seed=5)
+    for split in splits.splits:
+        tested = Counter(key.split("/")[0] for key in split.test)
+        trained = Counter(key.split("/")[0] for key in split.train)
+        assert sum(n for video, n in tested.items() if video in positive_videos) == round(0.2 * 225) == 45
+        assert sum(n for video, n in tested.items() if video not in positive_videos) == round(0.2 * 228) == 46
+        assert set(tested) == set(trained) == set(videos)
+    assert make_splits(records, "paper", 3, seed=5).splits == splits.splits
+    assert make_splits(records, "paper", 3, seed=6).splits != splits.splits
+    assert splits.splits[0].test != splits.splits[1].test
+
+
+# --- camera invariance of the default representation ------------------------------------------------------
+
+
+def moved(record: FrameRecord, scale: float, dx: float, dy: float) -> FrameRecord:
+    """The frame as a camera farther away or nearer (`scale`) and off-centre (`dx`, `dy` pixels) films it."""
+
+    def box(b: list[float]) -> list[float]:
+        return [b[0] * scale + dx, b[1] * scale + dy, b[2] * scale + dx, b[3] * scale + dy]
+
+    objects, people, heads = record.object_detection, record.keypoint_detection, record.head_pose_estimation
+    return record.model_copy(
+        update={
+            "object_detection": objects.model_copy(update={"pred_boxes": [box(b) for b in objects.pred_boxes]}),
+            "keypoint_detection": people.model_copy(
+                update={
+                    "pred_boxes": [box(b) for b in people.pred_boxes],
+                    "pred_keypoints": [
+                        [[x * scale + dx, y * scale + dy, s] for x, y, s in person] for person in people.pred_keypoints
+                    ],
+                }
+            ),
+            "head_pose_estimation": heads.model_copy(
+                update={"predictions": [pose.model_copy(update={"box": box(pose.box)}) for pose in heads.predictions]}
+            ),
+        }
+    )
+
+
+CAMERAS = {
+    "farther": lambda records: [moved(record, 0.5, 0.0, 0.0) for record in records],
+    "off-centre": lambda records: [moved(record, 1.0, 300.0, -50.0) for record in records],
+    "mirrored": mirrored,
+}
+
+
+@pytest.fixture(scope="module")
+def unseen() -> list[FrameRecord]:
+    return usable(synthetic_store(4, 20, seed=5))
+
+
+@pytest.fixture(scope="module")
+def default_hgb(store_records, tmp_path_factory):
+    return METHODS["hgb"](store_records, make_config(), tmp_path_factory.mktemp("hgb"), QUIET)
+
+
+@pytest.mark.parametrize("camera", CAMERAS)
+def test_the_default_representation_and_its_decisions_do_not_depend_on_the_camera(default_hgb, unseen, camera):
+    assert default_hgb.config.representation == "invariant"
+    copies = CAMERAS[camera](unseen)
+    original, _ = feature_matrix(unseen, "invariant")
+    np.testing.assert_allclose(feature_matrix(copies, "invariant")[0], original, atol=1e-4)
+    decisions = default_hgb.predict_proba(unseen) >= 0.5
+    assert 0 < decisions.sum() < len(decisions)
+    assert np.array_equal(default_hgb.predict_proba(copies) >= 0.5, decisions)
+
+
+@pytest.mark.parametrize("camera", CAMERAS)
+def test_the_papers_absolute_representation_depends_on_the_camera(unseen, camera):
+    original, _ = feature_matrix(unseen, "absolute")
+    assert not np.allclose(feature_matrix(CAMERAS[camera](unseen), "absolute")[0], original, atol=1e-4)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    scale=st.floats(0.25, 4.0),
+    dx=st.floats(-1000.0, 1000.0),
+    dy=st.floats(-1000.0, 1000.0),
+    mirror=st.booleans(),
+)
+def test_invariant_features_hold_for_any_camera_distance_and_position(unseen, scale, dx, dy, mirror):
+    records = unseen[:20]
+    copies = [moved(mirror_record(record) if mirror else record, scale, dx, dy) for record in records]
+    np.testing.assert_allclose(
+        feature_matrix(copies, "invariant")[0], feature_matrix(records, "invariant")[0], atol=1e-4
+    )
+
+
+# --- scikit-learn methods: tensors only, the same numbers as scikit-learn -------------------------------
+
+
+@pytest.fixture(scope="module")
+def with_sentinels(store_records):
+    """`relative` inputs hold the -999 sentinel (no face, no object); the no-object rule off, so every
+    probability is the model's own."""
+    config = make_config(representation="relative", no_object_rule=False)
+    x, _ = classifier_inputs(store_records, config)
+    assert (x == ANGLE_SENTINEL).any(axis=1).sum() >= 5
+    return config, x, training_labels(store_records, False).astype(int)
+
+
+@pytest.fixture(scope="module")
+def fitted_pairs(store_records, with_sentinels, tmp_path_factory):
+    """Each method's predictor, and scikit-learn's own model fitted as the method fits it, with the
+    function that makes its inputs."""
+    config, x, y = with_sentinels
+    folder = tmp_path_factory.mktemp("sk")
+    hgb = HistGradientBoostingClassifier(**sklearn_methods.HGB_SETTINGS, early_stopping=False, random_state=0)
+    standardiser = Standardiser.fit(x)
+    logreg = LogisticRegression(**sklearn_methods.LOGREG_SETTINGS, random_state=0)
+    with sklearn_methods.one_thread():  # as the methods fit: many OpenMP threads crawl on a busy machine
+        hgb.fit(x, y)
+        logreg.fit(standardiser.transform(x), y)
+    return {
+        "hgb": (METHODS["hgb"](store_records, config, folder, QUIET), hgb, lambda rows: rows),
+        "logreg": (METHODS["logreg"](store_records, config, folder, QUIET), logreg, standardiser.transform),
+    }
+
+
+@pytest.mark.parametrize("method", ["hgb", "logreg"])
+def test_tensor_checkpoint_predictions_equal_scikit_learns(fitted_pairs, store_records, with_sentinels, method):
+    predictor, model, prepare = fitted_pairs[method]
+    _, x, _ = with_sentinels
+    with sklearn_methods.one_thread():
+        expected = model.predict_proba(prepare(x))[:, 1]
+    np.testing.assert_allclose(predictor.predict_proba(store_records), expected, rtol=0, atol=1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    method=st.sampled_from(["hgb", "logreg"]),
+    rows=st.lists(
+        st.lists(st.one_of(st.just(ANGLE_SENTINEL), st.floats(-1000.0, 1000.0, width=32)), min_size=26, max_size=26),
+        min_size=1,
+        max_size=8,
+    ),
+)
+def test_tensor_predictions_equal_scikit_learns_on_any_inputs(fitted_pairs, method, rows):
+    predictor, model, prepare = fitted_pairs[method]
+    x = np.asarray(rows, dtype=np.float32)
+    probabilities = 1 / (1 + np.exp(-np.clip(predictor.logits(x), -60, 60)))
+    with sklearn_methods.one_thread():
+        expected = model.predict_proba(prepare(x))[:, 1]
+    np.testing.assert_allclose(probabilities, expected, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["hgb", "logreg"])
+def test_sklearn_methods_round_trip_through_train_and_predict(cli, store_path, store_records, tmp_path, method):
+    run = tmp_path / "run"
+    result = cli("train", store_path, "-o", run, "--method", method, "-r", "relative")
+    assert result.exit_code == 0, result.stderr
+    checkpoint = torch.load(run / "model.pt", weights_only=True)
+    assert checkpoint["method"] == method and checkpoint["representation"] == "relative"
+    assert all(isinstance(value, torch.Tensor) for value in checkpoint["parameters"].values())
+    in_memory = METHODS[method](store_records, make_config(representation="relative", method=method), tmp_path, QUIET)
+    loaded = load_predictor(run)
+    ok = [record for record in store_records if record.ok]
+    assert loaded.predict_proba(ok).tolist() == in_memory.predict_proba(ok).tolist()
+    out = tmp_path / "predictions.jsonl"
+    assert cli("predict", store_path, "-m", run, "-o", out, "--no-events").exit_code == 0
+    lines = {line["key"]: line["probability"] for line in map(json.loads, out.read_text().splitlines())}
+    assert [lines[record.key] for record in ok] == in_memory.predict_proba(ok).tolist()
+
+
+# --- temporal context ---------------------------------------------------------------------------------
+
+
+def two_videos() -> list[FrameRecord]:
+    """Videos a and b interleaved; the object moves 10 px right per frame of a; a/2 has no face."""
+
+    def shifted(video: str, index: int, offset: float, yaw: float | None) -> FrameRecord:
+        box = [BOX[0] + offset, BOX[1], BOX[2] + offset, BOX[3]]
+        faces = () if yaw is None else ([yaw, -5.0, 2.5],)
+        record = frame(objects=(box,), faces=faces, label=1)
+        return record.model_copy(update={"video_name": video, "frame": index})
+
+    a = [shifted("a", i, 10.0 * i, yaw) for i, yaw in enumerate([10.0, 20.0, None, 40.0])]
+    b = [shifted("b", i, 100.0 * (i + 1), 10.0) for i in range(2)]
+    return [a[0], b[0], a[1], b[1], a[2], a[3]]
+
+
+def context_columns(records: list[FrameRecord], *names: str) -> list[list[float]]:
+    link_videos(records)
+    x, columns = classifier_inputs(records, make_config(representation="absolute", context=2))
+    return [x[:, columns.index(name)].tolist() for name in names]
+
+
+def test_context_averages_the_frame_and_its_two_predecessors_of_the_same_video_only():
+    # rows: a/0, b/0, a/1, b/1, a/2, a/3; object centre x: a 120, 130, 140, 150; b 220, 320
+    cx_mean, cx_delta, yaw_mean, yaw_delta = context_columns(
+        two_videos(), "object_cx_mean2", "object_cx_delta2", "yaw_mean2", "yaw_delta2"
+    )
+    assert cx_mean == [120.0, 220.0, 125.0, 270.0, 130.0, 140.0]
+    assert cx_delta == [0.0, 0.0, 5.0, 50.0, 10.0, 10.0]
+    # a/2's missing yaw (the sentinel) is left out of the means; its delta is 0
+    assert yaw_mean == [10.0, 10.0, 15.0, 10.0, 15.0, 30.0]
+    assert yaw_delta == [0.0, 0.0, 5.0, 0.0, 0.0, 10.0]
+
+
+def test_context_looks_back_only():
+    (everything,) = context_columns(two_videos(), "object_cx_mean2")
+    earlier = [record for record in two_videos() if (record.video_name, record.frame) != ("a", 3)]
+    (without_last,) = context_columns(earlier, "object_cx_mean2")
+    assert without_last == everything[:5]
+
+
+def test_predict_gives_evals_probabilities_for_a_context_model(cli, monkeypatch, store_path, tmp_path):
+    original, seen = METHODS["hgb"], []
+
+    def spy(records, config, store_dir, reporter):
+        predictor = original(records, config, store_dir, reporter)
+        inner = predictor.predict_proba
+
+        def recorded(test):
+            probabilities = inner(test)
+            seen.append((predictor, [record.key for record in test], probabilities.tolist()))
+            return probabilities
+
+        predictor.predict_proba = recorded
+        return predictor
+
+    monkeypatch.setitem(METHODS, "hgb", spy)
+    evaluate(store_path, tmp_path / "eval", split_by="video", n_splits=2, overrides={"context": 2})
+    predictor, keys, probabilities = seen[0]
+    assert predictor.config.context == 2 and len(keys) > 20
+    predictor.save(tmp_path / "model")
+    out = tmp_path / "predictions.jsonl"
+    assert cli("predict", store_path, "-m", tmp_path / "model", "-o", out, "--no-events").exit_code == 0
+    lines = {line["key"]: line["probability"] for line in map(json.loads, out.read_text().splitlines())}
+    assert [lines[key] for key in keys] == probabilities
+
+
+# --- module ablation ------------------------------------------------------------------------------------
+
+ARM = ["upper_arm", "forearm", "extension", "extension_ratio", "elbow_cosine", "wrist_dx", "wrist_dy", "elbow_dy"]
+MODULE_COLUMNS = {
+    "object": ["object_present", "object_w", "object_h", "object_size", "object_dx", "object_dy", "object_dy_nose"]
+    + ["holding_wrist_object_distance", "other_wrist_object_distance"],
+    "keypoints": ["person_present", "shoulder_over_height", "shoulder_over_width", "eye_distance"]
+    + [f"{arm}_{name}" for arm in ("holding", "other") for name in ARM],
+    "head-pose": ["face_present", "yaw_to_holding_side", "abs_yaw", "pitch_scaled", "roll_to_holding_side"],
+    "confidences": [f"{arm}_{joint}_confidence" for arm in ("holding", "other") for joint in ("wrist", "elbow")]
+    + ["mean_confidence"],
+}
+
+
+def test_the_modules_share_the_invariant_columns_out():
+    assert sorted(name for names in MODULE_COLUMNS.values() for name in names) == sorted(INVARIANT_NAMES)
+    assert set(MODULE_COLUMNS) == set(catalog.MODULES)
+
+
+@pytest.mark.parametrize("module", catalog.MODULES)
+def test_without_removes_exactly_its_modules_columns(unseen, module):
+    config = make_config(without=[module])
+    kept = [name for name in INVARIANT_NAMES if name not in MODULE_COLUMNS[module]]
+    assert input_names(config, INVARIANT_NAMES) == kept
+    x, names = classifier_inputs(unseen, config)
+    full, _ = feature_matrix(unseen, "invariant")
+    assert names == kept
+    np.testing.assert_array_equal(x, full[:, [INVARIANT_NAMES.index(name) for name in kept]])
+
+
+@pytest.mark.parametrize("command", ["train", "eval"])
+def test_an_unknown_module_is_one_line(cli, store_path, tmp_path, command):
+    result = cli(command, store_path, "-o", tmp_path / "run", "--without", "object", "--without", "nose")
+    assert result.exit_code == 1
+    assert result.stderr == (
+        "error: --without 'nose': Input should be 'object', 'keypoints', 'head-pose' or 'confidences'\n"
+    )
+    assert not (tmp_path / "run").exists()
+
+
+# --- the names in the help, and the registries ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", ["train", "eval"])
+def test_help_lists_every_representation_and_method(cli, monkeypatch, command):
+    monkeypatch.setenv("COLUMNS", "300")
+    text = " ".join(cli(command, "--help").stdout.split())
+    assert f"Feature representation: {', '.join(catalog.REPRESENTATIONS)}." in text
+    assert f"Classifier: {', '.join(catalog.METHODS)}." in text
+
+
+def test_the_catalog_names_the_registries():
+    assert set(catalog.REPRESENTATIONS) == set(features.REPRESENTATIONS)
+    assert set(catalog.METHODS) == set(METHODS)
+    assert catalog.DEFAULT_REPRESENTATION in features.REPRESENTATIONS and catalog.DEFAULT_METHOD in METHODS
+    modules = {features.feature_module(name) for rep in features.REPRESENTATIONS.values() for name in rep.names}
+    assert modules == set(catalog.MODULES)
+
+
+# --- old artifacts keep loading ----------------------------------------------------------------------------
+
+
+def test_metrics_without_scoring_load_as_stored(monkeypatch, store_path, tmp_path):
+    register_fixed(monkeypatch)
+    evaluate(store_path, tmp_path, methods=["fixed"], n_splits=1)
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    data["results"] = [
+        {name: value for name, value in result.items() if name not in ("scoring", "pooled", "per_video", "interval")}
+        for result in data["results"]
+        if result["scoring"] == "stored"
+    ]
+    old = Metrics.model_validate(data)
+    assert [(r.scoring, r.pooled, r.per_video, r.interval) for r in old.results] == [("stored", None, [], None)]
+
+
+def test_an_mlp_checkpoint_from_before_context_without_and_augment_loads_and_predicts(store_records, tmp_path):
+    predictor = fit_mlp(store_records, make_config(method="mlp", epochs=2, hidden=[4]), tmp_path, QUIET)
+    checkpoint = predictor.checkpoint()
+    for name in ("context", "without", "augment"):
+        del checkpoint["config"][name]
+    (tmp_path / "old").mkdir()
+    torch.save(checkpoint, tmp_path / "old" / "model.pt")
+    loaded = load_predictor(tmp_path / "old")
+    assert (loaded.config.context, loaded.config.without, loaded.config.augment) == (0, [], [])
+    assert loaded.predict_proba(store_records).tolist() == predictor.predict_proba(store_records).tolist()
+
+
+# --- the library's own fixes -------------------------------------------------------------------------
 
 
 def test_hgb_fits_on_one_thread(monkeypatch, tmp_path):
@@ -47,17 +574,3 @@ def test_the_bootstrap_auc_is_roc_auc_score(pairs):
     if len(set(labels.tolist())) < 2:
         return
     assert rank_auc(labels, scores) == pytest.approx(roc_auc_score(labels, scores), abs=1e-12)
-
-
-def test_video_bootstrap_interval_is_the_percentiles_of_roc_auc_score():
-    rng = np.random.default_rng(3)
-    videos = np.repeat([f"v{i}" for i in range(6)], 5)
-    labels, scores = rng.integers(0, 2, 30), rng.random(30).astype(np.float32)
-    interval = video_bootstrap(videos, labels, scores, 0.5, seed=4)
-    draw = np.random.default_rng([4, 2])
-    aucs = []
-    for _ in range(interval.resamples):
-        rows = np.concatenate([np.flatnonzero(videos == f"v{i}") for i in draw.integers(0, 6, 6)])
-        if len(set(labels[rows].tolist())) == 2:
-            aucs.append(roc_auc_score(labels[rows], scores[rows]))
-    assert interval.roc_auc == pytest.approx(np.percentile(aucs, [2.5, 97.5]).tolist(), abs=1e-12)
