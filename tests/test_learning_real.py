@@ -1,0 +1,51 @@
+"""Issue 9's targets on the real recordings: the paper authors' released feature store (kwan2020), read from
+`../shared/datasets/kwan2020/` beside the repository and never copied into it; skipped where it is absent."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from handover_cli.stages.evaluate import evaluate
+
+KWAN2020 = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "kwan2020" / "post_processing.json"
+VIDEOS = [f"video_{index}_ml.json" for index in range(1, 26)]
+
+
+@pytest.fixture(scope="module")
+def kwan2020() -> Path:
+    if not KWAN2020.is_file():
+        pytest.skip(
+            f"{KWAN2020} is absent (the authors' feature store; `handover datasets fetch kwan2020` downloads it)"
+        )
+    return KWAN2020
+
+
+def test_the_default_mlp_beats_the_paper_by_frame(kwan2020, tmp_path):
+    # The issue's target: 5 splits, seed 0, rule scoring. Split 0 alone gives 0.932 / 0.958, below the
+    # absolute target: the target is a mean over splits, as the paper's is.
+    results = evaluate(kwan2020, tmp_path, representations=["relative", "absolute"], methods=["mlp"])["frame"].results
+    accuracy = {r.representation: r.mean.accuracy for r in results if r.scoring == "rule"}
+    assert accuracy["relative"] >= 0.92
+    assert accuracy["absolute"] >= 0.96
+    stored = {r.representation: r.mean.accuracy for r in results if r.scoring == "stored"}
+    # a handover whose object the detector missed cannot be recovered: the stored scoring is lower
+    assert all(stored[name] < accuracy[name] for name in accuracy)
+
+
+def test_the_default_eval_by_video_reports_every_video_and_an_interval(kwan2020, cli, tmp_path):
+    result = cli("eval", kwan2020, "-o", tmp_path, "--split-by", "video")
+    assert result.exit_code == 0, result.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert [(r["representation"], r["method"], r["scoring"]) for r in metrics["results"]] == [
+        ("invariant", "hgb", "rule"),
+        ("invariant", "hgb", "stored"),
+    ]
+    for entry in metrics["results"]:
+        assert sorted(video["video"] for video in entry["per_video"]) == sorted(VIDEOS)
+        assert sum(video["n"] for video in entry["per_video"]) == 2358
+        for name in ("accuracy", "roc_auc"):
+            low, high = entry["interval"][name]
+            assert low <= entry["pooled"][name] <= high, (entry["scoring"], name)
