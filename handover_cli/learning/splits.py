@@ -1,5 +1,5 @@
 """Train/test splits: by frame (random 80/20, class-balanced test set), the authors' own split (`paper`: each
-class of video 80/20 at random), and by-video folds (whole videos held out, so no frame of a test video is ever
+class 80/20 at random), and by-video folds (whole videos held out, so no frame of a test video is ever
 trained on; leave-one-out is one fold per video)."""
 
 from __future__ import annotations
@@ -63,20 +63,17 @@ def frame_splits(records: Sequence[FrameRecord], n_splits: int, seed: int, test_
 
 
 def paper_splits(records: Sequence[FrameRecord], n_splits: int, seed: int, test_fraction: float) -> list[Split]:
-    """The authors' split (`train_MLP_localize.py`): the frames of the handover videos and those of the other
-    videos (by each video's majority label) each go test_fraction to test at random; frames of every video
-    sit on both sides, and the test set keeps the data's class balance."""
-    by_video: dict[str, list[FrameRecord]] = defaultdict(list)
-    for record in records:
-        by_video[record.video_name].append(record)
-    majority = {video: _majority(rows) for video, rows in by_video.items()}
+    """The authors' split (`train_MLP_localize.py`): their file holds the positive frames first and they cut it
+    where those end (record 1,186 of kwan2020), splitting each block test_fraction to test at random. So: the
+    frames labelled 1 and the frames labelled 0, each split at random; frames of every video sit on both sides,
+    and the test set keeps the data's class balance."""
     keys = np.asarray([record.key for record in records])
-    blocks = [np.flatnonzero([majority[r.video_name] == kind for r in records]) for kind in (1, 0)]
+    labels = np.asarray([record.label for record in records])
     rng = np.random.default_rng(seed)
     splits = []
     for index in range(n_splits):
         test = np.zeros(len(records), dtype=bool)
-        for block in blocks:
+        for block in (np.flatnonzero(labels == 1), np.flatnonzero(labels == 0)):
             take = min(int(round(test_fraction * len(block))), max(0, len(block) - 1))
             test[rng.choice(block, size=take, replace=False)] = True
         splits.append(Split(index=index, train=keys[~test].tolist(), test=keys[test].tolist()))
