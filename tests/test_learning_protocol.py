@@ -4,6 +4,7 @@ module ablation, the help's names and old artifacts."""
 
 from __future__ import annotations
 
+import io
 import json
 from collections import Counter
 
@@ -27,8 +28,9 @@ from handover_cli.learning.metrics import rank_auc, record_labels, score
 from handover_cli.learning.mlp import Standardiser, fit_mlp
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.splits import make_splits
-from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile
+from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
+from handover_cli.stages.predict import PredictConfig, PredictSession
 from handover_cli.store import atomic_write_json
 from handover_cli.synthetic import synthetic_store, write_store
 
@@ -458,6 +460,23 @@ def test_predict_gives_evals_probabilities_for_a_context_model(cli, monkeypatch,
     assert cli("predict", store_path, "-m", tmp_path / "model", "-o", out, "--no-events").exit_code == 0
     lines = {line["key"]: line["probability"] for line in map(json.loads, out.read_text().splitlines())}
     assert [lines[key] for key in keys] == probabilities
+
+
+def test_a_video_classified_a_frame_at_a_time_keeps_its_context(store_path, tmp_path):
+    """predict feeds a video's frames one by one (as they are decoded): context must still reach back."""
+    records = [record for record in load_feature_store(store_path).frames if record.ok]
+    link_videos(records)
+    config = make_config(context=2, method="hgb")
+    predictor = METHODS["hgb"](records, config, tmp_path, QUIET)
+    video = [record for record in records if record.video_name == records[0].video_name]
+    expected = predictor.predict_proba(video).tolist()
+    out = io.StringIO()
+    session = PredictSession(predictor, PredictConfig(model=tmp_path, events=False), out, None)
+    for record in video:
+        decoded = record.model_copy()
+        decoded.previous = None  # as a frame freshly decoded from the video
+        session.run([decoded], None, [None], from_video=True)
+    assert [json.loads(line)["probability"] for line in out.getvalue().splitlines()] == expected
 
 
 # --- module ablation ------------------------------------------------------------------------------------

@@ -7,7 +7,6 @@ line follows the frame where a video's decision changes. Progress and notices go
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import dataclasses
 import itertools
@@ -27,7 +26,7 @@ from handover_cli.drawing import annotate_frame
 from handover_cli.errors import InputError, OutputError
 from handover_cli.frames import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
 from handover_cli.learning.features import has_object
-from handover_cli.learning.inputs import classifier_inputs, link_videos
+from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
 from handover_cli.perception.objects import resolve_classes
@@ -246,7 +245,7 @@ class PredictSession:
         self.summary = PredictSummary()
         self._smoothers: dict[str, Smoother] = {}
         self._detectors: dict[str, OnsetDetector] = {}
-        self._recent: dict[str, collections.deque[FrameRecord]] = {}
+        self._last: dict[str, FrameRecord] = {}
 
     def emit_events(self, from_video: bool) -> bool:
         return self.events if self.events is not None else from_video or self.smoothing.method != "none"
@@ -261,9 +260,10 @@ class PredictSession:
         """`records` in the order to write them (each video in frame order); `images` one RGB image (or None)
         per record to annotate, None for no annotation; `files` each record's image path relative to `self.base`."""
         ok = [record for record in records if record.ok]
-        link_videos(ok)
+        self._link(ok)
         probabilities = iter(self._probabilities(ok))
         values = iter(self._feature_rows(ok))
+        self._trim()
         events = self.emit_events(from_video)
         images = itertools.repeat(None, len(records)) if images is None else images
         for record, image, file in zip(records, images, files, strict=True):
@@ -282,19 +282,30 @@ class PredictSession:
                     self.annotator.image(record, image, probability, decision)
 
     def classify_next(self, record: FrameRecord, events: bool) -> tuple[PredictionLine, OnsetEvent | None]:
-        """One frame of a stream, frames arriving in order: its temporal context is the stream's previous
-        frames (only as many as the model's context looks back, so a long run holds no chain of records)."""
+        """One frame of a stream, frames arriving in order."""
         if not record.ok:
             return self.decide(record, None, None, {}, events)
-        recent = self._recent.setdefault(record.video_name, collections.deque())
-        record.previous = recent[-1] if recent else None
-        recent.append(record)
-        if len(recent) > getattr(self.predictor.config, "context", 0) + 1:
-            recent.popleft()
-            recent[0].previous = None
+        self._link([record])
         (probability,) = self._probabilities([record])
         (features,) = self._feature_rows([record])
+        self._trim()
         return self.decide(record, None, probability, features, events)
+
+    def _link(self, records: Sequence[FrameRecord]) -> None:
+        """Temporal context: each record (in frame order per video) follows the previous frame of its video,
+        also one given in an earlier call (a video or a stream is classified a frame at a time)."""
+        for record in records:
+            record.previous = self._last.get(record.video_name)
+            self._last[record.video_name] = record
+
+    def _trim(self) -> None:
+        """Keep only as many previous frames as the model's context looks back, so a long run holds no chain."""
+        for record in self._last.values():
+            for _ in range(getattr(self.predictor.config, "context", 0)):
+                if record.previous is None:
+                    break
+                record = record.previous
+            record.previous = None
 
     def decide(
         self, record: FrameRecord, file: str | None, probability: float | None, features: dict[str, float], events: bool
