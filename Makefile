@@ -29,7 +29,7 @@ bench: install
 	$(PY) benchmarks/eval_speed.py
 
 demo: install
-	$(PY) -m handover_cli.demo demo
+	$(PY) -m handover_cli.dev.demo demo
 
 # --strict: a broken link or anchor fails the build; the reference pages are generated (docs/hooks.py).
 docs: install

@@ -16,8 +16,8 @@ from pathlib import Path
 import torch
 
 from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.stages.evaluate import evaluate
-from handover_cli.synthetic import synthetic_store, write_store
 
 
 def main() -> None:

@@ -3,7 +3,7 @@ not depend on the weights' values).
 
     .venv/bin/python benchmarks/image_methods_speed.py [--frames 64 --resolution 128 --batch-size 16]
 
-Frames are 640x480 JPEGs made from a synthetic store (`handover_cli.synthetic`: noise with the object's box filled
+Frames are 640x480 JPEGs made from a synthetic store (`handover_cli.dev.synthetic`: noise with the object's box filled
 in). Per method it prints: decoding/rendering the frames once (cached afterwards) plus one end-to-end epoch, one
 end-to-end epoch alone, the frozen-backbone feature pass (once per image), a head-only epoch, and prediction, in
 wall-clock seconds and seconds per frame. Each "epoch" is one whole fit (building the network included).
@@ -21,10 +21,10 @@ import torch
 from PIL import Image
 
 from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import synthetic_store
 from handover_cli.learning import image_methods
 from handover_cli.learning.image_methods import IMAGE_FITS
 from handover_cli.schemas import TrainConfig
-from handover_cli.synthetic import synthetic_store
 
 
 def frames_store(folder: Path, n_frames: int):

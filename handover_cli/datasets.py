@@ -16,7 +16,7 @@ from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import HandoverError, InputError
-from handover_cli.store import atomic_open, sha256_file
+from handover_cli.io.store import atomic_open, sha256_file
 
 DEFAULT_ROOT = Path("datasets")
 CHUNK = 1 << 16

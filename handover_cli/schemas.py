@@ -18,8 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError,
 
 from handover_cli import __version__
 from handover_cli.errors import SchemaError
+from handover_cli.io.store import read_json, sha256_file, validate, validation_message
 from handover_cli.selection import largest_index, select_face
-from handover_cli.store import read_json, sha256_file, validate, validation_message
 from handover_cli.vocab import COCO_CATEGORIES, COCO_KEYPOINT_NAMES
 
 SCHEMA_VERSION = 1

@@ -7,8 +7,8 @@ import json
 
 import cv2
 
-from handover_cli import demo
-from handover_cli.demo import CLIP_FPS, CLIP_SECONDS, run_demo, write_clip
+from handover_cli.dev import demo
+from handover_cli.dev.demo import CLIP_FPS, CLIP_SECONDS, run_demo, write_clip
 from handover_cli.errors import MissingWeightsError
 
 

@@ -12,7 +12,15 @@ from pathlib import Path
 import pytest
 
 from handover_cli import schemas
-from handover_cli.reference import ARTIFACTS, artifacts_markdown, cell, cli_markdown, root_command, visible_params, walk
+from handover_cli.dev.reference import (
+    ARTIFACTS,
+    artifacts_markdown,
+    cell,
+    cli_markdown,
+    root_command,
+    visible_params,
+    walk,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 README_MAX_LINES = 250
@@ -48,7 +56,7 @@ def test_every_command_and_every_option_is_in_the_cli_reference():
 def test_an_option_added_to_the_app_appears_in_the_reference_without_a_docs_change(monkeypatch):
     import typer
 
-    from handover_cli import reference
+    from handover_cli.dev import reference
 
     extra = typer.Typer()
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handover_cli import drawing
+from handover_cli.render import drawing
 from handover_cli.schemas import FrameRecord
 
 BLACK = (0, 0, 0)

@@ -8,12 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.learning.metrics import metric_values, summarise
 from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FrameRecord, SplitMetrics
 from handover_cli.stages.evaluate import evaluate
-from handover_cli.synthetic import legacy_items, synthetic_store, write_store
 
 FAST = ["--method", "mlp", "--epochs", "40", "--hidden", "32", "--splits", "3"]
 METRIC_KEYS = {"accuracy", "precision", "recall", "f1", "roc_auc"}

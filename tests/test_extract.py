@@ -11,9 +11,9 @@ import pytest
 import torch
 from PIL import Image
 
-from handover_cli import frames
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, MissingWeightsError, OutputError
+from handover_cli.io import frames
 from handover_cli.schemas import HeadPose, KeypointDetection, ModelInfo, ObjectDetection, load_feature_store
 from handover_cli.stages import extract as extract_stage
 from handover_cli.stages.extract import (

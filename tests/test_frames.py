@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from handover_cli import frames, video
 from handover_cli.errors import InputError
-from handover_cli.frames import (
+from handover_cli.io import frames, video
+from handover_cli.io.frames import (
     ImageTask,
     SliceOptions,
     decode_image,
@@ -22,8 +22,8 @@ from handover_cli.frames import (
     parse_frame_index,
     plan_frames,
 )
+from handover_cli.io.store import atomic_write_json, sha256_file
 from handover_cli.schemas import FramesManifest, ManifestFrame, ManifestVideo
-from handover_cli.store import atomic_write_json, sha256_file
 
 
 def png_bytes(image: Image.Image, **params) -> bytes:

@@ -17,9 +17,10 @@ import pytest
 import torch
 from PIL import Image
 
-from handover_cli import store
 from handover_cli.errors import InputError, OutputError
-from handover_cli.frames import plan_frames
+from handover_cli.io import store
+from handover_cli.io.frames import plan_frames
+from handover_cli.io.store import Sidecar, atomic_open, atomic_write_json, remove_stale_temps, sha256_file
 from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet
 from handover_cli.schemas import (
     FeatureStore,
@@ -36,7 +37,6 @@ from handover_cli.stages import extract as extract_stage
 from handover_cli.stages.extract import ExtractConfig, extract, iter_extract, sidecar_path
 from handover_cli.stages.label import LabelBook
 from handover_cli.stages.predict import PredictSummary, _store_images
-from handover_cli.store import Sidecar, atomic_open, atomic_write_json, remove_stale_temps, sha256_file
 
 ROOT = Path(__file__).resolve().parents[1]
 CPU = torch.device("cpu")
@@ -314,7 +314,7 @@ def dead_pid() -> int:
 def test_kill_9_during_an_atomic_write_leaves_a_temp_the_next_write_removes(tmp_path):
     target = tmp_path / "feats.json"
     code = (
-        "import os, sys; from pathlib import Path; from handover_cli.store import atomic_open\n"
+        "import os, sys; from pathlib import Path; from handover_cli.io.store import atomic_open\n"
         "with atomic_open(Path(sys.argv[1])) as handle:\n"
         "    handle.write(b'half'); handle.flush(); os._exit(137)\n"
     )

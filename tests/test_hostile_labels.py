@@ -18,9 +18,9 @@ from hypothesis import strategies as st
 from test_label import audit_of, make_dataset, stored_labels, unlabelled, write_csv
 from test_labeller_api import Served
 
+from handover_cli.io.store import lock_path
 from handover_cli.stages import label as label_stage
 from handover_cli.stages.label import Assignment, LabelBook, ranges_layer, replay, run_label
-from handover_cli.store import lock_path
 
 ROOT = Path(__file__).resolve().parents[1]
 LEGACY_SAMPLE = Path(__file__).parent / "data" / "legacy_sample.json"

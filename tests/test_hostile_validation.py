@@ -16,7 +16,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError, OutputError, SchemaError
+from handover_cli.io.store import atomic_write_json
 from handover_cli.learning.features import feature_matrix
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.mlp import fit_mlp
@@ -24,8 +26,6 @@ from handover_cli.learning.presets import make_config
 from handover_cli.schemas import TrainConfig, load_feature_store
 from handover_cli.stages import predict as predict_stage
 from handover_cli.stages import train as train_stage
-from handover_cli.store import atomic_write_json
-from handover_cli.synthetic import legacy_items, synthetic_store, write_store
 
 NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
 DETECTIONS = ("object_detection", "keypoint_detection", "head_pose_estimation")

@@ -12,11 +12,11 @@ from torchvision.models import alexnet
 
 from handover_cli.console import QUIET
 from handover_cli.errors import InputError, MissingWeightsError
+from handover_cli.io.store import atomic_write_json
 from handover_cli.learning import image_methods
 from handover_cli.learning.image_methods import IMAGE_FITS, ImagePredictor, imagenet_weights_path
 from handover_cli.learning.methods import METHODS, load_predictor
 from handover_cli.schemas import FeatureStore, FrameRecord, KeypointDetection, ObjectDetection, TrainConfig
-from handover_cli.store import atomic_write_json
 
 TINY = {"resolution": 64, "epochs": 1, "batch_size": 4, "pretrained": False}
 NO_OBJECT = 5

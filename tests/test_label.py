@@ -10,10 +10,10 @@ import pytest
 from PIL import Image
 
 from handover_cli.errors import InputError
+from handover_cli.io.store import atomic_write_json
 from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
 from handover_cli.stages import label as label_stage
 from handover_cli.stages.label import LabelBook, run_label
-from handover_cli.store import atomic_write_json
 
 VIDEOS = {"cam1": [0, 10, 20, 30, 40, 50], "cam2": [0, 10, 20, 30]}
 WIDTH, HEIGHT = 64, 48

@@ -20,6 +20,8 @@ from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
 from test_features import BOX, frame
 
 from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.io.store import atomic_write_json
 from handover_cli.learning import catalog, features, sklearn_methods
 from handover_cli.learning.features import ANGLE_SENTINEL, INVARIANT_NAMES, feature_matrix, training_labels
 from handover_cli.learning.inputs import classifier_inputs, input_names, link_videos, mirror_record, mirrored
@@ -31,8 +33,6 @@ from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.predict import PredictConfig, PredictSession
-from handover_cli.store import atomic_write_json
-from handover_cli.synthetic import synthetic_store, write_store
 
 
 def usable(store) -> list[FrameRecord]:

@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from handover_cli import drawing
 from handover_cli.console import QUIET, Reporter
+from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
+from handover_cli.io.store import atomic_write_json
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.mlp import fit_mlp
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.temporal import SmoothingConfig, hysteresis, onset_events
+from handover_cli.render import drawing
 from handover_cli.schemas import FeatureStore, PredictionLine
 from handover_cli.stages.predict import PredictConfig, in_video_order, predict
 from handover_cli.stages.train import train
-from handover_cli.store import atomic_write_json
-from handover_cli.synthetic import legacy_items, synthetic_store, write_store
 
 
 @pytest.fixture(scope="module")

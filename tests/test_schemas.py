@@ -10,6 +10,7 @@ import pytest
 
 from handover_cli import __version__
 from handover_cli.errors import SchemaError
+from handover_cli.io.store import atomic_write_json, load_artifact
 from handover_cli.schemas import (
     ArtifactMeta,
     FeatureStore,
@@ -37,7 +38,6 @@ from handover_cli.schemas import (
     load_feature_store,
     load_frames_manifest,
 )
-from handover_cli.store import atomic_write_json, load_artifact
 
 LEGACY_SAMPLE = Path(__file__).parent / "data" / "legacy_sample.json"
 META = ArtifactMeta(

@@ -7,15 +7,8 @@ import pytest
 from PIL import Image
 
 from handover_cli.errors import InputError
-from handover_cli.schemas import (
-    FeatureStore,
-    FrameRecord,
-    HeadPose,
-    HeadPoseEstimation,
-    KeypointDetection,
-    ObjectDetection,
-)
-from handover_cli.skeleton_image import (
+from handover_cli.io.store import atomic_write_json
+from handover_cli.render.skeleton_image import (
     CENTRE_COLOUR,
     HEAD_COLOUR,
     KEYPOINT_COLOUR,
@@ -25,7 +18,14 @@ from handover_cli.skeleton_image import (
     head_direction,
     render_skeleton,
 )
-from handover_cli.store import atomic_write_json
+from handover_cli.schemas import (
+    FeatureStore,
+    FrameRecord,
+    HeadPose,
+    HeadPoseEstimation,
+    KeypointDetection,
+    ObjectDetection,
+)
 
 BLACK = (0, 0, 0)
 

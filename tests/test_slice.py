@@ -14,13 +14,13 @@ import cv2
 import numpy as np
 import pytest
 
-from handover_cli import video as video_module
 from handover_cli.errors import InputError
+from handover_cli.io import video as video_module
+from handover_cli.io.store import sha256_file
+from handover_cli.io.video import TruncatedVideoError, VideoInfo, iter_video_frames, probe_video, select_indices
 from handover_cli.schemas import FramesManifest
 from handover_cli.stages import slice as slice_module
 from handover_cli.stages.slice import slice_videos
-from handover_cli.store import sha256_file
-from handover_cli.video import TruncatedVideoError, VideoInfo, iter_video_frames, probe_video, select_indices
 
 W, H, N, FPS = 64, 48, 30, 30.0
 
@@ -437,7 +437,7 @@ def test_ffmpeg_and_opencv_stay_quiet_on_fd_2(videos, tmp_path):
         "import sys\n"
         "from pathlib import Path\n"
         "from handover_cli.errors import InputError\n"
-        "from handover_cli.video import iter_video_frames, probe_video\n"
+        "from handover_cli.io.video import iter_video_frames, probe_video\n"
         "for name in sys.argv[1:]:\n"
         "    try:\n"
         "        list(iter_video_frames(Path(name)))\n"

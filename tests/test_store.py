@@ -7,10 +7,10 @@ import os
 
 import pytest
 
-from handover_cli import store
 from handover_cli.errors import InputError, OutputError, SchemaError
+from handover_cli.io import store
+from handover_cli.io.store import Sidecar, atomic_write_bytes, atomic_write_json, ensure_dir, load_artifact, read_json
 from handover_cli.schemas import InputFile
-from handover_cli.store import Sidecar, atomic_write_bytes, atomic_write_json, ensure_dir, load_artifact, read_json
 
 
 def leftovers(folder) -> list[str]:

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.learning.features import has_object
 from handover_cli.learning.methods import LOADERS, METHODS, load_predictor
@@ -16,7 +17,6 @@ from handover_cli.learning.mlp import fit_mlp, validation_part
 from handover_cli.learning.presets import make_config, parse_hidden
 from handover_cli.schemas import FeatureStore, TrainConfig
 from handover_cli.stages.train import train
-from handover_cli.synthetic import legacy_items, synthetic_store, write_store
 
 FAST = ["--method", "mlp", "--epochs", "40", "--hidden", "32,16", "--val-fraction", "0.15", "--patience", "20"]
 

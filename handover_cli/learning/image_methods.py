@@ -30,12 +30,12 @@ from torchvision.transforms import v2
 from handover_cli.console import Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, MissingWeightsError, first_line
+from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import apply_no_object_rule, training_labels
 from handover_cli.learning.mlp import CHECKPOINT, History
 from handover_cli.perception import weights as weight_registry
+from handover_cli.render.skeleton_image import render_skeleton, source_size_of
 from handover_cli.schemas import FrameRecord, Strict, TrainConfig
-from handover_cli.skeleton_image import render_skeleton, source_size_of
-from handover_cli.store import atomic_write_bytes
 
 CHECKPOINT_FORMAT = 1
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

@@ -16,11 +16,11 @@ from pydantic import ValidationError
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, first_line
+from handover_cli.io.store import first_problem
 from handover_cli.learning.image_methods import IMAGE_FITS, IMAGE_LOADERS
 from handover_cli.learning.mlp import CHECKPOINT, MLPPredictor, fit_mlp
 from handover_cli.learning.sklearn_methods import SKLEARN_FITS, SKLEARN_LOADERS
 from handover_cli.schemas import CheckpointHeader, FrameRecord, TrainConfig
-from handover_cli.store import first_problem
 
 
 class Predictor(Protocol):

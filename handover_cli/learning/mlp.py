@@ -18,10 +18,10 @@ from torch import nn
 from handover_cli.console import Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError
+from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, training_labels
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
 from handover_cli.schemas import FrameRecord, TrainConfig
-from handover_cli.store import atomic_write_bytes
 
 CHECKPOINT = "model.pt"
 CHECKPOINT_FORMAT = 1

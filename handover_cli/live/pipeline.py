@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 
 from handover_cli.console import QUIET, Reporter
-from handover_cli.drawing import annotate_frame, draw_status
 from handover_cli.errors import InputError, first_line
+from handover_cli.io.store import dump_json
 from handover_cli.live.preview import Preview
 from handover_cli.live.sources import (
     Captured,
@@ -35,6 +35,7 @@ from handover_cli.live.sources import (
     open_camera,
     open_stream,
 )
+from handover_cli.render.drawing import annotate_frame, draw_status
 from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
 from handover_cli.stages.predict import (
     PredictConfig,
@@ -45,7 +46,6 @@ from handover_cli.stages.predict import (
     perception_config,
     trained_object_classes,
 )
-from handover_cli.store import dump_json
 
 # Perception options per `--profile`, for those not given on the command line. `fast`: the MobileNet detector and
 # a 320-px shorter side for both detectors (see benchmarks/live_latency.py for what each measures).

@@ -17,6 +17,7 @@ from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
+from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
 from handover_cli.learning.catalog import DEFAULT_REPRESENTATION
 from handover_cli.learning.features import REPRESENTATIONS
 from handover_cli.learning.methods import IMAGE_METHODS, METHODS
@@ -32,7 +33,7 @@ from handover_cli.learning.metrics import (
 )
 from handover_cli.learning.presets import default_method, expand_choices, make_config
 from handover_cli.learning.splits import check_split_options, check_splits, make_splits, n_videos
-from handover_cli.plots import confusion_matrices, roc_curves
+from handover_cli.render.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
     FrameRecord,
@@ -45,7 +46,6 @@ from handover_cli.schemas import (
     input_file,
 )
 from handover_cli.stages.train import fit_method, usable_frames
-from handover_cli.store import atomic_write_json, ensure_dir, read_json, validate
 
 PROTOCOLS = ("frame", "video")
 SPLIT_BY = ("frame", "video", "paper", "both")

@@ -26,7 +26,7 @@ from rich.table import Table
 from handover_cli.console import QUIET, Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line, option_error
-from handover_cli.frames import (
+from handover_cli.io.frames import (
     MANIFEST_NAME,
     Frame,
     FramePlan,
@@ -35,6 +35,8 @@ from handover_cli.frames import (
     plan_frames,
     relative_file,
 )
+from handover_cli.io.store import Sidecar, atomic_write_json, ensure_dir, sha256_bytes
+from handover_cli.io.video import check_selection
 from handover_cli.schemas import (
     MAX_DETECTOR_SIDE,
     MIN_DETECTOR_SIDE,
@@ -50,8 +52,6 @@ from handover_cli.schemas import (
     input_file,
 )
 from handover_cli.selection import largest_index, select_face
-from handover_cli.store import Sidecar, atomic_write_json, ensure_dir, sha256_bytes
-from handover_cli.video import check_selection
 
 SIDECAR_KIND = "extract_sidecar"
 SIDECAR_VERSION = 1

@@ -31,6 +31,7 @@ from torchvision.transforms.functional import pil_to_tensor
 from handover_cli.console import QUIET, Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, option_error
+from handover_cli.io.store import atomic_write_bytes, atomic_write_json, ensure_dir, read_json
 from handover_cli.perception.objects import ARCHS
 from handover_cli.perception.weights import load_torchvision_state, spec
 from handover_cli.schemas import (
@@ -42,7 +43,6 @@ from handover_cli.schemas import (
     FinetuneConfig,
     input_file,
 )
-from handover_cli.store import atomic_write_bytes, atomic_write_json, ensure_dir, read_json
 from handover_cli.vocab import COCO_CATEGORIES
 
 CHECKPOINT = "detector.pt"

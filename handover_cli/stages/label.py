@@ -28,6 +28,7 @@ from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
+from handover_cli.io.store import atomic_write_json, read_json, sha256_file, store_lock, validate
 from handover_cli.schemas import (
     FeatureStore,
     FrameRecord,
@@ -38,10 +39,9 @@ from handover_cli.schemas import (
     load_feature_store,
     now_iso,
 )
-from handover_cli.store import atomic_write_json, read_json, sha256_file, store_lock, validate
 
 if TYPE_CHECKING:
-    from handover_cli.frames import ImageTask
+    from handover_cli.io.frames import ImageTask
 
 AUDIT_NAME = "labels.json"
 FOLDER_STORE = "."  # LabelsAudit.store of a frames folder's labels (no feature store)
@@ -400,7 +400,7 @@ def _open_store(path: Path, output: Path | None, frames: Path | None, notice) ->
 
 def _folder_images(folder: Path, notice) -> dict[str, ImageTask]:
     """Frame key -> the image inside `folder`, keyed exactly as `handover extract` keys the folder."""
-    from handover_cli.frames import ImageTask, plan_frames
+    from handover_cli.io.frames import ImageTask, plan_frames
 
     plan = plan_frames([folder])
     if plan.skipped:

@@ -22,17 +22,17 @@ import cv2
 import numpy as np
 
 from handover_cli.console import QUIET, Reporter
-from handover_cli.drawing import annotate_frame
 from handover_cli.errors import InputError, OutputError
-from handover_cli.frames import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
+from handover_cli.io.frames import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
+from handover_cli.io.store import atomic_open, dump_json, ensure_dir, read_json, sha256_bytes
+from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.learning.features import has_object
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
 from handover_cli.perception.objects import resolve_classes
+from handover_cli.render.drawing import annotate_frame
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, load_feature_store
-from handover_cli.store import atomic_open, dump_json, ensure_dir, read_json, sha256_bytes
-from handover_cli.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.vocab import COCO_CATEGORIES
 
 if TYPE_CHECKING:

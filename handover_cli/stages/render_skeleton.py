@@ -9,9 +9,9 @@ from PIL import Image
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
+from handover_cli.io.store import atomic_write_bytes, ensure_dir
+from handover_cli.render.skeleton_image import render_skeleton, source_size_of
 from handover_cli.schemas import FrameRecord, load_feature_store
-from handover_cli.skeleton_image import render_skeleton, source_size_of
-from handover_cli.store import atomic_write_bytes, ensure_dir
 
 MAX_SIZE = 4096
 

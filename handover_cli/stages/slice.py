@@ -18,6 +18,15 @@ import numpy as np
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
+from handover_cli.io.store import atomic_write_bytes, atomic_write_json, ensure_dir, sha256_bytes, sha256_file
+from handover_cli.io.video import (
+    VIDEO_EXTENSIONS,
+    VideoInfo,
+    check_selection,
+    iter_video_frames,
+    probe_video,
+    select_indices,
+)
 from handover_cli.schemas import (
     ArtifactMeta,
     FramesManifest,
@@ -25,15 +34,6 @@ from handover_cli.schemas import (
     ManifestFrame,
     ManifestVideo,
     load_frames_manifest,
-)
-from handover_cli.store import atomic_write_bytes, atomic_write_json, ensure_dir, sha256_bytes, sha256_file
-from handover_cli.video import (
-    VIDEO_EXTENSIONS,
-    VideoInfo,
-    check_selection,
-    iter_video_frames,
-    probe_video,
-    select_indices,
 )
 
 MANIFEST_NAME = "frames.json"

@@ -12,10 +12,11 @@ from rich.table import Table
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
+from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
-from handover_cli.plots import training_curves
+from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
     ArtifactMeta,
     FeatureStore,
@@ -27,7 +28,6 @@ from handover_cli.schemas import (
     input_file,
     load_feature_store,
 )
-from handover_cli.store import atomic_write_json, ensure_dir
 
 
 def usable_frames(store_path: Path, reporter: Reporter) -> tuple[FeatureStore, list[FrameRecord], int]:

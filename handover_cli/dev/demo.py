@@ -23,7 +23,7 @@ CLIP_FPS = 10
 CLIP_SECONDS = 6
 CLIP_SIZE = (320, 240)
 # Where the demo looks for kwan2020: where `handover datasets fetch` puts it, then the team's shared copy.
-DATASET_ROOTS = (DEFAULT_ROOT, Path(__file__).resolve().parents[1].parent / "shared" / "datasets")
+DATASET_ROOTS = (DEFAULT_ROOT, Path(__file__).resolve().parents[2].parent / "shared" / "datasets")
 
 
 def write_clip(path: Path) -> Path:

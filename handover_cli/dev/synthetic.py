@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from handover_cli.io.store import atomic_write_json
 from handover_cli.schemas import FeatureStore, FrameRecord, StoreMeta
 from handover_cli.selection import largest_index, select_face
-from handover_cli.store import atomic_write_json
 
 WIDTH, HEIGHT = 640, 480
 FRAME_STEP = 5

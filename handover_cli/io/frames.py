@@ -25,8 +25,8 @@ import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
 from handover_cli.errors import InputError
+from handover_cli.io.store import sha256_bytes
 from handover_cli.schemas import FrameRecord, frame_key, load_frames_manifest
-from handover_cli.store import sha256_bytes
 
 IMAGE_EXTENSIONS = frozenset(
     {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".gif", ".ppm", ".pgm", ".pnm"}
@@ -116,7 +116,7 @@ class Frame:
 
 
 def _video_module():
-    from handover_cli import video
+    from handover_cli.io import video
 
     return video
 

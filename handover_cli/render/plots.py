@@ -15,7 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from sklearn.metrics import roc_curve
 
-from handover_cli.store import atomic_write_bytes
+from handover_cli.io.store import atomic_write_bytes
 
 
 def _save(figure: Figure, path: Path) -> Path:
