@@ -21,6 +21,7 @@ from handover_cli.errors import InputError, OutputError
 from handover_cli.io import store
 from handover_cli.io.frames import plan_frames
 from handover_cli.io.store import Sidecar, atomic_open, atomic_write_json, remove_stale_temps, sha256_file
+from handover_cli.labels.book import LabelBook
 from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet
 from handover_cli.schemas import (
     FeatureStore,
@@ -35,7 +36,6 @@ from handover_cli.schemas import (
 )
 from handover_cli.stages import extract as extract_stage
 from handover_cli.stages.extract import ExtractConfig, extract, iter_extract, sidecar_path
-from handover_cli.stages.label import LabelBook
 from handover_cli.stages.predict import PredictSummary, _store_images
 
 ROOT = Path(__file__).resolve().parents[1]

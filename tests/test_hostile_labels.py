@@ -19,8 +19,8 @@ from test_label import audit_of, make_dataset, stored_labels, unlabelled, write_
 from test_labeller_api import Served
 
 from handover_cli.io.store import lock_path
-from handover_cli.stages import label as label_stage
-from handover_cli.stages.label import Assignment, LabelBook, ranges_layer, replay, run_label
+from handover_cli.labels import book as label_book
+from handover_cli.labels.book import Assignment, LabelBook, ranges_layer, replay, run_label
 
 ROOT = Path(__file__).resolve().parents[1]
 LEGACY_SAMPLE = Path(__file__).parent / "data" / "legacy_sample.json"
@@ -59,7 +59,7 @@ def test_a_book_opened_before_another_write_applies_onto_the_files_as_they_are_n
 def test_a_second_writer_waits_for_the_lock_and_keeps_the_first_writers_labels(monkeypatch, feats):
     first, second = LabelBook.open(feats), LabelBook.open(feats)
     paused, second_done = threading.Event(), threading.Event()
-    real_write = label_stage.atomic_write_json
+    real_write = label_book.atomic_write_json
 
     def slow_first_write(path, data):
         if threading.current_thread().name == "first" and not paused.is_set():
@@ -67,7 +67,7 @@ def test_a_second_writer_waits_for_the_lock_and_keeps_the_first_writers_labels(m
             second_done.wait(timeout=1)  # without a lock the second writer finishes meanwhile
         real_write(path, data)
 
-    monkeypatch.setattr(label_stage, "atomic_write_json", slow_first_write)
+    monkeypatch.setattr(label_book, "atomic_write_json", slow_first_write)
     thread = threading.Thread(target=first.apply, args=([Assignment("cam1/0", 1, "a")],), name="first")
     thread.start()
     assert paused.wait(timeout=10)

@@ -11,9 +11,9 @@ from PIL import Image
 
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json
+from handover_cli.labels import book as label_book
+from handover_cli.labels.book import LabelBook, run_label
 from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
-from handover_cli.stages import label as label_stage
-from handover_cli.stages.label import LabelBook, run_label
 
 VIDEOS = {"cam1": [0, 10, 20, 30, 40, 50], "cam2": [0, 10, 20, 30]}
 WIDTH, HEIGHT = 64, 48
@@ -321,14 +321,14 @@ class Crash(Exception):
 
 
 def crash_on_write(monkeypatch, target_name: str):
-    real = label_stage.atomic_write_json
+    real = label_book.atomic_write_json
 
     def write(path, data):
         if Path(path).name == target_name:
             raise Crash(path)
         real(path, data)
 
-    monkeypatch.setattr(label_stage, "atomic_write_json", write)
+    monkeypatch.setattr(label_book, "atomic_write_json", write)
 
 
 def test_a_crash_after_the_journal_write_is_rolled_forward_on_the_next_open(monkeypatch, feats):

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from test_label import audit_of, make_dataset, stored_labels, unlabelled
 
-from handover_cli.labeller.server import make_server
-from handover_cli.stages.label import LabelBook
+from handover_cli.labels.book import LabelBook
+from handover_cli.labels.server import make_server
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")

@@ -22,7 +22,7 @@ from pathlib import Path
 from urllib.parse import parse_qs, unquote, urlsplit
 
 from handover_cli.errors import HandoverError, OutputError
-from handover_cli.stages.label import Assignment, LabelBook, current_user
+from handover_cli.labels.book import Assignment, LabelBook, current_user
 from handover_cli.vocab import COCO_SKELETON
 
 STATIC_DIR = Path(__file__).parent / "static"

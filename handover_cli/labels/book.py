@@ -825,7 +825,7 @@ def serve_labeller(
     reporter: Reporter = QUIET,
 ) -> None:
     """Serve the browser labeller until interrupted; `announce` gets the page's URL once it listens."""
-    from handover_cli.labeller.server import make_server
+    from handover_cli.labels.server import make_server
 
     if not 0 <= port <= 65535:
         raise InputError(f"--port {port}: must be 0 to 65535 (0 picks a free one)")
