@@ -235,7 +235,7 @@ def label_cmd(
     Frames are matched by key (video/frame), never by position; nothing is written unless every row applies
     (see --partial). Every change is also recorded in labels.json beside the store.
     """
-    from handover_cli.labels.book import label
+    from handover_cli.stages.label import label
 
     outcome = label(
         target, csv_path=csv_path, videos=video, ranges=ranges, clear=clear, source=source, partial=partial,
