@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from typing import Annotated, get_origin
+
 import pytest
 
 from handover_cli import __version__
@@ -33,3 +35,17 @@ def test_alias_help_names_its_command(cli, alias, name):
     result = cli(alias, "--help")
     assert result.exit_code == 0
     assert f"Alias of {name}." in " ".join(result.stdout.split())
+
+
+def test_commands_sharing_an_option_type_agree_on_its_default():
+    # The defaults of shared options live in each command's signature (Annotated style), so they could drift apart.
+    from handover_cli.cli import options
+    from handover_cli.dev.reference import root_command, walk
+
+    commands = [command for _, command in walk(root_command()) if not hasattr(command, "commands")]
+    shared = {name: kind.__metadata__[0] for name, kind in vars(options).items() if get_origin(kind) is Annotated}
+    assert len(shared) == 32
+    for name, info in shared.items():
+        uses = [param for command in commands for param in command.params if param.help == info.help]
+        assert len(uses) >= 2, name
+        assert len({(tuple(param.opts), repr(param.default)) for param in uses}) == 1, name

@@ -1,0 +1,104 @@
+"""`slice` and `extract`: videos into frames, frames into a feature store."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from handover_cli.cli import options
+from handover_cli.cli.main import command, reporter
+
+
+@command("slice", aliases=("slice-video",))
+def slice_cmd(
+    inputs: Annotated[list[Path], typer.Argument(metavar="VIDEO_OR_DIR", help="Video files, or folders of videos.")],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "--output", "-o", metavar="FRAMES_DIR", help="Frames go to FRAMES_DIR/<video>/, a manifest to frames.json."
+        ),
+    ],
+    every: Annotated[
+        int, typer.Option("--every", metavar="N", help="Keep frames 0, N, 2N, ... (the paper kept every 10th).")
+    ] = 1,
+    fps: Annotated[
+        float | None,
+        typer.Option("--fps", metavar="F", help="Instead keep F frames per second of video time (not with --every)."),
+    ] = None,
+    start: Annotated[float | None, typer.Option("--start", metavar="S", help="Skip frames before S seconds.")] = None,
+    end: Annotated[float | None, typer.Option("--end", metavar="S", help="Stop before S seconds.")] = None,
+    fmt: Annotated[str, typer.Option("--format", metavar="jpg|png", help="Image format of the frames.")] = "jpg",
+    quality: Annotated[int, typer.Option("--quality", metavar="Q", help="JPEG quality, 1-100 (png is lossless).")] = 95,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Rewrite frames that are already there.")] = False,
+) -> None:
+    """Cut videos into frames (every Nth, or resampled by time) with a manifest.
+
+    Re-running skips frames already written. Prints the manifest's path on stdout.
+    """
+    from handover_cli.stages.slice import MANIFEST_NAME, slice_videos
+
+    slice_videos(
+        inputs,
+        output,
+        every=every,
+        fps=fps,
+        start=start,
+        end=end,
+        fmt=fmt,
+        quality=quality,
+        overwrite=overwrite,
+        reporter=reporter(),
+    )
+    typer.echo(output / MANIFEST_NAME)
+
+
+@command("extract", aliases=("extract-features",))
+def extract_cmd(
+    inputs: Annotated[
+        list[Path],
+        typer.Argument(metavar="INPUT...", help="Frames folders (with or without frames.json), image files or videos."),
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="FEATS_JSON", help="The feature store to write.")],
+    detector: options.Detector = "resnet50",
+    detector_weights: options.DetectorWeights = None,
+    object_class: Annotated[
+        list[str],
+        typer.Option(
+            "--object-class", metavar="NAME", help="Object class, COCO name (repeatable; `any`: all but person)."
+        ),
+    ] = ("apple",),
+    object_score: options.ObjectScore = 0.85,
+    person_score: options.PersonScore = 0.85,
+    face_prob: options.FaceProb = 0.95,
+    headpose_weights: options.HeadposeWeights = None,
+    device: options.PerceptionDevice = "auto",
+    precision: options.Precision = "auto",
+    batch_size: options.FramesPerCall = 4,
+    workers: options.Workers = 2,
+    min_size: options.MinSize = None,
+    max_size: options.MaxSize = None,
+    every: options.VideoEvery = 1,
+    fps: options.VideoFps = None,
+    start: options.VideoStart = None,
+    end: options.VideoEnd = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace the store and discard an interrupted run.")
+    ] = False,
+) -> None:
+    """Run object, body-keypoint and head-pose detection on frames into a feature store.
+
+    Resumable: re-running the same command after an interruption continues where it stopped.
+    Prints a one-line JSON summary on stdout.
+    """
+    from handover_cli.stages.extract import extract, extract_config
+
+    config = extract_config(
+        detector=detector, detector_weights=detector_weights, object_classes=object_class, object_score=object_score,
+        person_score=person_score, face_prob=face_prob, headpose_weights=headpose_weights, device=device,
+        precision=precision, batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size,
+        every=every, fps=fps, start=start, end=end,
+    )  # fmt: skip
+    summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
+    typer.echo(summary.model_dump_json())

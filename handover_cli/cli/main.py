@@ -1,0 +1,93 @@
+"""The typer app and what every command shares: global options (`--version`, `--quiet`, `--debug`), `command()`
+registration under a short name and long aliases, and the one error guard.
+
+A user-caused error (HandoverError, or an OSError on a path) becomes one line on stderr and a non-zero
+exit code; `--debug` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Annotated
+
+import typer
+
+from handover_cli import __version__
+from handover_cli.console import Reporter
+from handover_cli.errors import HandoverError
+
+app = typer.Typer(
+    name="handover",
+    help="Recognise when a person is offering an object to a robot, from single RGB images.",
+    no_args_is_help=True,
+    rich_markup_mode="rich",
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+_state = {"quiet": False, "debug": False}
+
+
+def reporter() -> Reporter:
+    return Reporter(quiet=_state["quiet"])
+
+
+def fail(message: str, code: int = 1) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def _guarded(func: Callable) -> Callable:
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except HandoverError as err:
+            if _state["debug"]:
+                raise
+            for line in str(err).splitlines() or [type(err).__name__]:
+                typer.echo(f"error: {line}", err=True)
+            raise typer.Exit(err.exit_code) from None
+        except OSError as err:
+            if _state["debug"]:
+                raise
+            where = f"{err.filename}: " if err.filename else ""
+            fail(f"{where}{err.strerror or err}; check the path and its permissions")
+        except KeyboardInterrupt:
+            typer.echo("interrupted", err=True)
+            raise typer.Exit(130) from None
+
+    return wrapper
+
+
+def command(name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app) -> Callable:
+    """Register one implementation under its short name and each long alias (help shows the alias)."""
+
+    def register(func: Callable) -> Callable:
+        guarded = _guarded(func)
+        summary = (func.__doc__ or "").strip().splitlines()[0] if func.__doc__ else ""
+        target.command(name, help=func.__doc__)(guarded)
+        for alias in aliases:
+            target.command(alias, help=f"Alias of [bold]{name}[/bold]. {summary}")(guarded)
+        return func
+
+    return register
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"handover {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or notices on stderr.")] = False,
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks for errors.")] = False,
+) -> None:
+    _state["quiet"] = quiet
+    _state["debug"] = debug

@@ -1,0 +1,152 @@
+"""`models` and `datasets` (list and fetch what the toolkit downloads), `render-skeleton` and
+`finetune-detector`: the commands around the pipeline rather than in it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from handover_cli.cli import options
+from handover_cli.cli.main import app, command, reporter
+
+models_app = typer.Typer(help="List and fetch the pretrained weights the perception modules use.", no_args_is_help=True)
+app.add_typer(models_app, name="models")
+datasets_app = typer.Typer(help="List and fetch public datasets (downloaded, checked by sha256).", no_args_is_help=True)
+app.add_typer(datasets_app, name="datasets")
+
+
+@command("list", target=models_app)
+def models_list_cmd(
+    as_json: Annotated[bool, typer.Option("--json", help="JSON on stdout instead of TSV.")] = False,
+    headpose_weights: Annotated[
+        Path | None, typer.Option(help="Hopenet file to check instead of the default lookup.")
+    ] = None,
+) -> None:
+    """Each model, its weight file, where it is looked up, and whether it is present.
+
+    stdout: tab-separated `name role file size_mib status path` with a header line (or `--json`);
+    a table for humans on stderr.
+    """
+    from handover_cli.perception import list_models
+
+    typer.echo(list_models(as_json, headpose_weights, reporter()), nl=False)
+
+
+@command("fetch", target=models_app)
+def models_fetch_cmd(
+    names: Annotated[
+        list[str], typer.Argument(help="Models to fetch (see `handover models list`); default: all missing.")
+    ] = None,
+    url: Annotated[
+        str | None, typer.Option(help="Where to download hopenet from (default: the official release).")
+    ] = None,
+    headpose_weights: Annotated[
+        Path | None, typer.Option(help="Where to save hopenet instead of the default lookup.")
+    ] = None,
+) -> None:
+    """Download weights into torch's hub cache (needs the network). Prints each file fetched on stdout."""
+    from handover_cli.perception import fetch_models
+
+    for path in fetch_models(names or [], url, headpose_weights, reporter()):
+        typer.echo(str(path))
+
+
+@command("list", target=datasets_app)
+def datasets_list_cmd(
+    as_json: Annotated[bool, typer.Option("--json", help="JSON on stdout instead of TSV.")] = False,
+    root: options.DatasetsRoot = Path("datasets"),
+) -> None:
+    """Each known dataset, where it goes, and whether it is present (sha256 checked).
+
+    stdout: tab-separated `name file size_bytes sha256 status path url description` with a header line
+    (or `--json`); status is present, missing or mismatch. A table for humans on stderr.
+    """
+    from handover_cli.datasets import list_datasets
+
+    typer.echo(list_datasets(as_json, root, reporter()), nl=False)
+
+
+@command("fetch", target=datasets_app)
+def datasets_fetch_cmd(
+    name: Annotated[
+        str, typer.Argument(metavar="NAME", help="A dataset `handover datasets list` names, e.g. kwan2020.")
+    ],
+    root: options.DatasetsRoot = Path("datasets"),
+    url: Annotated[
+        str | None, typer.Option("--url", metavar="URL", help="A mirror; the pinned sha256 still applies.")
+    ] = None,
+) -> None:
+    """Download a dataset to DIR/<name>/ (needs the network), checked against its pinned sha256.
+
+    A file already there is checked and kept; one with another hash is refused, never overwritten.
+    Prints the file's path on stdout.
+    """
+    from handover_cli.datasets import fetch
+
+    typer.echo(str(fetch(name, root, url, reporter=reporter()).path))
+
+
+@command("render-skeleton")
+def render_skeleton_cmd(
+    feats: Annotated[Path, typer.Argument(help="Feature store (feats.json).")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Folder for the PNGs: <video>/<frame>.png.")],
+    size: Annotated[int, typer.Option("--size", help="Image side in pixels.")] = 224,
+    source_size: Annotated[
+        str | None,
+        typer.Option("--source-size", help="WIDTHxHEIGHT of the frames, for legacy stores whose records lack it."),
+    ] = None,
+) -> None:
+    """Draw each frame's skeleton, object box and head direction on black (the skeleton baseline's input)."""
+    from handover_cli.stages.render_skeleton import parse_source_size, render_skeleton_images
+
+    render_skeleton_images(feats, output, size, parse_source_size(source_size), reporter())
+
+
+@command("finetune-detector")
+def finetune_detector_cmd(
+    coco: Annotated[Path, typer.Option("--coco", help="COCO-format annotation file (e.g. instances_train2017.json).")],
+    images: Annotated[Path, typer.Option("--images", help="Folder holding its images.")],
+    category: Annotated[
+        list[str], typer.Option("--category", help="COCO category name to detect; repeat for several.")
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Run folder: detector.pt, config.json, metrics.json.")],
+    arch: Annotated[
+        str, typer.Option("--arch", help="resnet50 (fasterrcnn_resnet50_fpn_v2) or mobilenet.")
+    ] = "resnet50",
+    iterations: Annotated[int, typer.Option("--iterations", help="Training iterations (the paper: 6000).")] = 6000,
+    batch_size: Annotated[int, typer.Option("--batch-size", help="Images per iteration (the paper: 2).")] = 2,
+    lr: Annotated[float, typer.Option("--lr", help="SGD learning rate (the paper: 1e-4).")] = 1e-4,
+    val_fraction: Annotated[float, typer.Option("--val-fraction", help="Images held out for the box AP.")] = 0.2,
+    min_size: Annotated[int, typer.Option("--min-size", help="Shorter side the detector resizes images to.")] = 800,
+    max_size: Annotated[int, typer.Option("--max-size", help="Longest side the detector resizes images to.")] = 1333,
+    rois_per_image: Annotated[
+        int, typer.Option("--rois-per-image", help="Proposals per image in the box head's loss.")
+    ] = 512,
+    from_scratch: Annotated[
+        bool, typer.Option("--from-scratch", help="Random initialisation, no COCO weights.")
+    ] = False,
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the held-out split, shuffling and flips.")] = 0,
+) -> None:
+    """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""
+    from handover_cli.stages.finetune_detector import finetune_config, finetune_detector, parse_arch
+
+    config = finetune_config(
+        coco=str(coco),
+        images=str(images),
+        categories=category,
+        arch=parse_arch(arch),
+        iterations=iterations,
+        batch_size=batch_size,
+        lr=lr,
+        val_fraction=val_fraction,
+        min_size=min_size,
+        max_size=max_size,
+        rois_per_image=rois_per_image,
+        from_scratch=from_scratch,
+        device=device,
+        seed=seed,
+    )
+    finetune_detector(config, output, reporter())
