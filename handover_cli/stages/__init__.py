@@ -1,0 +1,5 @@
+"""One module per pipeline stage, each the library function a command calls (and tests call directly): `slice`,
+`extract`, `label`, `train`, `evaluate`, `predict`, and beside the pipeline `render_skeleton` and
+`finetune_detector`. A stage reads and writes the typed artifacts of `schemas` through `io` and uses
+`perception`, `labels`, `learning` and `render` for the work; `evaluate` fits as `train` does and `predict`
+perceives as `extract` does, by calling them."""
