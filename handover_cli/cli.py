@@ -144,7 +144,7 @@ _HEADPOSE_WEIGHTS = typer.Option(
     None, "--headpose-weights", metavar="PATH", help="Hopenet checkpoint (else $HANDOVER_HOPENET_WEIGHTS / cache)."
 )
 _PERCEPTION_DEVICE = typer.Option(
-    "auto", "--device", metavar="auto|cpu|cuda|mps", help="auto: cuda, then mps, then cpu."
+    "auto", "--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, then mps, then cpu."
 )
 _PRECISION = typer.Option(
     "auto", "--precision", metavar="auto|fp32|bf16|fp16", help="auto: fp16 on CUDA, bf16 on AMX CPUs, else fp32."
@@ -269,7 +269,9 @@ _AUGMENT = typer.Option(
 _RULE = typer.Option(
     None, "--no-object-rule/--no-no-object-rule", help="No detected object => not a handover (default: on)."
 )
-_DEVICE = typer.Option(None, "--device", metavar="cpu|cuda", help="Where the MLP trains (cpu).")
+_DEVICE = typer.Option(
+    None, "--device", metavar="auto|cpu|cuda[:N]|mps", help="Where it trains (MLP: cpu; image baselines: auto)."
+)
 _IMAGE_OPTION = typer.Option(
     [], "--image-option", metavar="NAME=VALUE", help="Image baselines' settings, repeatable (see the README)."
 )
@@ -550,7 +552,7 @@ def finetune_detector_cmd(
     max_size: int = typer.Option(1333, "--max-size", help="Longest side the detector resizes images to."),
     rois_per_image: int = typer.Option(512, "--rois-per-image", help="Proposals per image in the box head's loss."),
     from_scratch: bool = typer.Option(False, "--from-scratch", help="Random initialisation, no COCO weights."),
-    device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),
+    device: str = typer.Option("auto", "--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, mps, cpu."),
     seed: int = typer.Option(0, "--seed", help="Seed of the held-out split, shuffling and flips."),
 ) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""

@@ -1,22 +1,48 @@
-"""The one place a `--device` value becomes a torch device."""
+"""The one place a `--device` value becomes a torch device, and the one type every config gives it."""
 
 from __future__ import annotations
 
-import torch
+import re
+from typing import TYPE_CHECKING, Annotated
+
+from pydantic import AfterValidator, Field
+from pydantic_core import PydanticCustomError
 
 from handover_cli.errors import InputError
+
+if TYPE_CHECKING:
+    import torch
+
+DEVICE_NAMES = "auto, cpu, cuda, cuda:N or mps"
+_DEVICE = re.compile(r"auto|cpu|mps|cuda(:[0-9]+)?")
+
+
+def _device_name(value: str) -> str:
+    if not _DEVICE.fullmatch(value):
+        raise PydanticCustomError("device", f"use {DEVICE_NAMES}")
+    return value
+
+
+# Every config's device field: the spelling is checked up front; whether the device exists is resolve_device's
+# question, asked where the models run (a Ray worker's GPU is not the driver's).
+DeviceName = Annotated[str, AfterValidator(_device_name), Field(description=DEVICE_NAMES)]
 
 
 def resolve_device(requested: str) -> torch.device:
     """`auto`: CUDA, then Apple's MPS, then the CPU; `cuda:N` names a GPU; an unavailable device is a user error."""
+    import torch  # here, so that the configs' schemas load without torch
+
     cuda, mps = torch.cuda.is_available(), torch.backends.mps.is_available()
     if requested == "auto":
         return torch.device("cuda" if cuda else "mps" if mps else "cpu")
+    if not _DEVICE.fullmatch(requested):
+        raise InputError(f"unknown device {requested!r}; use {DEVICE_NAMES}")
     kind, _, index = requested.partition(":")
-    if kind not in ("cpu", "cuda", "mps") or (index and (kind != "cuda" or not index.isdigit())):
-        raise InputError(f"unknown device {requested!r}; use auto, cpu, cuda or mps")
     if kind == "cuda" and not cuda:
         raise InputError(f"--device {requested}: no CUDA device is available to torch; use --device cpu (or auto)")
+    count = torch.cuda.device_count() if index else 0
+    if index and int(index) >= count:
+        raise InputError(f"--device {requested}: torch sees {count} GPU(s), cuda:0 to cuda:{count - 1}; pick one")
     if kind == "mps" and not mps:
         raise InputError("--device mps: Apple's MPS backend is not available; use --device cpu (or auto)")
     return torch.device(requested)

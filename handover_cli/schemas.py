@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
 from handover_cli import __version__
+from handover_cli.devices import DeviceName
 from handover_cli.errors import SchemaError
 from handover_cli.selection import largest_index, select_face
 from handover_cli.store import read_json, sha256_file, validate, validation_message
@@ -267,7 +268,7 @@ class TrainConfig(Strict):
     no_object_rule: bool = Field(default=True, description="a frame with no detected object is never a handover")
     threshold: float = 0.5
     seed: int = Field(default=0, ge=0, le=MAX_SEED)
-    device: str = "cpu"
+    device: DeviceName = "cpu"
     extra: dict[str, Any] = Field(default={}, description="method-specific settings (image baselines)")
     context: int = Field(
         default=0, ge=0, le=100, description="previous frames of the video whose mean and delta are added"
@@ -438,7 +439,7 @@ class FinetuneConfig(Strict):
     rois_per_image: int = Field(default=512, description="proposals sampled per image for the box head's loss")
     from_scratch: bool = Field(default=False, description="random initialisation instead of the COCO weights")
     seed: int = 0
-    device: str = "auto"
+    device: DeviceName = "auto"
 
 
 class DetectorRunConfig(Artifact):

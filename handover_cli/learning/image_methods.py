@@ -325,10 +325,8 @@ class ImagePredictor:
 
 
 def _device(config: TrainConfig) -> torch.device:
-    """CUDA when present unless a device was asked for: TrainConfig's "cpu" default is the MLP's (bit-exact runs)."""
-    if config.device == "auto" or ("device" not in config.model_fields_set and torch.cuda.is_available()):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return resolve_device(config.device)
+    """`auto` unless a device was asked for: TrainConfig's "cpu" default is the MLP's (bit-exact runs)."""
+    return resolve_device(config.device if "device" in config.model_fields_set else "auto")
 
 
 def _batches(n: int, batch_size: int, generator: torch.Generator) -> list[torch.Tensor]:

@@ -24,7 +24,7 @@ from pydantic import Field, ValidationError
 from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
-from handover_cli.devices import resolve_device
+from handover_cli.devices import DeviceName, resolve_device
 from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line, option_error
 from handover_cli.frames import (
     MANIFEST_NAME,
@@ -72,7 +72,7 @@ class ExtractConfig(Strict):
     person_score: float = Field(default=0.85, ge=0, le=1)
     face_prob: float = Field(default=0.95, ge=0, le=1)
     headpose_weights: str | None = None
-    device: Literal["auto", "cpu", "cuda", "mps"] = "auto"
+    device: DeviceName = "auto"
     precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
     batch_size: int = Field(default=4, ge=1, le=1024)
     workers: int = Field(default=2, ge=0, le=64, description="threads decoding frames ahead of the models; 0 = inline")
