@@ -13,6 +13,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.resnet import Bottleneck
 from torchvision.ops import FrozenBatchNorm2d, MultiScaleRoIAlign
 
@@ -70,12 +71,33 @@ def keep_float32(module: nn.Module, device_type: str) -> None:
     module.forward = float32_forward
 
 
+def keep_anchors_float32(model: nn.Module) -> int:
+    """Make every AnchorGenerator's anchors in float32, whatever the feature maps' dtype; returns how many.
+
+    torchvision's AnchorGenerator casts its anchors (and, for good, its cell anchors) to the feature maps'
+    dtype: under bf16 autocast an anchor at x = 1300 px is rounded to a multiple of 8 px, and a 32 px anchor's
+    width by up to 27 %, before the float32 box decoder sees it. It reads only the maps' shape, dtype and device,
+    so it is handed float32 stand-ins of the same shape that allocate nothing.
+    """
+    generators = [module for module in model.modules() if isinstance(module, AnchorGenerator)]
+    for generator in generators:
+        forward = generator.forward
+
+        def float32_forward(image_list, feature_maps, forward=forward):
+            shapes = [torch.zeros((), device=f.device).expand(f.shape) for f in feature_maps]
+            return forward(image_list, shapes)
+
+        generator.forward = float32_forward
+    return len(generators)
+
+
 def prepare(model: nn.Module, device: torch.device, precision: str, float32_heads: Sequence[nn.Module]) -> nn.Module:
     """Eval mode on `device`, batch norms folded into their convolutions and the vectorised RoIAlign; for
     reduced precision also channels-last (faster convolutions on CPU and tensor cores) and float32 output
     heads. The model is for inference only afterwards (its state dict no longer has the batch norms' keys)."""
     check_precision(precision)
     model.eval().requires_grad_(False).to(device)
+    keep_anchors_float32(model)
     fold_batch_norms(model)
     use_fast_roi_align(model)
     if precision != "fp32":
