@@ -78,6 +78,7 @@ class VideoTask:
     path: Path
     indices: tuple[int, ...]
     options: SliceOptions
+    part: bool = False  # only `indices` are wanted (a shard or a Ray block), not every frame the video yields
 
 
 @dataclass
@@ -408,10 +409,16 @@ def _jobs(plan: FramePlan, base_dir: Path, skip: SkipCheck | None) -> Iterator[C
             task.path, every=options.every, fps=options.fps, start=options.start, end=options.end
         )
         done: set[int] = set()
+        wanted = set(task.indices) if task.part else None
         try:
             for index, time_s, rgb in frames:
+                if wanted is not None and int(index) not in wanted:
+                    continue
                 done.add(int(index))
                 yield partial(video_frame, task, index, time_s, rgb, base_dir, skip)
+                if wanted is not None and len(done) == len(wanted):
+                    frames.close()  # the rest of the video is not this part's
+                    break
         except video.TruncatedVideoError as err:
             # The frames that decoded are kept; the planned ones after them are recorded as failed.
             for index in task.indices:

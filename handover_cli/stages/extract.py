@@ -12,11 +12,12 @@ the sidecar removed.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
@@ -50,7 +51,8 @@ from handover_cli.schemas import (
     input_file,
 )
 from handover_cli.selection import largest_index, select_face
-from handover_cli.store import Sidecar, atomic_write_json, ensure_dir, sha256_bytes
+from handover_cli.shards import folder_hash, parse_shard, plan_order, shard_plan
+from handover_cli.store import Sidecar, atomic_write_json, ensure_dir
 from handover_cli.video import check_selection
 
 SIDECAR_KIND = "extract_sidecar"
@@ -86,6 +88,7 @@ class ExtractConfig(Strict):
     fps: float | None = Field(default=None, gt=0, description="video inputs: resample to this rate")
     start: float | None = Field(default=None, ge=0, description="video inputs: from this time (s)")
     end: float | None = Field(default=None, gt=0, description="video inputs: up to this time (s)")
+    shard: str | None = Field(default=None, description="K/N: only the Kth of N parts of the frames, by key")
 
     def slice_options(self) -> SliceOptions:
         return SliceOptions(every=self.every, fps=self.fps, start=self.start, end=self.end)
@@ -100,6 +103,8 @@ def extract_config(**options: Any) -> ExtractConfig:
         raise option_error(err, {"object_classes": "--object-class"}) from err
     # Up front, whatever the inputs: a bad value is reported before any model loads.
     check_selection(config.every, config.fps, config.start, config.end)
+    if config.shard is not None:
+        parse_shard(config.shard)
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
         raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
     return config
@@ -160,6 +165,7 @@ class _Item:
     record: FrameRecord
     rgb: np.ndarray | None
     fresh: bool  # computed in this run (not taken from the sidecar)
+    modelled: bool = False  # run through the models (the frames per second count these)
 
 
 @dataclass
@@ -168,6 +174,17 @@ class _Setup:
     plan: FramePlan
     device: torch.device
     precision: str
+    order: dict | None = None  # with --shard: what merge needs of the whole plan (shards.plan_order)
+
+
+class Runner(Protocol):
+    """Where the models run when not in this process (extract_ray): the same batches `_process` yields."""
+
+    def device(self, config: ExtractConfig) -> torch.device: ...
+
+    def batches(
+        self, setup: _Setup, config: ExtractConfig, base_dir: Path, reporter: Reporter, done: dict
+    ) -> Iterator[list[_Item]]: ...
 
 
 def default_modules(config: ExtractConfig) -> dict:
@@ -186,16 +203,20 @@ def default_modules(config: ExtractConfig) -> dict:
     )
 
 
-def _setup(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None) -> _Setup:
+def _setup(
+    inputs: Sequence[Path], config: ExtractConfig, modules: dict | None, runner: Runner | None = None
+) -> _Setup:
     """Everything that can fail cheaply, before any model loads: weights first, then device and inputs."""
     modules = default_modules(config) if modules is None else modules
     missing = [line for module in modules.values() for line in module.missing_weights()]
     if missing:
         raise MissingWeightsError(missing)
-    device = resolve_device(config.device)
+    device = resolve_device(config.device) if runner is None else runner.device(config)
     precision = resolve_precision(config.precision, device)
     plan = plan_frames([Path(p) for p in inputs], config.slice_options())
-    return _Setup(modules, plan, device, precision)
+    if config.shard is None:
+        return _Setup(modules, plan, device, precision)
+    return _Setup(modules, shard_plan(plan, config.shard), device, precision, plan_order(plan))
 
 
 def _load(setup: _Setup, reporter: Reporter) -> None:
@@ -274,7 +295,7 @@ def _finish(batch: list[Frame], modules: dict, done: dict[tuple[str, str], Frame
             if failure is not None:
                 items.append(_Item(frame.record.model_copy(update={"status": failure.status}), None, fresh=True))
             else:
-                items.append(_Item(_with_detections(frame, *detections), frame.rgb, fresh=True))
+                items.append(_Item(_with_detections(frame, *detections), frame.rgb, fresh=True, modelled=True))
     return items
 
 
@@ -403,11 +424,13 @@ def extract(
     overwrite: bool = False,
     reporter: Reporter = QUIET,
     modules: dict | None = None,
+    runner: Runner | None = None,
 ) -> ExtractSummary:
-    """Run the perception modules on every frame of `inputs` and write the feature store to `output`."""
+    """Run the perception modules on every frame of `inputs` and write the feature store to `output`; with a
+    `runner`, the models run there (e.g. on Ray workers) and only the records come back."""
     started = time.perf_counter()
     output = Path(output)
-    setup = _setup(inputs, config, modules)
+    setup = _setup(inputs, config, modules, runner)
     if output.is_dir():
         raise OutputError(f"{output}: is a folder; give the feature store's file path, e.g. {output / 'feats.json'}")
     if output.exists() and not overwrite:
@@ -418,24 +441,34 @@ def extract(
         )
     ensure_dir(output.parent)
     sidecar, done = _open_sidecar(output, _resume_settings(config, setup), overwrite, reporter)
-    _load(setup, reporter)
     base_dir = output.parent
+    if runner is None:
+        _load(setup, reporter)
+        batches = _process(setup, config, base_dir, reporter, done)
+    else:
+        batches = runner.batches(setup, config, base_dir, reporter, done)
     records: list[FrameRecord] = []
     resumed = modelled = 0
     model_seconds = 0.0
     batch_started = time.perf_counter()
     try:
-        for batch in _process(setup, config, base_dir, reporter, done):
-            sidecar.append([{"record": item.record.model_dump(mode="json")} for item in batch if item.fresh])
-            records.extend(item.record for item in batch)
-            resumed += sum(1 for item in batch if not item.fresh)
-            modelled += sum(1 for item in batch if item.rgb is not None)
-            model_seconds += time.perf_counter() - batch_started
-            batch_started = time.perf_counter()
+        with contextlib.closing(batches):
+            for batch in batches:
+                sidecar.append([{"record": item.record.model_dump(mode="json")} for item in batch if item.fresh])
+                records.extend(item.record for item in batch)
+                resumed += sum(1 for item in batch if not item.fresh)
+                modelled += sum(1 for item in batch if item.modelled)
+                model_seconds += time.perf_counter() - batch_started
+                batch_started = time.perf_counter()
     except KeyboardInterrupt:
         reporter.notice(f"stopped: {len(records)} frames are kept in {sidecar.path}; run the same command to resume")
         raise
-    if not any(record.ok for record in records):
+    # A runner hands blocks back as they finish; the store keeps the plan's order.
+    position = {key: i for i, key in enumerate(setup.plan.keys())}
+    records.sort(key=lambda record: position[record.key])
+    if not records:
+        reporter.notice(f"shard {config.shard} holds none of the {setup.order['frames']} frames; its store is empty")
+    elif not any(record.ok for record in records):
         sidecar.remove()
         first = records[0]
         raise InputError(f"none of the {len(records)} frames could be decoded (e.g. {first.file}: {first.status})")
@@ -488,6 +521,7 @@ def _store_meta(config: ExtractConfig, setup: _Setup, records: list[FrameRecord]
             **config.model_dump(mode="json"),
             "resolved_device": setup.device.type,
             "resolved_precision": setup.precision,
+            **({"shard_of": _shard_of(setup, base_dir)} if setup.order is not None else {}),
         },
         inputs=_input_files(setup.plan, records, base_dir),
         models=[info for module in setup.modules.values() for info in module.models()],
@@ -506,8 +540,21 @@ def _input_files(plan: FramePlan, records: list[FrameRecord], base_dir: Path) ->
         elif manifest.is_file():
             inputs.append(input_file(manifest))
         else:
-            folder = relative_file(path, base_dir)
-            prefix = "" if folder == "." else folder + "/"
-            lines = sorted(f"{r.file} {r.sha256}\n" for r in records if r.file and r.file.startswith(prefix))
-            inputs.append(InputFile(path=str(path), sha256=sha256_bytes("".join(lines).encode())))
+            inputs.append(InputFile(path=str(path), sha256=folder_hash(records, folder_prefix(path, base_dir))))
     return inputs
+
+
+def folder_prefix(path: Path, base_dir: Path) -> str:
+    """How the `file` of a frame in folder `path` begins, in a store in `base_dir`."""
+    folder = relative_file(path, base_dir)
+    return "" if folder == "." else folder + "/"
+
+
+def _shard_of(setup: _Setup, base_dir: Path) -> dict:
+    """What `merge` needs to rebuild the whole plan's store from its shards: its order, and which inputs are
+    frames folders without a manifest (whose hash is over their frames, so each shard's differs)."""
+    folders = [
+        str(Path(path).absolute()) if path.is_dir() and not (path / MANIFEST_NAME).is_file() else None
+        for path in setup.plan.inputs
+    ]
+    return {**setup.order, "folders": folders}

@@ -1,0 +1,157 @@
+"""`extract --shard K/N` and `handover merge`: the shards of a plan cover it once, and merge back to one run's store."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from test_extract import CONFIG, fake_modules, frames_of, make_frames
+
+from handover_cli.errors import InputError, OutputError
+from handover_cli.frames import plan_frames
+from handover_cli.schemas import load_feature_store
+from handover_cli.shards import parse_shard, shard_of_key, shard_plan
+from handover_cli.stages.extract import extract, extract_config
+from handover_cli.stages.merge import merge_stores
+
+SHADES = tuple(range(10, 130, 10))  # 12 frames
+
+
+def _shards(tmp_path: Path, frames_dir: Path, n: int, config=CONFIG, folder: str = "shards") -> list[Path]:
+    paths = []
+    for k in range(1, n + 1):
+        path = tmp_path / folder / f"part{k}.json"
+        extract([frames_dir], path, config.model_copy(update={"shard": f"{k}/{n}"}), modules=fake_modules())
+        paths.append(path)
+    return paths
+
+
+def _store_view(path: Path) -> dict:
+    """What must match between a merged store and one run's: frames, config, models, classes, inputs."""
+    store = load_feature_store(path)
+    return {
+        "frames": frames_of(path),
+        "config": store.meta.config,
+        "models": store.meta.models,
+        "classes": store.meta.object_classes,
+        "inputs": [(Path(i.path).name, i.sha256) for i in store.meta.inputs],
+    }
+
+
+def test_the_shards_of_a_plan_cover_it_exactly_once(tmp_path):
+    plan = plan_frames([make_frames(tmp_path, shades=SHADES)])
+    parts = [list(shard_plan(plan, f"{k}/3").keys()) for k in (1, 2, 3)]
+    assert sorted(key for part in parts for key in part) == sorted(plan.keys())
+    assert all(part for part in parts)
+    assert [key for key in plan.keys() if key in parts[1]] == parts[1]  # each shard keeps the plan's order
+
+
+def test_a_shard_is_chosen_by_key_with_a_stable_hash():
+    # Pinned: the same on every machine, run and Python (sha256 of the key, never the salted hash()).
+    assert [shard_of_key(f"clip/{i}", 4) for i in range(8)] == [2, 2, 4, 2, 2, 2, 4, 4]
+
+
+@given(st.text(min_size=1, max_size=30), st.integers(1, 50))
+def test_every_key_lands_in_one_of_the_n_shards(key, n):
+    assert 1 <= shard_of_key(key, n) <= n
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("0/4", "--shard 0/4: K must be 1 to N and N 1 to 100000"),
+        ("5/4", "--shard 5/4: K must be 1 to N and N 1 to 100000"),
+        ("1-4", "--shard 1-4: give K/N, e.g. 1/4 for the first of 4 shards"),
+    ],
+)
+def test_bad_shards_are_one_line(text, message):
+    with pytest.raises(InputError) as err:
+        extract_config(shard=text)
+    assert str(err.value) == message
+    assert parse_shard("2/4") == (2, 4)
+
+
+def test_merged_shard_stores_equal_one_local_run(tmp_path):
+    frames_dir = make_frames(tmp_path, shades=SHADES)
+    extract([frames_dir], tmp_path / "whole.json", CONFIG, modules=fake_modules())
+    parts = _shards(tmp_path, frames_dir, 3, folder="elsewhere")  # another folder: files are rebased
+    assert sum(len(load_feature_store(p).frames) for p in parts) == len(SHADES)
+    summary = merge_stores(list(reversed(parts)), tmp_path / "all.json")
+    assert (summary.frames, summary.stores, summary.duplicates) == (len(SHADES), 3, 0)
+    assert _store_view(tmp_path / "all.json") == _store_view(tmp_path / "whole.json")
+
+
+def test_merge_keeps_labels_and_identical_duplicates(tmp_path, cli):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:4])
+    second, first = sorted(_shards(tmp_path, frames_dir, 2), key=lambda p: len(load_feature_store(p).frames))
+    data = json.loads(first.read_text())
+    data["frames"][0]["label"] = 1
+    first.write_text(json.dumps(data))
+    result = cli("merge", first, second, first, "-o", tmp_path / "all.json")
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["duplicates"] == len(data["frames"])
+    merged = load_feature_store(tmp_path / "all.json").by_key()
+    assert merged[data["frames"][0]["video_name"] + "/" + str(data["frames"][0]["frame"])].label == 1
+
+
+def test_merge_refuses_other_settings_classes_and_disagreeing_frames(tmp_path, cli):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:6])
+    first, second = _shards(tmp_path, frames_dir, 2)
+    other = tmp_path / "other.json"
+    extract([frames_dir], other, CONFIG.model_copy(update={"object_score": 0.5, "shard": "2/2"}), modules=fake_modules())
+    result = cli("merge", first, other, "-o", tmp_path / "all.json")
+    assert result.exit_code == 1
+    assert result.stderr == (
+        f"error: {other}: made with other settings (object_score: 0.5 vs 0.85) than {first}; "
+        "merge only the parts of one run\n"
+    )
+    data = json.loads(second.read_text())
+    data["meta"]["object_classes"] = ["banana"]
+    second.write_text(json.dumps(data))
+    result = cli("merge", first, second, "-o", tmp_path / "all.json")
+    assert result.stderr == (
+        f"error: {second}: made with other object classes (banana vs apple) than {first}; "
+        "merge only the parts of one run\n"
+    )
+    full = max(first, other, key=lambda p: len(load_feature_store(p).frames))
+    data = json.loads(full.read_text())
+    data["frames"][0]["label"] = 0
+    relabelled = full.with_name("relabelled.json")
+    relabelled.write_text(json.dumps(data))
+    key = f"{data['frames'][0]['video_name']}/{data['frames'][0]['frame']}"
+    result = cli("merge", full, relabelled, "-o", tmp_path / "all.json")
+    assert result.stderr == (
+        f"error: frame {key}: {full} and {relabelled} disagree on its label; "
+        "relabel one of them, or merge stores of one run\n"
+    )
+    assert not (tmp_path / "all.json").exists()
+
+
+def test_merge_refuses_other_models_and_an_existing_output(tmp_path):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:4])
+    first, second = _shards(tmp_path, frames_dir, 2)
+    data = json.loads(second.read_text())
+    data["meta"]["models"][0]["weights"] = "finetuned"
+    second.write_text(json.dumps(data))
+    with pytest.raises(InputError) as err:
+        merge_stores([first, second], tmp_path / "all.json")
+    assert str(err.value) == (
+        f"{second}: made with other models or weights (fake-object (finetuned), fake-keypoints (none), "
+        f"fake-headpose (none) vs fake-object (none), fake-keypoints (none), fake-headpose (none)) than {first}; "
+        "merge only the parts of one run"
+    )
+    with pytest.raises(OutputError) as err:
+        merge_stores([first], first)
+    assert str(err.value) == f"{first}: exists; pass --overwrite to replace it"
+
+
+def test_an_empty_shard_writes_an_empty_store_that_merges(tmp_path):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:1])
+    extract([frames_dir], tmp_path / "whole.json", CONFIG, modules=fake_modules())
+    parts = _shards(tmp_path, frames_dir, 3)
+    assert sorted(len(load_feature_store(p).frames) for p in parts) == [0, 0, 1]
+    merge_stores(parts, tmp_path / "all.json")
+    assert _store_view(tmp_path / "all.json") == _store_view(tmp_path / "whole.json")
