@@ -132,6 +132,8 @@ def slice_cmd(
     typer.echo(output / MANIFEST_NAME)
 
 
+# `--ray local`: a Ray started for the command and shut down after it (Ray's own name for that is no address).
+LOCAL_RAY = "local"
 # Perception options shared by `extract` and `predict`.
 _DETECTOR = typer.Option("resnet50", "--detector", metavar="resnet50|mobilenet", help="Object detector.")
 _DETECTOR_WEIGHTS = typer.Option(
@@ -185,6 +187,21 @@ def extract_cmd(
     start: float | None = _START,
     end: float | None = _END,
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace the store and discard an interrupted run."),
+    shard: str | None = typer.Option(
+        None, "--shard", metavar="K/N", help="Only the Kth of N parts of the frames, by key (see `handover merge`)."
+    ),
+    ray: str | None = typer.Option(
+        None,
+        "--ray",
+        metavar="local|auto|ADDRESS",
+        help="Run the models on Ray workers: `local`, a Ray started for this command; `auto`, the running cluster.",
+    ),
+    ray_workers: int | None = typer.Option(
+        None, "--ray-workers", metavar="N", help="Ray actors (default: one per GPU, else one per node)."
+    ),
+    ray_gpus_per_worker: float | None = typer.Option(
+        None, "--ray-gpus-per-worker", metavar="G", help="GPUs per Ray actor (default: 1 with GPUs, else 0)."
+    ),
 ) -> None:
     """Run object, body-keypoint and head-pose detection on frames into a feature store.
 
@@ -197,9 +214,34 @@ def extract_cmd(
         detector=detector, detector_weights=detector_weights, object_classes=object_class, object_score=object_score,
         person_score=person_score, face_prob=face_prob, headpose_weights=headpose_weights, device=device,
         precision=precision, batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size,
-        every=every, fps=fps, start=start, end=end,
+        every=every, fps=fps, start=start, end=end, shard=shard,
     )  # fmt: skip
-    summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
+    if ray is None:
+        summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
+    else:
+        from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
+
+        options = RayOptions(
+            address=None if ray == LOCAL_RAY else ray, workers=ray_workers, gpus_per_worker=ray_gpus_per_worker
+        )
+        summary = extract_on_ray(inputs, output, config, options, overwrite=overwrite, reporter=reporter())
+    typer.echo(summary.model_dump_json())
+
+
+@command("merge")
+def merge_cmd(
+    stores: list[Path] = typer.Argument(..., metavar="FEATS_JSON...", help="Feature stores, e.g. the shards of a run."),
+    output: Path = typer.Option(..., "--output", "-o", metavar="ALL_JSON", help="The merged store to write."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace ALL_JSON if it exists."),
+) -> None:
+    """Merge feature stores of one extract run (e.g. its --shard K/N parts) into one, in the run's frame order.
+
+    Refuses stores made with other models, weights, settings or object classes, and a frame two stores
+    disagree on; labels are kept. Prints a one-line JSON summary on stdout.
+    """
+    from handover_cli.stages.merge import merge_stores
+
+    summary = merge_stores(stores, output, overwrite=overwrite, reporter=reporter())
     typer.echo(summary.model_dump_json())
 
 

@@ -1,0 +1,226 @@
+"""`handover extract ... --ray [ADDRESS]`: the same extraction, its models on Ray actors.
+
+The driver plans the frames, opens the resumable sidecar and writes the store exactly as a local run does
+(stages/extract.py); only the batches come from elsewhere. The plan is cut into blocks of consecutive frames;
+each actor loads the three modules once and runs a block through the same `_process` loop a local run uses,
+decoding the frames itself (so every input must be at the same path on every node: a shared filesystem).
+Finished blocks stream back as they complete and go straight into the sidecar, so killing the driver loses at
+most the blocks in flight. An actor that dies is restarted by Ray and its blocks retried (whole blocks, their
+records come back once), up to `max_restarts` times.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+
+from handover_cli.console import QUIET, Reporter
+from handover_cli.devices import resolve_device
+from handover_cli.errors import HandoverError, InputError, OutputError, first_line
+from handover_cli.frames import FramePlan
+from handover_cli.schemas import FrameRecord
+from handover_cli.shards import blocks
+from handover_cli.stages.extract import (
+    ExtractConfig,
+    ExtractSummary,
+    _Item,
+    _process,
+    _Setup,
+    default_modules,
+    extract,
+)
+
+INSTALL_HINT = "--ray needs Ray, which is not installed: pip install 'handover-cli[ray]' (or pip install ray==2.60.0)"
+# Where the workers look for weights: passed on from the driver, so they load what it checked.
+WEIGHT_ENV = ("TORCH_HOME", "HANDOVER_HOPENET_WEIGHTS")
+# Blocks queued per actor: one running, one waiting, so an actor never idles between blocks.
+IN_FLIGHT = 2
+
+
+def import_ray():
+    try:
+        import ray
+    except ImportError as err:
+        raise InputError(INSTALL_HINT) from err
+    return ray
+
+
+@dataclass(frozen=True)
+class RayOptions:
+    address: str | None = None  # None: a local Ray for this command; "auto": the running cluster; or ray://...
+    workers: int | None = None  # default: one per GPU (gpus_per_worker each), else one per node
+    gpus_per_worker: float | None = None  # default: 1 where the cluster has GPUs, else 0 (CPU actors)
+    block_size: int | None = None  # frames per task; default: about four blocks per worker
+    max_restarts: int = 3  # per actor, each retrying its blocks
+    modules: Callable[[ExtractConfig], dict] = default_modules  # what each actor loads (tests plug in fakes)
+
+    def __post_init__(self):
+        if self.workers is not None and not 1 <= self.workers <= 4096:
+            raise InputError(f"--ray-workers {self.workers}: must be 1 to 4096")
+        if self.gpus_per_worker is not None and not (0 <= self.gpus_per_worker <= 64):
+            raise InputError(f"--ray-gpus-per-worker {self.gpus_per_worker}: must be 0 to 64")
+
+
+class Worker:
+    """One Ray actor: the three modules loaded once, then blocks of the plan through `_process`."""
+
+    def __init__(self, config: ExtractConfig, device: str, precision: str, threads: int, modules: Callable):
+        torch.set_num_threads(threads)
+        self.config = config
+        # "cuda" on a worker is the GPU Ray gave it (CUDA_VISIBLE_DEVICES), whatever its number on the node.
+        target = resolve_device(device)
+        loaded = modules(config)
+        for module in loaded.values():
+            module.load(target, precision)
+        self.setup = _Setup(loaded, FramePlan(), target, precision)
+
+    def run(self, plan: FramePlan, base_dir: str, done: dict[tuple[str, str], FrameRecord]) -> list[_Item]:
+        setup = replace(self.setup, plan=plan)
+        batches = _process(setup, self.config, Path(base_dir), QUIET, done)
+        return [replace(item, rgb=None) for batch in batches for item in batch]
+
+
+class RayRunner:
+    """The `extract` runner on Ray; a context manager that connects (or starts a local Ray) and shuts down
+    only what it started."""
+
+    def __init__(self, options: RayOptions = RayOptions()):
+        self.options = options
+        self.ray = import_ray()
+        self.started = False
+        self.gpus = 0.0
+
+    def __enter__(self) -> RayRunner:
+        if not self.ray.is_initialized():
+            try:
+                self.ray.init(
+                    address=self.options.address,
+                    include_dashboard=False,
+                    logging_level=logging.WARNING,
+                    log_to_driver=False,
+                )
+            except (ConnectionError, RuntimeError, ValueError) as err:
+                where = self.options.address or "a local Ray"
+                raise InputError(f"--ray {where}: cannot connect ({first_line(err)}); check the address") from err
+            self.started = True
+        resources = self.ray.cluster_resources()
+        self.cpus, self.cluster_gpus = resources.get("CPU", 1.0), resources.get("GPU", 0.0)
+        requested = self.options.gpus_per_worker
+        self.gpus = (1.0 if self.cluster_gpus else 0.0) if requested is None else float(requested)
+        if self.gpus > self.cluster_gpus:
+            raise InputError(
+                f"--ray-gpus-per-worker {self.gpus:g}: the cluster has {self.cluster_gpus:g} GPUs; "
+                "pass --ray-gpus-per-worker 0 for CPU workers"
+            )
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.started:
+            self.ray.shutdown()
+
+    def device(self, config: ExtractConfig) -> torch.device:
+        """The workers' device, decided here (the driver may have no GPU): cuda with GPUs, else the CPU."""
+        wanted = "cuda" if self.gpus else "cpu"
+        if config.device not in ("auto", wanted):
+            raise InputError(
+                f"--device {config.device}: Ray workers run on {wanted} here (--ray-gpus-per-worker {self.gpus:g}); "
+                f"pass --device auto or {wanted}"
+            )
+        return torch.device(wanted)
+
+    def _workers(self) -> int:
+        if self.options.workers is not None:
+            return self.options.workers
+        if self.gpus:
+            return max(1, int(self.cluster_gpus // self.gpus))
+        return max(1, sum(1 for node in self.ray.nodes() if node.get("Alive")))
+
+    def batches(
+        self, setup: _Setup, config: ExtractConfig, base_dir: Path, reporter: Reporter, done: dict
+    ) -> Iterator[list[_Item]]:
+        ray, options = self.ray, self.options
+        count = self._workers()
+        size = options.block_size or block_size(len(setup.plan), count, config.batch_size)
+        parts = deque(blocks(setup.plan, size))
+        cpus = max(1.0, float(self.cpus // count))
+        env = {name: os.environ[name] for name in WEIGHT_ENV if name in os.environ}
+        actor = ray.remote(Worker).options(
+            num_cpus=cpus,
+            num_gpus=self.gpus,
+            max_restarts=options.max_restarts,
+            max_task_retries=options.max_restarts,
+            runtime_env={"env_vars": env} if env else None,
+        )
+        reporter.notice(
+            f"ray: {count} worker(s) on {setup.device} ({setup.precision}), {len(parts)} blocks of {size} frames"
+        )
+        workers = [
+            actor.remote(config, setup.device.type, setup.precision, int(cpus), options.modules) for _ in range(count)
+        ]
+        slots = deque(worker for worker in workers for _ in range(IN_FLIGHT))
+        pending: dict = {}
+        try:
+            with reporter.progress(len(setup.plan), "extract") as advance:
+                while parts or pending:
+                    while parts and slots:
+                        part, worker = parts.popleft(), slots.popleft()
+                        keys = set(part.keys())
+                        own = {pair: record for pair, record in done.items() if pair[0] in keys}
+                        pending[worker.run.remote(part, str(Path(base_dir).absolute()), own)] = (worker, part)
+                    [ready], _ = ray.wait(list(pending), num_returns=1)
+                    worker, part = pending.pop(ready)
+                    items = self._get(ready, part)
+                    slots.append(worker)
+                    advance(len(items))
+                    yield items
+        finally:
+            for worker in workers:
+                ray.kill(worker)
+
+    def _get(self, ref, part: FramePlan) -> list[_Item]:
+        """A block's records; a worker that died more than max_restarts times, or a user error raised on a
+        worker (e.g. weights missing on its node), is one line."""
+        ray = self.ray
+        try:
+            return ray.get(ref)
+        except ray.exceptions.RayTaskError as err:
+            cause = getattr(err, "cause", None)
+            if isinstance(cause, HandoverError):
+                raise cause from None
+            raise OutputError(
+                f"ray: a worker failed ({first_line(cause or err)}); run the same command to resume"
+            ) from None
+        except ray.exceptions.RayActorError as err:
+            first = next(part.keys(), "?")
+            raise OutputError(
+                f"ray: a worker died {self.options.max_restarts + 1} times, the last on the block from frame {first} "
+                f"({first_line(err)}); finished frames are kept, run the same command to resume"
+            ) from None
+
+
+def block_size(frames: int, workers: int, batch_size: int) -> int:
+    """About four blocks per worker (so a slow worker delays little), whole batches, at most 16 batches."""
+    size = math.ceil(frames / (4 * workers))
+    return min(16, max(1, math.ceil(size / batch_size))) * batch_size
+
+
+def extract_on_ray(
+    inputs: Sequence[Path],
+    output: Path,
+    config: ExtractConfig,
+    options: RayOptions = RayOptions(),
+    *,
+    overwrite: bool = False,
+    reporter: Reporter = QUIET,
+) -> ExtractSummary:
+    """`extract` with the models on Ray workers; the store, sidecar and summary are a local run's."""
+    with RayRunner(options) as runner:
+        modules = options.modules(config)  # the driver checks their weights and records them, unloaded
+        return extract(inputs, output, config, overwrite=overwrite, reporter=reporter, modules=modules, runner=runner)
