@@ -101,7 +101,8 @@ def test_merge_refuses_other_settings_classes_and_disagreeing_frames(tmp_path, c
     frames_dir = make_frames(tmp_path, shades=SHADES[:6])
     first, second = _shards(tmp_path, frames_dir, 2)
     other = tmp_path / "other.json"
-    extract([frames_dir], other, CONFIG.model_copy(update={"object_score": 0.5, "shard": "2/2"}), modules=fake_modules())
+    changed = CONFIG.model_copy(update={"object_score": 0.5, "shard": "2/2"})
+    extract([frames_dir], other, changed, modules=fake_modules())
     result = cli("merge", first, other, "-o", tmp_path / "all.json")
     assert result.exit_code == 1
     assert result.stderr == (
