@@ -203,9 +203,7 @@ def default_modules(config: ExtractConfig) -> dict:
     )
 
 
-def _setup(
-    inputs: Sequence[Path], config: ExtractConfig, modules: dict | None, runner: Runner | None = None
-) -> _Setup:
+def _setup(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None, runner: Runner | None = None) -> _Setup:
     """Everything that can fail cheaply, before any model loads: weights first, then device and inputs."""
     modules = default_modules(config) if modules is None else modules
     missing = [line for module in modules.values() for line in module.missing_weights()]
