@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from test_extract import CONFIG, fake_modules, frames_of, make_frames
+from test_slice import write_video
 
 from handover_cli.errors import InputError, OutputError
 from handover_cli.frames import plan_frames
@@ -154,5 +155,18 @@ def test_an_empty_shard_writes_an_empty_store_that_merges(tmp_path):
     extract([frames_dir], tmp_path / "whole.json", CONFIG, modules=fake_modules())
     parts = _shards(tmp_path, frames_dir, 3)
     assert sorted(len(load_feature_store(p).frames) for p in parts) == [0, 0, 1]
+    merge_stores(parts, tmp_path / "all.json")
+    assert _store_view(tmp_path / "all.json") == _store_view(tmp_path / "whole.json")
+
+
+def test_video_shards_decode_only_their_frames_and_merge_to_one_run(tmp_path):
+    video = write_video(tmp_path / "walk.avi", "MJPG", n=12)
+    config = CONFIG.model_copy(update={"every": 2})
+    extract([video], tmp_path / "whole.json", config, modules=fake_modules())
+    parts = _shards(tmp_path, video, 3, config=config)
+    plan = plan_frames([video], config.slice_options())
+    assert [len(load_feature_store(p).frames) for p in parts] == [
+        len(list(shard_plan(plan, f"{k}/3").keys())) for k in (1, 2, 3)
+    ]
     merge_stores(parts, tmp_path / "all.json")
     assert _store_view(tmp_path / "all.json") == _store_view(tmp_path / "whole.json")
