@@ -16,6 +16,7 @@ import argparse
 import importlib.util
 import logging
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -29,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def load_standin_helper():
     spec = importlib.util.spec_from_file_location("standin_weights", ROOT / "tests" / "standin_weights.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 

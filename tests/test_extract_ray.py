@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from test_extract import CONFIG, FakeModule, fake_modules, fake_objects, frames_of, make_frames
 
+from handover_cli.errors import OutputError
 from handover_cli.stages.extract import ExtractConfig, extract, sidecar_path
 from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
 
@@ -101,6 +102,19 @@ def test_a_worker_that_dies_has_its_frames_redone(tmp_path, ray_address):
     extract([frames_dir], tmp_path / "local.json", CONFIG, modules=fake_modules())
     assert frames_of(tmp_path / "ray.json") == frames_of(tmp_path / "local.json")
     assert (summary.frames, summary.resumed) == (len(SHADES), 0)
+
+
+def test_a_worker_that_dies_too_often_is_one_line_and_resumable(tmp_path, ray_address):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:4])
+    marker = tmp_path / "died"
+    options = RayOptions(workers=1, block_size=4, max_restarts=0, modules=dying_modules(str(marker)))
+    with pytest.raises(OutputError) as err:
+        extract_on_ray([frames_dir], tmp_path / "ray.json", CONFIG, options)
+    assert str(err.value) == (
+        "ray: a worker died on the block from frame clip/0 (restarts allowed: 0); "
+        "the finished frames are kept: run the same command to resume"
+    )
+    assert sidecar_path(tmp_path / "ray.json").exists()
 
 
 def test_a_killed_driver_resumes_on_ray_to_the_same_store(tmp_path, ray_address):

@@ -107,9 +107,17 @@ class RayRunner:
                     log_to_driver=False,
                 )
             except (ConnectionError, RuntimeError, ValueError) as err:
-                where = self.options.address or "a local Ray"
+                where = self.options.address or "local"
                 raise InputError(f"--ray {where}: cannot connect ({first_line(err)}); check the address") from err
             self.started = True
+        try:
+            self._size_workers()
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def _size_workers(self) -> None:
         resources = self.ray.cluster_resources()
         self.cpus, self.cluster_gpus = resources.get("CPU", 1.0), resources.get("GPU", 0.0)
         requested = self.options.gpus_per_worker
@@ -119,7 +127,6 @@ class RayRunner:
                 f"--ray-gpus-per-worker {self.gpus:g}: the cluster has {self.cluster_gpus:g} GPUs; "
                 "pass --ray-gpus-per-worker 0 for CPU workers"
             )
-        return self
 
     def __exit__(self, *exc) -> None:
         if self.started:
@@ -197,11 +204,11 @@ class RayRunner:
             raise OutputError(
                 f"ray: a worker failed ({first_line(cause or err)}); run the same command to resume"
             ) from None
-        except ray.exceptions.RayActorError as err:
-            first = next(part.keys(), "?")
+        except ray.exceptions.RayActorError:
             raise OutputError(
-                f"ray: a worker died {self.options.max_restarts + 1} times, the last on the block from frame {first} "
-                f"({first_line(err)}); finished frames are kept, run the same command to resume"
+                f"ray: a worker died on the block from frame {next(part.keys(), '?')} "
+                f"(restarts allowed: {self.options.max_restarts}); "
+                "the finished frames are kept: run the same command to resume"
             ) from None
 
 
