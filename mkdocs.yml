@@ -42,6 +42,7 @@ nav:
       - Reproducing the paper: paper.md
       - Deployment: deployment.md
       - Live camera: live.md
+      - Running on a cluster: cluster.md
       - Datasets: datasets.md
   - Reliability: reliability.md
   - Benchmarks: benchmarks.md

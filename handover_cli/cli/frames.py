@@ -54,6 +54,10 @@ def slice_cmd(
     typer.echo(output / MANIFEST_NAME)
 
 
+# `--ray local`: a Ray started for the command and shut down after it (Ray's own name for that is no address).
+LOCAL_RAY = "local"
+
+
 @command("extract", aliases=("extract-features",))
 def extract_cmd(
     inputs: Annotated[
@@ -86,6 +90,28 @@ def extract_cmd(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace the store and discard an interrupted run.")
     ] = False,
+    shard: Annotated[
+        str | None,
+        typer.Option(
+            "--shard", metavar="K/N", help="Only the Kth of N parts of the frames, by key (see `handover merge`)."
+        ),
+    ] = None,
+    ray: Annotated[
+        str | None,
+        typer.Option(
+            "--ray",
+            metavar="local|auto|ADDRESS",
+            help="Run the models on Ray workers: `local`, a Ray started for this command; `auto`, the running cluster.",
+        ),
+    ] = None,
+    ray_workers: Annotated[
+        int | None,
+        typer.Option("--ray-workers", metavar="N", help="Ray actors (default: one per GPU, else one per node)."),
+    ] = None,
+    ray_gpus_per_worker: Annotated[
+        float | None,
+        typer.Option("--ray-gpus-per-worker", metavar="G", help="GPUs per Ray actor (default: 1 with GPUs, else 0)."),
+    ] = None,
 ) -> None:
     """Run object, body-keypoint and head-pose detection on frames into a feature store.
 
@@ -98,7 +124,34 @@ def extract_cmd(
         detector=detector, detector_weights=detector_weights, object_classes=object_class, object_score=object_score,
         person_score=person_score, face_prob=face_prob, headpose_weights=headpose_weights, device=device,
         precision=precision, batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size,
-        every=every, fps=fps, start=start, end=end,
+        every=every, fps=fps, start=start, end=end, shard=shard,
     )  # fmt: skip
-    summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
+    if ray is None:
+        summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
+    else:
+        from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
+
+        options_ = RayOptions(
+            address=None if ray == LOCAL_RAY else ray, workers=ray_workers, gpus_per_worker=ray_gpus_per_worker
+        )
+        summary = extract_on_ray(inputs, output, config, options_, overwrite=overwrite, reporter=reporter())
+    typer.echo(summary.model_dump_json())
+
+
+@command("merge")
+def merge_cmd(
+    stores: Annotated[
+        list[Path], typer.Argument(metavar="FEATS_JSON...", help="Feature stores, e.g. the shards of a run.")
+    ],
+    output: Annotated[Path, typer.Option("--output", "-o", metavar="ALL_JSON", help="The merged store to write.")],
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace ALL_JSON if it exists.")] = False,
+) -> None:
+    """Merge feature stores of one extract run (e.g. its --shard K/N parts) into one, in the run's frame order.
+
+    Refuses stores made with other models, weights, settings or object classes, and a frame two stores
+    disagree on; labels are kept. Prints a one-line JSON summary on stdout.
+    """
+    from handover_cli.stages.merge import merge_stores
+
+    summary = merge_stores(stores, output, overwrite=overwrite, reporter=reporter())
     typer.echo(summary.model_dump_json())

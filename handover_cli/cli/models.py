@@ -127,7 +127,9 @@ def finetune_detector_cmd(
     from_scratch: Annotated[
         bool, typer.Option("--from-scratch", help="Random initialisation, no COCO weights.")
     ] = False,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    device: Annotated[
+        str, typer.Option("--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, mps, cpu.")
+    ] = "auto",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the held-out split, shuffling and flips.")] = 0,
 ) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""

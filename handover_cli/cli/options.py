@@ -27,7 +27,7 @@ HeadposeWeights = Annotated[
     ),
 ]
 PerceptionDevice = Annotated[
-    str, typer.Option("--device", metavar="auto|cpu|cuda|mps", help="auto: cuda, then mps, then cpu.")
+    str, typer.Option("--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, then mps, then cpu.")
 ]
 Precision = Annotated[
     str,
@@ -89,7 +89,12 @@ NoObjectRule = Annotated[
     bool | None,
     typer.Option("--no-object-rule/--no-no-object-rule", help="No detected object => not a handover (default: on)."),
 ]
-TrainDevice = Annotated[str | None, typer.Option("--device", metavar="cpu|cuda", help="Where the MLP trains (cpu).")]
+TrainDevice = Annotated[
+    str | None,
+    typer.Option(
+        "--device", metavar="auto|cpu|cuda[:N]|mps", help="Where it trains (MLP: cpu; image baselines: auto)."
+    ),
+]
 ImageOption = Annotated[
     list[str],
     typer.Option(
