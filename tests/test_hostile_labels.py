@@ -20,7 +20,9 @@ from test_labeller_api import Served
 
 from handover_cli.io.store import lock_path
 from handover_cli.labels import book as label_book
-from handover_cli.labels.book import Assignment, LabelBook, ranges_layer, replay, run_label
+from handover_cli.labels.book import Assignment, LabelBook, replay
+from handover_cli.labels.sources import ranges_layer
+from handover_cli.stages.label import run_label
 
 ROOT = Path(__file__).resolve().parents[1]
 LEGACY_SAMPLE = Path(__file__).parent / "data" / "legacy_sample.json"

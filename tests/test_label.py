@@ -12,8 +12,9 @@ from PIL import Image
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json
 from handover_cli.labels import book as label_book
-from handover_cli.labels.book import LabelBook, run_label
+from handover_cli.labels.book import LabelBook
 from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
+from handover_cli.stages.label import run_label
 
 VIDEOS = {"cam1": [0, 10, 20, 30, 40, 50], "cam2": [0, 10, 20, 30]}
 WIDTH, HEIGHT = 64, 48

@@ -14,8 +14,9 @@ from test_label import audit_of, make_dataset, stored_labels, unlabelled
 
 from handover_cli.errors import OutputError
 from handover_cli.labels import server as server_module
-from handover_cli.labels.book import LabelBook, run_label
+from handover_cli.labels.book import LabelBook
 from handover_cli.labels.server import make_server
+from handover_cli.stages.label import run_label
 
 
 class Served:

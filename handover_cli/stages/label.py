@@ -1,15 +1,88 @@
-"""The `handover label` stage: labels from files and options (`labels.book.run_label`), or in the browser
-(`labels.server`) until interrupted."""
+"""The `handover label` stage: labels from files and options (`run_label`: the sources planned by
+`labels.sources`, applied all or nothing through `labels.book`, summarised by `labels.report`), or in the browser
+(`serve_labeller`, over `labels.server`) until interrupted."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
-from handover_cli.labels.book import LabelBook, LabelOutcome, run_label
+from handover_cli.labels.book import LabelBook
+from handover_cli.labels.report import Problem, count, problem_lines, summary_table
 from handover_cli.labels.server import make_server
+from handover_cli.labels.sources import plan_labels
+from handover_cli.schemas import LabelEvent
+
+
+@dataclass
+class LabelOutcome:
+    """What one run changed (the journal's new events), what it skipped, and the summary when asked for."""
+
+    events: list[LabelEvent]
+    skipped: list[Problem]
+    summary: dict | None
+
+    def stdout(self) -> str | None:
+        """What `handover label` prints on stdout: the summary as one JSON line, when asked for."""
+        return json.dumps(self.summary) if self.summary is not None else None
+
+
+def run_label(
+    target: Path,
+    *,
+    csv_path: Path | None = None,
+    videos: Iterable[str] = (),
+    ranges: Iterable[str] = (),
+    clear: bool = False,
+    source: Path | None = None,
+    partial: bool = False,
+    summary: bool = False,
+    output: Path | None = None,
+    frames: Path | None = None,
+    user: str | None = None,
+    reporter: Reporter = QUIET,
+) -> LabelOutcome:
+    """Apply the given label sources to `target` (all or nothing unless `partial`) and/or summarise it."""
+    videos, ranges = list(videos), list(ranges)
+    changing = bool(csv_path or videos or ranges or clear or source or output)
+    if not changing and not summary:
+        raise InputError("nothing to do: give --csv, --video, --ranges, --from, --clear, --summary or --serve")
+    book = LabelBook.open(target, output=output, frames=frames, notice=reporter.notice)
+    events: list[LabelEvent] = []
+    skipped: list[Problem] = []
+    if changing:
+        book.check_writable()
+        assignments, problems = plan_labels(
+            book, csv_path=csv_path, videos=videos, ranges=ranges, clear=clear, source=source, notice=reporter.notice
+        )
+        if problems and not partial:
+            raise InputError(
+                "\n".join(
+                    [
+                        *problem_lines(problems),
+                        f"nothing written: {count(len(problems), 'problem')}; fix them, "
+                        f"or add --partial to apply the other {count(len(assignments), 'label')}",
+                    ]
+                )
+            )
+        for line in problem_lines(problems):
+            reporter.console.print(f"skipped: {line}", markup=False, highlight=False, soft_wrap=True)
+        skipped = problems
+        events = book.apply(assignments, user=user)
+        written = book.store_path or book.audit_path
+        reporter.notice(
+            f"{written}: {len(events)} labels changed, {len(assignments) - len(events)} already so"
+            + (f", {len(problems)} skipped" if problems else "")
+            + f"; audit trail {book.audit_path} ({len(book.audit.events)} events)"
+        )
+    result = book.summary() if summary else None
+    if result is not None:
+        reporter.print(summary_table(result))
+    return LabelOutcome(events=events, skipped=skipped, summary=result)
 
 
 def serve_labeller(
