@@ -15,7 +15,7 @@ from test_label import audit_of, make_dataset, stored_labels, unlabelled
 from handover_cli.errors import OutputError
 from handover_cli.labels import server as server_module
 from handover_cli.labels.book import LabelBook
-from handover_cli.labels.server import make_server
+from handover_cli.labels.server import is_loopback, make_server
 from handover_cli.stages.label import run_label
 
 
@@ -164,6 +164,25 @@ def test_a_bad_request_gets_a_4xx_json_message_and_changes_nothing(
     assert served.request("GET", "/api/frames")[0] == 200  # still serving
 
 
+@pytest.mark.parametrize("host", ["localhost", "LocalHost", "127.0.0.1", "127.0.0.2", "[::1]"])
+def test_any_loopback_host_reaches_a_loopback_labeller(served, host):
+    # Host names are case-insensitive, and all of 127.0.0.0/8 is this machine: none of them a rebound DNS name.
+    status, _, answer = served.request("GET", "/api/frames", None, {"Host": f"{host}:{served.server.port}"})
+    assert (status, answer["title"]) == (200, "feats.json")
+
+
+@pytest.mark.parametrize(
+    "host,loopback",
+    [
+        ("localhost", True), ("LOCALHOST", True), ("127.0.0.1", True), ("127.9.9.9", True), ("::1", True),
+        ("0.0.0.0", False), ("::", False), ("192.168.1.5", False), ("localhost.evil.example", False),
+        ("evil.example", False), ("127.1", False), ("", False),
+    ],
+)  # fmt: skip
+def test_is_loopback(host, loopback):
+    assert is_loopback(host) is loopback
+
+
 @pytest.fixture
 def with_links(dataset):
     frames = dataset.parent / "frames"
@@ -268,6 +287,16 @@ def test_serve_prints_the_url_on_stdout_and_stops_cleanly(cli, dataset, monkeypa
     assert result.exit_code == 0
     assert result.stdout.startswith("http://127.0.0.1:") and result.stdout.endswith("/\n")
     assert "every change was saved when it was made" in result.stderr
+
+
+def test_serving_on_any_loopback_address_gives_no_warning(cli, dataset, monkeypatch):
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(server_module.LabellerServer, "serve_forever", interrupted)
+    result = cli("label", dataset, "--serve", "--port", "0", "--host", "127.0.0.2")
+    assert result.exit_code == 0 and result.stdout.startswith("http://127.0.0.2:")
+    assert "anyone who can reach this machine" not in result.stderr
 
 
 def test_a_legacy_store_finds_its_images_with_frames_and_saves_to_the_new_store(dataset):

@@ -5,7 +5,9 @@ Routes: `/` and `/static/*` (the page), `GET /api/frames` (every frame's key and
 store's lock and onto the files as they are then: audit trail, then store), `GET /files/<path>` (images inside
 the dataset folder only, never to another site's page).
 
-Every answer the server gives on its own is JSON (`{"error": "..."}` for 4xx); no request can crash it.
+Every answer the server gives on its own is JSON (`{"error": "..."}` for 4xx; the bodies and answers are
+`labels.api`); no request can crash it. On a loopback address only a loopback `Host` is answered (`is_loopback`, the
+one check of what counts as this machine).
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ from pathlib import Path
 from urllib.parse import parse_qs, unquote, urlsplit
 
 from handover_cli.errors import HandoverError, OutputError
+from handover_cli.labels.api import ApiError, LabelRequest, frame_answer, frames_answer, label_request
 from handover_cli.labels.book import Assignment, LabelBook, current_user
-from handover_cli.vocab import COCO_SKELETON
 
 STATIC_DIR = Path(__file__).parent / "static"
 STATIC_TYPES = {
@@ -40,15 +42,16 @@ IMAGE_TYPES = {
     ".gif": "image/gif",
 }
 MAX_BODY = 1 << 20  # a label request for every one of 2,500 frames is about 60 KB
-_LOOPBACK_NAMES = {"localhost", "127.0.0.1", "::1"}
 
 
-class ApiError(Exception):
-    def __init__(self, status: HTTPStatus, message: str, headers: dict[str, str] | None = None):
-        super().__init__(message)
-        self.status = status
-        self.message = message
-        self.headers = headers or {}
+def is_loopback(host: str) -> bool:
+    """`localhost` or a loopback address (127.0.0.0/8, ::1): a name only this machine reaches."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 class LabellerServer(ThreadingHTTPServer):
@@ -75,10 +78,7 @@ class LabellerServer(ThreadingHTTPServer):
 
     @property
     def loopback(self) -> bool:
-        try:
-            return ipaddress.ip_address(self.server_address[0]).is_loopback
-        except ValueError:
-            return False
+        return is_loopback(self.server_address[0])
 
     def fresh_book(self) -> LabelBook:
         """The book, re-read when another process (say `handover label --csv`) wrote the files meanwhile."""
@@ -172,7 +172,7 @@ class LabellerHandler(BaseHTTPRequestHandler):
             return
         host = (self.headers.get("Host") or "").strip()
         name = host.rsplit(":", 1)[0] if not host.startswith("[") else host[1:].split("]", 1)[0]
-        if name not in _LOOPBACK_NAMES:
+        if not is_loopback(name):
             raise ApiError(HTTPStatus.FORBIDDEN, f"Host {host!r} is not this labeller; open {self.server.url}")
 
     # --- methods ---
@@ -207,25 +207,7 @@ class LabellerHandler(BaseHTTPRequestHandler):
 
     def _frames(self, query: dict) -> None:
         with self.server.lock:
-            book = self.server.fresh_book()
-            frames = [
-                {
-                    "key": entry.key,
-                    "video": entry.video,
-                    "frame": entry.frame,
-                    "image": f"/files/{entry.image}" if entry.image else None,
-                    "label": entry.label,
-                }
-                for entry in book.entries
-            ]
-            payload = {
-                "title": book.target.name,
-                "target": str(book.target),
-                "saves_to": str(book.store_path or book.audit_path),
-                "has_detections": book.store is not None,
-                "skeleton": [list(edge) for edge in COCO_SKELETON],
-                "frames": frames,
-            }
+            payload = frames_answer(self.server.fresh_book())
         self._json(HTTPStatus.OK, payload)
 
     def _frame(self, query: dict) -> None:
@@ -236,22 +218,24 @@ class LabellerHandler(BaseHTTPRequestHandler):
             book = self.server.fresh_book()
             if keys[0] not in book.index:
                 raise ApiError(HTTPStatus.NOT_FOUND, f"unknown frame key {keys[0]!r}")
-            self._json(HTTPStatus.OK, _detections(book, keys[0]))
+            self._json(HTTPStatus.OK, frame_answer(book, keys[0]))
 
     def _labels(self, query: dict) -> None:
-        keys, label = self._label_request()
+        request = self._label_request()
         with self.server.lock:
             book = self.server.book  # apply() re-reads the files under the store's lock
-            unknown = [key for key in keys if key not in book.index]
+            unknown = [key for key in request.keys if key not in book.index]
             if unknown:
                 raise ApiError(
                     HTTPStatus.BAD_REQUEST, f"unknown frame key{'s' * (len(unknown) > 1)}: {', '.join(unknown[:5])}"
                 )
-            events = book.apply([Assignment(key, label, "browser") for key in keys], user=self.server.user)
-            labels = {key: book.index[key].label for key in keys}
+            events = book.apply(
+                [Assignment(key, request.label, "browser") for key in request.keys], user=self.server.user
+            )
+            labels = {key: book.index[key].label for key in request.keys}
         self._json(HTTPStatus.OK, {"changed": len(events), "labels": labels})
 
-    def _label_request(self) -> tuple[list[str], int | None]:
+    def _label_request(self) -> LabelRequest:
         content_type = (self.headers.get("Content-Type") or "").split(";")[0].strip().lower()
         if content_type != "application/json":
             raise ApiError(HTTPStatus.UNSUPPORTED_MEDIA_TYPE, "send the body as Content-Type: application/json")
@@ -272,28 +256,7 @@ class LabellerHandler(BaseHTTPRequestHandler):
         if length > MAX_BODY:
             self.close_connection = True  # the body is not read; the connection cannot be reused
             raise ApiError(HTTPStatus.REQUEST_ENTITY_TOO_LARGE, f"body of {length} bytes is over the {MAX_BODY} limit")
-        raw = self.rfile.read(length)
-        try:
-            body = json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise ApiError(HTTPStatus.BAD_REQUEST, f"body is not valid JSON ({err})") from None
-        except RecursionError:
-            raise ApiError(HTTPStatus.BAD_REQUEST, "body is nested too deeply") from None
-        except ValueError:  # an integer longer than Python converts (sys.get_int_max_str_digits)
-            raise ApiError(HTTPStatus.BAD_REQUEST, "body is not valid JSON (a number has too many digits)") from None
-        if not isinstance(body, dict):
-            raise ApiError(HTTPStatus.BAD_REQUEST, 'body must be an object {"keys": [...], "label": 0|1|null}')
-        extra = sorted(set(body) - {"keys", "label"})
-        if extra:
-            raise ApiError(HTTPStatus.BAD_REQUEST, f"unknown field{'s' * (len(extra) > 1)}: {', '.join(extra)}")
-        if "keys" not in body or "label" not in body:
-            raise ApiError(HTTPStatus.BAD_REQUEST, 'give both "keys" and "label" (null clears)')
-        keys, label = body["keys"], body["label"]
-        if not isinstance(keys, list) or not keys or not all(isinstance(key, str) for key in keys):
-            raise ApiError(HTTPStatus.BAD_REQUEST, '"keys" must be a non-empty list of frame keys (strings)')
-        if label is not None and (isinstance(label, bool) or label not in (0, 1)):
-            raise ApiError(HTTPStatus.BAD_REQUEST, f'"label" must be 0, 1 or null, got {json.dumps(label)}')
-        return list(dict.fromkeys(keys)), label
+        return label_request(self.rfile.read(length))
 
     # --- images, from inside the dataset folder only ---
 
@@ -345,33 +308,3 @@ _ALL_PREFIXES = ("/static/", "/files/")
 
 def _allow(raw_path: str) -> dict[str, str]:
     return {"Allow": _ALL_ROUTES.get(raw_path, "GET, HEAD")}
-
-
-def _detections(book: LabelBook, key: str) -> dict:
-    """One frame's detections for the overlay, in the record's pixels; empty lists for a frames folder."""
-    entry = book.index[key]
-    record = book.record(key)
-    detail = {"key": key, "label": entry.label, "width": None, "height": None, "status": "ok"}
-    if record is None:
-        return {**detail, "objects": [], "people": [], "faces": []}
-    objects, people, faces = record.object_detection, record.keypoint_detection, record.head_pose_estimation
-    return {
-        **detail,
-        "width": record.width,
-        "height": record.height,
-        "status": record.status,
-        "objects": [
-            {"box": box, "label": name, "score": score, "selected": i == objects.selected}
-            for i, (box, score, name) in enumerate(zip(objects.pred_boxes, objects.scores, objects.labels, strict=True))
-        ],
-        "people": [
-            {"box": box, "score": score, "keypoints": points, "selected": i == people.selected}
-            for i, (box, score, points) in enumerate(
-                zip(people.pred_boxes, people.scores, people.pred_keypoints, strict=True)
-            )
-        ],
-        "faces": [
-            {"box": face.box, "yaw": face.yaw, "pitch": face.pitch, "roll": face.roll, "selected": i == faces.selected}
-            for i, face in enumerate(faces.predictions)
-        ],
-    }

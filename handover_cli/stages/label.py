@@ -102,7 +102,7 @@ def serve_labeller(
     book = LabelBook.open(target, output=output, frames=frames, notice=reporter.notice)
     book.check_writable()
     server = make_server(book, host=host, port=port, user=user, notice=reporter.notice)
-    if host not in ("127.0.0.1", "localhost", "::1"):
+    if not server.loopback:
         reporter.notice(f"listening on {host}: anyone who can reach this machine can change these labels")
     summary = book.summary()
     reporter.notice(
