@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from pydantic import ValidationError
+from typing import Any
 
 
 class HandoverError(Exception):
@@ -20,6 +17,23 @@ class InputError(HandoverError):
 
 class SchemaError(InputError):
     """An artifact that does not validate; the message names the file and the field."""
+
+
+# ConfigError's value when the problem is not one value's (a missing field, a whole section).
+NO_VALUE: Any = object()
+
+
+class ConfigError(InputError):
+    """A setting that does not validate (see `config.option_error`). It carries the field, the value and the
+    problem; `str()` names the field, and the command line puts the field's flag in its place (`line`)."""
+
+    def __init__(self, field: str, problem: str, value: Any = NO_VALUE):
+        self.field, self.problem, self.value = field, problem, value
+        super().__init__(self.line(field))
+
+    def line(self, name: str) -> str:
+        value = "" if self.value is NO_VALUE else f" {self.value!r}"
+        return f"{name}{value}: {self.problem}"
 
 
 class OutputError(HandoverError):
@@ -40,12 +54,3 @@ def first_line(err: BaseException) -> str:
     """The first line of an exception's message (its type name when it has none), for one-line errors."""
     text = str(err).strip()
     return text.splitlines()[0] if text else type(err).__name__
-
-
-def option_error(err: ValidationError, renames: dict[str, str] | None = None) -> InputError:
-    """A pydantic ValidationError of a config built from command-line values -> one line naming the option."""
-    first = err.errors()[0]
-    name = str(first["loc"][0]) if first["loc"] else "option"
-    option = (renames or {}).get(name, "--" + name.replace("_", "-"))
-    got = f" (got {first['input']!r})" if "input" in first and not isinstance(first["input"], dict) else ""
-    return InputError(f"{option}: {first['msg']}{got}")

@@ -265,7 +265,7 @@ def test_cli_rejects_bad_option_values(tmp_path, cli):
     make_frames(tmp_path, shades=(10,))
     result = cli("extract", tmp_path / "frames", "-o", tmp_path / "f.json", "--object-score", "1.5")
     assert result.exit_code == 1
-    assert result.stderr == "error: --object-score: Input should be less than or equal to 1 (got 1.5)\n"
+    assert result.stderr == "error: --object-score 1.5: must be in [0, 1]\n"
 
 
 # --- resuming -------------------------------------------------------------------------------------

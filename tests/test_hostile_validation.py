@@ -197,7 +197,8 @@ def _set_absolute_names(checkpoint: dict) -> None:
         (lambda c: c.update(threshold=1.5), "field 'threshold': Input should be less than or equal to 1"),
         (
             lambda c: (c.update(threshold=-0.1), c["config"].update(threshold=-0.1)),
-            "field 'threshold': Input should be greater than or equal to 0",
+            # config.threshold is refused too, since TrainConfig bounds it
+            "field 'threshold': Input should be greater than or equal to 0 (+1 more)",
         ),
         (
             _set_absolute,
@@ -305,8 +306,7 @@ outside_seed = st.one_of(st.integers(max_value=-1), st.integers(min_value=2**32)
 def test_train_and_eval_refuse_any_seed_out_of_range_before_reading_the_store(tmp_path_factory, command, seed):
     folder = tmp_path_factory.mktemp("run")
     line = _one_error_line(Cli()(command, folder / "missing.json", "-o", folder / "out", "--seed", str(seed)))
-    bound = "greater than or equal to 0" if seed < 0 else "less than or equal to 4294967295"
-    assert line == f"error: --seed {seed}: Input should be {bound}"
+    assert line == f"error: --seed {seed}: must be 0 to 4294967295"
 
 
 outside_side = st.one_of(st.integers(max_value=31), st.integers(min_value=8193, max_value=10**30))
@@ -317,8 +317,7 @@ outside_side = st.one_of(st.integers(max_value=31), st.integers(min_value=8193, 
 def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tmp_path_factory, option, size):
     folder = tmp_path_factory.mktemp("extract")
     line = _one_error_line(Cli()("extract", folder, "-o", folder / "feats.json", option, str(size)))
-    bound = "greater than or equal to 32" if size < 32 else "less than or equal to 8192"
-    assert line == f"error: {option}: Input should be {bound} (got {size})"
+    assert line == f"error: {option} {size}: must be 32 to 8192"
 
 
 @pytest.mark.parametrize(
@@ -337,7 +336,7 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
         (["slice", "clip.mp4", "-o", "{tmp}", "--every", "10000001"], "--every must be at most 1000000 (got 10000001)"),
         (
             ["extract", "{tmp}", "-o", "{tmp}/f.json", "--max-size", "1"],
-            "--max-size: Input should be greater than or equal to 32 (got 1)",
+            "--max-size 1: must be 32 to 8192",
         ),
         (
             ["extract", "{tmp}", "-o", "{tmp}/f.json", "--min-size", "100", "--max-size", "50"],
@@ -345,14 +344,14 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
         ),
         (
             ["extract", "{tmp}", "-o", "{tmp}/f.json", "--fps", "inf"],
-            "--fps: Input should be a finite number (got inf)",
+            "--fps inf: must be a finite number",
         ),
         (["predict", "{tmp}", "-m", "{tmp}", "--start", "1e300"], "--start must be at most 1e+07 seconds (got 1e+300)"),
         (
             ["extract", "{tmp}", "-o", "{tmp}/f.json", "--batch-size", "100000"],
-            "--batch-size: Input should be less than or equal to 1024 (got 100000)",
+            "--batch-size 100000: must be 1 to 1024",
         ),
-        (["train", "{tmp}/f.json", "-o", "{tmp}", "--lr", "inf"], "--lr inf: Input should be a finite number"),
+        (["train", "{tmp}/f.json", "-o", "{tmp}", "--lr", "inf"], "--lr inf: must be a finite number"),
         (["train", "{tmp}/f.json", "-o", "{tmp}", "--epochs", "10000000"], "--epochs 10000000: must be 1 to 1000000"),
         (
             ["train", "{tmp}/f.json", "-o", "{tmp}", "--hidden", "100000"],
@@ -402,7 +401,7 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
                 "--lr",
                 "inf",
             ],
-            "--lr: Input should be a finite number (got inf)",
+            "--lr inf: must be a finite number",
         ),
         (
             [
@@ -418,7 +417,7 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
                 "--max-size",
                 "100000",
             ],
-            "--max-size 100000: must be at most 8192",
+            "--max-size 100000: must be 32 to 8192",
         ),
     ],
 )

@@ -160,10 +160,10 @@ def test_bad_inputs(store, tmp_path):
     )
     with pytest.raises(InputError) as err:
         IMAGE_FITS["e2e-alexnet"](records, config("e2e-alexnet", resolution=32), root, QUIET)
-    assert str(err.value).startswith("e2e-alexnet: option 'resolution': Input should be greater than or equal to 64")
+    assert str(err.value).startswith("e2e-alexnet: option 'resolution' 32: must be at least 64 (options: ")
     with pytest.raises(InputError) as err:
         IMAGE_FITS["skeleton-resnet50"](records, config("skeleton-resnet50", colour=1), root, QUIET)
-    assert str(err.value).startswith("skeleton-resnet50: option 'colour': Extra inputs are not permitted (options: ")
+    assert str(err.value).startswith("skeleton-resnet50: option 'colour' 1: Extra inputs are not permitted (options: ")
     negatives = [record.model_copy(update={"label": 0}) for record in records]
     with pytest.raises(InputError) as err:
         IMAGE_FITS["skeleton-resnet50"](negatives, config("skeleton-resnet50"), root, QUIET)

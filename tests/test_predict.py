@@ -459,7 +459,7 @@ def test_an_image_method_model_is_refused_in_one_line(trained, tmp_path, monkeyp
 def test_bad_smoothing_option_is_one_line(cli, trained):
     result = cli("predict", trained["store_path"], "--model", trained["run_dir"], "--smooth", "median")
     assert result.exit_code == 1
-    assert result.stderr == "error: --smooth median: unknown method; choose one of none, ema, hysteresis\n"
+    assert result.stderr == "error: --smooth 'median': must be 'none', 'ema' or 'hysteresis'\n"
     assert result.stdout == ""
 
 

@@ -2,7 +2,8 @@ from __future__ import annotations
 
 import pytest
 
-from handover_cli.errors import InputError
+from handover_cli.config import build
+from handover_cli.errors import ConfigError
 from handover_cli.learning.temporal import (
     OnsetDetector,
     Smoother,
@@ -62,13 +63,13 @@ def test_no_events_while_off_and_none_at_the_end_of_a_video_still_on():
 @pytest.mark.parametrize(
     "kwargs,message",
     [
-        ({"method": "median"}, "--smooth median: unknown method; choose one of none, ema, hysteresis"),
-        ({"ema_alpha": 0.0}, "--ema-alpha 0.0: must be in (0, 1]; 1 means no smoothing"),
-        ({"on": 0.3, "off": 0.4}, "--on 0.3 --off 0.4: need 0 <= off <= on <= 1"),
-        ({"min_frames": 0}, "--min-frames 0: must be at least 1"),
+        ({"method": "median"}, "method 'median': must be 'none', 'ema' or 'hysteresis'"),
+        ({"ema_alpha": 0.0}, "ema_alpha 0.0: must be in (0, 1]"),
+        ({"on": 0.3, "off": 0.4}, "off 0.4: must not exceed the on threshold (0.3)"),
+        ({"min_frames": 0}, "min_frames 0: must be at least 1"),
     ],
 )
-def test_bad_smoothing_settings(kwargs, message):
-    with pytest.raises(InputError) as err:
-        SmoothingConfig(**kwargs)
+def test_bad_smoothing_settings_name_the_field(kwargs, message):
+    with pytest.raises(ConfigError) as err:
+        build(SmoothingConfig, **kwargs)
     assert str(err.value) == message

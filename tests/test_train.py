@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from handover_cli import __version__
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
@@ -15,7 +16,7 @@ from handover_cli.learning.methods import LOADERS, METHODS, load_predictor
 from handover_cli.learning.metrics import score
 from handover_cli.learning.mlp import fit_mlp, validation_part
 from handover_cli.learning.presets import make_config, parse_hidden
-from handover_cli.schemas import FeatureStore, TrainConfig
+from handover_cli.schemas import CHECKPOINT_FORMAT, FeatureStore, TrainConfig
 from handover_cli.stages.train import train
 
 FAST = ["--method", "mlp", "--epochs", "40", "--hidden", "32,16", "--val-fraction", "0.15", "--patience", "20"]
@@ -223,7 +224,7 @@ def other_version(tmp_path):
         (
             lambda tmp: write(tmp, synthetic_store(2, 10)),
             ["--val-split-by", "person"],
-            "error: --val-split-by 'person': Input should be 'frame' or 'video'",
+            "error: --val-split-by 'person': must be 'frame' or 'video'",
         ),
     ],
 )
@@ -293,3 +294,27 @@ def test_with_fewer_than_ten_videos_validation_stays_by_frame(store_path):
     held = {key.split("/")[0] for key in predictor.history.val_keys}
     trained = {record.video_name for record in records if record.key not in set(predictor.history.val_keys)}
     assert held & trained
+
+
+def test_checkpoints_record_their_format_and_the_version_that_wrote_them(run_dir, tmp_path):
+    checkpoint = torch.load(run_dir / "model.pt", weights_only=True)
+    assert (checkpoint["format"], checkpoint["toolkit_version"]) == (CHECKPOINT_FORMAT, __version__)
+    # One written before checkpoints recorded the version still loads.
+    del checkpoint["toolkit_version"]
+    torch.save(checkpoint, tmp_path / "model.pt")
+    assert load_predictor(tmp_path).config.method == "mlp"
+
+
+@pytest.mark.parametrize(
+    "version,writer", [("9.0.0", "handover 9.0.0"), (None, "an unknown version")], ids=["recorded", "unrecorded"]
+)
+def test_a_checkpoint_of_another_format_says_which_version_wrote_it(run_dir, tmp_path, version, writer):
+    checkpoint = torch.load(run_dir / "model.pt", weights_only=True)
+    checkpoint.pop("toolkit_version")
+    torch.save({**checkpoint, "format": 2, **({"toolkit_version": version} if version else {})}, tmp_path / "model.pt")
+    with pytest.raises(InputError) as err:
+        load_predictor(tmp_path)
+    assert str(err.value) == (
+        f"{tmp_path / 'model.pt'}: checkpoint format 2 was written by {writer}; handover {__version__} reads format 1: "
+        "load it with the version that wrote it, or train the model again"
+    )

@@ -54,7 +54,7 @@ def slice_cmd(
     typer.echo(output / MANIFEST_NAME)
 
 
-@command("extract", aliases=("extract-features",))
+@command("extract", aliases=("extract-features",), flags=options.PERCEPTION_FLAGS)
 def extract_cmd(
     inputs: Annotated[
         list[Path],

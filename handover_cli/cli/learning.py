@@ -142,7 +142,7 @@ def eval_cmd(
     )  # fmt: skip
 
 
-@command("predict")
+@command("predict", flags={**options.PERCEPTION_FLAGS, "method": "--smooth", "preview_port": "--preview"})
 def predict_cmd(
     ctx: typer.Context,
     inputs: Annotated[
@@ -243,7 +243,7 @@ def predict_cmd(
     Live (--camera/--source): the newest frame is processed, each line carries captured_at, decided_at and
     latency_s; Ctrl-C stops with a summary.
     """
-    from handover_cli.learning.temporal import SmoothingConfig
+    from handover_cli.config import LiveOptions, SmoothingConfig, build
     from handover_cli.stages.extract import extract_config
     from handover_cli.stages.predict import PredictConfig, predict
 
@@ -259,7 +259,7 @@ def predict_cmd(
     given = {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
     live = check_live_options(given)
     perception = profile_options(profile, perception, given)
-    smoothing = SmoothingConfig(method=smooth, ema_alpha=ema_alpha, on=on, off=off, min_frames=min_frames)
+    smoothing = build(SmoothingConfig, method=smooth, ema_alpha=ema_alpha, on=on, off=off, min_frames=min_frames)
     config = PredictConfig(
         model=model, output=output, annotate=annotate, smoothing=smoothing, events=events, features=features,
         extract=extract_config(**perception),
@@ -267,10 +267,10 @@ def predict_cmd(
     if not live:
         predict(inputs or [], config, reporter=reporter())
         return
-    from handover_cli.live.pipeline import LiveOptions, live_predict, source_opener
+    from handover_cli.live.pipeline import live_predict, source_opener
 
-    options = LiveOptions(
-        max_latency=max_latency, stall_timeout=stall_timeout, events_only=events_only, preview_port=preview
+    options = build(
+        LiveOptions, max_latency=max_latency, stall_timeout=stall_timeout, events_only=events_only, preview_port=preview
     )
     opener = source_opener(camera, source, realtime, inputs or [], annotate)
     live_predict(opener, config, options, reporter=reporter())

@@ -8,14 +8,14 @@ exit code; `--debug` shows the traceback instead.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Annotated
 
 import typer
 
 from handover_cli import __version__
 from handover_cli.console import Reporter
-from handover_cli.errors import HandoverError
+from handover_cli.errors import ConfigError, HandoverError
 
 app = typer.Typer(
     name="handover",
@@ -38,11 +38,20 @@ def fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-def _guarded(func: Callable) -> Callable:
+def flag_of(field: str, flags: Mapping[str, str]) -> str:
+    """The option a config field comes from: the command's own spelling in `flags`, else `--field-name`."""
+    return flags.get(field) or "--" + field.replace("_", "-")
+
+
+def _guarded(func: Callable, flags: Mapping[str, str]) -> Callable:
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         try:
             return func(*args, **kwargs)
+        except ConfigError as err:
+            if _state["debug"]:
+                raise
+            fail(err.line(flag_of(err.field, flags)))
         except HandoverError as err:
             if _state["debug"]:
                 raise
@@ -61,11 +70,14 @@ def _guarded(func: Callable) -> Callable:
     return wrapper
 
 
-def command(name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app) -> Callable:
-    """Register one implementation under its short name and each long alias (help shows the alias)."""
+def command(
+    name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app, flags: Mapping[str, str] | None = None
+) -> Callable:
+    """Register one implementation under its short name and each long alias (help shows the alias). `flags`: the
+    command's options named otherwise than their config field (field -> flag), for its error lines."""
 
     def register(func: Callable) -> Callable:
-        guarded = _guarded(func)
+        guarded = _guarded(func, flags or {})
         summary = (func.__doc__ or "").strip().splitlines()[0] if func.__doc__ else ""
         target.command(name, help=func.__doc__)(guarded)
         for alias in aliases:

@@ -104,7 +104,7 @@ def render_skeleton_cmd(
     render_skeleton_images(feats, output, size, parse_source_size(source_size), reporter())
 
 
-@command("finetune-detector")
+@command("finetune-detector", flags={"categories": "--category"})
 def finetune_detector_cmd(
     coco: Annotated[Path, typer.Option("--coco", help="COCO-format annotation file (e.g. instances_train2017.json).")],
     images: Annotated[Path, typer.Option("--images", help="Folder holding its images.")],

@@ -11,7 +11,8 @@ import typer
 
 from handover_cli.learning import catalog
 
-# Perception: `extract` and `predict`.
+# Perception: `extract` and `predict`; the config fields (ExtractConfig) whose flag is spelt otherwise.
+PERCEPTION_FLAGS = {"object_classes": "--object-class"}
 Detector = Annotated[str, typer.Option("--detector", metavar="resnet50|mobilenet", help="Object detector.")]
 DetectorWeights = Annotated[
     Path | None,

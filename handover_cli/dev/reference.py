@@ -196,7 +196,7 @@ def artifacts_markdown() -> str:
     lines = [
         "# Artifact reference",
         "",
-        "Generated from the pydantic schemas in `handover_cli/schemas.py` (their JSON Schema) on every docs build. "
+        "Generated from the pydantic schemas in `handover_cli/schemas/` (their JSON Schema) on every docs build. "
         "Every JSON artifact carries `schema_version`, `kind` and `meta`; unknown fields are refused on load "
         '(`extra="forbid"`), every number is a plain finite float and an empty list is `[]`.',
         "",

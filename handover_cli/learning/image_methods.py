@@ -22,11 +22,12 @@ from typing import Literal
 import numpy as np
 import torch
 from PIL import Image, ImageOps, UnidentifiedImageError
-from pydantic import Field, ValidationError
+from pydantic import ValidationError
 from torch import nn
 from torchvision.models import alexnet, resnet50
 from torchvision.transforms import v2
 
+from handover_cli.config import ImageSettings, option_error
 from handover_cli.console import Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, MissingWeightsError, first_line
@@ -35,33 +36,11 @@ from handover_cli.learning.features import apply_no_object_rule, training_labels
 from handover_cli.learning.mlp import CHECKPOINT, History
 from handover_cli.perception import weights as weight_registry
 from handover_cli.render.skeleton_image import render_skeleton, source_size_of
-from handover_cli.schemas import FrameRecord, Strict, TrainConfig
+from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
 
-CHECKPOINT_FORMAT = 1
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 PREDICT_BATCH = 64
-
-
-class ImageSettings(Strict):
-    """`TrainConfig.extra` of an image method."""
-
-    resolution: int = Field(default=128, ge=64, description="input side in pixels (AlexNet needs at least 64)")
-    epochs: int = Field(default=10, ge=1)
-    batch_size: int = Field(default=16, ge=2)
-    lr: float | None = Field(default=None, gt=0, description="Adam; None: 1e-4 end to end, 1e-3 head only")
-    pretrained: bool = Field(default=True, description="ImageNet weights from the hub cache; False: from scratch")
-    freeze_backbone: bool = Field(default=False, description="train the last layer only, on cached features")
-    augment: bool = Field(default=True, description="random resized crop (+ flip on frames) while training")
-    source_size: list[int] | None = Field(
-        default=None, min_length=2, max_length=2, description="[W, H] of the frames, for legacy skeleton records"
-    )
-
-    @property
-    def learning_rate(self) -> float:
-        if self.lr is not None:
-            return self.lr
-        return 1e-3 if self.freeze_backbone else 1e-4
 
 
 @dataclass(frozen=True)
@@ -92,10 +71,9 @@ def settings_of(method: ImageMethod, config: TrainConfig) -> ImageSettings:
     try:
         return ImageSettings.model_validate(config.extra)
     except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(part) for part in first["loc"]) or "extra"
+        problem = option_error(err)
         known = ", ".join(ImageSettings.model_fields)
-        raise InputError(f"{method.name}: option {where!r}: {first['msg']} (options: {known})") from None
+        raise InputError(f"{method.name}: option {problem.line(repr(problem.field))} (options: {known})") from None
 
 
 def parse_image_options(pairs: Sequence[str]) -> dict:
@@ -110,8 +88,7 @@ def parse_image_options(pairs: Sequence[str]) -> dict:
     try:
         return ImageSettings.model_validate(extra).model_dump(include=set(extra))
     except ValidationError as err:
-        first = err.errors()[0]
-        raise InputError(f"--image-option {first['loc'][0]}: {first['msg']}") from None
+        raise InputError(f"--image-option {option_error(err)}") from None
 
 
 # --- networks -------------------------------------------------------------------------------------------------
@@ -291,7 +268,7 @@ class ImagePredictor:
 
     def checkpoint(self) -> dict:
         return {
-            "format": CHECKPOINT_FORMAT,
+            **checkpoint_stamp(),
             "method": self.method.name,
             "arch": self.method.arch,
             "source": self.method.source,

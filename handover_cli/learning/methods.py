@@ -14,13 +14,14 @@ import numpy as np
 import torch
 from pydantic import ValidationError
 
+from handover_cli import __version__
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, first_line
 from handover_cli.io.store import first_problem
 from handover_cli.learning.image_methods import IMAGE_FITS, IMAGE_LOADERS
 from handover_cli.learning.mlp import CHECKPOINT, MLPPredictor, fit_mlp
 from handover_cli.learning.sklearn_methods import SKLEARN_FITS, SKLEARN_LOADERS
-from handover_cli.schemas import CheckpointHeader, FrameRecord, TrainConfig
+from handover_cli.schemas import CHECKPOINT_FORMAT, CheckpointHeader, FrameRecord, TrainConfig
 
 
 class Predictor(Protocol):
@@ -58,6 +59,9 @@ def load_predictor(run_dir: Path) -> Predictor:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several unrelated types for a damaged file
         raise InputError(f"{path}: not a readable checkpoint ({type(err).__name__}); train the model again") from err
+    # A missing format is damage (below); another one is a checkpoint of another toolkit version.
+    if isinstance(checkpoint, dict) and checkpoint.get("format", CHECKPOINT_FORMAT) != CHECKPOINT_FORMAT:
+        raise InputError(_format_message(path, checkpoint))
     method = checkpoint.get("method") if isinstance(checkpoint, dict) else None
     if method not in LOADERS:
         raise InputError(f"{path}: checkpoint of unknown method {method!r}; known: {', '.join(LOADERS)}")
@@ -71,6 +75,15 @@ def load_predictor(run_dir: Path) -> Predictor:
         raise InputError(
             f"{path}: damaged {method} checkpoint ({type(err).__name__}: {first_line(err)}); train it again"
         ) from err
+
+
+def _format_message(path: Path, checkpoint: dict) -> str:
+    version = checkpoint.get("toolkit_version")
+    writer = f"handover {version}" if isinstance(version, str) else "an unknown version"
+    return (
+        f"{path}: checkpoint format {checkpoint.get('format')!r} was written by {writer}; handover {__version__} "
+        f"reads format {CHECKPOINT_FORMAT}: load it with the version that wrote it, or train the model again"
+    )
 
 
 def _check_finite(value, where: str = "checkpoint") -> None:

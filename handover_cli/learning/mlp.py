@@ -21,10 +21,9 @@ from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, training_labels
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
-from handover_cli.schemas import FrameRecord, TrainConfig
+from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
 
 CHECKPOINT = "model.pt"
-CHECKPOINT_FORMAT = 1
 PREDICT_BATCH = 4096
 
 
@@ -176,7 +175,7 @@ class MLPPredictor:
     def checkpoint(self) -> dict:
         hidden = [layer.out_features for layer in self.model.layers if isinstance(layer, nn.Linear)][:-1]
         return {
-            "format": CHECKPOINT_FORMAT,
+            **checkpoint_stamp(),
             "method": self.method,
             "state_dict": {name: value.cpu() for name, value in self.model.state_dict().items()},
             "model_args": {"n_inputs": self.model.layers[0].in_features, "hidden": hidden},

@@ -5,11 +5,9 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from pydantic import ValidationError
-
+from handover_cli.config import TrainConfig, build
 from handover_cli.errors import InputError
 from handover_cli.learning.catalog import DEFAULT_METHOD, DEFAULT_REPRESENTATION
-from handover_cli.schemas import TrainConfig
 
 # The authors' released recipe: five hidden layers (their paper's text says four), raw inputs with the −999
 # sentinels as they are, Adam at 1e-6, batch 64, no weight decay and no early stopping.
@@ -23,11 +21,6 @@ PAPER = {
     "val_fraction": 0.0,
 }
 PAPER_EPOCHS = {"absolute": 100, "relative": 500}
-
-# Upper bounds of the numeric options, far beyond any useful value: past them a run never ends or cannot allocate.
-MAX_EPOCHS = 1_000_000
-MAX_BATCH = 1_000_000
-MAX_WIDTH = 65_536
 
 PRESETS: dict[str, str] = {
     "default": "ours: standardised inputs with missing flags, 256-128 ReLU, Adam 2e-3, batch 128, 120 epochs",
@@ -56,35 +49,13 @@ def make_config(
     None are ignored."""
     method = method or default_method(preset)
     given = {name: value for name, value in overrides.items() if value is not None}
-    try:
-        config = TrainConfig(
-            **{**preset_values(preset, representation), **given},
-            representation=representation,
-            method=method,
-            preset=preset,
-        )
-    except ValidationError as err:
-        first = err.errors()[0]
-        option = "--" + str(first["loc"][0]).replace("_", "-")
-        raise InputError(f"{option} {first.get('input')!r}: {first['msg']}") from None
-    checks = [
-        (config.lr > 0, f"--lr {config.lr}: must be positive"),
-        (1 <= config.epochs <= MAX_EPOCHS, f"--epochs {config.epochs}: must be 1 to {MAX_EPOCHS}"),
-        (1 <= config.batch_size <= MAX_BATCH, f"--batch-size {config.batch_size}: must be 1 to {MAX_BATCH}"),
-        (config.weight_decay >= 0, f"--weight-decay {config.weight_decay}: must not be negative"),
-        (config.patience >= 0, f"--patience {config.patience}: must not be negative"),
-        (0 <= config.val_fraction < 1, f"--val-fraction {config.val_fraction}: must be in [0, 1)"),
-        (0 < config.threshold < 1, f"--threshold {config.threshold}: must be between 0 and 1"),
-        (all(size >= 1 for size in config.hidden), f"--hidden {config.hidden}: layer sizes must be positive"),
-        (
-            all(size <= MAX_WIDTH for size in config.hidden),
-            f"--hidden {config.hidden}: layer sizes are at most {MAX_WIDTH}",
-        ),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise InputError(message)
-    return config
+    return build(
+        TrainConfig,
+        **{**preset_values(preset, representation), **given},
+        representation=representation,
+        method=method,
+        preset=preset,
+    )
 
 
 def parse_hidden(text: str | None) -> list[int] | None:

@@ -21,8 +21,8 @@ from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import apply_no_object_rule, training_labels
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
-from handover_cli.learning.mlp import CHECKPOINT, CHECKPOINT_FORMAT, Standardiser
-from handover_cli.schemas import FrameRecord, TrainConfig
+from handover_cli.learning.mlp import CHECKPOINT, Standardiser
+from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
 
 # scikit-learn's defaults, written out so a newer scikit-learn cannot change a recorded run; no internal early
 # stopping, so nothing is chosen from a validation part the caller did not make.
@@ -56,7 +56,7 @@ class SklearnPredictor(ABC):
 
     def checkpoint(self) -> dict:
         return {
-            "format": CHECKPOINT_FORMAT,
+            **checkpoint_stamp(),
             "method": self.method,
             "parameters": {
                 name: torch.from_numpy(np.ascontiguousarray(value)) for name, value in self.parameters.items()

@@ -7,37 +7,8 @@ before it, so a live stream and a stored video give the same decisions and event
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Literal
 
-from handover_cli.errors import InputError
-
-SMOOTHING_METHODS = ("none", "ema", "hysteresis")
-Method = Literal["none", "ema", "hysteresis"]
-
-
-@dataclass(frozen=True)
-class SmoothingConfig:
-    """`none`: decision = probability >= threshold. `ema`: decision = EMA >= threshold, where
-    EMA_t = alpha * p_t + (1 - alpha) * EMA_(t-1) and EMA_0 = p_0. `hysteresis`: the decision turns on after
-    `min_frames` consecutive frames with p >= on and off after `min_frames` consecutive frames with p < off."""
-
-    method: Method = "none"
-    threshold: float = 0.5
-    ema_alpha: float = 0.5
-    on: float = 0.6
-    off: float = 0.4
-    min_frames: int = 3
-
-    def __post_init__(self):
-        if self.method not in SMOOTHING_METHODS:
-            raise InputError(f"--smooth {self.method}: unknown method; choose one of {', '.join(SMOOTHING_METHODS)}")
-        if not 0.0 < self.ema_alpha <= 1.0:
-            raise InputError(f"--ema-alpha {self.ema_alpha}: must be in (0, 1]; 1 means no smoothing")
-        if not 0.0 <= self.off <= self.on <= 1.0:
-            raise InputError(f"--on {self.on} --off {self.off}: need 0 <= off <= on <= 1")
-        if self.min_frames < 1:
-            raise InputError(f"--min-frames {self.min_frames}: must be at least 1")
+from handover_cli.config import SmoothingConfig
 
 
 class Smoother:

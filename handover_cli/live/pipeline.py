@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import collections
 import functools
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from handover_cli.config import LiveOptions
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, first_line
 from handover_cli.io.store import dump_json
@@ -105,22 +105,6 @@ def source_opener(
     if realtime and "://" in url:
         raise InputError("--realtime: plays a --source video file at its own rate; a stream is live already")
     return lambda: open_stream(url, realtime)
-
-
-@dataclass(frozen=True)
-class LiveOptions:
-    max_latency: float | None = None
-    stall_timeout: float = 5.0
-    events_only: bool = False
-    preview_port: int | None = None
-
-    def __post_init__(self):
-        if self.max_latency is not None and not (math.isfinite(self.max_latency) and self.max_latency > 0):
-            raise InputError(f"--max-latency {self.max_latency}: must be a positive number of seconds")
-        if not (math.isfinite(self.stall_timeout) and self.stall_timeout > 0):
-            raise InputError(f"--stall-timeout {self.stall_timeout}: must be a positive number of seconds")
-        if self.preview_port is not None and not 0 <= self.preview_port <= 65535:
-            raise InputError(f"--preview {self.preview_port}: must be a port, 0 to 65535 (0 picks a free one)")
 
 
 @dataclass

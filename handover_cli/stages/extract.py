@@ -23,9 +23,10 @@ import torch
 from pydantic import Field, ValidationError
 from rich.table import Table
 
+from handover_cli.config import option_error
 from handover_cli.console import QUIET, Reporter
 from handover_cli.devices import resolve_device
-from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line, option_error
+from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line
 from handover_cli.io.frames import (
     MANIFEST_NAME,
     Frame,
@@ -97,7 +98,7 @@ def extract_config(**options: Any) -> ExtractConfig:
     try:
         config = ExtractConfig(**values)
     except ValidationError as err:
-        raise option_error(err, {"object_classes": "--object-class"}) from err
+        raise option_error(err) from err
     # Up front, whatever the inputs: a bad value is reported before any model loads.
     check_selection(config.every, config.fps, config.start, config.end)
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:

@@ -23,26 +23,18 @@ from typing import Any
 import numpy as np
 import torch
 from PIL import Image, ImageOps, UnidentifiedImageError
-from pydantic import ValidationError
 from torch import nn
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor
 from torchvision.transforms.functional import pil_to_tensor
 
+from handover_cli.config import FinetuneConfig, build
 from handover_cli.console import QUIET, Reporter
 from handover_cli.devices import resolve_device
-from handover_cli.errors import InputError, option_error
+from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes, atomic_write_json, ensure_dir, read_json
 from handover_cli.perception.objects import ARCHS
 from handover_cli.perception.weights import load_torchvision_state, spec
-from handover_cli.schemas import (
-    MAX_DETECTOR_SIDE,
-    MAX_SEED,
-    MIN_DETECTOR_SIDE,
-    DetectorMetrics,
-    DetectorRunConfig,
-    FinetuneConfig,
-    input_file,
-)
+from handover_cli.schemas import DetectorMetrics, DetectorRunConfig, input_file
 from handover_cli.vocab import COCO_CATEGORIES
 
 CHECKPOINT = "detector.pt"
@@ -50,7 +42,6 @@ CHECKPOINT_FORMAT = 1
 # Backbone stages left trainable when starting from COCO weights (torchvision's default for fine-tuning).
 TRAINABLE_BACKBONE_LAYERS = 3
 LOSS_WINDOW = 50
-MAX_ITERATIONS = 10_000_000
 
 
 # --- the COCO subset ------------------------------------------------------------------------------------------
@@ -328,41 +319,13 @@ def box_ap(model: nn.Module, subset: CocoSubset, val: list[Sample], device: torc
 
 
 def finetune_config(**options: Any) -> FinetuneConfig:
-    """A checked FinetuneConfig from command-line values; a bad value is one line naming the option."""
+    """A checked FinetuneConfig from command-line values; a bad value is a ConfigError naming the field."""
     values = {name: str(value) if isinstance(value, Path) else value for name, value in options.items()}
-    try:
-        config = FinetuneConfig(**values)
-    except ValidationError as err:
-        raise option_error(err, {"categories": "--category"}) from err
-    _check(config)
-    return config
-
-
-def _check(config: FinetuneConfig) -> None:
-    checks = [
-        (1 <= config.iterations <= MAX_ITERATIONS, f"--iterations {config.iterations}: must be 1 to {MAX_ITERATIONS}"),
-        (1 <= config.batch_size <= 1024, f"--batch-size {config.batch_size}: must be 1 to 1024"),
-        (config.lr > 0, f"--lr {config.lr}: must be positive"),
-        (0 <= config.val_fraction < 1, f"--val-fraction {config.val_fraction}: must be in [0, 1)"),
-        (
-            MIN_DETECTOR_SIDE <= config.min_size <= config.max_size,
-            f"--min-size {config.min_size}: must be {MIN_DETECTOR_SIDE} to --max-size",
-        ),
-        (
-            config.max_size <= MAX_DETECTOR_SIDE,
-            f"--max-size {config.max_size}: must be at most {MAX_DETECTOR_SIDE}",
-        ),
-        (config.rois_per_image >= 1, f"--rois-per-image {config.rois_per_image}: must be at least 1"),
-        (0 <= config.seed <= MAX_SEED, f"--seed {config.seed}: must be 0 to {MAX_SEED}"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise InputError(message)
+    return build(FinetuneConfig, **values)
 
 
 def finetune_detector(config: FinetuneConfig, output: Path, reporter: Reporter = QUIET) -> DetectorMetrics:
     """Fine-tune, evaluate on the held-out images, and write detector.pt, config.json and metrics.json."""
-    _check(config)
     started = time.perf_counter()
     subset = load_coco_subset(Path(config.coco), Path(config.images), config.categories)
     train, val = split_samples(subset.samples, config.val_fraction, config.seed)

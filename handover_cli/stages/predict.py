@@ -236,7 +236,7 @@ class PredictSession:
     def __init__(self, predictor: Predictor, config: PredictConfig, out: TextIO, annotator: Annotator | None):
         self.predictor = predictor
         self.trained_classes = trained_object_classes(config.model)
-        self.smoothing = dataclasses.replace(config.smoothing, threshold=predictor.config.threshold)
+        self.smoothing = config.smoothing.model_copy(update={"threshold": predictor.config.threshold})
         self.features = config.features
         self.events = config.events
         self.out = out

@@ -1,0 +1,260 @@
+"""Every setting a command takes, as a pydantic model whose `Field` constraints are the checks, and the one place
+that turns a validation error into words.
+
+A config error carries the field, the value and the problem (`errors.ConfigError`); its own line names the field,
+and the command line's error guard (`cli.main`) names the flag instead: `batch_size` -> `--batch-size`, unless the
+command registers another flag for the field. `ExtractConfig` (in `stages/extract.py`, beside the
+extraction it shapes) uses the same translation. Importable without torch, so `--help` stays fast.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, Literal, TypeVar
+
+import annotated_types
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from handover_cli.errors import NO_VALUE, ConfigError
+
+# The detector's input sides (--min-size / --max-size): a smaller input breaks the detector's feature pyramid.
+MIN_DETECTOR_SIDE, MAX_DETECTOR_SIDE = 32, 8192
+# Seeds numpy and torch both take.
+MAX_SEED = 2**32 - 1
+# Upper bounds of the numeric options, far beyond any useful value: past them a run never ends or cannot allocate.
+MAX_EPOCHS = 1_000_000
+MAX_BATCH = 1_000_000
+MAX_WIDTH = 65_536
+MAX_ITERATIONS = 10_000_000
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class Strict(BaseModel):
+    """The base of every config and every artifact."""
+
+    # NaN and infinities are not JSON and poison every fit and score downstream: refused everywhere.
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+# --- the one translation: validation error -> field, value, problem ------------------------------------------
+
+
+def option_error(err: ValidationError) -> ConfigError:
+    """The first problem of a config's ValidationError as a ConfigError; ranges are worded from the field's
+    declared bounds, so a value below or above the range reads the same."""
+    first = err.errors()[0]
+    loc = first["loc"]
+    field = str(loc[0]) if loc else "config"
+    value = first.get("input", NO_VALUE)
+    if isinstance(value, dict) or not loc:
+        value = NO_VALUE
+    return ConfigError(field, _problem(first, _bounds(err.title, loc)), value)
+
+
+def build(model: type[M], /, **values: Any) -> M:
+    """`model(**values)`, a bad value raised as a ConfigError."""
+    try:
+        return model(**values)
+    except ValidationError as err:
+        raise option_error(err) from None
+
+
+def _problem(error: Mapping[str, Any], bounds: dict[str, float]) -> str:
+    kind, ctx = error["type"], error.get("ctx", {})
+    if kind == "finite_number":
+        return "must be a finite number"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        whole = isinstance(error.get("input"), int) and not isinstance(error.get("input"), bool)
+        return _range_words(bounds or ctx, whole)
+    if kind == "literal_error":
+        return f"must be {ctx['expected']}"
+    if kind == "value_error":
+        return str(ctx["error"])
+    return error["msg"]
+
+
+def _bounds(title: str, loc: tuple) -> dict[str, float]:
+    """The declared bounds (gt, ge, lt, le) of the field at `loc` of the config named `title`; {} when unknown."""
+    model = _all_configs().get(title)
+    if model is None or len(loc) != 1 or loc[0] not in model.model_fields:
+        return {}
+    found: dict[str, float] = {}
+    for item in model.model_fields[loc[0]].metadata:
+        for name in ("gt", "ge", "lt", "le"):
+            if isinstance(item, getattr(annotated_types, name.capitalize())):
+                found[name] = getattr(item, name)
+    return found
+
+
+def _range_words(bounds: Mapping[str, Any], whole: bool) -> str:
+    """`must be 1 to 1024` for a whole number, `must be in [0, 1)` for a fraction, one-sided bounds in words."""
+    number = {name: _number(value) for name, value in bounds.items() if name in ("gt", "ge", "lt", "le")}
+    low = "ge" in number or "gt" in number
+    high = "le" in number or "lt" in number
+    if low and high:
+        if whole and "ge" in number and "le" in number:
+            return f"must be {number['ge']} to {number['le']}"
+        left = f"[{number['ge']}" if "ge" in number else f"({number['gt']}"
+        right = f"{number['le']}]" if "le" in number else f"{number['lt']})"
+        return f"must be in {left}, {right}"
+    if number.get("gt") == "0":
+        return "must be positive"
+    if number.get("ge") == "0":
+        return "must not be negative"
+    words = {"ge": "at least", "gt": "greater than", "le": "at most", "lt": "less than"}
+    name = next(name for name in words if name in number)
+    return f"must be {words[name]} {number[name]}"
+
+
+def _number(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) and math.isfinite(value) else str(value)
+
+
+# --- train / eval ------------------------------------------------------------------------------------------
+
+
+class TrainConfig(Strict):
+    representation: str = "relative"
+    method: str = "mlp"
+    preset: str = "default"
+    hidden: list[int] = [256, 128]
+    lr: float = Field(default=2e-3, gt=0)
+    weight_decay: float = Field(default=0.0, ge=0)
+    batch_size: int = Field(default=128, ge=1, le=MAX_BATCH)
+    epochs: int = Field(default=120, ge=1, le=MAX_EPOCHS)
+    patience: int = Field(default=0, ge=0, description="early-stopping patience in epochs; 0 disables it")
+    val_fraction: float = Field(
+        default=0.0, ge=0, lt=1, description="part of the training split held out for early stopping"
+    )
+    val_split_by: Literal["frame", "video"] = Field(
+        default="frame", description="the early-stopping part: random frames, or whole videos (eval by video uses this)"
+    )
+    standardize: bool = True
+    no_object_rule: bool = Field(default=True, description="a frame with no detected object is never a handover")
+    threshold: float = Field(default=0.5, gt=0, lt=1, description="P(handover) at which a frame is a handover")
+    seed: int = Field(default=0, ge=0, le=MAX_SEED)
+    device: str = "cpu"
+    extra: dict[str, Any] = Field(default={}, description="method-specific settings (image baselines)")
+    context: int = Field(
+        default=0, ge=0, le=100, description="previous frames of the video whose mean and delta are added"
+    )
+    without: list[Literal["object", "keypoints", "head-pose", "confidences"]] = Field(
+        default=[], description="perception modules whose feature columns are left out (ablation)"
+    )
+    augment: list[Literal["mirror"]] = Field(default=[], description="training copies: mirror = the other hand")
+
+    @field_validator("hidden")
+    @classmethod
+    def _layer_sizes(cls, hidden: list[int]) -> list[int]:
+        if not all(size >= 1 for size in hidden):
+            raise ValueError("layer sizes must be positive")
+        if not all(size <= MAX_WIDTH for size in hidden):
+            raise ValueError(f"layer sizes are at most {MAX_WIDTH}")
+        return hidden
+
+
+class ImageSettings(Strict):
+    """`TrainConfig.extra` of an image method (`--image-option NAME=VALUE`)."""
+
+    resolution: int = Field(default=128, ge=64, description="input side in pixels (AlexNet needs at least 64)")
+    epochs: int = Field(default=10, ge=1)
+    batch_size: int = Field(default=16, ge=2)
+    lr: float | None = Field(default=None, gt=0, description="Adam; None: 1e-4 end to end, 1e-3 head only")
+    pretrained: bool = Field(default=True, description="ImageNet weights from the hub cache; False: from scratch")
+    freeze_backbone: bool = Field(default=False, description="train the last layer only, on cached features")
+    augment: bool = Field(default=True, description="random resized crop (+ flip on frames) while training")
+    source_size: list[int] | None = Field(
+        default=None, min_length=2, max_length=2, description="[W, H] of the frames, for legacy skeleton records"
+    )
+
+    @property
+    def learning_rate(self) -> float:
+        if self.lr is not None:
+            return self.lr
+        return 1e-3 if self.freeze_backbone else 1e-4
+
+
+# --- predict -----------------------------------------------------------------------------------------------
+
+
+class SmoothingConfig(Strict):
+    """`none`: decision = probability >= threshold. `ema`: decision = EMA >= threshold, where
+    EMA_t = alpha * p_t + (1 - alpha) * EMA_(t-1) and EMA_0 = p_0. `hysteresis`: the decision turns on after
+    `min_frames` consecutive frames with p >= on and off after `min_frames` consecutive frames with p < off."""
+
+    model_config = ConfigDict(frozen=True)
+
+    method: Literal["none", "ema", "hysteresis"] = "none"
+    threshold: float = Field(default=0.5, ge=0, le=1)
+    ema_alpha: float = Field(default=0.5, gt=0, le=1, description="1 means no smoothing")
+    on: float = Field(default=0.6, ge=0, le=1)
+    off: float = Field(default=0.4, ge=0, le=1)
+    min_frames: int = Field(default=3, ge=1)
+
+    @field_validator("off")
+    @classmethod
+    def _off_below_on(cls, off: float, info) -> float:
+        on = info.data.get("on")
+        if on is not None and off > on:
+            raise ValueError(f"must not exceed the on threshold ({on})")
+        return off
+
+
+class LiveOptions(Strict):
+    """`predict --camera/--source`: how stale a frame may be, how long a silent source is waited for, the output,
+    the preview's port."""
+
+    model_config = ConfigDict(frozen=True)
+
+    max_latency: float | None = Field(default=None, gt=0, description="seconds; older frames are skipped")
+    stall_timeout: float = Field(default=5.0, gt=0, description="seconds without a frame before giving up")
+    events_only: bool = False
+    preview_port: int | None = Field(default=None, ge=0, le=65535, description="0 picks a free port")
+
+
+# --- finetune-detector -------------------------------------------------------------------------------------
+
+
+class FinetuneConfig(Strict):
+    coco: str = Field(description="COCO-format annotation file")
+    images: str = Field(description="folder holding the annotation file's images")
+    categories: list[str] = Field(min_length=1, description="COCO category names to detect")
+    arch: Literal["resnet50", "mobilenet"] = "resnet50"
+    iterations: int = Field(default=6000, ge=1, le=MAX_ITERATIONS)
+    batch_size: int = Field(default=2, ge=1, le=1024)
+    lr: float = Field(default=1e-4, gt=0)
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_iterations: int = Field(default=100, description="linear learning-rate warm-up")
+    val_fraction: float = Field(default=0.2, ge=0, lt=1, description="part of the subset's images held out for box AP")
+    min_size: int = Field(
+        default=800,
+        ge=MIN_DETECTOR_SIDE,
+        le=MAX_DETECTOR_SIDE,
+        description="shorter image side the detector resizes to",
+    )
+    max_size: int = Field(default=1333, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE)
+    rois_per_image: int = Field(default=512, ge=1, description="proposals sampled per image for the box head's loss")
+    from_scratch: bool = Field(default=False, description="random initialisation instead of the COCO weights")
+    seed: int = Field(default=0, ge=0, le=MAX_SEED)
+    device: str = "auto"
+
+    @field_validator("max_size")
+    @classmethod
+    def _not_below_min_size(cls, max_size: int, info) -> int:
+        min_size = info.data.get("min_size")
+        if min_size is not None and max_size < min_size:
+            raise ValueError(f"must not be below the shorter side ({min_size})")
+        return max_size
+
+
+def _all_configs(base: type[BaseModel] = Strict) -> dict[str, type[BaseModel]]:
+    """Every Strict model by name, those defined elsewhere too (ExtractConfig): pydantic titles a ValidationError
+    with its model's name."""
+    found = {}
+    for cls in base.__subclasses__():
+        found[cls.__name__] = cls
+        found.update(_all_configs(cls))
+    return found

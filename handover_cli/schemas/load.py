@@ -1,0 +1,188 @@
+"""Loading the feature store and the frames manifest, errors naming the file and the field; the authors' legacy
+feature-store layout (a bare JSON list with inconsistent shapes) is normalised on load."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from handover_cli import __version__
+from handover_cli.errors import SchemaError
+from handover_cli.io.store import read_json, validate, validation_message
+from handover_cli.schemas.records import (
+    SCHEMA_VERSION,
+    FeatureStore,
+    FramesManifest,
+    StoreMeta,
+    frame_key,
+    input_file,
+)
+from handover_cli.selection import largest_index, select_face
+
+
+def load_feature_store(path: Path, notice=None) -> FeatureStore:
+    """Load a feature store; a legacy list file is normalised and `notice` (a callable) is told so."""
+    path = Path(path)
+    data = read_json(path, "feature store")
+    if isinstance(data, list):
+        store = normalise_legacy(data, path)
+        if notice is not None:
+            notice(f"{path}: legacy list layout (authors' release), normalised on load: {len(store.frames)} frames")
+        return store
+    if not isinstance(data, dict) or data.get("kind", "feature_store") != "feature_store":
+        kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
+        raise SchemaError(f"{path}: not a feature store (kind {kind!r}); give the JSON that `handover extract` wrote")
+    check_schema_version(path, data)
+    return _validate_store(path, data)
+
+
+def _validate_store(path: Path, data: dict) -> FeatureStore:
+    """Validate, naming the frame by its key (not its position) when the problem is in one frame's record."""
+    try:
+        return FeatureStore.model_validate(data)
+    except ValidationError as err:
+        loc = err.errors()[0]["loc"]
+        frames = data.get("frames")
+        # Not when the key itself is the problem (missing, or not a video name and a frame index).
+        if len(loc) >= 3 and loc[0] == "frames" and loc[2] not in ("video_name", "frame") and isinstance(frames, list):
+            record = frames[loc[1]]
+            if isinstance(record, dict) and {"video_name", "frame"} <= record.keys():
+                key = frame_key(record["video_name"], record["frame"])
+                raise SchemaError(validation_message(f"{path}: frame {key}", err)) from err
+        raise SchemaError(validation_message(path, err)) from err
+
+
+def check_schema_version(path: Path, data: dict) -> None:
+    version = data.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise SchemaError(
+            f"{path}: schema_version {version!r} is not supported by handover {__version__} "
+            f"(expects {SCHEMA_VERSION}); re-create the file with this version"
+        )
+
+
+def load_frames_manifest(path: Path) -> FramesManifest:
+    """Load a `frames.json` that `handover slice` wrote; errors name the file and the field."""
+    path = Path(path)
+    data = read_json(path, "frames manifest")
+    if not isinstance(data, dict) or data.get("kind") != "frames_manifest":
+        kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
+        raise SchemaError(f"{path}: not a frames manifest (kind {kind!r}); give the frames.json `handover slice` wrote")
+    check_schema_version(path, data)
+    return validate(path, FramesManifest, data)
+
+
+def _as_list(value) -> list:
+    if value is None:
+        return []
+    return value if isinstance(value, list) else [value]
+
+
+def _depth(value) -> int:
+    depth = 0
+    while isinstance(value, list) and value:
+        depth += 1
+        value = value[0]
+    return depth
+
+
+def _legacy_triples(predictions) -> list[list[float]]:
+    """`[y, p, r]`, `[[y, p, r]]`, `[[y, p, r], [y, p, r]]` or `[]` -> a list of triples."""
+    if not predictions:
+        return []
+    if _depth(predictions) == 1:
+        return [list(map(float, predictions))]
+    return [list(map(float, triple)) for triple in predictions]
+
+
+def _legacy_face_boxes(boxes) -> list[list[float]]:
+    """Legacy face boxes are [x, y, w, h], alone or in a list."""
+    if not boxes:
+        return []
+    if _depth(boxes) == 1:
+        boxes = [boxes]
+    return [[float(x), float(y), float(x) + float(w), float(y) + float(h)] for x, y, w, h in boxes]
+
+
+def _legacy_boxes(boxes) -> list[list[float]]:
+    if not boxes:
+        return []
+    if _depth(boxes) == 1:
+        boxes = [boxes]
+    return [list(map(float, box)) for box in boxes]
+
+
+def _legacy_keypoints(keypoints) -> list[list[list[float]]]:
+    """17 rows of [x, y, score] (one person) or a list of such (several) -> per person."""
+    if not keypoints:
+        return []
+    if _depth(keypoints) == 2:
+        keypoints = [keypoints]
+    return [[list(map(float, row)) for row in person] for person in keypoints]
+
+
+def _legacy_record(item: dict, object_class: str) -> dict:
+    obj = item.get("object_detection") or {}
+    obj_boxes = _legacy_boxes(obj.get("pred_boxes"))
+    kp = item.get("keypoint_detection") or {}
+    person_boxes = _legacy_boxes(kp.get("pred_boxes"))
+    people = _legacy_keypoints(kp.get("pred_keypoints"))
+    head = item.get("head_pose_estimation") or {}
+    triples = _legacy_triples(head.get("predictions"))
+    face_boxes = _legacy_face_boxes(head.get("pred_boxes"))
+    if len(face_boxes) < len(triples):
+        # A pose without its box cannot be placed; keep the poses, with a zero box as the marker.
+        face_boxes += [[0.0, 0.0, 0.0, 0.0]] * (len(triples) - len(face_boxes))
+    person = largest_index(person_boxes)
+    faces = [
+        {"yaw": y, "pitch": p, "roll": r, "box": box, "score": None}
+        for (y, p, r), box in zip(triples, face_boxes, strict=False)
+    ]
+    return {
+        "video_name": str(item["video_name"]),
+        "frame": int(item["frame"]),
+        "label": item.get("label"),
+        "object_detection": {
+            "pred_boxes": obj_boxes,
+            "scores": [float(s) for s in _as_list(obj.get("scores"))],
+            "labels": [object_class] * len(obj_boxes),
+            "selected": largest_index(obj_boxes),
+        },
+        "keypoint_detection": {
+            "pred_boxes": person_boxes,
+            "scores": [float(s) for s in _as_list(kp.get("scores"))],
+            "pred_keypoints": people,
+            "selected": person,
+        },
+        "head_pose_estimation": {
+            "predictions": faces,
+            "selected": select_face(
+                [face["box"] for face in faces],
+                people[person] if person is not None and person < len(people) else None,
+                person_boxes[person] if person is not None else None,
+            ),
+        },
+    }
+
+
+def normalise_legacy(items: list, path: Path, object_class: str = "apple") -> FeatureStore:
+    """The authors' released list layout -> a FeatureStore; errors name the item and field."""
+    frames = []
+    for position, item in enumerate(items):
+        if not isinstance(item, dict):
+            raise SchemaError(f"{path}: legacy item {position}: expected an object, got {type(item).__name__}")
+        for field in ("video_name", "frame"):
+            if field not in item:
+                raise SchemaError(f"{path}: legacy item {position}: field '{field}' is missing")
+        try:
+            frames.append(_legacy_record(item, object_class))
+        except (TypeError, ValueError, OverflowError) as err:
+            raise SchemaError(f"{path}: legacy item {position} ({item['video_name']}/{item['frame']}): {err}") from err
+    meta = StoreMeta(
+        object_classes=[object_class],
+        legacy_source=str(path),
+        inputs=[input_file(path)],
+        config={"legacy": True, "object_class": object_class},
+    )
+    return _validate_store(path, {"meta": meta.model_dump(), "frames": frames})

@@ -1,0 +1,236 @@
+"""The artifacts of the data itself: provenance (`meta`), the frames manifest (slice), the feature store (extract)
+and the label journal (label).
+
+Conventions: every list is a list (empty is `[]`), every box is [x1, y1, x2, y2] in original-image
+pixels, every number is a plain finite float (NaN and infinities are refused on load), and every file
+carries `schema_version`, `kind` and `meta` (toolkit version, creation time, producing command and
+config, sha256 of its inputs).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, PrivateAttr, model_validator
+
+from handover_cli import __version__
+from handover_cli.config import Strict
+from handover_cli.io.store import sha256_file
+from handover_cli.vocab import COCO_CATEGORIES, COCO_KEYPOINT_NAMES
+
+SCHEMA_VERSION = 1
+
+Box = Annotated[list[float], Field(min_length=4, max_length=4, description="[x1, y1, x2, y2] in pixels")]
+Keypoint = Annotated[list[float], Field(min_length=3, max_length=3, description="[x, y, score]")]
+Label = Literal[0, 1]
+
+
+# --- provenance -----------------------------------------------------------------------------------
+
+
+class InputFile(Strict):
+    path: str
+    sha256: str
+
+
+def input_file(path: Path) -> InputFile:
+    return InputFile(path=str(path), sha256=sha256_file(Path(path)))
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+class ArtifactMeta(Strict):
+    toolkit_version: str = __version__
+    created_at: str = Field(default_factory=now_iso)
+    command: str = Field(default_factory=lambda: " ".join(["handover", *sys.argv[1:]]))
+    config: dict[str, Any] = {}
+    inputs: list[InputFile] = []
+
+
+class Artifact(Strict):
+    schema_version: int = SCHEMA_VERSION
+    kind: str
+    meta: ArtifactMeta = Field(default_factory=ArtifactMeta)
+
+
+# --- frames manifest (slice) ----------------------------------------------------------------------
+
+
+class ManifestFrame(Strict):
+    index: int = Field(ge=0, description="frame index in the video")
+    time_s: float = Field(ge=0)
+    file: str = Field(description="image path relative to the manifest's folder")
+    sha256: str
+
+
+class ManifestVideo(Strict):
+    name: str = Field(description="the video's stem; also the frames' sub-folder")
+    path: str
+    sha256: str
+    fps: float
+    frame_count: int
+    width: int
+    height: int
+    config: dict[str, Any] = Field(default={}, description="the slice options its frames were cut with")
+    frames: list[ManifestFrame] = []
+
+
+class FramesManifest(Artifact):
+    kind: Literal["frames_manifest"] = "frames_manifest"
+    videos: list[ManifestVideo] = []
+
+
+# --- feature store (extract) ----------------------------------------------------------------------
+
+
+def _check_selected(selected: int | None, n: int, what: str) -> None:
+    if selected is not None and not 0 <= selected < n:
+        raise ValueError(f"{what}.selected={selected} but there are {n} detections")
+
+
+class ObjectDetection(Strict):
+    pred_boxes: list[Box] = []
+    scores: list[float] = []
+    labels: list[str] = Field(default=[], description="COCO class name of each box")
+    selected: int | None = Field(default=None, description="index of the target object (largest box)")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if not len(self.pred_boxes) == len(self.scores) == len(self.labels):
+            raise ValueError("pred_boxes, scores and labels must have one entry per detection")
+        _check_selected(self.selected, len(self.pred_boxes), "object_detection")
+        return self
+
+
+class KeypointDetection(Strict):
+    pred_boxes: list[Box] = []
+    scores: list[float] = []
+    pred_keypoints: list[Annotated[list[Keypoint], Field(min_length=17, max_length=17)]] = Field(
+        default=[], description="per person, 17 COCO keypoints as [x, y, score]"
+    )
+    selected: int | None = Field(default=None, description="index of the selected person (largest box)")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if not len(self.pred_boxes) == len(self.scores) == len(self.pred_keypoints):
+            raise ValueError("pred_boxes, scores and pred_keypoints must have one entry per person")
+        _check_selected(self.selected, len(self.pred_boxes), "keypoint_detection")
+        return self
+
+
+class HeadPose(Strict):
+    yaw: float
+    pitch: float
+    roll: float
+    box: Box = Field(description="face box from the face detector, [x1, y1, x2, y2]")
+    score: float | None = Field(default=None, description="face detector probability; None in legacy files")
+
+
+class HeadPoseEstimation(Strict):
+    predictions: list[HeadPose] = []
+    selected: int | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        _check_selected(self.selected, len(self.predictions), "head_pose_estimation")
+        return self
+
+
+class FrameRecord(Strict):
+    video_name: str
+    frame: int = Field(ge=0, description="frame index in its video (a named frame: its position, for order only)")
+    name: str | None = Field(
+        default=None,
+        description="a named frame's file name, its key within the video (images of a plain folder whose names "
+        "are not all uniquely numbered); None: the key is the frame index",
+    )
+    file: str | None = Field(default=None, description="image path relative to the store; None in legacy files")
+    sha256: str | None = None
+    width: int | None = None
+    height: int | None = None
+    time_s: float | None = None
+    status: str = Field(default="ok", description='"ok" or what went wrong with this frame')
+    label: Label | None = None
+    object_detection: ObjectDetection = Field(default_factory=ObjectDetection)
+    keypoint_detection: KeypointDetection = Field(default_factory=KeypointDetection)
+    head_pose_estimation: HeadPoseEstimation = Field(default_factory=HeadPoseEstimation)
+    # The previous frame of the same video, for temporal context (`learning.inputs.link_videos`); not stored.
+    _previous: FrameRecord | None = PrivateAttr(default=None)
+
+    @property
+    def previous(self) -> FrameRecord | None:
+        return self._previous
+
+    @previous.setter
+    def previous(self, record: FrameRecord | None) -> None:
+        self._previous = record
+
+    @property
+    def key(self) -> str:
+        """The frame's identity everywhere (labels, splits, predictions): `<video>/<frame index>`, or
+        `<video>/<file name>` for a named frame."""
+        return frame_key(self.video_name, self.frame, self.name)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def frame_key(video_name: str, frame: int, name: str | None = None) -> str:
+    return f"{video_name}/{frame if name is None else name}"
+
+
+class ModelInfo(Strict):
+    role: Literal["object", "keypoints", "face", "headpose"]
+    name: str
+    weights: str = Field(description="weights enum name (e.g. COCO_V1) or 'file'")
+    weights_file: str | None = None
+
+
+class StoreMeta(ArtifactMeta):
+    models: list[ModelInfo] = []
+    object_classes: list[str] = Field(default=[], description="COCO classes accepted as the object")
+    categories: list[str] = Field(default_factory=lambda: list(COCO_CATEGORIES))
+    keypoint_names: list[str] = Field(default_factory=lambda: list(COCO_KEYPOINT_NAMES))
+    legacy_source: str | None = Field(default=None, description="path of the legacy list file this came from")
+
+
+class FeatureStore(Artifact):
+    kind: Literal["feature_store"] = "feature_store"
+    meta: StoreMeta = Field(default_factory=StoreMeta)
+    frames: list[FrameRecord] = []
+
+    @model_validator(mode="after")
+    def _unique_keys(self):
+        seen: set[str] = set()
+        for record in self.frames:
+            if record.key in seen:
+                raise ValueError(f"frame key {record.key!r} appears twice")
+            seen.add(record.key)
+        return self
+
+    def by_key(self) -> dict[str, FrameRecord]:
+        return {record.key: record for record in self.frames}
+
+
+# --- labels audit trail (label) -------------------------------------------------------------------
+
+
+class LabelEvent(Strict):
+    key: str
+    label: Label | None
+    previous: Label | None
+    source: str = Field(description="how it was set: csv:FILE:LINE, video, ranges, from:FILE, browser, clear")
+    user: str
+    time: str = Field(default_factory=now_iso)
+
+
+class LabelsAudit(Artifact):
+    kind: Literal["labels"] = "labels"
+    store: str = Field(description="the feature store these labels belong to")
+    events: list[LabelEvent] = []

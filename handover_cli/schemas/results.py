@@ -1,0 +1,210 @@
+"""The artifacts of the models: checkpoint header, run configs, splits, metrics (train / eval), prediction lines and
+onset events (predict, live too), and the fine-tuned detector's run config and metrics (finetune-detector)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from handover_cli import __version__
+from handover_cli.config import FinetuneConfig, Strict, TrainConfig
+from handover_cli.schemas.records import Artifact, Label
+
+# --- training, splits, metrics (train / eval) -----------------------------------------------------
+
+
+# The layout of `model.pt` (every method's); `load_predictor` refuses another.
+CHECKPOINT_FORMAT = 1
+
+
+def checkpoint_stamp() -> dict[str, Any]:
+    """The entries every method's checkpoint starts with: its format and the toolkit version that wrote it."""
+    return {"format": CHECKPOINT_FORMAT, "toolkit_version": __version__}
+
+
+class CheckpointHeader(BaseModel):
+    """What every method's `model.pt` holds besides its weights, checked on load whatever the method; the
+    method's own entries (state_dict, ...) are its loader's to check."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
+
+    format: Literal[1] = Field(description="CHECKPOINT_FORMAT")
+    toolkit_version: str | None = Field(
+        default=None, description="the version that wrote it; None: one from before checkpoints recorded it"
+    )
+    method: str
+    representation: str | None = Field(default=None, description="feature methods; image methods have none")
+    threshold: float = Field(ge=0, le=1)
+    config: TrainConfig
+
+    @model_validator(mode="after")
+    def _agrees_with_config(self):
+        for name in ("method", "representation", "threshold"):
+            value = getattr(self, name)
+            if value is not None and value != getattr(self.config, name):
+                raise ValueError(f"{name} {value!r} disagrees with config.{name} {getattr(self.config, name)!r}")
+        return self
+
+
+class RunConfig(Artifact):
+    kind: Literal["run_config"] = "run_config"
+    train: TrainConfig
+
+
+class Split(Strict):
+    index: int
+    train: list[str] = Field(description="frame keys")
+    test: list[str] = Field(description="frame keys")
+
+
+class SplitsFile(Artifact):
+    kind: Literal["splits"] = "splits"
+    split_by: Literal["frame", "video", "paper"]
+    n_splits: int
+    seed: int
+    test_fraction: float = 0.2
+    splits: list[Split] = []
+
+
+class MetricValues(Strict):
+    accuracy: float
+    precision: float
+    recall: float
+    f1: float
+    roc_auc: float | None = Field(description="None when the test set holds one class only")
+
+
+class SplitMetrics(MetricValues):
+    n_train: int
+    n_test: int
+    confusion: list[list[int]] = Field(description="[[tn, fp], [fn, tp]]")
+
+
+class VideoResult(Strict):
+    """One test video, its frames pooled over the splits that held it out."""
+
+    video: str
+    n: int
+    label_share: float = Field(description="share of its frames that are handovers, under this scoring")
+    accuracy: float
+    mean_probability: float
+
+
+class Interval(Strict):
+    """A percentile bootstrap interval over test videos (videos drawn with replacement, frames pooled)."""
+
+    level: float = 0.95
+    resamples: int
+    seed: int
+    accuracy: list[float] = Field(description="[low, high]")
+    roc_auc: list[float] = Field(default=[], description="[low, high]; [] when no resample held both classes")
+
+
+class MethodResult(Strict):
+    representation: str
+    method: str
+    scoring: Literal["rule", "stored"] = Field(
+        default="stored",
+        description="rule: a frame with no detected object counts as label 0 (the paper's); stored: the stored label",
+    )
+    mean: MetricValues
+    std: MetricValues
+    pooled: MetricValues | None = Field(default=None, description="over the test predictions of all splits")
+    splits: list[SplitMetrics]
+    per_video: list[VideoResult] = Field(default=[], description="by video only")
+    interval: Interval | None = Field(default=None, description="by video only")
+
+
+class Metrics(Artifact):
+    kind: Literal["metrics"] = "metrics"
+    split_by: Literal["frame", "video", "paper"]
+    n_splits: int
+    seed: int
+    results: list[MethodResult] = []
+
+
+class TrainMetrics(Artifact):
+    """`train`'s metrics.json: the fitted model scored on its training part and its early-stopping part."""
+
+    kind: Literal["train_metrics"] = "train_metrics"
+    representation: str
+    method: str
+    n_excluded: int = Field(description="frames of the store left out: status not ok, or unlabelled")
+    epochs_run: int
+    best_epoch: int | None = Field(description="the epoch whose weights were kept; None without early stopping")
+    training: SplitMetrics
+    validation: SplitMetrics | None = Field(description="None when no validation part was held out")
+
+
+# --- predictions (predict): JSON lines, one per frame, plus onset events ----------------------------
+
+
+class PredictionLine(Strict):
+    """One frame's prediction. Frames whose status is not "ok" are not classified: probability, decision
+    and has_object are None and features is empty."""
+
+    key: str
+    video_name: str
+    frame: int
+    file: str | None = Field(description="image path relative to the output file's folder (stdout: the cwd)")
+    time_s: float | None
+    status: str
+    has_object: bool | None
+    probability: float | None = Field(description="the classifier's P(handover), no-object rule applied")
+    smoothed: float | None = Field(default=None, description="the EMA of the probability with --smooth ema")
+    decision: Label | None = Field(description="after smoothing, when --smooth is set")
+    features: dict[str, float] = Field(default={}, description="the model's feature vector, by name")
+
+
+class OnsetEvent(Strict):
+    """A change of one video's (smoothed) decision: what a robot acts on."""
+
+    event: Literal["handover_start", "handover_end"]
+    time: float | None = Field(description="time_s of the frame where the decision changed")
+    frame: int
+    video_name: str
+
+
+class LiveTiming(Strict):
+    """When a live frame was captured (its read returned) and decided, as Unix times in seconds, and the
+    latency between the two (measured on a monotonic clock)."""
+
+    captured_at: float
+    decided_at: float
+    latency_s: float = Field(ge=0)
+
+
+class LivePredictionLine(LiveTiming, PredictionLine):
+    """A `PredictionLine` of a camera or stream (`predict --camera/--source`): every old field, plus timing."""
+
+
+class LiveOnsetEvent(LiveTiming, OnsetEvent):
+    """An `OnsetEvent` of a camera or stream, with the timing of the frame that caused it."""
+
+
+# --- detector fine-tuning (finetune-detector) ------------------------------------------------------
+
+
+class DetectorRunConfig(Artifact):
+    kind: Literal["detector_run_config"] = "detector_run_config"
+    finetune: FinetuneConfig
+
+
+class DetectorMetrics(Artifact):
+    """Held-out box AP (pycocotools, IoU 0.50:0.95, all areas, 100 detections) of a fine-tuned detector."""
+
+    kind: Literal["detector_metrics"] = "detector_metrics"
+    arch: Literal["resnet50", "mobilenet"]
+    categories: list[str] = Field(description="the detector's classes, without the background")
+    n_train_images: int
+    n_train_boxes: int
+    n_val_images: int
+    n_val_boxes: int
+    iterations: int
+    final_loss: float = Field(description="mean training loss over the last 50 iterations")
+    seconds: float
+    box_ap: float | None = Field(description="None without a held-out part")
+    box_ap50: float | None
+    box_ap75: float | None
+    per_category_ap: dict[str, float | None] = {}
