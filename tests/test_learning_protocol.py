@@ -514,7 +514,7 @@ def test_an_unknown_module_is_one_line(cli, store_path, tmp_path, command):
     result = cli(command, store_path, "-o", tmp_path / "run", "--without", "object", "--without", "nose")
     assert result.exit_code == 1
     assert result.stderr == (
-        "error: --without 'nose': Input should be 'object', 'keypoints', 'head-pose' or 'confidences'\n"
+        "error: --without 'nose': must be 'object', 'keypoints', 'head-pose' or 'confidences'\n"
     )
     assert not (tmp_path / "run").exists()
 
