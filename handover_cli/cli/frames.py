@@ -58,7 +58,7 @@ def slice_cmd(
 LOCAL_RAY = "local"
 
 
-@command("extract", aliases=("extract-features",))
+@command("extract", aliases=("extract-features",), flags=options.PERCEPTION_FLAGS)
 def extract_cmd(
     inputs: Annotated[
         list[Path],
