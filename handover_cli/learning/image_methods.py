@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import io
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,9 +30,8 @@ from handover_cli.config import ImageSettings, option_error
 from handover_cli.console import Reporter
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, MissingWeightsError, first_line
-from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import apply_no_object_rule, training_labels
-from handover_cli.learning.mlp import CHECKPOINT, History
+from handover_cli.learning.mlp import History, save_checkpoint
 from handover_cli.perception import weights as weight_registry
 from handover_cli.render.skeleton_image import render_skeleton, source_size_of
 from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
@@ -281,9 +279,7 @@ class ImagePredictor:
         }
 
     def save(self, run_dir: Path) -> None:
-        buffer = io.BytesIO()
-        torch.save(self.checkpoint(), buffer)
-        atomic_write_bytes(Path(run_dir) / CHECKPOINT, buffer.getvalue())
+        save_checkpoint(self.checkpoint(), run_dir)
 
     @classmethod
     def from_checkpoint(cls, checkpoint: dict, run_dir: Path) -> ImagePredictor:

@@ -27,6 +27,14 @@ CHECKPOINT = "model.pt"
 PREDICT_BATCH = 4096
 
 
+def save_checkpoint(checkpoint: dict, run_dir: Path) -> None:
+    """`run_dir/model.pt`, written atomically; every method's checkpoint holds only tensors and plain values, so it
+    loads with `torch.load(weights_only=True)`."""
+    buffer = io.BytesIO()
+    torch.save(checkpoint, buffer)
+    atomic_write_bytes(Path(run_dir) / CHECKPOINT, buffer.getvalue())
+
+
 class MLP(nn.Module):
     def __init__(self, n_inputs: int, hidden: Sequence[int]):
         super().__init__()
@@ -188,9 +196,7 @@ class MLPPredictor:
         }
 
     def save(self, run_dir: Path) -> None:
-        buffer = io.BytesIO()
-        torch.save(self.checkpoint(), buffer)
-        atomic_write_bytes(Path(run_dir) / CHECKPOINT, buffer.getvalue())
+        save_checkpoint(self.checkpoint(), run_dir)
 
     @classmethod
     def from_checkpoint(cls, checkpoint: dict, run_dir: Path) -> MLPPredictor:

@@ -5,7 +5,6 @@ loadable with `torch.load(weights_only=True)`; prediction from those tensors equ
 
 from __future__ import annotations
 
-import io
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,10 +17,9 @@ from threadpoolctl import threadpool_limits
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
-from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import apply_no_object_rule, training_labels
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
-from handover_cli.learning.mlp import CHECKPOINT, Standardiser
+from handover_cli.learning.mlp import Standardiser, save_checkpoint
 from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
 
 # scikit-learn's defaults, written out so a newer scikit-learn cannot change a recorded run; no internal early
@@ -69,9 +67,7 @@ class SklearnPredictor(ABC):
         }
 
     def save(self, run_dir: Path) -> None:
-        buffer = io.BytesIO()
-        torch.save(self.checkpoint(), buffer)
-        atomic_write_bytes(Path(run_dir) / CHECKPOINT, buffer.getvalue())
+        save_checkpoint(self.checkpoint(), run_dir)
 
     @classmethod
     def from_checkpoint(cls, checkpoint: dict, run_dir: Path) -> SklearnPredictor:
