@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch.hub
+from helpers import CHROMEDRIVER, CHROMIUM
 from standin_weights import StandinWeights, write_standin_weights
 from typer.testing import CliRunner
 
@@ -86,3 +87,22 @@ def pin_kwan2020(monkeypatch):
         return entry
 
     return pin
+
+
+@pytest.fixture
+def browser(tmp_path, monkeypatch):
+    """A headless Debian chromium driven by selenium, offline; the modules that use it carry `NEEDS_BROWSER`."""
+    webdriver = pytest.importorskip("selenium.webdriver")
+    monkeypatch.setenv("SE_OFFLINE", "true")  # never let selenium-manager download a browser or driver
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for argument in (
+        "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1280,900",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+    ):  # fmt: skip
+        options.add_argument(argument)
+    driver = webdriver.Chrome(service=webdriver.ChromeService(executable_path=str(CHROMEDRIVER)), options=options)
+    driver.set_page_load_timeout(20)
+    yield driver
+    driver.quit()

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import ANGLES, BOX, KEYPOINTS, frame
 
 from handover_cli.errors import InputError
 from handover_cli.learning.features import (
@@ -15,38 +16,6 @@ from handover_cli.learning.features import (
 )
 from handover_cli.learning.mlp import Standardiser
 from handover_cli.schemas import FrameRecord
-
-BOX = [100.0, 200.0, 140.0, 260.0]  # centre (120, 230), 40 × 60
-ANGLES = [10.0, -5.0, 2.5]
-# Keypoint i at (10 + i, 20 + 2i), score 4.
-KEYPOINTS = [[10.0 + i, 20.0 + 2 * i, 4.0] for i in range(17)]
-PERSON_BOX = [0.0, 0.0, 60.0, 80.0]
-
-
-def frame(objects=(BOX,), people=(KEYPOINTS,), faces=(ANGLES,), object_selected=0, person_selected=0, label=None):
-    return FrameRecord.model_validate(
-        {
-            "video_name": "v",
-            "frame": 0,
-            "label": label,
-            "object_detection": {
-                "pred_boxes": list(objects),
-                "scores": [0.9] * len(objects),
-                "labels": ["apple"] * len(objects),
-                "selected": object_selected if objects else None,
-            },
-            "keypoint_detection": {
-                "pred_boxes": [PERSON_BOX] * len(people),
-                "scores": [0.9] * len(people),
-                "pred_keypoints": list(people),
-                "selected": person_selected if people else None,
-            },
-            "head_pose_estimation": {
-                "predictions": [{"yaw": y, "pitch": p, "roll": r, "box": [0, 0, 5, 5]} for y, p, r in faces],
-                "selected": 0 if faces else None,
-            },
-        }
-    )
 
 
 def row(record: FrameRecord, representation: str) -> np.ndarray:

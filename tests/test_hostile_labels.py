@@ -13,10 +13,9 @@ import threading
 from pathlib import Path
 
 import pytest
+from helpers import Served, audit_of, make_dataset, stored_labels, unlabelled, write_csv
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_label import audit_of, make_dataset, stored_labels, unlabelled, write_csv
-from test_labeller_api import Served
 
 from handover_cli.io.store import lock_path
 from handover_cli.labels import book as label_book

@@ -1,5 +1,5 @@
 """`handover label` from files and options: matching by key, exact problem lines, all-or-nothing writes, the
-audit trail and its crash ordering. `make_dataset` is shared with the labeller tests."""
+audit trail and its crash ordering."""
 
 from __future__ import annotations
 
@@ -7,74 +7,13 @@ import json
 from pathlib import Path
 
 import pytest
-from PIL import Image
+from helpers import audit_of, make_dataset, stored_labels, unlabelled, write_csv
 
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json
 from handover_cli.labels import book as label_book
 from handover_cli.labels.book import LabelBook, run_label
-from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
-
-VIDEOS = {"cam1": [0, 10, 20, 30, 40, 50], "cam2": [0, 10, 20, 30]}
-WIDTH, HEIGHT = 64, 48
-
-
-def detections() -> dict:
-    keypoints = [[20.0 + i, 10.0 + 2 * i, 1.0] for i in range(17)]
-    return {
-        "object_detection": {
-            "pred_boxes": [[30.0, 20.0, 44.0, 34.0]],
-            "scores": [0.97],
-            "labels": ["apple"],
-            "selected": 0,
-        },
-        "keypoint_detection": {
-            "pred_boxes": [[12.0, 4.0, 40.0, 46.0]],
-            "scores": [0.99],
-            "pred_keypoints": [keypoints],
-            "selected": 0,
-        },
-        "head_pose_estimation": {
-            "predictions": [{"yaw": 10.0, "pitch": -5.0, "roll": 0.0, "box": [18.0, 4.0, 30.0, 16.0], "score": 0.99}],
-            "selected": 0,
-        },
-    }
-
-
-def make_dataset(root: Path, videos: dict = VIDEOS, images: bool = False, labels: dict | None = None) -> Path:
-    """`root/feats.json` with frames `frames/<video>/<video>_<frame:06d>.jpg` (written when `images`); the frame
-    cam1/10 carries one object, one person and one face."""
-    labels = labels or {}
-    records = []
-    for video, frames in videos.items():
-        for index, frame in enumerate(frames):
-            file = f"frames/{video}/{video}_{frame:06d}.jpg"
-            if images:
-                (root / file).parent.mkdir(parents=True, exist_ok=True)
-                Image.new("RGB", (WIDTH, HEIGHT), (40 * index % 255, 90, 160)).save(root / file)
-            key = frame_key(video, frame)
-            extra = detections() if key == "cam1/10" else {}
-            records.append(
-                FrameRecord(
-                    video_name=video, frame=frame, file=file, width=WIDTH, height=HEIGHT, label=labels.get(key), **extra
-                )
-            )
-    path = root / "feats.json"
-    atomic_write_json(path, FeatureStore(frames=records))
-    return path
-
-
-def stored_labels(path: Path) -> dict:
-    return {record.key: record.label for record in FeatureStore.model_validate_json(path.read_text()).frames}
-
-
-def audit_of(path: Path) -> LabelsAudit:
-    return LabelsAudit.model_validate_json((path.parent / "labels.json").read_text())
-
-
-def unlabelled(**labels) -> dict:
-    base = {frame_key(video, frame): None for video, frames in VIDEOS.items() for frame in frames}
-    return {**base, **{key.replace("_", "/"): value for key, value in labels.items()}}
+from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit
 
 
 @pytest.fixture
@@ -85,12 +24,6 @@ def feats(tmp_path) -> Path:
 def flat(text: str) -> str:
     """Notices as one line each way rich wraps them."""
     return " ".join(text.split())
-
-
-def write_csv(tmp_path: Path, text: str, name: str = "labels.csv") -> Path:
-    path = tmp_path / name
-    path.write_text(text)
-    return path
 
 
 def test_csv_matches_keys_and_file_names_and_journals_each_change(cli, tmp_path, feats):

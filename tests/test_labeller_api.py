@@ -3,54 +3,18 @@ files outside the dataset folder are never served, and concurrent changes all la
 
 from __future__ import annotations
 
-import http.client
 import json
 import os
 import threading
 from pathlib import Path
 
 import pytest
-from test_label import audit_of, make_dataset, stored_labels, unlabelled
+from helpers import Served, audit_of, make_dataset, stored_labels, unlabelled
 
 from handover_cli.errors import OutputError
 from handover_cli.labels import server as server_module
 from handover_cli.labels.book import LabelBook, run_label
 from handover_cli.labels.server import make_server
-
-
-class Served:
-    def __init__(self, target: Path, **open_options):
-        self.book = LabelBook.open(target, **open_options)
-        self.server = make_server(self.book, port=0, user="tester")
-        self.thread = threading.Thread(target=self.server.serve_forever, args=(0.02,), daemon=True)
-        self.thread.start()
-
-    def request(self, method: str, path: str, body: bytes | str | None = None, headers: dict | None = None):
-        """Sends `path` exactly as given (no normalisation); returns (status, headers, parsed JSON or bytes)."""
-        connection = http.client.HTTPConnection("127.0.0.1", self.server.port, timeout=10)
-        try:
-            connection.putrequest(method, path, skip_host="Host" in (headers or {}), skip_accept_encoding=True)
-            data = body.encode() if isinstance(body, str) else body
-            for name, value in {
-                **({"Content-Length": str(len(data))} if data is not None else {}),
-                **(headers or {}),
-            }.items():
-                connection.putheader(name, value)
-            connection.endheaders(data)
-            response = connection.getresponse()
-            raw = response.read()
-            kind = response.getheader("Content-Type", "")
-            return response.status, response, json.loads(raw) if kind == "application/json" else raw
-        finally:
-            connection.close()
-
-    def post(self, payload, headers: dict | None = None):
-        body = payload if isinstance(payload, str | bytes) else json.dumps(payload)
-        return self.request("POST", "/api/labels", body, {"Content-Type": "application/json", **(headers or {})})
-
-    def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
 
 
 @pytest.fixture

@@ -9,40 +9,14 @@ import threading
 from pathlib import Path
 
 import pytest
-from test_label import audit_of, make_dataset, stored_labels, unlabelled
+from helpers import NEEDS_BROWSER, audit_of, make_dataset, stored_labels, unlabelled, wait_for
 
 from handover_cli.labels.book import LabelBook
 from handover_cli.labels.server import make_server
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMEDRIVER = Path("/usr/bin/chromedriver")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "test-artifacts"
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(
-        not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
-        reason="needs Debian's chromium and chromium-driver (apt-get install -y chromium chromium-driver)",
-    ),
-]
-
-
-@pytest.fixture
-def browser(tmp_path, monkeypatch):
-    webdriver = pytest.importorskip("selenium.webdriver")
-    monkeypatch.setenv("SE_OFFLINE", "true")  # never let selenium-manager download a browser or driver
-    options = webdriver.ChromeOptions()
-    options.binary_location = str(CHROMIUM)
-    for argument in (
-        "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1280,900",
-        f"--user-data-dir={tmp_path / 'chromium-profile'}",
-    ):  # fmt: skip
-        options.add_argument(argument)
-    driver = webdriver.Chrome(service=webdriver.ChromeService(executable_path=str(CHROMEDRIVER)), options=options)
-    driver.set_page_load_timeout(20)
-    yield driver
-    driver.quit()
+pytestmark = NEEDS_BROWSER
 
 
 @pytest.fixture
@@ -54,12 +28,6 @@ def served(tmp_path):
     yield server, feats
     server.shutdown()
     server.server_close()
-
-
-def wait_for(driver, condition: str, timeout: float = 10):
-    from selenium.webdriver.support.ui import WebDriverWait
-
-    WebDriverWait(driver, timeout, poll_frequency=0.05).until(lambda d: d.execute_script(f"return {condition}"))
 
 
 def current_key(driver) -> str:

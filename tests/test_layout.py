@@ -60,3 +60,12 @@ def test_every_module_imports_in_a_fresh_interpreter():
     script = "import importlib, sys\nfor name in sys.argv[1:]:\n    importlib.import_module(name)\n"
     result = subprocess.run([sys.executable, "-c", script, *names], capture_output=True, text=True)
     assert (result.returncode, result.stderr) == (0, "")
+
+
+def test_test_modules_share_helpers_through_conftest_or_helpers_never_through_each_other():
+    tests = Path(__file__).parent
+    for path in sorted(tests.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [alias.name for alias in node.names] if isinstance(node, ast.Import) else []
+            names += [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            assert not [name for name in names if name.startswith("test_")], f"{path.name} imports a test module"

@@ -7,17 +7,11 @@ import threading
 
 import numpy as np
 import pytest
-from test_labeller_browser import CHROMEDRIVER, CHROMIUM, browser, wait_for  # noqa: F401 (browser: a fixture)
+from helpers import NEEDS_BROWSER, wait_for
 
 from handover_cli.live.preview import Preview
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(
-        not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
-        reason="needs Debian's chromium and chromium-driver (apt-get install -y chromium chromium-driver)",
-    ),
-]
+pytestmark = NEEDS_BROWSER
 
 # The shown frame's centre pixel, read through a canvas (same origin, so readable).
 CENTRE = """

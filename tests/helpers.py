@@ -1,0 +1,178 @@
+"""Helpers several test modules share (test modules never import one another): hand-made frame records, the
+small labelled dataset of the label and labeller tests, a labeller served on a free port, and the browser checks."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import threading
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from handover_cli.io.store import atomic_write_json
+from handover_cli.labels.book import LabelBook
+from handover_cli.labels.server import make_server
+from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
+
+# --- frame records ----------------------------------------------------------------------------------------------
+
+BOX = [100.0, 200.0, 140.0, 260.0]  # centre (120, 230), 40 × 60
+ANGLES = [10.0, -5.0, 2.5]
+# Keypoint i at (10 + i, 20 + 2i), score 4.
+KEYPOINTS = [[10.0 + i, 20.0 + 2 * i, 4.0] for i in range(17)]
+PERSON_BOX = [0.0, 0.0, 60.0, 80.0]
+
+
+def frame(objects=(BOX,), people=(KEYPOINTS,), faces=(ANGLES,), object_selected=0, person_selected=0, label=None):
+    return FrameRecord.model_validate(
+        {
+            "video_name": "v",
+            "frame": 0,
+            "label": label,
+            "object_detection": {
+                "pred_boxes": list(objects),
+                "scores": [0.9] * len(objects),
+                "labels": ["apple"] * len(objects),
+                "selected": object_selected if objects else None,
+            },
+            "keypoint_detection": {
+                "pred_boxes": [PERSON_BOX] * len(people),
+                "scores": [0.9] * len(people),
+                "pred_keypoints": list(people),
+                "selected": person_selected if people else None,
+            },
+            "head_pose_estimation": {
+                "predictions": [{"yaw": y, "pitch": p, "roll": r, "box": [0, 0, 5, 5]} for y, p, r in faces],
+                "selected": 0 if faces else None,
+            },
+        }
+    )
+
+
+# --- the labelled dataset ---------------------------------------------------------------------------------
+
+VIDEOS = {"cam1": [0, 10, 20, 30, 40, 50], "cam2": [0, 10, 20, 30]}
+WIDTH, HEIGHT = 64, 48
+
+
+def detections() -> dict:
+    keypoints = [[20.0 + i, 10.0 + 2 * i, 1.0] for i in range(17)]
+    return {
+        "object_detection": {
+            "pred_boxes": [[30.0, 20.0, 44.0, 34.0]],
+            "scores": [0.97],
+            "labels": ["apple"],
+            "selected": 0,
+        },
+        "keypoint_detection": {
+            "pred_boxes": [[12.0, 4.0, 40.0, 46.0]],
+            "scores": [0.99],
+            "pred_keypoints": [keypoints],
+            "selected": 0,
+        },
+        "head_pose_estimation": {
+            "predictions": [{"yaw": 10.0, "pitch": -5.0, "roll": 0.0, "box": [18.0, 4.0, 30.0, 16.0], "score": 0.99}],
+            "selected": 0,
+        },
+    }
+
+
+def make_dataset(root: Path, videos: dict = VIDEOS, images: bool = False, labels: dict | None = None) -> Path:
+    """`root/feats.json` with frames `frames/<video>/<video>_<frame:06d>.jpg` (written when `images`); the frame
+    cam1/10 carries one object, one person and one face."""
+    labels = labels or {}
+    records = []
+    for video, frames in videos.items():
+        for index, frame in enumerate(frames):
+            file = f"frames/{video}/{video}_{frame:06d}.jpg"
+            if images:
+                (root / file).parent.mkdir(parents=True, exist_ok=True)
+                Image.new("RGB", (WIDTH, HEIGHT), (40 * index % 255, 90, 160)).save(root / file)
+            key = frame_key(video, frame)
+            extra = detections() if key == "cam1/10" else {}
+            records.append(
+                FrameRecord(
+                    video_name=video, frame=frame, file=file, width=WIDTH, height=HEIGHT, label=labels.get(key), **extra
+                )
+            )
+    path = root / "feats.json"
+    atomic_write_json(path, FeatureStore(frames=records))
+    return path
+
+
+def stored_labels(path: Path) -> dict:
+    return {record.key: record.label for record in FeatureStore.model_validate_json(path.read_text()).frames}
+
+
+def audit_of(path: Path) -> LabelsAudit:
+    return LabelsAudit.model_validate_json((path.parent / "labels.json").read_text())
+
+
+def unlabelled(**labels) -> dict:
+    base = {frame_key(video, frame): None for video, frames in VIDEOS.items() for frame in frames}
+    return {**base, **{key.replace("_", "/"): value for key, value in labels.items()}}
+
+
+def write_csv(tmp_path: Path, text: str, name: str = "labels.csv") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+# --- a served labeller ------------------------------------------------------------------------------------
+
+
+class Served:
+    def __init__(self, target: Path, **open_options):
+        self.book = LabelBook.open(target, **open_options)
+        self.server = make_server(self.book, port=0, user="tester")
+        self.thread = threading.Thread(target=self.server.serve_forever, args=(0.02,), daemon=True)
+        self.thread.start()
+
+    def request(self, method: str, path: str, body: bytes | str | None = None, headers: dict | None = None):
+        """Sends `path` exactly as given (no normalisation); returns (status, headers, parsed JSON or bytes)."""
+        connection = http.client.HTTPConnection("127.0.0.1", self.server.port, timeout=10)
+        try:
+            connection.putrequest(method, path, skip_host="Host" in (headers or {}), skip_accept_encoding=True)
+            data = body.encode() if isinstance(body, str) else body
+            for name, value in {
+                **({"Content-Length": str(len(data))} if data is not None else {}),
+                **(headers or {}),
+            }.items():
+                connection.putheader(name, value)
+            connection.endheaders(data)
+            response = connection.getresponse()
+            raw = response.read()
+            kind = response.getheader("Content-Type", "")
+            return response.status, response, json.loads(raw) if kind == "application/json" else raw
+        finally:
+            connection.close()
+
+    def post(self, payload, headers: dict | None = None):
+        body = payload if isinstance(payload, str | bytes) else json.dumps(payload)
+        return self.request("POST", "/api/labels", body, {"Content-Type": "application/json", **(headers or {})})
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+# --- a real browser ---------------------------------------------------------------------------------------
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+NEEDS_BROWSER = [
+    pytest.mark.browser,
+    pytest.mark.skipif(
+        not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
+        reason="needs Debian's chromium and chromium-driver (apt-get install -y chromium chromium-driver)",
+    ),
+]
+
+
+def wait_for(driver, condition: str, timeout: float = 10):
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    WebDriverWait(driver, timeout, poll_frequency=0.05).until(lambda d: d.execute_script(f"return {condition}"))
