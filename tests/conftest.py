@@ -9,12 +9,10 @@ from pathlib import Path
 
 import pytest
 import torch.hub
-from helpers import CHROMEDRIVER, CHROMIUM
+from helpers import CHROMEDRIVER, CHROMIUM, Cli
 from standin_weights import StandinWeights, write_standin_weights
-from typer.testing import CliRunner
 
 from handover_cli import datasets
-from handover_cli.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_FIXTURES = ROOT.parent / "shared" / "fixtures"
@@ -43,16 +41,6 @@ def astronaut_path() -> Path:
     if not path.exists():
         pytest.skip(f"{path} is not present (shared fixtures missing)")
     return path
-
-
-class Cli:
-    """`cli("slice", "a.mp4")` runs the real app in-process; stdout and stderr stay apart."""
-
-    def __init__(self):
-        self.runner = CliRunner()
-
-    def __call__(self, *args: str, input: str | None = None):
-        return self.runner.invoke(app, [str(a) for a in args], input=input, catch_exceptions=False)
 
 
 @pytest.fixture

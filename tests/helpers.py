@@ -1,20 +1,45 @@
-"""Helpers several test modules share (test modules never import one another): hand-made frame records, the
-small labelled dataset of the label and labeller tests, a labeller served on a free port, and the browser checks."""
+"""Helpers several test modules share (test modules never import one another): the in-process command line,
+hand-made frame records, the small labelled dataset of the label and labeller tests, a labeller served on a free
+port, and the browser checks."""
 
 from __future__ import annotations
 
+import functools
 import http.client
 import json
 import threading
 from pathlib import Path
 
 import pytest
+import typer.main
+from click.testing import CliRunner
 from PIL import Image
 
+from handover_cli.cli import app
 from handover_cli.io.store import atomic_write_json
 from handover_cli.labels.book import LabelBook
 from handover_cli.labels.server import make_server
 from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
+
+# --- the command line -------------------------------------------------------------------------------------
+
+
+@functools.cache
+def app_command():
+    """The app's click command, built once: typer's `CliRunner.invoke` rebuilds it on every call (~35 ms, thousands
+    of calls in the suite)."""
+    return typer.main.get_command(app)
+
+
+class Cli:
+    """`cli("slice", "a.mp4")` runs the real app in-process; stdout and stderr stay apart."""
+
+    def __init__(self):
+        self.runner = CliRunner()
+
+    def __call__(self, *args: str, input: str | None = None):
+        return self.runner.invoke(app_command(), [str(a) for a in args], input=input, catch_exceptions=False)
+
 
 # --- frame records ----------------------------------------------------------------------------------------------
 

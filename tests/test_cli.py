@@ -1,13 +1,28 @@
+"""The command line as a whole: every command and alias of the app (walked from typer, so a new one is covered
+without editing this file) shows its help, each alias runs its command, and every command is run for real by
+some test of the suite."""
+
 from __future__ import annotations
 
+import ast
+import re
+from pathlib import Path
 from typing import Annotated, get_origin
 
 import pytest
 
 from handover_cli import __version__
+from handover_cli.dev.reference import root_command, walk
 
-COMMANDS = ["slice", "extract", "label", "train", "eval", "predict", "models"]
-ALIASES = {"slice-video": "slice", "extract-features": "extract", "train-mlp": "train", "evaluate": "eval"}
+TESTS = Path(__file__).parent
+TREE = dict(walk(root_command()))
+GROUPS = {path for path, command in TREE.items() if hasattr(command, "commands")}
+COMMANDS = [path for path, command in TREE.items() if not hasattr(command, "commands")]
+ALIASES = {
+    path[-1]: match.group(1)
+    for path, command in TREE.items()
+    if (match := re.match(r"Alias of \[bold\](\S+)\[/bold\]", command.help or ""))
+}
 
 
 def test_version(cli):
@@ -16,36 +31,119 @@ def test_version(cli):
     assert result.stdout == f"handover {__version__}\n"
 
 
+def test_the_walk_finds_the_commands_and_aliases_the_pipeline_needs():
+    assert {"slice", "extract", "label", "train", "eval", "predict", "models", "datasets"} <= {p[0] for p in COMMANDS}
+    assert ALIASES == {"slice-video": "slice", "extract-features": "extract", "train-mlp": "train", "evaluate": "eval"}
+
+
 def test_top_level_help_lists_every_command_and_alias(cli):
     result = cli("--help")
     assert result.exit_code == 0
-    for name in [*COMMANDS, *ALIASES]:
+    for name in {path[0] for path in COMMANDS}:
         assert name in result.stdout
 
 
-@pytest.mark.parametrize("name", COMMANDS)
-def test_each_command_has_help(cli, name):
-    result = cli(name, "--help")
+@pytest.mark.parametrize("path", [*sorted(GROUPS - {()}), *COMMANDS], ids=" ".join)
+def test_each_command_and_group_has_help(cli, path):
+    result = cli(*path, "--help")
     assert result.exit_code == 0
-    assert "Usage: handover" in result.stdout
+    assert f"Usage: handover {' '.join(path)}" in result.stdout
 
 
-@pytest.mark.parametrize("alias,name", ALIASES.items())
+@pytest.mark.parametrize("alias,name", sorted(ALIASES.items()))
 def test_alias_help_names_its_command(cli, alias, name):
     result = cli(alias, "--help")
     assert result.exit_code == 0
     assert f"Alias of {name}." in " ".join(result.stdout.split())
 
 
+@pytest.mark.parametrize(
+    "alias,name",
+    [("slice-video", "slice"), ("extract-features", "extract"), ("train-mlp", "train"), ("evaluate", "eval")],
+)
+def test_each_alias_runs_its_command(cli, tmp_path, alias, name):
+    args = (tmp_path / "missing.json", "-o", tmp_path / "out")
+    ran, alias_ran = cli(name, *args), cli(alias, *args)
+    assert alias_ran.exit_code == ran.exit_code != 0
+    assert alias_ran.stderr == ran.stderr
+    assert alias_ran.stderr.startswith("error: ")
+
+
+def _parametrized(function: ast.FunctionDef) -> dict[str, list[str]]:
+    """Each `pytest.mark.parametrize` argument name of `function` -> the literal strings it takes."""
+    values: dict[str, list[str]] = {}
+    for decorator in function.decorator_list:
+        if not (isinstance(decorator, ast.Call) and getattr(decorator.func, "attr", "") == "parametrize"):
+            continue
+        names, cases = decorator.args[:2]
+        if not (isinstance(names, ast.Constant) and isinstance(cases, ast.List | ast.Tuple)):
+            continue
+        names = [part.strip() for part in names.value.split(",")]
+        rows = [case.elts if len(names) > 1 and isinstance(case, ast.Tuple) else [case] for case in cases.elts]
+        for index, name in enumerate(names):
+            cells = [row[index] for row in rows if len(row) == len(names)]
+            values[name] = [
+                cell.value for cell in cells if isinstance(cell, ast.Constant) and isinstance(cell.value, str)
+            ]
+    return values
+
+
+def _invoked(call: ast.Call, parametrized: dict[str, list[str]]) -> set[tuple[str, ...]]:
+    """The command paths one `cli(...)` call can run: its leading arguments after the global options, a name
+    given by `pytest.mark.parametrize` standing for each of its values; none for a `--help` call."""
+    words: list[list[str]] = []
+    for arg in call.args:
+        if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
+            words.append([arg.value])
+        elif isinstance(arg, ast.Name) and arg.id in parametrized:
+            words.append(parametrized[arg.id])
+        else:
+            break
+    if any("--help" in choice for choice in words):
+        return set()
+    while words and all(word.startswith("-") for word in words[0]):  # global options: -q, --debug
+        words = words[1:]
+    found = set()
+    for first in words[0] if words else []:
+        seconds = words[1] if len(words) > 1 and (first,) in GROUPS else [None]
+        found |= {(first,) if second is None else (first, second) for second in seconds}
+    return found
+
+
+def exercised() -> set[tuple[str, ...]]:
+    """Every command path some test runs through the `cli` fixture with literal names (or parametrized ones)."""
+    found: set[tuple[str, ...]] = set()
+    for path in sorted(TESTS.glob("test_*.py")):
+        for function in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(function, ast.FunctionDef):
+                continue
+            parametrized = _parametrized(function)
+            for call in ast.walk(function):
+                if isinstance(call, ast.Call) and getattr(call.func, "id", "") == "cli":
+                    found |= _invoked(call, parametrized)
+    return found
+
+
+def test_every_command_and_alias_is_run_for_real_somewhere_in_the_suite():
+    assert sorted(set(COMMANDS) - exercised()) == []
+
+
+def test_the_scan_counts_runs_after_global_options_and_never_a_help():
+    def scan(source: str, parametrized: dict | None = None) -> set:
+        return _invoked(ast.parse(source).body[0].value, parametrized or {})
+
+    assert scan('cli("-q", "datasets", "list", root)') == {("datasets", "list")}
+    assert scan("cli(command, store)", {"command": ["train", "eval"]}) == {("train",), ("eval",)}
+    assert scan('cli("train", "--help")') == scan('cli(name, "--help")', {"name": ["eval"]}) == set()
+
+
 def test_commands_sharing_an_option_type_agree_on_its_default():
     # The defaults of shared options live in each command's signature (Annotated style), so they could drift apart.
     from handover_cli.cli import options
-    from handover_cli.dev.reference import root_command, walk
 
-    commands = [command for _, command in walk(root_command()) if not hasattr(command, "commands")]
     shared = {name: kind.__metadata__[0] for name, kind in vars(options).items() if get_origin(kind) is Annotated}
     assert len(shared) == 32
     for name, info in shared.items():
-        uses = [param for command in commands for param in command.params if param.help == info.help]
+        uses = [param for path in COMMANDS for param in TREE[path].params if param.help == info.help]
         assert len(uses) >= 2, name
         assert len({(tuple(param.opts), repr(param.default)) for param in uses}) == 1, name

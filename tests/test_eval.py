@@ -4,6 +4,7 @@ import json
 from collections import Counter
 
 import pytest
+from helpers import Cli
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -27,15 +28,11 @@ def store_path(tmp_path_factory):
 @pytest.fixture(scope="module")
 def both(store_path, tmp_path_factory):
     """One `eval --split-by both` over two representations, shared by the tests that read its outputs."""
-    from typer.testing import CliRunner
-
-    from handover_cli.cli import app
-
     out = tmp_path_factory.mktemp("runs") / "both"
     args = ["eval", str(store_path), "-o", str(out), "--split-by", "both", "-r", "relative,normalised", *FAST]
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("COLUMNS", "200")  # tables unwrapped, for the assertions on their text
-        result = CliRunner().invoke(app, args, catch_exceptions=False)
+        result = Cli()(*args)
     assert result.exit_code == 0, result.stderr
     return out, result
 

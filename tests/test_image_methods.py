@@ -179,23 +179,6 @@ def test_skeleton_method_runs_on_a_legacy_store_given_the_frame_size(store):
     assert IMAGE_FITS["skeleton-resnet50"](legacy, sized, root, QUIET).predict_proba(legacy).shape == (8,)
 
 
-def test_all_methods_through_eval(store, tmp_path):
-    evaluate = pytest.importorskip("handover_cli.stages.evaluate").evaluate
-    root, _ = store
-    records = tiny_records(16)
-    write_frames(root, records)
-    feats = root / "feats.json"
-    atomic_write_json(feats, FeatureStore(frames=records))
-    extra = {**TINY, "freeze_backbone": True}
-    results = evaluate(feats, tmp_path / "eval", methods=["all"], n_splits=2, overrides={"extra": extra, "epochs": 5})
-    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
-    rows = {(row["representation"], row["method"]) for row in metrics["results"]}
-    feature_methods = {("invariant", name) for name in ("mlp", "logreg", "hgb")}
-    assert {("image", name) for name in IMAGE_FITS} | feature_methods == rows
-    assert results["frame"].n_splits == 2
-    assert all(len(row["splits"]) == 2 for row in metrics["results"])
-
-
 def test_all_methods_through_the_eval_command(cli, store, tmp_path):
     root, _ = store
     records = tiny_records(16)
@@ -203,11 +186,15 @@ def test_all_methods_through_the_eval_command(cli, store, tmp_path):
     feats = root / "feats.json"
     atomic_write_json(feats, FeatureStore(frames=records))
     options = [f"{name}={value}" for name, value in {**TINY, "freeze_backbone": True}.items()]
-    result = cli("eval", feats, "--method", "all", "--splits", "2", "-o", tmp_path / "eval",
+    result = cli("eval", feats, "--method", "all", "--splits", "2", "--epochs", "5", "-o", tmp_path / "eval",
                  *[arg for option in options for arg in ("--image-option", option)])  # fmt: skip
     assert result.exit_code == 0, result.stderr
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
-    assert {row["method"] for row in metrics["results"]} == {"mlp", "logreg", "hgb", *IMAGE_FITS}
+    rows = {(row["representation"], row["method"]) for row in metrics["results"]}
+    feature_methods = {("invariant", name) for name in ("mlp", "logreg", "hgb")}
+    assert {("image", name) for name in IMAGE_FITS} | feature_methods == rows
+    assert metrics["n_splits"] == 2
+    assert all(len(row["splits"]) == 2 for row in metrics["results"])
 
 
 def test_train_stage_saves_an_image_method_run(store, tmp_path):
