@@ -36,7 +36,8 @@ from handover_cli.schemas import (
 )
 from handover_cli.stages import extract as extract_stage
 from handover_cli.stages.extract import ExtractConfig, extract, iter_extract, sidecar_path
-from handover_cli.stages.predict import PredictSummary, _store_images
+from handover_cli.stages.predict import _store_images
+from handover_cli.stages.predict_session import PredictSummary
 
 ROOT = Path(__file__).resolve().parents[1]
 CPU = torch.device("cpu")

@@ -32,7 +32,7 @@ from handover_cli.learning.presets import make_config
 from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
-from handover_cli.stages.predict import PredictConfig, PredictSession
+from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 
 def usable(store) -> list[FrameRecord]:

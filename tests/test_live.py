@@ -22,7 +22,7 @@ from handover_cli.live.preview import Preview
 from handover_cli.live.sources import Captured, Ended, Latest, Stalled
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine
 from handover_cli.stages import extract
-from handover_cli.stages.predict import PredictConfig, PredictSession
+from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 
 @pytest.fixture(autouse=True)

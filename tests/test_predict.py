@@ -444,7 +444,7 @@ def test_real_modules_with_stand_in_weights(cli, trained, standin_torch_home, as
 
 
 def test_an_image_method_model_is_refused_in_one_line(trained, tmp_path, monkeypatch):
-    from handover_cli.stages import predict as stage
+    from handover_cli.stages import predict_session as stage
 
     image_model = type("ImageModel", (), {"config": make_config(method="e2e-alexnet")})()
     monkeypatch.setattr(stage, "load_predictor", lambda run_dir: image_model)

@@ -37,15 +37,9 @@ from handover_cli.live.sources import (
 )
 from handover_cli.render.drawing import annotate_frame, draw_status
 from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
-from handover_cli.stages.predict import (
-    PredictConfig,
-    PredictSession,
-    ReaderGone,
-    load_model,
-    output_stream,
-    perception_config,
-    trained_object_classes,
-)
+from handover_cli.stages.predict import perception_config
+from handover_cli.stages.predict_output import ReaderGone, output_stream
+from handover_cli.stages.predict_session import PredictConfig, PredictSession, load_model, trained_object_classes
 
 # Perception options per `--profile`, for those not given on the command line. `fast`: the MobileNet detector and
 # a 320-px shorter side for both detectors (see benchmarks/live_latency.py for what each measures).

@@ -2,69 +2,42 @@
 
 One JSON line per frame (a `PredictionLine`) goes to stdout or `-o FILE`, in input order; a video's (or a
 store's) frames are classified in frame order, each video with its own smoothing state, and an `OnsetEvent`
-line follows the frame where a video's decision changes. Progress and notices go to stderr only.
+line follows the frame where a video's decision changes. Progress and notices go to stderr only. This module
+turns the inputs into records; `predict_session` classifies them and `predict_output` writes the results.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import itertools
-import os
-import sys
 from collections.abc import Iterable, Iterator, Sequence
-from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal, TextIO
+from typing import TYPE_CHECKING, Literal
 
 import cv2
 import numpy as np
 
 from handover_cli.console import QUIET, Reporter
-from handover_cli.errors import InputError, OutputError
+from handover_cli.errors import InputError
 from handover_cli.io.frames import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
-from handover_cli.io.store import atomic_open, dump_json, ensure_dir, read_json, sha256_bytes
+from handover_cli.io.store import sha256_bytes
 from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
-from handover_cli.learning.features import has_object
-from handover_cli.learning.inputs import classifier_inputs
-from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
-from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
 from handover_cli.perception.objects import resolve_classes
-from handover_cli.render.drawing import annotate_frame
-from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, load_feature_store
+from handover_cli.schemas import FrameRecord, load_feature_store
+from handover_cli.stages.predict_output import Annotator, ReaderGone, output_stream
+from handover_cli.stages.predict_session import (
+    PredictConfig,
+    PredictSession,
+    PredictSummary,
+    check_object_classes,
+    load_model,
+)
 from handover_cli.vocab import COCO_CATEGORIES
 
 if TYPE_CHECKING:
     from handover_cli.stages.extract import ExtractConfig
 
 InputKind = Literal["store", "image", "folder", "video"]
-# Frames per second of an annotated video whose frames carry no timestamps.
-FALLBACK_FPS = 10.0
-
-
-@dataclass(frozen=True)
-class PredictConfig:
-    """Everything `predict` needs besides its inputs. `smoothing.threshold` is replaced by the model's.
-    `events=None` means: on for video inputs and whenever smoothing is set."""
-
-    model: Path
-    output: Path | None = None
-    annotate: Path | None = None
-    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
-    events: bool | None = None
-    features: bool = True
-    extract: ExtractConfig | None = None
-
-
-@dataclass
-class PredictSummary:
-    frames: int = 0
-    handover: int = 0
-    not_classified: int = 0
-    events: int = 0
-    annotated: int = 0
-    missing_images: list[str] = field(default_factory=list)
 
 
 def input_kind(path: Path) -> InputKind:
@@ -87,284 +60,6 @@ def input_kind(path: Path) -> InputKind:
         f"{path}: unsupported file type {suffix or '(no suffix)'!r}; give an image (.jpg, .png, ...), "
         "a video (.mp4, .avi, ...), a folder of images or a feature store (.json)"
     )
-
-
-def load_model(run_dir: Path) -> Predictor:
-    run_dir = Path(run_dir)
-    if not run_dir.exists():
-        raise InputError(f"{run_dir}: no such model folder; give the folder `handover train -o` wrote")
-    if not run_dir.is_dir():
-        raise InputError(f"{run_dir}: is a file, not a run folder; give the folder `handover train -o` wrote")
-    predictor = load_predictor(run_dir)
-    if predictor.config.method in IMAGE_METHODS:
-        raise InputError(
-            f"{run_dir}: method {predictor.config.method} classifies pixels, not features; "
-            "`handover predict` takes feature models (--method mlp)"
-        )
-    return predictor
-
-
-def trained_object_classes(run_dir: Path) -> list[str]:
-    """The object classes a model was trained on, as its run's config.json records them; [] when it cannot tell."""
-    path = Path(run_dir) / "config.json"
-    try:
-        config = read_json(path, "run config") if path.is_file() else {}
-    except InputError:
-        return []
-    recorded = config.get("meta", {}).get("config", {}) if isinstance(config, dict) else {}
-    return list(recorded.get("object_classes") or [])
-
-
-def check_object_classes(classes: Sequence[str], trained: Sequence[str], where: str, reporter: Reporter) -> None:
-    if trained and classes and sorted(trained) != sorted(classes):
-        reporter.notice(
-            f"warning: {where} has object classes {', '.join(classes)} but the model was trained on "
-            f"{', '.join(trained)}; predictions may be unreliable"
-        )
-
-
-@contextmanager
-def output_stream(path: Path | None) -> Iterator[TextIO]:
-    """stdout (each line flushed, for a consumer reading live), or FILE written to a temporary file in the
-    same folder and renamed on success: FILE is never left half-written."""
-    if path is None:
-        yield _Flushing(sys.stdout)
-        return
-    if Path(path).is_dir():
-        raise OutputError(f"{path}: is a folder; give a file path for -o")
-    with atomic_open(path, "w") as handle:
-        yield handle
-
-
-class ReaderGone(Exception):
-    """stdout's reader closed the pipe (`handover predict ... | head`): stop, without an error."""
-
-
-class _Flushing:
-    def __init__(self, stream: TextIO):
-        self.stream = stream
-
-    def write(self, text: str) -> None:
-        try:
-            self.stream.write(text)
-            self.stream.flush()
-        except BrokenPipeError as err:
-            # Point fd 1 at /dev/null so that the interpreter's final flush does not fail again.
-            with contextlib.suppress(AttributeError, OSError, ValueError):
-                os.dup2(os.open(os.devnull, os.O_WRONLY), self.stream.fileno())
-            raise ReaderGone from err
-
-
-class Annotator:
-    """Writes annotated frames: `DIR/<video>_<frame>.jpg` per image, or `DIR/<video>.mp4` per video input."""
-
-    def __init__(self, folder: Path):
-        self.folder = ensure_dir(Path(folder))
-        self._videos: dict[str, _VideoOut] = {}
-        self.written = 0
-
-    def image(self, record: FrameRecord, image: np.ndarray, probability: float | None, decision: int | None):
-        name = f"{_safe(record.video_name)}_{record.frame:06d}.jpg"
-        path = self.folder / name
-        drawn = annotate_frame(image, record, probability, decision)
-        if not cv2.imwrite(str(path), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR)):
-            raise OutputError(f"{path}: cannot write the annotated image; choose a writable --annotate folder")
-        self.written += 1
-
-    def video_frame(self, record: FrameRecord, image: np.ndarray, probability: float | None, decision: int | None):
-        if record.video_name not in self._videos:
-            self._videos[record.video_name] = _VideoOut(self.folder / f"{_safe(record.video_name)}.mp4")
-        self._videos[record.video_name].add(record.time_s, annotate_frame(image, record, probability, decision))
-        self.written += 1
-
-    def close(self) -> None:
-        for video in self._videos.values():
-            video.close()
-        self._videos.clear()
-
-
-class _VideoOut:
-    """An mp4 whose frame rate comes from the first two frames' timestamps (the slicing stride), written under
-    a temporary name and renamed when complete."""
-
-    def __init__(self, path: Path):
-        self.path = path
-        self.tmp = path.with_name(f".{path.stem}.tmp.mp4")
-        self._first: tuple[float | None, np.ndarray] | None = None
-        self._writer: cv2.VideoWriter | None = None
-
-    def add(self, time_s: float | None, frame: np.ndarray) -> None:
-        if self._writer is None and self._first is None:
-            self._first = (time_s, frame)
-            return
-        if self._writer is None:
-            first_time, first_frame = self._first
-            fps = 1.0 / (time_s - first_time) if first_time is not None and time_s and time_s > first_time else None
-            self._open(first_frame, fps or FALLBACK_FPS)
-            self._write(first_frame)
-            self._first = None
-        self._write(frame)
-
-    def _open(self, frame: np.ndarray, fps: float) -> None:
-        height, width = frame.shape[:2]
-        self._writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
-        if not self._writer.isOpened():
-            raise OutputError(f"{self.path}: cannot write an mp4 here; choose a writable --annotate folder")
-        self._size = (width, height)
-
-    def _write(self, frame: np.ndarray) -> None:
-        if (frame.shape[1], frame.shape[0]) != self._size:
-            frame = cv2.resize(frame, self._size)
-        self._writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
-
-    def close(self) -> None:
-        if self._first is not None:
-            self._open(self._first[1], FALLBACK_FPS)
-            self._write(self._first[1])
-        if self._writer is not None:
-            self._writer.release()
-            os.replace(self.tmp, self.path)
-
-
-def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-
-
-class PredictSession:
-    """Classifies records, smooths per video, writes lines and events, and annotates."""
-
-    def __init__(self, predictor: Predictor, config: PredictConfig, out: TextIO, annotator: Annotator | None):
-        self.predictor = predictor
-        self.trained_classes = trained_object_classes(config.model)
-        self.smoothing = dataclasses.replace(config.smoothing, threshold=predictor.config.threshold)
-        self.features = config.features
-        self.events = config.events
-        self.out = out
-        self.annotator = annotator
-        self.base = (config.output.parent if config.output is not None else Path(".")).resolve()
-        self.summary = PredictSummary()
-        self._smoothers: dict[str, Smoother] = {}
-        self._detectors: dict[str, OnsetDetector] = {}
-        self._last: dict[str, FrameRecord] = {}
-
-    def emit_events(self, from_video: bool) -> bool:
-        return self.events if self.events is not None else from_video or self.smoothing.method != "none"
-
-    def run(
-        self,
-        records: Sequence[FrameRecord],
-        images: Iterable[np.ndarray | None] | None,
-        files: Sequence[str | None],
-        from_video: bool,
-    ) -> None:
-        """`records` in the order to write them (each video in frame order); `images` one RGB image (or None)
-        per record to annotate, None for no annotation; `files` each record's image path relative to `self.base`."""
-        ok = [record for record in records if record.ok]
-        self._link(ok)
-        probabilities = iter(self._probabilities(ok))
-        values = iter(self._feature_rows(ok))
-        self._trim()
-        events = self.emit_events(from_video)
-        images = itertools.repeat(None, len(records)) if images is None else images
-        for record, image, file in zip(records, images, files, strict=True):
-            probability, features = (next(probabilities), next(values)) if record.ok else (None, {})
-            line, event = self.decide(record, file, probability, features, events)
-            self._write(line)
-            decision = line.decision
-            self._count(decision)
-            if event is not None:
-                self._write(event)
-                self.summary.events += 1
-            if self.annotator is not None and image is not None:
-                if from_video:
-                    self.annotator.video_frame(record, image, probability, decision)
-                else:
-                    self.annotator.image(record, image, probability, decision)
-
-    def classify_next(self, record: FrameRecord, events: bool) -> tuple[PredictionLine, OnsetEvent | None]:
-        """One frame of a stream, frames arriving in order."""
-        if not record.ok:
-            return self.decide(record, None, None, {}, events)
-        self._link([record])
-        (probability,) = self._probabilities([record])
-        (features,) = self._feature_rows([record])
-        self._trim()
-        return self.decide(record, None, probability, features, events)
-
-    def _link(self, records: Sequence[FrameRecord]) -> None:
-        """Temporal context: each record (in frame order per video) follows the previous frame of its video,
-        also one given in an earlier call (a video or a stream is classified a frame at a time)."""
-        for record in records:
-            record.previous = self._last.get(record.video_name)
-            self._last[record.video_name] = record
-
-    def _trim(self) -> None:
-        """Keep only as many previous frames as the model's context looks back, so a long run holds no chain."""
-        for record in self._last.values():
-            for _ in range(getattr(self.predictor.config, "context", 0)):
-                if record.previous is None:
-                    break
-                record = record.previous
-            record.previous = None
-
-    def decide(
-        self, record: FrameRecord, file: str | None, probability: float | None, features: dict[str, float], events: bool
-    ) -> tuple[PredictionLine, OnsetEvent | None]:
-        """A classified record's line (smoothed in its video's state) and the onset event it causes, if any."""
-        smoothed = decision = None
-        if record.ok:
-            smoothed, decision = self._smoother(record.video_name).update(probability)
-        line = PredictionLine(
-            key=record.key,
-            video_name=record.video_name,
-            frame=record.frame,
-            file=file,
-            time_s=record.time_s,
-            status=record.status,
-            has_object=has_object(record) if record.ok else None,
-            probability=probability,
-            smoothed=smoothed,
-            decision=decision,
-            features=features,
-        )
-        event = None
-        if decision is not None and events:
-            found = self._detector(record.video_name).update(decision, record.frame, record.time_s)
-            event = OnsetEvent(**found) if found is not None else None
-        return line, event
-
-    def _probabilities(self, records: Sequence[FrameRecord]) -> list[float]:
-        scores = self.predictor.predict_proba(records) if records else np.zeros(0, dtype=np.float32)
-        bad = np.flatnonzero(~np.isfinite(scores))
-        if len(bad):  # never a NaN line, nor a NaN silently decided as 0
-            key = records[bad[0]].key
-            raise InputError(f"frame {key}: the model's probability is not finite; train the model again")
-        return scores.tolist()
-
-    def _feature_rows(self, records: Sequence[FrameRecord]) -> list[dict[str, float]]:
-        if not self.features or not records:
-            return [{} for _ in records]
-        matrix, names = classifier_inputs(records, self.predictor.config)
-        return [dict(zip(names, (round(float(v), 4) for v in row), strict=True)) for row in matrix]
-
-    def _smoother(self, video: str) -> Smoother:
-        return self._smoothers.setdefault(video, Smoother(self.smoothing))
-
-    def _detector(self, video: str) -> OnsetDetector:
-        return self._detectors.setdefault(video, OnsetDetector(video))
-
-    def _count(self, decision: int | None) -> None:
-        self.summary.frames += 1
-        if decision is None:
-            self.summary.not_classified += 1
-        else:
-            self.summary.handover += decision
-
-    def _write(self, line: PredictionLine | OnsetEvent) -> None:
-        self.out.write(dump_json(line, indent=None))
-
-    def relative(self, path: Path | None) -> str | None:
-        return None if path is None else os.path.relpath(Path(path).resolve(), self.base)
 
 
 def in_video_order(records: Iterable[FrameRecord]) -> list[FrameRecord]:
