@@ -13,7 +13,7 @@ from PIL import Image
 
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, MissingWeightsError, OutputError
-from handover_cli.io import frames
+from handover_cli.io import images
 from handover_cli.schemas import HeadPose, KeypointDetection, ModelInfo, ObjectDetection, load_feature_store
 from handover_cli.stages import extract as extract_stage
 from handover_cli.stages.extract import (
@@ -183,7 +183,7 @@ def test_iter_extract_streams_records_and_images(tmp_path):
 
 
 def test_reduced_decoding_is_scaled_back_to_original_pixels(tmp_path, monkeypatch):
-    monkeypatch.setattr(frames, "DECODE_MAX_SIDE", 40)
+    monkeypatch.setattr(images, "DECODE_MAX_SIDE", 40)
     frames_dir = make_frames(tmp_path, shades=(10,), size=(80, 60))
     ((record, image),) = iter_extract([frames_dir], CONFIG, modules=fake_modules(), base_dir=tmp_path)
     assert image.shape == (30, 40, 3)

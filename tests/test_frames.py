@@ -12,16 +12,16 @@ import pytest
 from PIL import Image
 
 from handover_cli.errors import InputError
-from handover_cli.io import frames, video
+from handover_cli.io import frames, images, video
 from handover_cli.io.frames import (
     ImageTask,
     SliceOptions,
-    decode_image,
     iter_frames,
     load_image_frame,
     parse_frame_index,
     plan_frames,
 )
+from handover_cli.io.images import decode_image
 from handover_cli.io.store import atomic_write_json, sha256_file
 from handover_cli.schemas import FramesManifest, ManifestFrame, ManifestVideo
 
@@ -119,7 +119,7 @@ def test_exif_orientation_is_applied():
 
 
 def test_large_image_is_decoded_reduced_with_its_scale(monkeypatch):
-    monkeypatch.setattr(frames, "DECODE_MAX_SIDE", 64)
+    monkeypatch.setattr(images, "DECODE_MAX_SIDE", 64)
     decoded = decode_image(png_bytes(Image.new("RGB", (200, 100), (1, 2, 3))))
     assert decoded.rgb.shape == (32, 64, 3)
     assert (decoded.width, decoded.height) == (200, 100)
@@ -128,8 +128,8 @@ def test_large_image_is_decoded_reduced_with_its_scale(monkeypatch):
 
 
 def test_too_many_pixels_is_a_status(monkeypatch):
-    monkeypatch.setattr(frames, "MAX_PIXELS", 100)
-    with pytest.raises(frames.DecodeError) as err:
+    monkeypatch.setattr(images, "MAX_PIXELS", 100)
+    with pytest.raises(images.DecodeError) as err:
         decode_image(png_bytes(Image.new("RGB", (20, 10))))
     assert str(err.value) == "image too large (20x10 = 200 pixels; limit 100)"
 
@@ -149,7 +149,7 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
 
 
 def test_decompression_bomb_header_is_a_status_not_a_crash():
-    with pytest.raises(frames.DecodeError) as err:
+    with pytest.raises(images.DecodeError) as err:
         decode_image(_png_header_only(30000, 30000))
     assert str(err.value).startswith("image too large (")
 
@@ -162,7 +162,7 @@ def test_decompression_bomb_header_is_a_status_not_a_crash():
     ],
 )
 def test_undecodable_bytes(data, status):
-    with pytest.raises(frames.DecodeError) as err:
+    with pytest.raises(images.DecodeError) as err:
         decode_image(data)
     assert str(err.value).startswith(status)
 
@@ -170,7 +170,7 @@ def test_undecodable_bytes(data, status):
 def test_truncated_jpeg_is_a_status():
     buffer = io.BytesIO()
     Image.fromarray(np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8)).save(buffer, "JPEG")
-    with pytest.raises(frames.DecodeError) as err:
+    with pytest.raises(images.DecodeError) as err:
         decode_image(buffer.getvalue()[:600])
     assert str(err.value).startswith("cannot decode image (OSError: ")
 

@@ -1,5 +1,6 @@
-"""Where frames come from — a sliced folder with its `frames.json`, a plain folder, image files, videos — and
-robust decoding of each one into RGB uint8.
+"""Where frames come from — a sliced folder with its `frames.json`, a plain folder, image files, videos — planned
+in order before anything is decoded, then read, hashed and decoded (by `io.images`) into RGB uint8, optionally
+ahead in threads.
 
 A file with an image extension that cannot be decoded becomes a frame with an error status, never a crash;
 files in a folder that are not images are skipped and counted. Outputs stay in the pixel frame the user sees:
@@ -9,44 +10,23 @@ image is decoded reduced (`Frame.scale` maps decoded pixels back).
 
 from __future__ import annotations
 
-import io
 import os
-import queue
 import re
-import threading
-import warnings
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, ImageOps, UnidentifiedImageError
 
 from handover_cli.errors import InputError
+from handover_cli.io.ahead import run_ahead
+from handover_cli.io.images import IMAGE_EXTENSIONS, DecodeError, decode_image
 from handover_cli.io.store import sha256_bytes
 from handover_cli.schemas import FrameRecord, frame_key, load_frames_manifest
 
-IMAGE_EXTENSIONS = frozenset(
-    {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".gif", ".ppm", ".pgm", ".pnm"}
-)
 MANIFEST_NAME = "frames.json"
-# Pillow's own decompression-bomb limit (about 89 megapixels); larger images get an error status.
-MAX_PIXELS = 89_478_485
-# Images whose longer side exceeds this are decoded reduced (memory, and MTCNN's pyramid on huge inputs);
-# every coordinate is scaled back to the original pixels afterwards.
-DECODE_MAX_SIDE = 4096
-_SIXTEEN_BIT_MODES = ("I;16", "I;16L", "I;16B", "I;16N", "I")
 _TRAILING_NUMBER = re.compile(r"(\d+)$")
-_EXIF_ORIENTATION = 0x0112
-
-# We check the pixel count ourselves (below) and report it as the frame's status.
-warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
-
-
-class DecodeError(Exception):
-    """Why one image could not be decoded; becomes the frame's status."""
 
 
 @dataclass(frozen=True)
@@ -268,72 +248,6 @@ def _check_unique_keys(tasks: list[ImageTask | VideoTask]) -> None:
             owner[key] = task.path
 
 
-# --- decoding ------------------------------------------------------------------------------------
-
-
-@dataclass
-class DecodedImage:
-    rgb: np.ndarray
-    width: int
-    height: int
-    scale: tuple[float, float]
-
-
-def decode_image(data: bytes) -> DecodedImage:
-    """Bytes of an image file -> RGB uint8 in the orientation a viewer shows; raise DecodeError."""
-    if not data:
-        raise DecodeError("empty file (0 bytes)")
-    try:
-        with Image.open(io.BytesIO(data)) as image:
-            width, height = image.size
-            if width * height > MAX_PIXELS:
-                raise DecodeError(f"image too large ({width}x{height} = {width * height} pixels; limit {MAX_PIXELS})")
-            longer = max(width, height)
-            if longer > DECODE_MAX_SIDE:
-                # JPEG decodes at 1/2, 1/4 or 1/8 directly, much cheaper than decoding whole and shrinking.
-                image.draft(image.mode, (width * DECODE_MAX_SIDE // longer, height * DECODE_MAX_SIDE // longer))
-            if image.getexif().get(_EXIF_ORIENTATION) in (5, 6, 7, 8):
-                width, height = height, width
-            rgb = to_rgb(ImageOps.exif_transpose(image))
-    except DecodeError:
-        raise
-    except Image.DecompressionBombError as err:
-        raise DecodeError(f"image too large ({err})") from err
-    except UnidentifiedImageError as err:
-        raise DecodeError("cannot decode image (not an image format Pillow can read)") from err
-    except Exception as err:  # Pillow's plugins raise many types for broken files
-        raise DecodeError(f"cannot decode image ({type(err).__name__}: {err})") from err
-    rgb = _reduce(rgb)
-    decoded_h, decoded_w = rgb.shape[:2]
-    return DecodedImage(rgb, width, height, (width / decoded_w, height / decoded_h))
-
-
-def _reduce(rgb: np.ndarray) -> np.ndarray:
-    height, width = rgb.shape[:2]
-    longer = max(width, height)
-    if longer <= DECODE_MAX_SIDE:
-        return rgb
-    size = (max(1, round(width * DECODE_MAX_SIDE / longer)), max(1, round(height * DECODE_MAX_SIDE / longer)))
-    return np.array(Image.fromarray(rgb).resize(size, Image.Resampling.BOX))
-
-
-def to_rgb(image: Image.Image) -> np.ndarray:
-    """Any Pillow mode -> H x W x 3 uint8. 16-bit grey maps 0..65535 onto 0..255 (Pillow would clip at 255);
-    alpha is dropped (the stored colours are kept); palettes are looked up."""
-    if image.mode in _SIXTEEN_BIT_MODES:
-        grey = np.clip(np.rint(np.asarray(image, dtype=np.float64) / 257.0), 0, 255).astype(np.uint8)
-        return np.ascontiguousarray(np.repeat(grey[:, :, None], 3, axis=2))
-    if image.mode == "F":
-        values = np.asarray(image, dtype=np.float64)
-        grey = np.clip(np.rint(values * 255.0), 0, 255).astype(np.uint8)
-        return np.ascontiguousarray(np.repeat(grey[:, :, None], 3, axis=2))
-    if image.mode == "P" and "transparency" in image.info:
-        image = image.convert("RGBA")
-    if image.mode != "RGB":
-        image = image.convert("RGB")
-    return np.array(image, dtype=np.uint8)
-
-
 # --- iterating ------------------------------------------------------------------------------------
 
 SkipCheck = Callable[[str, str], bool]
@@ -435,47 +349,4 @@ def iter_frames(
         for job in jobs:
             yield job()
         return
-    yield from _run_ahead(jobs, workers, max(1, ahead))
-
-
-_END = object()
-
-
-def _run_ahead(jobs: Iterator[Callable[[], Frame]], workers: int, ahead: int) -> Iterator[Frame]:
-    pending: queue.Queue = queue.Queue(maxsize=ahead)
-    stop = threading.Event()
-    pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="handover-decode")
-
-    def put(item) -> bool:
-        while not stop.is_set():
-            try:
-                pending.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def feed() -> None:
-        try:
-            for job in jobs:
-                if not put(pool.submit(job)):
-                    return
-        except BaseException as err:  # handed to the consumer, which raises it
-            put(err)
-            return
-        put(_END)
-
-    feeder = threading.Thread(target=feed, name="handover-frames", daemon=True)
-    feeder.start()
-    try:
-        while True:
-            item = pending.get()
-            if item is _END:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            future: Future = item
-            yield future.result()
-    finally:
-        stop.set()
-        pool.shutdown(wait=False, cancel_futures=True)
+    yield from run_ahead(jobs, workers, max(1, ahead))

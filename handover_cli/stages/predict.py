@@ -19,7 +19,7 @@ import numpy as np
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
-from handover_cli.io.frames import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
+from handover_cli.io.images import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
 from handover_cli.io.store import sha256_bytes
 from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.perception.objects import resolve_classes
