@@ -22,7 +22,7 @@ from PIL import Image
 
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store
-from handover_cli.learning import image_methods
+from handover_cli.learning import image_pixels
 from handover_cli.learning.image_methods import IMAGE_FITS
 from handover_cli.schemas import TrainConfig
 
@@ -62,7 +62,7 @@ def main() -> None:
         records = frames_store(folder, args.frames)
         n = len(records)
         for method in IMAGE_FITS:
-            image_methods.clear_caches()
+            image_pixels.clear_caches()
             base = {"resolution": args.resolution, "batch_size": args.batch_size, "pretrained": False, "epochs": 1}
             full = TrainConfig(method=method, representation="image", extra=base)
             frozen = TrainConfig(method=method, representation="image", extra={**base, "freeze_backbone": True})

@@ -13,8 +13,9 @@ from torchvision.models import alexnet
 from handover_cli.console import QUIET
 from handover_cli.errors import InputError, MissingWeightsError
 from handover_cli.io.store import atomic_write_json
-from handover_cli.learning import image_methods
-from handover_cli.learning.image_methods import IMAGE_FITS, ImagePredictor, imagenet_weights_path
+from handover_cli.learning import image_nets, image_pixels
+from handover_cli.learning.image_methods import IMAGE_FITS, ImagePredictor
+from handover_cli.learning.image_nets import imagenet_weights_path
 from handover_cli.learning.methods import METHODS, load_predictor
 from handover_cli.schemas import FeatureStore, FrameRecord, KeypointDetection, ObjectDetection, TrainConfig
 
@@ -60,7 +61,7 @@ def write_frames(root, records) -> None:
 def store(tmp_path):
     records = tiny_records()
     write_frames(tmp_path, records)
-    image_methods.clear_caches()
+    image_pixels.clear_caches()
     return tmp_path, records
 
 
@@ -106,14 +107,14 @@ def test_no_object_rule_off_predicts_everywhere(store):
 def test_frozen_backbone_computes_features_once_per_image(store, monkeypatch):
     root, records = store
     calls = []
-    original = image_methods.ImageClassifier.__init__
+    original = image_nets.ImageClassifier.__init__
 
     def counting(self, arch):
         original(self, arch)
         forward = self.backbone.forward
         self.backbone.forward = lambda x: calls.append(len(x)) or forward(x)
 
-    monkeypatch.setattr(image_methods.ImageClassifier, "__init__", counting)
+    monkeypatch.setattr(image_nets.ImageClassifier, "__init__", counting)
     frozen = config("e2e-alexnet", freeze_backbone=True, epochs=3)
     predictor = IMAGE_FITS["e2e-alexnet"](records, frozen, root, QUIET)
     assert sum(calls) == len(records)  # three epochs, one backbone pass per image
@@ -137,8 +138,8 @@ def test_pretrained_weights_come_from_the_hub_cache(store, tmp_path, monkeypatch
     torch.manual_seed(3)
     reference = alexnet(weights=None)
     torch.save(reference.state_dict(), path)
-    model = image_methods.ImageClassifier("alexnet")
-    image_methods.load_imagenet_backbone(model, "e2e-alexnet")
+    model = image_nets.ImageClassifier("alexnet")
+    image_nets.load_imagenet_backbone(model, "e2e-alexnet")
     assert torch.equal(model.backbone[0][0].weight, reference.features[0].weight)
     assert torch.equal(model.backbone[-2].weight, reference.classifier[4].weight)
 

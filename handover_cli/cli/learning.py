@@ -14,7 +14,7 @@ from handover_cli.learning import catalog
 
 
 def _image_extra(settings: list[str], no_pretrained: bool) -> dict | None:
-    from handover_cli.learning.image_methods import parse_image_options
+    from handover_cli.learning.image_settings import parse_image_options
 
     return parse_image_options([*settings, *(["pretrained=false"] if no_pretrained else [])]) or None
 

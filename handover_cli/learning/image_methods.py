@@ -6,252 +6,34 @@ no-object rule from the TrainConfig itself. Inputs are whole frames squashed to 
 may stand at the frame's edge, so nothing is cropped away at test time), decoded once per process and kept in memory
 as uint8 tensors, so the splits of one `eval` share the decoding. With `freeze_backbone` the ImageNet backbone is a
 fixed feature extractor: its features are computed once per image (also shared across splits) and only the final
-linear layer is trained, which is what makes these baselines practical on a CPU.
+linear layer is trained, which is what makes these baselines practical on a CPU. The methods and their settings
+live in `image_settings`, the networks in `image_nets`, the pixels and cached features in `image_pixels`; this
+module fits, predicts and writes and reads the checkpoints.
 """
 
 from __future__ import annotations
 
 import functools
-import hashlib
 import io
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import torch
-from PIL import Image, ImageOps, UnidentifiedImageError
-from pydantic import Field, ValidationError
 from torch import nn
-from torchvision.models import alexnet, resnet50
-from torchvision.transforms import v2
 
 from handover_cli.console import Reporter
 from handover_cli.devices import resolve_device
-from handover_cli.errors import InputError, MissingWeightsError, first_line
+from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import apply_no_object_rule, training_labels
+from handover_cli.learning.image_nets import ImageClassifier, load_imagenet_backbone, normalise
+from handover_cli.learning.image_pixels import PREDICT_BATCH, PixelSource, augmentation, backbone_features
+from handover_cli.learning.image_settings import SPECS, ImageMethod, ImageSettings, settings_of
 from handover_cli.learning.mlp import CHECKPOINT, History
-from handover_cli.perception import weights as weight_registry
-from handover_cli.render.skeleton_image import render_skeleton, source_size_of
-from handover_cli.schemas import FrameRecord, Strict, TrainConfig
+from handover_cli.schemas import FrameRecord, TrainConfig
 
 CHECKPOINT_FORMAT = 1
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-PREDICT_BATCH = 64
-
-
-class ImageSettings(Strict):
-    """`TrainConfig.extra` of an image method."""
-
-    resolution: int = Field(default=128, ge=64, description="input side in pixels (AlexNet needs at least 64)")
-    epochs: int = Field(default=10, ge=1)
-    batch_size: int = Field(default=16, ge=2)
-    lr: float | None = Field(default=None, gt=0, description="Adam; None: 1e-4 end to end, 1e-3 head only")
-    pretrained: bool = Field(default=True, description="ImageNet weights from the hub cache; False: from scratch")
-    freeze_backbone: bool = Field(default=False, description="train the last layer only, on cached features")
-    augment: bool = Field(default=True, description="random resized crop (+ flip on frames) while training")
-    source_size: list[int] | None = Field(
-        default=None, min_length=2, max_length=2, description="[W, H] of the frames, for legacy skeleton records"
-    )
-
-    @property
-    def learning_rate(self) -> float:
-        if self.lr is not None:
-            return self.lr
-        return 1e-3 if self.freeze_backbone else 1e-4
-
-
-@dataclass(frozen=True)
-class ImageMethod:
-    name: str
-    arch: Literal["alexnet", "resnet50"]
-    source: Literal["frame", "skeleton"]
-
-    @property
-    def flips(self) -> bool:
-        # A mirrored handover is still a handover (either hand may offer), so flipping frames keeps the label. A
-        # flipped skeleton image would put the left-limb colour on the wrong side: no rendering ever looks like
-        # that, so skeleton images are never flipped.
-        return self.source == "frame"
-
-
-SPECS = {
-    method.name: method
-    for method in (
-        ImageMethod("e2e-alexnet", "alexnet", "frame"),
-        ImageMethod("e2e-resnet50", "resnet50", "frame"),
-        ImageMethod("skeleton-resnet50", "resnet50", "skeleton"),
-    )
-}
-
-
-def settings_of(method: ImageMethod, config: TrainConfig) -> ImageSettings:
-    try:
-        return ImageSettings.model_validate(config.extra)
-    except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(part) for part in first["loc"]) or "extra"
-        known = ", ".join(ImageSettings.model_fields)
-        raise InputError(f"{method.name}: option {where!r}: {first['msg']} (options: {known})") from None
-
-
-def parse_image_options(pairs: Sequence[str]) -> dict:
-    """`["resolution=96", "pretrained=false", "source_size=640,480"]` -> a checked `TrainConfig.extra` dict."""
-    extra: dict = {}
-    for pair in pairs:
-        name, sep, value = pair.partition("=")
-        if not sep or name not in ImageSettings.model_fields:
-            known = ", ".join(ImageSettings.model_fields)
-            raise InputError(f"--image-option {pair!r}: expected NAME=VALUE with NAME one of {known}")
-        extra[name] = value.split(",") if name == "source_size" else (None if value.lower() == "none" else value)
-    try:
-        return ImageSettings.model_validate(extra).model_dump(include=set(extra))
-    except ValidationError as err:
-        first = err.errors()[0]
-        raise InputError(f"--image-option {first['loc'][0]}: {first['msg']}") from None
-
-
-# --- networks -------------------------------------------------------------------------------------------------
-
-
-class ImageClassifier(nn.Module):
-    """backbone (image -> feature vector) + head (Linear -> one logit)."""
-
-    def __init__(self, arch: str):
-        super().__init__()
-        if arch == "alexnet":
-            net = alexnet(weights=None)
-            self.backbone = nn.Sequential(net.features, net.avgpool, nn.Flatten(), *net.classifier[:-1])
-            self.head = nn.Linear(net.classifier[-1].in_features, 1)
-        elif arch == "resnet50":
-            net = resnet50(weights=None)
-            self.backbone = nn.Sequential(*list(net.children())[:-1], nn.Flatten())
-            self.head = nn.Linear(net.fc.in_features, 1)
-        else:
-            raise ValueError(f"unknown architecture {arch!r}")
-        self.arch = arch
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.backbone(x)).squeeze(-1)
-
-
-def imagenet_weights_path(arch: str) -> Path:
-    return weight_registry.SPECS[arch].path()
-
-
-def load_imagenet_backbone(model: ImageClassifier, method_name: str) -> None:
-    """The torchvision ImageNet weights from the hub cache into the backbone; never downloads."""
-    weights = weight_registry.SPECS[model.arch].weights
-    path = imagenet_weights_path(model.arch)
-    if not path.is_file():
-        raise MissingWeightsError(
-            [
-                f"{path.name} ({weights}, for {method_name}) is missing: copy it to {path}, "
-                f"run `handover models fetch {model.arch}` on a machine with network, "
-                "or train from scratch with --no-pretrained (extra pretrained=false)"
-            ]
-        )
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises several unrelated types for a damaged file
-        raise InputError(f"{path}: cannot be read as {weights} ({type(err).__name__}); replace the file") from err
-    # The torchvision state dict names the whole net; ours splits it into backbone and head (the head is new).
-    reference = alexnet(weights=None) if model.arch == "alexnet" else resnet50(weights=None)
-    try:
-        reference.load_state_dict(state)
-    except RuntimeError as err:
-        raise InputError(f"{path}: not {weights} ({first_line(err)}); replace the file") from err
-    if model.arch == "alexnet":
-        source = nn.Sequential(reference.features, reference.avgpool, nn.Flatten(), *reference.classifier[:-1])
-    else:
-        source = nn.Sequential(*list(reference.children())[:-1], nn.Flatten())
-    model.backbone.load_state_dict(source.state_dict())
-
-
-# --- pixels ---------------------------------------------------------------------------------------------------
-
-# Decoded inputs and frozen-backbone features, by source key: shared by the splits of one process.
-_PIXELS: dict[str, torch.Tensor] = {}
-_FEATURES: dict[str, torch.Tensor] = {}
-
-
-def clear_caches() -> None:
-    _PIXELS.clear()
-    _FEATURES.clear()
-
-
-def image_path(record: FrameRecord, image_root: Path | None, method_name: str) -> Path:
-    if record.file is None:
-        raise InputError(
-            f"frame {record.key}: the record has no image file (legacy store); {method_name} needs the frames: "
-            "run `handover extract` on them, or use mlp or skeleton-resnet50"
-        )
-    if image_root is None:
-        raise InputError(f"{method_name}: no folder to find frame {record.key}'s image {record.file!r} in")
-    path = Path(image_root) / record.file
-    if not path.is_file():
-        raise InputError(f"{path}: image of frame {record.key} is missing; restore it or re-extract the store")
-    return path
-
-
-class PixelSource:
-    """uint8 CHW tensors at `size` for records: decoded frames, or rendered skeletons."""
-
-    def __init__(self, method: ImageMethod, settings: ImageSettings, image_root: Path | None):
-        self.method = method
-        self.size = settings.resolution
-        self.source_size = tuple(settings.source_size) if settings.source_size else None
-        self.image_root = image_root
-
-    def check(self, records: Sequence[FrameRecord]) -> list[str]:
-        """Every record's source key; raises before any work when one is unusable."""
-        return [self._key(record) for record in records]
-
-    def _key(self, record: FrameRecord) -> str:
-        if self.method.source == "frame":
-            path = image_path(record, self.image_root, self.method.name).resolve()
-            return f"frame:{path}:{path.stat().st_mtime_ns}:{self.size}"
-        detections = record.model_dump_json(include={"object_detection", "keypoint_detection", "head_pose_estimation"})
-        source_size_of(record, self.source_size)  # raises for a legacy record without a size
-        digest = hashlib.sha1(f"{detections}{record.width}{record.height}{self.source_size}".encode()).hexdigest()
-        return f"skeleton:{digest}:{self.size}"
-
-    def pixels(self, record: FrameRecord, key: str) -> torch.Tensor:
-        if key not in _PIXELS:
-            _PIXELS[key] = torch.from_numpy(self._array(record)).permute(2, 0, 1).contiguous()
-        return _PIXELS[key]
-
-    def _array(self, record: FrameRecord) -> np.ndarray:
-        if self.method.source == "skeleton":
-            return render_skeleton(record, self.size, self.source_size)
-        path = image_path(record, self.image_root, self.method.name)
-        try:
-            with Image.open(path) as image:
-                image = ImageOps.exif_transpose(image).convert("RGB")
-                return np.array(image.resize((self.size, self.size), Image.Resampling.BILINEAR))
-        except (UnidentifiedImageError, OSError) as err:
-            raise InputError(f"{path}: cannot decode the image of frame {record.key} ({err})") from err
-
-
-def normalise(batch: torch.Tensor) -> torch.Tensor:
-    mean = torch.tensor(IMAGENET_MEAN, device=batch.device).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD, device=batch.device).view(1, 3, 1, 1)
-    return (batch.float() / 255.0 - mean) / std
-
-
-def augmentation(method: ImageMethod, settings: ImageSettings) -> Callable[[torch.Tensor], torch.Tensor] | None:
-    if not settings.augment:
-        return None
-    steps: list[nn.Module] = [v2.RandomResizedCrop(settings.resolution, scale=(0.6, 1.0), antialias=True)]
-    if method.flips:
-        steps.append(v2.RandomHorizontalFlip())
-    return v2.Compose(steps)
-
-
-# --- predictor ------------------------------------------------------------------------------------------------
 
 
 class ImagePredictor:
@@ -338,27 +120,6 @@ def _batches(n: int, batch_size: int, generator: torch.Generator) -> list[torch.
     return [batch for batch in batches if len(batch) > 1] or batches
 
 
-def _backbone_features(
-    model: ImageClassifier,
-    source: PixelSource,
-    records: Sequence[FrameRecord],
-    keys: list[str],
-    cache_tag: str,
-    device: torch.device,
-    reporter: Reporter,
-) -> torch.Tensor:
-    todo = [i for i, key in enumerate(keys) if f"{cache_tag}|{key}" not in _FEATURES]
-    model.eval()
-    with torch.no_grad(), reporter.progress(len(todo), f"{source.method.name}: backbone features") as advance:
-        for start in range(0, len(todo), PREDICT_BATCH):
-            chunk = todo[start : start + PREDICT_BATCH]
-            batch = torch.stack([source.pixels(records[i], keys[i]) for i in chunk]).to(device)
-            for i, row in zip(chunk, model.backbone(normalise(batch)).cpu(), strict=True):
-                _FEATURES[f"{cache_tag}|{keys[i]}"] = row
-            advance(len(chunk))
-    return torch.stack([_FEATURES[f"{cache_tag}|{key}"] for key in keys])
-
-
 def fit_image_method(
     name: str, records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter
 ) -> ImagePredictor:
@@ -386,7 +147,7 @@ def fit_image_method(
     batches_per_epoch = len(_batches(len(records), settings.batch_size, torch.Generator()))
     if settings.freeze_backbone:
         weights_tag = "imagenet" if settings.pretrained else f"scratch-seed{config.seed}"
-        features = _backbone_features(model, source, records, keys, f"{method.arch}:{weights_tag}", device, reporter)
+        features = backbone_features(model, source, records, keys, f"{method.arch}:{weights_tag}", device, reporter)
 
         def step(batch: torch.Tensor) -> torch.Tensor:
             return model.head(features[batch].to(device)).squeeze(-1)
