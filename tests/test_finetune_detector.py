@@ -15,7 +15,8 @@ from handover_cli.io.store import load_artifact
 from handover_cli.perception import weights
 from handover_cli.perception.objects import ObjectDetector
 from handover_cli.schemas import DetectorMetrics, DetectorRunConfig, FinetuneConfig
-from handover_cli.stages.finetune_detector import box_ap, build_detector, load_coco_subset
+from handover_cli.stages.finetune_coco import load_coco_subset
+from handover_cli.stages.finetune_model import box_ap, build_detector
 from handover_cli.vocab import COCO_CATEGORIES
 
 APPLE, ORANGE = 53, 55
