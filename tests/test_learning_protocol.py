@@ -11,13 +11,13 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
+from helpers import BOX, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.ensemble import HistGradientBoostingClassifier
 from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import roc_auc_score
 from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
-from test_features import BOX, frame
 
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
@@ -32,7 +32,7 @@ from handover_cli.learning.presets import make_config
 from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
-from handover_cli.stages.predict import PredictConfig, PredictSession
+from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 
 def usable(store) -> list[FrameRecord]:
