@@ -28,7 +28,7 @@ def test_extract_takes_a_numbered_gpu_and_refuses_a_bad_name():
     assert extract_config(device="cuda:1").device == "cuda:1"
     with pytest.raises(InputError) as err:
         extract_config(device="gpu")
-    assert str(err.value) == "--device: use auto, cpu, cuda, cuda:N or mps (got 'gpu')"
+    assert str(err.value) == "device 'gpu': use auto, cpu, cuda, cuda:N or mps"
 
 
 def test_the_image_baselines_auto_picks_mps(monkeypatch):

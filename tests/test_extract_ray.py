@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_extract import CONFIG, FakeModule, fake_modules, fake_objects, frames_of, make_frames
+from fake_perception import CONFIG, FakeModule, fake_modules, fake_objects, frames_of, make_frames
 
 from handover_cli.errors import OutputError
 from handover_cli.stages.extract import ExtractConfig, extract, sidecar_path

@@ -513,9 +513,7 @@ def test_without_removes_exactly_its_modules_columns(unseen, module):
 def test_an_unknown_module_is_one_line(cli, store_path, tmp_path, command):
     result = cli(command, store_path, "-o", tmp_path / "run", "--without", "object", "--without", "nose")
     assert result.exit_code == 1
-    assert result.stderr == (
-        "error: --without 'nose': must be 'object', 'keypoints', 'head-pose' or 'confidences'\n"
-    )
+    assert result.stderr == ("error: --without 'nose': must be 'object', 'keypoints', 'head-pose' or 'confidences'\n")
     assert not (tmp_path / "run").exists()
 
 

@@ -6,9 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
+from fake_perception import CONFIG, fake_modules, frames_of, make_frames
 from hypothesis import given
 from hypothesis import strategies as st
-from test_extract import CONFIG, fake_modules, frames_of, make_frames
 from test_slice import write_video
 
 from handover_cli.errors import InputError, OutputError
