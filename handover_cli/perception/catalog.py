@@ -1,0 +1,94 @@
+"""The models the toolkit knows, as the `models` commands and extraction see them: `build_modules` makes the
+paper's three modules (not loaded yet), `list_models` reports which weights are present where, and
+`fetch_models` downloads the missing ones."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+
+from rich.table import Table
+
+from handover_cli.console import QUIET, Reporter
+from handover_cli.errors import HandoverError
+from handover_cli.perception import weights
+from handover_cli.perception.base import PerceptionModule
+from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet, load_hopenet_state
+from handover_cli.perception.keypoints import KeypointDetector
+from handover_cli.perception.objects import ObjectDetector
+
+
+def build_modules(
+    *,
+    detector: str = "resnet50",
+    detector_weights: Path | None = None,
+    object_classes: Sequence[str] = ("apple",),
+    object_score: float = 0.85,
+    person_score: float = 0.85,
+    face_prob: float = 0.95,
+    headpose_weights: Path | None = None,
+    min_size: int | None = None,
+    max_size: int | None = None,
+) -> dict[str, PerceptionModule]:
+    """The paper's three modules, not loaded yet. `None` sizes keep torchvision's defaults (800 / 1333)."""
+    return {
+        "object": ObjectDetector(detector, detector_weights, object_classes, object_score, min_size, max_size),
+        "keypoints": KeypointDetector(person_score, min_size, max_size),
+        "headpose": HeadPoseEstimator(headpose_weights, face_prob),
+    }
+
+
+TSV_COLUMNS = ("name", "role", "file", "size_mib", "status", "path")
+
+
+def list_models(as_json: bool = False, hopenet_path: Path | None = None, reporter: Reporter = QUIET) -> str:
+    """What `handover models list` prints on stdout: TSV with a header (or JSON); a table for humans on stderr."""
+    rows = weights.status(hopenet_path)
+    table = Table(title="weights")
+    table.add_column("model", no_wrap=True)
+    table.add_column("status", no_wrap=True)
+    table.add_column("MiB", justify="right", no_wrap=True)
+    table.add_column("looked up at", overflow="fold")
+    for row in rows:
+        size = "" if row.size_mib is None else f"{row.size_mib:.1f}"
+        state = "[green]present[/green]" if row.present else "[red]missing[/red]"
+        table.add_row(row.name, state, size, row.path)
+    reporter.print(table)
+    if as_json:
+        return json.dumps([asdict(row) for row in rows], indent=2) + "\n"
+    lines = ["\t".join(TSV_COLUMNS)]
+    for row in rows:
+        size = "" if row.size_mib is None else f"{row.size_mib:.3f}"
+        status = "present" if row.present else "missing"
+        lines.append("\t".join((row.name, row.role, row.file, size, status, row.path)))
+    return "\n".join(lines) + "\n"
+
+
+def fetch_models(
+    names: Sequence[str] = (), url: str | None = None, hopenet_path: Path | None = None, reporter: Reporter = QUIET
+) -> list[Path]:
+    """Download the named models (default: the missing perception ones); returns the files now in place."""
+    specs = [weights.spec(name) for name in names] or [item for item in weights.SPECS.values() if item.perception]
+    fetched = []
+    for item in specs:
+        path = item.path(hopenet_path if item is weights.HOPENET else None)
+        if path.is_file() and not names:
+            reporter.notice(f"{item.name}: present at {path}")
+            continue
+        reporter.notice(f"{item.name}: downloading to {path}")
+        weights.fetch(item.name, url if item is weights.HOPENET else None, hopenet_path)
+        if item is weights.HOPENET:
+            _check_hopenet_download(path)
+        fetched.append(path)
+    return fetched
+
+
+def _check_hopenet_download(path: Path) -> None:
+    """A download that is not a Hopenet checkpoint (e.g. a web page) is removed rather than left to fail later."""
+    try:
+        load_hopenet_state(Hopenet(), path)
+    except HandoverError as err:
+        path.unlink(missing_ok=True)
+        raise HandoverError(f"{err}; the download was removed: fetch it by hand and pass --url or copy it") from err
