@@ -14,7 +14,7 @@ import torch
 from torchvision.models.detection.image_list import ImageList
 
 from handover_cli.perception import weights
-from handover_cli.perception.base import prepare
+from handover_cli.perception.accel import prepare
 
 DETECTORS = ("fasterrcnn_resnet50_fpn_v2", "fasterrcnn_mobilenet_v3_large_fpn", "keypointrcnn_resnet50_fpn")
 DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}

@@ -15,15 +15,15 @@ from torchvision.ops import roi_align as torchvision_roi_align
 from torchvision.ops.misc import Conv2dNormActivation
 
 from handover_cli.perception import HeadPoseEstimator, KeypointDetector, ObjectDetector, weights
-from handover_cli.perception.base import (
+from handover_cli.perception.accel import (
     FusedConv2d,
     fold_batch_norms,
     fuse_convolutions,
     fused_convolutions_available,
     roi_align,
-    score_floor,
     use_fast_roi_align,
 )
+from handover_cli.perception.base import score_floor
 from handover_cli.perception.headpose import bins_to_degrees, crop_box
 from handover_cli.schemas import HeadPose, KeypointDetection, ObjectDetection
 from handover_cli.vocab import COCO_CATEGORIES

@@ -1,21 +1,18 @@
-"""The seam between extraction and the models: what a perception module is, and the model-side speedups
-every module shares (inference mode, autocast, channels-last, float32 output heads, batch norms folded into
-the convolutions, a vectorised RoIAlign)."""
+"""The seam between extraction and the models. A perception module (`PerceptionModule`) is anything that loads
+once on a device in a precision (`fp32`, `bf16`, `fp16`) and then turns a batch of RGB uint8 HxWx3 arrays into
+one result per image, in original-image pixels, as plain Python floats; extraction sees nothing else, so tests
+pass fakes and a new model only has to keep this promise. The helpers here are the small tensor conversions
+every module shares (images in, floats out, the precision context, the score threshold given to torchvision).
+How the models themselves are prepared for inference, precision fixes and speed-ups, lives in `accel.py`."""
 
 from __future__ import annotations
 
 import contextlib
-import functools
 from collections.abc import Iterator, Sequence
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import nn
-from torchvision.models.detection.anchor_utils import AnchorGenerator
-from torchvision.models.resnet import Bottleneck
-from torchvision.ops import FrozenBatchNorm2d, MultiScaleRoIAlign
 
 from handover_cli.errors import InputError
 from handover_cli.schemas import ModelInfo
@@ -42,6 +39,10 @@ class PerceptionModule(Protocol):
     def __call__(self, images: list[np.ndarray]) -> list: ...
 
 
+class NotLoadedError(RuntimeError):
+    """A module was called before `load()`: a programming error, not a user error."""
+
+
 def check_precision(precision: str) -> str:
     if precision not in PRECISIONS:
         raise InputError(f"unknown precision {precision!r}; use one of {', '.join(PRECISIONS)}")
@@ -55,327 +56,17 @@ def autocast(device: torch.device, precision: str) -> contextlib.AbstractContext
     return torch.autocast(device.type, dtype=_AUTOCAST_DTYPES[precision])
 
 
-def keep_float32(module: nn.Module, device_type: str) -> None:
-    """Run `module` in float32 even inside autocast.
-
-    Used for the small output layers (box deltas, class logits, keypoint heatmaps, angle bins): in bf16 a box
-    coordinate near 500 px is rounded to a multiple of 2-4 px and bin logits lose the precision the expected
-    angle needs, while these layers cost almost nothing in float32. The state dict keys stay unchanged.
-    """
-    forward = module.forward
-
-    def float32_forward(*args):
-        with torch.autocast(device_type, enabled=False):
-            return forward(*(arg.float() if isinstance(arg, torch.Tensor) else arg for arg in args))
-
-    module.forward = float32_forward
+@contextlib.contextmanager
+def inference(device: torch.device, precision: str) -> Iterator[None]:
+    with torch.inference_mode(), autocast(device, precision):
+        yield
 
 
-def keep_anchors_float32(model: nn.Module) -> int:
-    """Make every AnchorGenerator's anchors in float32, whatever the feature maps' dtype; returns how many.
-
-    torchvision's AnchorGenerator casts its anchors (and, for good, its cell anchors) to the feature maps'
-    dtype: under bf16 autocast an anchor at x = 1300 px is rounded to a multiple of 8 px, and a 32 px anchor's
-    width by up to 27 %, before the float32 box decoder sees it. It reads only the maps' shape, dtype and device,
-    so it is handed float32 stand-ins of the same shape that allocate nothing.
-    """
-    generators = [module for module in model.modules() if isinstance(module, AnchorGenerator)]
-    for generator in generators:
-        forward = generator.forward
-
-        def float32_forward(image_list, feature_maps, forward=forward):
-            shapes = [torch.zeros((), device=f.device).expand(f.shape) for f in feature_maps]
-            return forward(image_list, shapes)
-
-        generator.forward = float32_forward
-    return len(generators)
-
-
-def prepare(model: nn.Module, device: torch.device, precision: str, float32_heads: Sequence[nn.Module]) -> nn.Module:
-    """Eval mode on `device`, batch norms folded into their convolutions and the vectorised RoIAlign; for
-    reduced precision also channels-last (faster convolutions on CPU and tensor cores) and float32 output
-    heads. The model is for inference only afterwards (its state dict no longer has the batch norms' keys)."""
-    check_precision(precision)
-    model.eval().requires_grad_(False).to(device)
-    keep_anchors_float32(model)
-    fold_batch_norms(model)
-    use_fast_roi_align(model)
-    if precision != "fp32":
-        model.to(memory_format=torch.channels_last)
-        for head in float32_heads:
-            keep_float32(head, device.type)
-    if precision == "bf16" and device.type == "cpu" and fused_convolutions_available():
-        fuse_convolutions(model)
-    return model
-
-
-# --- batch norms folded into convolutions --------------------------------------------------------
-
-
-def _foldable(conv: nn.Module, norm: nn.Module) -> bool:
-    if isinstance(norm, FrozenBatchNorm2d):
-        frozen = True
-    elif isinstance(norm, nn.BatchNorm2d):
-        frozen = not norm.training and norm.running_var is not None
-    else:
-        return False
-    return frozen and isinstance(conv, nn.Conv2d) and conv.out_channels == norm.running_var.shape[0]
-
-
-def _fold(conv: nn.Conv2d, norm: nn.Module) -> None:
-    """conv then norm == one conv with scaled weights and a shifted bias (exact up to float rounding)."""
-    with torch.no_grad():
-        weight = norm.weight if norm.weight is not None else torch.ones_like(norm.running_var)
-        bias = norm.bias if norm.bias is not None else torch.zeros_like(norm.running_mean)
-        scale = weight * (norm.running_var + norm.eps).rsqrt()
-        shift = bias - norm.running_mean * scale
-        if conv.bias is not None:
-            shift = shift + conv.bias * scale
-        conv.weight.copy_(conv.weight * scale.reshape(-1, 1, 1, 1))
-        conv.bias = nn.Parameter(shift.to(conv.weight.dtype), requires_grad=False)
-
-
-def fold_batch_norms(model: nn.Module) -> int:
-    """Fold every eval-mode (Frozen)BatchNorm2d that directly follows a Conv2d into it; returns how many.
-
-    Pairs are found the way torchvision and ResNet lay them out: `convN` followed by `bnN` in a block
-    (Bottleneck, BasicBlock, the ResNet stem), and consecutive children of an `nn.Sequential` (downsample,
-    Conv2dNormActivation). A folded norm becomes `nn.Identity`. In reduced precision this spares a separate
-    float32 multiply-add over every activation between the convolutions.
-    """
-    folded = 0
-    for module in list(model.modules()):
-        if isinstance(module, nn.Sequential):
-            children = list(module.named_children())
-            for (_, conv), (name, norm) in zip(children, children[1:], strict=False):
-                if _foldable(conv, norm):
-                    _fold(conv, norm)
-                    setattr(module, name, nn.Identity())
-                    folded += 1
-            continue
-        for name, conv in list(module.named_children()):
-            if not name.startswith("conv"):
-                continue
-            norm_name = "bn" + name[len("conv") :]
-            norm = getattr(module, norm_name, None)
-            if norm is not None and _foldable(conv, norm):
-                _fold(conv, norm)
-                setattr(module, norm_name, nn.Identity())
-                folded += 1
-    return folded
-
-
-# --- bf16 convolutions fused with their ReLU and residual add (oneDNN post-ops, CPU) ----------------
-
-
-@functools.cache
-def fused_convolutions_available() -> bool:
-    """Whether this torch has oneDNN's fused convolution ops (private API, used by inductor), checked by a call."""
-    if not (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")):
-        return False
-    x = torch.ones(1, 2, 3, 3, dtype=torch.bfloat16).contiguous(memory_format=torch.channels_last)
-    weight = -torch.ones(2, 2, 1, 1, dtype=torch.bfloat16).contiguous(memory_format=torch.channels_last)
-    bias = torch.ones(2, dtype=torch.bfloat16)
-    try:
-        with torch.inference_mode():
-            out = torch.ops.mkldnn._convolution_pointwise.binary(
-                x, x, weight, bias, [0, 0], [1, 1], [1, 1], 1, "add", None, "relu", [], ""
-            )
-    except (RuntimeError, TypeError):
-        return False
-    return bool((out == 0).all())  # relu(-2 + 1 + 1)
-
-
-class FusedConv2d(nn.Module):
-    """A Conv2d (its batch norm folded in) and the ReLU after it as one oneDNN bf16 convolution.
-
-    Inside bf16 autocast on the CPU, the convolution runs on bf16 copies of its weights made once (autocast
-    would cast them on every call) and applies the ReLU before writing its output, sparing a pass over the
-    activation; `residual` is added before the ReLU (a ResNet block's shortcut). Anywhere else it is the
-    plain convolution and ReLU.
-    """
-
-    def __init__(self, conv: nn.Conv2d):
-        super().__init__()
-        self.conv = conv
-        self.arguments = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
-        self.weight = conv.weight.detach().to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
-        self.bias = None if conv.bias is None else conv.bias.detach().to(torch.bfloat16)
-
-    def forward(self, x: torch.Tensor, residual: torch.Tensor | None = None) -> torch.Tensor:
-        if not (torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16):
-            return torch.relu(self.conv(x) if residual is None else self.conv(x) + residual)
-        # Channels-last bf16 is what oneDNN fuses (other layouts take a path without bf16 add+ReLU).
-        x = x.to(torch.bfloat16, memory_format=torch.channels_last)
-        if residual is None:
-            return torch.ops.mkldnn._convolution_pointwise(x, self.weight, self.bias, *self.arguments, "relu", [], "")
-        return torch.ops.mkldnn._convolution_pointwise.binary(
-            x,
-            residual.to(torch.bfloat16, memory_format=torch.channels_last),
-            self.weight,
-            self.bias,
-            *self.arguments,
-            "add",
-            None,
-            "relu",
-            [],
-            "",
-        )
-
-
-def _fusable(conv: nn.Module) -> bool:
-    return isinstance(conv, nn.Conv2d) and conv.padding_mode == "zeros" and not isinstance(conv.padding, str)
-
-
-def _fused_bottleneck_forward(block: nn.Module):
-    def forward(x: torch.Tensor) -> torch.Tensor:
-        identity = x if block.downsample is None else block.downsample(x)
-        out = block.conv2(block.conv1(x))
-        return block.conv3(out, residual=identity)
-
-    return forward
-
-
-def fuse_convolutions(model: nn.Module) -> int:
-    """Turn each convolution followed (after folded, now Identity, norms) by a ReLU into a FusedConv2d, and
-    the three convolutions, shortcut add and ReLUs of each torchvision ResNet Bottleneck with folded norms;
-    returns how many convolutions were fused. For bf16 on the CPU; the arithmetic is autocast's."""
-    fused = 0
-    for module in list(model.modules()):
-        if isinstance(module, Bottleneck) and all(
-            isinstance(module.get_submodule(f"bn{i}"), nn.Identity) for i in (1, 2, 3)
-        ):
-            if not all(_fusable(getattr(module, f"conv{i}")) for i in (1, 2, 3)):
-                continue
-            module.conv1, module.conv2, module.conv3 = (
-                FusedConv2d(module.get_submodule(f"conv{i}")) for i in (1, 2, 3)
-            )
-            module.forward = _fused_bottleneck_forward(module)
-            fused += 3
-        elif isinstance(module, (nn.Sequential, nn.ModuleDict)):
-            children = list(module.named_children())
-            for index, (name, conv) in enumerate(children):
-                if not _fusable(conv):
-                    continue
-                after = index + 1
-                while after < len(children) and isinstance(children[after][1], nn.Identity):
-                    after += 1
-                if after < len(children) and isinstance(children[after][1], nn.ReLU):
-                    setattr(module, name, FusedConv2d(conv))
-                    setattr(module, children[after][0], nn.Identity())
-                    fused += 1
-    return fused
-
-
-# --- RoIAlign -------------------------------------------------------------------------------------
-
-
-def _axis_samples(start: torch.Tensor, length: torch.Tensor, bins: int, ratio: int, size: torch.Tensor):
-    """Per RoI, along one axis: the bins*ratio sample positions' neighbouring indices and bilinear weights,
-    with torchvision's border rules (outside [-1, size] -> weight 0; clamped to [0, size - 1])."""
-    steps = torch.arange(bins * ratio, dtype=start.dtype, device=start.device)
-    bin_size = length / bins
-    pos = (
-        start[:, None]
-        + (steps // ratio)[None] * bin_size[:, None]
-        + ((steps % ratio) + 0.5)[None] * (bin_size / ratio)[:, None]
-    )
-    size = size[:, None]
-    inside = ((pos >= -1.0) & (pos <= size)).to(pos.dtype)
-    pos = pos.clamp(min=0.0)
-    low = pos.floor().to(torch.int64)
-    edge = low >= size - 1
-    low = torch.minimum(low, size - 1)
-    high = torch.where(edge, low, low + 1)
-    frac = torch.where(edge, 0.0, pos - low)
-    return torch.stack([low, high], -1), torch.stack([(1.0 - frac) * inside, frac * inside], -1)
-
-
-def roi_align(
-    levels: Sequence[torch.Tensor],
-    rois: torch.Tensor,
-    level_of_roi: torch.Tensor,
-    output_size: tuple[int, int],
-    spatial_scales: Sequence[float],
-    sampling_ratio: int,
-) -> torch.Tensor:
-    """torchvision's `roi_align` (aligned=False, a fixed sampling ratio) of each RoI on its feature level, as
-    one weighted gather.
-
-    torchvision's CPU kernel runs on one thread, over NCHW float32 (so under autocast every feature map is
-    first cast and transposed), one level at a time; here all levels' pixels become the rows of one float32
-    table (channels last) and each output bin is the weighted sum of its sampled rows (`embedding_bag`),
-    returned in the features' dtype, in the order of `rois` (N x 5: image index, x1, y1, x2, y2).
-    """
-    n, channels = levels[0].shape[:2]
-    count, (bins_y, bins_x), ratio = rois.shape[0], output_size, sampling_ratio
-    if count == 0:
-        return levels[0].new_zeros((0, channels, bins_y, bins_x))
-    device = levels[0].device
-    with torch.autocast(device.type, enabled=False):
-        # Only the levels some RoI is pooled from are copied into the table.
-        used = set(level_of_roi.unique().tolist())
-        pixels = [n * level.shape[2] * level.shape[3] if i in used else 0 for i, level in enumerate(levels)]
-        starts = [sum(pixels[:i]) for i in range(len(levels))]
-        table = torch.empty((sum(pixels), channels), dtype=torch.float32, device=device)
-        for level, first, rows in zip(levels, starts, pixels, strict=True):
-            if rows:
-                table[first : first + rows].copy_(level.permute(0, 2, 3, 1).reshape(rows, channels))
-        per_level = torch.tensor(
-            [
-                [first, level.shape[2], level.shape[3], scale]
-                for first, level, scale in zip(starts, levels, spatial_scales, strict=True)
-            ],
-            dtype=torch.float64,
-            device=device,
-        )[level_of_roi]
-        start, height, width = (per_level[:, i].to(torch.int64) for i in range(3))
-        rois = rois.float()
-        x1, y1, x2, y2 = (rois[:, 1:] * per_level[:, 3:].float()).unbind(1)
-        xi, xw = _axis_samples(x1, (x2 - x1).clamp(min=1.0), bins_x, ratio, width)
-        yi, yw = _axis_samples(y1, (y2 - y1).clamp(min=1.0), bins_y, ratio, height)
-        # Index layout (roi, bin y, bin x, sample y, corner y, sample x, corner x): one bag per output bin.
-        grid = (count, bins_y, 1, ratio, 2, 1, 1), (count, 1, bins_x, 1, 1, ratio, 2)
-        image = rois[:, 0].to(torch.int64)
-        base = (start + image * height * width).reshape(count, 1, 1, 1, 1, 1, 1)
-        index = base + yi.reshape(grid[0]) * width.reshape(count, 1, 1, 1, 1, 1, 1) + xi.reshape(grid[1])
-        weight = yw.reshape(grid[0]) * xw.reshape(grid[1]) / (ratio * ratio)
-        pooled = F.embedding_bag(
-            index.reshape(count * bins_y * bins_x, -1),
-            table,
-            per_sample_weights=weight.reshape(count * bins_y * bins_x, -1),
-            mode="sum",
-        )
-    return pooled.reshape(count, bins_y, bins_x, channels).permute(0, 3, 1, 2).to(levels[0].dtype)
-
-
-def _multiscale_forward(pooler: MultiScaleRoIAlign):
-    """MultiScaleRoIAlign.forward with `roi_align` above: the same level mapping, the same output."""
-    original = pooler.forward
-
-    def forward(x, boxes, image_shapes):
-        if pooler.sampling_ratio <= 0:  # adaptive sampling: torchvision's own kernel
-            return original(x, boxes, image_shapes)
-        levels = [value for name, value in x.items() if name in pooler.featmap_names]  # as torchvision filters
-        if pooler.scales is None or pooler.map_levels is None:
-            # torchvision's forward sets up the scales and the level mapper (from the shapes: empty batch, no RoIs).
-            original({name: value[:0] for name, value in x.items()}, [box[:0] for box in boxes], image_shapes)
-        rois = torch.cat([torch.cat([torch.full_like(b[:, :1], i), b], dim=1) for i, b in enumerate(boxes)])
-        if len(levels) == 1:
-            level_of_roi = torch.zeros(rois.shape[0], dtype=torch.int64, device=rois.device)
-        else:
-            level_of_roi = pooler.map_levels(boxes)
-        return roi_align(levels, rois, level_of_roi, tuple(pooler.output_size), pooler.scales, pooler.sampling_ratio)
-
-    return forward
-
-
-def use_fast_roi_align(model: nn.Module) -> int:
-    """Route every MultiScaleRoIAlign of `model` through `roi_align` above; returns how many."""
-    poolers = [module for module in model.modules() if isinstance(module, MultiScaleRoIAlign)]
-    for pooler in poolers:
-        pooler.forward = _multiscale_forward(pooler)
-    return len(poolers)
+def check_image(image: np.ndarray) -> None:
+    if not (isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3):
+        shape = getattr(image, "shape", None)
+        dtype = getattr(image, "dtype", type(image).__name__)
+        raise ValueError(f"perception modules take RGB uint8 HxWx3 arrays, got shape {shape} dtype {dtype}")
 
 
 def image_tensors(images: Sequence[np.ndarray], device: torch.device) -> list[torch.Tensor]:
@@ -386,13 +77,6 @@ def image_tensors(images: Sequence[np.ndarray], device: torch.device) -> list[to
         tensor = torch.from_numpy(np.require(image, requirements=("C", "W"))).to(device, non_blocking=True)
         tensors.append(tensor.permute(2, 0, 1).float().div_(255))
     return tensors
-
-
-def check_image(image: np.ndarray) -> None:
-    if not (isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3):
-        shape = getattr(image, "shape", None)
-        dtype = getattr(image, "dtype", type(image).__name__)
-        raise ValueError(f"perception modules take RGB uint8 HxWx3 arrays, got shape {shape} dtype {dtype}")
 
 
 def floats(tensor: torch.Tensor) -> list:
@@ -407,13 +91,3 @@ def score_floor(threshold: float) -> float:
     threshold makes that `>=`, and the modules then filter `score >= threshold` exactly in Python.
     """
     return float(np.nextafter(np.float32(threshold), np.float32(-np.inf)))
-
-
-@contextlib.contextmanager
-def inference(device: torch.device, precision: str) -> Iterator[None]:
-    with torch.inference_mode(), autocast(device, precision):
-        yield
-
-
-class NotLoadedError(RuntimeError):
-    """A module was called before `load()`: a programming error, not a user error."""

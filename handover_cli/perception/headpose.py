@@ -14,7 +14,8 @@ from torchvision.models.resnet import Bottleneck, ResNet
 
 from handover_cli.errors import MissingWeightsError
 from handover_cli.perception import weights
-from handover_cli.perception.base import NotLoadedError, check_image, floats, inference, prepare
+from handover_cli.perception.accel import channels_last, prepare
+from handover_cli.perception.base import NotLoadedError, check_image, floats, inference
 from handover_cli.schemas import HeadPose, ModelInfo
 
 NUM_BINS = 66  # 3-degree bins covering [-99, +99)
@@ -131,6 +132,7 @@ class HeadPoseEstimator:
         self.mtcnn = mtcnn
         self.model = prepare(model, device, precision, [model.fc_yaw, model.fc_pitch, model.fc_roll])
         self.device, self.precision = device, precision
+        self.channels_last = channels_last(precision)
 
     def detect_faces(self, images: list[np.ndarray]) -> list[list[tuple[list[float], float]]]:
         """Per image, (box, probability) of each face >= face_prob. MTCNN batches images of equal size only;
@@ -165,7 +167,7 @@ class HeadPoseEstimator:
         if not crops:
             return [[] for _ in images]
         batch = torch.stack(crops).to(self.device)
-        if self.precision != "fp32":
+        if self.channels_last:
             batch = batch.contiguous(memory_format=torch.channels_last)
         with inference(self.device, self.precision):
             yaw, pitch, roll = (floats(bins_to_degrees(logits)) for logits in self.model(batch))

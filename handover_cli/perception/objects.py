@@ -12,7 +12,8 @@ from torch import nn
 
 from handover_cli.errors import InputError, MissingWeightsError
 from handover_cli.perception import weights
-from handover_cli.perception.base import NotLoadedError, floats, image_tensors, inference, prepare, score_floor
+from handover_cli.perception.accel import prepare
+from handover_cli.perception.base import NotLoadedError, floats, image_tensors, inference, score_floor
 from handover_cli.schemas import ModelInfo, ObjectDetection
 from handover_cli.vocab import COCO_CATEGORIES
 
