@@ -11,7 +11,7 @@ import torch
 from PIL import Image
 
 from handover_cli.schemas import HeadPose, KeypointDetection, ModelInfo, ObjectDetection, load_feature_store
-from handover_cli.stages.extract import ExtractConfig
+from handover_cli.stages.extract import ExtractConfig, extract
 
 
 def _shade(image: np.ndarray) -> float:
@@ -96,3 +96,8 @@ def make_frames(root: Path, shades=(10, 20, 30, 40, 50), size=(80, 60)) -> Path:
 
 def frames_of(path: Path) -> list[dict]:
     return [record.model_dump() for record in load_feature_store(path).frames]
+
+
+def run_until_killed(frames_dir: str, output: str, stop_after: int) -> None:
+    """Entry point of the kill -9 subprocess: dies inside the model call after `stop_after` frames."""
+    extract([Path(frames_dir)], Path(output), CONFIG, modules=fake_modules(stop_after=stop_after, how="kill"))

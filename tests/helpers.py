@@ -10,6 +10,8 @@ import json
 import threading
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 import typer.main
 from click.testing import CliRunner
@@ -201,3 +203,22 @@ def wait_for(driver, condition: str, timeout: float = 10):
     from selenium.webdriver.support.ui import WebDriverWait
 
     WebDriverWait(driver, timeout, poll_frequency=0.05).until(lambda d: d.execute_script(f"return {condition}"))
+
+
+# --- small videos: frame i is a flat grey of level(i) ---------------------------------------------------
+
+W, H, N, FPS = 64, 48, 30, 30.0
+
+
+def level(index: int) -> int:
+    """Frame i is a flat grey of this level, so a written frame tells which index it came from."""
+    return 10 + 8 * index
+
+
+def write_video(path: Path, fourcc: str, n: int = N) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), FPS, (W, H))
+    assert writer.isOpened()
+    for index in range(n):
+        writer.write(np.full((H, W, 3), level(index), np.uint8))
+    writer.release()
+    return path

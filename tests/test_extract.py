@@ -26,11 +26,6 @@ from handover_cli.stages.extract import (
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_until_killed(frames_dir: str, output: str, stop_after: int) -> None:
-    """Entry point of the kill -9 subprocess: dies inside the model call after `stop_after` frames."""
-    extract([Path(frames_dir)], Path(output), CONFIG, modules=fake_modules(stop_after=stop_after, how="kill"))
-
-
 # --- what goes into the store ---------------------------------------------------------------------
 
 
@@ -203,11 +198,9 @@ def test_kill_9_loses_at_most_the_batch_in_flight(tmp_path):
     frames_dir = make_frames(tmp_path)
     output = tmp_path / "feats.json"
     script = (
-        "import importlib.util, sys\n"
-        f"spec = importlib.util.spec_from_file_location('extract_fakes', {str(Path(__file__))!r})\n"
-        "module = importlib.util.module_from_spec(spec)\n"
-        "spec.loader.exec_module(module)\n"
-        f"module.run_until_killed({str(frames_dir)!r}, {str(output)!r}, 4)\n"
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "import fake_perception\n"
+        f"fake_perception.run_until_killed({str(frames_dir)!r}, {str(output)!r}, 4)\n"
     )
     done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, timeout=120)
     assert done.returncode == 137, done.stderr.decode()

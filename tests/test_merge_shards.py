@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 from fake_perception import CONFIG, fake_modules, frames_of, make_frames
+from helpers import write_video
 from hypothesis import given
 from hypothesis import strategies as st
-from test_slice import write_video
 
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.frames import plan_frames

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from helpers import level, write_video
 
 from handover_cli.errors import InputError
 from handover_cli.io import video as video_module
@@ -21,22 +22,6 @@ from handover_cli.io.video import TruncatedVideoError, VideoInfo, iter_video_fra
 from handover_cli.schemas import FramesManifest
 from handover_cli.stages import slice as slice_module
 from handover_cli.stages.slice import slice_videos
-
-W, H, N, FPS = 64, 48, 30, 30.0
-
-
-def level(index: int) -> int:
-    """Frame i is a flat grey of this level, so a written frame tells which index it came from."""
-    return 10 + 8 * index
-
-
-def write_video(path: Path, fourcc: str, n: int = N) -> Path:
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), FPS, (W, H))
-    assert writer.isOpened()
-    for index in range(n):
-        writer.write(np.full((H, W, 3), level(index), np.uint8))
-    writer.release()
-    return path
 
 
 @pytest.fixture(scope="session")
