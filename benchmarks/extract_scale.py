@@ -67,7 +67,8 @@ def main() -> None:
     import torch
 
     from handover_cli.schemas import load_feature_store
-    from handover_cli.stages.extract import ExtractConfig, extract
+    from handover_cli.stages.extract import extract
+    from handover_cli.stages.extract_config import ExtractConfig
     from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
 
     cores = os.cpu_count() or 1

@@ -328,13 +328,8 @@ def main() -> None:
 
 def run(args: argparse.Namespace, work: Path, began: float) -> None:
     from handover_cli.schemas import FrameRecord, load_feature_store
-    from handover_cli.stages.extract import (
-        ExtractConfig,
-        default_modules,
-        extract,
-        iter_extract,
-        resolve_precision,
-    )
+    from handover_cli.stages.extract import default_modules, extract, iter_extract
+    from handover_cli.stages.extract_config import ExtractConfig, resolve_precision
 
     os.environ["TORCH_HOME"] = str(work / "torch_home")
     torch.manual_seed(0)

@@ -33,7 +33,8 @@ sys.path.insert(0, str(ROOT))
 ASTRONAUT = ROOT.parent / "shared" / "fixtures" / "astronaut.png"
 
 from handover_cli.live.pipeline import PROFILES, LiveOptions, run_live  # noqa: E402
-from handover_cli.stages.extract import ExtractConfig, detect_frame, load_modules  # noqa: E402
+from handover_cli.stages.extract import detect_frame, load_modules  # noqa: E402
+from handover_cli.stages.extract_config import ExtractConfig  # noqa: E402
 from handover_cli.stages.predict import PredictConfig, PredictSession  # noqa: E402
 
 

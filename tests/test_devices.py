@@ -5,7 +5,7 @@ from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError
 from handover_cli.learning import image_methods
 from handover_cli.schemas import TrainConfig
-from handover_cli.stages.extract import extract_config
+from handover_cli.stages.extract_config import extract_config
 
 
 def test_cpu_and_auto_without_accelerators(monkeypatch):

@@ -17,8 +17,10 @@ import pytest
 from fake_perception import CONFIG, FakeModule, fake_modules, fake_objects, frames_of, make_frames
 
 from handover_cli.errors import OutputError
-from handover_cli.stages.extract import ExtractConfig, extract, sidecar_path
+from handover_cli.stages.extract import extract
+from handover_cli.stages.extract_config import ExtractConfig
 from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
+from handover_cli.stages.extract_resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]
 SHADES = (10, 20, 30, 40, 50, 60, 70, 80)

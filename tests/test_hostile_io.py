@@ -35,7 +35,9 @@ from handover_cli.schemas import (
     load_feature_store,
 )
 from handover_cli.stages import extract as extract_stage
-from handover_cli.stages.extract import ExtractConfig, extract, iter_extract, sidecar_path
+from handover_cli.stages.extract import extract, iter_extract
+from handover_cli.stages.extract_config import ExtractConfig
+from handover_cli.stages.extract_resume import sidecar_path
 from handover_cli.stages.predict import _store_images
 from handover_cli.stages.predict_session import PredictSummary
 

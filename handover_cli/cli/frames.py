@@ -118,7 +118,8 @@ def extract_cmd(
     Resumable: re-running the same command after an interruption continues where it stopped.
     Prints a one-line JSON summary on stdout.
     """
-    from handover_cli.stages.extract import extract, extract_config
+    from handover_cli.stages.extract import extract
+    from handover_cli.stages.extract_config import extract_config
 
     config = extract_config(
         detector=detector, detector_weights=detector_weights, object_classes=object_class, object_score=object_score,

@@ -1,13 +1,11 @@
 """`handover extract`: frames in, the paper's feature store out.
 
-One loop (`_process`) serves both `extract` (which writes the store, resumably) and `iter_extract` (which
-`predict` consumes): frames are decoded ahead in worker threads, run through the three perception modules in
-fixed-size batches, and the object, person and face of each frame are selected (the largest box wins).
-
-Resuming: after each batch its records are appended to `<output>.partial.jsonl`, whose first line holds the
-settings that shape the results. A re-run with the same settings reuses every record whose frame key and file
-hash match, so Ctrl-C or `kill -9` loses at most the batch in flight; the final store is written atomically and
-the sidecar removed.
+One loop (`_process`) serves `extract` (which writes the store, resumably), `iter_extract` (which `predict`
+consumes) and, one frame at a time, `load_modules`/`detect_frame` (live): frames are decoded ahead in worker
+threads, run through the three perception modules in fixed-size batches, and the object, person and face of each
+frame are selected (the largest box wins). A `Runner` (extract_ray) may run the models elsewhere instead. The
+options live in extract_config, the resumable sidecar in extract_resume, the summary and store meta in
+extract_summary.
 """
 
 from __future__ import annotations
@@ -17,145 +15,33 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Protocol
 
 import numpy as np
 import torch
-from pydantic import Field, ValidationError
-from rich.table import Table
 
-from handover_cli.config import option_error
 from handover_cli.console import QUIET, Reporter
-from handover_cli.devices import DeviceName, resolve_device
+from handover_cli.devices import resolve_device
 from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line
-from handover_cli.io.frames import (
-    MANIFEST_NAME,
-    Frame,
-    FramePlan,
-    SliceOptions,
-    iter_frames,
-    plan_frames,
-    relative_file,
-)
-from handover_cli.io.store import Sidecar, atomic_write_json, ensure_dir
-from handover_cli.io.video import check_selection
+from handover_cli.io.frames import Frame, FramePlan, iter_frames, plan_frames
+from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.schemas import (
-    MAX_DETECTOR_SIDE,
-    MIN_DETECTOR_SIDE,
     FeatureStore,
     FrameRecord,
     HeadPose,
     HeadPoseEstimation,
-    InputFile,
     KeypointDetection,
     ObjectDetection,
-    StoreMeta,
-    Strict,
-    input_file,
 )
 from handover_cli.selection import largest_index, select_face
-from handover_cli.shards import folder_hash, parse_shard, plan_order, shard_plan
+from handover_cli.shards import plan_order, shard_plan
+from handover_cli.stages.extract_config import ExtractConfig, _Setup, resolve_precision
+from handover_cli.stages.extract_resume import open_sidecar, resume_settings
+from handover_cli.stages.extract_summary import ExtractSummary, store_meta, summarise, summary_table
 
-SIDECAR_KIND = "extract_sidecar"
-SIDECAR_VERSION = 1
-# Settings that change speed, not results: a run may be resumed with other values.
-RESUME_IGNORES = frozenset({"batch_size", "workers"})
 # A batch also closes after this many frames that need no model (already done, or failed to decode),
 # so a long resumed stretch still reports progress and memory stays bounded.
 PASS_THROUGH_LIMIT = 256
-
-
-class ExtractConfig(Strict):
-    """Every option of `handover extract`; recorded in the store's `meta.config`."""
-
-    detector: Literal["resnet50", "mobilenet"] = "resnet50"
-    detector_weights: str | None = Field(default=None, description="fine-tuned detector checkpoint")
-    object_classes: list[str] = Field(default=["apple"], min_length=1, description="COCO names, or 'any'")
-    object_score: float = Field(default=0.85, ge=0, le=1)
-    person_score: float = Field(default=0.85, ge=0, le=1)
-    face_prob: float = Field(default=0.95, ge=0, le=1)
-    headpose_weights: str | None = None
-    device: DeviceName = "auto"
-    precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
-    batch_size: int = Field(default=4, ge=1, le=1024)
-    workers: int = Field(default=2, ge=0, le=64, description="threads decoding frames ahead of the models; 0 = inline")
-    min_size: int | None = Field(
-        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's shorter side (800)"
-    )
-    max_size: int | None = Field(
-        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's longer side cap (1333)"
-    )
-    every: int = Field(default=1, ge=1, description="video inputs: every Nth frame")
-    fps: float | None = Field(default=None, gt=0, description="video inputs: resample to this rate")
-    start: float | None = Field(default=None, ge=0, description="video inputs: from this time (s)")
-    end: float | None = Field(default=None, gt=0, description="video inputs: up to this time (s)")
-    shard: str | None = Field(default=None, description="K/N: only the Kth of N parts of the frames, by key")
-
-    def slice_options(self) -> SliceOptions:
-        return SliceOptions(every=self.every, fps=self.fps, start=self.start, end=self.end)
-
-
-def extract_config(**options: Any) -> ExtractConfig:
-    """An ExtractConfig from command-line values; a bad value is one line naming the option."""
-    values = {name: str(value) if isinstance(value, Path) else value for name, value in options.items()}
-    try:
-        config = ExtractConfig(**values)
-    except ValidationError as err:
-        raise option_error(err) from err
-    # Up front, whatever the inputs: a bad value is reported before any model loads.
-    check_selection(config.every, config.fps, config.start, config.end)
-    if config.shard is not None:
-        parse_shard(config.shard)
-    if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
-        raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
-    return config
-
-
-class ExtractSummary(Strict):
-    """What `extract` did; printed as one JSON line on stdout."""
-
-    output: str | None = None
-    frames: int = 0
-    ok: int = 0
-    failed: int = 0
-    no_person: int = Field(default=0, description="ok frames without a person")
-    no_object: int = Field(default=0, description="ok frames without the object")
-    no_face: int = Field(default=0, description="ok frames without a face")
-    resumed: int = Field(default=0, description="frames taken from the sidecar of an interrupted run")
-    skipped_files: int = Field(default=0, description="files in input folders that are not images")
-    device: str = ""
-    precision: str = ""
-    seconds: float = 0.0
-    frames_per_s: float | None = Field(default=None, description="frames run through the models per second")
-
-
-# --- device and precision ------------------------------------------------------------------------
-
-
-def cpu_has_fast_bf16() -> bool:
-    """True on CPUs with native bf16 matrix units (AMX-BF16 or AVX512-BF16), where bf16 autocast pays off."""
-    capabilities = getattr(torch.cpu, "get_capabilities", None)
-    if capabilities is not None:
-        found = capabilities()
-        return bool(found.get("amx_bf16") or found.get("avx512_bf16"))
-    try:
-        flags = Path("/proc/cpuinfo").read_text().split()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
-
-
-def resolve_precision(requested: str, device: torch.device) -> str:
-    """`auto`: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32 (see docs/perception.md, "Precision")."""
-    if requested == "auto":
-        if device.type == "cuda":
-            return "fp16"
-        if device.type == "cpu" and cpu_has_fast_bf16():
-            return "bf16"
-        return "fp32"
-    if requested == "fp16" and device.type == "cpu":
-        raise InputError("--precision fp16 is for GPUs; on the CPU use bf16 (fast on CPUs with AMX) or fp32")
-    return requested
 
 
 # --- the shared loop -----------------------------------------------------------------------------
@@ -167,15 +53,6 @@ class _Item:
     rgb: np.ndarray | None
     fresh: bool  # computed in this run (not taken from the sidecar)
     modelled: bool = False  # run through the models (the frames per second count these)
-
-
-@dataclass
-class _Setup:
-    modules: dict
-    plan: FramePlan
-    device: torch.device
-    precision: str
-    order: dict | None = None  # with --shard: what merge needs of the whole plan (shards.plan_order)
 
 
 class Runner(Protocol):
@@ -380,61 +257,6 @@ def detect_frame(record: FrameRecord, rgb: np.ndarray, modules: dict) -> FrameRe
 # --- the stage -----------------------------------------------------------------------------------
 
 
-def sidecar_path(output: Path) -> Path:
-    return Path(output).with_name(Path(output).name + ".partial.jsonl")
-
-
-def _resume_settings(config: ExtractConfig, setup: _Setup) -> dict[str, Any]:
-    """The settings that shape the results; a sidecar is only resumed when they are equal."""
-    settings = config.model_dump(mode="json", exclude=set(RESUME_IGNORES))
-    settings.update(device=setup.device.type, precision=setup.precision)
-    return settings
-
-
-def _open_sidecar(
-    output: Path, settings: dict[str, Any], overwrite: bool, reporter: Reporter
-) -> tuple[Sidecar, dict[tuple[str, str], FrameRecord]]:
-    sidecar = Sidecar(sidecar_path(output))
-    if overwrite:
-        sidecar.remove()
-    rows = sidecar.read()  # a torn tail is dropped; a file whose line 1 is not an object is refused
-    foreign = OutputError(f"{sidecar.path}: not a resumable extract run; remove it or pass --overwrite")
-    if rows and rows[0].get("kind") != SIDECAR_KIND:
-        raise foreign
-    if len(rows) <= 1:  # nothing done yet (or a torn header): start afresh whatever the settings were
-        sidecar.remove()
-        sidecar.append([{"kind": SIDECAR_KIND, "version": SIDECAR_VERSION, "settings": settings}])
-        return sidecar, {}
-    header = rows[0]
-    if header.get("version") != SIDECAR_VERSION:
-        raise foreign
-    if header.get("settings") != settings:
-        changed = _changes(header.get("settings") or {}, settings)
-        raise InputError(
-            f"{sidecar.path}: an interrupted run with other settings ({changed}); "
-            "re-run with its options to resume, or pass --overwrite to start afresh"
-        )
-    done = {}
-    for number, row in enumerate(rows[1:], start=2):
-        try:
-            record = FrameRecord.model_validate(row.get("record"))
-        except ValidationError as err:
-            raise OutputError(
-                f"{sidecar.path}: line {number} is not a frame record ({err.errors()[0]['msg']}); "
-                "pass --overwrite to start afresh"
-            ) from err
-        done[(record.key, record.sha256)] = record
-    reporter.notice(f"resuming: {len(done)} frames already done in {sidecar.path}")
-    return sidecar, done
-
-
-def _changes(old: dict[str, Any], new: dict[str, Any]) -> str:
-    names = sorted(set(old) | set(new))
-    return ", ".join(
-        f"{name}: {old.get(name)!r} -> {new.get(name)!r}" for name in names if old.get(name) != new.get(name)
-    )
-
-
 def extract(
     inputs: Sequence[Path],
     output: Path,
@@ -459,7 +281,7 @@ def extract(
             f"skipped {_count(len(setup.plan.skipped), 'file')} that are not images (e.g. {setup.plan.skipped[0]})"
         )
     ensure_dir(output.parent)
-    sidecar, done = _open_sidecar(output, _resume_settings(config, setup), overwrite, reporter)
+    sidecar, done = open_sidecar(output, resume_settings(config, setup), overwrite, reporter)
     base_dir = output.parent
     if runner is None:
         _load(setup, reporter)
@@ -491,10 +313,10 @@ def extract(
         sidecar.remove()
         first = records[0]
         raise InputError(f"none of the {len(records)} frames could be decoded (e.g. {first.file}: {first.status})")
-    store = FeatureStore(meta=_store_meta(config, setup, records, base_dir), frames=records)
+    store = FeatureStore(meta=store_meta(config, setup, records, base_dir), frames=records)
     atomic_write_json(output, store)
     sidecar.remove()
-    summary = _summarise(records, setup, output)
+    summary = summarise(records, setup, output)
     summary.resumed = resumed
     summary.seconds = round(time.perf_counter() - started, 3)
     summary.frames_per_s = round(modelled / model_seconds, 3) if modelled and model_seconds > 0 else None
@@ -507,73 +329,3 @@ def extract(
 
 def _count(n: int, noun: str) -> str:
     return f"{n} {noun}" + ("" if n == 1 else "s")
-
-
-def _summarise(records: Sequence[FrameRecord], setup: _Setup, output: Path | None = None) -> ExtractSummary:
-    ok = [record for record in records if record.ok]
-    return ExtractSummary(
-        output=str(output) if output is not None else None,
-        frames=len(records),
-        ok=len(ok),
-        failed=len(records) - len(ok),
-        no_person=sum(1 for r in ok if r.keypoint_detection.selected is None),
-        no_object=sum(1 for r in ok if r.object_detection.selected is None),
-        no_face=sum(1 for r in ok if r.head_pose_estimation.selected is None),
-        skipped_files=len(setup.plan.skipped),
-        device=setup.device.type,
-        precision=setup.precision,
-    )
-
-
-def summary_table(summary: ExtractSummary) -> Table:
-    table = Table("frames", "ok", "failed", "no person", "no object", "no face", "resumed", "frames/s", title="extract")
-    rate = f"{summary.frames_per_s:.2f}" if summary.frames_per_s is not None else "-"
-    counts = (summary.frames, summary.ok, summary.failed, summary.no_person, summary.no_object, summary.no_face)
-    table.add_row(*(str(n) for n in counts), str(summary.resumed), rate)
-    return table
-
-
-def _store_meta(config: ExtractConfig, setup: _Setup, records: list[FrameRecord], base_dir: Path) -> StoreMeta:
-    obj = setup.modules["object"]
-    return StoreMeta(
-        config={
-            **config.model_dump(mode="json"),
-            "resolved_device": setup.device.type,
-            "resolved_precision": setup.precision,
-            **({"shard_of": _shard_of(setup, base_dir)} if setup.order is not None else {}),
-        },
-        inputs=_input_files(setup.plan, records, base_dir),
-        models=[info for module in setup.modules.values() for info in module.models()],
-        object_classes=list(getattr(obj, "classes", None) or config.object_classes),
-    )
-
-
-def _input_files(plan: FramePlan, records: list[FrameRecord], base_dir: Path) -> list[InputFile]:
-    """Hashes of the inputs: a manifest, image or video file as itself; a folder without a manifest as the
-    hash of its frames' (file, sha256) lines."""
-    inputs = []
-    for path in plan.inputs:
-        manifest = path / MANIFEST_NAME
-        if path.is_file():
-            inputs.append(input_file(path))
-        elif manifest.is_file():
-            inputs.append(input_file(manifest))
-        else:
-            inputs.append(InputFile(path=str(path), sha256=folder_hash(records, folder_prefix(path, base_dir))))
-    return inputs
-
-
-def folder_prefix(path: Path, base_dir: Path) -> str:
-    """How the `file` of a frame in folder `path` begins, in a store in `base_dir`."""
-    folder = relative_file(path, base_dir)
-    return "" if folder == "." else folder + "/"
-
-
-def _shard_of(setup: _Setup, base_dir: Path) -> dict:
-    """What `merge` needs to rebuild the whole plan's store from its shards: its order, and which inputs are
-    frames folders without a manifest (whose hash is over their frames, so each shard's differs)."""
-    folders = [
-        str(Path(path).absolute()) if path.is_dir() and not (path / MANIFEST_NAME).is_file() else None
-        for path in setup.plan.inputs
-    ]
-    return {**setup.order, "folders": folders}

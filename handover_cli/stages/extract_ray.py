@@ -27,15 +27,9 @@ from handover_cli.errors import HandoverError, InputError, OutputError, first_li
 from handover_cli.io.frames import FramePlan
 from handover_cli.schemas import FrameRecord
 from handover_cli.shards import blocks
-from handover_cli.stages.extract import (
-    ExtractConfig,
-    ExtractSummary,
-    _Item,
-    _process,
-    _Setup,
-    default_modules,
-    extract,
-)
+from handover_cli.stages.extract import _Item, _process, _Setup, default_modules, extract
+from handover_cli.stages.extract_config import ExtractConfig
+from handover_cli.stages.extract_summary import ExtractSummary
 
 INSTALL_HINT = "--ray needs Ray, which is not installed: pip install 'handover-cli[ray]' (or pip install ray==2.60.0)"
 # Where the workers look for weights: passed on from the driver, so they load what it checked.

@@ -19,7 +19,8 @@ from handover_cli.io.frames import relative_file
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.schemas import FeatureStore, FrameRecord, InputFile, StoreMeta, Strict, load_feature_store
 from handover_cli.shards import folder_hash
-from handover_cli.stages.extract import RESUME_IGNORES, folder_prefix
+from handover_cli.stages.extract_resume import RESUME_IGNORES
+from handover_cli.stages.extract_summary import folder_prefix
 
 # Settings that may differ between the parts of one run: which part, and what changes speed only.
 MERGE_IGNORES = frozenset({"shard", "shard_of", *RESUME_IGNORES})

@@ -35,7 +35,7 @@ from handover_cli.stages.predict_session import (
 from handover_cli.vocab import COCO_CATEGORIES
 
 if TYPE_CHECKING:
-    from handover_cli.stages.extract import ExtractConfig
+    from handover_cli.stages.extract_config import ExtractConfig
 
 InputKind = Literal["store", "image", "folder", "video"]
 
@@ -102,7 +102,7 @@ def _store_images(
 
 def perception_config(config: PredictConfig, trained: Sequence[str], reporter: Reporter) -> ExtractConfig:
     """The extraction options for pixels: the model's object classes (`trained`) unless --object-class was given."""
-    from handover_cli.stages.extract import ExtractConfig
+    from handover_cli.stages.extract_config import ExtractConfig
 
     extract = config.extract or ExtractConfig()
     if trained and "object_classes" not in extract.model_fields_set:

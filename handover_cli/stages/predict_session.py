@@ -25,7 +25,7 @@ from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingCon
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine
 
 if TYPE_CHECKING:
-    from handover_cli.stages.extract import ExtractConfig
+    from handover_cli.stages.extract_config import ExtractConfig
     from handover_cli.stages.predict_output import Annotator
 
 
