@@ -56,6 +56,9 @@ def is_loopback(host: str) -> bool:
 
 class LabellerServer(ThreadingHTTPServer):
     daemon_threads = True
+    # socketserver's default backlog of 5 drops connections when a page opens many at once (the filmstrip's images,
+    # saves in flight): the dropped ones wait out TCP's retry back-off, seconds each.
+    request_queue_size = 64
 
     def __init__(self, book: LabelBook, address: tuple[str, int], user: str, notice: Callable[[str], None]):
         self.book = book
