@@ -27,6 +27,20 @@ CHECKPOINT = "model.pt"
 PREDICT_BATCH = 4096
 
 
+def feature_checkpoint(method: str, config: TrainConfig, feature_names: Sequence[str], **weights) -> dict:
+    """A feature method's checkpoint: the method's own `weights` entries and what every such checkpoint holds."""
+    return {
+        **checkpoint_stamp(),
+        "method": method,
+        **weights,
+        "representation": config.representation,
+        "feature_names": list(feature_names),
+        "threshold": config.threshold,
+        "label_rule": {"positive": "handover", "no_object_rule": config.no_object_rule},
+        "config": config.model_dump(),
+    }
+
+
 def save_checkpoint(checkpoint: dict, run_dir: Path) -> None:
     """`run_dir/model.pt`, written atomically; every method's checkpoint holds only tensors and plain values, so it
     loads with `torch.load(weights_only=True)`."""
@@ -182,18 +196,14 @@ class MLPPredictor:
 
     def checkpoint(self) -> dict:
         hidden = [layer.out_features for layer in self.model.layers if isinstance(layer, nn.Linear)][:-1]
-        return {
-            **checkpoint_stamp(),
-            "method": self.method,
-            "state_dict": {name: value.cpu() for name, value in self.model.state_dict().items()},
-            "model_args": {"n_inputs": self.model.layers[0].in_features, "hidden": hidden},
-            "representation": self.config.representation,
-            "feature_names": list(self.feature_names),
-            "normalisation": self.standardiser.to_dict() if self.standardiser is not None else None,
-            "threshold": self.config.threshold,
-            "label_rule": {"positive": "handover", "no_object_rule": self.config.no_object_rule},
-            "config": self.config.model_dump(),
-        }
+        return feature_checkpoint(
+            self.method,
+            self.config,
+            self.feature_names,
+            state_dict={name: value.cpu() for name, value in self.model.state_dict().items()},
+            model_args={"n_inputs": self.model.layers[0].in_features, "hidden": hidden},
+            normalisation=self.standardiser.to_dict() if self.standardiser is not None else None,
+        )
 
     def save(self, run_dir: Path) -> None:
         save_checkpoint(self.checkpoint(), run_dir)

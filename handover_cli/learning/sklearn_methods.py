@@ -19,8 +19,8 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.learning.features import apply_no_object_rule, training_labels
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
-from handover_cli.learning.mlp import Standardiser, save_checkpoint
-from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
+from handover_cli.learning.mlp import Standardiser, feature_checkpoint, save_checkpoint
+from handover_cli.schemas import FrameRecord, TrainConfig
 
 # scikit-learn's defaults, written out so a newer scikit-learn cannot change a recorded run; no internal early
 # stopping, so nothing is chosen from a validation part the caller did not make.
@@ -53,18 +53,8 @@ class SklearnPredictor(ABC):
         return apply_no_object_rule(probabilities, records, self.config.no_object_rule)
 
     def checkpoint(self) -> dict:
-        return {
-            **checkpoint_stamp(),
-            "method": self.method,
-            "parameters": {
-                name: torch.from_numpy(np.ascontiguousarray(value)) for name, value in self.parameters.items()
-            },
-            "representation": self.config.representation,
-            "feature_names": list(self.feature_names),
-            "threshold": self.config.threshold,
-            "label_rule": {"positive": "handover", "no_object_rule": self.config.no_object_rule},
-            "config": self.config.model_dump(),
-        }
+        parameters = {name: torch.from_numpy(np.ascontiguousarray(v)) for name, v in self.parameters.items()}
+        return feature_checkpoint(self.method, self.config, self.feature_names, parameters=parameters)
 
     def save(self, run_dir: Path) -> None:
         save_checkpoint(self.checkpoint(), run_dir)
