@@ -13,26 +13,15 @@ Each result is one line: `<run>: wall S s, F frames/s, overhead +P % vs local` (
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import logging
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_standin_helper():
-    spec = importlib.util.spec_from_file_location("standin_weights", ROOT / "tests" / "standin_weights.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+from standins import load_standin_helper
 
 
 def make_frames(folder: Path, count: int, width: int, height: int) -> Path:

@@ -20,7 +20,6 @@ The last line is `speedup X.XX` (naive seconds per frame / extract seconds per f
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import os
 import resource
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from PIL import Image
+from standins import load_standin_helper
 
 ROOT = Path(__file__).resolve().parents[1]
 ASTRONAUT = ROOT.parent / "shared" / "fixtures" / "astronaut.png"
@@ -53,14 +53,6 @@ def logit(p: float) -> float:
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def load_standin_helper():
-    spec = importlib.util.spec_from_file_location("standin_weights", ROOT / "tests" / "standin_weights.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
 
 
 # --- frames --------------------------------------------------------------------------------------

@@ -15,7 +15,6 @@ One line per profile: `profile P: compute X s/frame, processed F fps, dropped D%
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import io
 import os
 import sys
@@ -27,6 +26,7 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import torch
+from standins import load_standin_helper
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -117,9 +117,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    spec = importlib.util.spec_from_file_location("standin_weights", ROOT / "tests" / "standin_weights.py")
-    standin = sys.modules["standin_weights"] = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(standin)
+    standin = load_standin_helper()
     with tempfile.TemporaryDirectory() as home:
         weights = standin.write_standin_weights(Path(home))
         os.environ["TORCH_HOME"] = str(weights.torch_home)
