@@ -28,6 +28,7 @@ MAX_EPOCHS = 1_000_000
 MAX_BATCH = 1_000_000
 MAX_WIDTH = 65_536
 MAX_ITERATIONS = 10_000_000
+MAX_WINDOW = 1000
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -145,6 +146,18 @@ class TrainConfig(Strict):
         default=[], description="perception modules whose feature columns are left out (ablation)"
     )
     augment: list[Literal["mirror"]] = Field(default=[], description="training copies: mirror = the other hand")
+    window: int | Literal["auto"] = Field(
+        default=1,
+        description="a frame's probability is the mean over it and the window - 1 frames before it in its video; "
+        '"auto": chosen on whole training videos (a trained model holds the chosen number)',
+    )
+
+    @field_validator("window")
+    @classmethod
+    def _window(cls, window: int | str) -> int | str:
+        if window != "auto" and not 1 <= window <= MAX_WINDOW:
+            raise ValueError(f"must be auto or a number of frames from 1 to {MAX_WINDOW}")
+        return window
 
     @field_validator("hidden")
     @classmethod

@@ -63,7 +63,7 @@ def test_eval_writes_metrics_shaped_as_specified(both):
             assert set(result["mean"]) == METRIC_KEYS and set(result["std"]) == METRIC_KEYS
             assert len(result["splits"]) == 3
             for split in result["splits"]:
-                assert METRIC_KEYS | {"n_train", "n_test", "confusion"} == set(split)
+                assert METRIC_KEYS | {"n_train", "n_test", "confusion", "window"} == set(split)
                 assert split["n_train"] + split["n_test"] <= 237
 
 
@@ -168,7 +168,7 @@ def test_fewer_videos_than_folds_is_one_clear_line(cli, tmp_path):
 @pytest.mark.parametrize(
     "args,message",
     [
-        (["-r", "relative,pixels"], "error: unknown representation 'pixels'; choose from invariant, relative, "
+        (["-r", "relative,pixels"], "error: unknown representation 'pixels'; choose from geometry, invariant, relative, "
          "absolute, relative-kwan2020, absolute-kwan2020, normalised, all"),
         (["--split-by", "room"], "error: --split-by 'room': choose from frame, video, paper, both"),
         (["--splits", "0"], "error: --splits 0: must be at least 1"),
@@ -258,6 +258,7 @@ def test_method_all_covers_every_registered_feature_method(store_path, tmp_path)
         overrides={"epochs": 2, "hidden": [4]}, reporter=QUIET,
     )["frame"].results  # fmt: skip
     assert [r.representation for r in results if r.scoring == "rule"] == [
+        "geometry",
         "invariant",
         "relative",
         "absolute",

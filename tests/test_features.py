@@ -153,7 +153,7 @@ def test_unknown_representation_is_one_clear_line():
     with pytest.raises(InputError) as err:
         feature_matrix([frame()], "pixels")
     assert str(err.value) == (
-        "unknown representation 'pixels'; choose from invariant, relative, absolute, relative-kwan2020, "
+        "unknown representation 'pixels'; choose from geometry, invariant, relative, absolute, relative-kwan2020, "
         "absolute-kwan2020, normalised, all"
     )
 

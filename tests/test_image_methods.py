@@ -192,7 +192,7 @@ def test_all_methods_through_the_eval_command(cli, store, tmp_path):
     assert result.exit_code == 0, result.stderr
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     rows = {(row["representation"], row["method"]) for row in metrics["results"]}
-    feature_methods = {("invariant", name) for name in ("mlp", "logreg", "hgb")}
+    feature_methods = {("geometry", name) for name in ("mlp", "logreg", "hgb")}
     assert {("image", name) for name in IMAGE_FITS} | feature_methods == rows
     assert metrics["n_splits"] == 2
     assert all(len(row["splits"]) == 2 for row in metrics["results"])

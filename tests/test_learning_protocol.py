@@ -33,6 +33,7 @@ from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
+from handover_cli.stages.train import fit_method
 
 
 def usable(store) -> list[FrameRecord]:
@@ -128,8 +129,8 @@ def test_eval_gives_rule_and_stored_results_with_the_exact_numbers(monkeypatch, 
     fits = register_fixed(monkeypatch, TINY_PROBABILITIES)
     results = evaluate(store, tmp_path / "run", methods=["fixed"], splits_file=splits)["video"].results
     assert [(r.representation, r.method, r.scoring) for r in results] == [
-        ("invariant", "fixed", "rule"),
-        ("invariant", "fixed", "stored"),
+        ("geometry", "fixed", "rule"),
+        ("geometry", "fixed", "stored"),
     ]
     rule, stored = results
     assert [fitted for fitted, _ in fits] == [["c/0", "c/1", "c/2", "c/3"]]
@@ -283,15 +284,22 @@ def unseen() -> list[FrameRecord]:
 
 @pytest.fixture(scope="module")
 def default_hgb(store_records, tmp_path_factory):
-    return METHODS["hgb"](store_records, make_config(), tmp_path_factory.mktemp("hgb"), QUIET)
+    """The default model (geometry, hgb, window chosen on the training videos), fitted as train fits it."""
+    return fit_method(store_records, make_config(), tmp_path_factory.mktemp("hgb") / "feats.json", QUIET)
+
+
+@pytest.mark.parametrize("representation", [name for name, rep in features.REPRESENTATIONS.items() if rep.camera_invariant])
+@pytest.mark.parametrize("camera", CAMERAS)
+def test_the_camera_invariant_representations_do_not_depend_on_the_camera(unseen, camera, representation):
+    original, _ = feature_matrix(unseen, representation)
+    np.testing.assert_allclose(feature_matrix(CAMERAS[camera](unseen), representation)[0], original, atol=1e-4)
 
 
 @pytest.mark.parametrize("camera", CAMERAS)
-def test_the_default_representation_and_its_decisions_do_not_depend_on_the_camera(default_hgb, unseen, camera):
-    assert default_hgb.config.representation == "invariant"
+def test_the_default_models_decisions_do_not_depend_on_the_camera(default_hgb, unseen, camera):
+    assert default_hgb.config.representation == catalog.DEFAULT_REPRESENTATION == "geometry"
+    assert features.REPRESENTATIONS["geometry"].camera_invariant
     copies = CAMERAS[camera](unseen)
-    original, _ = feature_matrix(unseen, "invariant")
-    np.testing.assert_allclose(feature_matrix(copies, "invariant")[0], original, atol=1e-4)
     decisions = default_hgb.predict_proba(unseen) >= 0.5
     assert 0 < decisions.sum() < len(decisions)
     assert np.array_equal(default_hgb.predict_proba(copies) >= 0.5, decisions)
@@ -313,9 +321,10 @@ def test_the_papers_absolute_representation_depends_on_the_camera(unseen, camera
 def test_invariant_features_hold_for_any_camera_distance_and_position(unseen, scale, dx, dy, mirror):
     records = unseen[:20]
     copies = [moved(mirror_record(record) if mirror else record, scale, dx, dy) for record in records]
-    np.testing.assert_allclose(
-        feature_matrix(copies, "invariant")[0], feature_matrix(records, "invariant")[0], atol=1e-4
-    )
+    for representation in ("geometry", "invariant"):
+        np.testing.assert_allclose(
+            feature_matrix(copies, representation)[0], feature_matrix(records, representation)[0], atol=1e-4
+        )
 
 
 # --- scikit-learn methods: tensors only, the same numbers as scikit-learn -------------------------------
@@ -452,7 +461,7 @@ def test_predict_gives_evals_probabilities_for_a_context_model(cli, monkeypatch,
         return predictor
 
     monkeypatch.setitem(METHODS, "hgb", spy)
-    evaluate(store_path, tmp_path / "eval", split_by="video", n_splits=2, overrides={"context": 2})
+    evaluate(store_path, tmp_path / "eval", split_by="video", n_splits=2, overrides={"context": 2, "window": 1})
     predictor, keys, probabilities = seen[0]
     assert predictor.config.context == 2 and len(keys) > 20
     predictor.save(tmp_path / "model")
@@ -466,7 +475,7 @@ def test_a_video_classified_a_frame_at_a_time_keeps_its_context(store_path, tmp_
     """predict feeds a video's frames one by one (as they are decoded): context must still reach back."""
     records = [record for record in load_feature_store(store_path).frames if record.ok]
     link_videos(records)
-    config = make_config(context=2, method="hgb")
+    config = make_config(context=2, method="hgb", window=1)
     predictor = METHODS["hgb"](records, config, tmp_path, QUIET)
     video = [record for record in records if record.video_name == records[0].video_name]
     expected = predictor.predict_proba(video).tolist()
@@ -500,7 +509,7 @@ def test_the_modules_share_the_invariant_columns_out():
 
 @pytest.mark.parametrize("module", catalog.MODULES)
 def test_without_removes_exactly_its_modules_columns(unseen, module):
-    config = make_config(without=[module])
+    config = make_config(representation="invariant", without=[module])
     kept = [name for name in INVARIANT_NAMES if name not in MODULE_COLUMNS[module]]
     assert input_names(config, INVARIANT_NAMES) == kept
     x, names = classifier_inputs(unseen, config)

@@ -40,9 +40,14 @@ def test_the_default_eval_by_video_reports_every_video_and_an_interval(kwan2020,
     assert result.exit_code == 0, result.stderr
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert [(r["representation"], r["method"], r["scoring"]) for r in metrics["results"]] == [
-        ("invariant", "hgb", "rule"),
-        ("invariant", "hgb", "stored"),
+        ("geometry", "hgb", "rule"),
+        ("geometry", "hgb", "stored"),
     ]
+    rule = metrics["results"][0]
+    # The by-video target for the defaults (pooled over the 5 folds, rule scoring).
+    assert rule["pooled"]["accuracy"] >= 0.72 and rule["pooled"]["roc_auc"] >= 0.80
+    # each fold chose its decision window on its own training videos
+    assert all(split["window"] in (1, 5, 10, 20, 40) for split in rule["splits"])
     for entry in metrics["results"]:
         assert sorted(video["video"] for video in entry["per_video"]) == sorted(VIDEOS)
         assert sum(video["n"] for video in entry["per_video"]) == 2358

@@ -198,7 +198,7 @@ def other_version(tmp_path):
         (
             lambda tmp: write(tmp, synthetic_store(2, 10)),
             ["--representation", "pixels"],
-            "error: unknown representation 'pixels'; choose from invariant, relative, absolute, relative-kwan2020, "
+            "error: unknown representation 'pixels'; choose from geometry, invariant, relative, absolute, relative-kwan2020, "
             "absolute-kwan2020, normalised, all",
         ),
         (

@@ -53,6 +53,7 @@ def train_cmd(
     image_option: options.ImageOption = (),
     no_pretrained: options.NoPretrained = False,
     context: options.Context = None,
+    window: options.Window = None,
     without: options.Without = (),
     augment: options.Augment = (),
 ) -> None:
@@ -61,7 +62,7 @@ def train_cmd(
     Writes RUN_DIR/model.pt, config.json, metrics.json (training and validation scores) and curves.png.
     """
     from handover_cli.learning.features import get_representation
-    from handover_cli.learning.presets import make_config, parse_hidden
+    from handover_cli.learning.presets import make_config, parse_hidden, parse_window
     from handover_cli.stages.train import train
 
     config = make_config(
@@ -69,6 +70,7 @@ def train_cmd(
         batch_size=batch_size, weight_decay=weight_decay, patience=patience, val_fraction=val_fraction,
         no_object_rule=no_object_rule, seed=seed, device=device, extra=_image_extra(image_option, no_pretrained),
         val_split_by=val_split_by, context=context, without=without or None, augment=augment or None,
+        window=parse_window(window),
     )  # fmt: skip
     train(feats, output, config, reporter())
 
@@ -117,6 +119,7 @@ def eval_cmd(
     image_option: options.ImageOption = (),
     no_pretrained: options.NoPretrained = False,
     context: options.Context = None,
+    window: options.Window = None,
     without: options.Without = (),
     augment: options.Augment = (),
 ) -> None:
@@ -127,14 +130,14 @@ def eval_cmd(
     scored twice: rule (a frame without a detected object counts as label 0, the paper's) and stored (the
     stored label, end to end).
     """
-    from handover_cli.learning.presets import parse_hidden
+    from handover_cli.learning.presets import parse_hidden, parse_window
     from handover_cli.stages.evaluate import evaluate
 
     overrides = dict(
         hidden=parse_hidden(hidden), lr=lr, epochs=epochs, batch_size=batch_size, weight_decay=weight_decay,
         patience=patience, val_fraction=val_fraction, no_object_rule=no_object_rule, device=device,
         extra=_image_extra(image_option, no_pretrained), context=context, without=without or None,
-        augment=augment or None,
+        augment=augment or None, window=parse_window(window),
     )  # fmt: skip
     evaluate(
         feats, output, representations=representation, methods=method, split_by=split_by, n_splits=splits, seed=seed,

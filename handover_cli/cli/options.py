@@ -74,6 +74,15 @@ Context = Annotated[
         "--context", metavar="K", help="Add the mean and delta of each input over the K previous frames of its video."
     ),
 ]
+Window = Annotated[
+    str | None,
+    typer.Option(
+        "--window",
+        metavar="N|auto",
+        help="Decide on the mean probability over a frame and the N - 1 before it in its video; auto: chosen on "
+        "training videos (default for hgb and logreg; 1, per frame, otherwise).",
+    ),
+]
 Without = Annotated[
     list[str],
     typer.Option(

@@ -5,7 +5,8 @@ against these names by the tests."""
 from __future__ import annotations
 
 REPRESENTATIONS = {
-    "invariant": "ours (default): lengths in shoulder widths, positions relative to the body, holding/other arm",
+    "geometry": "ours (default): every distance between the upper-body keypoints and the object, in shoulder widths",
+    "invariant": "lengths in shoulder widths, positions relative to the body, holding/other arm (the earlier default)",
     "relative": "the paper's 26: object present, keypoints minus the object centre, head angles",
     "absolute": "the paper's 29: object centre and size, keypoints in pixels, head angles",
     "relative-kwan2020": "the authors' code: keypoints minus the box's top-left corner",
@@ -22,7 +23,7 @@ METHODS = {
 }
 MODULES = ("object", "keypoints", "head-pose", "confidences")
 AUGMENTATIONS = ("mirror",)
-DEFAULT_REPRESENTATION = "invariant"
+DEFAULT_REPRESENTATION = "geometry"
 DEFAULT_METHOD = "hgb"
 
 

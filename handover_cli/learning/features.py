@@ -246,6 +246,82 @@ def _invariant(record: FrameRecord) -> list[float]:
     return list(values.values())
 
 
+# The 11 upper-body keypoints named by arm (holding/other instead of left/right, so that a mirrored scene gives
+# the same columns), then the object; HOLDING_LEFT/HOLDING_RIGHT index the keypoints in that order.
+POINTS = ["nose"] + [f"{arm}_{part}" for part in ("eye", "ear", "shoulder", "elbow", "wrist") for arm in ("holding", "other")]
+POINTS.append("object")
+HOLDING_LEFT = list(range(11))
+HOLDING_RIGHT = [0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9]
+PAIRS = [(a, b) for i, a in enumerate(POINTS) for b in POINTS[i + 1 :]]
+GEOMETRY_NAMES = (
+    ["object_present", "person_present", "face_present", "object_w", "object_h", "object_size"]
+    + [f"{a}_to_{b}" for a, b in PAIRS]
+    + ["face_size", "object_over_face", "ear_distance", "nose_across", "nose_height", "object_elbow_dx", "object_elbow_dy"]
+    + ["object_in_torso", "object_w_over_h", "object_score", "person_score", "mean_raw_confidence"]
+)
+
+
+def _face_side(record: FrameRecord) -> float | None:
+    """sqrt of the face box's area in pixels, or None without a face."""
+    estimation = record.head_pose_estimation
+    if estimation.selected is None:
+        return None
+    x1, y1, x2, y2 = estimation.predictions[estimation.selected].box
+    return math.sqrt(max(1.0, (x2 - x1) * (y2 - y1)))
+
+
+def _geometry(record: FrameRecord) -> list[float]:
+    """Every distance between two of the 11 upper-body keypoints and the object centre, in shoulder widths, with
+    the sizes of object and face: distances do not change when the person is farther away, off-centre, mirrored
+    or the camera rolls; the few signed columns are signed towards the holding side."""
+    values = dict.fromkeys(GEOMETRY_NAMES, 0.0)
+    box, points, face = object_box(record), _points(record), _face_side(record)
+    values.update(object_present=float(box is not None), face_present=float(face is not None))
+    if points is None:
+        return list(values.values())
+    detection = record.keypoint_detection
+    person = detection.pred_boxes[detection.selected]
+    scale = body_scale(points, person)
+    centre = None if box is None else np.asarray([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+    side = _side_of_holding_arm(points, centre)
+    middle = (points[L_SHOULDER] + points[R_SHOULDER]) / 2
+    keypoints = person_keypoints(record)
+    values.update(
+        person_present=1.0,
+        ear_distance=float(np.linalg.norm(points[3] - points[4])) / scale,
+        nose_across=side * (points[0][0] - middle[0]) / scale,
+        nose_height=(middle[1] - points[0][1]) / scale,
+        person_score=float(detection.scores[detection.selected]) if detection.selected < len(detection.scores) else 0.0,
+        mean_raw_confidence=float(np.mean([keypoints[i][2] for i in UPPER_BODY])),
+    )
+    if face is not None:
+        values["face_size"] = face / scale
+    order = HOLDING_LEFT if side == 1 else HOLDING_RIGHT
+    named = dict(zip(POINTS, points[order], strict=False))
+    if centre is not None:
+        named["object"] = centre
+        width, height = box[2] - box[0], box[3] - box[1]
+        _, elbow, _ = ARMS[side]
+        xs = sorted((points[L_SHOULDER][0], points[R_SHOULDER][0]))
+        objects = record.object_detection
+        values.update(
+            object_w=width / scale,
+            object_h=height / scale,
+            object_size=math.sqrt(width * height) / scale,
+            object_elbow_dx=side * (centre[0] - points[elbow][0]) / scale,
+            object_elbow_dy=(centre[1] - points[elbow][1]) / scale,
+            object_in_torso=float(xs[0] <= centre[0] <= xs[1]),
+            object_w_over_h=width / max(1.0, height),
+            object_score=float(objects.scores[objects.selected]) if objects.selected < len(objects.scores) else 0.0,
+        )
+        if face is not None:
+            values["object_over_face"] = math.sqrt(width * height) / face
+    for a, b in PAIRS:
+        if a in named and b in named:
+            values[f"{a}_to_{b}"] = float(np.linalg.norm(named[a] - named[b])) / scale
+    return list(values.values())
+
+
 # What `--without MODULE` (catalog.MODULES) removes: the columns computed from that module's output. A column
 # that combines two modules (keypoints relative to the object) goes with the object; the no-object rule is a
 # switch of its own.
@@ -253,7 +329,7 @@ def feature_module(name: str) -> str:
     """The perception module whose output a column is computed from (one of MODULES)."""
     if name.endswith("confidence"):
         return "confidences"
-    if name == "face_present" or name.split("_")[0] in ("yaw", "pitch", "roll", "abs"):
+    if name.startswith("face_") or name.split("_")[0] in ("yaw", "pitch", "roll", "abs"):
         return "head-pose"
     keypoint_to_object = any(name.startswith(f"{keypoint}_d") for keypoint in KEYPOINTS)
     return "object" if "object" in name or keypoint_to_object else "keypoints"
@@ -274,6 +350,7 @@ def _paper_representation(name: str, relative: bool, corner: bool) -> Representa
 REPRESENTATIONS: dict[str, Representation] = {
     rep.name: rep
     for rep in [
+        Representation("geometry", list(GEOMETRY_NAMES), _geometry, camera_invariant=True),
         Representation("invariant", list(INVARIANT_NAMES), _invariant, camera_invariant=True),
         _paper_representation("relative", relative=True, corner=False),
         _paper_representation("absolute", relative=False, corner=False),

@@ -21,6 +21,7 @@ from handover_cli.io.store import first_problem
 from handover_cli.learning.image_methods import IMAGE_FITS, IMAGE_LOADERS
 from handover_cli.learning.mlp import CHECKPOINT, MLPPredictor, fit_mlp
 from handover_cli.learning.sklearn_methods import SKLEARN_FITS, SKLEARN_LOADERS
+from handover_cli.learning.windows import windowed
 from handover_cli.schemas import CHECKPOINT_FORMAT, CheckpointHeader, FrameRecord, TrainConfig
 
 
@@ -68,7 +69,7 @@ def load_predictor(run_dir: Path) -> Predictor:
     try:
         CheckpointHeader.model_validate(checkpoint)
         _check_finite(checkpoint)
-        return LOADERS[method](checkpoint, run_dir)
+        return windowed(LOADERS[method](checkpoint, run_dir))
     except ValidationError as err:
         raise InputError(f"{path}: damaged {method} checkpoint ({first_problem(err)}); train it again") from err
     except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as err:

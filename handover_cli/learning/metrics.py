@@ -105,8 +105,8 @@ def score(predictor, records: Sequence[FrameRecord], scoring: str = "stored") ->
     return metric_values(labels, predictor.predict_proba(records), predictor.config.threshold)
 
 
-def split_metrics(values: dict[str, Any], n_train: int) -> SplitMetrics:
-    return SplitMetrics(**values, n_train=n_train)
+def split_metrics(values: dict[str, Any], n_train: int, window: int | None = None) -> SplitMetrics:
+    return SplitMetrics(**values, n_train=n_train, window=window)
 
 
 def summarise(splits: Sequence[SplitMetrics]) -> tuple[MetricValues, MetricValues]:

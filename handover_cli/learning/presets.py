@@ -42,6 +42,17 @@ def default_method(preset: str) -> str:
     return "mlp" if preset == "paper" else DEFAULT_METHOD
 
 
+# Methods whose fit takes about a second on kwan2020, so that the five extra fits of `--window auto` are cheap;
+# the MLP keeps deciding per frame unless asked (its 5 frame splits stay within 20 s).
+AUTO_WINDOW_METHODS = ("hgb", "logreg")
+
+
+def default_window(preset: str, method: str) -> int | str:
+    """The window when none is given: chosen on training videos for the default preset's quick methods; 1 (per
+    frame, as the paper) otherwise."""
+    return "auto" if preset == "default" and method in AUTO_WINDOW_METHODS else 1
+
+
 def make_config(
     preset: str = "default", representation: str = DEFAULT_REPRESENTATION, method: str | None = None, **overrides: Any
 ) -> TrainConfig:
@@ -51,7 +62,7 @@ def make_config(
     given = {name: value for name, value in overrides.items() if value is not None}
     return build(
         TrainConfig,
-        **{**preset_values(preset, representation), **given},
+        **{"window": default_window(preset, method), **preset_values(preset, representation), **given},
         representation=representation,
         method=method,
         preset=preset,
@@ -66,6 +77,15 @@ def parse_hidden(text: str | None) -> list[int] | None:
     if not all(part.isdigit() and int(part) > 0 for part in parts):
         raise InputError(f"--hidden {text!r}: give layer sizes as comma-separated positive integers, e.g. 128,64")
     return [int(part) for part in parts]
+
+
+def parse_window(text: str | None) -> int | str | None:
+    """ "auto" stays; "10" -> 10; None stays None (the preset's)."""
+    if text is None or text.strip() == "auto":
+        return None if text is None else "auto"
+    if not text.strip().isdigit():
+        raise InputError(f"--window {text!r}: give a number of frames (1 = per frame) or auto")
+    return int(text)
 
 
 def expand_choices(values: Iterable[str], choices: Sequence[str], what: str) -> list[str]:

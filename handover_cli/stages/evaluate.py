@@ -62,6 +62,7 @@ class Job:
     tests: list[list[FrameRecord]] = field(default_factory=list)
     probabilities: list[np.ndarray] = field(default_factory=list)
     n_train: list[int] = field(default_factory=list)
+    windows: list[int] = field(default_factory=list)
 
     @property
     def name(self) -> str:
@@ -72,9 +73,9 @@ class Job:
 
     def split_scores(self, scoring: str) -> list[SplitMetrics]:
         return [
-            split_metrics(metric_values(labels, probabilities, self.config.threshold), n_train)
-            for labels, probabilities, n_train in zip(
-                self.labels(scoring), self.probabilities, self.n_train, strict=True
+            split_metrics(metric_values(labels, probabilities, self.config.threshold), n_train, window)
+            for labels, probabilities, n_train, window in zip(
+                self.labels(scoring), self.probabilities, self.n_train, self.windows, strict=True
             )
         ]
 
@@ -195,6 +196,7 @@ def _run(jobs: list[Job], splits: SplitsFile, by_key: dict[str, FrameRecord], st
                 job.tests.append(test)
                 job.probabilities.append(predictor.predict_proba(test))
                 job.n_train.append(len(train))
+                job.windows.append(predictor.config.window)
                 advance()
 
 

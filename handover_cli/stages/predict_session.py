@@ -156,9 +156,11 @@ class PredictSession:
             self._last[record.video_name] = record
 
     def _trim(self) -> None:
-        """Keep only as many previous frames as the model's context looks back, so a long run holds no chain."""
+        """Keep only as many previous frames as the model looks back (its context, over its window), so a long
+        run holds no chain."""
+        config = self.predictor.config
         for record in self._last.values():
-            for _ in range(getattr(self.predictor.config, "context", 0)):
+            for _ in range(getattr(config, "context", 0) + getattr(config, "window", 1) - 1):
                 if record.previous is None:
                     break
                 record = record.previous

@@ -14,6 +14,7 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.learning.inputs import link_videos
+from handover_cli.learning.windows import fit_windowed
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
 from handover_cli.render.plots import training_curves
@@ -65,7 +66,7 @@ def usable_frames(store_path: Path, reporter: Reporter) -> tuple[FeatureStore, l
 def fit_method(records: Sequence[FrameRecord], config: TrainConfig, store_path: Path, reporter: Reporter) -> Predictor:
     if config.method not in METHODS:
         raise InputError(f"unknown method {config.method!r}; choose from {', '.join(METHODS)}")
-    return METHODS[config.method](records, config, Path(store_path).parent, reporter)
+    return fit_windowed(records, config, METHODS[config.method], Path(store_path).parent, reporter)
 
 
 def train(store_path: Path, out_dir: Path, config: TrainConfig, reporter: Reporter) -> TrainMetrics:
@@ -91,8 +92,10 @@ def train(store_path: Path, out_dir: Path, config: TrainConfig, reporter: Report
         n_excluded=excluded,
         epochs_run=len(getattr(history, "train_loss", [])),
         best_epoch=getattr(history, "best_epoch", None),
-        training=split_metrics(score(predictor, fitted), n_train=len(fitted)),
-        validation=split_metrics(score(predictor, validation), n_train=len(fitted)) if validation else None,
+        training=split_metrics(score(predictor, fitted), len(fitted), predictor.config.window),
+        validation=split_metrics(score(predictor, validation), len(fitted), predictor.config.window)
+        if validation
+        else None,
     )
     predictor.save(out_dir)
     atomic_write_json(out_dir / "config.json", RunConfig(train=config, meta=_meta(store_path, meta)))
