@@ -8,6 +8,9 @@ both scorings, with the time of each cell; then what each lever and each percept
 2 cores). --levers adds the lever and ablation tables (mirror augmentation, temporal context, --without).
 Prints markdown tables on stdout. By frame the number is the mean accuracy over the splits; by video it is the
 pooled accuracy and ROC-AUC over all test frames of all folds (whole videos held out).
+
+The first table compares the per-frame classifiers (`--window 1` everywhere); the second adds decision windows,
+the default's `--window auto` (chosen on each fold's training videos) and fixed windows beside it.
 """
 
 from __future__ import annotations
@@ -65,7 +68,7 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for name in REPRESENTATIONS:
         for method, preset in jobs:
-            options = {"representations": [name], "methods": [method], "preset": preset}
+            options = {"representations": [name], "methods": [method], "preset": preset, "overrides": {"window": 1}}
             frame, t_frame = cell(args.store, folder / "f", "frame", args.splits, args.seed, **options)
             video, t_video = cell(args.store, folder / "v", "video", args.splits, args.seed, **options)
             label = method if preset == "default" else f"{method} ({preset} preset)"
@@ -74,9 +77,25 @@ def main() -> None:
                 f"| {fmt(video, 'stored')} | {t_frame:.1f} + {t_video:.1f} |",
                 flush=True,
             )
+    decision_windows(args, folder)
     if args.levers:
         levers(args, folder)
     print(f"\ntotal {time.perf_counter() - total:.0f} s")
+
+
+def decision_windows(args, folder: Path) -> None:
+    """The camera-invariant representations with the quick methods, by video, per frame and with windows."""
+    print("\n| representation | method | --window | by video (pooled), rule | by video, stored | s |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for name in (n for n, rep in REPRESENTATIONS.items() if rep.camera_invariant):
+        for method in ("hgb", "logreg"):
+            for window in ("auto", 1, 10, 40):
+                options = {"representations": [name], "methods": [method], "overrides": {"window": window}}
+                video, wall = cell(args.store, folder / "w", "video", args.splits, args.seed, **options)
+                print(
+                    f"| {name} | {method} | {window} | {fmt(video, 'rule')} | {fmt(video, 'stored')} | {wall:.1f} |",
+                    flush=True,
+                )
 
 
 def levers(args, folder: Path) -> None:
@@ -86,13 +105,13 @@ def levers(args, folder: Path) -> None:
     print("| --- | --- | --- | --- | --- |")
     variants = {"none": {}, "--augment mirror": {"augment": ["mirror"]}}
     variants |= {f"--context {k}": {"context": k} for k in (3, 6)}
-    for name in ("invariant", "relative", "absolute", "normalised"):
+    for name in ("geometry", "invariant", "relative", "absolute", "normalised"):
         for method in ("hgb", "mlp"):
             for lever, overrides in variants.items():
-                options = {"representations": [name], "methods": [method], "overrides": overrides}
+                options = {"representations": [name], "methods": [method], "overrides": {"window": 1, **overrides}}
                 video, _ = cell(args.store, folder / "l", "video", args.splits, args.seed, **options)
                 print(f"| {name} | {method} | {lever} | {fmt(video, 'rule')} | {fmt(video, 'stored')} |", flush=True)
-    print("\n| default (invariant / hgb) | by frame, rule | by video (pooled), rule |")
+    print("\n| default (geometry / hgb / --window auto) | by frame, rule | by video (pooled), rule |")
     print("| --- | --- | --- |")
     for module in ("(all modules)", *MODULES):
         overrides = {} if module.startswith("(") else {"without": [module]}

@@ -168,8 +168,8 @@ def test_fewer_videos_than_folds_is_one_clear_line(cli, tmp_path):
 @pytest.mark.parametrize(
     "args,message",
     [
-        (["-r", "relative,pixels"], "error: unknown representation 'pixels'; choose from geometry, invariant, relative, "
-         "absolute, relative-kwan2020, absolute-kwan2020, normalised, all"),
+        (["-r", "relative,pixels"], "error: unknown representation 'pixels'; choose from geometry, invariant, "
+         "relative, absolute, relative-kwan2020, absolute-kwan2020, normalised, all"),
         (["--split-by", "room"], "error: --split-by 'room': choose from frame, video, paper, both"),
         (["--splits", "0"], "error: --splits 0: must be at least 1"),
     ],

@@ -288,7 +288,10 @@ def default_hgb(store_records, tmp_path_factory):
     return fit_method(store_records, make_config(), tmp_path_factory.mktemp("hgb") / "feats.json", QUIET)
 
 
-@pytest.mark.parametrize("representation", [name for name, rep in features.REPRESENTATIONS.items() if rep.camera_invariant])
+INVARIANT_REPRESENTATIONS = [name for name, rep in features.REPRESENTATIONS.items() if rep.camera_invariant]
+
+
+@pytest.mark.parametrize("representation", INVARIANT_REPRESENTATIONS)
 @pytest.mark.parametrize("camera", CAMERAS)
 def test_the_camera_invariant_representations_do_not_depend_on_the_camera(unseen, camera, representation):
     original, _ = feature_matrix(unseen, representation)

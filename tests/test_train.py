@@ -198,8 +198,8 @@ def other_version(tmp_path):
         (
             lambda tmp: write(tmp, synthetic_store(2, 10)),
             ["--representation", "pixels"],
-            "error: unknown representation 'pixels'; choose from geometry, invariant, relative, absolute, relative-kwan2020, "
-            "absolute-kwan2020, normalised, all",
+            "error: unknown representation 'pixels'; choose from geometry, invariant, relative, absolute, "
+            "relative-kwan2020, absolute-kwan2020, normalised, all",
         ),
         (
             lambda tmp: write(tmp, synthetic_store(2, 10)),

@@ -248,7 +248,9 @@ def _invariant(record: FrameRecord) -> list[float]:
 
 # The 11 upper-body keypoints named by arm (holding/other instead of left/right, so that a mirrored scene gives
 # the same columns), then the object; HOLDING_LEFT/HOLDING_RIGHT index the keypoints in that order.
-POINTS = ["nose"] + [f"{arm}_{part}" for part in ("eye", "ear", "shoulder", "elbow", "wrist") for arm in ("holding", "other")]
+POINTS = ["nose"] + [
+    f"{arm}_{part}" for part in ("eye", "ear", "shoulder", "elbow", "wrist") for arm in ("holding", "other")
+]
 POINTS.append("object")
 HOLDING_LEFT = list(range(11))
 HOLDING_RIGHT = [0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9]
@@ -256,7 +258,15 @@ PAIRS = [(a, b) for i, a in enumerate(POINTS) for b in POINTS[i + 1 :]]
 GEOMETRY_NAMES = (
     ["object_present", "person_present", "face_present", "object_w", "object_h", "object_size"]
     + [f"{a}_to_{b}" for a, b in PAIRS]
-    + ["face_size", "object_over_face", "ear_distance", "nose_across", "nose_height", "object_elbow_dx", "object_elbow_dy"]
+    + [
+        "face_size",
+        "object_over_face",
+        "ear_distance",
+        "nose_across",
+        "nose_height",
+        "object_elbow_dx",
+        "object_elbow_dy",
+    ]
     + ["object_in_torso", "object_w_over_h", "object_score", "person_score", "mean_raw_confidence"]
 )
 

@@ -81,7 +81,9 @@ def windowed(predictor):
     return WindowedPredictor(predictor) if predictor.config.window > 1 else predictor
 
 
-def fit_windowed(records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path, reporter: Reporter):
+def fit_windowed(
+    records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path, reporter: Reporter
+):
     """Fit with `fit` and `config.window`, choosing the window first when it is "auto"."""
     window = choose_window(records, config, fit, store_dir) if config.window == "auto" else config.window
     return windowed(fit(records, config.model_copy(update={"window": window}), store_dir, reporter))
@@ -108,4 +110,3 @@ def choose_window(records: Sequence[FrameRecord], config: TrainConfig, fit: Meth
         for window in WINDOWS
     ]
     return WINDOWS[int(np.argmin(briers))]
-

@@ -79,7 +79,9 @@ class SplitMetrics(MetricValues):
     n_train: int
     n_test: int
     confusion: list[list[int]] = Field(description="[[tn, fp], [fn, tp]]")
-    window: int | None = Field(default=None, description="the decision window this split's model used; None in old files")
+    window: int | None = Field(
+        default=None, description="the decision window this split's model used; None in old files"
+    )
 
 
 class VideoResult(Strict):

@@ -14,9 +14,9 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.learning.inputs import link_videos
-from handover_cli.learning.windows import fit_windowed
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
+from handover_cli.learning.windows import fit_windowed
 from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -118,7 +118,8 @@ def _meta(store_path: Path, config: dict) -> ArtifactMeta:
 
 
 def _summary(metrics: TrainMetrics, out_dir: Path) -> Table:
-    table = Table(title=f"{metrics.method} on {metrics.representation} -> {out_dir}", title_justify="left")
+    window = f", window {metrics.training.window}" if metrics.training.window else ""
+    table = Table(title=f"{metrics.method} on {metrics.representation}{window} -> {out_dir}", title_justify="left")
     for column in ("part", "frames", "accuracy", "precision", "recall", "F1", "ROC-AUC", "tn fp / fn tp"):
         table.add_column(column)
     parts: list[tuple[str, SplitMetrics | None]] = [("training", metrics.training), ("validation", metrics.validation)]

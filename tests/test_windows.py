@@ -1,0 +1,204 @@
+"""Decision windows (`--window`): exact window means, the automatic choice made on training videos only, and
+the same numbers from a store, a saved model and a video fed a frame at a time."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+from helpers import BOX, frame
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.learning import windows
+from handover_cli.learning.inputs import link_videos
+from handover_cli.learning.methods import METHODS, load_predictor
+from handover_cli.learning.presets import default_window, make_config
+from handover_cli.learning.windows import WindowedPredictor, choose_window, window_means
+from handover_cli.schemas import FeatureStore, FrameRecord, TrainConfig
+from handover_cli.stages.evaluate import evaluate
+from handover_cli.stages.predict_session import PredictConfig, PredictSession
+from handover_cli.stages.train import fit_method
+
+
+def record(video: str, index: int, label: int, with_object: bool = True) -> FrameRecord:
+    made = frame(objects=(BOX,) if with_object else (), label=label)
+    return made.model_copy(update={"video_name": video, "frame": index})
+
+
+class Given:
+    """A fake fitted model: each frame's probability is given by key."""
+
+    def __init__(self, config: TrainConfig, probabilities: dict[str, float]):
+        self.config = config
+        self.probabilities = probabilities
+
+    def predict_proba(self, records):
+        return np.asarray([self.probabilities[r.key] for r in records], dtype=np.float32)
+
+
+def linked(records: list[FrameRecord]) -> list[FrameRecord]:
+    link_videos(records)
+    return records
+
+
+def test_a_window_is_the_mean_over_the_frame_and_the_ones_before_it_in_its_video():
+    records = linked([record("a", i, 1, with_object=i != 2) for i in range(5)] + [record("b", 0, 0), record("b", 1, 0)])
+    given = dict(zip(map(id, records), [0.2, 0.4, 0.9, 0.6, 1.0, 0.1, 0.3], strict=True))
+    # under the no-object rule a frame without an object is 0 and stays out of the windows around it
+    assert window_means(records, 3, given, no_object_rule=True).tolist() == pytest.approx(
+        [0.2, 0.3, 0.0, 0.5, 0.8, 0.1, 0.2]
+    )
+    assert window_means(records, 3, given, no_object_rule=False).tolist() == pytest.approx(
+        [0.2, 0.3, 0.5, 1.9 / 3, 2.5 / 3, 0.1, 0.2]
+    )
+    assert window_means(records, 1, given, no_object_rule=False).tolist() == pytest.approx(list(given.values()))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    probabilities=st.lists(st.floats(0.0, 1.0), min_size=1, max_size=30),
+    present=st.lists(st.booleans(), min_size=30, max_size=30),
+    window=st.integers(1, 50),
+    rule=st.booleans(),
+)
+def test_a_window_mean_stays_within_the_probabilities_of_its_window(probabilities, present, window, rule):
+    records = linked([record("a", i, 1, with_object=present[i]) for i in range(len(probabilities))])
+    given_ = dict(zip(map(id, records), probabilities, strict=True))
+    means = window_means(records, window, given_, no_object_rule=rule)
+    for row, mean in enumerate(means):
+        if rule and not present[row]:
+            assert mean == 0.0
+            continue
+        start = max(0, row - window + 1)
+        inside = [probabilities[i] for i in range(start, row + 1) if present[i] or not rule]
+        assert min(inside) - 1e-6 <= mean <= max(inside) + 1e-6
+        assert 0.0 <= mean <= 1.0
+
+
+def test_a_windowed_predictor_reaches_back_to_frames_it_was_not_given():
+    records = linked([record("a", i, 1) for i in range(4)])
+    config = make_config(method="hgb", window=2)
+    predictor = WindowedPredictor(Given(config, {r.key: p for r, p in zip(records, [0.0, 0.2, 0.4, 1.0], strict=True)}))
+    # only the last frame is asked for: its window still holds the frame before it
+    assert predictor.predict_proba(records[3:]).tolist() == pytest.approx([0.7])
+
+
+def clips(labels_of, n_videos: int = 6, n_frames: int = 60) -> list[FrameRecord]:
+    return linked([record(f"v{v}", i, labels_of(v, i)) for v in range(n_videos) for i in range(n_frames)])
+
+
+def noisy_fit(noise: float):
+    """A fake method whose probability is the label, plus seeded noise, clipped to [0, 1]."""
+
+    def fit(records, config, store_dir, reporter):
+        del store_dir, reporter
+
+        class Noisy:
+            def __init__(self):
+                self.config = config
+
+            def predict_proba(self, test):
+                rng = np.random.default_rng([r.frame for r in test][:1] or [0])
+                labels = np.asarray([r.label for r in test], dtype=np.float32)
+                return np.clip(labels + rng.normal(0, noise, len(test)), 0, 1).astype(np.float32)
+
+        return Noisy()
+
+    return fit
+
+
+def test_auto_takes_a_long_window_when_labels_hold_for_whole_videos():
+    records = clips(lambda v, i: v % 2)
+    assert choose_window(records, make_config(window="auto"), noisy_fit(0.45), None) == 40
+
+
+def test_auto_decides_per_frame_when_labels_change_every_frame():
+    records = clips(lambda v, i: (v + i) % 2)
+    assert choose_window(records, make_config(window="auto"), noisy_fit(0.1), None) == 1
+
+
+def test_auto_with_too_few_videos_decides_per_frame():
+    records = clips(lambda v, i: i % 2, n_videos=2)
+    assert choose_window(records, make_config(window="auto"), noisy_fit(0.1), None) == 1
+
+
+def test_eval_chooses_each_window_from_that_splits_training_videos_only(monkeypatch, tmp_path):
+    store = write_store(synthetic_store(12, 10, seed=0), tmp_path / "feats.json")
+    original, fits = METHODS["hgb"], []
+
+    def spy(records, config, store_dir, reporter):
+        fits.append(({r.key for r in records}, config.window))
+        return original(records, config, store_dir, reporter)
+
+    monkeypatch.setitem(METHODS, "hgb", spy)
+    metrics = evaluate(store, tmp_path / "eval", split_by="video", n_splits=2)["video"]
+    splits = json.loads((tmp_path / "eval" / "splits.json").read_text())["splits"]
+    # per split: one fit per inner fold (window 1), then the final fit with the chosen window
+    assert len(fits) == 2 * (windows.INNER_FOLDS + 1)
+    for index, split in enumerate(splits):
+        inner, final = fits[index * 6 : index * 6 + 5], fits[index * 6 + 5]
+        assert all(keys <= set(split["train"]) and window == 1 for keys, window in inner)
+        assert final[0] == set(split["train"]) and final[1] in windows.WINDOWS
+        assert metrics.results[0].splits[index].window == final[1]
+
+
+@pytest.fixture(scope="module")
+def store_records(tmp_path_factory) -> list[FrameRecord]:
+    store = synthetic_store(4, 30, seed=3)
+    records = [r for r in store.frames if r.ok and r.label is not None]
+    return linked(records)
+
+
+def test_a_windowed_model_gives_the_same_numbers_saved_and_a_frame_at_a_time(store_records, tmp_path):
+    predictor = fit_method(store_records, make_config(window=5), tmp_path / "feats.json", QUIET)
+    assert isinstance(predictor, WindowedPredictor) and predictor.config.window == 5
+    video = [r for r in store_records if r.video_name == store_records[0].video_name]
+    expected = predictor.predict_proba(video)
+    base = predictor.base.predict_proba(video)
+    present = np.asarray([r.object_detection.selected is not None for r in video])
+    # the fifth frame's window: itself and the four before it (those with an object)
+    assert present[:5].all() and expected[4] == pytest.approx(base[:5].mean())
+
+    predictor.save(tmp_path / "run")
+    loaded = load_predictor(tmp_path / "run")
+    assert loaded.config.window == 5
+    np.testing.assert_allclose(loaded.predict_proba(video), expected, rtol=1e-6)
+
+    out = io.StringIO()
+    session = PredictSession(loaded, PredictConfig(model=tmp_path / "run", events=False), out, None)
+    for each in video:
+        decoded = each.model_copy()
+        decoded.previous = None  # as a frame freshly decoded from the video
+        session.run([decoded], None, [None], from_video=True)
+    streamed = [json.loads(line)["probability"] for line in out.getvalue().splitlines()]
+    np.testing.assert_allclose(streamed, expected, rtol=1e-6)
+
+
+def test_the_default_window_is_auto_for_the_quick_methods_and_one_for_the_paper():
+    assert make_config().window == "auto" and make_config(method="logreg").window == "auto"
+    assert make_config(method="mlp").window == 1 and make_config(preset="paper").window == 1
+    assert default_window("default", "e2e-resnet50") == 1
+    # a checkpoint or run config from before windows loads as deciding per frame
+    assert TrainConfig.model_validate({"representation": "relative", "method": "mlp"}).window == 1
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("0", "error: --window 0: must be auto or a number of frames from 1 to 1000"),
+        ("5000", "error: --window 5000: must be auto or a number of frames from 1 to 1000"),
+        ("soon", "error: --window 'soon': give a number of frames (1 = per frame) or auto"),
+    ],
+)
+@pytest.mark.parametrize("command", ["train", "eval"])
+def test_a_bad_window_is_one_line(cli, tmp_path, command, value, message):
+    store = write_store(FeatureStore(frames=[]), tmp_path / "feats.json")
+    result = cli(command, store, "-o", tmp_path / "run", "--window", value)
+    assert result.exit_code == 1
+    assert result.stderr == message + "\n"
+    assert not (tmp_path / "run").exists()
