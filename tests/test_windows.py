@@ -179,6 +179,21 @@ def test_a_windowed_model_gives_the_same_numbers_saved_and_a_frame_at_a_time(sto
     np.testing.assert_allclose(streamed, expected, rtol=1e-6)
 
 
+def test_a_stream_asks_the_model_once_per_frame(store_records):
+    asked = []
+
+    class Counting(Given):
+        def predict_proba(self, records):
+            asked.extend(r.key for r in records)
+            return super().predict_proba(records)
+
+    video = [r for r in store_records if r.video_name == store_records[0].video_name]
+    predictor = WindowedPredictor(Counting(make_config(window=10), {r.key: 0.5 for r in video}))
+    for index in range(len(video)):
+        predictor.predict_proba(video[index : index + 1])
+    assert asked == [r.key for r in video]
+
+
 def test_the_default_window_is_auto_for_the_quick_methods_and_one_for_the_paper():
     assert make_config().window == "auto" and make_config(method="logreg").window == "auto"
     assert make_config(method="mlp").window == 1 and make_config(preset="paper").window == 1

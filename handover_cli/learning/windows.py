@@ -54,12 +54,18 @@ def window_means(
     return out
 
 
+# Probabilities kept per record object, so a stream fed a frame at a time asks the model once per frame, not
+# once per frame and window (the entry holds the record, so its id is not reused while it is kept).
+CACHED_RECORDS = 4096
+
+
 class WindowedPredictor:
     """A fitted predictor whose probabilities are window means; it saves as the predictor it wraps, whose
     config holds the window."""
 
     def __init__(self, base):
         self.base = base
+        self._cache: dict[int, tuple[FrameRecord, float]] = {}
 
     def __getattr__(self, name: str):
         return getattr(self.base, name)
@@ -70,9 +76,12 @@ class WindowedPredictor:
         for record in records:
             for earlier in lookback(record, window)[1:]:
                 everyone.setdefault(id(earlier), earlier)
-        rows = list(everyone.values())
+        rows = [record for key, record in everyone.items() if key not in self._cache]
         probabilities = self.base.predict_proba(rows) if rows else np.zeros(0, dtype=np.float32)
-        by_id = {id(record): float(p) for record, p in zip(rows, probabilities, strict=True)}
+        self._cache.update((id(record), (record, float(p))) for record, p in zip(rows, probabilities, strict=True))
+        by_id = {key: self._cache[key][1] for key in everyone}
+        while len(self._cache) > CACHED_RECORDS:
+            del self._cache[next(iter(self._cache))]
         return window_means(records, window, by_id, self.base.config.no_object_rule)
 
 
