@@ -7,11 +7,11 @@ import pytest
 from helpers import ANGLES, BOX, KEYPOINTS, frame
 
 from handover_cli.errors import InputError
+from handover_cli.learning.detections import has_object
 from handover_cli.learning.features import (
     REPRESENTATIONS,
     apply_no_object_rule,
     feature_matrix,
-    has_object,
     training_labels,
 )
 from handover_cli.learning.mlp import Standardiser

@@ -23,7 +23,8 @@ from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.io.store import atomic_write_json
 from handover_cli.learning import catalog, features, sklearn_methods
-from handover_cli.learning.features import ANGLE_SENTINEL, INVARIANT_NAMES, feature_matrix, training_labels
+from handover_cli.learning.body_features import INVARIANT_NAMES
+from handover_cli.learning.features import ANGLE_SENTINEL, feature_matrix, training_labels
 from handover_cli.learning.inputs import classifier_inputs, input_names, link_videos, mirror_record, mirrored
 from handover_cli.learning.methods import METHODS, load_predictor
 from handover_cli.learning.metrics import rank_auc, record_labels, score

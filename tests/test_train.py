@@ -11,7 +11,7 @@ from handover_cli import __version__
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
-from handover_cli.learning.features import has_object
+from handover_cli.learning.detections import has_object
 from handover_cli.learning.methods import LOADERS, METHODS, load_predictor
 from handover_cli.learning.metrics import score
 from handover_cli.learning.mlp import fit_mlp, validation_part

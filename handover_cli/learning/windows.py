@@ -15,7 +15,8 @@ import numpy as np
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
-from handover_cli.learning.features import has_object, training_labels
+from handover_cli.learning.detections import has_object
+from handover_cli.learning.features import training_labels
 from handover_cli.learning.splits import n_videos, video_splits
 from handover_cli.schemas import FrameRecord, TrainConfig
 

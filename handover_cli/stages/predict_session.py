@@ -18,7 +18,7 @@ import numpy as np
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import dump_json, read_json
-from handover_cli.learning.features import has_object
+from handover_cli.learning.detections import has_object
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
