@@ -14,15 +14,18 @@ from handover_cli.learning.detections import (
     L_ELBOW,
     L_SHOULDER,
     L_WRIST,
+    MIRRORED_KEYPOINTS,
     R_ELBOW,
     R_SHOULDER,
     R_WRIST,
     body_scale,
+    box_centre,
     elbow_cosine,
     face_side,
     head_angles,
     object_box,
     person_keypoints,
+    selected_score,
     side_of_holding_arm,
     sigmoid,
     upper_body_points,
@@ -71,7 +74,7 @@ def normalised(record: FrameRecord) -> list[float]:
         values[f"{side}_arm_extension"] = float(np.linalg.norm(points[wrist] - points[shoulder])) / scale
     if box is not None:
         x1, y1, x2, y2 = box
-        centre = np.asarray([(x1 + x2) / 2, (y1 + y2) / 2])
+        centre = box_centre(box)
         values["object_w_scaled"] = (x2 - x1) / scale
         values["object_h_scaled"] = (y2 - y1) / scale
         for name, (dx, dy) in zip(KEYPOINTS, (points - centre) / scale, strict=True):
@@ -100,7 +103,7 @@ def invariant(record: FrameRecord) -> list[float]:
     (translation), arms named holding/other and x and angles signed towards the holding side (mirror)."""
     values = dict.fromkeys(INVARIANT_NAMES, 0.0)
     box, points, angles = object_box(record), upper_body_points(record), head_angles(record)
-    centre = None if box is None else np.asarray([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+    centre = box_centre(box)
     values["object_present"] = float(box is not None)
     if points is None:
         return list(values.values())
@@ -158,8 +161,8 @@ POINTS = ["nose"] + [
     f"{arm}_{part}" for part in ("eye", "ear", "shoulder", "elbow", "wrist") for arm in ("holding", "other")
 ]
 POINTS.append("object")
-HOLDING_LEFT = list(range(11))
-HOLDING_RIGHT = [0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9]
+HOLDING_LEFT = list(range(len(UPPER_BODY)))
+HOLDING_RIGHT = MIRRORED_KEYPOINTS[: len(UPPER_BODY)]
 PAIRS = [(a, b) for i, a in enumerate(POINTS) for b in POINTS[i + 1 :]]
 GEOMETRY_NAMES = (
     ["object_present", "person_present", "face_present", "object_w", "object_h", "object_size"]
@@ -189,7 +192,7 @@ def geometry(record: FrameRecord) -> list[float]:
     detection = record.keypoint_detection
     person = detection.pred_boxes[detection.selected]
     scale = body_scale(points, person)
-    centre = None if box is None else np.asarray([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+    centre = box_centre(box)
     side = side_of_holding_arm(points, centre)
     middle = (points[L_SHOULDER] + points[R_SHOULDER]) / 2
     keypoints = person_keypoints(record)
@@ -198,7 +201,7 @@ def geometry(record: FrameRecord) -> list[float]:
         ear_distance=float(np.linalg.norm(points[3] - points[4])) / scale,
         nose_across=side * (points[0][0] - middle[0]) / scale,
         nose_height=(middle[1] - points[0][1]) / scale,
-        person_score=float(detection.scores[detection.selected]) if detection.selected < len(detection.scores) else 0.0,
+        person_score=selected_score(detection),
         mean_raw_confidence=float(np.mean([keypoints[i][2] for i in UPPER_BODY])),
     )
     if face is not None:
@@ -210,7 +213,6 @@ def geometry(record: FrameRecord) -> list[float]:
         width, height = box[2] - box[0], box[3] - box[1]
         _, elbow, _ = ARMS[side]
         xs = sorted((points[L_SHOULDER][0], points[R_SHOULDER][0]))
-        objects = record.object_detection
         values.update(
             object_w=width / scale,
             object_h=height / scale,
@@ -219,7 +221,7 @@ def geometry(record: FrameRecord) -> list[float]:
             object_elbow_dy=(centre[1] - points[elbow][1]) / scale,
             object_in_torso=float(xs[0] <= centre[0] <= xs[1]),
             object_w_over_h=width / max(1.0, height),
-            object_score=float(objects.scores[objects.selected]) if objects.selected < len(objects.scores) else 0.0,
+            object_score=selected_score(record.object_detection),
         )
         if face is not None:
             values["object_over_face"] = math.sqrt(width * height) / face

@@ -16,11 +16,18 @@ KEYPOINTS = [COCO_KEYPOINT_NAMES[i] for i in UPPER_BODY]
 # to (0, 1) without saturating on the common range.
 CONFIDENCE_SCALE = 4.0
 L_SHOULDER, R_SHOULDER, L_ELBOW, R_ELBOW, L_WRIST, R_WRIST = 5, 6, 7, 8, 9, 10
+# COCO keypoint order with left and right swapped (nose stays).
+MIRRORED_KEYPOINTS = [0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15]
 
 
 def object_box(record: FrameRecord) -> list[float] | None:
     detection = record.object_detection
     return None if detection.selected is None else detection.pred_boxes[detection.selected]
+
+
+def box_centre(box: list[float] | None) -> np.ndarray | None:
+    """[cx, cy] of an [x1, y1, x2, y2] box, or None without one."""
+    return None if box is None else np.asarray([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
 
 
 def person_keypoints(record: FrameRecord) -> list[list[float]] | None:
@@ -37,6 +44,11 @@ def head_angles(record: FrameRecord) -> list[float] | None:
         return None
     pose = estimation.predictions[estimation.selected]
     return [pose.yaw, pose.pitch, pose.roll]
+
+
+def selected_score(detection) -> float:
+    """The detector's score of the selected detection (an object or a person); 0 where the store has none."""
+    return float(detection.scores[detection.selected]) if detection.selected < len(detection.scores) else 0.0
 
 
 def has_object(record: FrameRecord) -> bool:

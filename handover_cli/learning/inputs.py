@@ -12,11 +12,9 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from handover_cli.learning.detections import MIRRORED_KEYPOINTS
 from handover_cli.learning.features import ANGLE_SENTINEL, REPRESENTATIONS, feature_matrix, feature_module
 from handover_cli.schemas import FrameRecord, TrainConfig
-
-# COCO keypoint order with left and right swapped (nose stays).
-MIRRORED_KEYPOINTS = [0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15]
 
 
 def link_videos(records: Iterable[FrameRecord]) -> None:
@@ -25,6 +23,14 @@ def link_videos(records: Iterable[FrameRecord]) -> None:
     for record in sorted(records, key=lambda r: (r.video_name, r.frame)):
         record.previous = last.get(record.video_name)
         last[record.video_name] = record
+
+
+def lookback(record: FrameRecord, window: int) -> list[FrameRecord]:
+    """`record` and up to window - 1 frames before it in its video (following `link_videos`), nearest first."""
+    chain = [record]
+    while len(chain) < window and chain[-1].previous is not None:
+        chain.append(chain[-1].previous)
+    return chain
 
 
 def kept_columns(names: Sequence[str], without: Sequence[str]) -> list[int]:
@@ -67,12 +73,11 @@ def _context_means(records: Sequence[FrameRecord], x: np.ndarray, config: TrainC
     row_of = {id(record): index for index, record in enumerate(records)}
     windows, earlier = [], []
     for record in records:
-        window = [record]
-        while len(window) <= config.context and window[-1].previous is not None:
-            window.append(window[-1].previous)
-            if id(window[-1]) not in row_of:
-                row_of[id(window[-1])] = len(records) + len(earlier)
-                earlier.append(window[-1])
+        window = lookback(record, config.context + 1)
+        for previous in window[1:]:
+            if id(previous) not in row_of:
+                row_of[id(previous)] = len(records) + len(earlier)
+                earlier.append(previous)
         windows.append([row_of[id(r)] for r in window])
     if earlier:
         more, names = feature_matrix(earlier, config.representation)

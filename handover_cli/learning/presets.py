@@ -81,8 +81,10 @@ def parse_hidden(text: str | None) -> list[int] | None:
 
 def parse_window(text: str | None) -> int | str | None:
     """ "auto" stays; "10" -> 10; None stays None (the preset's)."""
-    if text is None or text.strip() == "auto":
-        return None if text is None else "auto"
+    if text is None:
+        return None
+    if text.strip() == "auto":
+        return "auto"
     if not text.strip().isdigit():
         raise InputError(f"--window {text!r}: give a number of frames (1 = per frame) or auto")
     return int(text)

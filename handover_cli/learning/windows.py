@@ -17,6 +17,7 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.learning.detections import has_object
 from handover_cli.learning.features import training_labels
+from handover_cli.learning.inputs import lookback
 from handover_cli.learning.splits import n_videos, video_splits
 from handover_cli.schemas import FrameRecord, TrainConfig
 
@@ -27,14 +28,6 @@ MIN_VIDEOS = 3
 
 # A method's fit: (records, config, store_dir, reporter) -> its predictor
 MethodFit = Callable[[Sequence[FrameRecord], TrainConfig, Path, Reporter], object]
-
-
-def lookback(record: FrameRecord, window: int) -> list[FrameRecord]:
-    """`record` and up to window - 1 frames before it in its video, nearest first."""
-    chain = [record]
-    while len(chain) < window and chain[-1].previous is not None:
-        chain.append(chain[-1].previous)
-    return chain
 
 
 def window_means(
