@@ -6,13 +6,12 @@ store's lock and onto the files as they are then: audit trail, then store), `GET
 the dataset folder only, never to another site's page).
 
 Every answer the server gives on its own is JSON (`{"error": "..."}` for 4xx; the bodies and answers are
-`labels.api`); no request can crash it. On a loopback address only a loopback `Host` is answered (`is_loopback`, the
-one check of what counts as this machine).
+`labels.api`); no request can crash it. On a loopback address only a loopback `Host` is answered, and a label
+change with a foreign `Origin` is refused (`handover_cli.loopback`, shared with the live preview).
 """
 
 from __future__ import annotations
 
-import ipaddress
 import json
 import os
 import socket
@@ -21,11 +20,12 @@ from collections.abc import Callable
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from urllib.parse import parse_qs, unquote, urlsplit
+from urllib.parse import parse_qs, unquote
 
 from handover_cli.errors import HandoverError, OutputError
 from handover_cli.labels.api import ApiError, LabelRequest, frame_answer, frames_answer, label_request
 from handover_cli.labels.book import Assignment, LabelBook, current_user
+from handover_cli.loopback import foreign_host, foreign_origin, is_loopback
 
 STATIC_DIR = Path(__file__).parent / "static"
 STATIC_TYPES = {
@@ -42,16 +42,6 @@ IMAGE_TYPES = {
     ".gif": "image/gif",
 }
 MAX_BODY = 1 << 20  # a label request for every one of 2,500 frames is about 60 KB
-
-
-def is_loopback(host: str) -> bool:
-    """`localhost` or a loopback address (127.0.0.0/8, ::1): a name only this machine reaches."""
-    if host.lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class LabellerServer(ThreadingHTTPServer):
@@ -171,11 +161,8 @@ class LabellerHandler(BaseHTTPRequestHandler):
 
     def _check_host(self) -> None:
         """On loopback, only a loopback Host (a page on another site re-pointing its DNS here gets 403)."""
-        if not self.server.loopback:
-            return
-        host = (self.headers.get("Host") or "").strip()
-        name = host.rsplit(":", 1)[0] if not host.startswith("[") else host[1:].split("]", 1)[0]
-        if not is_loopback(name):
+        host = foreign_host(self.headers, self.server.server_address[0])
+        if host is not None:
             raise ApiError(HTTPStatus.FORBIDDEN, f"Host {host!r} is not this labeller; open {self.server.url}")
 
     # --- methods ---
@@ -242,8 +229,8 @@ class LabellerHandler(BaseHTTPRequestHandler):
         content_type = (self.headers.get("Content-Type") or "").split(";")[0].strip().lower()
         if content_type != "application/json":
             raise ApiError(HTTPStatus.UNSUPPORTED_MEDIA_TYPE, "send the body as Content-Type: application/json")
-        origin = self.headers.get("Origin")
-        if origin is not None and urlsplit(origin).netloc != (self.headers.get("Host") or ""):
+        origin = foreign_origin(self.headers)
+        if origin is not None:
             raise ApiError(HTTPStatus.FORBIDDEN, f"requests from {origin} may not change labels")
         if self.headers.get("Transfer-Encoding"):
             self.close_connection = True

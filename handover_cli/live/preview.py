@@ -1,6 +1,7 @@
 """`predict --preview PORT`: the annotated live frames as an MJPEG page on 127.0.0.1 (OpenCV here is headless,
 so the browser is the window). Only the newest frame is kept; a slow viewer skips frames, it never slows
-the pipeline."""
+the pipeline. Only this machine's pages see the camera: a foreign `Host` (DNS rebinding), a foreign `Origin` or a
+cross-site fetch gets 403 (`handover_cli.loopback`, shared with the labeller)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import cv2
 import numpy as np
 
 from handover_cli.errors import OutputError
+from handover_cli.loopback import foreign_host, foreign_origin
 
 HOST = "127.0.0.1"
 BOUNDARY = "handover-frame"
@@ -81,7 +83,10 @@ def _handler(preview: Preview) -> type[BaseHTTPRequestHandler]:
 
         def do_GET(self) -> None:
             path = self.path.split("?", 1)[0]
-            if path == "/":
+            refused = self._refused()
+            if refused is not None:
+                self._send(HTTPStatus.FORBIDDEN, "text/plain", f"{refused}; open {preview.url}\n".encode())
+            elif path == "/":
                 self._send(HTTPStatus.OK, "text/html; charset=utf-8", PAGE.encode())
             elif path == "/frame.jpg":
                 _, jpeg = preview.newest(-1, 0)
@@ -93,6 +98,18 @@ def _handler(preview: Preview) -> type[BaseHTTPRequestHandler]:
                 self._stream()
             else:
                 self._send(HTTPStatus.NOT_FOUND, "text/plain", b"not found\n")
+
+        def _refused(self) -> str | None:
+            """Why another site's page may not have this request answered, or None."""
+            host = foreign_host(self.headers, HOST)
+            if host is not None:
+                return f"Host {host!r} is not this preview"
+            origin = foreign_origin(self.headers)
+            if origin is not None:
+                return f"requests from {origin} are not answered"
+            if (self.headers.get("Sec-Fetch-Site") or "").strip().lower() == "cross-site":
+                return "the camera is not shown to other sites"
+            return None
 
         def _send(self, status: HTTPStatus, kind: str, body: bytes) -> None:
             self.send_response(status)
