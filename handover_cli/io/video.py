@@ -66,9 +66,14 @@ class TruncatedVideoError(InputError):
         self.decoded = decoded
         end = math.floor(decoded / info.fps * 100) / 100  # rounded down, so the hint stops before the damage
         super().__init__(
-            f"{info.path}: video is truncated or corrupt: only {decoded} of its {info.frame_count} frames decode; "
+            f"{info.path}: {truncation(decoded, info.frame_count)}; "
             f"re-encode it, or pass --end {end:.2f} to keep the frames that decode"
         )
+
+
+def truncation(decoded: int, frame_count: int) -> str:
+    """How a video that decodes short of its declared frame count is reported (predict of a file or a --source)."""
+    return f"video is truncated or corrupt: only {decoded} of its {frame_count} frames decode"
 
 
 def _open(path: Path) -> cv2.VideoCapture:

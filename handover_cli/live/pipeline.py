@@ -4,13 +4,16 @@ The reader thread (`sources.Reader`) keeps the newest frame; the loop takes it w
 it is older than `--max-latency`, runs perception and the model on it, smooths, and writes one JSON line per
 frame (a `LivePredictionLine`, flushed) and the `handover_start` / `handover_end` events (`LiveOnsetEvent`).
 Each line carries the frame's capture time, decision time and latency. Source faults end the run in one line
-with the output complete up to the last frame; Ctrl-C ends it with a one-line summary.
+with the output complete up to the last frame; Ctrl-C, or SIGTERM (how systemd and docker stop a service), ends it
+with a one-line summary.
 """
 
 from __future__ import annotations
 
 import collections
 import functools
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -62,6 +65,9 @@ def profile_options(profile: str, options: dict, given: set[str]) -> dict:
     return {**options, **{name: value for name, value in PROFILES[profile].items() if name not in given}}
 
 
+# OpenCV takes a camera index as a C int.
+MAX_CAMERA = 2**31 - 1
+
 LIVE_SOURCES = ("camera", "source")
 LIVE_ONLY = ("realtime", "max_latency", "stall_timeout", "events_only", "preview")
 
@@ -91,14 +97,34 @@ def source_opener(
     if annotate is not None:
         raise InputError("--annotate: not for live input; watch a live run with --preview PORT")
     if camera is not None:
-        if camera < 0:
-            raise InputError(f"--camera {camera}: must be a camera index, 0 or more")
+        if not 0 <= camera <= MAX_CAMERA:
+            raise InputError(f"--camera {camera}: must be a camera index, 0 to {MAX_CAMERA}")
         if realtime:
             raise InputError("--realtime: plays a --source video file at its own rate; a camera is live already")
         return lambda: open_camera(camera)
     if realtime and "://" in url:
         raise InputError("--realtime: plays a --source video file at its own rate; a stream is live already")
     return lambda: open_stream(url, realtime)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C's KeyboardInterrupt would be, so that the run ends the same way."""
+
+
+class _SigtermStops:
+    """The SIGTERM handler while a live run is on: the first signal raises Terminated in the main thread; later
+    ones, and any after `disarm` (the run is ending anyway), are ignored so that the output is finished."""
+
+    def __init__(self):
+        self.armed = True
+
+    def __call__(self, signum, frame) -> None:
+        if self.armed:
+            self.armed = False
+            raise Terminated
+
+    def disarm(self) -> None:
+        self.armed = False
 
 
 @dataclass
@@ -108,6 +134,7 @@ class LiveSummary:
     skipped: int = 0  # older than --max-latency when their turn came
     events: int = 0
     interrupted: bool = False
+    stopped_by: str = "Ctrl-C"  # or SIGTERM
     latency_total: float = 0.0
     latencies: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=LATENCY_WINDOW))
     decided: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=FPS_WINDOW))
@@ -132,7 +159,7 @@ class LiveSummary:
         return (len(self.decided) - 1) / span if span > 0 else 0.0
 
     def line(self) -> str:
-        how = "stopped (Ctrl-C)" if self.interrupted else "source ended"
+        how = f"stopped ({self.stopped_by})" if self.interrupted else "source ended"
         return (
             f"{how}: {self.processed} frames processed, {self.dropped} dropped, {self.skipped} skipped "
             f"(older than --max-latency), {self.events} events; "
@@ -141,6 +168,8 @@ class LiveSummary:
 
 
 def _fault(source: Source, ended: Ended, frames: int) -> SourceFault:
+    if isinstance(ended.error, SourceFault):  # the source's own words (a truncated file)
+        return ended.error
     if ended.error is not None:
         why = first_line(ended.error)
         return SourceFault(f"{source.label}: failed after {frames} frames ({why}); check the camera or stream")
@@ -183,8 +212,9 @@ def run_live(
                 summary.skipped += 1
                 continue
             _step(frame, source, session, perceive, options, events, summary, preview, latest, clock)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         summary.interrupted = True
+        summary.stopped_by = "SIGTERM" if isinstance(stop, Terminated) else "Ctrl-C"
     finally:
         # a read still blocked (a stalled stream) keeps its capture: releasing it under the read is unsafe
         if reader.stop():
@@ -240,8 +270,26 @@ def live_predict(
     modules: dict | None = None,
     reporter: Reporter = QUIET,
 ) -> LiveSummary:
-    """Load the model and the perception modules, open the source, and run until it ends, fails or Ctrl-C.
+    """Load the model and the perception modules, open the source, and run until it ends, fails, Ctrl-C or SIGTERM.
     A fault (SourceFault) is raised after `-o` FILE is written complete up to the last frame."""
+    stops = _SigtermStops()
+    in_main = threading.current_thread() is threading.main_thread()  # only there can a handler be set
+    previous = signal.signal(signal.SIGTERM, stops) if in_main else None
+    try:
+        return _live_predict(open_source, config, options, modules, reporter, stops)
+    finally:
+        if in_main:  # None: a handler set outside Python
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _live_predict(
+    open_source: Callable[[], Source],
+    config: PredictConfig,
+    options: LiveOptions,
+    modules: dict | None,
+    reporter: Reporter,
+    stops: _SigtermStops,
+) -> LiveSummary:
     from handover_cli.stages.extract import detect_frame, load_modules
 
     predictor = load_model(config.model)
@@ -263,6 +311,8 @@ def live_predict(
             except ReaderGone:
                 reporter.notice("stdout was closed by its reader; stopped")
                 return LiveSummary()
+            finally:
+                stops.disarm()  # from here on the output is being finished
     finally:
         if preview is not None:
             preview.close()

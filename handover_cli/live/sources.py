@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from handover_cli.errors import HandoverError, first_line
+from handover_cli.io.video import COUNT_TOLERANCE, truncation
 
 Kind = Literal["camera", "stream", "file"]
 # How long the end of a run waits for the reader thread's read in flight (a camera delivers within a frame).
@@ -61,6 +62,9 @@ class CaptureSource:
         self.fps = float(fps) if np.isfinite(fps) and fps > 0 else None
         self.realtime = realtime and kind == "file" and self.fps is not None
         self.paced = kind != "file" or self.realtime
+        # a file's declared frame count, to tell its end from a truncation (0: the container does not say)
+        count = capture.get(cv2.CAP_PROP_FRAME_COUNT) if kind == "file" else 0
+        self.declared = int(count) if np.isfinite(count) and count > 0 else 0
         self._started: float | None = None
         self._count = 0
 
@@ -69,8 +73,15 @@ class CaptureSource:
             self._started = time.monotonic() if self._started is None else self._started
             time.sleep(max(0.0, self._started + self._count / self.fps - time.monotonic()))
         ok, image = self.capture.read()
-        self._count += 1
-        return image if ok else None
+        if ok:
+            self._count += 1
+            return image
+        if self._count < self.declared - COUNT_TOLERANCE:
+            raise SourceFault(
+                f"{self.label}: {truncation(self._count, self.declared)}; the lines of those frames are kept; "
+                "re-encode it"
+            )
+        return None
 
     def close(self) -> None:
         self.capture.release()
