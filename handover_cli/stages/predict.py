@@ -1,9 +1,10 @@
 """`handover predict`: classify images, folders, videos or feature stores with a trained model.
 
 One JSON line per frame (a `PredictionLine`) goes to stdout or `-o FILE`, in input order; a video's (or a
-store's) frames are classified in frame order, each video with its own smoothing state, and an `OnsetEvent`
-line follows the frame where a video's decision changes. Progress and notices go to stderr only. This module
-turns the inputs into records; `predict_session` classifies them and `predict_output` writes the results.
+store's) frames are classified in frame order, each video of each input with its own state (context, window,
+smoothing), and an `OnsetEvent` line follows the frame where a video's decision changes. Progress and notices go
+to stderr only. This module turns the inputs into records; `predict_session` classifies them and `predict_output`
+writes the results.
 """
 
 from __future__ import annotations
@@ -153,8 +154,10 @@ def predict(
                 paths = [path for path, _kind in group]
                 if is_store:
                     for path in paths:
+                        session.next_input()
                         _predict_store(path, session, reporter)
                 else:
+                    session.next_input()  # one extraction run: its video names are unique (frames.plan_frames)
                     _predict_media(paths, session, config, reporter, modules)
         except ReaderGone:
             reporter.notice("stdout was closed by its reader; stopped")

@@ -2,12 +2,17 @@
 feature model and the object classes it was trained on, and `PredictSession`, which classifies records, smooths
 each video's probabilities in its own state, links temporal context, and writes one `PredictionLine` per frame and
 an `OnsetEvent` where a video's decision changes.
+
+A video's state (its last frame, for context and windows; its smoothing; its onset state) belongs to one input: a
+store, or a run of image/video inputs extracted together. A video of the same name in another input starts afresh.
+Only the MAX_VIDEOS most recent videos keep a state, so a frame costs the same after any number of videos.
 """
 
 from __future__ import annotations
 
 import itertools
 import os
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,16 +22,21 @@ import numpy as np
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
-from handover_cli.io.store import dump_json, read_json
+from handover_cli.io.store import dump_json, read_json, validate
 from handover_cli.learning.detections import has_object
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
-from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine
+from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, TrainConfig
 
 if TYPE_CHECKING:
     from handover_cli.stages.extract_config import ExtractConfig
     from handover_cli.stages.predict_output import Annotator
+
+
+# Videos whose state is kept; past it the least recently seen is dropped. Inputs come video by video (a store
+# in video order, a live source as one video), so a dropped video is one that is over.
+MAX_VIDEOS = 256
 
 
 @dataclass(frozen=True)
@@ -53,7 +63,15 @@ class PredictSummary:
     missing_images: list[str] = field(default_factory=list)
 
 
+@dataclass
+class _VideoState:
+    smoother: Smoother
+    detector: OnsetDetector
+    last: FrameRecord | None = None  # its latest frame, which the next one follows
+
+
 def load_model(run_dir: Path) -> Predictor:
+    """The run folder's feature model, its config.json checked against it (one line where they disagree)."""
     run_dir = Path(run_dir)
     if not run_dir.exists():
         raise InputError(f"{run_dir}: no such model folder; give the folder `handover train -o` wrote")
@@ -65,18 +83,46 @@ def load_model(run_dir: Path) -> Predictor:
             f"{run_dir}: method {predictor.config.method} classifies pixels, not features; "
             "`handover predict` takes feature models (--method mlp)"
         )
+    trained_object_classes(run_dir, predictor.config)
     return predictor
 
 
-def trained_object_classes(run_dir: Path) -> list[str]:
-    """The object classes a model was trained on, as its run's config.json records them; [] when it cannot tell."""
+def trained_object_classes(run_dir: Path, checkpoint: TrainConfig | None = None) -> list[str]:
+    """The object classes a model was trained on, as its run's config.json records them; [] when the folder has
+    none (made by hand). A config.json that is damaged, or whose settings are not the checkpoint's (`checkpoint`),
+    is refused in one line: its classes choose what extraction detects."""
     path = Path(run_dir) / "config.json"
-    try:
-        config = read_json(path, "run config") if path.is_file() else {}
-    except InputError:
+    if not path.is_file():
         return []
-    recorded = config.get("meta", {}).get("config", {}) if isinstance(config, dict) else {}
-    return list(recorded.get("object_classes") or [])
+    try:
+        data = read_json(path, "run config")
+        if not isinstance(data, dict) or data.get("kind") != "run_config":
+            raise InputError(f"{path}: not a run config")
+        run = validate(path, RunConfig, data)
+    except InputError as err:
+        raise InputError(f"{err}; {_RESTORE}") from err
+    classes = run.meta.config.get("object_classes", [])
+    if not isinstance(classes, list) or not all(isinstance(name, str) and name for name in classes):
+        raise InputError(f"{path}: meta.config.object_classes is not a list of class names; {_RESTORE}")
+    if checkpoint is not None:
+        _check_agrees(path, run.train, checkpoint)
+    return list(classes)
+
+
+_RESTORE = "restore the config.json `handover train` wrote beside this model.pt, or train again"
+
+
+def _check_agrees(path: Path, recorded: TrainConfig, checkpoint: TrainConfig) -> None:
+    """config.json's training settings are the checkpoint's (its window may be `auto`: the checkpoint holds the
+    window chosen)."""
+    mine, theirs = recorded.model_dump(), checkpoint.model_dump()
+    if mine["window"] == "auto":
+        mine["window"] = theirs["window"]
+    for name, value in mine.items():
+        if value != theirs[name]:
+            raise InputError(
+                f"{path}: train.{name} is {value!r} but model.pt was trained with {theirs[name]!r}; {_RESTORE}"
+            )
 
 
 def check_object_classes(classes: Sequence[str], trained: Sequence[str], where: str, reporter: Reporter) -> None:
@@ -100,9 +146,12 @@ class PredictSession:
         self.annotator = annotator
         self.base = (config.output.parent if config.output is not None else Path(".")).resolve()
         self.summary = PredictSummary()
-        self._smoothers: dict[str, Smoother] = {}
-        self._detectors: dict[str, OnsetDetector] = {}
-        self._last: dict[str, FrameRecord] = {}
+        self._videos: OrderedDict[tuple[int, str], _VideoState] = OrderedDict()
+        self._input = 0
+
+    def next_input(self) -> None:
+        """The records that follow come from another input: its videos start afresh, whatever their names."""
+        self._input += 1
 
     def emit_events(self, from_video: bool) -> bool:
         return self.events if self.events is not None else from_video or self.smoothing.method != "none"
@@ -120,7 +169,7 @@ class PredictSession:
         self._link(ok)
         probabilities = iter(self._probabilities(ok))
         values = iter(self._feature_rows(ok))
-        self._trim()
+        self._trim(ok)
         events = self.emit_events(from_video)
         images = itertools.repeat(None, len(records)) if images is None else images
         for record, image, file in zip(records, images, files, strict=True):
@@ -145,22 +194,35 @@ class PredictSession:
         self._link([record])
         (probability,) = self._probabilities([record])
         (features,) = self._feature_rows([record])
-        self._trim()
+        self._trim([record])
         return self.decide(record, None, probability, features, events)
+
+    def _video(self, record: FrameRecord) -> _VideoState:
+        """The state of the record's video in the current input (made on its first frame), now the most recent."""
+        key = (self._input, record.video_name)
+        state = self._videos.get(key)
+        if state is None:
+            state = self._videos[key] = _VideoState(Smoother(self.smoothing), OnsetDetector(record.video_name))
+            while len(self._videos) > MAX_VIDEOS:
+                self._videos.popitem(last=False)
+        else:
+            self._videos.move_to_end(key)
+        return state
 
     def _link(self, records: Sequence[FrameRecord]) -> None:
         """Temporal context: each record (in frame order per video) follows the previous frame of its video,
         also one given in an earlier call (a video or a stream is classified a frame at a time)."""
         for record in records:
-            record.previous = self._last.get(record.video_name)
-            self._last[record.video_name] = record
+            state = self._video(record)
+            record.previous, state.last = state.last, record
 
-    def _trim(self) -> None:
-        """Keep only as many previous frames as the model looks back (its context, over its window), so a long
-        run holds no chain."""
+    def _trim(self, records: Sequence[FrameRecord]) -> None:
+        """Keep only as many previous frames as the model looks back (its context, over its window) behind the
+        latest frame of each video in `records`, so a long run holds no chain and a frame walks only its own."""
         config = self.predictor.config
-        for record in self._last.values():
-            for _ in range(getattr(config, "context", 0) + getattr(config, "window", 1) - 1):
+        depth = getattr(config, "context", 0) + getattr(config, "window", 1) - 1
+        for record in {record.video_name: record for record in records}.values():
+            for _ in range(depth):
                 if record.previous is None:
                     break
                 record = record.previous
@@ -172,7 +234,7 @@ class PredictSession:
         """A classified record's line (smoothed in its video's state) and the onset event it causes, if any."""
         smoothed = decision = None
         if record.ok:
-            smoothed, decision = self._smoother(record.video_name).update(probability)
+            smoothed, decision = self._video(record).smoother.update(probability)
         line = PredictionLine(
             key=record.key,
             video_name=record.video_name,
@@ -188,7 +250,7 @@ class PredictSession:
         )
         event = None
         if decision is not None and events:
-            found = self._detector(record.video_name).update(decision, record.frame, record.time_s)
+            found = self._video(record).detector.update(decision, record.frame, record.time_s)
             event = OnsetEvent(**found) if found is not None else None
         return line, event
 
@@ -205,12 +267,6 @@ class PredictSession:
             return [{} for _ in records]
         matrix, names = classifier_inputs(records, self.predictor.config)
         return [dict(zip(names, (round(float(v), 4) for v in row), strict=True)) for row in matrix]
-
-    def _smoother(self, video: str) -> Smoother:
-        return self._smoothers.setdefault(video, Smoother(self.smoothing))
-
-    def _detector(self, video: str) -> OnsetDetector:
-        return self._detectors.setdefault(video, OnsetDetector(video))
 
     def _count(self, decision: int | None) -> None:
         self.summary.frames += 1
