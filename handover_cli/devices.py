@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 from typing import TYPE_CHECKING, Annotated
 
@@ -46,3 +47,25 @@ def resolve_device(requested: str) -> torch.device:
     if kind == "mps" and not mps:
         raise InputError("--device mps: Apple's MPS backend is not available; use --device cpu (or auto)")
     return torch.device(requested)
+
+
+def free_memory(device: torch.device) -> int | None:
+    """Bytes a new allocation on `device` can take now without pushing others out (the CPU: the memory Linux calls
+    available, else what is free); None where it cannot tell (MPS, an unknown platform)."""
+    import torch
+
+    if device.type == "cuda":
+        return int(torch.cuda.mem_get_info(device)[0])
+    if device.type != "cpu":
+        return None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None

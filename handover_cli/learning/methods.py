@@ -72,14 +72,20 @@ def load_predictor(run_dir: Path) -> Predictor:
         return windowed(LOADERS[method](checkpoint, run_dir))
     except ValidationError as err:
         raise InputError(f"{path}: damaged {method} checkpoint ({first_problem(err)}); train it again") from err
-    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as err:
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as err:
         raise InputError(
             f"{path}: damaged {method} checkpoint ({type(err).__name__}: {first_line(err)}); train it again"
         ) from err
 
 
 def _format_message(path: Path, checkpoint: dict) -> str:
-    version = checkpoint.get("toolkit_version")
+    found, version = checkpoint.get("format"), checkpoint.get("toolkit_version")
+    # Every version writes a whole number, and this one writes CHECKPOINT_FORMAT: anything else is damage.
+    if type(found) is not int or version == __version__:
+        return (
+            f"{path}: damaged checkpoint (format {found!r} is not the format number {CHECKPOINT_FORMAT} that "
+            f"handover {__version__} writes); train the model again"
+        )
     writer = f"handover {version}" if isinstance(version, str) else "an unknown version"
     return (
         f"{path}: checkpoint format {checkpoint.get('format')!r} was written by {writer}; handover {__version__} "

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from handover_cli.console import Reporter
-from handover_cli.devices import resolve_device
+from handover_cli.devices import free_memory, resolve_device
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, training_labels
@@ -25,6 +25,8 @@ from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
 
 CHECKPOINT = "model.pt"
 PREDICT_BATCH = 4096
+# Training may take at most this share of the memory the device has free: the rest of the machine keeps running.
+MEMORY_SHARE = 0.5
 
 
 def feature_checkpoint(method: str, config: TrainConfig, feature_names: Sequence[str], **weights) -> dict:
@@ -94,6 +96,13 @@ class Standardiser:
         missing = x == ANGLE_SENTINEL
         scaled = np.where(missing, 0.0, (x - self.mean) / self.std)
         return np.concatenate([scaled, missing[:, self.flagged]], axis=1).astype(np.float32)
+
+    def check(self, n_columns: int) -> None:
+        """ValueError unless it standardises `n_columns` columns (a checkpoint's, before it is used)."""
+        if not self.mean.shape == self.std.shape == (n_columns,):
+            raise ValueError(f"normalisation mean and std must hold {n_columns} values, one per feature")
+        if not all(0 <= index < n_columns for index in self.flagged):
+            raise ValueError(f"normalisation.flagged holds a column outside 0..{n_columns - 1}")
 
     def to_dict(self) -> dict:
         return {"mean": torch.from_numpy(self.mean), "std": torch.from_numpy(self.std), "flagged": list(self.flagged)}
@@ -226,16 +235,36 @@ def _check_inputs(config: TrainConfig, names: list[str], standardiser: Standardi
     columns = check_input_names(config, names)
     flags = 0
     if standardiser is not None:
-        if not standardiser.mean.shape == standardiser.std.shape == (len(columns),):
-            raise ValueError(f"normalisation mean and std must hold {len(columns)} values, one per feature")
-        if not all(0 <= index < len(columns) for index in standardiser.flagged):
-            raise ValueError(f"normalisation.flagged holds a column outside 0..{len(columns) - 1}")
+        standardiser.check(len(columns))
         flags = len(standardiser.flagged)
     if n_inputs != len(columns) + flags:
         expected = len(columns) + flags
         raise ValueError(
             f"model_args.n_inputs is {n_inputs} but representation {config.representation!r} gives {expected} inputs"
         )
+
+
+def training_bytes(n_inputs: int, hidden: Sequence[int], batch_size: int) -> int:
+    """About the memory training an MLP takes: float32 weights with their gradients, Adam's two moments and the best
+    epoch's copy, and the activations (and their gradients) of the larger of a training and a prediction batch."""
+    widths = [n_inputs, *hidden, 1]
+    parameters = sum(width * after + after for width, after in zip(widths, widths[1:], strict=False))
+    activations = 2 * max(batch_size, PREDICT_BATCH) * sum(widths)
+    return 4 * (5 * parameters + activations)
+
+
+def check_memory(n_inputs: int, config: TrainConfig, device: torch.device) -> None:
+    """One line, before anything is allocated, where training would take more than MEMORY_SHARE of the free memory."""
+    need, free = training_bytes(n_inputs, config.hidden, config.batch_size), free_memory(device)
+    if free is not None and need > MEMORY_SHARE * free:
+        raise InputError(
+            f"--hidden {','.join(map(str, config.hidden))}: training this MLP needs about {_bytes(need)} of memory, "
+            f"more than half of the {_bytes(free)} {device.type} has free; give smaller layers"
+        )
+
+
+def _bytes(n: int) -> str:
+    return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
 
 
 def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter) -> MLPPredictor:
@@ -259,6 +288,7 @@ def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
     if standardiser is not None:
         x_fit, x_val = standardiser.transform(x_fit), standardiser.transform(x_val)
     history = History(val_keys=[record.key for record, held in zip(records, val, strict=True) if held])
+    check_memory(x_fit.shape[1], config, device)
 
     with fixed_threads():
         torch.manual_seed(config.seed)

@@ -68,19 +68,32 @@ class SklearnPredictor(ABC):
         if missing:
             raise KeyError(f"parameter {missing[0]!r} missing")
         names = check_input_names(config, checkpoint["feature_names"])
+        cls.check(parameters, len(names))
         predictor = cls(config, names, parameters)
         predictor.logits(np.zeros((1, len(names)), dtype=np.float32))  # shapes that disagree fail here, not later
         return predictor
+
+    @classmethod
+    @abstractmethod
+    def check(cls, parameters: dict[str, np.ndarray], n_inputs: int) -> None:
+        """ValueError where `parameters` could not be what a fit made for `n_inputs` inputs, before any is used."""
 
 
 class LogisticPredictor(SklearnPredictor):
     method = "logreg"
     parameter_names = ("mean", "std", "flagged", "coef", "intercept")
 
+    @classmethod
+    def check(cls, parameters: dict[str, np.ndarray], n_inputs: int) -> None:
+        _standardiser(parameters).check(n_inputs)
+
     def logits(self, x: np.ndarray) -> np.ndarray:
         p = self.parameters
-        standardiser = Standardiser(p["mean"], p["std"], [int(i) for i in p["flagged"]])
-        return standardiser.transform(x).astype(np.float64) @ p["coef"] + p["intercept"][0]
+        return _standardiser(p).transform(x).astype(np.float64) @ p["coef"] + p["intercept"][0]
+
+
+def _standardiser(parameters: dict[str, np.ndarray]) -> Standardiser:
+    return Standardiser(parameters["mean"], parameters["std"], [int(i) for i in parameters["flagged"]])
 
 
 class BoostedTreesPredictor(SklearnPredictor):
@@ -89,6 +102,26 @@ class BoostedTreesPredictor(SklearnPredictor):
 
     method = "hgb"
     parameter_names = ("roots", "feature", "threshold", "missing_left", "left", "right", "leaf", "value", "baseline")
+
+    @classmethod
+    def check(cls, parameters: dict[str, np.ndarray], n_inputs: int) -> None:
+        """The arrays are trees: one entry per node, indices in range, and every child after its parent (as a fit
+        numbers them), so that no walk loops and each ends at a leaf within as many steps as there are nodes."""
+        p = parameters
+        nodes = p["leaf"].size
+        for name, (kinds, length) in TREE_ARRAYS.items():
+            size = nodes if length == "nodes" else length
+            if p[name].dtype.kind not in kinds or p[name].ndim != 1 or size not in (None, len(p[name])):
+                count = "" if size is None else f" {size}"
+                raise ValueError(f"hgb trees: {name} is not{count} {KIND_WORDS[kinds]}")
+        roots, inner = p["roots"], np.flatnonzero(~p["leaf"])
+        if not len(roots) or not ((roots >= 0) & (roots < nodes)).all():
+            raise ValueError(f"hgb trees: roots are not one or more nodes of 0..{nodes - 1}")
+        for child in ("left", "right"):
+            if not ((p[child][inner] > inner) & (p[child][inner] < nodes)).all():
+                raise ValueError(f"hgb trees: a split's {child} child is not a later node of 0..{nodes - 1}")
+        if not ((p["feature"][inner] >= 0) & (p["feature"][inner] < n_inputs)).all():
+            raise ValueError(f"hgb trees: a split's feature is not one of the {n_inputs} inputs 0..{n_inputs - 1}")
 
     def logits(self, x: np.ndarray) -> np.ndarray:
         p = self.parameters
@@ -103,6 +136,22 @@ class BoostedTreesPredictor(SklearnPredictor):
             left = np.where(np.isnan(values), p["missing_left"][node], values <= p["threshold"][node])
             node = np.where(inner, np.where(left, p["left"][node], p["right"][node]), node)
         return p["value"][node].sum(axis=1) + p["baseline"][0]
+
+
+# The trees' arrays as a checkpoint holds them: numpy dtype kinds, and how many entries ("nodes": one per node,
+# None: any number).
+TREE_ARRAYS = {
+    "roots": ("iu", None),
+    "feature": ("iu", "nodes"),
+    "threshold": ("f", "nodes"),
+    "missing_left": ("b", "nodes"),
+    "left": ("iu", "nodes"),
+    "right": ("iu", "nodes"),
+    "leaf": ("b", "nodes"),
+    "value": ("f", "nodes"),
+    "baseline": ("f", 1),
+}
+KIND_WORDS = {"iu": "integers", "b": "true/false flags", "f": "numbers"}
 
 
 def _tree_arrays(model: HistGradientBoostingClassifier) -> dict[str, np.ndarray]:
