@@ -10,6 +10,7 @@ extraction it shapes) uses the same translation. Importable without torch, so `-
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from typing import Any, Literal, TypeVar
 
@@ -29,6 +30,10 @@ MAX_BATCH = 1_000_000
 MAX_WIDTH = 65_536
 MAX_ITERATIONS = 10_000_000
 MAX_WINDOW = 1000
+# Adam's weight decay: past 1 it only shrinks the weights to 0, and past float32's range (3.4e38) the loss is NaN.
+MAX_WEIGHT_DECAY = 1000.0
+# A day: beyond it a wait overflows the platform's timeout (threading.TIMEOUT_MAX) and no source is that slow.
+MAX_STALL_S = 86_400.0
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -53,6 +58,13 @@ def option_error(err: ValidationError) -> ConfigError:
     if isinstance(value, dict) or not loc:
         value = NO_VALUE
     return ConfigError(field, _problem(first, _bounds(err.title, loc)), value)
+
+
+def ascii_digits(text: str) -> bool:
+    """Whether `text` is digits 0-9 only, few enough for `int`: `str.isdigit` also takes `²`, which `int` refuses,
+    and `int` refuses more digits than `sys.get_int_max_str_digits()` (4300; 0 is no limit)."""
+    limit = sys.get_int_max_str_digits()
+    return text.isascii() and text.isdigit() and (limit == 0 or len(text) <= limit)
 
 
 def build(model: type[M], /, **values: Any) -> M:
@@ -123,7 +135,7 @@ class TrainConfig(Strict):
     preset: str = "default"
     hidden: list[int] = [256, 128]
     lr: float = Field(default=2e-3, gt=0)
-    weight_decay: float = Field(default=0.0, ge=0)
+    weight_decay: float = Field(default=0.0, ge=0, le=MAX_WEIGHT_DECAY)
     batch_size: int = Field(default=128, ge=1, le=MAX_BATCH)
     epochs: int = Field(default=120, ge=1, le=MAX_EPOCHS)
     patience: int = Field(default=0, ge=0, description="early-stopping patience in epochs; 0 disables it")
@@ -223,7 +235,9 @@ class LiveOptions(Strict):
     model_config = ConfigDict(frozen=True)
 
     max_latency: float | None = Field(default=None, gt=0, description="seconds; older frames are skipped")
-    stall_timeout: float = Field(default=5.0, gt=0, description="seconds without a frame before giving up")
+    stall_timeout: float = Field(
+        default=5.0, gt=0, le=MAX_STALL_S, description="seconds without a frame before giving up"
+    )
     events_only: bool = False
     preview_port: int | None = Field(default=None, ge=0, le=65535, description="0 picks a free port")
 

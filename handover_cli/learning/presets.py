@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from handover_cli.config import TrainConfig, build
+from handover_cli.config import TrainConfig, ascii_digits, build
 from handover_cli.errors import InputError
 from handover_cli.learning.catalog import DEFAULT_METHOD, DEFAULT_REPRESENTATION
 
@@ -74,7 +74,7 @@ def parse_hidden(text: str | None) -> list[int] | None:
     if text is None:
         return None
     parts = [part.strip() for part in text.split(",") if part.strip()]
-    if not all(part.isdigit() and int(part) > 0 for part in parts):
+    if not all(ascii_digits(part) and int(part) > 0 for part in parts):
         raise InputError(f"--hidden {text!r}: give layer sizes as comma-separated positive integers, e.g. 128,64")
     return [int(part) for part in parts]
 
@@ -85,7 +85,7 @@ def parse_window(text: str | None) -> int | str | None:
         return None
     if text.strip() == "auto":
         return "auto"
-    if not text.strip().isdigit():
+    if not ascii_digits(text.strip()):
         raise InputError(f"--window {text!r}: give a number of frames (1 = per frame) or auto")
     return int(text)
 

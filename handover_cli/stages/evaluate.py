@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
+from handover_cli.config import ascii_digits
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
@@ -32,7 +33,7 @@ from handover_cli.learning.metrics import (
     video_bootstrap,
 )
 from handover_cli.learning.presets import default_method, expand_choices, make_config
-from handover_cli.learning.splits import check_split_options, check_splits, make_splits, n_videos
+from handover_cli.learning.splits import MAX_SPLITS, check_split_options, check_splits, make_splits, n_videos
 from handover_cli.render.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -85,9 +86,14 @@ def parse_splits(value: str | int) -> int | str:
     text = str(value).strip().lower()
     if text == "loo":
         return "loo"
-    if not text.lstrip("-").isdigit():
+    digits = text.removeprefix("-")
+    if not ascii_digits(digits):
         raise InputError(f"--splits {value!r}: give a number of splits, or loo (leave one video out)")
-    return int(text[:12])  # bounded: check_split_options names the limit
+    if len(digits.lstrip("0")) > len(str(MAX_SPLITS)):  # out of range, and maybe too long for int(): as given
+        raise InputError(
+            f"--splits {text}: must be {'at least 1' if text.startswith('-') else f'at most {MAX_SPLITS}'}"
+        )
+    return int(text)  # check_split_options checks the range
 
 
 def load_splits(path: Path) -> SplitsFile:
