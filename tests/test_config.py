@@ -16,7 +16,8 @@ from handover_cli.errors import ConfigError
         (TrainConfig, {"batch_size": 2_000_000}, "batch_size", 2_000_000, "must be 1 to 1000000"),
         (TrainConfig, {"val_fraction": 1.0}, "val_fraction", 1.0, "must be in [0, 1)"),
         (TrainConfig, {"threshold": 0.0}, "threshold", 0.0, "must be in (0, 1)"),
-        (TrainConfig, {"weight_decay": -1.0}, "weight_decay", -1.0, "must not be negative"),
+        (TrainConfig, {"weight_decay": -1.0}, "weight_decay", -1.0, "must be in [0, 1000]"),
+        (TrainConfig, {"patience": -1}, "patience", -1, "must not be negative"),
         (TrainConfig, {"lr": float("nan")}, "lr", float("nan"), "must be a finite number"),
         (TrainConfig, {"hidden": [8, 0]}, "hidden", [8, 0], "layer sizes must be positive"),
         (
@@ -26,7 +27,7 @@ from handover_cli.errors import ConfigError
             "colour",
             "must be 'object', 'keypoints', 'head-pose' or 'confidences'",
         ),  # fmt: skip
-        (LiveOptions, {"stall_timeout": 0.0}, "stall_timeout", 0.0, "must be positive"),
+        (LiveOptions, {"stall_timeout": 0.0}, "stall_timeout", 0.0, "must be in (0, 86400]"),
         (SmoothingConfig, {"min_frames": 0}, "min_frames", 0, "must be at least 1"),
     ],
 )
