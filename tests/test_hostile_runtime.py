@@ -510,6 +510,20 @@ def test_the_memory_estimate_counts_the_weights_adam_and_a_batch():
     assert mlp.training_bytes(26, [65536, 65536], 128) > 80 * 2**30  # what `--hidden 65536,65536` asked for
 
 
+def test_an_mlp_checkpoint_naming_huge_layers_is_refused_before_they_are_built(tmp_path, monkeypatch):
+    records = [record for record in synthetic_store(2, 10, seed=0).frames if record.ok]
+    checkpoint = mlp.fit_mlp(records, make_config(method="mlp", hidden=[8], epochs=1), Path("."), QUIET).checkpoint()
+    inputs = checkpoint["model_args"]["n_inputs"]
+    torch.save({**checkpoint, "model_args": {"n_inputs": inputs, "hidden": [65536, 65536]}}, tmp_path / "model.pt")
+    monkeypatch.setattr(mlp, "MLP", None)  # never built
+    with pytest.raises(InputError) as caught:
+        load_predictor(tmp_path)
+    assert str(caught.value) == (
+        f"{tmp_path / 'model.pt'}: damaged mlp checkpoint (ValueError: state_dict.layers.0.weight is not the "
+        f"65536 x {inputs} weights model_args.hidden names); train it again"
+    )
+
+
 def test_a_format_that_is_not_a_number_is_damage_not_another_version(tmp_path, hgb_checkpoint):
     torch.save({**hgb_checkpoint, "format": "1"}, tmp_path / "model.pt")
     with pytest.raises(InputError) as caught:

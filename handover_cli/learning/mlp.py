@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import io
+import itertools
 import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -225,7 +226,9 @@ class MLPPredictor:
         standardiser = Standardiser.from_dict(normalisation) if normalisation is not None else None
         feature_names = list(checkpoint["feature_names"])
         _check_inputs(config, feature_names, standardiser, int(args["n_inputs"]))
-        model = MLP(int(args["n_inputs"]), [int(size) for size in args["hidden"]])
+        hidden = [int(size) for size in args["hidden"]]
+        _check_layers(checkpoint["state_dict"], int(args["n_inputs"]), hidden)
+        model = MLP(int(args["n_inputs"]), hidden)
         model.load_state_dict(checkpoint["state_dict"])
         return cls(config, model, feature_names, standardiser)
 
@@ -244,11 +247,22 @@ def _check_inputs(config: TrainConfig, names: list[str], standardiser: Standardi
         )
 
 
+def _check_layers(state_dict: dict, n_inputs: int, hidden: list[int]) -> None:
+    """The weights hold the layers model_args names (ValueError), checked before the network is built: a damaged
+    model_args naming huge layers would otherwise allocate them."""
+    widths = [n_inputs, *hidden, 1]
+    for index, (width, after) in enumerate(itertools.pairwise(widths)):
+        name = f"layers.{2 * index}.weight"
+        weight = state_dict.get(name)
+        if not isinstance(weight, torch.Tensor) or tuple(weight.shape) != (after, width):
+            raise ValueError(f"state_dict.{name} is not the {after} x {width} weights model_args.hidden names")
+
+
 def training_bytes(n_inputs: int, hidden: Sequence[int], batch_size: int) -> int:
     """About the memory training an MLP takes: float32 weights with their gradients, Adam's two moments and the best
     epoch's copy, and the activations (and their gradients) of the larger of a training and a prediction batch."""
     widths = [n_inputs, *hidden, 1]
-    parameters = sum(width * after + after for width, after in zip(widths, widths[1:], strict=False))
+    parameters = sum(width * after + after for width, after in itertools.pairwise(widths))
     activations = 2 * max(batch_size, PREDICT_BATCH) * sum(widths)
     return 4 * (5 * parameters + activations)
 
