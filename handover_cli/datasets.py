@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import http.client
 import json
+import time
 import urllib.error
 import urllib.request
 from collections.abc import Sequence
@@ -15,11 +16,13 @@ from pathlib import Path
 from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
-from handover_cli.errors import HandoverError, InputError
+from handover_cli.errors import HandoverError, InputError, first_line
 from handover_cli.io.store import atomic_open, sha256_file
 
 DEFAULT_ROOT = Path("datasets")
 CHUNK = 1 << 16
+# The whole download's limit (`--deadline`), whatever the server does: a trickle of bytes never trips a read timeout.
+DEFAULT_DEADLINE_S = 600.0
 
 
 @dataclass(frozen=True)
@@ -137,7 +140,8 @@ class FetchResult:
 def _reason(err: BaseException) -> str:
     """A network failure in a few words: `HTTP 404 Not Found`, `Connection refused`, `timed out`."""
     if isinstance(err, urllib.error.HTTPError):
-        return f"HTTP {err.code} {err.reason}"
+        # A redirect loop's reason is urllib's three-line explanation: its first line says it.
+        return f"HTTP {err.code} {first_line(OSError(err.reason))}"
     if isinstance(err, urllib.error.URLError):
         err = err.reason if isinstance(err.reason, BaseException) else OSError(str(err.reason))
     if isinstance(err, TimeoutError):
@@ -158,12 +162,18 @@ def fetch(
     url: str | None = None,
     timeout: float = 60.0,
     reporter: Reporter = QUIET,
+    deadline: float = DEFAULT_DEADLINE_S,
 ) -> FetchResult:
     """Download dataset `name` to `root/<name>/<file>` from `url` (default: its pinned URL), streamed into a temp
     file beside the target and hashed while written; only a file with the pinned size and sha256 is renamed
-    into place. A file already there is checked, never overwritten."""
+    into place. A file already there is checked, never overwritten. `timeout` bounds each wait for the server,
+    `deadline` the whole download (seconds)."""
     item = spec(name)
     path = item.path(root)
+    if url is not None and not url.strip():
+        raise InputError("--url '': empty; give a mirror's URL, or leave --url out for the pinned one")
+    if not 0 < deadline <= 10**6:
+        raise InputError(f"--deadline {deadline:g}: must be more than 0 and at most 1000000 seconds")
     source = url or item.url
     if path.is_file():
         found = _check_present(item, path)
@@ -175,19 +185,28 @@ def fetch(
             )
         reporter.notice(f"{item.name}: already present at {path} (sha256 verified); nothing downloaded")
         return FetchResult(item.name, path, "present")
+    started = time.monotonic()
     try:
-        response = urllib.request.urlopen(source, timeout=timeout)
+        response = urllib.request.urlopen(source, timeout=min(timeout, deadline))
     except ValueError as err:
         raise InputError(f"--url {source}: not a URL urllib can open ({err})") from err
     except (OSError, http.client.HTTPException) as err:
         raise _unreachable(item, source, path, err) from err
     reporter.notice(f"{item.name}: downloading {source} to {path}")
-    with response, atomic_open(path) as handle:
+    with response, atomic_open(path) as handle, reporter.progress(item.size, item.name, unit="bytes") as advance:
         digest, size = hashlib.sha256(), 0
         # One byte past the pinned size is enough to refuse, so a wrong URL cannot fill the disk.
         while size <= item.size:
+            if time.monotonic() - started > deadline:
+                raise _unreachable(
+                    item,
+                    source,
+                    path,
+                    ConnectionError(f"{size} of {item.size} bytes after the {deadline:g} s --deadline"),
+                )
             try:
-                block = response.read(min(CHUNK, item.size + 1 - size))
+                # read1: whatever has arrived (at most CHUNK), so a slow server still moves the bar and the clock.
+                block = response.read1(min(CHUNK, item.size + 1 - size))
             except (OSError, http.client.HTTPException) as err:
                 raise _unreachable(item, source, path, err) from err
             if not block:
@@ -195,6 +214,7 @@ def fetch(
             digest.update(block)
             handle.write(block)
             size += len(block)
+            advance(len(block))
         if size <= item.size and getattr(response, "length", None):  # announced bytes that never came
             raise _unreachable(item, source, path, ConnectionError(f"connection closed after {size} bytes"))
         if size != item.size or digest.hexdigest() != item.sha256:

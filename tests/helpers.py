@@ -1,6 +1,6 @@
 """Helpers several test modules share (test modules never import one another): the in-process command line,
 hand-made frame records, the small labelled dataset of the label and labeller tests, a labeller served on a free
-port, and the browser checks."""
+port, the browser checks, small videos, and a file server on 127.0.0.1 for downloads."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ import functools
 import http.client
 import json
 import threading
+from collections.abc import Callable
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import cv2
@@ -222,3 +224,55 @@ def write_video(path: Path, fourcc: str, n: int = N) -> Path:
         writer.write(np.full((H, W, 3), level(index), np.uint8))
     writer.release()
     return path
+
+
+# --- a file server on 127.0.0.1, for downloads ------------------------------------------------------------------
+
+
+class FileServer:
+    """Serves `routes` on 127.0.0.1: path -> (body, Content-Length), or path -> a function that answers the request
+    itself (given the handler: a redirect, a slow drip); every request's path is recorded."""
+
+    def __init__(self):
+        self.routes: dict[str, tuple[bytes, int] | Callable[[BaseHTTPRequestHandler], None]] = {}
+        self.requests: list[str] = []
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_GET(self):
+                server.requests.append(self.path)
+                route = server.routes.get(self.path)
+                if route is None:
+                    self.send_error(404)
+                elif callable(route):
+                    route(self)
+                else:
+                    body, length = route
+                    self.send_response(200)
+                    self.send_header("Content-Length", str(length))
+                    self.end_headers()
+                    self.wfile.write(body)
+
+            def log_message(self, *args):
+                pass
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(target=self.httpd.serve_forever, args=(0.01,), daemon=True)
+        self.thread.start()
+
+    def serve(self, path: str, body: bytes, length: int | None = None) -> str:
+        self.routes[path] = (body, len(body) if length is None else length)
+        return self.url(path)
+
+    def answer(self, path: str, respond: Callable[[BaseHTTPRequestHandler], None]) -> str:
+        self.routes[path] = respond
+        return self.url(path)
+
+    def url(self, path: str) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}{path}"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self.thread.join()

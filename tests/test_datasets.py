@@ -6,11 +6,10 @@ from __future__ import annotations
 import hashlib
 import json
 import socket
-import threading
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pytest
+from helpers import FileServer
 
 from handover_cli import datasets
 from handover_cli.errors import HandoverError, InputError
@@ -20,51 +19,11 @@ PAYLOAD = b'[{"video_name": "video_1_ml.json", "frame": 0}]\n'
 WRONG = PAYLOAD.replace(b"0}", b"1}")
 
 
-class Server:
-    """Serves `routes` (path -> (body, Content-Length)); every request's path is recorded."""
-
-    def __init__(self):
-        self.routes: dict[str, tuple[bytes, int]] = {}
-        self.requests: list[str] = []
-        server = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_GET(self):
-                server.requests.append(self.path)
-                if self.path not in server.routes:
-                    self.send_error(404)
-                    return
-                body, length = server.routes[self.path]
-                self.send_response(200)
-                self.send_header("Content-Length", str(length))
-                self.end_headers()
-                self.wfile.write(body)
-
-            def log_message(self, *args):
-                pass
-
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.thread = threading.Thread(target=self.httpd.serve_forever, args=(0.01,), daemon=True)
-        self.thread.start()
-
-    def serve(self, path: str, body: bytes, length: int | None = None) -> str:
-        self.routes[path] = (body, len(body) if length is None else length)
-        return self.url(path)
-
-    def url(self, path: str) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}{path}"
-
-    def close(self):
-        self.httpd.shutdown()
-        self.httpd.server_close()
-        self.thread.join()
-
-
 @pytest.fixture
 def server(monkeypatch):
     for name in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
         monkeypatch.delenv(name, raising=False)
-    served = Server()
+    served = FileServer()
     yield served
     served.close()
 

@@ -1,22 +1,37 @@
-"""`extract --ray`: the store of a Ray run is a local run's, through worker deaths and a killed driver.
+"""`extract --ray`: the store of a Ray run is a local run's, through worker deaths and a killed driver; and what
+a cluster does to the command (token authentication, a pool larger than the CPUs, Ray's own news) stays in one
+line on stderr, with stdout the one-line summary.
 
-One local Ray (2 CPUs) serves every test of the module: starting one costs seconds.
+One cluster, as `ray start --head` makes one (2 CPUs, token authentication on, as Ray 2.60 turns it on for a
+head where a token exists), serves every test of the module, this process as its driver: starting one costs
+seconds. Commands that must see the terminal run in a subprocess driver (`run_cli`).
 """
 
 from __future__ import annotations
 
+import functools
+import io
+import json
 import logging
 import os
+import secrets
+import shutil
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from fake_perception import CONFIG, FakeModule, fake_modules, fake_objects, frames_of, make_frames
+from rich.console import Console
 
-from handover_cli.errors import OutputError
+from handover_cli.console import Reporter
+from handover_cli.errors import InputError, OutputError
 from handover_cli.stages.extract import extract
 from handover_cli.stages.extract_config import ExtractConfig
 from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
@@ -24,17 +39,66 @@ from handover_cli.stages.extract_resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]
 SHADES = (10, 20, 30, 40, 50, 60, 70, 80)
+# The workers import these tests' fakes (pickled by reference), so they need the tests on their path.
+TEST_PATH = os.pathsep.join([str(ROOT), str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")])
+AUTH_ENV = ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")
+
+
+@dataclass(frozen=True)
+class Cluster:
+    address: str  # HOST:PORT of its GCS
+    client: str  # ray://HOST:PORT of its Ray Client server
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _wait_until(ready, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while not ready() and time.monotonic() < deadline:
+        time.sleep(0.2)
 
 
 @pytest.fixture(scope="module")
-def ray_address():
+def ray_cluster():
     ray = pytest.importorskip("ray")
-    with pytest.MonkeyPatch.context() as patch:
-        # The workers import these tests' fakes (pickled by reference), so they need the tests on their path.
-        patch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")]))
-        ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)
-    yield ray.get_runtime_context().gcs_address
-    ray.shutdown()
+    token = secrets.token_hex(32)
+    temp = Path(tempfile.mkdtemp(prefix="ray-", dir="/tmp"))  # short: Ray's socket paths must fit in 107 bytes
+    port, client_port, agent_port = _free_port(), _free_port(), _free_port()
+    log = temp / "head.log"
+    command = [
+        str(Path(sys.executable).with_name("ray")), "start", "--head", "--block", f"--port={port}",
+        f"--ray-client-server-port={client_port}", f"--dashboard-agent-listen-port={agent_port}", "--num-cpus=2",
+        "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}",
+    ]  # fmt: skip
+    env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": token, "PYTHONPATH": TEST_PATH}
+    with log.open("w") as out:
+        head = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        _wait_until(lambda: head.poll() is not None or "Ray runtime started" in log.read_text(), 120)
+        if "Ray runtime started" not in log.read_text():
+            pytest.fail(f"ray start --head did not start: {log.read_text()[-3000:]}")
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setenv("RAY_AUTH_MODE", "token")
+            patch.setenv("RAY_AUTH_TOKEN", token)
+            patch.setenv("PYTHONPATH", TEST_PATH)
+            # Ray read RAY_AUTH_MODE when it was imported; re-read it, as Ray does when it turns auth on itself.
+            ray._raylet.Config.initialize("")
+            ray.init(address=f"127.0.0.1:{port}", logging_level=logging.WARNING, log_to_driver=False)
+            yield Cluster(f"127.0.0.1:{port}", f"ray://127.0.0.1:{client_port}")
+            ray.shutdown()
+        ray._raylet.Config.initialize("")
+    finally:
+        head.terminate()  # `ray start --block` stops what it started
+        try:
+            head.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait()
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 class DiesOnce(FakeModule):
@@ -69,13 +133,40 @@ def fakes(config):
     return fake_modules()
 
 
+def run_cli(modules: str, argv: list[str]) -> None:
+    """Entry point of a subprocess driver: the real command line, its Ray workers on this module's fakes."""
+    from handover_cli.cli import app
+    from handover_cli.stages import extract_ray
+
+    chosen = {"fakes": fakes, "slow": slow_modules}.get(modules) or dying_modules(modules)
+    extract_ray.RayOptions = functools.partial(RayOptions, modules=chosen, block_size=1)
+    app(argv, prog_name="handover")
+
+
+def _driver(function: str, *args, env: dict | None = None, **popen) -> subprocess.Popen:
+    """`test_extract_ray.<function>(*args)` in a subprocess, its stdout and stderr piped apart."""
+    script = (
+        f"import sys; sys.path[:0] = [{str(ROOT / 'tests')!r}]\n"
+        f"import test_extract_ray\ntest_extract_ray.{function}(*{args!r})\n"
+    )
+    pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, "text": True}
+    return subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, env=env, **pipes, **popen)
+
+
 def drive(frames_dir: str, output: str, address: str) -> None:
     """Entry point of the driver the test kills: a slow Ray run connected to the test's Ray."""
     options = RayOptions(address=address, workers=2, block_size=1, modules=slow_modules)
     extract_on_ray([Path(frames_dir)], Path(output), CONFIG, options)
 
 
-def test_ray_store_equals_the_local_store_on_standin_weights(tmp_path, standin_torch_home, ray_address):
+def _wait_for_blocks(driver: subprocess.Popen, sidecar: Path, blocks: int) -> None:
+    """Until the driver's sidecar holds `blocks` finished blocks (after its header line)."""
+    _wait_until(
+        lambda: driver.poll() is not None or sidecar.exists() and len(sidecar.read_text().splitlines()) > blocks, 60
+    )
+
+
+def test_ray_store_equals_the_local_store_on_standin_weights(tmp_path, standin_torch_home, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=(10, 200), size=(64, 48))
     (frames_dir / "clip" / "clip_000009.png").write_bytes(b"not an image")
     config = ExtractConfig(
@@ -95,7 +186,7 @@ def test_ray_store_equals_the_local_store_on_standin_weights(tmp_path, standin_t
     assert not sidecar_path(tmp_path / "ray.json").exists()
 
 
-def test_a_worker_that_dies_has_its_frames_redone(tmp_path, ray_address):
+def test_a_worker_that_dies_has_its_frames_redone(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES)
     marker = tmp_path / "died"
     options = RayOptions(workers=2, block_size=2, modules=dying_modules(str(marker)))
@@ -106,7 +197,7 @@ def test_a_worker_that_dies_has_its_frames_redone(tmp_path, ray_address):
     assert (summary.frames, summary.resumed) == (len(SHADES), 0)
 
 
-def test_a_worker_that_dies_too_often_is_one_line_and_resumable(tmp_path, ray_address):
+def test_a_worker_that_dies_too_often_is_one_line_and_resumable(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:4])
     marker = tmp_path / "died"
     options = RayOptions(workers=1, block_size=4, max_restarts=0, modules=dying_modules(str(marker)))
@@ -119,23 +210,13 @@ def test_a_worker_that_dies_too_often_is_one_line_and_resumable(tmp_path, ray_ad
     assert sidecar_path(tmp_path / "ray.json").exists()
 
 
-def test_a_killed_driver_resumes_on_ray_to_the_same_store(tmp_path, ray_address):
+def test_a_killed_driver_resumes_on_ray_to_the_same_store(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES)
     output = tmp_path / "ray.json"
-    script = (
-        f"import sys; sys.path[:0] = [{str(ROOT / 'tests')!r}]\n"
-        "import test_extract_ray\n"
-        f"test_extract_ray.drive({str(frames_dir)!r}, {str(output)!r}, {ray_address!r})\n"
-    )
-    driver = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stderr=subprocess.PIPE)
-    sidecar = sidecar_path(output)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and driver.poll() is None:
-        if sidecar.exists() and len(sidecar.read_text().splitlines()) >= 3:  # header + two finished blocks
-            break
-        time.sleep(0.05)
+    driver = _driver("drive", str(frames_dir), str(output), ray_cluster.address)
+    _wait_for_blocks(driver, sidecar_path(output), 2)
     driver.send_signal(signal.SIGKILL)
-    assert driver.wait() == -signal.SIGKILL, driver.stderr.read().decode()
+    assert driver.wait() == -signal.SIGKILL, driver.stderr.read()
     assert not output.exists()
     summary = extract_on_ray([frames_dir], output, CONFIG, RayOptions(workers=2, modules=fakes))
     assert 2 <= summary.resumed < len(SHADES)
@@ -149,5 +230,116 @@ def test_without_ray_the_option_says_how_to_install_it(tmp_path, cli, monkeypatc
     result = cli("extract", frames_dir, "-o", tmp_path / "f.json", "--ray", "local")
     assert result.exit_code == 1
     assert result.stderr == (
-        "error: --ray needs Ray, which is not installed: pip install 'handover-cli[ray]' (or pip install ray==2.60.0)\n"
+        "error: --ray needs Ray, which is not installed: pip install 'handover-cli[ray]' "
+        "(or pip install 'ray[client]==2.60.0')\n"
     )
+
+
+def _noticed(run) -> list[str]:
+    """What `run(reporter)` tells the user, line by line."""
+    out = io.StringIO()
+    run(Reporter(console=Console(file=out, width=200)))
+    return [line for line in out.getvalue().splitlines() if line.startswith("ray: ")]
+
+
+def test_more_workers_than_cpus_share_them_instead_of_waiting_for_ever(tmp_path, ray_cluster):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:6])
+    options = RayOptions(workers=3, block_size=1, modules=fakes)
+    notices: list[str] = []
+    # Each of 3 workers asked for 2 // 3 -> 1 CPU of the cluster's 2: the third was never placed, and the run hung.
+    run = threading.Thread(
+        target=lambda: notices.extend(
+            _noticed(lambda r: extract_on_ray([frames_dir], tmp_path / "ray.json", CONFIG, options, reporter=r))
+        ),
+        daemon=True,
+    )
+    run.start()
+    run.join(120)
+    assert not run.is_alive(), "3 workers on 2 CPUs: the run never finished"
+    assert notices == ["ray: 3 workers on cpu (fp32, 0.6666 CPUs each), 6 blocks of 1 frame"]
+    assert len(frames_of(tmp_path / "ray.json")) == 6
+
+
+def test_a_short_plan_is_one_block_of_its_frames_on_one_worker(tmp_path, ray_cluster):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:2])
+    config = CONFIG.model_copy(update={"batch_size": 4})
+    options = RayOptions(workers=2, modules=fakes)
+    notices = _noticed(lambda r: extract_on_ray([frames_dir], tmp_path / "ray.json", config, options, reporter=r))
+    assert notices == ["ray: 1 worker on cpu (fp32, 2 CPUs each), 1 block of 2 frames"]
+
+
+def _without_token() -> dict:
+    return {name: value for name, value in os.environ.items() if name not in AUTH_ENV}
+
+
+def test_a_token_cluster_without_the_token_is_one_line_saying_what_to_set(tmp_path, ray_cluster):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:1])
+    argv = ["extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.address]
+    driver = _driver("run_cli", "fakes", argv, env=_without_token())
+    out, err = driver.communicate(timeout=90)
+    assert (driver.returncode, out) == (1, "")
+    assert err == (
+        f"error: --ray {ray_cluster.address}: the cluster asks for a Ray token (token authentication); set "
+        "RAY_AUTH_MODE=token, with the head's token (`ray get-auth-token` there) in RAY_AUTH_TOKEN or "
+        "~/.ray/auth_token\n"
+    )
+
+
+def test_a_ray_client_address_runs_with_the_extra_and_prints_only_the_summary(tmp_path, ray_cluster):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:2])
+    argv = ["-q", "extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.client]
+    driver = _driver("run_cli", "fakes", argv)
+    out, err = driver.communicate(timeout=120)
+    assert driver.returncode == 0, err
+    assert json.loads(out)["frames"] == 2 and out.count("\n") == 1
+
+
+def test_stdout_stays_the_summary_when_a_worker_dies(tmp_path, ray_cluster):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:4])
+    argv = ["extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.address]
+    driver = _driver("run_cli", str(tmp_path / "died"), argv)
+    out, err = driver.communicate(timeout=120)
+    assert driver.returncode == 0, err
+    assert (tmp_path / "died").exists()
+    # Before: the raylet's "(raylet) A worker died ..." and "Task Worker.run failed ..." lines came first.
+    assert json.loads(out)["frames"] == 4 and out.count("\n") == 1, out
+
+
+def test_ctrl_c_leaves_stdout_empty_and_says_interrupted(tmp_path, ray_cluster):
+    frames_dir = make_frames(tmp_path, shades=SHADES)
+    output = tmp_path / "f.json"
+    argv = ["extract", str(frames_dir), "-o", str(output), "--ray", ray_cluster.address, "--ray-workers", "2"]
+    driver = _driver("run_cli", "slow", argv)
+    _wait_for_blocks(driver, sidecar_path(output), 1)
+    driver.send_signal(signal.SIGINT)
+    out, err = driver.communicate(timeout=60)
+    # Before: killing the workers' pending blocks made the raylet print "(raylet) Task Worker.run failed" on stdout.
+    assert (driver.returncode, out) == (130, "")
+    assert err.endswith("interrupted\n")
+
+
+def test_an_address_that_accepts_but_never_answers_is_one_line_after_the_timeout(tmp_path):
+    pytest.importorskip("ray")
+    with socket.socket() as silent:
+        silent.bind(("", 0))  # every interface: Ray replaces 127.0.0.1 with the node's own address
+        silent.listen()
+        address = f"127.0.0.1:{silent.getsockname()[1]}"
+        started = time.monotonic()
+        driver = _driver("connect_only", address, 6.0, env=_without_token())
+        out, err = driver.communicate(timeout=90)
+    assert time.monotonic() - started < 40
+    assert (driver.returncode, out) == (0, "")
+    # One line, and none of Ray's "Failed to connect to GCS" warnings (one every few seconds, for 20 tries of 40 s).
+    assert err.startswith(f"--ray {address}: cannot connect (Failed to connect to Ray cluster at ")
+    assert err.endswith("); check the address\n") and err.count("\n") == 1, err
+
+
+def connect_only(address: str, timeout: float) -> None:
+    """Entry point of a subprocess: reach `address` as `extract --ray` does, and print the error line."""
+    from handover_cli.stages.extract_ray import RayRunner
+
+    try:
+        with RayRunner(RayOptions(address=address, connect_timeout=timeout)):
+            pass
+    except InputError as err:
+        print(err, file=sys.stderr)

@@ -9,6 +9,7 @@ import typer
 
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
+from handover_cli.errors import InputError
 
 
 @command("slice", aliases=("slice-video",))
@@ -128,6 +129,9 @@ def extract_cmd(
         every=every, fps=fps, start=start, end=end, shard=shard,
     )  # fmt: skip
     if ray is None:
+        for flag, value in (("--ray-workers", ray_workers), ("--ray-gpus-per-worker", ray_gpus_per_worker)):
+            if value is not None:
+                raise InputError(f"{flag}: only with --ray; add --ray local (or auto, or the cluster's address)")
         summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
     else:
         from handover_cli.stages.extract_ray import RayOptions, extract_on_ray

@@ -77,6 +77,9 @@ def datasets_fetch_cmd(
     url: Annotated[
         str | None, typer.Option("--url", metavar="URL", help="A mirror; the pinned sha256 still applies.")
     ] = None,
+    deadline: Annotated[
+        float, typer.Option("--deadline", metavar="S", help="Give up when the download is not done after S seconds.")
+    ] = 600.0,
 ) -> None:
     """Download a dataset to DIR/<name>/ (needs the network), checked against its pinned sha256.
 
@@ -85,7 +88,7 @@ def datasets_fetch_cmd(
     """
     from handover_cli.datasets import fetch
 
-    typer.echo(str(fetch(name, root, url, reporter=reporter()).path))
+    typer.echo(str(fetch(name, root, url, reporter=reporter(), deadline=deadline).path))
 
 
 @command("render-skeleton")

@@ -11,9 +11,10 @@ records come back once), up to `max_restarts` times.
 
 from __future__ import annotations
 
-import logging
+import contextlib
 import math
 import os
+import sys
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
@@ -27,15 +28,20 @@ from handover_cli.errors import HandoverError, InputError, OutputError, first_li
 from handover_cli.io.frames import FramePlan
 from handover_cli.schemas import FrameRecord
 from handover_cli.shards import blocks
-from handover_cli.stages.extract import _Item, _process, _Setup, default_modules, extract
+from handover_cli.stages.extract import _count, _Item, _process, _Setup, default_modules, extract
 from handover_cli.stages.extract_config import ExtractConfig
+from handover_cli.stages.extract_ray_connect import CONNECT_TIMEOUT_S, connect
 from handover_cli.stages.extract_summary import ExtractSummary
 
-INSTALL_HINT = "--ray needs Ray, which is not installed: pip install 'handover-cli[ray]' (or pip install ray==2.60.0)"
+INSTALL_HINT = (
+    "--ray needs Ray, which is not installed: pip install 'handover-cli[ray]' (or pip install 'ray[client]==2.60.0')"
+)
 # Where the workers look for weights: passed on from the driver, so they load what it checked.
 WEIGHT_ENV = ("TORCH_HOME", "HANDOVER_HOPENET_WEIGHTS")
 # Blocks queued per actor: one running, one waiting, so an actor never idles between blocks.
 IN_FLIGHT = 2
+# Ray's resolution of fractional resources: a worker's CPU share is rounded down to it, so the shares fit.
+RESOURCE_STEP = 1e-4
 
 
 def import_ray():
@@ -54,6 +60,7 @@ class RayOptions:
     block_size: int | None = None  # frames per task; default: about four blocks per worker
     max_restarts: int = 3  # per actor, each retrying its blocks
     modules: Callable[[ExtractConfig], dict] = default_modules  # what each actor loads (tests plug in fakes)
+    connect_timeout: float = CONNECT_TIMEOUT_S  # seconds to reach a cluster at an address
 
     def __post_init__(self):
         if self.workers is not None and not 1 <= self.workers <= 4096:
@@ -92,19 +99,14 @@ class RayRunner:
         self.gpus = 0.0
 
     def __enter__(self) -> RayRunner:
-        if not self.ray.is_initialized():
-            try:
-                self.ray.init(
-                    address=self.options.address,
-                    include_dashboard=False,
-                    logging_level=logging.WARNING,
-                    log_to_driver=False,
-                )
-            except (ConnectionError, RuntimeError, ValueError) as err:
-                where = self.options.address or "local"
-                raise InputError(f"--ray {where}: cannot connect ({first_line(err)}); check the address") from err
-            self.started = True
+        # Ray prints its raylet's news (a worker died, a node is short of memory) on stdout, which is for the
+        # command's JSON summary: while Ray runs, stdout is stderr.
+        self._stdout = contextlib.redirect_stdout(sys.stderr)
+        self._stdout.__enter__()
         try:
+            if not self.ray.is_initialized():
+                connect(self.ray, self.options.address, self.options.connect_timeout)
+                self.started = True
             self._size_workers()
         except BaseException:
             self.__exit__()
@@ -112,8 +114,8 @@ class RayRunner:
         return self
 
     def _size_workers(self) -> None:
-        resources = self.ray.cluster_resources()
-        self.cpus, self.cluster_gpus = resources.get("CPU", 1.0), resources.get("GPU", 0.0)
+        self.nodes = [node.get("Resources", {}) for node in self.ray.nodes() if node.get("Alive")]
+        self.cluster_gpus = sum(node.get("GPU", 0.0) for node in self.nodes)
         requested = self.options.gpus_per_worker
         self.gpus = (1.0 if self.cluster_gpus else 0.0) if requested is None else float(requested)
         if self.gpus > self.cluster_gpus:
@@ -123,8 +125,11 @@ class RayRunner:
             )
 
     def __exit__(self, *exc) -> None:
-        if self.started:
-            self.ray.shutdown()
+        try:
+            if self.started:
+                self.ray.shutdown()
+        finally:
+            self._stdout.__exit__(None, None, None)
 
     def device(self, config: ExtractConfig) -> torch.device:
         """The workers' device, decided here (the driver may have no GPU): cuda with GPUs, else the CPU."""
@@ -141,16 +146,19 @@ class RayRunner:
             return self.options.workers
         if self.gpus:
             return max(1, int(self.cluster_gpus // self.gpus))
-        return max(1, sum(1 for node in self.ray.nodes() if node.get("Alive")))
+        return max(1, len(self.nodes))
 
     def batches(
         self, setup: _Setup, config: ExtractConfig, base_dir: Path, reporter: Reporter, done: dict
     ) -> Iterator[list[_Item]]:
         ray, options = self.ray, self.options
-        count = self._workers()
-        size = options.block_size or block_size(len(setup.plan), count, config.batch_size)
+        wanted = self._workers()
+        size = options.block_size or block_size(len(setup.plan), wanted, config.batch_size)
         parts = deque(blocks(setup.plan, size))
-        cpus = max(1.0, float(self.cpus // count))
+        if not parts:
+            return
+        count = min(wanted, len(parts))  # a worker without a block would load the models for nothing
+        cpus = self._cpus_each(count)
         env = {name: os.environ[name] for name in WEIGHT_ENV if name in os.environ}
         actor = ray.remote(Worker).options(
             num_cpus=cpus,
@@ -159,11 +167,15 @@ class RayRunner:
             max_task_retries=options.max_restarts,
             runtime_env={"env_vars": env} if env else None,
         )
+        sizes = sorted({len(part) for part in parts})
+        share = f"{cpus:g} CPU{'' if cpus == 1 else 's'} each"
         reporter.notice(
-            f"ray: {count} worker(s) on {setup.device} ({setup.precision}), {len(parts)} blocks of {size} frames"
+            f"ray: {_count(count, 'worker')} on {setup.device} ({setup.precision}, {share}), "
+            f"{_count(len(parts), 'block')} of {'' if len(sizes) == 1 else 'up to '}{_count(sizes[-1], 'frame')}"
         )
+        threads = max(1, int(cpus))
         workers = [
-            actor.remote(config, setup.device.type, setup.precision, int(cpus), options.modules) for _ in range(count)
+            actor.remote(config, setup.device.type, setup.precision, threads, options.modules) for _ in range(count)
         ]
         slots = deque(worker for worker in workers for _ in range(IN_FLIGHT))
         pending: dict = {}
@@ -185,6 +197,28 @@ class RayRunner:
             for worker in workers:
                 ray.kill(worker)
 
+    def _cpus_each(self, count: int) -> float:
+        """The CPUs each of `count` workers asks for, so that all of them can be placed on the alive nodes at
+        once, each with its GPUs; one line when they cannot."""
+        cpus = [node.get("CPU", 0.0) for node in self.nodes]
+        slots = [int(node.get("GPU", 0.0) / self.gpus + 1e-9) if self.gpus else None for node in self.nodes]
+        share = fit_workers(cpus, slots, count)
+        if share is not None:
+            return share
+        if not self.gpus:
+            raise InputError(f"--ray-workers {count}: the cluster's {sum(cpus):g} CPUs cannot hold {count} workers")
+        room = sum(slot for slot, cpu in zip(slots, cpus, strict=True) if cpu > 0)
+        if not room:
+            most = max((node.get("GPU", 0.0) for node in self.nodes), default=0.0)
+            raise InputError(
+                f"--ray-gpus-per-worker {self.gpus:g}: no node has that many GPUs (the most on one node: {most:g}); "
+                "pass a smaller value, or 0 for CPU workers"
+            )
+        raise InputError(
+            f"--ray-workers {count}: the cluster has room for {_count(room, 'worker')} of {self.gpus:g} GPUs each; "
+            f"pass --ray-workers {room}, or a smaller --ray-gpus-per-worker"
+        )
+
     def _get(self, ref, part: FramePlan) -> list[_Item]:
         """A block's records; a worker that died more than max_restarts times, or a user error raised on a
         worker (e.g. weights missing on its node), is one line."""
@@ -204,6 +238,29 @@ class RayRunner:
                 f"(restarts allowed: {self.options.max_restarts}); "
                 "the finished frames are kept: run the same command to resume"
             ) from None
+
+
+def fit_workers(cpus: Sequence[float], slots: Sequence[int | None], count: int) -> float | None:
+    """The most CPUs (a multiple of RESOURCE_STEP) each of `count` workers can ask for so that all of them are
+    placed at once: node i holds cpus[i] // share of them, and at most slots[i] (its GPUs' room; None: no limit).
+    None when no share fits. Asking for more than fits would leave a worker waiting for ever."""
+
+    def room(share: float) -> int:
+        return sum(
+            min(int(cpu / share + 1e-9), count if slot is None else slot) for cpu, slot in zip(cpus, slots, strict=True)
+        )
+
+    # The best share is one node's CPUs split k ways (rounded down to Ray's step); room shrinks as shares grow.
+    shares = sorted({math.floor(cpu / k / RESOURCE_STEP) * RESOURCE_STEP for cpu in cpus for k in range(1, count + 1)})
+    shares = [share for share in shares if share > 0]
+    low, high = 0, len(shares)
+    while low < high:
+        middle = (low + high) // 2
+        if room(shares[middle]) >= count:
+            low = middle + 1
+        else:
+            high = middle
+    return round(shares[low - 1], 4) if low else None
 
 
 def block_size(frames: int, workers: int, batch_size: int) -> int:

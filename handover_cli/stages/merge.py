@@ -1,12 +1,16 @@
 """`handover merge a.json b.json ... -o all.json`: the stores of one extract run's parts (`--shard K/N`, or
 any split of its inputs) as one store, equal to what a single run would have written.
 
-Stores made with other models, weights, settings or object classes are refused (one line naming the first
-difference), and so is a frame that two stores hold with different records. Labels stay with their frames.
+Stores made with another toolkit version, other models, weights, settings or object classes are refused (one
+line naming the first difference), and so is a frame that two stores hold with different records. Two runs
+over the same frame agree only up to float noise (a batch of other frames, or another thread count, changes
+the last bits of a convolution: measured up to 6e-4 px), so a frame held twice counts as the same when every
+number agrees within `TOLERANCE`. Labels stay with their frames.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +28,9 @@ from handover_cli.stages.extract_summary import folder_prefix
 
 # Settings that may differ between the parts of one run: which part, and what changes speed only.
 MERGE_IGNORES = frozenset({"shard", "shard_of", *RESUME_IGNORES})
+# How far two records' numbers (pixels, degrees, scores) may differ and still be one frame's: float noise of
+# batch make-up and thread count, far below anything a detection means (docs/cluster.md has the measurement).
+TOLERANCE = {"abs_tol": 1e-2, "rel_tol": 1e-4}
 
 
 class MergeSummary(Strict):
@@ -40,6 +47,8 @@ def _config(store: FeatureStore) -> dict[str, Any]:
 
 def _first_difference(first: FeatureStore, other: FeatureStore) -> str | None:
     """What makes `other` another run than `first`, or None."""
+    if other.meta.toolkit_version != first.meta.toolkit_version:
+        return f"another toolkit version (handover {other.meta.toolkit_version} vs {first.meta.toolkit_version})"
     if [m.model_dump() for m in other.meta.models] != [m.model_dump() for m in first.meta.models]:
         return f"other models or weights ({_models(other)} vs {_models(first)})"
     if other.meta.object_classes != first.meta.object_classes:
@@ -74,9 +83,31 @@ def _rebased(record: FrameRecord, store_dir: Path, base_dir: Path) -> FrameRecor
     return record.model_copy(update={"file": relative_file(store_dir / record.file, base_dir)})
 
 
-def _differing_field(a: FrameRecord, b: FrameRecord) -> str:
-    left, right = a.model_dump(), b.model_dump()
-    return next(name for name in left if left[name] != right[name])
+def _disagreement(left: Any, right: Any, where: str = "") -> str | None:
+    """Where two records (as plain data) differ beyond float noise, e.g. `label` or
+    `head_pose_estimation.predictions[0].yaw (12.5 vs 14.0)`; None when they agree."""
+    if isinstance(left, dict) and isinstance(right, dict) and left.keys() == right.keys():
+        found = (_disagreement(left[k], right[k], f"{where}.{k}" if where else k) for k in left)
+        return next((d for d in found if d is not None), None)
+    if isinstance(left, list) and isinstance(right, list):
+        if len(left) != len(right):
+            return f"{where} ({len(left)} vs {len(right)} entries)"
+        found = (_disagreement(a, b, f"{where}[{i}]") for i, (a, b) in enumerate(zip(left, right, strict=True)))
+        return next((d for d in found if d is not None), None)
+    numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (left, right))
+    if numbers and math.isclose(left, right, **TOLERANCE) or left == right:
+        return None
+    return where if where == "label" else f"{where} ({left!r} vs {right!r})"
+
+
+def _refusal(key: str, held: Path, other: Path, difference: str) -> str:
+    if difference == "label":
+        return f"frame {key}: {held} and {other} disagree on its label; relabel one of them, or merge stores of one run"
+    return (
+        f"frame {key}: {held} and {other} disagree on its {difference}, beyond float noise "
+        f"(±{TOLERANCE['abs_tol']:g} or {TOLERANCE['rel_tol']:g} relative); they hold other detections of it: "
+        "merge stores whose frames do not overlap, e.g. the --shard K/N parts of one run"
+    )
 
 
 def merge_stores(
@@ -102,14 +133,12 @@ def merge_stores(
                 merged[record.key] = (record, path)
                 continue
             held, where = merged[record.key]
-            if held != record:
-                raise InputError(
-                    f"frame {record.key}: {where} and {path} disagree on its {_differing_field(held, record)}; "
-                    "relabel one of them, or merge stores of one run"
-                )
+            difference = None if held == record else _disagreement(held.model_dump(), record.model_dump())
+            if difference is not None:
+                raise InputError(_refusal(record.key, where, path, difference))
             duplicates += 1
     records = [record for record, _ in merged.values()]
-    order = first.meta.config.get("shard_of")
+    order = _plan_order(stores)
     if order is not None:
         # The shards' frames back in the whole plan's order: by video as planned, then by frame.
         video_at = {name: i for i, name in enumerate(order["videos"])}
@@ -134,10 +163,16 @@ def merge_stores(
     )
 
 
+def _plan_order(stores: list[FeatureStore]) -> dict | None:
+    """What a shard store keeps of its run's whole plan (`shards.plan_order`), from the first shard among `stores`
+    (a whole run's store, merged with its shards, has none)."""
+    return next((store.meta.config["shard_of"] for store in stores if store.meta.config.get("shard_of")), None)
+
+
 def _inputs(stores: list[FeatureStore], records: list[FrameRecord], base_dir: Path) -> list[InputFile]:
     """Each input as one run would have recorded it: a frames folder without a manifest is hashed over all its
     frames (each shard hashed only its own); any other input must be the same file in every store."""
-    folders = (stores[0].meta.config.get("shard_of") or {}).get("folders") or [None] * len(stores[0].meta.inputs)
+    folders = (_plan_order(stores) or {}).get("folders") or [None] * len(stores[0].meta.inputs)
     inputs = []
     for position, (item, folder) in enumerate(zip(stores[0].meta.inputs, folders, strict=True)):
         if folder is not None:
