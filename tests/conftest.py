@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch.hub
-from helpers import CHROMEDRIVER, CHROMIUM, Cli
+from helpers import CHROMEDRIVER, CHROMIUM, Cli, FileServer
 from standin_weights import StandinWeights, write_standin_weights
 
 from handover_cli import datasets
@@ -94,3 +94,13 @@ def browser(tmp_path, monkeypatch):
     driver.set_page_load_timeout(20)
     yield driver
     driver.quit()
+
+
+@pytest.fixture
+def file_server(monkeypatch) -> FileServer:
+    """A file server on 127.0.0.1 (helpers.FileServer), reached without any proxy of the environment."""
+    for name in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
+        monkeypatch.delenv(name, raising=False)
+    served = FileServer()
+    yield served
+    served.close()

@@ -9,7 +9,6 @@ import socket
 from pathlib import Path
 
 import pytest
-from helpers import FileServer
 
 from handover_cli import datasets
 from handover_cli.errors import HandoverError, InputError
@@ -20,23 +19,14 @@ WRONG = PAYLOAD.replace(b"0}", b"1}")
 
 
 @pytest.fixture
-def server(monkeypatch):
-    for name in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
-        monkeypatch.delenv(name, raising=False)
-    served = FileServer()
-    yield served
-    served.close()
-
-
-@pytest.fixture
 def closed_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
 
 
-def test_fetch_writes_the_verified_file_then_finds_it_present_without_a_request(server, pin_kwan2020, tmp_path):
-    pin_kwan2020(PAYLOAD, server.serve("/post_processing.json", PAYLOAD))
+def test_fetch_writes_the_verified_file_then_finds_it_present_without_a_request(file_server, pin_kwan2020, tmp_path):
+    pin_kwan2020(PAYLOAD, file_server.serve("/post_processing.json", PAYLOAD))
     root = tmp_path / "datasets"
 
     first = datasets.fetch("kwan2020", root)
@@ -47,11 +37,11 @@ def test_fetch_writes_the_verified_file_then_finds_it_present_without_a_request(
     assert (second.status, second.path) == ("present", path)
     assert path.read_bytes() == PAYLOAD
     assert [p.name for p in path.parent.iterdir()] == ["post_processing.json"]  # no temp file left
-    assert server.requests == ["/post_processing.json"]
+    assert file_server.requests == ["/post_processing.json"]
 
 
-def test_cli_fetch_prints_the_path_and_says_when_already_present(cli, server, pin_kwan2020, tmp_path, monkeypatch):
-    pin_kwan2020(PAYLOAD, server.serve("/post_processing.json", PAYLOAD))
+def test_cli_fetch_prints_the_path_and_says_when_already_present(cli, file_server, pin_kwan2020, tmp_path, monkeypatch):
+    pin_kwan2020(PAYLOAD, file_server.serve("/post_processing.json", PAYLOAD))
     monkeypatch.chdir(tmp_path)
 
     first = cli("datasets", "fetch", "kwan2020")
@@ -63,12 +53,12 @@ def test_cli_fetch_prints_the_path_and_says_when_already_present(cli, server, pi
     assert second.stderr == (
         "kwan2020: already present at datasets/kwan2020/post_processing.json (sha256 verified); nothing downloaded\n"
     )
-    assert server.requests == ["/post_processing.json"]
+    assert file_server.requests == ["/post_processing.json"]
 
 
-def test_url_option_fetches_from_a_mirror_under_the_pinned_hash(cli, server, pin_kwan2020, tmp_path):
+def test_url_option_fetches_from_a_mirror_under_the_pinned_hash(cli, file_server, pin_kwan2020, tmp_path):
     pin_kwan2020(PAYLOAD)  # the pinned URL points at a closed port: only the mirror can answer
-    mirror = server.serve("/mirror/post_processing.json", PAYLOAD)
+    mirror = file_server.serve("/mirror/post_processing.json", PAYLOAD)
 
     result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--url", mirror)
 
@@ -86,9 +76,9 @@ def test_url_option_fetches_from_a_mirror_under_the_pinned_hash(cli, server, pin
     ids=["other-hash", "short", "too-long"],
 )
 def test_a_download_that_is_not_the_pinned_file_is_refused_and_nothing_is_kept(
-    cli, server, pin_kwan2020, tmp_path, body, found
+    cli, file_server, pin_kwan2020, tmp_path, body, found
 ):
-    url = server.serve("/post_processing.json", body)
+    url = file_server.serve("/post_processing.json", body)
     entry = pin_kwan2020(PAYLOAD, url)
     path = tmp_path / "kwan2020" / "post_processing.json"
 
@@ -118,8 +108,8 @@ def test_an_unreachable_host_names_the_url_and_where_to_copy_the_file(cli, pin_k
     assert not path.parent.exists()
 
 
-def test_an_http_error_names_its_status(server, pin_kwan2020, tmp_path):
-    url = server.url("/gone.json")
+def test_an_http_error_names_its_status(file_server, pin_kwan2020, tmp_path):
+    url = file_server.url("/gone.json")
     pin_kwan2020(PAYLOAD, url)
     path = tmp_path / "kwan2020" / "post_processing.json"
 
@@ -132,8 +122,8 @@ def test_an_http_error_names_its_status(server, pin_kwan2020, tmp_path):
     )
 
 
-def test_a_connection_lost_mid_download_keeps_nothing(server, pin_kwan2020, tmp_path):
-    url = server.serve("/post_processing.json", PAYLOAD[:10], length=len(PAYLOAD))
+def test_a_connection_lost_mid_download_keeps_nothing(file_server, pin_kwan2020, tmp_path):
+    url = file_server.serve("/post_processing.json", PAYLOAD[:10], length=len(PAYLOAD))
     pin_kwan2020(PAYLOAD, url)
 
     with pytest.raises(HandoverError) as raised:
@@ -159,8 +149,8 @@ def test_a_url_urllib_cannot_open_names_the_option(cli, pin_kwan2020, tmp_path):
     )
 
 
-def test_a_present_file_with_another_hash_is_refused_and_left_as_it_is(cli, server, pin_kwan2020, tmp_path):
-    entry = pin_kwan2020(PAYLOAD, server.serve("/post_processing.json", PAYLOAD))
+def test_a_present_file_with_another_hash_is_refused_and_left_as_it_is(cli, file_server, pin_kwan2020, tmp_path):
+    entry = pin_kwan2020(PAYLOAD, file_server.serve("/post_processing.json", PAYLOAD))
     path = tmp_path / "kwan2020" / "post_processing.json"
     path.parent.mkdir()
     path.write_bytes(WRONG)
@@ -174,7 +164,7 @@ def test_a_present_file_with_another_hash_is_refused_and_left_as_it_is(cli, serv
         "left as it is: move or delete it, then run `handover datasets fetch kwan2020` again\n"
     )
     assert path.read_bytes() == WRONG
-    assert server.requests == []
+    assert file_server.requests == []
 
 
 def test_an_unknown_dataset_names_the_known_ones(cli):

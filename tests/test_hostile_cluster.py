@@ -19,11 +19,11 @@ from pathlib import Path
 
 import pytest
 from fake_perception import CONFIG, fake_modules, make_frames
-from helpers import FileServer
 
 from handover_cli import __version__
+from handover_cli.errors import InputError
 from handover_cli.stages.extract import extract
-from handover_cli.stages.extract_ray import fit_workers
+from handover_cli.stages.extract_ray import fit_pool, fit_workers
 from handover_cli.stages.merge import TOLERANCE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,15 +35,6 @@ def closed_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
-
-
-@pytest.fixture
-def files(monkeypatch):
-    for name in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
-        monkeypatch.delenv(name, raising=False)
-    served = FileServer()
-    yield served
-    served.close()
 
 
 # --- the Ray pool ------------------------------------------------------------------------------------------------
@@ -60,6 +51,34 @@ def test_the_pool_is_fitted_to_the_nodes_so_every_worker_is_placed():
     assert fit_workers([8.0, 8.0], [1, 1], 3) is None
     assert fit_workers([8.0], [2], 2) == 4.0
     assert fit_workers([0.0], [None], 1) is None
+
+
+@pytest.mark.parametrize(
+    "nodes, gpus, count, line",
+    [
+        (
+            [{"CPU": 8.0, "GPU": 1.0}, {"CPU": 8.0, "GPU": 1.0}],
+            1.0,
+            3,
+            "--ray-workers 3: the cluster has room for 2 workers of 1 GPU each; pass --ray-workers 2, or a smaller "
+            "--ray-gpus-per-worker",
+        ),
+        (
+            [{"CPU": 8.0, "GPU": 1.0}, {"CPU": 8.0, "GPU": 1.0}],
+            2.0,
+            1,
+            "--ray-gpus-per-worker 2: no node has that many GPUs (the most on one node: 1); pass a smaller value, "
+            "or 0 for CPU workers",
+        ),
+        ([{"CPU": 0.0}], 0.0, 1, "--ray-workers 1: the cluster's 0 CPUs cannot hold 1 worker"),
+    ],
+    ids=["gpu-room", "gpus-per-node", "no-cpus"],
+)
+def test_a_pool_the_nodes_cannot_hold_is_refused_in_one_line(nodes, gpus, count, line):
+    # Two 1-GPU nodes: 2 GPUs in all passed the old check, yet no actor of 2 GPUs could ever be placed.
+    with pytest.raises(InputError) as err:
+        fit_pool(nodes, gpus, count)
+    assert str(err.value) == line
 
 
 @pytest.mark.parametrize("flag, value", [("--ray-workers", "3"), ("--ray-gpus-per-worker", "1")])
@@ -164,14 +183,14 @@ def test_merge_refuses_a_frame_beyond_float_noise_and_says_why(tmp_path, cli):
 # --- datasets fetch ----------------------------------------------------------------------------------------------
 
 
-def test_an_empty_url_is_refused_not_replaced_by_the_pinned_one(cli, pin_kwan2020, tmp_path, files):
-    pin_kwan2020(PAYLOAD, files.serve("/post_processing.json", PAYLOAD))
+def test_an_empty_url_is_refused_not_replaced_by_the_pinned_one(cli, pin_kwan2020, tmp_path, file_server):
+    pin_kwan2020(PAYLOAD, file_server.serve("/post_processing.json", PAYLOAD))
     result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--url", "")
     assert (result.exit_code, result.stderr) == (
         1,
         "error: --url '': empty; give a mirror's URL, or leave --url out for the pinned one\n",
     )
-    assert files.requests == []
+    assert file_server.requests == []
 
 
 def _drip(handler) -> None:
@@ -188,8 +207,8 @@ def _drip(handler) -> None:
         pass  # the download gave up, as it should
 
 
-def test_a_trickling_server_is_cut_off_at_the_deadline_and_nothing_is_kept(cli, pin_kwan2020, tmp_path, files):
-    url = files.answer("/post_processing.json", _drip)
+def test_a_trickling_server_is_cut_off_at_the_deadline_and_nothing_is_kept(cli, pin_kwan2020, tmp_path, file_server):
+    url = file_server.answer("/post_processing.json", _drip)
     pin_kwan2020(PAYLOAD, url)
     path = tmp_path / "kwan2020" / "post_processing.json"
     started = time.monotonic()
@@ -205,8 +224,8 @@ def test_a_trickling_server_is_cut_off_at_the_deadline_and_nothing_is_kept(cli, 
     assert list(path.parent.iterdir()) == []
 
 
-def test_a_download_shows_a_progress_bar_on_stderr(cli, pin_kwan2020, tmp_path, files):
-    pin_kwan2020(PAYLOAD, files.serve("/post_processing.json", PAYLOAD))
+def test_a_download_shows_a_progress_bar_on_stderr(cli, pin_kwan2020, tmp_path, file_server):
+    pin_kwan2020(PAYLOAD, file_server.serve("/post_processing.json", PAYLOAD))
     result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path)
     assert result.exit_code == 0, result.stderr
     bars = [line for line in result.stderr.splitlines() if line.startswith("kwan2020 ━")]
@@ -230,8 +249,8 @@ def _loop(handler) -> None:
     handler.end_headers()
 
 
-def test_a_redirect_loop_is_one_line(cli, pin_kwan2020, tmp_path, files):
-    url = files.answer("/loop", _loop)
+def test_a_redirect_loop_is_one_line(cli, pin_kwan2020, tmp_path, file_server):
+    url = file_server.answer("/loop", _loop)
     pin_kwan2020(PAYLOAD, url)
     result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path)
     assert (result.exit_code, result.stderr) == (

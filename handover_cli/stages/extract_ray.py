@@ -158,7 +158,7 @@ class RayRunner:
         if not parts:
             return
         count = min(wanted, len(parts))  # a worker without a block would load the models for nothing
-        cpus = self._cpus_each(count)
+        cpus = fit_pool(self.nodes, self.gpus, count)
         env = {name: os.environ[name] for name in WEIGHT_ENV if name in os.environ}
         actor = ray.remote(Worker).options(
             num_cpus=cpus,
@@ -168,7 +168,7 @@ class RayRunner:
             runtime_env={"env_vars": env} if env else None,
         )
         sizes = sorted({len(part) for part in parts})
-        share = f"{cpus:g} CPU{'' if cpus == 1 else 's'} each"
+        share = f"{_amount(cpus, 'CPU')} each"
         reporter.notice(
             f"ray: {_count(count, 'worker')} on {setup.device} ({setup.precision}, {share}), "
             f"{_count(len(parts), 'block')} of {'' if len(sizes) == 1 else 'up to '}{_count(sizes[-1], 'frame')}"
@@ -197,28 +197,6 @@ class RayRunner:
             for worker in workers:
                 ray.kill(worker)
 
-    def _cpus_each(self, count: int) -> float:
-        """The CPUs each of `count` workers asks for, so that all of them can be placed on the alive nodes at
-        once, each with its GPUs; one line when they cannot."""
-        cpus = [node.get("CPU", 0.0) for node in self.nodes]
-        slots = [int(node.get("GPU", 0.0) / self.gpus + 1e-9) if self.gpus else None for node in self.nodes]
-        share = fit_workers(cpus, slots, count)
-        if share is not None:
-            return share
-        if not self.gpus:
-            raise InputError(f"--ray-workers {count}: the cluster's {sum(cpus):g} CPUs cannot hold {count} workers")
-        room = sum(slot for slot, cpu in zip(slots, cpus, strict=True) if cpu > 0)
-        if not room:
-            most = max((node.get("GPU", 0.0) for node in self.nodes), default=0.0)
-            raise InputError(
-                f"--ray-gpus-per-worker {self.gpus:g}: no node has that many GPUs (the most on one node: {most:g}); "
-                "pass a smaller value, or 0 for CPU workers"
-            )
-        raise InputError(
-            f"--ray-workers {count}: the cluster has room for {_count(room, 'worker')} of {self.gpus:g} GPUs each; "
-            f"pass --ray-workers {room}, or a smaller --ray-gpus-per-worker"
-        )
-
     def _get(self, ref, part: FramePlan) -> list[_Item]:
         """A block's records; a worker that died more than max_restarts times, or a user error raised on a
         worker (e.g. weights missing on its node), is one line."""
@@ -238,6 +216,35 @@ class RayRunner:
                 f"(restarts allowed: {self.options.max_restarts}); "
                 "the finished frames are kept: run the same command to resume"
             ) from None
+
+
+def fit_pool(nodes: Sequence[dict[str, float]], gpus: float, count: int) -> float:
+    """The CPUs each of `count` workers of `gpus` GPUs asks for, so that all of them are placed on `nodes` (each
+    node's Ray resources) at once; one line when they cannot be."""
+    cpus = [node.get("CPU", 0.0) for node in nodes]
+    slots = [int(node.get("GPU", 0.0) / gpus + 1e-9) if gpus else None for node in nodes]
+    share = fit_workers(cpus, slots, count)
+    if share is not None:
+        return share
+    if not gpus:
+        raise InputError(
+            f"--ray-workers {count}: the cluster's {_amount(sum(cpus), 'CPU')} cannot hold {_count(count, 'worker')}"
+        )
+    room = sum(slot for slot, cpu in zip(slots, cpus, strict=True) if cpu > 0)
+    if not room:
+        most = max((node.get("GPU", 0.0) for node in nodes), default=0.0)
+        raise InputError(
+            f"--ray-gpus-per-worker {gpus:g}: no node has that many GPUs (the most on one node: {most:g}); "
+            "pass a smaller value, or 0 for CPU workers"
+        )
+    raise InputError(
+        f"--ray-workers {count}: the cluster has room for {_count(room, 'worker')} of {_amount(gpus, 'GPU')} each; "
+        f"pass --ray-workers {room}, or a smaller --ray-gpus-per-worker"
+    )
+
+
+def _amount(value: float, unit: str) -> str:
+    return f"{value:g} {unit}" + ("" if value == 1 else "s")
 
 
 def fit_workers(cpus: Sequence[float], slots: Sequence[int | None], count: int) -> float | None:
