@@ -306,15 +306,16 @@ def test_stdout_stays_the_summary_when_a_worker_dies(tmp_path, ray_cluster):
 
 
 def test_ctrl_c_leaves_stdout_empty_and_says_interrupted(tmp_path, ray_cluster):
-    frames_dir = make_frames(tmp_path, shades=SHADES)
+    frames_dir = make_frames(tmp_path, shades=SHADES * 3)
     output = tmp_path / "f.json"
-    argv = ["extract", str(frames_dir), "-o", str(output), "--ray", ray_cluster.address, "--ray-workers", "2"]
-    driver = _driver("run_cli", "slow", argv)
+    argv = ["extract", str(frames_dir), "-o", str(output), "--ray", "local", "--ray-workers", "2"]
+    # Its own process group, which Ctrl-C in a terminal signals whole: the driver and the Ray it started.
+    driver = _driver("run_cli", "slow", argv, start_new_session=True)
     _wait_for_blocks(driver, sidecar_path(output), 1)
-    driver.send_signal(signal.SIGINT)
+    os.killpg(driver.pid, signal.SIGINT)
     out, err = driver.communicate(timeout=60)
-    # Before: killing the workers' pending blocks made the raylet print "(raylet) Task Worker.run failed" on stdout.
-    assert (driver.returncode, out) == (130, "")
+    # Before: the raylet's "(raylet) Task Worker.run failed ..." lines for the killed blocks came on stdout.
+    assert (driver.returncode, out) == (130, ""), err
     assert err.endswith("interrupted\n")
 
 
