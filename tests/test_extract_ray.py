@@ -285,6 +285,27 @@ def test_a_token_cluster_without_the_token_is_one_line_saying_what_to_set(tmp_pa
     )
 
 
+@pytest.mark.parametrize(
+    "token, line",
+    [
+        ("wrong", "the cluster refused this driver's Ray token; use the head's token"),
+        (None, "RAY_AUTH_MODE=token, but no Ray token is set here; put the head's token"),
+    ],
+    ids=["wrong-token", "no-token"],
+)
+def test_token_mode_with_a_wrong_or_no_token_is_one_line(tmp_path, ray_cluster, token, line):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:1])
+    argv = ["extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.address]
+    env = _without_token() | {"RAY_AUTH_MODE": "token", "HOME": str(tmp_path)}  # no ~/.ray/auth_token there
+    driver = _driver("run_cli", "fakes", argv, env=env | ({"RAY_AUTH_TOKEN": token} if token else {}))
+    out, err = driver.communicate(timeout=90)
+    assert (driver.returncode, out) == (1, "")
+    assert err == (
+        f"error: --ray {ray_cluster.address}: {line} (`ray get-auth-token` there) in RAY_AUTH_TOKEN or "
+        "~/.ray/auth_token\n"
+    )
+
+
 def test_a_ray_client_address_runs_with_the_extra_and_prints_only_the_summary(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:2])
     argv = ["-q", "extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.client]

@@ -120,6 +120,16 @@ def test_a_ray_client_address_where_nothing_listens_is_one_line(cli, tmp_path, c
     )
 
 
+def test_an_address_with_a_port_that_is_no_number_is_one_line(cli, tmp_path):
+    pytest.importorskip("ray")
+    frames_dir = make_frames(tmp_path, shades=(10,))
+    result = cli("extract", frames_dir, "-o", tmp_path / "f.json", "--ray", "10.0.0.5:63a9")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --ray 10.0.0.5:63a9: give HOST:PORT, e.g. 10.0.0.5:6379, or ray://HOST:10001\n",
+    )
+
+
 def test_the_ray_extra_brings_ray_client_for_ray_addresses():
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     assert extras["ray"] == ["ray[client]==2.60.0"]  # plain `ray` lacks grpcio: ray:// said "requires ray[client]"

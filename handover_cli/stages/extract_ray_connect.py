@@ -26,12 +26,10 @@ from handover_cli.errors import InputError, first_line
 CONNECT_TIMEOUT_S = 30.0
 # What Ray's GCS client (C++, on stderr) and Ray Client (a debug log) say when the cluster wants a token this
 # driver did not send, or another one.
-AUTH_REFUSALS = (
-    "InvalidAuthToken",
-    "Unauthenticated",
-    "no authentication token was found",
-    "Invalid or missing authentication token",
-)
+AUTH_REFUSALS = ("InvalidAuthToken", "Unauthenticated", "Invalid or missing authentication token")
+# What Ray says when RAY_AUTH_MODE=token and it finds no token to send.
+NO_TOKEN = "no authentication token was found"
+WHERE_TOKEN = "the head's token (`ray get-auth-token` there) in RAY_AUTH_TOKEN or ~/.ray/auth_token"
 # Ray Client's logger: its connection tries are logged there, at debug level.
 CLIENT_LOGGER = "ray.util.client.worker"
 INIT_OPTIONS = {"include_dashboard": False, "logging_level": logging.WARNING, "log_to_driver": False}
@@ -61,6 +59,10 @@ def _init(ray, where: str, address: str | None, logged: Callable[[], str] = str)
         ray.init(address=address, **INIT_OPTIONS)
     except (ConnectionError, RuntimeError, ValueError, ray.exceptions.RayError) as err:
         said = f"{logged()}\n{err}"
+        if NO_TOKEN in said:
+            raise InputError(
+                f"--ray {where}: RAY_AUTH_MODE=token, but no Ray token is set here; put {WHERE_TOKEN}"
+            ) from err
         if any(sign in said for sign in AUTH_REFUSALS):
             raise InputError(_auth_line(where)) from err
         raise InputError(f"--ray {where}: cannot connect ({first_line(err)}); check the address") from err
@@ -68,13 +70,10 @@ def _init(ray, where: str, address: str | None, logged: Callable[[], str] = str)
 
 def _auth_line(where: str) -> str:
     if os.environ.get("RAY_AUTH_MODE", "").lower() == "token":
-        return (
-            f"--ray {where}: the cluster refused this driver's Ray token; use the head's (`ray get-auth-token` "
-            "there) in RAY_AUTH_TOKEN or ~/.ray/auth_token"
-        )
+        return f"--ray {where}: the cluster refused this driver's Ray token; use {WHERE_TOKEN}"
     return (
         f"--ray {where}: the cluster asks for a Ray token (token authentication); set RAY_AUTH_MODE=token, "
-        "with the head's token (`ray get-auth-token` there) in RAY_AUTH_TOKEN or ~/.ray/auth_token"
+        f"with {WHERE_TOKEN}"
     )
 
 
