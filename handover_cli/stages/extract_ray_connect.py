@@ -14,6 +14,7 @@ import contextlib
 import logging
 import os
 import socket
+import sys
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator
@@ -134,11 +135,13 @@ def _bounded_waits(ray, timeout: float) -> Iterator[None]:
 def _stderr_kept() -> Iterator[IO[bytes]]:
     """File descriptor 2 into a file while Ray connects: its C++ client logs there, a line per retry."""
     with tempfile.TemporaryFile() as log:
+        sys.stderr.flush()  # what was written before goes where it was meant to
         saved = os.dup(2)
         os.dup2(log.fileno(), 2)
         try:
             yield log
         finally:
+            sys.stderr.flush()
             os.dup2(saved, 2)
             os.close(saved)
 
