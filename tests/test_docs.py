@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,9 +15,11 @@ import pytest
 from handover_cli import schemas
 from handover_cli.dev.reference import (
     ARTIFACTS,
+    aliases,
     artifacts_markdown,
     cell,
     cli_markdown,
+    escape,
     root_command,
     visible_params,
     walk,
@@ -24,6 +27,14 @@ from handover_cli.dev.reference import (
 
 ROOT = Path(__file__).resolve().parents[1]
 README_MAX_LINES = 250
+# The Markdown a reader sees: every docs page, the README, and the two generated reference pages.
+PAGES = {
+    **{path.relative_to(ROOT).as_posix(): path.read_text(encoding="utf-8") for path in sorted(ROOT.glob("docs/*.md"))},
+    "README.md": (ROOT / "README.md").read_text(encoding="utf-8"),
+    "reference/cli.md": cli_markdown(),
+    "reference/artifacts.md": artifacts_markdown(),
+}
+LIST_ITEM = re.compile(r"\s*([-*+]|\d+\.)\s")
 
 
 def _section(page: str, heading: str) -> str:
@@ -37,11 +48,14 @@ def _section(page: str, heading: str) -> str:
 
 def test_every_command_and_every_option_is_in_the_cli_reference():
     page = cli_markdown()
-    commands = list(walk(root_command()))
-    assert {" ".join(path) for path, _ in commands} >= {"slice", "eval", "models list", "datasets fetch", ""}
-    for path, command in commands:
+    commands = dict(walk(root_command()))
+    assert {" ".join(path) for path in commands} >= {"slice", "eval", "models list", "datasets fetch", ""}
+    alias_of = aliases(commands)
+    for path, command in commands.items():
         heading = f"{'##' if len(path) <= 1 else '###'} `{' '.join(['handover', *path])}`"
         section = _section(page, heading)
+        if path in alias_of:
+            continue  # one line pointing at its command (the next test)
         for param in visible_params(command):
             if param.param_type_name == "option":
                 names = [*param.opts, *param.secondary_opts]
@@ -51,6 +65,40 @@ def test_every_command_and_every_option_is_in_the_cli_reference():
                 assert name in section, f"{heading}: {name}"
         for name in getattr(command, "commands", {}):
             assert f"`{name}`" in section, f"{heading}: sub-command {name}"
+
+
+def test_an_alias_is_one_line_pointing_at_its_command():
+    page = cli_markdown()
+    assert aliases(dict(walk(root_command()))) == {
+        ("slice-video",): ("slice",),
+        ("extract-features",): ("extract",),
+        ("train-mlp",): ("train",),
+        ("evaluate",): ("eval",),
+    }
+    assert _section(page, "## `handover train-mlp`").strip().splitlines() == [
+        "## `handover train-mlp`",
+        "",
+        "Alias of [`handover train`](#handover-train): the same arguments and options.",
+    ]
+    assert "Also [`handover train-mlp`](#handover-train-mlp)." in _section(page, "## `handover train`")
+
+
+def test_every_argument_and_option_that_takes_a_value_has_a_metavar():
+    """typer's own name for a value is its Python type (`<path>`, `<list[Path]>`); a variadic argument's metavar
+    has no `...`, which typer and the reference add themselves (else the usage reads `INPUT......`)."""
+    found = []
+    for path, command in walk(root_command()):
+        for param in visible_params(command):
+            name = f"handover {' '.join(path)} {param.opts[0]}"
+            if not getattr(param, "is_flag", False) and not param.metavar:
+                found.append(f"{name}: no metavar")
+            elif param.param_type_name == "argument" and param.metavar.endswith("..."):
+                found.append(f"{name}: metavar {param.metavar!r} ends with ...")
+    assert found == []
+    page = cli_markdown()
+    assert "handover predict [OPTIONS] [INPUT...]\n" in page
+    assert "| `INPUT...` | Frames folders" in _section(page, "## `handover extract`")
+    assert not re.search(r"<(path|int|float|str|bool|list\[\w+\])>", page)
 
 
 def test_an_option_added_to_the_app_appears_in_the_reference_without_a_docs_change(monkeypatch):
@@ -71,6 +119,54 @@ def test_an_option_added_to_the_app_appears_in_the_reference_without_a_docs_chan
 
 def test_a_pipe_in_a_table_cell_is_escaped_outside_code_only():
     assert cell("`jpg|png` one|two") == "`jpg|png` one\\|two"
+
+
+def test_help_text_is_escaped_so_it_shows_as_written():
+    assert escape("DIR/<video>_<frame>.jpg, `<video>` & *all* [x]") == (
+        "DIR/&lt;video&gt;\\_&lt;frame&gt;.jpg, `<video>` &amp; \\*all\\* \\[x\\]"
+    )
+    page = cli_markdown()
+    assert "| `--annotate DIR` | Draw detections and decisions: DIR/&lt;video&gt;\\_&lt;frame&gt;.jpg" in page
+    assert "Download a dataset to DIR/&lt;name&gt;/ (needs the network)" in page
+
+
+def _prose(text: str):
+    """(line number, line) of `text` outside its fenced code blocks."""
+    fenced = False
+    for number, line in enumerate(text.splitlines(), 1):
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        elif not fenced:
+            yield number, line
+
+
+@pytest.mark.parametrize("name", sorted(PAGES))
+def test_every_list_starts_after_a_blank_line(name):
+    """Python-Markdown (MkDocs) reads a list that follows a paragraph line directly as more of that paragraph:
+    one block of text with literal "- " in it."""
+    lines = dict(_prose(PAGES[name]))
+    found = [
+        f"{name}:{number}: {line.strip()[:60]}"
+        for number, line in lines.items()
+        if LIST_ITEM.match(line)
+        and (previous := lines.get(number - 1, ""))
+        and previous.strip()
+        and not LIST_ITEM.match(previous)
+        and not previous.startswith((" ", "\t"))
+    ]
+    assert found == [], "add a blank line before each of these lists"
+
+
+@pytest.mark.parametrize("name", sorted(PAGES))
+def test_no_prose_reads_as_an_html_tag(name):
+    """`<video>` outside a code span becomes an HTML element (an empty video box swallowing the rest of the line);
+    write `&lt;video&gt;` or put it in backticks."""
+    found = [
+        f"{name}:{number}: {tag}"
+        for number, line in _prose(PAGES[name])
+        for tag in re.findall(r"</?[A-Za-z][\w-]*[^>`]*>", "".join(line.split("`")[::2]))
+    ]
+    assert found == []
 
 
 def test_every_artifact_class_is_in_the_artifact_reference():

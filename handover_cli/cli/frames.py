@@ -62,7 +62,7 @@ LOCAL_RAY = "local"
 def extract_cmd(
     inputs: Annotated[
         list[Path],
-        typer.Argument(metavar="INPUT...", help="Frames folders (with or without frames.json), image files or videos."),
+        typer.Argument(metavar="INPUT", help="Frames folders (with or without frames.json), image files or videos."),
     ],
     output: Annotated[Path, typer.Option("--output", "-o", metavar="FEATS_JSON", help="The feature store to write.")],
     detector: options.Detector = "resnet50",
@@ -142,7 +142,7 @@ def extract_cmd(
 @command("merge")
 def merge_cmd(
     stores: Annotated[
-        list[Path], typer.Argument(metavar="FEATS_JSON...", help="Feature stores, e.g. the shards of a run.")
+        list[Path], typer.Argument(metavar="FEATS_JSON", help="Feature stores, e.g. the shards of a run.")
     ],
     output: Annotated[Path, typer.Option("--output", "-o", metavar="ALL_JSON", help="The merged store to write.")],
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace ALL_JSON if it exists.")] = False,

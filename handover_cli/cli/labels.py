@@ -59,7 +59,9 @@ def label_cmd(
     serve: Annotated[
         bool, typer.Option("--serve", help="Label in the browser: prints the page's URL on stdout.")
     ] = False,
-    host: Annotated[str, typer.Option("--host", help="Address the labeller listens on.")] = "127.0.0.1",
+    host: Annotated[
+        str, typer.Option("--host", metavar="ADDRESS", help="Address the labeller listens on.")
+    ] = "127.0.0.1",
     port: Annotated[int, typer.Option("--port", metavar="P", help="Port of the labeller (0 picks a free one).")] = 8000,
 ) -> None:
     """Set handover labels on a feature store: from a CSV, by video or range, or in a browser.

@@ -42,7 +42,9 @@ def train_cmd(
     patience: options.Patience = None,
     val_fraction: options.ValFraction = None,
     no_object_rule: options.NoObjectRule = None,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the weights, shuffling and validation part.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", metavar="N", help="Seed of the weights, shuffling and validation part.")
+    ] = 0,
     val_split_by: Annotated[
         str | None,
         typer.Option(
@@ -99,7 +101,7 @@ def eval_cmd(
     ] = (catalog.DEFAULT_REPRESENTATION,),
     method: Annotated[list[str], typer.Option("--method", metavar="NAME[,NAME]|all", help=_METHOD_HELP)] = (),
     preset: options.Preset = "default",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the splits and of every fit.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", metavar="N", help="Seed of the splits and of every fit.")] = 0,
     splits_file: Annotated[
         Path | None,
         typer.Option("--splits-file", metavar="SPLITS_JSON", help="Reuse the splits a previous eval saved."),
@@ -151,7 +153,7 @@ def predict_cmd(
     inputs: Annotated[
         list[Path],
         typer.Argument(
-            metavar="INPUT...", help="Images, frames folders, videos or feature stores (feats.json, legacy too)."
+            metavar="INPUT", help="Images, frames folders, videos or feature stores (feats.json, legacy too)."
         ),
     ] = None,
     model: Annotated[

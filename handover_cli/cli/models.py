@@ -21,7 +21,8 @@ app.add_typer(datasets_app, name="datasets")
 def models_list_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="JSON on stdout instead of TSV.")] = False,
     headpose_weights: Annotated[
-        Path | None, typer.Option(help="Hopenet file to check instead of the default lookup.")
+        Path | None,
+        typer.Option("--headpose-weights", metavar="PATH", help="Hopenet file to check instead of the default lookup."),
     ] = None,
 ) -> None:
     """Each model, its weight file, where it is looked up, and whether it is present.
@@ -37,13 +38,16 @@ def models_list_cmd(
 @command("fetch", target=models_app)
 def models_fetch_cmd(
     names: Annotated[
-        list[str], typer.Argument(help="Models to fetch (see `handover models list`); default: all missing.")
+        list[str],
+        typer.Argument(metavar="NAME", help="Models to fetch (see `handover models list`); default: all missing."),
     ] = None,
     url: Annotated[
-        str | None, typer.Option(help="Where to download hopenet from (default: the official release).")
+        str | None,
+        typer.Option("--url", metavar="URL", help="Where to download hopenet from (default: the official release)."),
     ] = None,
     headpose_weights: Annotated[
-        Path | None, typer.Option(help="Where to save hopenet instead of the default lookup.")
+        Path | None,
+        typer.Option("--headpose-weights", metavar="PATH", help="Where to save hopenet instead of the default lookup."),
     ] = None,
 ) -> None:
     """Download weights into torch's hub cache (needs the network). Prints each file fetched on stdout."""
@@ -90,12 +94,16 @@ def datasets_fetch_cmd(
 
 @command("render-skeleton")
 def render_skeleton_cmd(
-    feats: Annotated[Path, typer.Argument(help="Feature store (feats.json).")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Folder for the PNGs: <video>/<frame>.png.")],
-    size: Annotated[int, typer.Option("--size", help="Image side in pixels.")] = 224,
+    feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="Feature store (feats.json).")],
+    output: Annotated[
+        Path, typer.Option("--output", "-o", metavar="DIR", help="Folder for the PNGs: <video>/<frame>.png.")
+    ],
+    size: Annotated[int, typer.Option("--size", metavar="PX", help="Image side in pixels.")] = 224,
     source_size: Annotated[
         str | None,
-        typer.Option("--source-size", help="WIDTHxHEIGHT of the frames, for legacy stores whose records lack it."),
+        typer.Option(
+            "--source-size", metavar="WxH", help="WIDTHxHEIGHT of the frames, for legacy stores whose records lack it."
+        ),
     ] = None,
 ) -> None:
     """Draw each frame's skeleton, object box and head direction on black (the skeleton baseline's input)."""
@@ -106,23 +114,42 @@ def render_skeleton_cmd(
 
 @command("finetune-detector", flags={"categories": "--category"})
 def finetune_detector_cmd(
-    coco: Annotated[Path, typer.Option("--coco", help="COCO-format annotation file (e.g. instances_train2017.json).")],
-    images: Annotated[Path, typer.Option("--images", help="Folder holding its images.")],
-    category: Annotated[
-        list[str], typer.Option("--category", help="COCO category name to detect; repeat for several.")
+    coco: Annotated[
+        Path,
+        typer.Option("--coco", metavar="FILE", help="COCO-format annotation file (e.g. instances_train2017.json)."),
     ],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Run folder: detector.pt, config.json, metrics.json.")],
+    images: Annotated[Path, typer.Option("--images", metavar="DIR", help="Folder holding its images.")],
+    category: Annotated[
+        list[str], typer.Option("--category", metavar="NAME", help="COCO category name to detect; repeat for several.")
+    ],
+    output: Annotated[
+        Path,
+        typer.Option("--output", "-o", metavar="RUN_DIR", help="Run folder: detector.pt, config.json, metrics.json."),
+    ],
     arch: Annotated[
-        str, typer.Option("--arch", help="resnet50 (fasterrcnn_resnet50_fpn_v2) or mobilenet.")
+        str,
+        typer.Option(
+            "--arch", metavar="resnet50|mobilenet", help="resnet50 (fasterrcnn_resnet50_fpn_v2) or mobilenet."
+        ),
     ] = "resnet50",
-    iterations: Annotated[int, typer.Option("--iterations", help="Training iterations (the paper: 6000).")] = 6000,
-    batch_size: Annotated[int, typer.Option("--batch-size", help="Images per iteration (the paper: 2).")] = 2,
-    lr: Annotated[float, typer.Option("--lr", help="SGD learning rate (the paper: 1e-4).")] = 1e-4,
-    val_fraction: Annotated[float, typer.Option("--val-fraction", help="Images held out for the box AP.")] = 0.2,
-    min_size: Annotated[int, typer.Option("--min-size", help="Shorter side the detector resizes images to.")] = 800,
-    max_size: Annotated[int, typer.Option("--max-size", help="Longest side the detector resizes images to.")] = 1333,
+    iterations: Annotated[
+        int, typer.Option("--iterations", metavar="N", help="Training iterations (the paper: 6000).")
+    ] = 6000,
+    batch_size: Annotated[
+        int, typer.Option("--batch-size", metavar="N", help="Images per iteration (the paper: 2).")
+    ] = 2,
+    lr: Annotated[float, typer.Option("--lr", metavar="LR", help="SGD learning rate (the paper: 1e-4).")] = 1e-4,
+    val_fraction: Annotated[
+        float, typer.Option("--val-fraction", metavar="F", help="Images held out for the box AP.")
+    ] = 0.2,
+    min_size: Annotated[
+        int, typer.Option("--min-size", metavar="PX", help="Shorter side the detector resizes images to.")
+    ] = 800,
+    max_size: Annotated[
+        int, typer.Option("--max-size", metavar="PX", help="Longest side the detector resizes images to.")
+    ] = 1333,
     rois_per_image: Annotated[
-        int, typer.Option("--rois-per-image", help="Proposals per image in the box head's loss.")
+        int, typer.Option("--rois-per-image", metavar="N", help="Proposals per image in the box head's loss.")
     ] = 512,
     from_scratch: Annotated[
         bool, typer.Option("--from-scratch", help="Random initialisation, no COCO weights.")
@@ -130,7 +157,9 @@ def finetune_detector_cmd(
     device: Annotated[
         str, typer.Option("--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, mps, cpu.")
     ] = "auto",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the held-out split, shuffling and flips.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", metavar="N", help="Seed of the held-out split, shuffling and flips.")
+    ] = 0,
 ) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""
     from handover_cli.stages.finetune_detector import finetune_config, finetune_detector, parse_arch

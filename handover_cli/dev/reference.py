@@ -5,6 +5,7 @@ schemas' JSON Schema). `docs/hooks.py` adds both pages to every MkDocs build; no
 
 from __future__ import annotations
 
+import inspect
 import json
 from collections.abc import Iterator
 from itertools import cycle
@@ -41,11 +42,30 @@ ARTIFACTS: tuple[tuple[type[BaseModel], str], ...] = (
 )
 
 
+NO_VALUE = "—"
+"""What an empty cell shows (no default, no description): an empty cell would read as a rendering fault."""
+
+# Characters Markdown or HTML would act on in plain text; code spans keep theirs.
+_SPECIAL = {char: f"\\{char}" for char in "\\*_[]"} | {"&": "&amp;", "<": "&lt;", ">": "&gt;"}
+
+
+def _outside_code(text: str, change) -> str:
+    """`text` with `change` applied to the parts outside its `code spans`."""
+    parts = text.split("`")
+    return "`".join(change(part) if not inside else part for part, inside in zip(parts, cycle((False, True))))
+
+
+def escape(text: str) -> str:
+    """Plain text (help, a docstring) as Markdown that shows it as written: `<video>` stays text, `*` and `_` make
+    no emphasis; `code spans` stay code, as help texts use them."""
+    return _outside_code(text, lambda part: "".join(_SPECIAL.get(char, char) for char in part))
+
+
 def cell(text: Any) -> str:
     """One Markdown table cell: a single line, pipes escaped outside code spans (inside them a table takes them as
-    they are, and an escape would show)."""
-    parts = " ".join(str(text).split()).split("`")
-    return "`".join(part if inside else part.replace("|", "\\|") for part, inside in zip(parts, cycle((False, True))))
+    they are, and an escape would show), `NO_VALUE` when empty."""
+    line = " ".join(str(text).split())
+    return _outside_code(line, lambda part: part.replace("|", "\\|")) if line else NO_VALUE
 
 
 def plain(help_text: str | None) -> str:
@@ -71,19 +91,53 @@ def visible_params(command) -> list:
     return [param for param in command.params if not getattr(param, "hidden", False)]
 
 
-def _default(param) -> str:
+def aliases(commands: dict[tuple[str, ...], Any]) -> dict[tuple[str, ...], tuple[str, ...]]:
+    """Alias path -> its command's path: the commands that run the same function as one registered before them
+    (`cli.main.command` registers a command, then its aliases)."""
+    first: dict[Any, tuple[str, ...]] = {}
+    found = {}
+    for path, command in commands.items():
+        if getattr(command, "commands", None) is not None or command.callback is None:
+            continue
+        function = inspect.unwrap(command.callback)
+        found.update({path: first[function]} if function in first else {})
+        first.setdefault(function, path)
+    return found
+
+
+def anchor(path: tuple[str, ...]) -> str:
+    """The id MkDocs gives the heading of command `path` (the strict build checks every link to one)."""
+    return "-".join(["handover", *path])
+
+
+def help_text(param) -> str:
+    """An argument's or option's help as the terminal shows it, "(repeatable)" added where it does not say so."""
+    text = plain(getattr(param, "help", None))
+    if getattr(param, "multiple", False) and "repeatable" not in text:
+        text += " (repeatable)"
+    return text
+
+
+def default_text(param) -> str:
     if param.required:
         return "required"
     default = param.default
     if default is None or default == [] or default == ():
-        return ""
+        return NO_VALUE
     if isinstance(default, list | tuple):
         return ", ".join(f"`{value}`" for value in default)
     return f"`{default}`"
 
 
+def argument_metavar(param) -> str:
+    """An argument as the usage line names it: its metavar, with `...` when it takes several."""
+    return (param.metavar or param.name.upper()) + ("..." if param.nargs != 1 else "")
+
+
 def _name(param, context: typer.Context) -> str:
-    """The argument or option as `--help` shows it (`-o, --output RUN_DIR`, `--coco <path>`)."""
+    """The argument or option as `--help` names it (`-o, --output RUN_DIR`, `INPUT...`)."""
+    if param.param_type_name == "argument":
+        return f"`{argument_metavar(param)}`"
     return f"`{param.get_help_record(context)[0]}`"
 
 
@@ -91,27 +145,37 @@ def _usage(path: tuple[str, ...], command) -> str:
     pieces = ["[OPTIONS]" if any(p.param_type_name == "option" for p in command.params) else ""]
     for param in command.params:
         if param.param_type_name == "argument":
-            metavar = param.metavar or param.name.upper()
-            metavar += "..." if param.nargs == -1 else ""
+            metavar = argument_metavar(param)
             pieces.append(metavar if param.required else f"[{metavar}]")
     if getattr(command, "commands", None):
         pieces.append("COMMAND [ARGS]...")
     return " ".join(["handover", *path, *(piece for piece in pieces if piece)])
 
 
-def _command_section(path: tuple[str, ...], command) -> list[str]:
-    title = " ".join(["handover", *path])
-    lines = [f"{'##' if len(path) <= 1 else '###'} `{title}`", ""]
-    lines += [plain(command.help), "", "```text", _usage(path, command), "```", ""]
+def _title(path: tuple[str, ...]) -> str:
+    return " ".join(["handover", *path])
+
+
+def _heading(path: tuple[str, ...]) -> str:
+    return f"{'##' if len(path) <= 1 else '###'} `{_title(path)}`"
+
+
+def _link(path: tuple[str, ...]) -> str:
+    return f"[`{_title(path)}`](#{anchor(path)})"
+
+
+def _command_section(path: tuple[str, ...], command, its_aliases: list[tuple[str, ...]]) -> list[str]:
+    lines = [_heading(path), "", escape(plain(command.help)), ""]
+    if its_aliases:
+        lines += ["Also " + ", ".join(_link(alias) for alias in its_aliases) + ".", ""]
+    lines += ["```text", _usage(path, command), "```", ""]
     params = visible_params(command)
-    context = typer.Context(command, info_name=title)
+    context = typer.Context(command, info_name=_title(path))
     if params:
         lines += ["| argument / option | help | default |", "| --- | --- | --- |"]
         for param in params:
-            help_text = plain(getattr(param, "help", None))
-            if getattr(param, "multiple", False):
-                help_text += " (repeatable)"
-            lines.append(f"| {cell(_name(param, context))} | {cell(help_text)} | {cell(_default(param))} |")
+            row = (_name(param, context), escape(help_text(param)), default_text(param))
+            lines.append("| " + " | ".join(cell(value) for value in row) + " |")
         lines.append("")
     subcommands = getattr(command, "commands", {})
     if subcommands:
@@ -120,19 +184,26 @@ def _command_section(path: tuple[str, ...], command) -> list[str]:
 
 
 def cli_markdown() -> str:
-    """The CLI reference page: every command, alias and sub-command with its usage, arguments and options."""
+    """The CLI reference page: every command and sub-command with its usage, arguments and options; an alias is
+    one line pointing at its command."""
     lines = [
         "# CLI reference",
         "",
         "Generated from the typer app (`handover_cli.cli.app`) on every docs build; `handover COMMAND --help` "
-        "prints the same.",
+        f"prints the same. A default of {NO_VALUE} means none: the option is unset unless given, and its help says "
+        "what happens then.",
         "",
     ]
-    commands = list(walk(root_command()))
-    for path, command in commands:
+    commands = dict(walk(root_command()))
+    alias_of = aliases(commands)
+    for path, command in commands.items():
         if path:
             lines.append("")
-        lines += _command_section(path, command)
+        if path in alias_of:
+            lines += [_heading(path), "", f"Alias of {_link(alias_of[path])}: the same arguments and options.", ""]
+            continue
+        its_aliases = [alias for alias, target in alias_of.items() if target == path]
+        lines += _command_section(path, command, its_aliases)
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -186,7 +257,8 @@ def _fields_table(schema: dict) -> list[str]:
     required = set(schema.get("required", []))
     lines = ["| field | type | default | description |", "| --- | --- | --- | --- |"]
     for name, field in properties.items():
-        row = [f"`{name}`", type_text(field), _field_default(name, field, required), field.get("description", "")]
+        description = escape(field.get("description", ""))
+        row = [f"`{name}`", type_text(field), _field_default(name, field, required), description]
         lines.append("| " + " | ".join(cell(value) for value in row) + " |")
     return [*lines, ""]
 
@@ -207,14 +279,14 @@ def artifacts_markdown() -> str:
         definitions.update(schema.get("$defs", {}))
         lines += [f"## {model.__name__}", "", f"{where}.", ""]
         if model.__doc__ and model.__doc__ != BaseModel.__doc__:
-            lines += [" ".join(model.__doc__.split()), ""]
+            lines += [escape(" ".join(model.__doc__.split())), ""]
         lines += _fields_table(schema)
     lines += ["## Nested types", ""]
     for name in sorted(definitions):
         schema = definitions[name]
         lines += [f"### {name}", ""]
         if "description" in schema:
-            lines += [" ".join(schema["description"].split()), ""]
+            lines += [escape(" ".join(schema["description"].split())), ""]
         lines += _fields_table(schema)
     return "\n".join(lines).rstrip() + "\n"
 

@@ -1,0 +1,152 @@
+"""The docs site as a reader sees it: `mkdocs build` into a temporary folder, every page opened in a real headless
+Chromium (Debian's chromium + chromium-driver). No page may show an element Markdown does not make (help text such
+as `<video>` read as a tag), a list rendered as one paragraph of literal "- " lines, a table rendered as text, or
+an empty table cell; and every cell of the CLI reference reads exactly as the typer app's help says. Keeps
+screenshots at `runs/test-artifacts/docs-cli-reference.png` and `docs-guide.png`."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import typer
+from helpers import NEEDS_BROWSER
+
+from handover_cli.dev.reference import aliases, default_text, help_text, root_command, visible_params, walk
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "runs" / "test-artifacts"
+
+pytestmark = [
+    *NEEDS_BROWSER,
+    pytest.mark.skipif(
+        importlib.util.find_spec("mkdocs") is None or importlib.util.find_spec("material") is None,
+        reason="mkdocs or mkdocs-material is not installed (they are dev dependencies: pip install -e '.[dev]')",
+    ),
+]
+
+# What Python-Markdown, its extensions and Material's scripts put in a page's article; anything else there came
+# from text read as HTML.
+ELEMENTS = (
+    "a abbr article blockquote br button code dd del details div dl dt em h1 h2 h3 h4 h5 h6 hr img kbd li mark nav "
+    "ol p path pre span strong sub summary sup svg table tbody td th thead tr ul"
+).split()
+
+# One problem per line: the page's defects in the rendered DOM (after Material's scripts ran).
+DEFECTS = """
+const article = document.querySelector('article');
+if (!article) return ['no <article> element'];
+const allowed = new Set(arguments[0]);
+const where = el => (el.closest('tr, p, li, h1, h2, h3, h4, pre') || el).textContent
+  .replace(/\\s+/g, ' ').trim().slice(0, 100);
+const problems = [];
+for (const el of article.querySelectorAll('*')) {
+  const tag = el.tagName.toLowerCase();
+  if (!allowed.has(tag) || el instanceof HTMLUnknownElement) problems.push(`element <${tag}> in: ${where(el)}`);
+}
+for (const p of article.querySelectorAll('p')) {
+  for (const line of p.textContent.split('\\n')) {
+    if (/^\\s*([-*+]|\\d+\\.)\\s/.test(line)) problems.push(`list item as paragraph text: ${line.trim()}`);
+    if (/^\\s*\\|.*\\|\\s*$/.test(line)) problems.push(`table row as paragraph text: ${line.trim()}`);
+  }
+}
+for (const cell of article.querySelectorAll('td, th')) {
+  if (!cell.textContent.trim()) problems.push(`empty table cell in row: ${where(cell)}`);
+}
+return problems;
+"""
+
+# Each h2/h3 of the page: its text (permalink sign dropped), the links of the paragraphs under it, and the rows of
+# the first table under it as cell texts, whitespace collapsed.
+SECTIONS = """
+const text = el => el.textContent.replace(/\\s+/g, ' ').trim();
+const sections = [];
+for (const heading of document.querySelectorAll('article h2, article h3')) {
+  const section = {title: text(heading).replace(/¶$/, '').trim(), id: heading.id, links: [], rows: null};
+  for (let el = heading.nextElementSibling; el && !/^H[23]$/.test(el.tagName); el = el.nextElementSibling) {
+    if (el.tagName === 'P') for (const a of el.querySelectorAll('a')) section.links.push(a.getAttribute('href'));
+    const table = el.tagName === 'TABLE' ? el : el.querySelector('table');  // Material wraps tables in divs
+    if (section.rows === null && table) {
+      section.rows = [...table.querySelectorAll('tbody tr')].map(tr => [...tr.children].map(text));
+    }
+  }
+  sections.push(section);
+}
+return sections;
+"""
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Path:
+    site = tmp_path_factory.mktemp("docs") / "site"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1"}
+    result = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--site-dir", str(site)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    return site
+
+
+def screenshot(browser, name: str, element_id: str | None = None) -> None:
+    """The viewport, scrolled to `element_id` when given, as runs/test-artifacts/NAME."""
+    if element_id:
+        browser.execute_script("document.getElementById(arguments[0]).scrollIntoView()", element_id)
+        time.sleep(0.5)  # Material's header swaps its title with a short animation after a scroll
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    browser.save_screenshot(str(ARTIFACTS / name))
+
+
+def test_no_page_shows_stray_elements_paragraph_lists_or_empty_cells(browser, site):
+    pages = sorted(site.rglob("*.html"))
+    assert {"index.html", "perception.html", "reference/cli.html"} <= {p.relative_to(site).as_posix() for p in pages}
+    found = []
+    for page in pages:
+        browser.get(page.as_uri())
+        found += [f"{page.relative_to(site)}: {problem}" for problem in browser.execute_script(DEFECTS, ELEMENTS)]
+    browser.get((site / "perception.html").as_uri())
+    screenshot(browser, "docs-guide.png", "handover-extract-frames-to-the-feature-store")
+    assert not found, "\n".join(found)
+
+
+def _expected_rows(command, title: str) -> list[list[str]]:
+    """The CLI reference's table of `command` as a reader should read it: an argument's metavar (`...` when it
+    takes several), an option as `--help` names it, the help text and the default, code spans shown without their
+    backticks."""
+    context = typer.Context(command, info_name=title)
+    return [
+        [
+            param.get_help_record(context)[0]
+            if param.param_type_name == "option"
+            else f"{param.metavar}{'...' if param.nargs != 1 else ''}",
+            help_text(param).replace("`", ""),
+            default_text(param).replace("`", ""),
+        ]
+        for param in visible_params(command)
+    ]
+
+
+def test_the_cli_reference_reads_as_the_apps_help(browser, site):
+    browser.get((site / "reference" / "cli.html").as_uri())
+    sections = {section["title"]: section for section in browser.execute_script(SECTIONS)}
+    commands = dict(walk(root_command()))
+    assert set(sections) == {" ".join(["handover", *path]) for path in commands}
+    alias_of = aliases(commands)
+    assert len(alias_of) >= 4
+    for path, command in commands.items():
+        section = sections[" ".join(["handover", *path])]
+        if path in alias_of:
+            target = sections[" ".join(["handover", *alias_of[path]])]
+            assert (section["rows"], section["links"]) == (None, [f"#{target['id']}"]), path
+        else:
+            assert (section["rows"] or []) == _expected_rows(command, section["title"]), path
+    screenshot(browser, "docs-cli-reference.png", "handover-slice")
