@@ -3,8 +3,8 @@ that turns a validation error into words.
 
 A config error carries the field, the value and the problem (`errors.ConfigError`); its own line names the field,
 and the command line's error guard (`cli.main`) names the flag instead: `batch_size` -> `--batch-size`, unless the
-command registers another flag for the field. `ExtractConfig` (in `stages/extract.py`, beside the
-extraction it shapes) uses the same translation. Importable without torch, so `--help` stays fast.
+command registers another flag for the field. `ExtractConfig` (in `stages/extract_config.py`, beside
+the extraction it shapes) uses the same translation. Importable without torch, so `--help` stays fast.
 """
 
 from __future__ import annotations

@@ -3,16 +3,19 @@ door, and the site builds with `mkdocs build --strict` (a broken link or anchor 
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import os
+import pkgutil
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from pydantic import BaseModel
 
-from handover_cli import schemas
+import handover_cli
 from handover_cli.dev.reference import (
     ARTIFACTS,
     aliases,
@@ -130,6 +133,39 @@ def test_help_text_is_escaped_so_it_shows_as_written():
     assert "Download a dataset to DIR/&lt;name&gt;/ (needs the network)" in page
 
 
+def synopses() -> list[tuple[str, tuple[str, ...], str]]:
+    """(page, command path, block) for each full synopsis in the docs: a bash block that starts `handover COMMAND
+    ARGUMENT` (a metavar, not an example's value) and goes on in indented lines (`[--option VALUE]` continued
+    under the arguments)."""
+    commands = dict(walk(root_command()))
+    found = []
+    for path in sorted(ROOT.glob("docs/*.md")):
+        for block in re.findall(r"^```bash\n(.*?)^```", path.read_text(encoding="utf-8"), re.MULTILINE | re.DOTALL):
+            lines = block.splitlines()
+            if not (lines[0].startswith("handover ") and any(line.startswith(" ") for line in lines[1:])):
+                continue
+            words = lines[0].split()[1:]
+            command = max((p for p in commands if tuple(words[: len(p)]) == p), key=len)
+            if re.fullmatch(r"[A-Z][A-Z_]*(\.\.\.)?", words[len(command)]):  # an argument's metavar, not an example
+                found.append((path.name, command, block))
+    return found
+
+
+def test_a_full_synopsis_names_every_option_of_its_command():
+    commands = dict(walk(root_command()))
+    found = synopses()
+    assert {command for _, command, _ in found} >= {("slice",), ("extract",), ("label",)}
+    missing = [
+        f"docs/{page}: the synopsis of handover {' '.join(command)} lacks {param.opts[-1]}"
+        for page, command, block in found
+        for param in visible_params(commands[command])
+        if param.param_type_name == "option"
+        and param.name != "help"
+        and not any(re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", block) for flag in param.opts)
+    ]
+    assert missing == []
+
+
 def _prose(text: str):
     """(line number, line) of `text` outside its fenced code blocks."""
     fenced = False
@@ -169,13 +205,48 @@ def test_no_prose_reads_as_an_html_tag(name):
     assert found == []
 
 
-def test_every_artifact_class_is_in_the_artifact_reference():
-    page = artifacts_markdown()
+# The package's pydantic models that are never written to disk or stdout, each with the reason; any other model
+# must be in the artifact reference (listed in `ARTIFACTS`, or nested in one that is).
+NEVER_WRITTEN = {
+    "handover_cli.config.SmoothingConfig": "predict's --smooth settings, used and not recorded",
+    "handover_cli.config.LiveOptions": "predict --camera/--source's settings, used and not recorded",
+    "handover_cli.labels.api.LabelRequest": "the labeller's POST /api/labels body, read and not written",
+}
+
+
+def package_models() -> dict[str, type[BaseModel]]:
+    """Every pydantic model the package defines, by dotted name, found by importing each of its modules."""
+    found = {}
+    for info in pkgutil.walk_packages(handover_cli.__path__, prefix="handover_cli."):
+        if info.name != "handover_cli.__main__":
+            for obj in vars(importlib.import_module(info.name)).values():
+                if isinstance(obj, type) and issubclass(obj, BaseModel) and obj.__module__ == info.name:
+                    found[f"{obj.__module__}.{obj.__qualname__}"] = obj
+    return found
+
+
+def test_every_model_written_to_disk_or_stdout_is_in_the_artifact_reference():
     listed = {model for model, _ in ARTIFACTS}
-    artifacts = {obj for obj in vars(schemas).values() if isinstance(obj, type) and issubclass(obj, schemas.Artifact)}
-    assert artifacts - {schemas.Artifact} <= listed
-    assert {schemas.PredictionLine, schemas.OnsetEvent, schemas.CheckpointHeader} <= listed
-    for model in listed:
+    nested = {name for model in listed for name in model.model_json_schema().get("$defs", {})}
+    bases = {base for model in listed for base in model.__mro__[1:]}  # their fields are in the tables of these
+    models = package_models()
+    assert {"handover_cli.schemas.results.LivePredictionLine", "handover_cli.stages.merge.MergeSummary"} <= set(models)
+    missing = [
+        name
+        for name, model in sorted(models.items())
+        if model not in listed | bases and model.__name__ not in nested and name not in NEVER_WRITTEN
+    ]
+    assert not missing, "\n".join(
+        f"{name} is in no artifact reference table: add it to ARTIFACTS in handover_cli/dev/reference.py with the "
+        "file or stream it is written to, or to NEVER_WRITTEN in tests/test_docs.py with the reason"
+        for name in missing
+    )
+    assert not set(NEVER_WRITTEN) - set(models), "NEVER_WRITTEN names a model that is gone"
+
+
+def test_every_artifact_field_is_in_its_table():
+    page = artifacts_markdown()
+    for model, _ in ARTIFACTS:
         section = _section(page, f"## {model.__name__}")
         for name in model.model_fields:
             assert f"| `{name}` |" in section, f"{model.__name__}.{name}"

@@ -98,9 +98,12 @@ def site(tmp_path_factory) -> Path:
 
 
 def screenshot(browser, name: str, element_id: str | None = None) -> None:
-    """The viewport, scrolled to `element_id` when given, as runs/test-artifacts/NAME."""
+    """The viewport, scrolled to `element_id` (just below Material's 64 px header) when given, as
+    runs/test-artifacts/NAME."""
     if element_id:
-        browser.execute_script("document.getElementById(arguments[0]).scrollIntoView()", element_id)
+        browser.execute_script(
+            "document.getElementById(arguments[0]).scrollIntoView(); window.scrollBy(0, -64)", element_id
+        )
         time.sleep(0.5)  # Material's header swaps its title with a short animation after a scroll
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     browser.save_screenshot(str(ARTIFACTS / name))

@@ -17,21 +17,37 @@ from rich.text import Text
 
 from handover_cli import schemas
 from handover_cli.cli import app
+from handover_cli.config import ImageSettings
+from handover_cli.stages.extract_config import ExtractConfig
+from handover_cli.stages.extract_summary import ExtractSummary
+from handover_cli.stages.merge import MergeSummary
 
 CLI_PAGE = "reference/cli.md"
 ARTIFACTS_PAGE = "reference/artifacts.md"
 
-# Every artifact a command writes, with its file and its writer; the test checks that none is missing.
+# Every model a command writes to disk or stdout, with its file and its writer; `tests/test_docs.py` walks the
+# package for pydantic models and fails on one that is neither here, nor nested in one of these, nor declared there
+# as never written.
 ARTIFACTS: tuple[tuple[type[BaseModel], str], ...] = (
     (schemas.FramesManifest, "`FRAMES_DIR/frames.json`, written by `handover slice`"),
     (schemas.FeatureStore, "`feats.json`, written by `handover extract` (labels set by `handover label`)"),
+    (
+        ExtractConfig,
+        "`feats.json`'s `meta.config`: the settings `handover extract` ran with, and beside them "
+        "`resolved_device`, `resolved_precision` and, for a `--shard` part, `shard_of`",
+    ),
+    (ExtractSummary, "the one JSON line `handover extract` prints on stdout"),
+    (MergeSummary, "the one JSON line `handover merge` prints on stdout"),
     (schemas.LabelsAudit, "`labels.json` beside the store, the label journal written by `handover label`"),
     (schemas.RunConfig, "`RUN_DIR/config.json`, written by `handover train`"),
+    (ImageSettings, "`RUN_DIR/config.json`'s `train.extra` for an image method (the `--image-option` settings given)"),
     (schemas.TrainMetrics, "`RUN_DIR/metrics.json`, written by `handover train`"),
     (schemas.SplitsFile, "`RUN_DIR/splits.json`, written by `handover eval` (reused with `--splits-file`)"),
     (schemas.Metrics, "`RUN_DIR/metrics.json`, written by `handover eval`"),
     (schemas.PredictionLine, "one JSON line per frame, written by `handover predict`"),
     (schemas.OnsetEvent, "a JSON line with an `event` field, written by `handover predict`"),
+    (schemas.LivePredictionLine, "one JSON line per frame, written by `handover predict --camera/--source`"),
+    (schemas.LiveOnsetEvent, "a JSON line with an `event` field, written by `handover predict --camera/--source`"),
     (schemas.DetectorRunConfig, "`RUN_DIR/config.json`, written by `handover finetune-detector`"),
     (schemas.DetectorMetrics, "`RUN_DIR/metrics.json`, written by `handover finetune-detector`"),
     (
@@ -191,7 +207,7 @@ def cli_markdown() -> str:
         "",
         "Generated from the typer app (`handover_cli.cli.app`) on every docs build; `handover COMMAND --help` "
         f"prints the same. A default of {NO_VALUE} means none: the option is unset unless given, and its help says "
-        "what happens then.",
+        "what happens then. What each exit code means: [Exit codes](../index.md#exit-codes).",
         "",
     ]
     commands = dict(walk(root_command()))
@@ -268,8 +284,9 @@ def artifacts_markdown() -> str:
     lines = [
         "# Artifact reference",
         "",
-        "Generated from the pydantic schemas in `handover_cli/schemas/` (their JSON Schema) on every docs build. "
-        "Every JSON artifact carries `schema_version`, `kind` and `meta`; unknown fields are refused on load "
+        "Generated from the pydantic models of everything the toolkit writes to disk or stdout (their JSON Schema) "
+        "on every docs build. Every artifact file carries `schema_version`, `kind` and `meta`; unknown fields are "
+        "refused on load "
         '(`extra="forbid"`), every number is a plain finite float and an empty list is `[]`.',
         "",
     ]
