@@ -6,6 +6,7 @@ docs' table of exit codes and in ARCHITECTURE.md. (The artifact reference's comp
 from __future__ import annotations
 
 import ast
+import importlib
 import pkgutil
 import re
 from pathlib import Path
@@ -13,6 +14,7 @@ from pathlib import Path
 import typer
 
 import handover_cli
+from handover_cli.errors import HandoverError
 
 PACKAGE = Path(handover_cli.__file__).parent
 ROOT = PACKAGE.parent
@@ -54,8 +56,8 @@ def test_every_module_has_a_row_in_architecture_md():
     own = {path for path in modules() if not path.endswith("__init__.py")}
     missing = sorted(own - rows.keys())
     assert not missing, "\n".join(
-        f"handover_cli/{path} has no row in ARCHITECTURE.md's module table: add `| \\`{path}\\` | what it holds |` "
-        "(or name it in the row of its neighbours)"
+        f"handover_cli/{path} has no row in ARCHITECTURE.md's module table: add the row | `{path}` | what it holds | "
+        "(or name it in its neighbours' row: | `a.py` · `b.py` | ...)"
         for path in missing
     )
     stale = sorted(rows.keys() - own)
@@ -93,10 +95,6 @@ def test_every_package_docstring_names_its_modules():
 EXITS = {"Exit", "SystemExit", "exit"}  # typer.Exit(N), SystemExit(N), sys.exit(N)
 
 
-def _int(node: ast.AST | None) -> int | None:
-    return node.value if isinstance(node, ast.Constant) and type(node.value) is int else None
-
-
 def _called(node: ast.AST) -> str:
     """The name a call calls (`Exit` of `typer.Exit(...)`), "" for anything else."""
     return getattr(node.func, "attr", getattr(node.func, "id", "")) if isinstance(node, ast.Call) else ""
@@ -107,48 +105,69 @@ def _code_argument(call: ast.Call) -> ast.AST | None:
     return call.args[0] if call.args else keywords.get("code")
 
 
-def exit_codes_in(source: str) -> set[int]:
-    """The exit codes a module's text can end a command with: `exit_code = N` in an error class; `Exit(N)`,
-    `SystemExit(N)`, `sys.exit(N)`; and where such a call passes on a parameter (`fail(message, code=1)`), the
-    parameter's default and every literal value a call of that function gives it."""
+def exit_calls_in(source: str) -> set[int]:
+    """The exit codes a module's text ends a command with by hand: `Exit(N)`, `SystemExit(N)`, `sys.exit(N)`, N
+    a literal or a module constant; and where such a call passes on a parameter (`fail(message, code=1)`), the
+    parameter's default and every value a call of that function gives it."""
     tree = ast.parse(source)
+    constants = {
+        target.id: node.value.value
+        for node in tree.body
+        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Constant) and type(node.value.value) is int
+        for target in node.targets
+        if isinstance(target, ast.Name)
+    }
+
+    def value(node: ast.AST | None) -> set[int]:
+        if isinstance(node, ast.Constant) and type(node.value) is int:
+            return {node.value}
+        return {constants[node.id]} if isinstance(node, ast.Name) and node.id in constants else set()
+
     codes: set[int] = set()
     passers: dict[str, int] = {}  # function -> position of the parameter it hands to Exit
     for node in ast.walk(tree):
-        if isinstance(node, ast.ClassDef):
-            for statement in node.body:
-                if isinstance(statement, ast.Assign) and any(
-                    getattr(target, "id", None) == "exit_code" for target in statement.targets
-                ):
-                    codes |= {code for code in [_int(statement.value)] if code is not None}
-        elif isinstance(node, ast.FunctionDef):
+        if isinstance(node, ast.FunctionDef):
             params = [arg.arg for arg in node.args.args]
             defaults = dict(zip(params[len(params) - len(node.args.defaults) :], node.args.defaults, strict=True))
             for call in ast.walk(node):
-                if _called(call) not in EXITS:
-                    continue
-                argument = _code_argument(call)
+                argument = _code_argument(call) if _called(call) in EXITS else None
                 if isinstance(argument, ast.Name) and argument.id in params:
                     passers[node.name] = params.index(argument.id)
-                    codes |= {code for code in [_int(defaults.get(argument.id))] if code is not None}
+                    codes |= value(defaults.get(argument.id))
     for call in ast.walk(tree):
         name = _called(call)
         if name in EXITS:
-            codes |= {code for code in [_int(_code_argument(call))] if code is not None}
+            codes |= value(_code_argument(call))
         elif name in passers:
             keywords = {keyword.arg: keyword.value for keyword in call.keywords}
             position = passers[name]
-            argument = call.args[position] if len(call.args) > position else keywords.get("code")
-            codes |= {code for code in [_int(argument)] if code is not None}
+            codes |= value(call.args[position] if len(call.args) > position else keywords.get("code"))
     return codes - {0}
 
 
+def error_types() -> list[type[HandoverError]]:
+    """Every `HandoverError` the package defines (each module imported): the CLI's guard exits with its
+    `exit_code`."""
+    for path in modules():
+        if path != "__main__.py":
+            importlib.import_module(
+                "handover_cli." + path.removesuffix(".py").removesuffix("/__init__").replace("/", ".")
+            )
+    found, todo = [], [HandoverError]
+    while todo:
+        found.append(todo.pop())
+        todo += found[-1].__subclasses__()
+    return found
+
+
 def used_exit_codes() -> dict[int, list[str]]:
-    """Exit code -> the modules it comes from, over the whole package (the CLI reaches every error type), and
-    typer's (click's) usage error for a bad command line."""
-    used: dict[int, list[str]] = {typer.BadParameter.exit_code: ["typer (a usage error)"]}
+    """Exit code -> where it comes from: the error types, the hand-made exits anywhere in the package (the CLI
+    reaches all of it), and typer's usage error for a bad command line."""
+    used: dict[int, list[str]] = {typer.BadParameter.exit_code: ["typer's usage error"]}
+    for error in error_types():
+        used.setdefault(error.exit_code, []).append(f"{error.__module__}.{error.__qualname__}")
     for path, file in modules().items():
-        for code in exit_codes_in(file.read_text(encoding="utf-8")):
+        for code in exit_calls_in(file.read_text(encoding="utf-8")):
             used.setdefault(code, []).append(f"handover_cli/{path}")
     return used
 
@@ -160,10 +179,9 @@ def documented_exit_codes() -> set[int]:
     return {int(code) for code in re.findall(r"^\| (\d+) \|", section, re.MULTILINE)}
 
 
-def test_the_exit_code_finder_reads_every_form():
+def test_the_exit_finder_reads_every_form():
     source = """
-class Fault(Base):
-    exit_code = 4
+INTERRUPTED = 130
 
 def fail(message, code=1):
     raise typer.Exit(code)
@@ -171,11 +189,12 @@ def fail(message, code=1):
 def run():
     fail("x", 5)
     fail("y", code=6)
-    raise typer.Exit(130)
+    raise typer.Exit(INTERRUPTED)
     raise typer.Exit()
+    raise SystemExit(8)
     sys.exit(7)
 """
-    assert exit_codes_in(source) == {1, 4, 5, 6, 7, 130}
+    assert exit_calls_in(source) == {1, 5, 6, 7, 8, 130}
 
 
 def test_every_exit_code_is_in_the_docs():
