@@ -6,7 +6,11 @@ from __future__ import annotations
 
 import functools
 import http.client
+import importlib.util
 import json
+import os
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -203,6 +207,24 @@ def wait_for(driver, condition: str, timeout: float = 10):
     from selenium.webdriver.support.ui import WebDriverWait
 
     WebDriverWait(driver, timeout, poll_frequency=0.05).until(lambda d: d.execute_script(f"return {condition}"))
+
+
+# --- the docs site ------------------------------------------------------------------------------------------
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+NEEDS_MKDOCS = pytest.mark.skipif(
+    importlib.util.find_spec("mkdocs") is None or importlib.util.find_spec("material") is None,
+    reason="mkdocs or mkdocs-material is not installed (they are dev dependencies: pip install -e '.[dev]')",
+)
+
+
+def build_docs(site: Path) -> Path:
+    """`mkdocs build --strict` of the repository's docs into `site` (a broken link or anchor fails it)."""
+    env = {**os.environ, "PYTHONPATH": str(REPOSITORY), "NO_MKDOCS_2_WARNING": "1"}
+    command = [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)]
+    result = subprocess.run(command, cwd=REPOSITORY, env=env, capture_output=True, text=True, check=False)
+    assert result.returncode == 0, result.stderr
+    return site
 
 
 # --- small videos: frame i is a flat grey of level(i) ---------------------------------------------------

@@ -4,15 +4,12 @@ door, and the site builds with `mkdocs build --strict` (a broken link or anchor 
 from __future__ import annotations
 
 import importlib
-import importlib.util
-import os
 import pkgutil
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from helpers import NEEDS_MKDOCS, build_docs
 from pydantic import BaseModel
 
 import handover_cli
@@ -272,22 +269,9 @@ def test_ci_runs_the_readmes_set_up_and_test_commands():
         assert f"\n{command}\n" in ci
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("mkdocs") is None or importlib.util.find_spec("material") is None,
-    reason="mkdocs or mkdocs-material is not installed (they are dev dependencies: pip install -e '.[dev]')",
-)
+@NEEDS_MKDOCS
 def test_the_site_builds_strictly(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1"}
-    site = tmp_path / "site"
-    result = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr
+    site = build_docs(tmp_path / "site")
     cli_page = (site / "reference" / "cli.html").read_text(encoding="utf-8")
     assert "handover finetune-detector" in cli_page
     assert "FeatureStore" in (site / "reference" / "artifacts.html").read_text(encoding="utf-8")

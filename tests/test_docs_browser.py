@@ -6,29 +6,19 @@ screenshots at `runs/test-artifacts/docs-cli-reference.png` and `docs-guide.png`
 
 from __future__ import annotations
 
-import importlib.util
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import typer
-from helpers import NEEDS_BROWSER
+from helpers import NEEDS_BROWSER, NEEDS_MKDOCS, build_docs
 
 from handover_cli.dev.reference import aliases, default_text, help_text, root_command, visible_params, walk
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "runs" / "test-artifacts"
 
-pytestmark = [
-    *NEEDS_BROWSER,
-    pytest.mark.skipif(
-        importlib.util.find_spec("mkdocs") is None or importlib.util.find_spec("material") is None,
-        reason="mkdocs or mkdocs-material is not installed (they are dev dependencies: pip install -e '.[dev]')",
-    ),
-]
+pytestmark = [*NEEDS_BROWSER, NEEDS_MKDOCS]
 
 # What Python-Markdown, its extensions and Material's scripts put in a page's article; anything else there came
 # from text read as HTML.
@@ -83,18 +73,7 @@ return sections;
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory) -> Path:
-    site = tmp_path_factory.mktemp("docs") / "site"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1"}
-    result = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--site-dir", str(site)],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr
-    return site
+    return build_docs(tmp_path_factory.mktemp("docs") / "site")
 
 
 def screenshot(browser, name: str, element_id: str | None = None) -> None:
