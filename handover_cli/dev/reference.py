@@ -1,6 +1,7 @@
 """The documentation's two generated reference pages, as Markdown: the command line (walked from the typer app,
-so every command, alias and option is there as the code defines it) and the artifacts (rendered from the pydantic
-schemas' JSON Schema). `docs/hooks.py` adds both pages to every MkDocs build; nothing here is copied by hand.
+so every command, alias and option is there as the code defines it; help escaped so it shows as the terminal
+prints it) and the artifacts (every model written to disk or stdout, rendered from its JSON Schema).
+`docs/hooks.py` adds both pages to every MkDocs build; nothing here is copied by hand.
 """
 
 from __future__ import annotations
@@ -58,8 +59,8 @@ ARTIFACTS: tuple[tuple[type[BaseModel], str], ...] = (
 )
 
 
+# What a cell without a value shows (no default, no description): an empty cell reads as a rendering fault.
 NO_VALUE = "—"
-"""What an empty cell shows (no default, no description): an empty cell would read as a rendering fault."""
 
 # Characters Markdown or HTML would act on in plain text; code spans keep theirs.
 _SPECIAL = {char: f"\\{char}" for char in "\\*_[]"} | {"&": "&amp;", "<": "&lt;", ">": "&gt;"}
