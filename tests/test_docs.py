@@ -3,20 +3,23 @@ door, and the site builds with `mkdocs build --strict` (a broken link or anchor 
 
 from __future__ import annotations
 
-import importlib.util
-import os
-import subprocess
-import sys
+import importlib
+import pkgutil
+import re
 from pathlib import Path
 
 import pytest
+from helpers import NEEDS_MKDOCS, build_docs
+from pydantic import BaseModel
 
-from handover_cli import schemas
+import handover_cli
 from handover_cli.dev.reference import (
     ARTIFACTS,
+    aliases,
     artifacts_markdown,
     cell,
     cli_markdown,
+    escape,
     root_command,
     visible_params,
     walk,
@@ -24,6 +27,14 @@ from handover_cli.dev.reference import (
 
 ROOT = Path(__file__).resolve().parents[1]
 README_MAX_LINES = 250
+# The Markdown a reader sees: every docs page, the README, and the two generated reference pages.
+PAGES = {
+    **{path.relative_to(ROOT).as_posix(): path.read_text(encoding="utf-8") for path in sorted(ROOT.glob("docs/*.md"))},
+    "README.md": (ROOT / "README.md").read_text(encoding="utf-8"),
+    "reference/cli.md": cli_markdown(),
+    "reference/artifacts.md": artifacts_markdown(),
+}
+LIST_ITEM = re.compile(r"\s*([-*+]|\d+\.)\s")
 
 
 def _section(page: str, heading: str) -> str:
@@ -37,11 +48,14 @@ def _section(page: str, heading: str) -> str:
 
 def test_every_command_and_every_option_is_in_the_cli_reference():
     page = cli_markdown()
-    commands = list(walk(root_command()))
-    assert {" ".join(path) for path, _ in commands} >= {"slice", "eval", "models list", "datasets fetch", ""}
-    for path, command in commands:
+    commands = dict(walk(root_command()))
+    assert {" ".join(path) for path in commands} >= {"slice", "eval", "models list", "datasets fetch", ""}
+    alias_of = aliases(commands)
+    for path, command in commands.items():
         heading = f"{'##' if len(path) <= 1 else '###'} `{' '.join(['handover', *path])}`"
         section = _section(page, heading)
+        if path in alias_of:
+            continue  # one line pointing at its command (the next test)
         for param in visible_params(command):
             if param.param_type_name == "option":
                 names = [*param.opts, *param.secondary_opts]
@@ -51,6 +65,40 @@ def test_every_command_and_every_option_is_in_the_cli_reference():
                 assert name in section, f"{heading}: {name}"
         for name in getattr(command, "commands", {}):
             assert f"`{name}`" in section, f"{heading}: sub-command {name}"
+
+
+def test_an_alias_is_one_line_pointing_at_its_command():
+    page = cli_markdown()
+    assert aliases(dict(walk(root_command()))) == {
+        ("slice-video",): ("slice",),
+        ("extract-features",): ("extract",),
+        ("train-mlp",): ("train",),
+        ("evaluate",): ("eval",),
+    }
+    assert _section(page, "## `handover train-mlp`").strip().splitlines() == [
+        "## `handover train-mlp`",
+        "",
+        "Alias of [`handover train`](#handover-train): the same arguments and options.",
+    ]
+    assert "Also [`handover train-mlp`](#handover-train-mlp)." in _section(page, "## `handover train`")
+
+
+def test_every_argument_and_option_that_takes_a_value_has_a_metavar():
+    """typer's own name for a value is its Python type (`<path>`, `<list[Path]>`); a variadic argument's metavar
+    has no `...`, which typer and the reference add themselves (else the usage reads `INPUT......`)."""
+    found = []
+    for path, command in walk(root_command()):
+        for param in visible_params(command):
+            name = f"handover {' '.join(path)} {param.opts[0]}"
+            if not getattr(param, "is_flag", False) and not param.metavar:
+                found.append(f"{name}: no metavar")
+            elif param.param_type_name == "argument" and param.metavar.endswith("..."):
+                found.append(f"{name}: metavar {param.metavar!r} ends with ...")
+    assert found == []
+    page = cli_markdown()
+    assert "handover predict [OPTIONS] [INPUT...]\n" in page
+    assert "| `INPUT...` | Frames folders" in _section(page, "## `handover extract`")
+    assert not re.search(r"<(path|int|float|str|bool|list\[\w+\])>", page)
 
 
 def test_an_option_added_to_the_app_appears_in_the_reference_without_a_docs_change(monkeypatch):
@@ -73,13 +121,129 @@ def test_a_pipe_in_a_table_cell_is_escaped_outside_code_only():
     assert cell("`jpg|png` one|two") == "`jpg|png` one\\|two"
 
 
-def test_every_artifact_class_is_in_the_artifact_reference():
-    page = artifacts_markdown()
+def test_help_text_is_escaped_so_it_shows_as_written():
+    assert escape("DIR/<video>_<frame>.jpg, `<video>` & *all* [x]") == (
+        "DIR/&lt;video&gt;\\_&lt;frame&gt;.jpg, `<video>` &amp; \\*all\\* \\[x\\]"
+    )
+    page = cli_markdown()
+    assert "| `--annotate DIR` | Draw detections and decisions: DIR/&lt;video&gt;\\_&lt;frame&gt;.jpg" in page
+    assert "Download a dataset to DIR/&lt;name&gt;/ (needs the network)" in page
+
+
+def synopses() -> list[tuple[str, tuple[str, ...], str]]:
+    """(page, command path, block) for each full synopsis in the docs: a bash block that starts `handover COMMAND
+    ARGUMENT` (a metavar, not an example's value) and goes on in indented lines (`[--option VALUE]` continued
+    under the arguments)."""
+    commands = dict(walk(root_command()))
+    found = []
+    for path in sorted(ROOT.glob("docs/*.md")):
+        for block in re.findall(r"^```bash\n(.*?)^```", path.read_text(encoding="utf-8"), re.MULTILINE | re.DOTALL):
+            lines = block.splitlines()
+            if not (lines[0].startswith("handover ") and any(line.startswith(" ") for line in lines[1:])):
+                continue
+            words = lines[0].split()[1:]
+            command = max((p for p in commands if tuple(words[: len(p)]) == p), key=len)
+            if re.fullmatch(r"[A-Z][A-Z_]*(\.\.\.)?", words[len(command)]):  # an argument's metavar, not an example
+                found.append((path.name, command, block))
+    return found
+
+
+def test_a_full_synopsis_names_every_option_of_its_command():
+    commands = dict(walk(root_command()))
+    found = synopses()
+    assert {command for _, command, _ in found} >= {("slice",), ("extract",), ("label",)}
+    missing = [
+        f"docs/{page}: the synopsis of handover {' '.join(command)} lacks {param.opts[-1]}"
+        for page, command, block in found
+        for param in visible_params(commands[command])
+        if param.param_type_name == "option"
+        and param.name != "help"
+        and not any(re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", block) for flag in param.opts)
+    ]
+    assert missing == []
+
+
+def _prose(text: str):
+    """(line number, line) of `text` outside its fenced code blocks."""
+    fenced = False
+    for number, line in enumerate(text.splitlines(), 1):
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        elif not fenced:
+            yield number, line
+
+
+@pytest.mark.parametrize("name", sorted(PAGES))
+def test_every_list_starts_after_a_blank_line(name):
+    """Python-Markdown (MkDocs) reads a list that follows a paragraph line directly as more of that paragraph:
+    one block of text with literal "- " in it."""
+    lines = dict(_prose(PAGES[name]))
+    found = [
+        f"{name}:{number}: {line.strip()[:60]}"
+        for number, line in lines.items()
+        if LIST_ITEM.match(line)
+        and (previous := lines.get(number - 1, ""))
+        and previous.strip()
+        and not LIST_ITEM.match(previous)
+        and not previous.startswith((" ", "\t"))
+    ]
+    assert found == [], "add a blank line before each of these lists"
+
+
+@pytest.mark.parametrize("name", sorted(PAGES))
+def test_no_prose_reads_as_an_html_tag(name):
+    """`<video>` outside a code span becomes an HTML element (an empty video box swallowing the rest of the line);
+    write `&lt;video&gt;` or put it in backticks."""
+    found = [
+        f"{name}:{number}: {tag}"
+        for number, line in _prose(PAGES[name])
+        for tag in re.findall(r"</?[A-Za-z][\w-]*[^>`]*>", "".join(line.split("`")[::2]))
+    ]
+    assert found == []
+
+
+# The package's pydantic models that are never written to disk or stdout, each with the reason; any other model
+# must be in the artifact reference (listed in `ARTIFACTS`, or nested in one that is).
+NEVER_WRITTEN = {
+    "handover_cli.config.SmoothingConfig": "predict's --smooth settings, used and not recorded",
+    "handover_cli.config.LiveOptions": "predict --camera/--source's settings, used and not recorded",
+    "handover_cli.labels.api.LabelRequest": "the labeller's POST /api/labels body, read and not written",
+}
+
+
+def package_models() -> dict[str, type[BaseModel]]:
+    """Every pydantic model the package defines, by dotted name, found by importing each of its modules."""
+    found = {}
+    for info in pkgutil.walk_packages(handover_cli.__path__, prefix="handover_cli."):
+        if info.name != "handover_cli.__main__":
+            for obj in vars(importlib.import_module(info.name)).values():
+                if isinstance(obj, type) and issubclass(obj, BaseModel) and obj.__module__ == info.name:
+                    found[f"{obj.__module__}.{obj.__qualname__}"] = obj
+    return found
+
+
+def test_every_model_written_to_disk_or_stdout_is_in_the_artifact_reference():
     listed = {model for model, _ in ARTIFACTS}
-    artifacts = {obj for obj in vars(schemas).values() if isinstance(obj, type) and issubclass(obj, schemas.Artifact)}
-    assert artifacts - {schemas.Artifact} <= listed
-    assert {schemas.PredictionLine, schemas.OnsetEvent, schemas.CheckpointHeader} <= listed
-    for model in listed:
+    nested = {name for model in listed for name in model.model_json_schema().get("$defs", {})}
+    bases = {base for model in listed for base in model.__mro__[1:]}  # their fields are in the tables of these
+    models = package_models()
+    assert {"handover_cli.schemas.results.LivePredictionLine", "handover_cli.stages.merge.MergeSummary"} <= set(models)
+    missing = [
+        name
+        for name, model in sorted(models.items())
+        if model not in listed | bases and model.__name__ not in nested and name not in NEVER_WRITTEN
+    ]
+    assert not missing, "\n".join(
+        f"{name} is in no artifact reference table: add it to ARTIFACTS in handover_cli/dev/reference.py with the "
+        "file or stream it is written to, or to NEVER_WRITTEN in tests/test_docs.py with the reason"
+        for name in missing
+    )
+    assert not set(NEVER_WRITTEN) - set(models), "NEVER_WRITTEN names a model that is gone"
+
+
+def test_every_artifact_field_is_in_its_table():
+    page = artifacts_markdown()
+    for model, _ in ARTIFACTS:
         section = _section(page, f"## {model.__name__}")
         for name in model.model_fields:
             assert f"| `{name}` |" in section, f"{model.__name__}.{name}"
@@ -105,22 +269,9 @@ def test_ci_runs_the_readmes_set_up_and_test_commands():
         assert f"\n{command}\n" in ci
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("mkdocs") is None or importlib.util.find_spec("material") is None,
-    reason="mkdocs or mkdocs-material is not installed (they are dev dependencies: pip install -e '.[dev]')",
-)
+@NEEDS_MKDOCS
 def test_the_site_builds_strictly(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1"}
-    site = tmp_path / "site"
-    result = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr
+    site = build_docs(tmp_path / "site")
     cli_page = (site / "reference" / "cli.html").read_text(encoding="utf-8")
     assert "handover finetune-detector" in cli_page
     assert "FeatureStore" in (site / "reference" / "artifacts.html").read_text(encoding="utf-8")
