@@ -1,9 +1,16 @@
-"""The one place a `--device` value becomes a torch device, and the one type every config gives it."""
+"""The one place a `--device` value becomes a torch device, and the one type every config gives it; the numeric
+precisions (`PRECISIONS`, `resolve_precision`) and what this CPU can do fast (`cpu_capability`), which decides
+`--precision auto` on a CPU and which instruction-set-specific speed-ups `perception.accel` switches on."""
 
 from __future__ import annotations
 
+import functools
+import os
+import platform
 import re
-from typing import TYPE_CHECKING, Annotated
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import AfterValidator, Field
 from pydantic_core import PydanticCustomError
@@ -46,3 +53,84 @@ def resolve_device(requested: str) -> torch.device:
     if kind == "mps" and not mps:
         raise InputError("--device mps: Apple's MPS backend is not available; use --device cpu (or auto)")
     return torch.device(requested)
+
+
+# --- numeric precision ---------------------------------------------------------------------------------------
+
+PRECISIONS = ("fp32", "bf16", "fp16")
+PRECISION_NAMES = "auto|" + "|".join(PRECISIONS)
+PrecisionName = Literal["auto", "fp32", "bf16", "fp16"]
+
+
+def resolve_precision(requested: str, device: torch.device) -> str:
+    """`auto`: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32 (see docs/perception.md, "Precision")."""
+    if requested == "auto":
+        if device.type == "cuda":
+            return "fp16"
+        if device.type == "cpu" and cpu_capability().native_bf16:
+            return "bf16"
+        return "fp32"
+    if requested == "fp16" and device.type == "cpu":
+        raise InputError("--precision fp16 is for GPUs; on the CPU use bf16 (fast on CPUs with AMX) or fp32")
+    return requested
+
+
+# --- what this CPU runs fast -----------------------------------------------------------------------------------
+
+# oneDNN's ISA names (ONEDNN_MAX_CPU_ISA, or the older DNNL_MAX_CPU_ISA) that still include bf16 dot products.
+_ONEDNN_BF16_ISAS = frozenset(
+    {
+        "AVX512_CORE_BF16",
+        "AVX10_1_512",
+        "AVX512_CORE_FP16",
+        "AVX10_1_512_AMX",
+        "AVX512_CORE_AMX",
+        "AVX10_1_512_AMX_FP16",
+        "AVX512_CORE_AMX_FP16",
+        "ALL",
+        "DEFAULT",
+    }
+)
+
+
+CPUINFO = Path("/proc/cpuinfo")  # the flags where torch cannot list them (Linux)
+
+
+@dataclass(frozen=True)
+class CpuCapability:
+    """What the CPU offers torch: `machine` (x86_64, aarch64, arm64), `kernels` (the instruction set of ATen's
+    vectorised kernels, `torch.backends.cpu.get_cpu_capability()`: AVX512, AVX2, DEFAULT, SVE256, ...) and
+    `native_bf16` (bf16 matrix instructions, AMX-BF16 or AVX512-BF16, that oneDNN may use: bf16 runs several times
+    faster than fp32 there, and slower than fp32 everywhere else)."""
+
+    machine: str
+    kernels: str
+    native_bf16: bool
+
+    def describe(self) -> str:
+        bf16 = "native bf16" if self.native_bf16 else "no native bf16"
+        return f"{self.machine} CPU, {self.kernels} kernels, {bf16}"
+
+
+@functools.cache
+def cpu_capability() -> CpuCapability:
+    """This CPU's capability, checked at run time once per process. The hardware flags come from torch
+    (`torch.cpu.get_capabilities`, else /proc/cpuinfo); a cap set in the environment before torch loaded counts
+    too (`ATEN_CPU_CAPABILITY` shows in `kernels`, `ONEDNN_MAX_CPU_ISA` below AVX512_CORE_BF16 means no native
+    bf16), so a capped AVX-512 machine behaves as the CPU it imitates."""
+    import torch
+
+    flags = _cpu_flags(torch)
+    cap = (os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or "DEFAULT").strip().upper()
+    native = bool(flags & {"amx_bf16", "avx512_bf16"}) and cap in _ONEDNN_BF16_ISAS
+    return CpuCapability(platform.machine() or "unknown", torch.backends.cpu.get_cpu_capability(), native)
+
+
+def _cpu_flags(torch) -> set[str]:
+    capabilities = getattr(torch.cpu, "get_capabilities", None)
+    if capabilities is not None:
+        return {name for name, value in capabilities().items() if value is True}
+    try:
+        return set(CPUINFO.read_text().split())
+    except OSError:
+        return set()

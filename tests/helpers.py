@@ -1,6 +1,6 @@
 """Helpers several test modules share (test modules never import one another): the in-process command line,
-hand-made frame records, the small labelled dataset of the label and labeller tests, a labeller served on a free
-port, and the browser checks."""
+hand-made frame records, detections of two execution paths compared as sets, the small labelled dataset of the
+label and labeller tests, a labeller served on a free port, and the browser checks."""
 
 from __future__ import annotations
 
@@ -76,6 +76,93 @@ def frame(objects=(BOX,), people=(KEYPOINTS,), faces=(ANGLES,), object_selected=
             },
         }
     )
+
+
+# --- the same detections from two execution paths (accelerated and plain, Ray and local, another CPU) -------------
+
+# Two float32 runs of one model agree only up to float rounding: float32 keeps 24 significant bits (6e-8 relative
+# per operation), and a detector sums ~10^4 products per output through ~50 layers in an order that each path and
+# CPU picks (vector width: AVX2, AVX-512; threads; folded norms), which moves its outputs by up to ~1e-5 relative.
+# Box corners of a few hundred pixels then agree within 1e-2 px, scores (a softmax or sigmoid of logits of a few
+# units) within 1e-4, keypoint scores (heatmap logits of up to ~10^2) within 1e-3, and head angles (an expectation
+# over 66 bins of 3 degrees) within 1e-2 degrees. Near-tied scores may swap places, so detections are paired by
+# label and box, never by position.
+FP32_BOX_PX = 1e-2
+FP32_SCORE = 1e-4
+FP32_LOGIT = 1e-3
+FP32_DEGREES = 1e-2
+
+
+def detections_of(result) -> list[tuple[str, list[float], float]]:
+    """(label, box, score) of each detection of an ObjectDetection, or of a KeypointDetection ("person")."""
+    labels = getattr(result, "labels", None) or ["person"] * len(result.pred_boxes)
+    return list(zip(labels, result.pred_boxes, result.scores, strict=True))
+
+
+def pair_detections(
+    a: list[tuple[str, list[float], float]],
+    b: list[tuple[str, list[float], float]],
+    *,
+    threshold: float | None = None,
+    box_px: float = FP32_BOX_PX,
+    score: float = FP32_SCORE,
+) -> dict[int, int]:
+    """The detections of two runs, (label, box, score) each, paired as sets: each of `a` with the closest unpaired
+    one of `b` of the same label whose corners are within `box_px` and score within `score`. Every detection must
+    be paired, except one whose score is within `score` of `threshold` (a near-tie there may fall either side).
+    Returns {index in a: index in b}, to compare what else the pairs carry."""
+    candidates = []
+    for i, (label_a, box_a, score_a) in enumerate(a):
+        for j, (label_b, box_b, score_b) in enumerate(b):
+            corners = float(np.max(np.abs(np.subtract(box_a, box_b))))
+            if label_a == label_b and corners <= box_px and abs(score_a - score_b) <= score:
+                candidates.append((corners, i, j))
+    pairs: dict[int, int] = {}
+    for _, i, j in sorted(candidates):
+        if i not in pairs and j not in pairs.values():
+            pairs[i] = j
+
+    def borderline(detection) -> bool:
+        return threshold is not None and abs(detection[2] - threshold) <= score
+
+    unpaired = [("a", a[i]) for i in range(len(a)) if i not in pairs]
+    unpaired += [("b", b[j]) for j in range(len(b)) if j not in pairs.values()]
+    unexplained = [item for item in unpaired if not borderline(item[1])]
+    assert not unexplained, f"{len(unexplained)} of {len(a)} / {len(b)} detections have no twin: {unexplained[:3]}"
+    return pairs
+
+
+def assert_same_records(got: list, expected: list, *, object_score: float, person_score: float) -> None:
+    """Two runs' stores (FrameRecords in the same order) hold the same frames: identity, file, hash, size and status
+    exactly; detections paired as sets (`pair_detections`), the selected ones twins of each other; keypoints and
+    head angles within float32's tolerance."""
+    assert [r.model_dump(exclude=DETECTION_FIELDS) for r in got] == [
+        r.model_dump(exclude=DETECTION_FIELDS) for r in expected
+    ]
+    for mine, theirs in zip(got, expected, strict=True):
+        objects = pair_detections(
+            detections_of(mine.object_detection), detections_of(theirs.object_detection), threshold=object_score
+        )
+        assert objects.get(mine.object_detection.selected) == theirs.object_detection.selected, mine.key
+        people = pair_detections(
+            detections_of(mine.keypoint_detection), detections_of(theirs.keypoint_detection), threshold=person_score
+        )
+        assert people.get(mine.keypoint_detection.selected) == theirs.keypoint_detection.selected, mine.key
+        for i, j in people.items():
+            points, twins = (
+                np.array(d.pred_keypoints[k]) for d, k in ((mine.keypoint_detection, i), (theirs.keypoint_detection, j))
+            )
+            assert np.allclose(points[:, :2], twins[:, :2], rtol=0, atol=FP32_BOX_PX), mine.key
+            assert np.allclose(points[:, 2], twins[:, 2], rtol=0, atol=FP32_LOGIT), mine.key
+        faces, twins = mine.head_pose_estimation, theirs.head_pose_estimation
+        assert len(faces.predictions) == len(twins.predictions) and faces.selected == twins.selected, mine.key
+        for face, twin in zip(faces.predictions, twins.predictions, strict=True):  # MTCNN's order: by its score
+            assert np.allclose(face.box, twin.box, rtol=0, atol=FP32_BOX_PX), mine.key
+            angles = [face.yaw, face.pitch, face.roll]
+            assert angles == pytest.approx([twin.yaw, twin.pitch, twin.roll], abs=FP32_DEGREES), mine.key
+
+
+DETECTION_FIELDS = {"object_detection", "keypoint_detection", "head_pose_estimation"}
 
 
 # --- the labelled dataset ---------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
-"""perception/accel.py: the speed-ups change no detection (HANDOVER_NO_ACCEL=1 gives the same ones), switching
-them off leaves the precision fixes on, and a speed-up written for another torch / torchvision is off, with one
-notice."""
+"""perception/accel.py: the speed-ups change no detection (HANDOVER_NO_ACCEL=1 gives the same ones, paired as
+sets), switching them off leaves the precision fixes on, and a speed-up written for another torch / torchvision, or
+for a CPU with native bf16 on one without, is off with one notice (both branches, by forcing the capability)."""
 
 from __future__ import annotations
 
@@ -10,26 +10,29 @@ import numpy as np
 import pytest
 import torch
 import torchvision
+from helpers import FP32_BOX_PX, FP32_DEGREES, FP32_LOGIT, detections_of, pair_detections
 from PIL import Image
 from torch import nn
 from torchvision.models.detection.image_list import ImageList
 from torchvision.ops import FrozenBatchNorm2d, MultiScaleRoIAlign
 
+from handover_cli import devices
+from handover_cli.devices import CpuCapability
 from handover_cli.perception import HeadPoseEstimator, KeypointDetector, ObjectDetector, accel
 from handover_cli.perception.base import inference
 
 CPU = torch.device("cpu")
 NORMS = (nn.BatchNorm2d, FrozenBatchNorm2d)
-# As test_perception_modules compares the sped-up detector with plain torchvision: boxes within 1e-2 px in fp32.
-BOX_PX = 1e-2
+OBJECT_SCORE, PERSON_SCORE = 0.9, 0.5
 
 
 def _modules() -> dict:
-    """The three modules as extraction builds them, at a small size; 0.5 keeps a few dozen of the stand-ins'
-    boxes, well under the top-100 cut, so both paths return the same list."""
+    """The three modules as extraction builds them, at a small size. On the astronaut the stand-ins keep about 60
+    objects at 0.9 and 6 people at 0.5, under torchvision's top-100 cut (a cut through near-tied scores would
+    keep other boxes on another path or CPU)."""
     return {
-        "object": ObjectDetector(classes=["any"], score=0.5, min_size=128, max_size=128),
-        "keypoints": KeypointDetector(score=0.5, min_size=128, max_size=128),
+        "object": ObjectDetector(classes=["any"], score=OBJECT_SCORE, min_size=128, max_size=128),
+        "keypoints": KeypointDetector(score=PERSON_SCORE, min_size=128, max_size=128),
         "headpose": HeadPoseEstimator(face_prob=0.9),
     }
 
@@ -59,25 +62,24 @@ def both_paths(standin_weights, astronaut_path):
 
 def test_objects_are_the_same_without_the_speedups(both_paths):
     (fast,), (plain,) = both_paths["accel"][1]["object"], both_paths["plain"][1]["object"]
-    assert fast.labels == plain.labels and len(plain.labels) > 5
-    assert np.allclose(fast.pred_boxes, plain.pred_boxes, rtol=0, atol=BOX_PX)
-    assert np.allclose(fast.scores, plain.scores, rtol=0, atol=1e-4)
+    assert len(plain.pred_boxes) < both_paths["plain"][0]["object"].model.roi_heads.detections_per_img
+    assert len(pair_detections(detections_of(fast), detections_of(plain), threshold=OBJECT_SCORE)) > 5
 
 
 def test_people_and_keypoints_are_the_same_without_the_speedups(both_paths):
     (fast,), (plain,) = both_paths["accel"][1]["keypoints"], both_paths["plain"][1]["keypoints"]
-    assert len(fast.pred_boxes) == len(plain.pred_boxes) > 0
-    assert np.allclose(fast.pred_boxes, plain.pred_boxes, rtol=0, atol=BOX_PX)
-    assert np.allclose(fast.scores, plain.scores, rtol=0, atol=1e-4)
-    fast_points, plain_points = np.array(fast.pred_keypoints), np.array(plain.pred_keypoints)
-    assert np.allclose(fast_points[..., :2], plain_points[..., :2], rtol=0, atol=BOX_PX)
-    assert np.allclose(fast_points[..., 2], plain_points[..., 2], rtol=0, atol=1e-3)  # heatmap logits
+    pairs = pair_detections(detections_of(fast), detections_of(plain), threshold=PERSON_SCORE)
+    assert len(pairs) > 2
+    for i, j in pairs.items():
+        fast_points, plain_points = np.array(fast.pred_keypoints[i]), np.array(plain.pred_keypoints[j])
+        assert np.allclose(fast_points[..., :2], plain_points[..., :2], rtol=0, atol=FP32_BOX_PX)
+        assert np.allclose(fast_points[..., 2], plain_points[..., 2], rtol=0, atol=FP32_LOGIT)
 
 
 def test_head_poses_are_the_same_without_the_speedups(both_paths):
     ((fast,),), ((plain,),) = both_paths["accel"][1]["headpose"], both_paths["plain"][1]["headpose"]
     assert (fast.box, fast.score) == (plain.box, plain.score)  # MTCNN is not prepared
-    assert [fast.yaw, fast.pitch, fast.roll] == pytest.approx([plain.yaw, plain.pitch, plain.roll], abs=1e-2)
+    assert [fast.yaw, fast.pitch, fast.roll] == pytest.approx([plain.yaw, plain.pitch, plain.roll], abs=FP32_DEGREES)
 
 
 def test_no_accel_leaves_the_models_as_torchvision_wrote_them(both_paths):
@@ -143,8 +145,39 @@ def test_a_patch_release_keeps_the_speedups(monkeypatch, caplog):
     assert isinstance(model[1], nn.Identity) and "forward" in vars(model[3])
 
 
+AMX = CpuCapability("x86_64", "AVX512", native_bf16=True)
+AVX2 = CpuCapability("x86_64", "AVX2", native_bf16=False)
+
+
+def test_fused_convolutions_run_on_a_cpu_with_native_bf16(monkeypatch, caplog):
+    monkeypatch.setattr(accel, "_noticed", set())
+    monkeypatch.setattr(devices, "cpu_capability", lambda: AMX)
+    monkeypatch.setattr(accel, "fused_convolutions_available", lambda: True)
+    with caplog.at_level(logging.WARNING, logger=accel.__name__):
+        model = accel.prepare(_small_model(), CPU, "bf16", [])
+    assert caplog.messages == []
+    assert isinstance(model[0], accel.FusedConv2d) and isinstance(model[2], nn.Identity)  # the ReLU went into it
+
+
+def test_fused_convolutions_are_off_with_one_notice_on_a_cpu_without_native_bf16(monkeypatch, caplog):
+    """An AVX2-only CPU (most AMD CPUs before Zen 4): oneDNN has no bf16 convolution there, so the private op is
+    not even tried; bf16 runs as plain autocast."""
+    monkeypatch.setattr(accel, "_noticed", set())
+    monkeypatch.setattr(devices, "cpu_capability", lambda: AVX2)
+    monkeypatch.setattr(accel, "fused_convolutions_available", lambda: pytest.fail("probed on a CPU without bf16"))
+    with caplog.at_level(logging.WARNING, logger=accel.__name__):
+        models = [accel.prepare(_small_model(), CPU, "bf16", []) for _ in range(2)]
+    assert caplog.messages == [
+        "perception speed-up off: fused oneDNN convolutions (written for CPUs with native bf16, AMX-BF16 or "
+        "AVX512-BF16; this is an x86_64 CPU, AVX2 kernels, no native bf16); results are the same, only slower"
+    ]
+    for model in models:
+        assert isinstance(model[0], nn.Conv2d) and isinstance(model[1], nn.Identity)  # folded, not fused
+
+
 def test_fused_convolutions_off_with_a_notice_without_the_private_op(monkeypatch, caplog):
     monkeypatch.setattr(accel, "_noticed", set())
+    monkeypatch.setattr(devices, "cpu_capability", lambda: AMX)
     monkeypatch.setattr(accel, "fused_convolutions_available", lambda: False)
     with caplog.at_level(logging.WARNING, logger=accel.__name__):
         model = accel.prepare(_small_model(), CPU, "bf16", [])

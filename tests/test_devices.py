@@ -1,10 +1,16 @@
+"""The device resolver, the precisions and `cpu_capability`, the one check of what this CPU runs fast."""
+
+import platform
+
 import pytest
 import torch
 
-from handover_cli.devices import resolve_device
+from handover_cli import devices
+from handover_cli.devices import CpuCapability, cpu_capability, resolve_device, resolve_precision
 from handover_cli.errors import InputError
 from handover_cli.learning import image_methods
 from handover_cli.schemas import TrainConfig
+from handover_cli.stages import extract_config as extract_config_module
 from handover_cli.stages.extract_config import extract_config
 
 
@@ -53,3 +59,62 @@ def test_bad_or_absent_devices_are_one_line(monkeypatch, name, message):
     with pytest.raises(InputError) as err:
         resolve_device(name)
     assert str(err.value) == message
+
+
+# --- precision, and what the CPU runs fast ---------------------------------------------------------------------
+
+
+def test_precision_auto_follows_the_cpu_capability(monkeypatch):
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(devices, "cpu_capability", lambda: CpuCapability("x86_64", "AVX512", native_bf16=True))
+    assert resolve_precision("auto", cpu) == "bf16"
+    assert resolve_precision("auto", torch.device("cuda")) == "fp16"
+    monkeypatch.setattr(devices, "cpu_capability", lambda: CpuCapability("x86_64", "AVX2", native_bf16=False))
+    assert resolve_precision("auto", cpu) == "fp32"
+    assert resolve_precision("bf16", cpu) == "bf16"
+    with pytest.raises(InputError) as err:
+        resolve_precision("fp16", cpu)
+    assert str(err.value) == "--precision fp16 is for GPUs; on the CPU use bf16 (fast on CPUs with AMX) or fp32"
+    assert extract_config_module.resolve_precision is resolve_precision  # its old home still imports
+
+
+AMX_FLAGS = {"avx2": True, "avx512_f": True, "avx512_bf16": True, "amx_bf16": True, "num_sockets": 1}
+
+
+@pytest.mark.parametrize(
+    ("flags", "cap", "native"),
+    [
+        (AMX_FLAGS, None, True),
+        ({**AMX_FLAGS, "amx_bf16": False}, None, True),  # AVX512-BF16 without AMX (Zen 4, Cooper Lake)
+        ({"avx2": True, "fma3": True}, None, False),  # AVX2 only (Zen 2/3, older Intel)
+        (AMX_FLAGS, "AVX2", False),  # an AMX machine imitating an AVX2-only one
+        (AMX_FLAGS, "avx512_core", False),  # AVX-512 without its bf16 instructions
+        (AMX_FLAGS, "AVX512_CORE_AMX", True),
+    ],
+)
+def test_native_bf16_needs_the_instructions_and_no_cap_below_them(monkeypatch, flags, cap, native):
+    monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: flags)
+    monkeypatch.delenv("DNNL_MAX_CPU_ISA", raising=False)
+    if cap is None:
+        monkeypatch.delenv("ONEDNN_MAX_CPU_ISA", raising=False)
+    else:
+        monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", cap)
+    found = cpu_capability.__wrapped__()
+    assert found.native_bf16 is native
+    kernels = torch.backends.cpu.get_cpu_capability()
+    bf16 = "native bf16" if native else "no native bf16"
+    assert found.describe() == f"{platform.machine()} CPU, {kernels} kernels, {bf16}"
+
+
+def test_without_torchs_capability_list_the_cpu_flags_are_read(monkeypatch, tmp_path):
+    monkeypatch.delattr(torch.cpu, "get_capabilities")
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA", raising=False)
+    monkeypatch.delenv("DNNL_MAX_CPU_ISA", raising=False)
+    cpuinfo = tmp_path / "cpuinfo"
+    monkeypatch.setattr(devices, "CPUINFO", cpuinfo)
+    cpuinfo.write_text("flags\t\t: fpu avx2 avx512f avx512_bf16\n")
+    assert cpu_capability.__wrapped__().native_bf16 is True
+    cpuinfo.write_text("flags\t\t: fpu avx2\n")
+    assert cpu_capability.__wrapped__().native_bf16 is False
+    cpuinfo.unlink()  # not Linux
+    assert cpu_capability.__wrapped__().native_bf16 is False

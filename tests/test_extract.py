@@ -15,9 +15,8 @@ from handover_cli.errors import InputError, MissingWeightsError, OutputError
 from handover_cli.io import images
 from handover_cli.schemas import load_feature_store
 from handover_cli.stages import extract as extract_stage
-from handover_cli.stages import extract_config as extract_config_module
 from handover_cli.stages.extract import extract, iter_extract
-from handover_cli.stages.extract_config import ExtractConfig, resolve_precision
+from handover_cli.stages.extract_config import ExtractConfig
 from handover_cli.stages.extract_resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -262,19 +261,6 @@ def test_existing_output_is_kept_without_overwrite(tmp_path):
 
 
 # --- device and precision -------------------------------------------------------------------------
-
-
-def test_precision_auto(monkeypatch):
-    cpu = torch.device("cpu")
-    monkeypatch.setattr(extract_config_module, "cpu_has_fast_bf16", lambda: True)
-    assert resolve_precision("auto", cpu) == "bf16"
-    assert resolve_precision("auto", torch.device("cuda")) == "fp16"
-    monkeypatch.setattr(extract_config_module, "cpu_has_fast_bf16", lambda: False)
-    assert resolve_precision("auto", cpu) == "fp32"
-    assert resolve_precision("bf16", cpu) == "bf16"
-    with pytest.raises(InputError) as err:
-        resolve_precision("fp16", cpu)
-    assert str(err.value) == "--precision fp16 is for GPUs; on the CPU use bf16 (fast on CPUs with AMX) or fp32"
 
 
 def test_device_auto_and_unavailable(monkeypatch):

@@ -15,8 +15,11 @@ from pathlib import Path
 
 import pytest
 from fake_perception import CONFIG, FakeModule, fake_modules, fake_objects, frames_of, make_frames
+from helpers import assert_same_records
+from PIL import Image
 
 from handover_cli.errors import OutputError
+from handover_cli.schemas import load_feature_store
 from handover_cli.stages.extract import extract
 from handover_cli.stages.extract_config import ExtractConfig
 from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
@@ -75,21 +78,28 @@ def drive(frames_dir: str, output: str, address: str) -> None:
     extract_on_ray([Path(frames_dir)], Path(output), CONFIG, options)
 
 
-def test_ray_store_equals_the_local_store_on_standin_weights(tmp_path, standin_torch_home, ray_address):
-    frames_dir = make_frames(tmp_path, shades=(10, 200), size=(64, 48))
-    (frames_dir / "clip" / "clip_000009.png").write_bytes(b"not an image")
+def test_ray_store_equals_the_local_store_on_standin_weights(tmp_path, standin_torch_home, ray_address, astronaut_path):
+    """Textured frames (crops of the astronaut), so that the stand-ins' detections are not near-ties; compared as
+    sets within float32's tolerance, since a Ray worker's threads need not sum in the local run's order."""
+    frames_dir = tmp_path / "frames" / "clip"
+    frames_dir.mkdir(parents=True)
+    astronaut = Image.open(astronaut_path).convert("RGB")
+    for i, left in enumerate((0, 160)):
+        astronaut.crop((left, 0, left + 320, 240)).resize((96, 72)).save(frames_dir / f"clip_{i:06d}.png")
+    (frames_dir / "clip_000009.png").write_bytes(b"not an image")
     config = ExtractConfig(
-        device="cpu", precision="fp32", batch_size=2, workers=1, min_size=64, max_size=96, object_score=0.05,
-        person_score=0.6, face_prob=0.5,
+        device="cpu", precision="fp32", batch_size=2, workers=1, min_size=64, max_size=96, object_classes=["any"],
+        object_score=0.6, person_score=0.6, face_prob=0.5,
     )  # fmt: skip
-    local = extract([frames_dir], tmp_path / "local.json", config)
-    # One worker on both CPUs: torch's thread count, which can change the last bits of a float32 sum on the CPU,
-    # is the local run's. The fakes below run several workers.
-    on_ray = extract_on_ray([frames_dir], tmp_path / "ray.json", config, RayOptions(workers=1, block_size=2))
-    records = frames_of(tmp_path / "ray.json")
-    assert records == frames_of(tmp_path / "local.json")
-    assert records[0]["keypoint_detection"]["pred_boxes"]  # random weights, low thresholds: something to compare
-    assert records[-1]["status"].startswith("error: ")
+    local = extract([frames_dir.parent], tmp_path / "local.json", config)
+    on_ray = extract_on_ray([frames_dir.parent], tmp_path / "ray.json", config, RayOptions(workers=1, block_size=2))
+    records = load_feature_store(tmp_path / "ray.json").frames
+    assert_same_records(
+        records, load_feature_store(tmp_path / "local.json").frames, object_score=0.05, person_score=0.6
+    )
+    # Random weights, low thresholds: something to compare (about 15 objects, 2-4 people and a face per frame).
+    assert all(r.object_detection.pred_boxes and r.keypoint_detection.pred_boxes for r in records[:2])
+    assert records[-1].status.startswith("error: ")
     fields = ("frames", "ok", "failed", "no_person", "no_object", "no_face", "device", "precision")
     assert [getattr(on_ray, f) for f in fields] == [getattr(local, f) for f in fields]
     assert not sidecar_path(tmp_path / "ray.json").exists()

@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 
+from handover_cli.devices import PRECISION_NAMES
 from handover_cli.learning import catalog
 
 # Perception: `extract` and `predict`; the config fields (ExtractConfig) whose flag is spelt otherwise.
@@ -32,7 +33,9 @@ PerceptionDevice = Annotated[
 ]
 Precision = Annotated[
     str,
-    typer.Option("--precision", metavar="auto|fp32|bf16|fp16", help="auto: fp16 on CUDA, bf16 on AMX CPUs, else fp32."),
+    typer.Option(
+        "--precision", metavar=PRECISION_NAMES, help="auto: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32."
+    ),
 ]
 FramesPerCall = Annotated[int, typer.Option("--batch-size", metavar="N", help="Frames per model call.")]
 Workers = Annotated[int, typer.Option("--workers", metavar="N", help="Threads decoding frames ahead (0: inline).")]

@@ -12,7 +12,10 @@ Two kinds of change, told apart because only one of them can be switched off:
   `HANDOVER_NO_ACCEL=1` switches every one off, and the models run as torchvision wrote them. Each relies on
   private API or internal layout of the torch / torchvision it was written against (`WRITTEN_FOR`, matched on
   major.minor: patch releases keep the private ops): on another version, or where the private op is absent,
-  that speed-up is off, with a one-line notice once per process on this module's logger.
+  that speed-up is off, with a one-line notice once per process on this module's logger. One is written for one
+  kind of CPU: the fused bf16 convolutions need native bf16 (AMX-BF16 or AVX512-BF16; oneDNN has no bf16
+  convolution on AVX2-only CPUs), checked at run time (`devices.cpu_capability()`) when a model is prepared;
+  elsewhere they are off with the same notice, and bf16 runs as plain autocast.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.resnet import Bottleneck
 from torchvision.ops import FrozenBatchNorm2d, MultiScaleRoIAlign
 
+from handover_cli import devices
 from handover_cli.perception.base import check_precision
 
 LOG = logging.getLogger(__name__)
@@ -97,7 +101,10 @@ def prepare(model: nn.Module, device: torch.device, precision: str, float32_head
     if channels_last(precision):
         model.to(memory_format=torch.channels_last)
     if precision == "bf16" and device.type == "cpu" and allowed(FUSED):
-        if fused_convolutions_available():
+        cpu = devices.cpu_capability()
+        if not cpu.native_bf16:
+            _off(FUSED, f"written for CPUs with native bf16, AMX-BF16 or AVX512-BF16; this is an {cpu.describe()}")
+        elif fused_convolutions_available():
             fuse_convolutions(model)
         else:
             _off(FUSED, f"torch {torch.__version__} has no working torch.ops.mkldnn._convolution_pointwise")
@@ -199,7 +206,7 @@ def fold_batch_norms(model: nn.Module) -> int:
     return folded
 
 
-# --- speed-up: bf16 convolutions fused with their ReLU and residual add (oneDNN post-ops, CPU) -------
+# --- speed-up: bf16 convolutions fused with their ReLU and residual add (oneDNN post-ops; CPUs with native bf16) --
 
 
 @functools.cache

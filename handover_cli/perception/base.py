@@ -14,10 +14,10 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from handover_cli.devices import PRECISIONS
 from handover_cli.errors import InputError
 from handover_cli.schemas import ModelInfo
 
-PRECISIONS = ("fp32", "bf16", "fp16")
 _AUTOCAST_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
 

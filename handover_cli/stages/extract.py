@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from handover_cli.console import QUIET, Reporter
-from handover_cli.devices import resolve_device
+from handover_cli.devices import resolve_device, resolve_precision
 from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line
 from handover_cli.io.frames import Frame, FramePlan, iter_frames, plan_frames
 from handover_cli.io.store import atomic_write_json, ensure_dir
@@ -35,7 +35,7 @@ from handover_cli.schemas import (
 )
 from handover_cli.selection import largest_index, select_face
 from handover_cli.shards import plan_order, shard_plan
-from handover_cli.stages.extract_config import ExtractConfig, _Setup, resolve_precision
+from handover_cli.stages.extract_config import ExtractConfig, _Setup
 from handover_cli.stages.extract_resume import open_sidecar, resume_settings
 from handover_cli.stages.extract_summary import ExtractSummary, store_meta, summarise, summary_table
 

@@ -1,7 +1,7 @@
 """The options of `handover extract`: `ExtractConfig` (recorded in the store's `meta.config`), `extract_config`,
-which turns command-line values into one and checks them before any model loads, and the choice of numeric
-precision for a device (`resolve_precision`, with `cpu_has_fast_bf16` deciding what `auto` means on a CPU), and
-`_Setup`, what the options resolve to for one run (modules, frame plan, device, precision).
+which turns command-line values into one and checks them before any model loads, and `_Setup`, what the options
+resolve to for one run (modules, frame plan, device, precision). The precisions and `resolve_precision` live beside
+the device resolver, in `handover_cli.devices` (re-exported here).
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ import torch
 from pydantic import Field, ValidationError
 
 from handover_cli.config import option_error
-from handover_cli.devices import DeviceName
+from handover_cli.devices import DeviceName, PrecisionName
+from handover_cli.devices import resolve_precision as resolve_precision  # re-exported: its old home
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
@@ -33,7 +34,7 @@ class ExtractConfig(Strict):
     face_prob: float = Field(default=0.95, ge=0, le=1)
     headpose_weights: str | None = None
     device: DeviceName = "auto"
-    precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
+    precision: PrecisionName = "auto"
     batch_size: int = Field(default=4, ge=1, le=1024)
     workers: int = Field(default=2, ge=0, le=64, description="threads decoding frames ahead of the models; 0 = inline")
     min_size: int | None = Field(
@@ -66,32 +67,6 @@ def extract_config(**options: Any) -> ExtractConfig:
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
         raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
     return config
-
-
-def cpu_has_fast_bf16() -> bool:
-    """True on CPUs with native bf16 matrix units (AMX-BF16 or AVX512-BF16), where bf16 autocast pays off."""
-    capabilities = getattr(torch.cpu, "get_capabilities", None)
-    if capabilities is not None:
-        found = capabilities()
-        return bool(found.get("amx_bf16") or found.get("avx512_bf16"))
-    try:
-        flags = Path("/proc/cpuinfo").read_text().split()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
-
-
-def resolve_precision(requested: str, device: torch.device) -> str:
-    """`auto`: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32 (see docs/perception.md, "Precision")."""
-    if requested == "auto":
-        if device.type == "cuda":
-            return "fp16"
-        if device.type == "cpu" and cpu_has_fast_bf16():
-            return "bf16"
-        return "fp32"
-    if requested == "fp16" and device.type == "cpu":
-        raise InputError("--precision fp16 is for GPUs; on the CPU use bf16 (fast on CPUs with AMX) or fp32")
-    return requested
 
 
 @dataclass
