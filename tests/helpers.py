@@ -19,7 +19,7 @@ from PIL import Image
 
 from handover_cli.cli import app
 from handover_cli.io.store import atomic_write_json
-from handover_cli.labels.book import LabelBook
+from handover_cli.labels.book import AUDIT_NAME, LabelBook, journal_path
 from handover_cli.labels.server import make_server
 from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
 
@@ -221,7 +221,9 @@ def stored_labels(path: Path) -> dict:
 
 
 def audit_of(path: Path) -> LabelsAudit:
-    return LabelsAudit.model_validate_json((path.parent / "labels.json").read_text())
+    """The label journal of the store `path` (`FEATS.labels.json`), or of the frames folder `path`."""
+    journal = path / AUDIT_NAME if path.is_dir() else journal_path(path)
+    return LabelsAudit.model_validate_json(journal.read_text())
 
 
 def unlabelled(**labels) -> dict:

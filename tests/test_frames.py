@@ -216,17 +216,17 @@ def test_folder_video_names_and_indices(tmp_path):
     assert len(plan) == 4
 
 
-def test_frames_not_all_uniquely_numbered_are_named_by_file_in_sorted_position(tmp_path):
+def test_a_file_without_a_number_or_repeating_one_is_named_and_ordered_after_the_numbered_frames(tmp_path):
     write_png(tmp_path / "v" / "img2.png")
     write_png(tmp_path / "v" / "img10.png")
     write_png(tmp_path / "v" / "cover.png")
     write_png(tmp_path / "w" / "x_5.png")
-    write_png(tmp_path / "w" / "y_5.png")
+    write_png(tmp_path / "w" / "y_5.png")  # named alike as x_5 (one each): the first in order keeps 5
     plan = plan_frames([tmp_path])
     files = [task.path.name for task in plan.tasks]
-    assert keys(plan) == ["v/cover.png", "v/img2.png", "v/img10.png", "w/x_5.png", "w/y_5.png"]
-    assert [task.frame for task in plan.tasks] == [0, 1, 2, 0, 1]
-    assert files == ["cover.png", "img2.png", "img10.png", "x_5.png", "y_5.png"]
+    assert keys(plan) == ["v/2", "v/10", "v/cover.png", "w/5", "w/y_5.png"]
+    assert [task.frame for task in plan.tasks] == [2, 10, 11, 5, 6]
+    assert files == ["img2.png", "img10.png", "cover.png", "x_5.png", "y_5.png"]
 
 
 def test_parse_frame_index():

@@ -103,12 +103,43 @@ def test_adding_a_file_to_a_plain_folder_moves_no_other_frame_key(tmp_path):
     assert keys([tmp_path / "cam"]) == ["cam/a.png", "cam/aa.png", "cam/b.jpg", "cam/b.png"]
 
 
-def test_a_numbered_folder_keeps_its_index_keys_and_a_cover_image_names_the_group(tmp_path):
-    for index in (0, 10):
+def test_a_numbered_folder_keeps_its_index_keys_when_an_unnumbered_or_repeated_number_file_is_added(tmp_path):
+    """Issue 21, row 24: before, one such file switched every key of the folder to file names."""
+    for index in (0, 10, 20):
         write_png(tmp_path / "cam" / f"cam_{index:06d}.png")
-    assert keys([tmp_path / "cam"]) == ["cam/0", "cam/10"]  # as before: the frame number
+    assert keys([tmp_path / "cam"]) == ["cam/0", "cam/10", "cam/20"]
     write_png(tmp_path / "cam" / "cover.png")
-    assert keys([tmp_path / "cam"]) == ["cam/cam_000000.png", "cam/cam_000010.png", "cam/cover.png"]
+    write_png(tmp_path / "cam" / "copy_000010.png")  # repeats 10: cam_000010.png is named like the folder
+    write_png(tmp_path / "cam" / "cam_000010.jpg")  # so is this one, but not in its suffix
+    assert keys([tmp_path / "cam"]) == [
+        "cam/0", "cam/10", "cam/20", "cam/cam_000010.jpg", "cam/copy_000010.png", "cam/cover.png",
+    ]  # fmt: skip
+
+
+def test_labels_of_a_numbered_folder_stay_on_their_images_when_files_are_added(tmp_path, cli):
+    """The folder's journal, and a store's through a re-extraction: no label detached, no notice of one."""
+    folder = tmp_path / "frames"
+    for index in (1, 2, 3):
+        write_png(folder / "cam" / f"cam_{index:06d}.png", shade=index)
+    assert cli("label", folder, "--video", "cam=1").exit_code == 0
+    store = tmp_path / "feats.json"
+    extract([folder], store, CONFIG, modules=fake_modules())
+    assert cli("label", store, "--ranges", "cam:1-2=0").exit_code == 0
+    write_png(folder / "cam" / "notes.png", shade=9)
+    write_png(folder / "cam" / "take2_000002.png", shade=8)
+    notices = []
+    book = LabelBook.open(folder, notice=notices.append)
+    assert {entry.image: entry.label for entry in book.entries} == {
+        "cam/cam_000001.png": 1, "cam/cam_000002.png": 1, "cam/cam_000003.png": 1, "cam/notes.png": None,
+        "cam/take2_000002.png": None,
+    }  # fmt: skip
+    assert not [notice for notice in notices if "labels are for frames not in" in notice]
+    extract([folder], store, CONFIG, overwrite=True, modules=fake_modules())
+    labels = {Path(r.file).name: r.label for r in load_feature_store(store).frames}
+    assert labels == {
+        "cam_000001.png": 0, "cam_000002.png": 0, "cam_000003.png": None, "notes.png": None,
+        "take2_000002.png": None,
+    }  # fmt: skip
 
 
 def test_a_folder_label_stays_on_its_image_when_a_file_is_added(tmp_path, cli):
@@ -126,18 +157,39 @@ def test_a_folder_label_stays_on_its_image_when_a_file_is_added(tmp_path, cli):
     }
 
 
-def test_a_positional_key_of_an_old_folder_journal_lands_on_no_image(tmp_path):
+def test_a_positional_key_of_an_old_folder_journal_lands_on_no_unnumbered_image(tmp_path):
+    """Versions before named keys keyed a group that was not all uniquely numbered by position (cam/1 = b.png
+    here). Unnumbered files never get a number as their key, so such a label lands on none of them."""
     folder = tmp_path / "frames"
-    for name in ("1.png", "a.png", "b.png"):  # old keys: cam/0 = 1.png, cam/1 = a.png, cam/2 = b.png
+    for name in ("a.png", "b.png", "c.png"):  # old keys: cam/0 = a.png, cam/1 = b.png, cam/2 = c.png
         write_png(folder / "cam" / name)
     event = LabelEvent(key="cam/1", label=1, previous=None, source="csv:x:2", user="u")
     atomic_write_json(folder / "labels.json", LabelsAudit(store=".", events=[event]))
-    book = LabelBook.open(folder)
+    notices = []
+    book = LabelBook.open(folder, notice=notices.append)
     assert {entry.key: entry.label for entry in book.entries} == {
-        "cam/1.png": None,
         "cam/a.png": None,
         "cam/b.png": None,
+        "cam/c.png": None,
     }
+    assert notices[-1] == (
+        f"{folder / 'labels.json'}: 1 of its labels are for frames not in frames (e.g. cam/1); they stay in the journal"
+    )
+
+
+def test_a_named_key_of_a_file_now_keyed_by_its_number_is_read_as_that_frame(tmp_path):
+    """Journals written while one unnumbered file made the whole folder named (cam/cam_000002.png)."""
+    folder = tmp_path / "frames"
+    for index in (1, 2):
+        write_png(folder / "cam" / f"cam_{index:06d}.png")
+    write_png(folder / "cam" / "cover.png")
+    events = [
+        LabelEvent(key=key, label=label, previous=None, source="video", user="u")
+        for key, label in (("cam/cam_000002.png", 1), ("cam/cover.png", 0))
+    ]
+    atomic_write_json(folder / "labels.json", LabelsAudit(store=".", events=events))
+    book = LabelBook.open(folder)
+    assert book.labels == {"cam/1": None, "cam/2": 1, "cam/cover.png": 0}
 
 
 def old_store(tmp_path: Path, file: str | None, sha256: str) -> Path:

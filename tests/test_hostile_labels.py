@@ -1,5 +1,7 @@
 """Labelling under hostile use: writers in several processes at once, odd CSV rows and option values, hostile
-request bodies and links, and a store normalised from the authors' legacy file (issue 10, items 1, 9-11, 14)."""
+request bodies and links, and a store normalised from the authors' legacy file (issue 10, items 1, 9-11, 14);
+hard links to the journal, every command rolling a store's journal forward, and no spurious restore notice under
+concurrent writers (issue 21, rows 7, 25, 26)."""
 
 from __future__ import annotations
 
@@ -13,15 +15,28 @@ import threading
 from pathlib import Path
 
 import pytest
+from fake_perception import CONFIG, fake_modules, make_frames
 from helpers import Served, audit_of, make_dataset, stored_labels, unlabelled, write_csv
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from PIL import Image
+from rich.console import Console
 
-from handover_cli.io.store import lock_path
+from handover_cli.console import QUIET, Reporter
+from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.errors import OutputError
+from handover_cli.io.store import atomic_write_json, lock_path
 from handover_cli.labels import book as label_book
-from handover_cli.labels.book import Assignment, LabelBook, replay
+from handover_cli.labels.book import Assignment, LabelBook, journal_path, open_store, replay
 from handover_cli.labels.sources import ranges_layer
+from handover_cli.learning.presets import make_config
+from handover_cli.schemas import FeatureStore, LabelEvent, LabelsAudit, load_feature_store
+from handover_cli.stages.extract import extract
 from handover_cli.stages.label import run_label
+from handover_cli.stages.merge import merge_stores
+from handover_cli.stages.predict import PredictConfig, predict
+from handover_cli.stages.render_skeleton import render_skeleton_images
+from handover_cli.stages.train import train
 
 ROOT = Path(__file__).resolve().parents[1]
 LEGACY_SAMPLE = Path(__file__).parent / "data" / "legacy_sample.json"
@@ -112,6 +127,7 @@ def test_browser_and_command_line_writers_at_once_keep_every_acknowledged_label(
     finally:
         served.close()
     assert [process.returncode for process in processes] == [0, 0, 0], errors
+    assert not [error for error in errors if b"restored" in error]  # nothing was lost, so nothing is restored
     assert answers == {f"web/{frame}": 200 for frame in videos["web"]}
     expected = {
         **{f"web/{frame}": frame % 2 for frame in videos["web"]},
@@ -122,6 +138,52 @@ def test_browser_and_command_line_writers_at_once_keep_every_acknowledged_label(
     assert stored_labels(feats) == expected
     assert journal(feats) == expected
     assert len(audit_of(feats).events) == len(expected)
+
+
+def test_two_stores_in_one_folder_are_served_and_labelled_at_once_each_under_its_own_lock(tmp_path):
+    """Issue 20: one journal and one lock per store, so neither waits for nor writes over the other."""
+    videos = {"web": list(range(8)), "cli": [0, 1, 2]}
+    first = make_dataset(tmp_path, videos=videos)
+    second = tmp_path / "second.json"
+    second.write_bytes(first.read_bytes())
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    servers = {path: Served(path) for path in (first, second)}
+    answers = []
+    try:
+        processes = [
+            subprocess.Popen(
+                [sys.executable, "-m", "handover_cli", "label", str(path), "--video", f"cli={label}"],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+            )
+            for path, label in ((first, 1), (second, 0))
+        ]
+        threads = [
+            threading.Thread(
+                target=lambda served=served, frame=frame, label=label: answers.append(
+                    served.post({"keys": [f"web/{frame}"], "label": label})[0]
+                )
+            )
+            for (served, label) in ((servers[first], 1), (servers[second], 0))
+            for frame in videos["web"]
+        ]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=30)
+        errors = [process.communicate(timeout=60)[1] for process in processes]
+    finally:
+        for served in servers.values():
+            served.close()
+    assert [process.returncode for process in processes] == [0, 0], errors
+    assert answers == [200] * 16
+    for path, label in ((first, 1), (second, 0)):
+        expected = {f"{video}/{frame}": label for video, frames in videos.items() for frame in frames}
+        assert stored_labels(path) == journal(path) == expected
+        assert audit_of(path).store == path.name
+        assert lock_path(path).exists()
+    assert not (tmp_path / "labels.json").exists()
 
 
 # --- item 9: numbers too long for a frame, and hostile request bodies ------------------------------------------
@@ -240,9 +302,40 @@ def test_a_link_named_like_an_image_to_a_file_that_is_not_one_is_refused(with_im
     served = Served(with_images)
     try:
         status, _, answer = served.request("GET", "/files/frames/store.jpg")
-        assert (status, answer) == (404, {"error": "no such image (only image files are served)"})
+        assert (status, answer) == (404, {"error": "no such image (only the dataset's frames are served)"})
     finally:
         served.close()
+
+
+def test_a_hard_link_named_like_an_image_to_the_journal_is_not_served(with_images):
+    """A hard link is the file itself (no symlink to resolve): only the dataset's frames are served."""
+    run_label(with_images, videos=["cam1=1"])
+    journal_file = journal_path(with_images)
+    os.link(journal_file, with_images.parent / "frames" / "x.jpg")
+    served = Served(with_images)
+    try:
+        status, _, answer = served.request("GET", "/files/frames/x.jpg")
+    finally:
+        served.close()
+    assert (status, answer) == (404, {"error": "no such image (only the dataset's frames are served)"})
+
+
+def test_a_frame_file_replaced_by_a_hard_link_to_the_journal_is_not_served(tmp_path):
+    """In the plan, named like the frame it replaced: served only if its content is an image."""
+    folder = tmp_path / "frames"
+    (folder / "cam").mkdir(parents=True)
+    for index in (0, 1):
+        Image.new("RGB", (8, 6), (index * 90, 0, 0)).save(folder / "cam" / f"cam_{index:06d}.jpg")
+    run_label(folder, videos=["cam=1"])
+    served = Served(folder)
+    try:
+        (folder / "cam" / "cam_000001.jpg").unlink()
+        os.link(folder / "labels.json", folder / "cam" / "cam_000001.jpg")
+        status, _, answer = served.request("GET", "/files/cam/cam_000001.jpg")
+        assert served.request("GET", "/files/cam/cam_000000.jpg")[0] == 200
+    finally:
+        served.close()
+    assert (status, answer) == (404, {"error": "no such image (the file is not an image)"})
 
 
 def test_files_are_same_origin_only_and_refused_to_another_site(with_images):
@@ -286,3 +379,136 @@ def test_a_store_normalised_from_the_legacy_file_is_labelled_in_place(cli, tmp_p
         f"error: {legacy}: legacy list layout (authors' release); labels are saved in a normalised store, "
         "which is never written over the original: add -o NEW.json"
     )
+
+
+# --- issue 21, row 7: every command that opens a store rolls its journal forward -----------------------------------
+
+
+def detach(store: FeatureStore, path: Path) -> dict[str, int]:
+    """Write `store` at `path` with its labels in the journal only, as `extract --overwrite` leaves a labelled
+    store (or a crash between the two writes); returns the labels."""
+    labels = {record.key: record.label for record in store.frames if record.label is not None}
+    events = [
+        LabelEvent(key=key, label=label, previous=None, source="video", user="u") for key, label in labels.items()
+    ]
+    atomic_write_json(journal_path(path), LabelsAudit(store=path.name, events=events))
+    for record in store.frames:
+        record.label = None
+    write_store(store, path)
+    return labels
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory) -> Path:
+    """A logistic model trained on a synthetic store (what predict needs)."""
+    folder = tmp_path_factory.mktemp("model")
+    store_path = write_store(synthetic_store(3, 10, seed=4, p_bad=0.0), folder / "feats.json")
+    train(store_path, folder / "run", make_config(method="logreg"), QUIET)
+    return folder / "run"
+
+
+def _train(path, tmp_path, model_dir):
+    metrics = train(path, tmp_path / "run", make_config(method="logreg"), QUIET)
+    return 30 - metrics.n_excluded
+
+
+def _merge(path, tmp_path, model_dir):
+    merge_stores([path], tmp_path / "all.json")
+    return sum(record.label is not None for record in load_feature_store(tmp_path / "all.json").frames)
+
+
+def _predict(path, tmp_path, model_dir):
+    return predict([path], PredictConfig(model=model_dir, output=tmp_path / "p.jsonl")).frames
+
+
+def _render(path, tmp_path, model_dir):
+    return len(render_skeleton_images(path, tmp_path / "skeletons", size=32))
+
+
+def _label_from(path, tmp_path, model_dir):
+    target = write_store(synthetic_store(3, 10, seed=4, p_bad=0.0, labelled=False), tmp_path / "other" / "feats.json")
+    return len(run_label(target, source=path).events)
+
+
+@pytest.mark.parametrize("command", [_train, _merge, _predict, _render, _label_from])
+def test_a_command_that_opens_a_store_rolls_its_journal_forward_first(tmp_path, model_dir, command):
+    path = tmp_path / "feats.json"
+    labels = detach(synthetic_store(3, 10, seed=4, p_bad=0.0), path)
+    notices = []
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(QUIET, "notice", notices.append)
+        result = command(path, tmp_path, model_dir)
+    assert result == (30 if command in (_predict, _render) else len(labels))  # every frame, or every label
+    assert {r.key: r.label for r in load_feature_store(path).frames if r.label is not None} == labels
+    assert notices[:1] == [
+        f"{path}: restored {len(labels)} labels recorded in feats.json.labels.json that the store lacked "
+        "(an interrupted write, or a re-created store)"
+    ]
+
+
+def test_extract_overwrite_keeps_the_labels_of_the_store_it_replaces(tmp_path):
+    frames = make_frames(tmp_path)
+    output = tmp_path / "feats.json"
+    extract([frames], output, CONFIG, modules=fake_modules())
+    run_label(output, ranges=["clip:0-1=1", "clip:2-4=0"])
+    notices = []
+    reporter = Reporter(console=Console(stderr=True, width=10_000, highlight=False))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(reporter, "notice", notices.append)
+        extract([frames], output, CONFIG, overwrite=True, reporter=reporter, modules=fake_modules())
+    assert stored_labels(output) == {"clip/0": 1, "clip/1": 1, "clip/2": 0, "clip/3": 0, "clip/4": 0}
+    assert f"{output}: restored 5 labels recorded in feats.json.labels.json that the store lacked " in " ".join(notices)
+
+
+def test_a_reader_goes_on_with_the_journals_labels_where_the_store_cannot_be_written(tmp_path, monkeypatch):
+    path = tmp_path / "feats.json"
+    labels = detach(synthetic_store(3, 10, seed=4, p_bad=0.0), path)
+    before = path.read_bytes()
+
+    def read_only(_):
+        raise OutputError(
+            f"{path}.lock: cannot create the lock file (Read-only file system); choose a writable location"
+        )
+
+    monkeypatch.setattr(label_book, "store_lock", read_only)
+    notices = []
+    store = open_store(path, notices.append)
+    assert {r.key: r.label for r in store.frames if r.label is not None} == labels
+    assert path.read_bytes() == before
+    assert notices == [
+        f"{path}: labels from feats.json.labels.json used for this command only; {path}.lock: cannot create the "
+        "lock file (Read-only file system); choose a writable location"
+    ]
+
+
+def test_a_damaged_journal_stops_the_label_command_but_not_a_reader(tmp_path, cli):
+    path = write_store(synthetic_store(2, 5, seed=4, p_bad=0.0), tmp_path / "feats.json")
+    journal_path(path).write_text('{"kind": "labels", "events": [')
+    notices = []
+    assert len(open_store(path, notices.append).frames) == 10
+    problem = f"{journal_path(path)}: not valid JSON (line 1, column 31: Expecting value)"
+    assert notices == [f"{problem}; its labels are left out of this command"]
+    assert cli("label", path, "--video", "v0=1").stderr.splitlines()[-1] == f"error: {problem}"
+
+
+# --- issue 21, row 26: no spurious "restored" notice when another writer finished meanwhile ----------------------
+
+
+def test_a_write_between_reading_the_store_and_its_journal_restores_nothing(monkeypatch, feats):
+    """The other writer (journal, then store) finished after this open read the store and before it read the
+    journal: the journal's new labels are in the store by then, so nothing is restored and nothing is said."""
+    real = label_book.load_feature_store
+    meanwhile = []
+
+    def load_then_another_writer(path, notice=None):
+        store = real(path, notice=notice)
+        if not meanwhile:
+            meanwhile.append(path)
+            run_label(feats, videos=["cam2=1"])
+        return store
+
+    monkeypatch.setattr(label_book, "load_feature_store", load_then_another_writer)
+    notices = []
+    book = LabelBook.open(feats, notice=notices.append)
+    assert notices == []
+    assert book.labels == stored_labels(feats) == unlabelled(cam2_0=1, cam2_10=1, cam2_20=1, cam2_30=1)

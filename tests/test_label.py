@@ -7,13 +7,14 @@ import json
 from pathlib import Path
 
 import pytest
-from helpers import audit_of, make_dataset, stored_labels, unlabelled, write_csv
+from helpers import VIDEOS, audit_of, make_dataset, stored_labels, unlabelled, write_csv
+from PIL import Image
 
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json
 from handover_cli.labels import book as label_book
-from handover_cli.labels.book import LabelBook
-from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit
+from handover_cli.labels.book import LabelBook, journal_path
+from handover_cli.schemas import FeatureStore, FrameRecord, LabelEvent, LabelsAudit
 from handover_cli.stages.label import run_label
 
 
@@ -68,7 +69,7 @@ def test_csv_problems_are_reported_with_line_numbers_and_nothing_is_written(cli,
         "error: nothing written: 5 problems; fix them, or add --partial to apply the other 1 label",
     ]
     assert feats.read_bytes() == before
-    assert not (tmp_path / "labels.json").exists()
+    assert not journal_path(feats).exists() and not (tmp_path / "labels.json").exists()
 
 
 def test_partial_applies_the_valid_rows_and_reports_the_rest(cli, tmp_path, feats):
@@ -240,14 +241,119 @@ def test_nothing_to_do_and_serve_with_other_sources_are_refused(cli, feats):
     )
 
 
-def test_an_audit_trail_of_another_store_is_never_written(cli, tmp_path, feats):
-    atomic_write_json(tmp_path / "labels.json", LabelsAudit(store="other.json"))
+def test_a_journal_that_names_another_store_is_never_written(cli, tmp_path, feats):
+    """`other.json`'s journal copied (or its store renamed) to this store's journal name."""
+    journal = journal_path(feats)
+    atomic_write_json(journal, LabelsAudit(store="other.json"))
     result = cli("label", feats, "--video", "cam1=1")
     assert result.stderr == (
-        f"error: {tmp_path / 'labels.json'}: is the audit trail of 'other.json', not 'feats.json'; "
-        "keep each feature store in its own folder\n"
+        f"error: {journal}: is the label journal of 'other.json', not 'feats.json'; "
+        "move it away to start a journal of its own\n"
     )
     assert cli("label", feats, "--summary").exit_code == 0
+    assert LabelsAudit.model_validate_json(journal.read_text()).events == []
+
+
+# --- a journal per store: stores share a folder; the old shared labels.json is read and moved ------------------
+
+
+def two_stores(tmp_path: Path) -> tuple[Path, Path]:
+    feats = make_dataset(tmp_path)
+    other = tmp_path / "other.json"
+    other.write_bytes(feats.read_bytes())
+    return feats, other
+
+
+def test_two_stores_in_one_folder_each_keep_their_own_journal(cli, tmp_path):
+    feats, other = two_stores(tmp_path)
+    assert cli("label", feats, "--video", "cam1=1").exit_code == 0
+    result = cli("label", other, "--video", "cam2=0")
+    assert result.exit_code == 0, result.stderr
+    assert stored_labels(feats) == unlabelled(**{f"cam1_{f}": 1 for f in VIDEOS["cam1"]})
+    assert stored_labels(other) == unlabelled(**{f"cam2_{f}": 0 for f in VIDEOS["cam2"]})
+    assert (audit_of(feats).store, audit_of(other).store) == ("feats.json", "other.json")
+    assert {e.key for e in audit_of(other).events} == {f"cam2/{f}" for f in VIDEOS["cam2"]}
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_file()) == [
+        "feats.json", "feats.json.labels.json", "feats.json.lock", "other.json", "other.json.labels.json",
+        "other.json.lock",
+    ]  # fmt: skip
+    assert not (tmp_path / "labels.json").exists()
+
+
+def test_a_store_written_with_o_beside_another_leaves_the_other_labellable(cli, tmp_path):
+    """The reported case: `label legacy.json ... -o store.json` took the folder's labels.json for store.json."""
+    legacy = tmp_path / "legacy.json"
+    legacy.write_text(json.dumps([{"video_name": "v", "frame": 0, "label": None}]))
+    assert cli("label", legacy, "--video", "v=1", "-o", tmp_path / "store.json").exit_code == 0
+    feats = make_dataset(tmp_path)
+    result = cli("label", feats, "--video", "cam1=0")
+    assert result.exit_code == 0, result.stderr
+    assert stored_labels(tmp_path / "store.json") == {"v/0": 1}
+    assert audit_of(tmp_path / "store.json").store == "store.json" and audit_of(feats).store == "feats.json"
+
+
+def old_journal(folder: Path, store: str, labels: dict) -> Path:
+    """`labels.json` as versions before per-store journals wrote it for `store`."""
+    events = [
+        LabelEvent(key=key, label=label, previous=None, source="video", user="u") for key, label in labels.items()
+    ]
+    path = folder / "labels.json"
+    atomic_write_json(path, LabelsAudit(store=store, events=events))
+    return path
+
+
+def test_an_old_labels_json_of_the_store_is_read_rolled_forward_and_moved_by_the_next_write(tmp_path):
+    feats = make_dataset(tmp_path)
+    old = old_journal(tmp_path, "feats.json", {"cam1/0": 1, "cam2/0": 0})  # the store lacks them (a re-extraction)
+    notices = []
+    book = LabelBook.open(feats, notice=notices.append)
+    assert book.labels == stored_labels(feats) == unlabelled(cam1_0=1, cam2_0=0)
+    assert notices == [
+        f"{feats}: restored 2 labels recorded in labels.json that the store lacked "
+        "(an interrupted write, or a re-created store)"
+    ]
+    assert not old.exists() and audit_of(feats).store == "feats.json"  # that write moved it
+    run_label(feats, videos=["cam2=1"])
+    assert [(e.key, e.label) for e in audit_of(feats).events][:2] == [("cam1/0", 1), ("cam2/0", 0)]
+    assert stored_labels(feats) == unlabelled(cam1_0=1, **{f"cam2_{f}": 1 for f in VIDEOS["cam2"]})
+
+
+def test_an_old_labels_json_is_only_read_until_the_store_has_its_own_journal(tmp_path):
+    feats, other = two_stores(tmp_path)
+    old = old_journal(tmp_path, "other.json", {"cam1/0": 1})  # another store's: not feats.json's business
+    run_label(feats, videos=["cam2=0"])
+    assert old.exists() and stored_labels(feats) == unlabelled(**{f"cam2_{f}": 0 for f in VIDEOS["cam2"]})
+    assert stored_labels(other) == unlabelled()
+    assert LabelBook.open(other).labels == unlabelled(cam1_0=1)  # still other.json's journal, read in place
+    assert not old.exists() and audit_of(other).store == "other.json"
+    old_journal(tmp_path, "other.json", {"cam1/0": 0})  # written again by an old version: the new journal wins
+    assert LabelBook.open(other).labels == unlabelled(cam1_0=1)
+    assert (tmp_path / "labels.json").exists()
+
+
+def test_a_frames_folder_whose_labels_json_is_a_stores_says_what_to_rename(cli, tmp_path):
+    make_dataset(tmp_path / "frames")
+    old = old_journal(tmp_path / "frames", "feats.json", {"cam1/0": 1})
+    (tmp_path / "frames" / "cam").mkdir()
+    Image.new("RGB", (8, 6)).save(tmp_path / "frames" / "cam" / "cam_000001.png")
+    result = cli("label", tmp_path / "frames", "--video", "cam=1")
+    assert result.stderr.splitlines()[-1] == (
+        f"error: {old}: is the label journal of 'feats.json', not '.'; "
+        "rename it feats.json.labels.json (its store's own journal), then label this folder"
+    )
+
+
+def test_o_refuses_a_journal_an_earlier_store_of_that_name_left(cli, tmp_path):
+    legacy = tmp_path / "legacy.json"
+    legacy.write_text(json.dumps([{"video_name": "v", "frame": 0, "label": None}]))
+    for journal in (journal_path(tmp_path / "store.json"), old_journal(tmp_path, "store.json", {})):
+        atomic_write_json(journal, LabelsAudit(store="store.json"))
+        result = cli("label", legacy, "--video", "v=1", "-o", tmp_path / "store.json")
+        assert result.stderr.splitlines()[-1] == (
+            f"error: {journal}: exists already (the label journal of an earlier store.json); "
+            "move it away or choose another -o path"
+        )
+        journal.unlink()
 
 
 class Crash(Exception):
@@ -275,7 +381,7 @@ def test_a_crash_after_the_journal_write_is_rolled_forward_on_the_next_open(monk
     notices = []
     book = LabelBook.open(feats, notice=notices.append)
     assert notices == [
-        f"{feats}: restored 4 labels recorded in labels.json that the store lacked "
+        f"{feats}: restored 4 labels recorded in feats.json.labels.json that the store lacked "
         "(an interrupted write, or a re-created store)"
     ]
     assert book.labels == stored_labels(feats) == unlabelled(cam2_0=1, cam2_10=1, cam2_20=1, cam2_30=1)
@@ -283,11 +389,11 @@ def test_a_crash_after_the_journal_write_is_rolled_forward_on_the_next_open(monk
 
 def test_a_crash_during_the_journal_write_changes_nothing(monkeypatch, feats):
     before = feats.read_bytes()
-    crash_on_write(monkeypatch, "labels.json")
+    crash_on_write(monkeypatch, "feats.json.labels.json")
     with pytest.raises(Crash):
         run_label(feats, videos=["cam2=1"])
     assert feats.read_bytes() == before
-    assert not (feats.parent / "labels.json").exists()
+    assert not journal_path(feats).exists()
     assert [p.name for p in feats.parent.iterdir() if p.name.endswith(".tmp")] == []
 
 

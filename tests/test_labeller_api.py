@@ -3,15 +3,19 @@ files outside the dataset folder are never served, and concurrent changes all la
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import Served, audit_of, make_dataset, stored_labels, unlabelled
+from PIL import Image
 
 from handover_cli.errors import OutputError
+from handover_cli.io.images import BROWSER_FORMATS, IMAGE_EXTENSIONS, decode_image
 from handover_cli.labels import server as server_module
 from handover_cli.labels.book import LabelBook
 from handover_cli.labels.server import is_loopback, make_server
@@ -169,8 +173,8 @@ def with_links(dataset):
         ("/files/frames/cam1/..%5c..%5csecret.jpg", 404),
         ("/files/%00.jpg", 404),
         ("/files/%ff.jpg", 404),
-        ("/files/frames/outside.jpg", 403),
-        ("/files/frames/up/secret.jpg", 403),
+        ("/files/frames/outside.jpg", 404),  # not a frame of the dataset
+        ("/files/frames/up/secret.jpg", 404),
         ("/files/feats.json", 404),
         ("/files/labels.json", 404),
         ("/files/frames/cam1/missing.jpg", 404),
@@ -184,6 +188,42 @@ def test_only_images_inside_the_dataset_folder_are_served(with_links, served, pa
         assert body[:2] == b"\xff\xd8"
     else:
         assert "error" in body and "SECRET" not in json.dumps(body)
+
+
+def test_a_frame_whose_file_leads_outside_the_folder_is_refused(dataset):
+    frame = dataset.parent / "frames" / "cam1" / "cam1_000010.jpg"
+    frame.unlink()
+    os.symlink(dataset.parent.parent / "secret.jpg", frame)
+    served = Served(dataset)
+    try:
+        status, _, body = served.request("GET", "/files/frames/cam1/cam1_000010.jpg")
+    finally:
+        served.close()
+    assert (status, body) == (403, {"error": "outside the dataset folder"})
+
+
+def test_every_image_type_extract_reads_is_served_as_a_browser_shows_it(tmp_path):
+    """TIFF and the PNM family as PNG (browsers do not show them), the rest as they are; the pixels are those the
+    models see."""
+    folder = tmp_path / "frames"
+    (folder / "cam").mkdir(parents=True)
+    pixels = np.random.default_rng(0).integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    for index, suffix in enumerate(sorted(IMAGE_EXTENSIONS)):
+        image = Image.fromarray(pixels[..., 0] if suffix == ".pgm" else pixels)
+        image.save(folder / "cam" / f"cam_{index:06d}{suffix}")
+    served = Served(folder)
+    try:
+        answers = {entry.image: served.request("GET", f"/files/{entry.image}") for entry in served.book.entries}
+    finally:
+        served.close()
+    assert {Path(name).suffix for name in answers} == IMAGE_EXTENSIONS
+    for name, (status, response, body) in answers.items():
+        kind = response.getheader("Content-Type")
+        assert status == 200 and kind in BROWSER_FORMATS.values(), (name, status, kind)
+        shown = np.asarray(Image.open(io.BytesIO(body)).convert("RGB"))
+        assert np.array_equal(shown, decode_image((folder / name).read_bytes()).rgb), name
+        if Path(name).suffix in {".tif", ".tiff", ".ppm", ".pgm", ".pnm"}:
+            assert kind == "image/png", name
 
 
 def test_an_unchanged_image_answers_304(served):

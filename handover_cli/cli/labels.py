@@ -34,7 +34,7 @@ def label_cmd(
     source: Annotated[
         Path | None,
         typer.Option(
-            "--from", metavar="OTHER", help="Copy labels by frame key from a store, a labels.json or a frames folder."
+            "--from", metavar="OTHER", help="Copy labels by frame key from a store, a label journal or a frames folder."
         ),
     ] = None,
     partial: Annotated[bool, typer.Option("--partial", help="Apply the valid rows and report the rest.")] = False,
@@ -65,7 +65,7 @@ def label_cmd(
     """Set handover labels on a feature store: from a CSV, by video or range, or in a browser.
 
     Frames are matched by key (video/frame), never by position; nothing is written unless every row applies
-    (see --partial). Every change is also recorded in labels.json beside the store.
+    (see --partial). Every change is also recorded in the store's journal beside it, FEATS.labels.json.
     """
     from handover_cli.stages.label import label
 

@@ -24,7 +24,11 @@ ARTIFACTS_PAGE = "reference/artifacts.md"
 ARTIFACTS: tuple[tuple[type[BaseModel], str], ...] = (
     (schemas.FramesManifest, "`FRAMES_DIR/frames.json`, written by `handover slice`"),
     (schemas.FeatureStore, "`feats.json`, written by `handover extract` (labels set by `handover label`)"),
-    (schemas.LabelsAudit, "`labels.json` beside the store, the label journal written by `handover label`"),
+    (
+        schemas.LabelsAudit,
+        "`FEATS.labels.json` beside the store `FEATS` (`FRAMES_DIR/labels.json` for a frames folder), the label "
+        "journal written by `handover label`",
+    ),
     (schemas.RunConfig, "`RUN_DIR/config.json`, written by `handover train`"),
     (schemas.TrainMetrics, "`RUN_DIR/metrics.json`, written by `handover train`"),
     (schemas.SplitsFile, "`RUN_DIR/splits.json`, written by `handover eval` (reused with `--splits-file`)"),

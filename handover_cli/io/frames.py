@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import partial
@@ -191,26 +192,51 @@ def parse_frame_index(path: Path) -> int | None:
 
 
 def _image_tasks(paths: list[Path], video_name_of: Callable[[Path], str]) -> list[ImageTask]:
-    """Group by video name. When every file name of a group ends in a number and no two the same, that number
-    is the frame index and key (`cam/10`); otherwise every frame of the group is named by its file name
-    (`cam/b.png`, unique in its folder), its index being only its position in natural name order.
+    """Group by video name. A file whose name ends in a number no other file of its group ends in is keyed by that
+    number, its frame index (`cam/10`); every other file by its file name (`cam/cover.png`, unique in its
+    folder), its index only its place in order, after the numbered frames. Where several files end in the same
+    number, the one named like most of the group keeps it (`cam_000010.png` among `cam_NNNNNN.png`, not
+    `copy_000010.png`).
 
-    A name, not a position, so adding a file never moves another frame's key (and labels). A named key is
-    never a bare number, so it cannot meet a key of the positional scheme older versions used for such
-    groups (`cam/1`): old labels keyed that way stay unmatched rather than land on another image."""
+    So adding a file never moves another frame's key (and labels): an unnumbered one, or one repeating a number,
+    gets a key of its own. A named key is never a bare number, so it cannot meet a key of the positional scheme
+    older versions used for unnumbered groups (`cam/1`): old labels keyed that way stay unmatched rather than
+    land on another image."""
     groups: dict[str, list[Path]] = {}
     for path in paths:
         groups.setdefault(video_name_of(path), []).append(path)
     tasks = []
     for video in sorted(groups):
         files = sorted(groups[video], key=lambda p: _natural_key(p.name))
-        indices = [parse_frame_index(p) for p in files]
-        if None in indices or len(set(indices)) != len(indices):
-            tasks.extend(ImageTask(video, i, None, p, name=p.name) for i, p in enumerate(files))
-        else:
-            numbered = (ImageTask(video, i, None, p) for i, p in zip(indices, files, strict=True))
-            tasks.extend(sorted(numbered, key=_by_frame))
+        numbered = _numbered_files(files)
+        after = max(numbered.values(), default=-1) + 1
+        named = (p for p in files if p not in numbered)
+        group = [ImageTask(video, index, None, path) for path, index in numbered.items()]
+        group += [ImageTask(video, after + i, None, path, name=path.name) for i, path in enumerate(named)]
+        tasks.extend(sorted(group, key=_by_frame))
     return tasks
+
+
+def _numbered_files(files: list[Path]) -> dict[Path, int]:
+    """The files of a group keyed by their trailing number: each number's only file, or of several the one whose
+    name pattern (the text around the number, its digit count) most of the group shares, the first in order on a
+    tie."""
+    by_number: dict[int, list[Path]] = {}
+    for path in files:
+        number = parse_frame_index(path)
+        if number is not None:
+            by_number.setdefault(number, []).append(path)
+    patterns = Counter(_name_pattern(path) for path in files)
+    numbered = {}
+    for number, holders in by_number.items():
+        numbered[max(holders, key=lambda path: patterns[_name_pattern(path)])] = number  # max keeps the first
+    return numbered
+
+
+def _name_pattern(path: Path) -> tuple[str, int, str]:
+    """`cam_000010.png` -> ("cam_", 6, ".png"): what files numbered alike share."""
+    match = _TRAILING_NUMBER.search(path.stem)
+    return (path.stem[: match.start()], len(match.group(1)), path.suffix) if match else (path.stem, 0, path.suffix)
 
 
 def _by_frame(task: ImageTask) -> int:

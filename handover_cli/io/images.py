@@ -1,7 +1,8 @@
-"""Image files to pixels: which suffixes count as images, and robust decoding of one file's bytes into RGB uint8
-in the orientation a viewer shows (EXIF applied), with Pillow's bomb limit as an error rather than a crash, very
-large images decoded reduced (`DecodedImage.scale` maps decoded pixels back to the oriented original), 16-bit and
-float greys mapped onto 0..255, alpha dropped and palettes looked up.
+"""Image files to pixels: which suffixes count as images (`IMAGE_EXTENSIONS`, the one list extract, the frame
+planner and the labeller use), robust decoding of one file's bytes into RGB uint8 in the orientation a viewer
+shows (EXIF applied), with Pillow's bomb limit as an error rather than a crash, very large images decoded reduced
+(`DecodedImage.scale` maps decoded pixels back to the oriented original), 16-bit and float greys mapped onto
+0..255, alpha dropped and palettes looked up; and what a browser is sent for an image file (`browser_image`).
 """
 
 from __future__ import annotations
@@ -13,9 +14,20 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
+# Every image suffix extract reads: the one list, used by the frame planner (so by extract and the labeller's plan).
 IMAGE_EXTENSIONS = frozenset(
     {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".gif", ".ppm", ".pgm", ".pnm"}
 )
+# The formats (Pillow's names) every browser shows as they are, with their media types; the labeller sends the
+# others extract reads (TIFF, PNM, ...) as PNG. An MPO is a camera's JPEG with extra views: browsers show the first.
+BROWSER_FORMATS = {
+    "JPEG": "image/jpeg",
+    "MPO": "image/jpeg",
+    "PNG": "image/png",
+    "BMP": "image/bmp",
+    "WEBP": "image/webp",
+    "GIF": "image/gif",
+}
 # Pillow's own decompression-bomb limit (about 89 megapixels); larger images get an error status.
 MAX_PIXELS = 89_478_485
 # Images whose longer side exceeds this are decoded reduced (memory, and MTCNN's pyramid on huge inputs);
@@ -93,3 +105,19 @@ def to_rgb(image: Image.Image) -> np.ndarray:
     if image.mode != "RGB":
         image = image.convert("RGB")
     return np.array(image, dtype=np.uint8)
+
+
+def browser_image(data: bytes) -> tuple[str, bytes]:
+    """(media type, body) a browser is sent for an image file's bytes: the file itself where browsers show its
+    format, else its pixels as `decode_image` gives them to the models (EXIF applied), as PNG. The type comes from
+    the content, never from the name; anything Pillow does not read as an image raises DecodeError."""
+    try:
+        with Image.open(io.BytesIO(data)) as image:
+            kind = BROWSER_FORMATS.get(image.format or "")
+    except Exception as err:  # Pillow raises many types for what is not an image
+        raise DecodeError("not an image") from err
+    if kind is not None:
+        return kind, data
+    output = io.BytesIO()
+    Image.fromarray(decode_image(data).rgb).save(output, "PNG")
+    return "image/png", output.getvalue()

@@ -1,11 +1,15 @@
-"""The label book: the labels of one dataset (a feature store, or a frames folder that keeps them in
-`labels.json` only), its journal `labels.json` beside the store, and the two atomic writes that change them.
+"""The label book: the labels of one dataset (a feature store, or a frames folder that keeps them in its
+`labels.json` only), its journal (`FEATS.labels.json` beside the store `FEATS`, one per store, so stores can share
+a folder), and the two atomic writes that change them.
 
 Matching is by frame key (`<video>/<frame>`) only, never by position. Write order: the journal first, then the
-store. On every open, a label the journal records but the store lacks (a crash between the two writes, or a
-re-created store) is rolled forward onto the store, so a crash can neither lose a label nor leave the two files
-contradicting each other. Every write holds the store's OS lock (`store.store_lock`) and re-reads both files under
-it first, so writers in other processes (the CLI, a running labeller) never drop each other's labels.
+store. On every open (`LabelBook.open`, and `open_store` for the commands that only read a store), a label the
+journal records but the store lacks (a crash between the two writes, or a re-created store) is rolled forward onto
+the store, so a crash can neither lose a label nor leave the two files contradicting each other. Every write holds
+the store's OS lock (`store.store_lock`) and re-reads both files under it first, so writers in other processes (the
+CLI, a running labeller) never drop each other's labels. Before per-store journals, every store's was `labels.json`
+in its folder: one whose `store` names the store is still read, and moved to the store's own name by the next
+write.
 """
 
 from __future__ import annotations
@@ -27,8 +31,16 @@ from handover_cli.schemas import FeatureStore, FrameRecord, Label, LabelEvent, L
 if TYPE_CHECKING:
     from handover_cli.io.frames import ImageTask
 
-AUDIT_NAME = "labels.json"
+AUDIT_NAME = "labels.json"  # a frames folder's journal; every store's, in its folder, before per-store journals
 FOLDER_STORE = "."  # LabelsAudit.store of a frames folder's labels (no feature store)
+JOURNAL_SUFFIX = ".labels.json"
+
+
+def journal_path(store_path: Path) -> Path:
+    """The journal of the store `FEATS`: `FEATS.labels.json` beside it (`feats.json.labels.json`), named after the
+    whole file name as its lock is (`feats.json.lock`), so that every store in a folder has its own."""
+    store_path = Path(store_path)
+    return store_path.with_name(store_path.name + JOURNAL_SUFFIX)
 
 
 def current_user() -> str:
@@ -74,6 +86,7 @@ class LabelBook:
         root: Path,
         audit_path: Path,
         audit_owner: str,
+        old_audit_path: Path | None = None,
         store: FeatureStore | None = None,
         store_path: Path | None = None,
         legacy: bool = False,
@@ -85,6 +98,8 @@ class LabelBook:
         self.root = root
         self.audit_path = audit_path
         self.audit_owner = audit_owner
+        self.old_audit_path = old_audit_path  # the shared `labels.json` this store's journal may still be
+        self.audit_read: Path | None = None  # the file the journal was read from
         self.store = store
         self.store_path = store_path
         self.records: dict[str, FrameRecord] = store.by_key() if store is not None else {}
@@ -92,6 +107,8 @@ class LabelBook:
         self.create = create
         self.audit = LabelsAudit(store=audit_owner)
         self.foreign_audit: str | None = None
+        self.unmatched: list[str] = []  # keys the journal labels that name no frame here
+        self.restored: list[str] = []  # keys the last write under the lock rolled forward from the journal
         self._disk: tuple = ()
         self._names: NameIndex | None = None
 
@@ -105,10 +122,12 @@ class LabelBook:
         output: Path | None = None,
         frames: Path | None = None,
         notice: Callable[[str], None] | None = None,
+        reading: bool = False,
     ) -> LabelBook:
         """A feature store (new or legacy layout) or a frames folder. `output`: write the labelled store there
         instead (required for a legacy file, which is never overwritten); `frames`: where the images are when the
-        store's records do not say (legacy stores)."""
+        store's records do not say (legacy stores); `reading`: for a command that only reads the store, which goes
+        on (with a notice) where the labels the journal restores cannot be written back."""
         path = Path(path)
         notice = notice or QUIET.notice
         if path.is_dir():
@@ -118,37 +137,91 @@ class LabelBook:
         else:
             book = _open_store(path, output, frames, notice)
         disk = book._disk_state()
-        restored = book._load_audit()
+        try:
+            found = book._load_audit()
+        except InputError as err:
+            if not reading:
+                raise
+            notice(f"{err}; its labels are left out of this command")  # a damaged journal never stops a reader
+            found = []
         book._disk = disk
-        if restored and book.store is not None and not book.legacy:
-            book.apply([])
+        if book.unmatched:
             notice(
-                f"{book.store_path}: restored {len(restored)} labels recorded in {book.audit_path.name} that "
-                "the store lacked (an interrupted write, or a re-created store)"
+                f"{book.audit_read}: {len(book.unmatched)} of its labels are for frames not in {book.target.name} "
+                f"(e.g. {book.unmatched[0]}); they stay in the journal"
             )
+        if found and book.store is not None and not book.legacy:
+            book._roll_forward(notice, reading)
         return book
+
+    def _roll_forward(self, notice: Callable[[str], None], reading: bool) -> None:
+        """Write what the journal has and the store lacks into the store, under its lock; the notice counts what
+        was still missing there (another writer may have written it meanwhile). `reading`: where the store cannot
+        be written, the labels hold for this command only, with a notice saying so."""
+        journal = self.audit_read.name if self.audit_read else self.audit_path.name
+        try:
+            self.apply([])
+        except OutputError as err:
+            if not reading:
+                raise
+            notice(f"{self.store_path}: labels from {journal} used for this command only; {err}")
+            return
+        if self.restored:
+            notice(
+                f"{self.store_path}: restored {len(self.restored)} labels recorded in {journal} that the store "
+                "lacked (an interrupted write, or a re-created store)"
+            )
+
+    def _journal(self) -> tuple[Path, LabelsAudit] | None:
+        """The journal file and what it holds: the store's own, else the shared `labels.json` of older versions
+        when its `store` names this store (another store's is not ours, and not a problem)."""
+        for path in (self.audit_path, self.old_audit_path):
+            if path is not None and path.exists():
+                audit = validate(path, LabelsAudit, read_json(path, "labels journal"))
+                if path == self.audit_path or audit.store == self.audit_owner:
+                    return path, audit
+        return None
 
     def _load_audit(self) -> list[str]:
         """Roll the audit trail forward onto the labels read from the store; returns the keys it changed."""
         self.audit = LabelsAudit(store=self.audit_owner)
         self.foreign_audit = None
-        if self.create or not self.audit_path.exists():
+        self.audit_read = None
+        self.unmatched = []
+        journal = None if self.create else self._journal()
+        if journal is None:
             return []
-        data = read_json(self.audit_path, "labels audit")
-        audit = validate(self.audit_path, LabelsAudit, data)
+        path, audit = journal
+        self.audit_read = path
         if audit.store != self.audit_owner:
-            # Not ours (two stores in one folder): ignored for reading, refused for writing.
-            self.foreign_audit = (
-                f"{self.audit_path}: is the audit trail of {audit.store!r}, not {self.audit_owner!r}; "
-                "keep each feature store in its own folder"
-            )
+            # Not this store's (copied, or its store renamed): ignored for reading, refused for writing.
+            if self.audit_owner == FOLDER_STORE:  # a store's, from before per-store journals
+                what = f"rename it {audit.store}{JOURNAL_SUFFIX} (its store's own journal), then label this folder"
+            else:
+                what = "move it away to start a journal of its own"
+            self.foreign_audit = f"{path}: is the label journal of {audit.store!r}, not {self.audit_owner!r}; {what}"
             return []
         self.audit = audit
-        replayed = replay(audit)
+        replayed = self._replay(audit)
         restored = [key for key, label in replayed.items() if key in self.index and self.index[key].label != label]
+        self.unmatched = [key for key, label in replayed.items() if key not in self.index and label is not None]
         for key in restored:
             self._set(key, replayed[key])
         return restored
+
+    def _replay(self, audit: LabelsAudit) -> dict[str, Label | None]:
+        """The journal's labels by this book's keys: a key of the older named form (`<video>/<file name>`) of a
+        frame now keyed by its number is the same file, so it is read as that frame's key."""
+        named: dict[str, list[str]] = {}
+        for entry in self.entries:
+            if entry.file is not None:
+                named.setdefault(f"{entry.video}/{Path(entry.file).name}", []).append(entry.key)
+        aliases = {name: keys[0] for name, keys in named.items() if len(keys) == 1}  # a video file is no frame's
+        final: dict[str, Label | None] = {}
+        for event in audit.events:
+            key = event.key if event.key in self.index else aliases.get(event.key, event.key)
+            final[key] = event.label
+        return final
 
     def reread(self) -> list[str]:
         """Take the labels from the files as they are now (another process may have written them): the store's,
@@ -212,7 +285,8 @@ class LabelBook:
         self.check_writable()
         assignments = list(assignments)
         with store_lock(self.store_path or self.audit_path):
-            restored = self.reread()
+            self._adopt_old_journal()
+            restored = self.restored = self.reread()
             self.check_writable()
             user = user or current_user()
             time = now_iso()
@@ -242,6 +316,15 @@ class LabelBook:
             self._remember_disk()
         return events
 
+    def _adopt_old_journal(self) -> None:
+        """Under the lock: the shared `labels.json` that is this store's journal becomes `FEATS.labels.json` (one
+        rename: nothing is copied, nothing can be lost). Left alone when the store has its own journal already."""
+        if self.old_audit_path is None or self.audit_path.exists() or not self.old_audit_path.exists():
+            return
+        audit = validate(self.old_audit_path, LabelsAudit, read_json(self.old_audit_path, "labels journal"))
+        if audit.store == self.audit_owner:
+            os.replace(self.old_audit_path, self.audit_path)
+
     def changed_on_disk(self) -> bool:
         """True when another process wrote the store or the audit since this book last read or wrote them."""
         return self._disk != self._disk_state()
@@ -263,6 +346,16 @@ class LabelBook:
 
     def _remember_disk(self) -> None:
         self._disk = self._disk_state()
+
+
+def open_store(path: Path, notice: Callable[[str], None] | None = None) -> FeatureStore:
+    """A feature store as every command that reads one opens it (train, eval, predict, merge, render-skeleton,
+    `label --from`, extract after writing one): its journal rolled forward first, so a label acknowledged before
+    a crash or a re-extraction is in it. Legacy list files are normalised (`load_feature_store`)."""
+    path = Path(path)
+    if path.is_dir():
+        return load_feature_store(path, notice=notice)  # the one line saying a folder is not a store
+    return LabelBook.open(path, notice=notice, reading=True).store
 
 
 def replay(audit: LabelsAudit) -> dict[str, Label | None]:
@@ -289,13 +382,22 @@ def _is_legacy_list(path: Path) -> bool:
 
 
 def _refuse_existing_output(store_path: Path) -> None:
-    """`-o` makes a new store with its own audit trail; it never takes over an existing one."""
+    """`-o` makes a new store with its own journal; it never takes over an existing one (nor an old journal left
+    by an earlier store of that name)."""
     if store_path.exists():
         raise OutputError(
             f"{store_path}: exists; label it in place (handover label {store_path} ...) or choose a new -o path"
         )
-    if (store_path.parent / AUDIT_NAME).exists():
-        raise OutputError(f"{store_path.parent / AUDIT_NAME}: exists already; write the new store into its own folder")
+    journal = journal_path(store_path)
+    old = store_path.parent / AUDIT_NAME
+    if not journal.exists() and old.exists():
+        audit = validate(old, LabelsAudit, read_json(old, "labels journal"))
+        journal = old if audit.store == store_path.name else journal
+    if journal.exists():
+        raise OutputError(
+            f"{journal}: exists already (the label journal of an earlier {store_path.name}); "
+            "move it away or choose another -o path"
+        )
 
 
 def _open_store(path: Path, output: Path | None, frames: Path | None, notice) -> LabelBook:
@@ -322,8 +424,9 @@ def _open_store(path: Path, output: Path | None, frames: Path | None, notice) ->
         target=path,
         entries=entries,
         root=root,
-        audit_path=store_path.parent / AUDIT_NAME,
+        audit_path=journal_path(store_path),
         audit_owner=store_path.name,
+        old_audit_path=store_path.parent / AUDIT_NAME,
         store=store,
         store_path=store_path,
         legacy=legacy,

@@ -2,8 +2,9 @@
 
 Routes: `/` and `/static/*` (the page), `GET /api/frames` (every frame's key and label), `GET /api/frame?key=K`
 (one frame's detections), `POST /api/labels` `{"keys": [...], "label": 0|1|null}` (saved at once, under the
-store's lock and onto the files as they are then: audit trail, then store), `GET /files/<path>` (images inside
-the dataset folder only, never to another site's page).
+store's lock and onto the files as they are then: audit trail, then store), `GET /files/<path>` (the dataset's
+frames only, inside its folder, typed by their content, types browsers cannot show as PNG; never to another
+site's page).
 
 Every answer the server gives on its own is JSON (`{"error": "..."}` for 4xx; the bodies and answers are
 `labels.api`); no request can crash it. On a loopback address only a loopback `Host` is answered (`is_loopback`, the
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import ipaddress
 import json
-import os
 import socket
 import threading
 from collections.abc import Callable
@@ -24,6 +24,7 @@ from pathlib import Path
 from urllib.parse import parse_qs, unquote, urlsplit
 
 from handover_cli.errors import HandoverError, OutputError
+from handover_cli.io.images import DecodeError, browser_image
 from handover_cli.labels.api import ApiError, LabelRequest, frame_answer, frames_answer, label_request
 from handover_cli.labels.book import Assignment, LabelBook, current_user
 
@@ -32,14 +33,6 @@ STATIC_TYPES = {
     "index.html": "text/html; charset=utf-8",
     "app.js": "text/javascript; charset=utf-8",
     "style.css": "text/css; charset=utf-8",
-}
-IMAGE_TYPES = {
-    ".jpg": "image/jpeg",
-    ".jpeg": "image/jpeg",
-    ".png": "image/png",
-    ".bmp": "image/bmp",
-    ".webp": "image/webp",
-    ".gif": "image/gif",
 }
 MAX_BODY = 1 << 20  # a label request for every one of 2,500 frames is about 60 KB
 
@@ -66,6 +59,8 @@ class LabellerServer(ThreadingHTTPServer):
         self.notice = notice
         self.lock = threading.Lock()
         self.root = book.root.resolve()
+        # The only files served: the dataset's frames (the plan's images, relative to the root).
+        self.images = frozenset(entry.image for entry in book.entries if entry.image)
         host = address[0]
         self.address_family = socket.AF_INET6 if ":" in host else socket.AF_INET
         super().__init__(address, LabellerHandler)
@@ -261,7 +256,7 @@ class LabellerHandler(BaseHTTPRequestHandler):
             raise ApiError(HTTPStatus.REQUEST_ENTITY_TOO_LARGE, f"body of {length} bytes is over the {MAX_BODY} limit")
         return label_request(self.rfile.read(length))
 
-    # --- images, from inside the dataset folder only ---
+    # --- images: the dataset's frames, from inside its folder, as images ---
 
     def _file(self, raw: str) -> None:
         # A page on another site may not even learn whether an image exists (an <img> probe).
@@ -277,9 +272,10 @@ class LabellerHandler(BaseHTTPRequestHandler):
         parts = relative.split("/")
         if "\\" in relative or "\x00" in relative or any(part in ("", ".", "..") for part in parts):
             raise ApiError(HTTPStatus.NOT_FOUND, "no such file")
-        suffix = os.path.splitext(parts[-1])[1].lower()
-        if suffix not in IMAGE_TYPES:
-            raise ApiError(HTTPStatus.NOT_FOUND, "no such image (only image files are served)")
+        # Only a frame of the dataset: never the store, its journal or anything else in the folder, whatever its
+        # name or whatever a link named like an image points at (a hard link looks like the file itself).
+        if relative not in self.server.images:
+            raise ApiError(HTTPStatus.NOT_FOUND, "no such image (only the dataset's frames are served)")
         root = self.server.root
         try:
             path = root.joinpath(*parts).resolve(strict=True)
@@ -289,9 +285,6 @@ class LabellerHandler(BaseHTTPRequestHandler):
             raise ApiError(HTTPStatus.FORBIDDEN, "outside the dataset folder")
         if not path.is_file():
             raise ApiError(HTTPStatus.NOT_FOUND, "no such file")
-        kind = IMAGE_TYPES.get(path.suffix.lower())
-        if kind is None:  # a link named like an image, to a file that is not one (feats.json)
-            raise ApiError(HTTPStatus.NOT_FOUND, "no such image (only image files are served)")
         info = path.stat()
         etag = f'"{info.st_mtime_ns:x}-{info.st_size:x}"'
         headers = {"ETag": etag, "Cross-Origin-Resource-Policy": "same-origin"}
@@ -302,7 +295,11 @@ class LabellerHandler(BaseHTTPRequestHandler):
             self.send_header("Content-Length", "0")
             self.end_headers()
             return
-        self._send(HTTPStatus.OK, path.read_bytes(), kind, headers)
+        try:
+            kind, body = browser_image(path.read_bytes())
+        except DecodeError:  # a frame file replaced by something else (the journal, through a link)
+            raise ApiError(HTTPStatus.NOT_FOUND, "no such image (the file is not an image)") from None
+        self._send(HTTPStatus.OK, body, kind, headers)
 
 
 _ALL_ROUTES = {"/": "GET, HEAD", "/api/frames": "GET, HEAD", "/api/frame": "GET, HEAD", "/api/labels": "POST"}

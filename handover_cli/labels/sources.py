@@ -1,6 +1,6 @@
 """Where labels come from, turned into one plan of `Assignment`s for a `LabelBook`: a CSV (`frame,label` or
 `video,frame,label`, with or without a header, any of `,;\t`), `--video NAME=0|1|u`, `--ranges
-NAME:START-END=0|1|u`, `--from` another store, labels.json or frames folder, and `--clear`. Each kind of source is
+NAME:START-END=0|1|u`, `--from` another store, label journal or frames folder, and `--clear`. Each kind of source is
 one layer; within a layer two different labels for a frame conflict (neither applies), and `plan_labels` stacks the
 layers broad to specific so that a later one overrides an earlier one frame by frame. Every row or option that
 cannot apply becomes a `Problem`, in the order given; nothing here writes."""
@@ -16,10 +16,10 @@ from pathlib import Path
 from handover_cli.console import QUIET
 from handover_cli.errors import InputError
 from handover_cli.io.store import read_json, validate
-from handover_cli.labels.book import AUDIT_NAME, Assignment, LabelBook, replay
+from handover_cli.labels.book import AUDIT_NAME, Assignment, LabelBook, open_store, replay
 from handover_cli.labels.names import MAX_FRAME_DIGITS
 from handover_cli.labels.report import Problem, label_text, sample, shown
-from handover_cli.schemas import Label, LabelsAudit, load_feature_store
+from handover_cli.schemas import Label, LabelsAudit
 
 CSV_LABELS = {"0": 0, "1": 1}
 CSV_HEADER_LABELS = {"label", "labels"}  # a first row whose label cell is one of these (any case) is the header
@@ -187,16 +187,16 @@ def ranges_layer(values: Iterable[str], book: LabelBook) -> tuple[dict[str, Assi
 
 
 def from_layer(other: Path, book: LabelBook, notice) -> tuple[dict[str, Assignment], list[Problem]]:
-    """The labels set in another feature store (legacy layout included), a labels.json, or a frames folder's
-    labels.json; frames unlabelled there are left as they are here."""
+    """The labels set in another feature store (legacy layout included; its journal rolled forward first), a
+    label journal, or a frames folder's labels.json; frames unlabelled there are left as they are here."""
     other = Path(other)
     if other.is_dir():
         other = other / AUDIT_NAME
-    data = read_json(other, "feature store or labels.json")
+    data = read_json(other, "feature store or label journal")
     if isinstance(data, dict) and data.get("kind") == "labels":
         labels = {key: label for key, label in replay(validate(other, LabelsAudit, data)).items() if label is not None}
     else:
-        source = load_feature_store(other, notice=notice)
+        source = open_store(other, notice=notice)
         labels = {record.key: record.label for record in source.frames if record.label is not None}
     assignments = {key: Assignment(key, label, f"from:{other}") for key, label in labels.items() if key in book.index}
     problems = [

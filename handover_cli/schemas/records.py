@@ -146,8 +146,8 @@ class FrameRecord(Strict):
     frame: int = Field(ge=0, description="frame index in its video (a named frame: its position, for order only)")
     name: str | None = Field(
         default=None,
-        description="a named frame's file name, its key within the video (images of a plain folder whose names "
-        "are not all uniquely numbered); None: the key is the frame index",
+        description="a named frame's file name, its key within the video (an image of a plain folder whose name "
+        "has no number, or repeats another's); None: the key is the frame index",
     )
     file: str | None = Field(default=None, description="image path relative to the store; None in legacy files")
     sha256: str | None = None

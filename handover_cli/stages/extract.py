@@ -25,6 +25,7 @@ from handover_cli.devices import resolve_device, resolve_precision
 from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line
 from handover_cli.io.frames import Frame, FramePlan, iter_frames, plan_frames
 from handover_cli.io.store import atomic_write_json, ensure_dir
+from handover_cli.labels.book import open_store
 from handover_cli.schemas import (
     FeatureStore,
     FrameRecord,
@@ -316,6 +317,7 @@ def extract(
     store = FeatureStore(meta=store_meta(config, setup, records, base_dir), frames=records)
     atomic_write_json(output, store)
     sidecar.remove()
+    open_store(output, reporter.notice)  # the journal's labels onto the store (a re-extraction keeps them)
     summary = summarise(records, setup, output)
     summary.resumed = resumed
     summary.seconds = round(time.perf_counter() - started, 3)

@@ -17,7 +17,8 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.frames import relative_file
 from handover_cli.io.store import atomic_write_json, ensure_dir
-from handover_cli.schemas import FeatureStore, FrameRecord, InputFile, StoreMeta, Strict, load_feature_store
+from handover_cli.labels.book import open_store
+from handover_cli.schemas import FeatureStore, FrameRecord, InputFile, StoreMeta, Strict
 from handover_cli.shards import folder_hash
 from handover_cli.stages.extract_resume import RESUME_IGNORES
 from handover_cli.stages.extract_summary import folder_prefix
@@ -86,7 +87,7 @@ def merge_stores(
     if output.exists() and not overwrite:
         raise OutputError(f"{output}: exists; pass --overwrite to replace it")
     paths = [Path(p) for p in paths]
-    stores = [load_feature_store(path) for path in paths]
+    stores = [open_store(path, notice=reporter.notice) for path in paths]
     first = stores[0]
     for path, store in zip(paths[1:], stores[1:], strict=True):
         difference = _first_difference(first, store)

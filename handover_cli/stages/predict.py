@@ -22,8 +22,9 @@ from handover_cli.errors import InputError
 from handover_cli.io.images import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
 from handover_cli.io.store import sha256_bytes
 from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
+from handover_cli.labels.book import open_store
 from handover_cli.perception.objects import resolve_classes
-from handover_cli.schemas import FrameRecord, load_feature_store
+from handover_cli.schemas import FrameRecord
 from handover_cli.stages.predict_output import Annotator, ReaderGone, output_stream
 from handover_cli.stages.predict_session import (
     PredictConfig,
@@ -71,7 +72,7 @@ def in_video_order(records: Iterable[FrameRecord]) -> list[FrameRecord]:
 
 
 def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> None:
-    store = load_feature_store(path, notice=reporter.notice)
+    store = open_store(path, notice=reporter.notice)
     check_object_classes(store.meta.object_classes, session.trained_classes, str(path), reporter)
     records = in_video_order(store.frames)
     sources = [path.parent / record.file if record.file else None for record in records]

@@ -10,8 +10,9 @@ from PIL import Image
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes, ensure_dir
+from handover_cli.labels.book import open_store
 from handover_cli.render.skeleton_image import render_skeleton, source_size_of
-from handover_cli.schemas import FrameRecord, load_feature_store
+from handover_cli.schemas import FrameRecord
 
 MAX_SIZE = 4096
 
@@ -49,7 +50,7 @@ def render_skeleton_images(
         raise InputError(f"--size {size}: too small to draw on; use at least 16 pixels")
     if size > MAX_SIZE:
         raise InputError(f"--size {size}: too large; use at most {MAX_SIZE} pixels")
-    store = load_feature_store(Path(feats), reporter.notice)
+    store = open_store(Path(feats), reporter.notice)
     if not store.frames:
         raise InputError(f"{feats}: the feature store has no frames; nothing to render")
     for record in store.frames:  # fail before writing anything

@@ -13,6 +13,7 @@ from rich.table import Table
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
+from handover_cli.labels.book import open_store
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
@@ -27,14 +28,13 @@ from handover_cli.schemas import (
     TrainConfig,
     TrainMetrics,
     input_file,
-    load_feature_store,
 )
 
 
 def usable_frames(store_path: Path, reporter: Reporter) -> tuple[FeatureStore, list[FrameRecord], int]:
     """The store, its frames fit to learn from (status ok and labelled), and how many were left out.
     Raises one clear line for an empty, failed, unlabelled or one-class store."""
-    store = load_feature_store(store_path, notice=reporter.notice)
+    store = open_store(store_path, notice=reporter.notice)
     frames = store.frames
     if not frames:
         raise InputError(f"{store_path}: the store holds no frames; run `handover extract` on some frames first")
