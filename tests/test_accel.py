@@ -149,12 +149,17 @@ AMX = CpuCapability("x86_64", "AVX512", native_bf16=True)
 AVX2 = CpuCapability("x86_64", "AVX2", native_bf16=False)
 
 
-def test_fused_convolutions_run_on_a_cpu_with_native_bf16(monkeypatch, caplog):
+def _bf16_models(monkeypatch, caplog, cpu: CpuCapability, probe, count: int = 1) -> list[nn.Module]:
+    """`_small_model()` prepared for bf16 `count` times on a CPU forced to `cpu`, oneDNN's probe answering `probe`."""
     monkeypatch.setattr(accel, "_noticed", set())
-    monkeypatch.setattr(devices, "cpu_capability", lambda: AMX)
-    monkeypatch.setattr(accel, "fused_convolutions_available", lambda: True)
+    monkeypatch.setattr(devices, "cpu_capability", lambda: cpu)
+    monkeypatch.setattr(accel, "fused_convolutions_available", probe)
     with caplog.at_level(logging.WARNING, logger=accel.__name__):
-        model = accel.prepare(_small_model(), CPU, "bf16", [])
+        return [accel.prepare(_small_model(), CPU, "bf16", []) for _ in range(count)]
+
+
+def test_fused_convolutions_run_on_a_cpu_with_native_bf16(monkeypatch, caplog):
+    (model,) = _bf16_models(monkeypatch, caplog, AMX, lambda: True)
     assert caplog.messages == []
     assert isinstance(model[0], accel.FusedConv2d) and isinstance(model[2], nn.Identity)  # the ReLU went into it
 
@@ -162,11 +167,7 @@ def test_fused_convolutions_run_on_a_cpu_with_native_bf16(monkeypatch, caplog):
 def test_fused_convolutions_are_off_with_one_notice_on_a_cpu_without_native_bf16(monkeypatch, caplog):
     """An AVX2-only CPU (most AMD CPUs before Zen 4): oneDNN has no bf16 convolution there, so the private op is
     not even tried; bf16 runs as plain autocast."""
-    monkeypatch.setattr(accel, "_noticed", set())
-    monkeypatch.setattr(devices, "cpu_capability", lambda: AVX2)
-    monkeypatch.setattr(accel, "fused_convolutions_available", lambda: pytest.fail("probed on a CPU without bf16"))
-    with caplog.at_level(logging.WARNING, logger=accel.__name__):
-        models = [accel.prepare(_small_model(), CPU, "bf16", []) for _ in range(2)]
+    models = _bf16_models(monkeypatch, caplog, AVX2, lambda: pytest.fail("probed on a CPU without bf16"), count=2)
     assert caplog.messages == [
         "perception speed-up off: fused oneDNN convolutions (written for CPUs with native bf16, AMX-BF16 or "
         "AVX512-BF16; this is an x86_64 CPU, AVX2 kernels, no native bf16); results are the same, only slower"
@@ -176,11 +177,7 @@ def test_fused_convolutions_are_off_with_one_notice_on_a_cpu_without_native_bf16
 
 
 def test_fused_convolutions_off_with_a_notice_without_the_private_op(monkeypatch, caplog):
-    monkeypatch.setattr(accel, "_noticed", set())
-    monkeypatch.setattr(devices, "cpu_capability", lambda: AMX)
-    monkeypatch.setattr(accel, "fused_convolutions_available", lambda: False)
-    with caplog.at_level(logging.WARNING, logger=accel.__name__):
-        model = accel.prepare(_small_model(), CPU, "bf16", [])
+    (model,) = _bf16_models(monkeypatch, caplog, AMX, lambda: False)
     assert caplog.messages == [
         f"perception speed-up off: fused oneDNN convolutions (torch {torch.__version__} has no working "
         "torch.ops.mkldnn._convolution_pointwise); results are the same, only slower"

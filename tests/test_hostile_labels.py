@@ -95,35 +95,44 @@ def test_a_second_writer_waits_for_the_lock_and_keeps_the_first_writers_labels(m
     assert lock_path(feats).name == "feats.json.lock" and lock_path(feats).exists()
 
 
+def label_in_processes(commands: list[list]) -> list[subprocess.Popen]:
+    """`handover label ARGS...` for each list of arguments, each in its own process, all at once."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return [
+        subprocess.Popen(
+            [sys.executable, "-m", "handover_cli", "label", *map(str, arguments)],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        for arguments in commands
+    ]
+
+
+def run_threads(threads: list[threading.Thread], processes: list[subprocess.Popen]) -> list[bytes]:
+    """Run the threads while the processes run; the processes' stderr."""
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=30)
+    return [process.communicate(timeout=60)[1] for process in processes]
+
+
 def test_browser_and_command_line_writers_at_once_keep_every_acknowledged_label(tmp_path):
     videos = {"web": list(range(16)), "cli0": [0, 1, 2], "cli1": [0, 1, 2], "cli2": [0, 1, 2]}
     feats = make_dataset(tmp_path, videos=videos)
     csv = write_csv(tmp_path, "frame,label\ncli2/0,1\ncli2/1,0\ncli2/2,1\n")
     commands = [["--video", "cli0=1"], ["--ranges", "cli1:0-2=0"], ["--csv", str(csv)]]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     served = Served(feats)
     answers: dict[str, int] = {}
     try:
-        processes = [
-            subprocess.Popen(
-                [sys.executable, "-m", "handover_cli", "label", str(feats), *command],
-                env=env,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE,
-            )
-            for command in commands
-        ]
+        processes = label_in_processes([[feats, *command] for command in commands])
 
         def post(frame: int) -> None:
             key = f"web/{frame}"
             answers[key] = served.post({"keys": [key], "label": frame % 2})[0]
 
-        threads = [threading.Thread(target=post, args=(frame,)) for frame in videos["web"]]
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join(timeout=30)
-        errors = [process.communicate(timeout=60)[1] for process in processes]
+        errors = run_threads([threading.Thread(target=post, args=(frame,)) for frame in videos["web"]], processes)
     finally:
         served.close()
     assert [process.returncode for process in processes] == [0, 0, 0], errors
@@ -146,19 +155,10 @@ def test_two_stores_in_one_folder_are_served_and_labelled_at_once_each_under_its
     first = make_dataset(tmp_path, videos=videos)
     second = tmp_path / "second.json"
     second.write_bytes(first.read_bytes())
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     servers = {path: Served(path) for path in (first, second)}
     answers = []
     try:
-        processes = [
-            subprocess.Popen(
-                [sys.executable, "-m", "handover_cli", "label", str(path), "--video", f"cli={label}"],
-                env=env,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE,
-            )
-            for path, label in ((first, 1), (second, 0))
-        ]
+        processes = label_in_processes([[first, "--video", "cli=1"], [second, "--video", "cli=0"]])
         threads = [
             threading.Thread(
                 target=lambda served=served, frame=frame, label=label: answers.append(
@@ -168,11 +168,7 @@ def test_two_stores_in_one_folder_are_served_and_labelled_at_once_each_under_its
             for (served, label) in ((servers[first], 1), (servers[second], 0))
             for frame in videos["web"]
         ]
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join(timeout=30)
-        errors = [process.communicate(timeout=60)[1] for process in processes]
+        errors = run_threads(threads, processes)
     finally:
         for served in servers.values():
             served.close()
