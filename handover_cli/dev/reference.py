@@ -39,7 +39,11 @@ ARTIFACTS: tuple[tuple[type[BaseModel], str], ...] = (
     ),
     (ExtractSummary, "the one JSON line `handover extract` prints on stdout"),
     (MergeSummary, "the one JSON line `handover merge` prints on stdout"),
-    (schemas.LabelsAudit, "`labels.json` beside the store, the label journal written by `handover label`"),
+    (
+        schemas.LabelsAudit,
+        "`FEATS.labels.json` beside the store `FEATS` (`FRAMES_DIR/labels.json` for a frames folder), the label "
+        "journal written by `handover label`",
+    ),
     (schemas.RunConfig, "`RUN_DIR/config.json`, written by `handover train`"),
     (ImageSettings, "`RUN_DIR/config.json`'s `train.extra` for an image method (the `--image-option` settings given)"),
     (schemas.TrainMetrics, "`RUN_DIR/metrics.json`, written by `handover train`"),
