@@ -11,6 +11,7 @@ import typer
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
 from handover_cli.learning import catalog
+from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 
 
 def _image_extra(settings: list[str], no_pretrained: bool) -> dict | None:
@@ -56,6 +57,7 @@ def train_cmd(
     window: options.Window = None,
     without: options.Without = (),
     augment: options.Augment = (),
+    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Train the handover classifier on a labelled feature store.
 
@@ -72,7 +74,7 @@ def train_cmd(
         val_split_by=val_split_by, context=context, without=without or None, augment=augment or None,
         window=parse_window(window),
     )  # fmt: skip
-    train(feats, output, config, reporter())
+    train(feats, output, config, reporter(), frame_rate=frame_rate)
 
 
 @command("eval", aliases=("evaluate",))
@@ -89,9 +91,10 @@ def eval_cmd(
         str | None,
         typer.Option(
             "--split-by",
-            metavar="frame|video|paper|both",
+            metavar="frame|video|paper|both|stream",
             help="frame: random 80/20, balanced test set (default); video: whole videos held out; paper: the authors' "
-            "split (each class of video 80/20); both: frame and video.",
+            "split (each class of video 80/20); both: frame and video; stream: by video, then each fold's test "
+            "videos spliced into streams and judged by onset delay and false starts, as predict decides.",
         ),
     ] = None,
     representation: Annotated[
@@ -122,6 +125,7 @@ def eval_cmd(
     window: options.Window = None,
     without: options.Without = (),
     augment: options.Augment = (),
+    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Evaluate representations and methods over repeated, saved train/test splits.
 
@@ -141,7 +145,8 @@ def eval_cmd(
     )  # fmt: skip
     evaluate(
         feats, output, representations=representation, methods=method, split_by=split_by, n_splits=splits, seed=seed,
-        test_fraction=test_fraction, preset=preset, overrides=overrides, splits_file=splits_file, reporter=reporter(),
+        test_fraction=test_fraction, preset=preset, overrides=overrides, splits_file=splits_file,
+        frame_rate=frame_rate, reporter=reporter(),
     )  # fmt: skip
 
 

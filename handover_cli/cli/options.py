@@ -83,6 +83,14 @@ Window = Annotated[
         "training videos (default for hgb and logreg; 1, per frame, otherwise).",
     ),
 ]
+FrameRate = Annotated[
+    float,
+    typer.Option(
+        "--frame-rate",
+        metavar="FPS",
+        help="Frames without a time (the authors' legacy store, plain image folders): time = frame number / FPS.",
+    ),
+]
 Without = Annotated[
     list[str],
     typer.Option(

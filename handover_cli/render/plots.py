@@ -100,3 +100,34 @@ def confusion_matrices(matrices: Sequence[tuple[str, np.ndarray]], path: Path, t
         ax.set_axis_off()
     figure.suptitle(title)
     return _save(figure, path)
+
+
+def stream_traces(
+    traces: Sequence[tuple[str, str, Sequence[float], Sequence[int], Sequence[float], Sequence[int], Sequence[int]]],
+    path: Path,
+    title: str,
+) -> Path:
+    """One panel per (name, subtitle, times, labels, probabilities, decisions, start positions): the labelled
+    offer shaded, the probability `predict` wrote, its decision as a step, each `handover_start` marked."""
+    figure = Figure(figsize=(9, 1.9 * max(1, len(traces)) + 0.6), layout="constrained")
+    axes = np.atleast_1d(figure.subplots(max(1, len(traces)), 1, squeeze=False)).ravel()
+    for ax, (name, subtitle, times, labels, probabilities, decisions, starts) in zip(axes, traces, strict=False):
+        times = np.asarray(times, dtype=float)
+        ax.fill_between(times, 0, np.asarray(labels, dtype=float), step="post", color="tab:green", alpha=0.15,
+                        label="labelled handover", linewidth=0)  # fmt: skip
+        ax.plot(times, probabilities, color="tab:blue", linewidth=1, label="probability")
+        ax.step(times, np.asarray(decisions, dtype=float) * 0.96 + 0.02, where="post", color="tab:orange",
+                linewidth=1.5, label="decision")  # fmt: skip
+        for position in starts:
+            ax.axvline(times[position], color="tab:red", linewidth=1, linestyle="--")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel("P(handover)")
+        ax.set_title(f"{name}: {subtitle}", fontsize="small", loc="left")
+        ax.grid(alpha=0.3)
+    axes[0].plot([], [], color="tab:red", linestyle="--", linewidth=1, label="handover_start")
+    axes[0].legend(loc="upper left", fontsize="x-small", ncols=4)
+    axes[-1].set_xlabel("stream time (s)")
+    for ax in axes[len(traces) :]:
+        ax.set_axis_off()
+    figure.suptitle(title)
+    return _save(figure, path)

@@ -60,7 +60,9 @@ class Split(Strict):
 
 class SplitsFile(Artifact):
     kind: Literal["splits"] = "splits"
-    split_by: Literal["frame", "video", "paper"]
+    split_by: Literal["frame", "video", "paper", "stream"] = Field(
+        description="stream: by-video folds, each fold's test videos spliced into streams"
+    )
     n_splits: int
     seed: int
     test_fraction: float = 0.2
@@ -104,6 +106,63 @@ class Interval(Strict):
     roc_auc: list[float] = Field(default=[], description="[low, high]; [] when no resample held both classes")
 
 
+class StreamTransition(Strict):
+    """A change of the stored label in a stream, and how long the decision took to follow it."""
+
+    kind: Literal["onset", "offset"] = Field(description="onset: 0 -> 1 (an offer begins); offset: 1 -> 0")
+    video: str = Field(description="the source video of the first frame with the new label")
+    at_s: float = Field(description="stream time of that frame")
+    delay_s: float | None = Field(
+        description="seconds to the first frame decided as the new label; None: never while the label held "
+        "(an onset missed, an offset never off)"
+    )
+    within_video: bool = Field(description="a change inside one recording (a real one), not where two were spliced")
+    already: bool = Field(
+        default=False,
+        description="the decision had the new label on the frame before the change (an onset: on since a false "
+        "start; an offset: off before the offer ended), so no event marks this change",
+    )
+
+
+class StreamOutcome(Strict):
+    """One spliced stream of held-out videos, classified as `predict` would (window, smoothing, events)."""
+
+    stream: str
+    split: int
+    videos: list[str] = Field(description="its source videos, in order")
+    n_frames: int
+    duration_s: float
+    negative_s: float = Field(description="seconds labelled 0")
+    start_events: int = Field(description="handover_start events")
+    false_starts: int = Field(description="handover_start events on frames labelled 0")
+    frame_accuracy: float = Field(description="decisions against the stored labels")
+    transitions: list[StreamTransition] = []
+
+
+class DelayStats(Strict):
+    n: int = Field(description="transitions")
+    misses: int = Field(description="transitions the decision never followed while the label held")
+    already: int = Field(default=0, description="transitions the decision had reached before they happened")
+    median_s: float | None = Field(description="over the transitions followed; None when none was")
+    p90_s: float | None
+
+
+class StreamSummary(Strict):
+    """Every stream of every split pooled."""
+
+    n_streams: int
+    n_frames: int
+    onset: DelayStats = Field(description="offer begins (a 0 -> 1 change): delay to the first decision 1")
+    offset: DelayStats = Field(description="offer ends (1 -> 0): delay to the first decision 0")
+    negative_minutes: float
+    false_starts: int
+    false_starts_per_minute: float = Field(description="per minute labelled 0")
+    start_events_per_stream: float
+    frame_accuracy: float
+    real: list[StreamTransition] = Field(default=[], description="the changes inside one recording")
+    streams: list[StreamOutcome] = []
+
+
 class MethodResult(Strict):
     representation: str
     method: str
@@ -117,11 +176,12 @@ class MethodResult(Strict):
     splits: list[SplitMetrics]
     per_video: list[VideoResult] = Field(default=[], description="by video only")
     interval: Interval | None = Field(default=None, description="by video only")
+    streams: StreamSummary | None = Field(default=None, description="by stream only")
 
 
 class Metrics(Artifact):
     kind: Literal["metrics"] = "metrics"
-    split_by: Literal["frame", "video", "paper"]
+    split_by: Literal["frame", "video", "paper", "stream"]
     n_splits: int
     seed: int
     results: list[MethodResult] = []

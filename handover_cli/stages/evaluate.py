@@ -2,7 +2,8 @@
 under both scorings (`rule`, the paper's; `stored`, end to end).
 
 runs/NAME/ splits.json, metrics.json, roc.png, confusion.png; with `--split-by both`, one such set in
-runs/NAME/frame/ and one in runs/NAME/video/, and a table contrasting the two protocols.
+runs/NAME/frame/ and one in runs/NAME/video/, and a table contrasting the two protocols; with `--split-by stream`,
+the by-video folds, their test videos spliced into streams (`stages/evaluate_streams.py`) and `streams.png`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
+from handover_cli.config import SmoothingConfig
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
@@ -33,6 +35,8 @@ from handover_cli.learning.metrics import (
 )
 from handover_cli.learning.presets import default_method, expand_choices, make_config
 from handover_cli.learning.splits import check_split_options, check_splits, make_splits, n_videos
+from handover_cli.learning.streams import summarise_streams
+from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate
 from handover_cli.render.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -41,17 +45,19 @@ from handover_cli.schemas import (
     Metrics,
     SplitMetrics,
     SplitsFile,
+    StreamOutcome,
     TrainConfig,
     check_schema_version,
     input_file,
 )
+from handover_cli.stages.evaluate_streams import Trace, draw_streams, fold_streams, real_changes_line, stream_table
 from handover_cli.stages.train import fit_method, usable_frames
 
 PROTOCOLS = ("frame", "video")
-SPLIT_BY = ("frame", "video", "paper", "both")
+SPLIT_BY = ("frame", "video", "paper", "both", "stream")
 IMAGE_REPRESENTATION = "image"
 # Leaving whole videos out: these results also get a per-video table and a bootstrap interval over videos.
-BY_VIDEO = ("video",)
+BY_VIDEO = ("video", "stream")
 
 
 @dataclass
@@ -63,6 +69,8 @@ class Job:
     probabilities: list[np.ndarray] = field(default_factory=list)
     n_train: list[int] = field(default_factory=list)
     windows: list[int] = field(default_factory=list)
+    streams: list[StreamOutcome] = field(default_factory=list)
+    traces: list[Trace] = field(default_factory=list)
 
     @property
     def name(self) -> str:
@@ -111,10 +119,14 @@ def evaluate(
     preset: str = "default",
     overrides: dict[str, Any] | None = None,
     splits_file: Path | None = None,
+    smoothing: SmoothingConfig | None = None,
+    frame_rate: float = DEFAULT_FRAME_RATE,
     reporter: Reporter = QUIET,
 ) -> dict[str, Metrics]:
-    """Metrics per protocol ("frame", "video", "paper"). `representations`/`methods` accept comma lists and
-    "all"; no method means the preset's default; `n_splits` "loo" holds out one video per split."""
+    """Metrics per protocol ("frame", "video", "paper", "stream"). `representations`/`methods` accept comma lists
+    and "all"; no method means the preset's default; `n_splits` "loo" holds out one video per split. By stream,
+    `smoothing` replaces each model's decision rule (as `predict --smooth` does); frames without a time get
+    frame / `frame_rate`."""
     store_path, out_dir = Path(store_path), Path(out_dir)
     representations = expand_choices(representations, list(REPRESENTATIONS), "representation")
     methods = expand_choices(methods or [default_method(preset)], list(METHODS), "method")
@@ -127,13 +139,16 @@ def evaluate(
     # Every option is checked before the store is read.
     configs = _configs(representations, methods, preset, overrides, seed)
     check_split_options(1 if n_splits == "loo" else n_splits, test_fraction)
-    _, records, excluded = usable_frames(store_path, reporter)
+    check_frame_rate(frame_rate)
+    _, records, excluded = usable_frames(store_path, reporter, frame_rate)
     by_key = {record.key: record for record in records}
 
     inputs = [input_file(store_path)]
     if splits_file is not None:
         saved = load_splits(splits_file)
         check_splits(saved, by_key, splits_file, store_path)
+        if split_by == "stream" and saved.split_by == "video":  # streams are spliced from by-video folds
+            saved = saved.model_copy(update={"split_by": "stream"})
         if split_by not in (None, saved.split_by):
             raise InputError(f"--split-by {split_by} but {splits_file} holds {saved.split_by} splits; drop one of them")
         plan = {saved.split_by: saved}
@@ -142,7 +157,7 @@ def evaluate(
         if n_splits == "loo":
             split_by, n_splits = "video", n_videos(records)
         protocols = PROTOCOLS if split_by == "both" else (split_by or "frame",)
-        plan = {protocol: make_splits(records, protocol, n_splits, seed, test_fraction) for protocol in protocols}
+        plan = {protocol: _make_splits(records, protocol, n_splits, seed, test_fraction) for protocol in protocols}
 
     settings = {
         "store": str(store_path),
@@ -151,19 +166,46 @@ def evaluate(
         "preset": preset,
         "overrides": overrides,
         "fit_seed": seed,
+        "frame_rate": frame_rate,
+        "smoothing": None if smoothing is None else smoothing.model_dump(),
     }
     results: dict[str, Metrics] = {}
     for protocol, splits in plan.items():
         jobs = [Job(config) for config in configs]
-        _run(jobs, splits, by_key, store_path, reporter)
         folder = ensure_dir(out_dir / protocol if len(plan) > 1 else out_dir)
+        _run(jobs, splits, by_key, store_path, reporter, smoothing, folder)
         meta = ArtifactMeta(config={**settings, "split_by": protocol}, inputs=list(inputs))
         metrics = _write(folder, splits, jobs, meta)
         reporter.print(_table(metrics, jobs, folder))
+        if protocol == "stream":
+            _print_streams(metrics, jobs, folder, reporter)
         results[protocol] = metrics
     if len(results) > 1:
         reporter.print(_contrast(results["frame"], results["video"]))
     return results
+
+
+def _make_splits(
+    records: Sequence[FrameRecord], protocol: str, n_splits: int, seed: int, test_fraction: float
+) -> SplitsFile:
+    """By stream, the by-video folds (their test videos are spliced into streams after fitting)."""
+    if protocol != "stream":
+        return make_splits(records, protocol, n_splits, seed, test_fraction)
+    return make_splits(records, "video", n_splits, seed).model_copy(update={"split_by": "stream"})
+
+
+def _print_streams(metrics: Metrics, jobs: list[Job], folder: Path, reporter: Reporter) -> None:
+    carrying = [result for result in metrics.results if result.streams is not None]
+    reporter.print(stream_table(carrying, [_decision(job) for job in jobs], folder))
+    for result in carrying:
+        line = real_changes_line(result)
+        if line is not None:
+            reporter.notice(line)
+
+
+def _decision(job: Job) -> str:
+    windows = sorted(set(map(str, job.windows)))
+    return "window " + ", ".join(windows)
 
 
 def _configs(
@@ -177,7 +219,15 @@ def _configs(
     return configs
 
 
-def _run(jobs: list[Job], splits: SplitsFile, by_key: dict[str, FrameRecord], store_path: Path, reporter: Reporter):
+def _run(
+    jobs: list[Job],
+    splits: SplitsFile,
+    by_key: dict[str, FrameRecord],
+    store_path: Path,
+    reporter: Reporter,
+    smoothing: SmoothingConfig | None,
+    folder: Path,
+):
     with reporter.progress(len(jobs) * len(splits.splits), f"eval by {splits.split_by}", unit="fits") as advance:
         for job in jobs:
             for split in splits.splits:
@@ -197,6 +247,10 @@ def _run(jobs: list[Job], splits: SplitsFile, by_key: dict[str, FrameRecord], st
                 job.probabilities.append(predictor.predict_proba(test))
                 job.n_train.append(len(train))
                 job.windows.append(predictor.config.window)
+                if splits.split_by == "stream":
+                    outcomes, traces = fold_streams(predictor, test, split.index, splits.seed, smoothing, folder)
+                    job.streams += outcomes
+                    job.traces += traces if split.index == splits.splits[0].index else []
                 advance()
 
 
@@ -216,6 +270,8 @@ def _result(job: Job, scoring: str, by_video: bool, seed: int) -> MethodResult:
             "per_video": per_video(videos, labels, probabilities, threshold),
             "interval": video_bootstrap(videos, labels, probabilities, threshold, seed),
         }
+    if job.streams and scoring == "stored":  # streams are judged on the stored labels
+        extra["streams"] = summarise_streams(job.streams)
     return MethodResult(
         representation=job.config.representation,
         method=job.config.method,
@@ -253,6 +309,8 @@ def _write(folder: Path, splits: SplitsFile, jobs: list[Job], meta: ArtifactMeta
         folder / "confusion.png",
         f"confusion, {title}",
     )
+    if splits.split_by == "stream" and jobs[0].traces:
+        draw_streams(jobs[0].traces, folder / "streams.png", f"{jobs[0].name}: streams of split 0, as predict decides")
     return metrics
 
 

@@ -16,6 +16,7 @@ from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
+from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate, fill_times, times_notice
 from handover_cli.learning.windows import fit_windowed
 from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
@@ -31,8 +32,11 @@ from handover_cli.schemas import (
 )
 
 
-def usable_frames(store_path: Path, reporter: Reporter) -> tuple[FeatureStore, list[FrameRecord], int]:
-    """The store, its frames fit to learn from (status ok and labelled), and how many were left out.
+def usable_frames(
+    store_path: Path, reporter: Reporter, frame_rate: float = DEFAULT_FRAME_RATE
+) -> tuple[FeatureStore, list[FrameRecord], int]:
+    """The store, its frames fit to learn from (status ok and labelled, each with a time: frame / `frame_rate`
+    where the store has none), and how many were left out.
     Raises one clear line for an empty, failed, unlabelled or one-class store."""
     store = load_feature_store(store_path, notice=reporter.notice)
     frames = store.frames
@@ -54,6 +58,10 @@ def usable_frames(store_path: Path, reporter: Reporter) -> tuple[FeatureStore, l
             f"{store_path}: all {len(usable)} labelled frames have label {only}; "
             "label frames of both classes (1 = handover, 0 = not)"
         )
+    check_frame_rate(frame_rate)
+    filled = fill_times(ok, frame_rate)
+    if filled:
+        reporter.notice(times_notice(str(store_path), filled, len(ok), frame_rate))
     excluded = len(frames) - len(usable)
     if excluded:
         reporter.notice(
@@ -69,9 +77,11 @@ def fit_method(records: Sequence[FrameRecord], config: TrainConfig, store_path: 
     return fit_windowed(records, config, METHODS[config.method], Path(store_path).parent, reporter)
 
 
-def train(store_path: Path, out_dir: Path, config: TrainConfig, reporter: Reporter) -> TrainMetrics:
+def train(
+    store_path: Path, out_dir: Path, config: TrainConfig, reporter: Reporter, frame_rate: float = DEFAULT_FRAME_RATE
+) -> TrainMetrics:
     store_path, out_dir = Path(store_path), Path(out_dir)
-    store, records, excluded = usable_frames(store_path, reporter)
+    store, records, excluded = usable_frames(store_path, reporter, frame_rate)
     ensure_dir(out_dir)
     predictor = fit_method(records, config, store_path, reporter)
     meta = {

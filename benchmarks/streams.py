@@ -1,0 +1,101 @@
+"""The stream table (`handover eval --split-by stream`) on the authors' released store (kwan2020) for the decision
+variants: the defaults, per frame, each smoothing, each window; with the time of each cell.
+
+    .venv/bin/python benchmarks/streams.py [--store PATH] [--splits 5] [--seed 0] [--only LABEL ...]
+
+--store defaults to datasets/kwan2020/post_processing.json, else ../shared/datasets/kwan2020/post_processing.json
+(`handover datasets fetch kwan2020` downloads it). Each cell is one `evaluate(..., split_by="stream")`: 5 by-video
+folds, each fold's test videos spliced into every negative → positive and positive → negative pair and classified
+through `PredictSession`, as `predict` and live do. A variant's options are `eval`'s (window, representation, ...)
+and, where it names one, the decision rule that replaces the model's, as `predict --smooth` would. The by-video
+columns are the same fits' frame scores (pooled, rule scoring). Prints a markdown table on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from handover_cli.config import SmoothingConfig
+from handover_cli.console import QUIET
+from handover_cli.stages.evaluate import evaluate
+
+STORES = [Path("datasets/kwan2020/post_processing.json"), Path("../shared/datasets/kwan2020/post_processing.json")]
+
+# label -> (evaluate's overrides, the decision rule replacing the model's or None)
+VARIANTS: dict[str, tuple[dict, dict | None]] = {
+    "defaults": ({}, None),
+    "--window 1 (per frame)": ({"window": 1}, None),
+    "--window 5": ({"window": 5}, None),
+    "--window 10": ({"window": 10}, None),
+    "--window 40": ({"window": 40}, None),
+    "--window 1 --smooth ema": ({"window": 1}, {"method": "ema"}),
+    "--window 1 --smooth hysteresis": ({"window": 1}, {"method": "hysteresis"}),
+    "--window 5 --smooth hysteresis": ({"window": 5}, {"method": "hysteresis"}),
+}
+
+
+def seconds(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
+
+
+def cell(store: Path, folder: Path, splits: int, seed: int, overrides: dict, rule: dict | None) -> tuple[str, float]:
+    smoothing = SmoothingConfig(**rule) if rule is not None else None
+    start, cpu = time.perf_counter(), time.process_time()
+    metrics = evaluate(
+        store, folder, split_by="stream", n_splits=splits, seed=seed, overrides=overrides, smoothing=smoothing,
+        reporter=QUIET,
+    )["stream"]  # fmt: skip
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    rule_result = next(r for r in metrics.results if r.scoring == "rule")
+    s = next(r for r in metrics.results if r.streams is not None).streams
+    windows = sorted({str(split.window) for split in rule_result.splits})
+    row = [
+        seconds(s.onset.median_s),
+        seconds(s.onset.p90_s),
+        f"{s.onset.misses} of {s.onset.n}",
+        str(s.onset.already),
+        f"{s.false_starts_per_minute:.2f}",
+        seconds(s.offset.median_s),
+        f"{s.offset.misses} of {s.offset.n}",
+        f"{s.start_events_per_stream:.2f}",
+        f"{s.frame_accuracy:.3f}",
+        " ".join(seconds(t.delay_s) if t.delay_s is not None else "never" for t in s.real) or "-",
+        f"{rule_result.pooled.accuracy:.3f} / {rule_result.pooled.roc_auc:.3f}",
+        ", ".join(windows),
+        f"{wall:.0f} ({cpu:.0f} CPU)",
+    ]
+    return " | ".join(row), wall
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", type=Path, default=next((p for p in STORES if p.is_file()), STORES[0]))
+    parser.add_argument("--splits", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--only", nargs="*", default=None, help="variant labels to run (default: all)")
+    args = parser.parse_args()
+    if not args.store.is_file():
+        sys.exit(f"{args.store}: not found; run `handover datasets fetch kwan2020` first")
+    chosen = {k: v for k, v in VARIANTS.items() if args.only is None or k in args.only}
+    print(f"kwan2020 ({args.store}), {args.splits} by-video folds, seed {args.seed}; "
+          f"CPU capability {torch.backends.cpu.get_cpu_capability()}\n")  # fmt: skip
+    print("| variant | onset median s | onset p90 s | missed offers | on before offer | false starts / min "
+          "| off delay median s | never off | starts / stream | frame acc. | video 13 off s | by video acc. / AUC "
+          "| window | s (wall, CPU) |")  # fmt: skip
+    print("|" + " --- |" * 14)
+    total = time.perf_counter()
+    with tempfile.TemporaryDirectory() as out:
+        for index, (label, (overrides, rule)) in enumerate(chosen.items()):
+            row, _ = cell(args.store, Path(out) / str(index), args.splits, args.seed, overrides, rule)
+            print(f"| {label} | {row} |", flush=True)
+    print(f"\ntotal {time.perf_counter() - total:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,157 @@
+"""`handover eval --split-by stream`: each by-video fold's test videos spliced into streams (`learning.streams`)
+and classified through `PredictSession`, exactly as `predict` classifies a video and live a camera (the model's
+window, its decision rule unless one is given, onset events); the streams' table and `streams.png`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rich.table import Table
+
+from handover_cli.config import SmoothingConfig
+from handover_cli.learning.streams import plan_streams, splice, stream_outcome, video_kind
+from handover_cli.render.plots import stream_traces
+from handover_cli.schemas import FrameRecord, MethodResult, StreamOutcome
+from handover_cli.stages.predict_session import PredictConfig, PredictSession
+
+# streams.png shows this many streams of the first split (each kind of splice, and a recording with a real change).
+FIGURE_STREAMS = 4
+
+
+@dataclass
+class Trace:
+    """One classified stream, frame by frame, as `predict` wrote it."""
+
+    name: str
+    sources: list[str]
+    times: list[float]
+    labels: list[int]
+    probabilities: list[float] = field(default_factory=list)
+    decisions: list[int] = field(default_factory=list)
+    starts: list[int] = field(default_factory=list)
+    ends: list[int] = field(default_factory=list)
+
+
+def classify_stream(
+    predictor, records: Sequence[FrameRecord], sources: Sequence[str], smoothing: SmoothingConfig | None, model: Path
+) -> Trace:
+    """`records` (one stream, in order) through a fresh `PredictSession`; the lines it writes read back."""
+    out = io.StringIO()
+    config = PredictConfig(model=model, smoothing=smoothing or SmoothingConfig(), events=True, features=False)
+    session = PredictSession(predictor, config, out, None)
+    session.run(records, None, [None] * len(records), from_video=True)
+    trace = Trace(
+        records[0].video_name, list(sources), [r.time_s for r in records], [int(r.label) for r in records]
+    )
+    for text in out.getvalue().splitlines():
+        line = json.loads(text)
+        if "event" in line:
+            (trace.starts if line["event"] == "handover_start" else trace.ends).append(len(trace.decisions) - 1)
+        else:
+            trace.probabilities.append(line["probability"])
+            trace.decisions.append(line["decision"])
+    return trace
+
+
+def fold_streams(
+    predictor, test: Sequence[FrameRecord], split: int, seed: int, smoothing: SmoothingConfig | None, model: Path
+) -> tuple[list[StreamOutcome], list[Trace]]:
+    """Every stream of one fold's test videos (`plan_streams`), classified and judged."""
+    videos: dict[str, list[FrameRecord]] = defaultdict(list)
+    for record in test:
+        videos[record.video_name].append(record)
+    for frames in videos.values():
+        frames.sort(key=lambda r: r.frame)
+    kinds = {name: video_kind([r.label for r in frames]) for name, frames in videos.items()}
+    outcomes, traces = [], []
+    for index, names in enumerate(plan_streams(kinds, seed + split)):
+        records = splice([videos[name] for name in names], f"split{split}-stream{index}")
+        sources = [name for name in names for _ in videos[name]]
+        trace = classify_stream(predictor, records, sources, smoothing, model)
+        outcomes.append(
+            stream_outcome(trace.name, split, sources, trace.times, trace.labels, trace.decisions, trace.starts)
+        )
+        traces.append(trace)
+    return outcomes, traces
+
+
+def figure_traces(traces: Sequence[Trace]) -> list[Trace]:
+    """A few streams to draw: a negative → positive one, a positive → negative one, and any recording with a
+    real change, then the next ones in order."""
+    def kind(trace: Trace) -> tuple:
+        return tuple(dict.fromkeys(trace.sources))
+
+    picked: list[Trace] = []
+    wanted = [
+        lambda t: len(kind(t)) == 2 and t.labels[0] == 0,
+        lambda t: len(kind(t)) == 2 and t.labels[0] == 1,
+        lambda t: len(kind(t)) == 1 and len(set(t.labels)) > 1,
+    ]
+    for test in wanted:
+        found = next((t for t in traces if test(t) and t not in picked), None)
+        if found is not None:
+            picked.append(found)
+    picked += [t for t in traces if t not in picked][: FIGURE_STREAMS - len(picked)]
+    return picked[:FIGURE_STREAMS]
+
+
+def draw_streams(traces: Sequence[Trace], path: Path, title: str) -> Path:
+    return stream_traces(
+        [(t.name, " → ".join(dict.fromkeys(t.sources)), t.times, t.labels, t.probabilities, t.decisions, t.starts)
+         for t in figure_traces(traces)],
+        path,
+        title,
+    )  # fmt: skip
+
+
+def _seconds(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f} s"
+
+
+def stream_table(results: Sequence[MethodResult], decisions: Sequence[str], folder: Path) -> Table:
+    """One row per representation × method (the rule-scored result carries the streams)."""
+    first = next((r.streams for r in results if r.streams is not None), None)
+    size = f"{first.n_streams} streams, {first.negative_minutes:.1f} min labelled 0" if first else "no streams"
+    table = Table(title=f"by stream: {size} -> {folder}", title_justify="left")
+    columns = ["representation", "method", "decision", "onset median", "onset p90", "missed offers", "on before"]
+    columns += ["false starts / min", "off delay median", "off p90", "never off", "starts / stream", "frame acc."]
+    for column in columns:
+        table.add_column(column)
+    rows = [r for r in results if r.streams is not None]
+    for result, decision in zip(rows, decisions, strict=True):
+        s = result.streams
+        table.add_row(
+            result.representation,
+            result.method,
+            decision,
+            _seconds(s.onset.median_s),
+            _seconds(s.onset.p90_s),
+            f"{s.onset.misses} of {s.onset.n}",
+            str(s.onset.already),
+            f"{s.false_starts_per_minute:.2f}",
+            _seconds(s.offset.median_s),
+            _seconds(s.offset.p90_s),
+            f"{s.offset.misses} of {s.offset.n}",
+            f"{s.start_events_per_stream:.2f}",
+            f"{s.frame_accuracy:.3f}",
+        )
+    return table
+
+
+def real_changes_line(result: MethodResult) -> str | None:
+    """The label changes inside one recording (kwan2020's video 13), in a line; None without any."""
+    real = result.streams.real if result.streams is not None else []
+    if not real:
+        return None
+    parts = [
+        f"{t.video} {t.kind} at {t.at_s:.1f} s: "
+        + ("never followed" if t.delay_s is None else f"followed after {t.delay_s:.1f} s")
+        for t in real
+    ]
+    return f"{result.representation} / {result.method}, changes inside a recording: " + "; ".join(parts)
