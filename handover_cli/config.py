@@ -10,6 +10,7 @@ extraction it shapes) uses the same translation. Importable without torch, so `-
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from typing import Any, Literal, TypeVar
 
@@ -29,6 +30,10 @@ MAX_BATCH = 1_000_000
 MAX_WIDTH = 65_536
 MAX_ITERATIONS = 10_000_000
 MAX_WINDOW = 1000
+# Windows, hysteresis's minimum duration and the EMA's time constant in seconds: at most 10 minutes, at least 1 ms
+# (their resolution: "1.5s" keeps three decimals).
+MAX_SPAN_S = 600.0
+SECONDS = re.compile(r"([0-9]+(?:\.[0-9]+)?)s", re.ASCII)
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -146,18 +151,22 @@ class TrainConfig(Strict):
         default=[], description="perception modules whose feature columns are left out (ablation)"
     )
     augment: list[Literal["mirror"]] = Field(default=[], description="training copies: mirror = the other hand")
-    window: int | Literal["auto"] = Field(
+    window: int | str = Field(
         default=1,
-        description="a frame's probability is the mean over it and the window - 1 frames before it in its video; "
-        '"auto": chosen on whole training videos (a trained model holds the chosen number)',
+        description="a frame's probability is the mean over it and the frames before it in its video: a number of "
+        'frames (1 = per frame), or seconds ("1.5s": the frames less than 1.5 s older); "auto": chosen with the '
+        "decision rule on training videos (a trained model holds the choice)",
+    )
+    smoothing: SmoothingConfig | Literal["auto"] | None = Field(
+        default=None,
+        description='the decision rule `predict` and live apply unless told otherwise; "auto": chosen with the '
+        "window on streams of training videos; None: per frame (the model's threshold)",
     )
 
-    @field_validator("window")
+    @field_validator("window", mode="before")
     @classmethod
-    def _window(cls, window: int | str) -> int | str:
-        if window != "auto" and not 1 <= window <= MAX_WINDOW:
-            raise ValueError(f"must be auto or a number of frames from 1 to {MAX_WINDOW}")
-        return window
+    def _window(cls, window: Any) -> int | str:
+        return check_window(window)
 
     @field_validator("hidden")
     @classmethod
@@ -193,19 +202,48 @@ class ImageSettings(Strict):
 # --- predict -----------------------------------------------------------------------------------------------
 
 
+def check_window(window: Any) -> int | str:
+    """A window as a config holds it: "auto", a number of frames, or seconds in the canonical spelling ("1.5s")."""
+    if isinstance(window, int) and not isinstance(window, bool) and 1 <= window <= MAX_WINDOW:
+        return window
+    if window == "auto":
+        return window
+    found = SECONDS.fullmatch(window) if isinstance(window, str) else None
+    if found is not None and 0.001 <= float(found[1]) <= MAX_SPAN_S:
+        return f"{float(found[1]):.3f}".rstrip("0").rstrip(".") + "s"
+    raise ValueError(
+        f"must be auto, a number of frames from 1 to {MAX_WINDOW}, or seconds from 0.001s to {MAX_SPAN_S:g}s"
+    )
+
+
+def window_seconds(window: int | str) -> float | None:
+    """The seconds of a window given in seconds ("1.5s" -> 1.5); None for a number of frames."""
+    return float(window[:-1]) if isinstance(window, str) and window.endswith("s") else None
+
+
 class SmoothingConfig(Strict):
     """`none`: decision = probability >= threshold. `ema`: decision = EMA >= threshold, where
-    EMA_t = alpha * p_t + (1 - alpha) * EMA_(t-1) and EMA_0 = p_0. `hysteresis`: the decision turns on after
-    `min_frames` consecutive frames with p >= on and off after `min_frames` consecutive frames with p < off."""
+    EMA_t = alpha * p_t + (1 - alpha) * EMA_(t-1) and EMA_0 = p_0; with `ema_tau` (seconds), alpha = 1 - exp(-dt /
+    tau) for the dt since the previous frame, so the same rule spans the same time at any frame rate.
+    `hysteresis`: the decision turns on once p >= on has held for `min_frames` consecutive frames (or, with
+    `min_duration`, for that many seconds: from the first such frame to the current one) and off likewise with
+    p < off. ema and hysteresis take a frame without a detected object (under the no-object rule) as missing
+    evidence: it neither moves the EMA nor starts, extends or breaks a run; `none` decides it per frame (0)."""
 
     model_config = ConfigDict(frozen=True)
 
     method: Literal["none", "ema", "hysteresis"] = "none"
     threshold: float = Field(default=0.5, ge=0, le=1)
     ema_alpha: float = Field(default=0.5, gt=0, le=1, description="1 means no smoothing")
+    ema_tau: float | None = Field(
+        default=None, gt=0, le=MAX_SPAN_S, description="seconds; replaces ema_alpha (alpha from each frame's dt)"
+    )
     on: float = Field(default=0.6, ge=0, le=1)
     off: float = Field(default=0.4, ge=0, le=1)
     min_frames: int = Field(default=3, ge=1)
+    min_duration: float | None = Field(
+        default=None, ge=0, le=MAX_SPAN_S, description="seconds a condition must hold; replaces min_frames"
+    )
 
     @field_validator("off")
     @classmethod

@@ -58,7 +58,15 @@ def test_a_cross_field_check_names_the_later_field():
             ["predict", "{tmp}", "-m", "{tmp}", "--camera", "0", "--preview", "70000"],
             "--preview 70000: must be 0 to 65535",
         ),  # fmt: skip
-        (["predict", "{tmp}", "-m", "{tmp}", "--min-frames", "0"], "--min-frames 0: must be at least 1"),
+        (
+            ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "hysteresis", "--min-frames", "0"],
+            "--min-frames 0: must be at least 1",
+        ),
+        (
+            ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "hysteresis", "--min-duration", "-1"],
+            "--min-duration -1.0: must be in [0, 600]",
+        ),
+        (["train", "{tmp}", "-o", "{tmp}", "--on", "0.7"], "--on: shapes a rule; give --smooth ema or hysteresis"),
         (
             [
                 "finetune-detector",

@@ -63,7 +63,7 @@ def test_eval_writes_metrics_shaped_as_specified(both):
             assert set(result["mean"]) == METRIC_KEYS and set(result["std"]) == METRIC_KEYS
             assert len(result["splits"]) == 3
             for split in result["splits"]:
-                assert METRIC_KEYS | {"n_train", "n_test", "confusion", "window"} == set(split)
+                assert METRIC_KEYS | {"n_train", "n_test", "confusion", "window", "smoothing"} == set(split)
                 assert split["n_train"] + split["n_test"] <= 237
 
 

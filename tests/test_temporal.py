@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from handover_cli.config import build
@@ -8,6 +10,7 @@ from handover_cli.learning.temporal import (
     OnsetDetector,
     Smoother,
     SmoothingConfig,
+    describe,
     ema,
     hysteresis,
     onset_events,
@@ -73,3 +76,50 @@ def test_bad_smoothing_settings_name_the_field(kwargs, message):
     with pytest.raises(ConfigError) as err:
         build(SmoothingConfig, **kwargs)
     assert str(err.value) == message
+
+
+def test_hysteresis_in_seconds_holds_as_long_at_any_frame_rate():
+    rule = SmoothingConfig(method="hysteresis", on=0.6, off=0.4, min_duration=1.0)
+    for fps in (3.0, 30.0):
+        smoother = Smoother(rule)
+        times = [i / fps for i in range(int(3 * fps))]
+        decisions = [smoother.update(0.9 if t >= 1.0 else 0.1, t)[1] for t in times]
+        # above `on` from 1.0 s: on once it has held for 1 s, at 2.0 s
+        first_on = times[decisions.index(1)]
+        assert first_on == pytest.approx(2.0, abs=1e-6)
+
+
+def test_ema_with_a_time_constant_decays_by_the_time_passed():
+    smoother = Smoother(SmoothingConfig(method="ema", ema_tau=1.0))
+    assert smoother.update(1.0, 0.0) == (1.0, 1)
+    value, _ = smoother.update(0.0, 1.0)
+    assert value == pytest.approx(math.exp(-1.0))
+    # the same time in ten steps of 0.1 s gives the same value
+    stepped = Smoother(SmoothingConfig(method="ema", ema_tau=1.0))
+    stepped.update(1.0, 0.0)
+    for step in range(1, 11):
+        value_10, _ = stepped.update(0.0, step / 10)
+    assert value_10 == pytest.approx(math.exp(-1.0))
+
+
+def test_a_frame_without_evidence_neither_breaks_nor_extends_a_run():
+    rule = SmoothingConfig(method="hysteresis", on=0.6, off=0.4, min_frames=3)
+    smoother = Smoother(rule)
+    steps = [(0.9, True), (0.9, True), (0.9, True), (0.0, False), (0.0, False), (0.0, False), (0.0, False)]
+    # on after three frames above `on`; four frames with no object (probability 0 by the rule) keep it on
+    assert [smoother.update(p, None, evidence)[1] for p, evidence in steps] == [0, 0, 1, 1, 1, 1, 1]
+    ema = Smoother(SmoothingConfig(method="ema", ema_alpha=0.5))
+    assert ema.update(0.0, None, False) == (None, 0)  # no evidence yet: nothing to hold
+    assert ema.update(0.8, None, True) == (0.8, 1)
+    assert ema.update(0.0, None, False) == (0.8, 1)
+    # without smoothing a frame is decided alone: the paper's rule makes it 0
+    assert Smoother(SmoothingConfig()).update(0.0, None, False) == (None, 0)
+
+
+def test_a_rule_in_words():
+    assert describe(SmoothingConfig()) == "per frame"
+    assert describe(SmoothingConfig(method="ema", ema_tau=2.0)) == "ema tau 2 s"
+    assert describe(SmoothingConfig(method="hysteresis", on=0.7, off=0.3, min_duration=0.5)) == (
+        "hysteresis 0.7/0.3 for 0.5 s"
+    )
+    assert describe(SmoothingConfig(method="hysteresis")) == "hysteresis 0.6/0.4 for 3 frames"

@@ -1,5 +1,5 @@
-"""Decision windows (`--window`): exact window means, the automatic choice made on training videos only, and
-the same numbers from a store, a saved model and a video fed a frame at a time."""
+"""Decision windows (`--window`): exact window means in frames and in seconds, the automatic choice made on training
+videos only, and the same numbers from a store, a saved model and a video fed a frame at a time."""
 
 from __future__ import annotations
 
@@ -14,20 +14,21 @@ from hypothesis import strategies as st
 
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
-from handover_cli.learning import windows
+from handover_cli.learning import decisions
+from handover_cli.learning.decisions import choose_decision, decision_defaults
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, load_predictor
-from handover_cli.learning.presets import default_window, make_config
-from handover_cli.learning.windows import WindowedPredictor, choose_window, window_means
+from handover_cli.learning.presets import make_config
+from handover_cli.learning.windows import WindowedPredictor, in_window, window_means
 from handover_cli.schemas import FeatureStore, FrameRecord, TrainConfig
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
 from handover_cli.stages.train import fit_method
 
 
-def record(video: str, index: int, label: int, with_object: bool = True) -> FrameRecord:
+def record(video: str, index: int, label: int, with_object: bool = True, fps: float = 3.0) -> FrameRecord:
     made = frame(objects=(BOX,) if with_object else (), label=label)
-    return made.model_copy(update={"video_name": video, "frame": index})
+    return made.model_copy(update={"video_name": video, "frame": index, "time_s": index / fps})
 
 
 class Given:
@@ -80,6 +81,18 @@ def test_a_window_mean_stays_within_the_probabilities_of_its_window(probabilitie
         assert 0.0 <= mean <= 1.0
 
 
+@pytest.mark.parametrize("fps", [3.0, 30.0, 29.97])
+def test_a_window_in_seconds_spans_the_same_time_at_any_frame_rate(fps):
+    records = linked([record("a", i, 1, fps=fps) for i in range(int(3 * fps))])
+    last = records[-1]
+    # the frames less than 1 s older than the last one: 3 at 3 fps, 30 at 30 fps
+    assert len(in_window(last, "1s")) == round(fps) and len(in_window(last, 1)) == 1
+    assert all(last.time_s - r.time_s < 1.0 for r in in_window(last, "1s"))
+    given = {id(r): float(i % 2) for i, r in enumerate(records)}
+    means = window_means(records, "2s", given, no_object_rule=True)
+    assert means[-1] == pytest.approx(np.mean([given[id(r)] for r in in_window(last, "2s")]))
+
+
 def test_a_windowed_predictor_reaches_back_to_frames_it_was_not_given():
     records = linked([record("a", i, 1) for i in range(4)])
     config = make_config(method="hgb", window=2)
@@ -112,19 +125,25 @@ def noisy_fit(noise: float):
     return fit
 
 
-def test_auto_takes_a_long_window_when_labels_hold_for_whole_videos():
+def test_auto_smooths_over_flickering_frames_when_labels_hold_for_whole_videos():
     records = clips(lambda v, i: v % 2)
-    assert choose_window(records, make_config(window="auto"), noisy_fit(0.45), None) == 40
+    choice = choose_decision(records, make_config(), noisy_fit(0.45), None)
+    # per frame, noise this large makes many false starts: the choice averages or smooths it away
+    assert choice.candidates == len(decisions.WINDOWS) * len(decisions.RULES)
+    assert (choice.window, choice.smoothing.method) != (1, "none")
+    assert choice.inner.false_starts_per_minute < 1.0 and choice.inner.onset.misses == 0
 
 
-def test_auto_decides_per_frame_when_labels_change_every_frame():
-    records = clips(lambda v, i: (v + i) % 2)
-    assert choose_window(records, make_config(window="auto"), noisy_fit(0.1), None) == 1
+def test_auto_decides_per_frame_when_every_frame_is_right():
+    records = clips(lambda v, i: v % 2)
+    choice = choose_decision(records, make_config(), noisy_fit(0.0), None)
+    assert (choice.window, choice.smoothing.method, choice.inner.onset.median_s) == (1, "none", 0.0)
 
 
 def test_auto_with_too_few_videos_decides_per_frame():
     records = clips(lambda v, i: i % 2, n_videos=2)
-    assert choose_window(records, make_config(window="auto"), noisy_fit(0.1), None) == 1
+    choice = choose_decision(records, make_config(), noisy_fit(0.1), None)
+    assert (choice.window, choice.smoothing.method, choice.candidates, choice.inner) == (1, "none", 0, None)
 
 
 def test_eval_chooses_each_window_from_that_splits_training_videos_only(monkeypatch, tmp_path):
@@ -139,12 +158,13 @@ def test_eval_chooses_each_window_from_that_splits_training_videos_only(monkeypa
     metrics = evaluate(store, tmp_path / "eval", split_by="video", n_splits=2)["video"]
     splits = json.loads((tmp_path / "eval" / "splits.json").read_text())["splits"]
     # per split: one fit per inner fold (window 1), then the final fit with the chosen window
-    assert len(fits) == 2 * (windows.INNER_FOLDS + 1)
+    assert len(fits) == 2 * (decisions.INNER_FOLDS + 1)
     for index, split in enumerate(splits):
         inner, final = fits[index * 6 : index * 6 + 5], fits[index * 6 + 5]
         assert all(keys <= set(split["train"]) and window == 1 for keys, window in inner)
-        assert final[0] == set(split["train"]) and final[1] in windows.WINDOWS
+        assert final[0] == set(split["train"]) and final[1] in decisions.WINDOWS
         assert metrics.results[0].splits[index].window == final[1]
+        assert metrics.results[0].splits[index].smoothing in decisions.RULES
 
 
 @pytest.fixture(scope="module")
@@ -194,20 +214,32 @@ def test_a_stream_asks_the_model_once_per_frame(store_records):
     assert asked == [r.key for r in video]
 
 
-def test_the_default_window_is_auto_for_the_quick_methods_and_one_for_the_paper():
-    assert make_config().window == "auto" and make_config(method="logreg").window == "auto"
-    assert make_config(method="mlp").window == 1 and make_config(preset="paper").window == 1
-    assert default_window("default", "e2e-resnet50") == 1
-    # a checkpoint or run config from before windows loads as deciding per frame
-    assert TrainConfig.model_validate({"representation": "relative", "method": "mlp"}).window == 1
+def test_the_default_decision_is_chosen_for_the_quick_methods_and_per_frame_for_the_paper():
+    assert (make_config().window, make_config().smoothing) == ("auto", "auto")
+    assert make_config(method="logreg").window == "auto"
+    assert (make_config(method="mlp").window, make_config(method="mlp").smoothing) == (1, None)
+    assert make_config(preset="paper").window == 1
+    assert decision_defaults("default", "e2e-resnet50") == {"window": 1, "smoothing": None}
+    # a checkpoint or run config from before windows and rules loads as deciding per frame
+    old = TrainConfig.model_validate({"representation": "relative", "method": "mlp"})
+    assert (old.window, old.smoothing) == (1, None)
+
+
+SPANS = "must be auto, a number of frames from 1 to 1000, or seconds from 0.001s to 600s"
+SPELLING = "give a number of frames (1 = per frame), seconds such as 1.5s, or auto"
 
 
 @pytest.mark.parametrize(
     ("value", "message"),
     [
-        ("0", "error: --window 0: must be auto or a number of frames from 1 to 1000"),
-        ("5000", "error: --window 5000: must be auto or a number of frames from 1 to 1000"),
-        ("soon", "error: --window 'soon': give a number of frames (1 = per frame) or auto"),
+        ("0", f"error: --window 0: {SPANS}"),
+        ("5000", f"error: --window 5000: {SPANS}"),
+        ("0s", f"error: --window '0s': {SPANS}"),
+        ("601s", f"error: --window '601s': {SPANS}"),
+        ("soon", f"error: --window 'soon': {SPELLING}"),
+        ("²", f"error: --window '²': {SPELLING}"),
+        ("1.5 s", f"error: --window '1.5 s': {SPELLING}"),
+        ("1,5s", f"error: --window '1,5s': {SPELLING}"),
     ],
 )
 @pytest.mark.parametrize("command", ["train", "eval"])
@@ -217,3 +249,30 @@ def test_a_bad_window_is_one_line(cli, tmp_path, command, value, message):
     assert result.exit_code == 1
     assert result.stderr == message + "\n"
     assert not (tmp_path / "run").exists()
+
+
+def test_by_frame_a_test_frames_window_holds_test_frames_only(monkeypatch, tmp_path):
+    # A model that has memorised its training frames (as near-duplicates are, in-sample) and knows nothing of
+    # the others: by frame, every test frame's window must give 0.5, whatever training frames lie between them.
+    store = write_store(synthetic_store(4, 40, seed=1), tmp_path / "feats.json")
+
+    def memorise(records, config, store_dir, reporter):
+        del store_dir, reporter
+        seen = {record.key: float(record.label) for record in records}
+        return Given(config, seen)
+
+    class Given(dict):
+        def __init__(self, config, seen):
+            super().__init__(seen)
+            self.config = config
+
+        def predict_proba(self, records):
+            return np.asarray([self.get(r.key, 0.5) for r in records], dtype=np.float32)
+
+    monkeypatch.setitem(METHODS, "hgb", memorise)
+    for protocol in ("frame", "paper"):
+        metrics = evaluate(
+            store, tmp_path / protocol, split_by=protocol, n_splits=2, overrides={"window": 5, "no_object_rule": False}
+        )
+        for result in metrics[protocol].results:
+            assert all(split.roc_auc == 0.5 for split in result.splits), (protocol, result.scoring)

@@ -24,8 +24,43 @@ _REPRESENTATION_HELP = "Feature representation: " + catalog.listing(catalog.REPR
 _METHOD_HELP = "Classifier: " + catalog.listing(catalog.METHODS) + "."
 
 
-@command("train", aliases=("train-mlp",))
+def _smoothing(smooth: str | None, rule: dict, given: set[str], choices: tuple[str, ...]):
+    """The decision rule the flags give: None without --smooth (the model's, or the default), "auto" (train and eval
+    choose it), or a SmoothingConfig of --smooth and the rule's flags given."""
+    from handover_cli.config import SmoothingConfig, build
+    from handover_cli.errors import InputError
+
+    if smooth is not None and smooth not in choices:
+        names = [repr(choice) for choice in choices]
+        raise InputError(f"--smooth {smooth!r}: must be {', '.join(names[:-1])} or {names[-1]}")
+    shaping = {name: value for name, value in rule.items() if name in given}
+    if smooth in (None, "auto"):
+        if shaping:
+            raise InputError(
+                f"--{next(iter(shaping)).replace('_', '-')}: shapes a rule; give --smooth ema or hysteresis"
+            )
+        return smooth
+    return build(SmoothingConfig, method=smooth, **shaping)
+
+
+PREDICT_RULES = ("none", "ema", "hysteresis")
+TRAIN_RULES = ("auto", *PREDICT_RULES)
+RULE_FLAGS = ("ema_alpha", "ema_tau", "on", "off", "min_frames", "min_duration")
+
+
+def _rule(values: dict) -> dict:
+    """The rule-shaping flags' values among a command's parameters."""
+    return {name: values[name] for name in RULE_FLAGS}
+
+
+def _given(ctx: typer.Context) -> set[str]:
+    """The options given on the command line (typer vendors its own click: compare the source's name)."""
+    return {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
+
+
+@command("train", aliases=("train-mlp",), flags={"smoothing": "--smooth"})
 def train_cmd(
+    ctx: typer.Context,
     feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
     output: Annotated[
         Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="model.pt, config.json, ... go here.")
@@ -57,6 +92,13 @@ def train_cmd(
     window: options.Window = None,
     without: options.Without = (),
     augment: options.Augment = (),
+    smooth: options.TrainSmooth = None,
+    ema_alpha: options.EmaAlpha = 0.5,
+    ema_tau: options.EmaTau = None,
+    on: options.On = 0.6,
+    off: options.Off = 0.4,
+    min_frames: options.MinFrames = 3,
+    min_duration: options.MinDuration = None,
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Train the handover classifier on a labelled feature store.
@@ -72,13 +114,14 @@ def train_cmd(
         batch_size=batch_size, weight_decay=weight_decay, patience=patience, val_fraction=val_fraction,
         no_object_rule=no_object_rule, seed=seed, device=device, extra=_image_extra(image_option, no_pretrained),
         val_split_by=val_split_by, context=context, without=without or None, augment=augment or None,
-        window=parse_window(window),
+        window=parse_window(window), smoothing=_smoothing(smooth, _rule(locals()), _given(ctx), TRAIN_RULES),
     )  # fmt: skip
     train(feats, output, config, reporter(), frame_rate=frame_rate)
 
 
-@command("eval", aliases=("evaluate",))
+@command("eval", aliases=("evaluate",), flags={"smoothing": "--smooth"})
 def eval_cmd(
+    ctx: typer.Context,
     feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
     output: Annotated[
         Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="splits.json, metrics.json, ... here.")
@@ -125,6 +168,13 @@ def eval_cmd(
     window: options.Window = None,
     without: options.Without = (),
     augment: options.Augment = (),
+    smooth: options.TrainSmooth = None,
+    ema_alpha: options.EmaAlpha = 0.5,
+    ema_tau: options.EmaTau = None,
+    on: options.On = 0.6,
+    off: options.Off = 0.4,
+    min_frames: options.MinFrames = 3,
+    min_duration: options.MinDuration = None,
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Evaluate representations and methods over repeated, saved train/test splits.
@@ -142,6 +192,7 @@ def eval_cmd(
         patience=patience, val_fraction=val_fraction, no_object_rule=no_object_rule, device=device,
         extra=_image_extra(image_option, no_pretrained), context=context, without=without or None,
         augment=augment or None, window=parse_window(window),
+        smoothing=_smoothing(smooth, _rule(locals()), _given(ctx), TRAIN_RULES),
     )  # fmt: skip
     evaluate(
         feats, output, representations=representation, methods=method, split_by=split_by, n_splits=splits, seed=seed,
@@ -175,16 +226,15 @@ def predict_cmd(
         ),
     ] = None,
     smooth: Annotated[
-        str, typer.Option("--smooth", metavar="none|ema|hysteresis", help="Per-video smoothing.")
-    ] = "none",
-    ema_alpha: Annotated[
-        float, typer.Option("--ema-alpha", metavar="A", help="ema: weight of the newest frame.")
-    ] = 0.5,
-    on: Annotated[float, typer.Option("--on", metavar="P", help="hysteresis: turn on at probability >= P ...")] = 0.6,
-    off: Annotated[float, typer.Option("--off", metavar="P", help="hysteresis: ... and off below P ...")] = 0.4,
-    min_frames: Annotated[
-        int, typer.Option("--min-frames", metavar="N", help="hysteresis: ... for N frames in a row.")
-    ] = 3,
+        str | None,
+        typer.Option("--smooth", metavar="none|ema|hysteresis", help="Per-video decision rule (default: the model's)."),
+    ] = None,
+    ema_alpha: options.EmaAlpha = 0.5,
+    ema_tau: options.EmaTau = None,
+    on: options.On = 0.6,
+    off: options.Off = 0.4,
+    min_frames: options.MinFrames = 3,
+    min_duration: options.MinDuration = None,
     events: Annotated[
         bool | None,
         typer.Option(
@@ -243,6 +293,7 @@ def predict_cmd(
     profile: Annotated[
         str, typer.Option("--profile", metavar="accurate|fast", help="Perception speed (options given still win).")
     ] = "accurate",
+    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Classify images, folders, videos or feature stores with a trained model; or a live camera or stream.
 
@@ -251,7 +302,7 @@ def predict_cmd(
     Live (--camera/--source): the newest frame is processed, each line carries captured_at, decided_at and
     latency_s; Ctrl-C stops with a summary.
     """
-    from handover_cli.config import LiveOptions, SmoothingConfig, build
+    from handover_cli.config import LiveOptions, build
     from handover_cli.stages.extract_config import extract_config
     from handover_cli.stages.predict import PredictConfig, predict
 
@@ -263,14 +314,13 @@ def predict_cmd(
     )  # fmt: skip
     from handover_cli.live.pipeline import check_live_options, profile_options
 
-    # typer vendors its own click: compare the source's name, not the enum
-    given = {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
+    given = _given(ctx)
     live = check_live_options(given)
     perception = profile_options(profile, perception, given)
-    smoothing = build(SmoothingConfig, method=smooth, ema_alpha=ema_alpha, on=on, off=off, min_frames=min_frames)
+    smoothing = _smoothing(smooth, _rule(locals()), given, PREDICT_RULES)
     config = PredictConfig(
         model=model, output=output, annotate=annotate, smoothing=smoothing, events=events, features=features,
-        extract=extract_config(**perception),
+        extract=extract_config(**perception), frame_rate=frame_rate,
     )  # fmt: skip
     if not live:
         predict(inputs or [], config, reporter=reporter())

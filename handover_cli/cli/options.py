@@ -78,10 +78,33 @@ Window = Annotated[
     str | None,
     typer.Option(
         "--window",
-        metavar="N|auto",
-        help="Decide on the mean probability over a frame and the N - 1 before it in its video; auto: chosen on "
-        "training videos (default for hgb and logreg; 1, per frame, otherwise).",
+        metavar="N|Ss|auto",
+        help="Decide on the mean probability over a frame and the N - 1 before it in its video, or over the last S "
+        "seconds (1.5s); auto: chosen with the decision rule on streams of training videos (default for hgb and "
+        "logreg; 1, per frame, otherwise).",
     ),
+]
+TrainSmooth = Annotated[
+    str | None,
+    typer.Option(
+        "--smooth",
+        metavar="auto|none|ema|hysteresis",
+        help="The decision rule the model carries for predict and live; auto: chosen with the window (default "
+        "for hgb and logreg; none, per frame, otherwise).",
+    ),
+]
+# The decision rule: `predict` (replacing the model's), `train` and `eval` (the rule the model carries).
+EmaAlpha = Annotated[float, typer.Option("--ema-alpha", metavar="A", help="ema: weight of the newest frame.")]
+EmaTau = Annotated[
+    float | None,
+    typer.Option("--ema-tau", metavar="S", help="ema: time constant in seconds instead (the same at any fps)."),
+]
+On = Annotated[float, typer.Option("--on", metavar="P", help="hysteresis: turn on at probability >= P ...")]
+Off = Annotated[float, typer.Option("--off", metavar="P", help="hysteresis: ... and off below P ...")]
+MinFrames = Annotated[int, typer.Option("--min-frames", metavar="N", help="hysteresis: ... for N frames in a row.")]
+MinDuration = Annotated[
+    float | None,
+    typer.Option("--min-duration", metavar="S", help="hysteresis: ... held for S seconds instead of N frames."),
 ]
 FrameRate = Annotated[
     float,

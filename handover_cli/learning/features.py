@@ -113,12 +113,27 @@ def get_representation(name: str) -> Representation:
     return REPRESENTATIONS[name]
 
 
+# Feature rows kept by the detections they were computed from (a representation reads nothing else; a stream's
+# copy of a record shares its detections), so the repeated fits of eval and the streams of one store compute each
+# row once. An entry holds its detections, so their ids are not reused while it is kept; records are never changed
+# in place once read (a writer makes a new record).
+CACHED_ROWS = 50_000
+_ROWS: dict[tuple, tuple[tuple, np.ndarray]] = {}
+
+
 def feature_matrix(records: Sequence[FrameRecord], representation: str) -> tuple[np.ndarray, list[str]]:
     """float32 [n, d] features of `records` and the d column names."""
     rep = get_representation(representation)
-    rows = [rep.compute(record) for record in records]
-    with np.errstate(over="ignore"):  # an overflow is reported just below, naming the frame
-        matrix = np.asarray(rows, dtype=np.float32).reshape(len(rows), len(rep.names))
+    matrix = np.empty((len(records), len(rep.names)), dtype=np.float32)
+    for index, record in enumerate(records):
+        parts = (record.object_detection, record.keypoint_detection, record.head_pose_estimation)
+        key = (rep.name, *map(id, parts))
+        if key not in _ROWS:
+            with np.errstate(over="ignore"):  # an overflow is reported just below, naming the frame
+                _ROWS[key] = (parts, np.asarray(rep.compute(record), dtype=np.float32))
+        matrix[index] = _ROWS[key][1]
+    while len(_ROWS) > CACHED_ROWS:
+        del _ROWS[next(iter(_ROWS))]
     bad = np.argwhere(~np.isfinite(matrix))
     if len(bad):
         # Finite store values too large for float32 (or squared in a distance) overflow; never fit or predict on them.

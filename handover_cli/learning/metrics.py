@@ -9,8 +9,9 @@ import numpy as np
 from scipy.stats import rankdata
 from sklearn.metrics import accuracy_score, confusion_matrix, f1_score, precision_score, recall_score, roc_auc_score
 
+from handover_cli.config import SmoothingConfig
 from handover_cli.learning.features import object_mask
-from handover_cli.schemas import FrameRecord, Interval, MetricValues, SplitMetrics, VideoResult
+from handover_cli.schemas import FrameRecord, Interval, MetricValues, SplitMetrics, TrainConfig, VideoResult
 
 METRIC_NAMES = ("accuracy", "precision", "recall", "f1", "roc_auc")
 # rule: the paper's protocol (the authors relabel no-object frames 0 before splitting, test set included);
@@ -105,8 +106,12 @@ def score(predictor, records: Sequence[FrameRecord], scoring: str = "stored") ->
     return metric_values(labels, predictor.predict_proba(records), predictor.config.threshold)
 
 
-def split_metrics(values: dict[str, Any], n_train: int, window: int | None = None) -> SplitMetrics:
-    return SplitMetrics(**values, n_train=n_train, window=window)
+def split_metrics(values: dict[str, Any], n_train: int, config: TrainConfig | None = None) -> SplitMetrics:
+    """The split's scores, with the decision (window, rule) of the model `config` describes."""
+    if config is None:
+        return SplitMetrics(**values, n_train=n_train)
+    rule = config.smoothing if isinstance(config.smoothing, SmoothingConfig) else None
+    return SplitMetrics(**values, n_train=n_train, window=config.window, smoothing=rule)
 
 
 def summarise(splits: Sequence[SplitMetrics]) -> tuple[MetricValues, MetricValues]:

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from handover_cli.config import TrainConfig, build
+from handover_cli.config import SECONDS, TrainConfig, build
 from handover_cli.errors import InputError
 from handover_cli.learning.catalog import DEFAULT_METHOD, DEFAULT_REPRESENTATION
+from handover_cli.learning.decisions import decision_defaults
 
 # The authors' released recipe: five hidden layers (their paper's text says four), raw inputs with the −999
 # sentinels as they are, Adam at 1e-6, batch 64, no weight decay and no early stopping.
@@ -42,17 +44,6 @@ def default_method(preset: str) -> str:
     return "mlp" if preset == "paper" else DEFAULT_METHOD
 
 
-# Methods whose fit takes about a second on kwan2020, so that the five extra fits of `--window auto` are cheap;
-# the MLP keeps deciding per frame unless asked (its 5 frame splits stay within 20 s).
-AUTO_WINDOW_METHODS = ("hgb", "logreg")
-
-
-def default_window(preset: str, method: str) -> int | str:
-    """The window when none is given: chosen on training videos for the default preset's quick methods; 1 (per
-    frame, as the paper) otherwise."""
-    return "auto" if preset == "default" and method in AUTO_WINDOW_METHODS else 1
-
-
 def make_config(
     preset: str = "default", representation: str = DEFAULT_REPRESENTATION, method: str | None = None, **overrides: Any
 ) -> TrainConfig:
@@ -62,7 +53,7 @@ def make_config(
     given = {name: value for name, value in overrides.items() if value is not None}
     return build(
         TrainConfig,
-        **{"window": default_window(preset, method), **preset_values(preset, representation), **given},
+        **{**decision_defaults(preset, method), **preset_values(preset, representation), **given},
         representation=representation,
         method=method,
         preset=preset,
@@ -80,14 +71,18 @@ def parse_hidden(text: str | None) -> list[int] | None:
 
 
 def parse_window(text: str | None) -> int | str | None:
-    """ "auto" stays; "10" -> 10; None stays None (the preset's)."""
+    """ "auto" stays; "10" -> 10 frames; "1.5s" -> "1.5s" (seconds); None stays None (the preset's). ASCII digits
+    only: "²" is not a number of frames."""
     if text is None:
         return None
-    if text.strip() == "auto":
+    value = text.strip()
+    if value == "auto":
         return "auto"
-    if not text.strip().isdigit():
-        raise InputError(f"--window {text!r}: give a number of frames (1 = per frame) or auto")
-    return int(text)
+    if re.fullmatch(r"[0-9]{1,12}", value, re.ASCII):
+        return int(value)
+    if SECONDS.fullmatch(value):
+        return value
+    raise InputError(f"--window {text!r}: give a number of frames (1 = per frame), seconds such as 1.5s, or auto")
 
 
 def expand_choices(values: Iterable[str], choices: Sequence[str], what: str) -> list[str]:

@@ -27,14 +27,12 @@ MAX_STREAMS_PER_FOLD = 200
 
 
 def video_kind(labels: Sequence[int]) -> str:
-    """"positive" (every frame 1), "negative" (every frame 0) or "mixed"."""
+    """ "positive" (every frame 1), "negative" (every frame 0) or "mixed"."""
     values = set(labels)
     return "mixed" if len(values) > 1 else ("positive" if values == {1} else "negative")
 
 
-def plan_streams(
-    kinds: Mapping[str, str], seed: int, max_streams: int = MAX_STREAMS_PER_FOLD
-) -> list[tuple[str, ...]]:
+def plan_streams(kinds: Mapping[str, str], seed: int, max_streams: int = MAX_STREAMS_PER_FOLD) -> list[tuple[str, ...]]:
     """The streams of one fold's test videos, as tuples of video names: every negative → positive and positive →
     negative pair (a seeded sample of `max_streams` when there are more), then each video no pair holds (mixed
     videos, or a class without the other) alone."""
@@ -60,7 +58,9 @@ def splice(parts: Sequence[Sequence[FrameRecord]], name: str) -> list[FrameRecor
         first = part[0].time_s
         for record in part:
             time_s = round(offset + record.time_s - first, 6)
-            out.append(record.model_copy(update={"video_name": name, "frame": len(out), "name": None, "time_s": time_s}))
+            out.append(
+                record.model_copy(update={"video_name": name, "frame": len(out), "name": None, "time_s": time_s})
+            )
         offset = out[-1].time_s + step
     return out
 
@@ -116,12 +116,14 @@ def stream_outcome(
 
 def delay_stats(transitions: Sequence[StreamTransition]) -> DelayStats:
     found = np.asarray([t.delay_s for t in transitions if t.delay_s is not None], dtype=float)
+    fresh = [t.delay_s for t in transitions if t.delay_s is not None and not t.already]
     return DelayStats(
         n=len(transitions),
         misses=len(transitions) - len(found),
         already=sum(t.already for t in transitions),
-        median_s=float(np.median(found)) if len(found) else None,
-        p90_s=float(np.percentile(found, 90)) if len(found) else None,
+        median_s=round(float(np.median(found)), 6) if len(found) else None,
+        p90_s=round(float(np.percentile(found, 90)), 6) if len(found) else None,
+        fresh_median_s=round(float(np.median(fresh)), 6) if fresh else None,
     )
 
 

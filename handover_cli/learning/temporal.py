@@ -6,34 +6,78 @@ before it, so a live stream and a stored video give the same decisions and event
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from handover_cli.config import SmoothingConfig
+from handover_cli.learning.timeline import TIME_SLACK
 
 
 class Smoother:
-    """One video's smoothing state. Feed probabilities in frame order; `update` returns
-    (smoothed probability or None when the method does not smooth values, decision 0/1)."""
+    """One video's smoothing state. Feed probabilities in frame order, each with its frame's time and whether the
+    frame holds evidence (a detected object, under the no-object rule); `update` returns (smoothed probability or
+    None when the method does not smooth values, decision 0/1)."""
 
     def __init__(self, config: SmoothingConfig):
         self.config = config
         self._ema: float | None = None
+        self._time: float | None = None  # of the last frame with evidence
         self._state = 0
         self._run = 0
+        self._run_start: float | None = None
 
-    def update(self, probability: float) -> tuple[float | None, int]:
+    def update(
+        self, probability: float, time_s: float | None = None, evidence: bool = True
+    ) -> tuple[float | None, int]:
         config = self.config
         if config.method == "ema":
-            previous = probability if self._ema is None else self._ema
-            self._ema = config.ema_alpha * probability + (1.0 - config.ema_alpha) * previous
-            return self._ema, int(self._ema >= config.threshold)
+            if evidence:
+                alpha = self._alpha(time_s)
+                self._ema = probability if self._ema is None else alpha * probability + (1.0 - alpha) * self._ema
+                self._time = time_s
+            return self._ema, int(self._ema is not None and self._ema >= config.threshold)
         if config.method == "hysteresis":
-            switching = probability < config.off if self._state else probability >= config.on
-            self._run = self._run + 1 if switching else 0
-            if self._run >= config.min_frames:
-                self._state, self._run = 1 - self._state, 0
+            if evidence:
+                self._hysteresis(probability, time_s)
             return None, self._state
         return None, int(probability >= config.threshold)
+
+    def _alpha(self, time_s: float | None) -> float:
+        tau = self.config.ema_tau
+        if tau is None or self._time is None:
+            return self.config.ema_alpha
+        return 1.0 - math.exp(-max(0.0, time_s - self._time) / tau)
+
+    def _hysteresis(self, probability: float, time_s: float | None) -> None:
+        config = self.config
+        switching = probability < config.off if self._state else probability >= config.on
+        if not switching:
+            self._run, self._run_start = 0, None
+            return
+        self._run += 1
+        self._run_start = time_s if self._run_start is None else self._run_start
+        if config.min_duration is None:
+            held = self._run >= config.min_frames
+        else:
+            held = time_s - self._run_start >= config.min_duration - TIME_SLACK
+        if held:
+            self._state, self._run, self._run_start = 1 - self._state, 0, None
+
+
+def model_rule(config) -> SmoothingConfig:
+    """The decision rule a model's config carries (`train` chose it, or was given it); per frame for one without."""
+    rule = getattr(config, "smoothing", None)
+    return rule if isinstance(rule, SmoothingConfig) else SmoothingConfig()
+
+
+def describe(config: SmoothingConfig) -> str:
+    """A decision rule in a few words, for tables."""
+    if config.method == "ema":
+        return f"ema tau {config.ema_tau:g} s" if config.ema_tau is not None else f"ema alpha {config.ema_alpha:g}"
+    if config.method == "hysteresis":
+        hold = f"{config.min_duration:g} s" if config.min_duration is not None else f"{config.min_frames} frames"
+        return f"hysteresis {config.on:g}/{config.off:g} for {hold}"
+    return "per frame"
 
 
 def ema(probabilities: Sequence[float], alpha: float) -> list[float]:

@@ -13,6 +13,9 @@ from collections.abc import Iterable
 from handover_cli.errors import InputError
 from handover_cli.schemas import FrameRecord
 
+# Float slack when comparing times: a frame exactly W seconds older is outside a W-second window, and a run that
+# has held exactly a minimum duration switches.
+TIME_SLACK = 1e-6
 # The legacy kwan2020 store numbers frames of 30-fps videos (0, 10, 20, ...: every tenth frame).
 DEFAULT_FRAME_RATE = 30.0
 

@@ -1,33 +1,46 @@
-"""Decision windows (`--window W`): a frame's probability is the mean of the model's over that frame and the
-W - 1 frames before it in its video (under the no-object rule, the frames with a detected object; a frame with
-none stays 0). It looks back only, so a video, a store and a live camera give the same numbers.
+"""Decision windows (`--window W`): a frame's probability is the mean of the model's over that frame and the frames
+before it in its video: W frames, or with W in seconds ("1.5s") the frames less than W seconds older, so one model
+spans the same time at 3 fps and at 30 fps, live included. Under the no-object rule only frames with a detected
+object count (a frame with none stays 0: the paper's per-frame answer, and missing evidence for the decision rule).
+Windows look back only, so a video, a store and a live camera give the same numbers.
 
-`--window auto` picks W from WINDOWS on the training frames alone: whole training videos are held out in turn,
-and the W whose windowed out-of-fold probabilities have the lowest Brier score wins (the smaller on a tie).
+`--window auto` is chosen with the decision rule on streams of training videos (`learning/decisions.py`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from pathlib import Path
+from collections.abc import Sequence
 
 import numpy as np
 
-from handover_cli.console import QUIET, Reporter
-from handover_cli.errors import InputError
+from handover_cli.config import window_seconds
 from handover_cli.learning.detections import has_object
-from handover_cli.learning.features import training_labels
 from handover_cli.learning.inputs import lookback
-from handover_cli.learning.splits import n_videos, video_splits
+from handover_cli.learning.timeline import TIME_SLACK
 from handover_cli.schemas import FrameRecord, TrainConfig
 
-WINDOWS = (1, 5, 10, 20, 40)
-INNER_FOLDS = 5
-# Fewer training videos than this: too few to hold whole videos out, so auto means no window.
-MIN_VIDEOS = 3
 
-# A method's fit: (records, config, store_dir, reporter) -> its predictor
-MethodFit = Callable[[Sequence[FrameRecord], TrainConfig, Path, Reporter], object]
+def in_window(record: FrameRecord, window: int | str) -> list[FrameRecord]:
+    """`record` and the frames before it in its window (following `link_videos`), nearest first."""
+    seconds = window_seconds(window)
+    if seconds is None:
+        return lookback(record, window)
+    chain = [record]
+    while (earlier := chain[-1].previous) is not None and record.time_s - earlier.time_s < seconds - TIME_SLACK:
+        chain.append(earlier)
+    return chain
+
+
+def is_evidence(record: FrameRecord, no_object_rule: bool) -> bool:
+    """Whether a frame tells the decision rule anything: under the no-object rule a frame without a detected
+    object is missing evidence (its probability is 0 by the rule, not by what the person does)."""
+    return has_object(record) or not no_object_rule
+
+
+def oldest_needed(record: FrameRecord, config: TrainConfig) -> FrameRecord:
+    """The earliest frame the model still reads when classifying `record`: its window's first frame, and that
+    frame's own context."""
+    return lookback(in_window(record, getattr(config, "window", 1))[-1], getattr(config, "context", 0) + 1)[-1]
 
 
 def window_means(
@@ -41,7 +54,7 @@ def window_means(
             continue
         values = [
             probability[id(r)]
-            for r in lookback(record, window)
+            for r in in_window(record, window)
             if id(r) in probability and (has_object(r) or not no_object_rule)
         ]
         out[row] = np.mean(values) if values else 0.0
@@ -68,48 +81,26 @@ class WindowedPredictor:
         window = self.base.config.window
         everyone = {id(record): record for record in records}
         for record in records:
-            for earlier in lookback(record, window)[1:]:
+            for earlier in in_window(record, window)[1:]:
                 everyone.setdefault(id(earlier), earlier)
+        return window_means(records, window, self._probabilities(everyone), self.base.config.no_object_rule)
+
+    def predict_within(self, records: Sequence[FrameRecord]) -> np.ndarray:
+        """As `predict_proba`, but each window holds only frames of `records`: a by-frame test set's windows never
+        reach the training frames between its frames (their in-sample probabilities would leak the labels)."""
+        everyone = {id(record): record for record in records}
+        return window_means(records, self.base.config.window, self._probabilities(everyone), self.config.no_object_rule)
+
+    def _probabilities(self, everyone: dict[int, FrameRecord]) -> dict[int, float]:
         rows = [record for key, record in everyone.items() if key not in self._cache]
         probabilities = self.base.predict_proba(rows) if rows else np.zeros(0, dtype=np.float32)
         self._cache.update((id(record), (record, float(p))) for record, p in zip(rows, probabilities, strict=True))
         by_id = {key: self._cache[key][1] for key in everyone}
         while len(self._cache) > CACHED_RECORDS:
             del self._cache[next(iter(self._cache))]
-        return window_means(records, window, by_id, self.base.config.no_object_rule)
+        return by_id
 
 
 def windowed(predictor):
     """`predictor` with its config's window applied (itself when the window is 1)."""
-    return WindowedPredictor(predictor) if predictor.config.window > 1 else predictor
-
-
-def fit_windowed(
-    records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path, reporter: Reporter
-):
-    """Fit with `fit` and `config.window`, choosing the window first when it is "auto"."""
-    window = choose_window(records, config, fit, store_dir) if config.window == "auto" else config.window
-    return windowed(fit(records, config.model_copy(update={"window": window}), store_dir, reporter))
-
-
-def choose_window(records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path) -> int:
-    """The window of WINDOWS with the lowest Brier score on out-of-fold probabilities over whole training videos;
-    1 when there are too few videos, or when a held-out part leaves one class only."""
-    if n_videos(records) < MIN_VIDEOS:
-        return 1
-    by_key = {record.key: record for record in records}
-    inner = config.model_copy(update={"window": 1})
-    probability: dict[int, float] = {}
-    for split in video_splits(records, min(INNER_FOLDS, n_videos(records)), config.seed):
-        held = [by_key[key] for key in split.test]
-        try:
-            model = fit([by_key[key] for key in split.train], inner, store_dir, QUIET)
-        except InputError:
-            return 1
-        probability.update(zip(map(id, held), map(float, model.predict_proba(held)), strict=True))
-    labels = training_labels(records, config.no_object_rule)
-    briers = [
-        float(np.mean((window_means(records, window, probability, config.no_object_rule) - labels) ** 2))
-        for window in WINDOWS
-    ]
-    return WINDOWS[int(np.argmin(briers))]
+    return WindowedPredictor(predictor) if predictor.config.window != 1 else predictor

@@ -35,8 +35,9 @@ from handover_cli.schemas.records import (
 from handover_cli.schemas.results import (
     CHECKPOINT_FORMAT,
     CheckpointHeader,
-    DetectorMetrics,
+    DecisionChoice,
     DelayStats,
+    DetectorMetrics,
     DetectorRunConfig,
     Interval,
     LiveOnsetEvent,
@@ -66,6 +67,7 @@ __all__ = [
     "ArtifactMeta",
     "Box",
     "CheckpointHeader",
+    "DecisionChoice",
     "DelayStats",
     "DetectorMetrics",
     "DetectorRunConfig",

@@ -8,7 +8,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from handover_cli import __version__
-from handover_cli.config import FinetuneConfig, Strict, TrainConfig
+from handover_cli.config import FinetuneConfig, SmoothingConfig, Strict, TrainConfig
 from handover_cli.schemas.records import Artifact, Label
 
 # --- training, splits, metrics (train / eval) -----------------------------------------------------
@@ -81,8 +81,12 @@ class SplitMetrics(MetricValues):
     n_train: int
     n_test: int
     confusion: list[list[int]] = Field(description="[[tn, fp], [fn, tp]]")
-    window: int | None = Field(
-        default=None, description="the decision window this split's model used; None in old files"
+    window: int | str | None = Field(
+        default=None,
+        description="the decision window this split's model used (frames, or seconds: 1.5s); None in old files",
+    )
+    smoothing: SmoothingConfig | None = Field(
+        default=None, description="the decision rule this split's model carries; None: per frame, or an old file"
     )
 
 
@@ -143,8 +147,11 @@ class DelayStats(Strict):
     n: int = Field(description="transitions")
     misses: int = Field(description="transitions the decision never followed while the label held")
     already: int = Field(default=0, description="transitions the decision had reached before they happened")
-    median_s: float | None = Field(description="over the transitions followed; None when none was")
+    median_s: float | None = Field(description="over the transitions followed (delay 0 where already reached)")
     p90_s: float | None
+    fresh_median_s: float | None = Field(
+        default=None, description="over the transitions followed that the decision had not already reached"
+    )
 
 
 class StreamSummary(Strict):
@@ -187,6 +194,17 @@ class Metrics(Artifact):
     results: list[MethodResult] = []
 
 
+class DecisionChoice(Strict):
+    """The window and decision rule a model carries, as chosen on streams of its training videos."""
+
+    window: int | str
+    smoothing: SmoothingConfig
+    latency_budget_s: float = Field(description="the median onset the choice allowed before it cost more")
+    candidates: int = Field(description="window x rule candidates judged; 0: too few videos to choose, per frame")
+    cost: float | None = Field(description="the chosen candidate's event cost; None when nothing was judged")
+    inner: StreamSummary | None = Field(default=None, description="the chosen candidate on the inner streams")
+
+
 class TrainMetrics(Artifact):
     """`train`'s metrics.json: the fitted model scored on its training part and its early-stopping part."""
 
@@ -198,6 +216,9 @@ class TrainMetrics(Artifact):
     best_epoch: int | None = Field(description="the epoch whose weights were kept; None without early stopping")
     training: SplitMetrics
     validation: SplitMetrics | None = Field(description="None when no validation part was held out")
+    decision: DecisionChoice | None = Field(
+        default=None, description="the window and rule chosen on training videos; None when they were given"
+    )
 
 
 # --- predictions (predict): JSON lines, one per frame, plus onset events ----------------------------

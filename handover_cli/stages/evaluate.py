@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from handover_cli.config import SmoothingConfig
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
@@ -36,7 +35,9 @@ from handover_cli.learning.metrics import (
 from handover_cli.learning.presets import default_method, expand_choices, make_config
 from handover_cli.learning.splits import check_split_options, check_splits, make_splits, n_videos
 from handover_cli.learning.streams import summarise_streams
+from handover_cli.learning.temporal import describe, model_rule
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate
+from handover_cli.learning.windows import WindowedPredictor
 from handover_cli.render.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -68,7 +69,7 @@ class Job:
     tests: list[list[FrameRecord]] = field(default_factory=list)
     probabilities: list[np.ndarray] = field(default_factory=list)
     n_train: list[int] = field(default_factory=list)
-    windows: list[int] = field(default_factory=list)
+    fitted: list[TrainConfig] = field(default_factory=list)  # each split's model's config (its decision)
     streams: list[StreamOutcome] = field(default_factory=list)
     traces: list[Trace] = field(default_factory=list)
 
@@ -81,9 +82,9 @@ class Job:
 
     def split_scores(self, scoring: str) -> list[SplitMetrics]:
         return [
-            split_metrics(metric_values(labels, probabilities, self.config.threshold), n_train, window)
-            for labels, probabilities, n_train, window in zip(
-                self.labels(scoring), self.probabilities, self.n_train, self.windows, strict=True
+            split_metrics(metric_values(labels, probabilities, self.config.threshold), n_train, fitted)
+            for labels, probabilities, n_train, fitted in zip(
+                self.labels(scoring), self.probabilities, self.n_train, self.fitted, strict=True
             )
         ]
 
@@ -119,14 +120,13 @@ def evaluate(
     preset: str = "default",
     overrides: dict[str, Any] | None = None,
     splits_file: Path | None = None,
-    smoothing: SmoothingConfig | None = None,
     frame_rate: float = DEFAULT_FRAME_RATE,
     reporter: Reporter = QUIET,
 ) -> dict[str, Metrics]:
     """Metrics per protocol ("frame", "video", "paper", "stream"). `representations`/`methods` accept comma lists
     and "all"; no method means the preset's default; `n_splits` "loo" holds out one video per split. By stream,
-    `smoothing` replaces each model's decision rule (as `predict --smooth` does); frames without a time get
-    frame / `frame_rate`."""
+    each fold's model decides with its own window and rule (`overrides` "window" and "smoothing" set them, as
+    `train` would); frames without a time get frame / `frame_rate`."""
     store_path, out_dir = Path(store_path), Path(out_dir)
     representations = expand_choices(representations, list(REPRESENTATIONS), "representation")
     methods = expand_choices(methods or [default_method(preset)], list(METHODS), "method")
@@ -167,13 +167,12 @@ def evaluate(
         "overrides": overrides,
         "fit_seed": seed,
         "frame_rate": frame_rate,
-        "smoothing": None if smoothing is None else smoothing.model_dump(),
     }
     results: dict[str, Metrics] = {}
     for protocol, splits in plan.items():
         jobs = [Job(config) for config in configs]
         folder = ensure_dir(out_dir / protocol if len(plan) > 1 else out_dir)
-        _run(jobs, splits, by_key, store_path, reporter, smoothing, folder)
+        _run(jobs, splits, by_key, store_path, reporter, folder)
         meta = ArtifactMeta(config={**settings, "split_by": protocol}, inputs=list(inputs))
         metrics = _write(folder, splits, jobs, meta)
         reporter.print(_table(metrics, jobs, folder))
@@ -204,8 +203,8 @@ def _print_streams(metrics: Metrics, jobs: list[Job], folder: Path, reporter: Re
 
 
 def _decision(job: Job) -> str:
-    windows = sorted(set(map(str, job.windows)))
-    return "window " + ", ".join(windows)
+    """Each split's window and rule, once each (they are chosen per split)."""
+    return "; ".join(dict.fromkeys(f"{config.window} + {describe(model_rule(config))}" for config in job.fitted))
 
 
 def _configs(
@@ -225,7 +224,6 @@ def _run(
     by_key: dict[str, FrameRecord],
     store_path: Path,
     reporter: Reporter,
-    smoothing: SmoothingConfig | None,
     folder: Path,
 ):
     with reporter.progress(len(jobs) * len(splits.splits), f"eval by {splits.split_by}", unit="fits") as advance:
@@ -244,14 +242,22 @@ def _run(
                 except InputError as err:
                     raise InputError(f"{splits.split_by} split {split.index}, {job.name}: {err}") from err
                 job.tests.append(test)
-                job.probabilities.append(predictor.predict_proba(test))
+                job.probabilities.append(_test_probabilities(predictor, test, splits.split_by))
                 job.n_train.append(len(train))
-                job.windows.append(predictor.config.window)
+                job.fitted.append(predictor.config)
                 if splits.split_by == "stream":
-                    outcomes, traces = fold_streams(predictor, test, split.index, splits.seed, smoothing, folder)
+                    outcomes, traces = fold_streams(predictor, test, split.index, splits.seed, folder)
                     job.streams += outcomes
                     job.traces += traces if split.index == splits.splits[0].index else []
                 advance()
+
+
+def _test_probabilities(predictor, test: list[FrameRecord], split_by: str) -> np.ndarray:
+    """By frame (and the authors' split) a test frame's window holds test frames only: the training frames between
+    them are near-duplicates the model has fitted, whose in-sample probabilities would carry their labels in."""
+    if split_by in BY_VIDEO or not isinstance(predictor, WindowedPredictor):
+        return predictor.predict_proba(test)
+    return predictor.predict_within(test)
 
 
 def _val_split_by(split_by: str) -> str:

@@ -14,7 +14,6 @@ from pathlib import Path
 
 from rich.table import Table
 
-from handover_cli.config import SmoothingConfig
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, video_kind
 from handover_cli.render.plots import stream_traces
 from handover_cli.schemas import FrameRecord, MethodResult, StreamOutcome
@@ -38,17 +37,14 @@ class Trace:
     ends: list[int] = field(default_factory=list)
 
 
-def classify_stream(
-    predictor, records: Sequence[FrameRecord], sources: Sequence[str], smoothing: SmoothingConfig | None, model: Path
-) -> Trace:
-    """`records` (one stream, in order) through a fresh `PredictSession`; the lines it writes read back."""
+def classify_stream(predictor, records: Sequence[FrameRecord], sources: Sequence[str], model: Path) -> Trace:
+    """`records` (one stream, in order) through a fresh `PredictSession` with the model's own window and rule;
+    the lines it writes read back."""
     out = io.StringIO()
-    config = PredictConfig(model=model, smoothing=smoothing or SmoothingConfig(), events=True, features=False)
+    config = PredictConfig(model=model, events=True, features=False)
     session = PredictSession(predictor, config, out, None)
     session.run(records, None, [None] * len(records), from_video=True)
-    trace = Trace(
-        records[0].video_name, list(sources), [r.time_s for r in records], [int(r.label) for r in records]
-    )
+    trace = Trace(records[0].video_name, list(sources), [r.time_s for r in records], [int(r.label) for r in records])
     for text in out.getvalue().splitlines():
         line = json.loads(text)
         if "event" in line:
@@ -60,7 +56,7 @@ def classify_stream(
 
 
 def fold_streams(
-    predictor, test: Sequence[FrameRecord], split: int, seed: int, smoothing: SmoothingConfig | None, model: Path
+    predictor, test: Sequence[FrameRecord], split: int, seed: int, model: Path
 ) -> tuple[list[StreamOutcome], list[Trace]]:
     """Every stream of one fold's test videos (`plan_streams`), classified and judged."""
     videos: dict[str, list[FrameRecord]] = defaultdict(list)
@@ -73,7 +69,7 @@ def fold_streams(
     for index, names in enumerate(plan_streams(kinds, seed + split)):
         records = splice([videos[name] for name in names], f"split{split}-stream{index}")
         sources = [name for name in names for _ in videos[name]]
-        trace = classify_stream(predictor, records, sources, smoothing, model)
+        trace = classify_stream(predictor, records, sources, model)
         outcomes.append(
             stream_outcome(trace.name, split, sources, trace.times, trace.labels, trace.decisions, trace.starts)
         )
@@ -84,6 +80,7 @@ def fold_streams(
 def figure_traces(traces: Sequence[Trace]) -> list[Trace]:
     """A few streams to draw: a negative → positive one, a positive → negative one, and any recording with a
     real change, then the next ones in order."""
+
     def kind(trace: Trace) -> tuple:
         return tuple(dict.fromkeys(trace.sources))
 
@@ -120,6 +117,7 @@ def stream_table(results: Sequence[MethodResult], decisions: Sequence[str], fold
     size = f"{first.n_streams} streams, {first.negative_minutes:.1f} min labelled 0" if first else "no streams"
     table = Table(title=f"by stream: {size} -> {folder}", title_justify="left")
     columns = ["representation", "method", "decision", "onset median", "onset p90", "missed offers", "on before"]
+    columns += ["onset median, off before"]
     columns += ["false starts / min", "off delay median", "off p90", "never off", "starts / stream", "frame acc."]
     for column in columns:
         table.add_column(column)
@@ -134,6 +132,7 @@ def stream_table(results: Sequence[MethodResult], decisions: Sequence[str], fold
             _seconds(s.onset.p90_s),
             f"{s.onset.misses} of {s.onset.n}",
             str(s.onset.already),
+            _seconds(s.onset.fresh_median_s),
             f"{s.false_starts_per_minute:.2f}",
             _seconds(s.offset.median_s),
             _seconds(s.offset.p90_s),

@@ -22,6 +22,7 @@ from handover_cli.errors import InputError
 from handover_cli.io.images import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
 from handover_cli.io.store import sha256_bytes
 from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
+from handover_cli.learning.timeline import check_frame_rate, times_notice
 from handover_cli.perception.objects import resolve_classes
 from handover_cli.schemas import FrameRecord, load_feature_store
 from handover_cli.stages.predict_output import Annotator, ReaderGone, output_stream
@@ -137,6 +138,7 @@ def predict(
     """Classify every frame of `inputs` (images, folders, videos, feature stores) in the order given."""
     if not inputs:
         raise InputError("no INPUT given; give images, folders, videos or feature stores")
+    check_frame_rate(config.frame_rate)
     kinds = [(Path(path), input_kind(Path(path))) for path in inputs]
     config = dataclasses.replace(
         config,
@@ -169,6 +171,8 @@ def predict(
                 f"annotate: skipped {len(summary.missing_images)} frames whose images are missing "
                 f"(first: {summary.missing_images[0]})"
             )
+    if summary.untimed:
+        reporter.notice(times_notice("predict", summary.untimed, summary.frames, config.frame_rate))
     reporter.notice(
         f"predicted {summary.frames} frames: {summary.handover} handover, "
         f"{summary.frames - summary.handover - summary.not_classified} not, {summary.not_classified} not classified"

@@ -21,7 +21,9 @@ from handover_cli.io.store import dump_json, read_json
 from handover_cli.learning.detections import has_object
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
-from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
+from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig, model_rule
+from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, fill_times
+from handover_cli.learning.windows import is_evidence, oldest_needed
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine
 
 if TYPE_CHECKING:
@@ -31,16 +33,18 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class PredictConfig:
-    """Everything `predict` needs besides its inputs. `smoothing.threshold` is replaced by the model's.
-    `events=None` means: on for video inputs and whenever smoothing is set."""
+    """Everything `predict` needs besides its inputs. `smoothing` replaces the model's decision rule (None: the
+    model's, per frame for a model without one); its threshold is replaced by the model's. `events=None` means: on
+    for video inputs and whenever smoothing is given. Frames without a time get frame / `frame_rate`."""
 
     model: Path
     output: Path | None = None
     annotate: Path | None = None
-    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    smoothing: SmoothingConfig | None = None
     events: bool | None = None
     features: bool = True
     extract: ExtractConfig | None = None
+    frame_rate: float = DEFAULT_FRAME_RATE
 
 
 @dataclass
@@ -51,6 +55,7 @@ class PredictSummary:
     events: int = 0
     annotated: int = 0
     missing_images: list[str] = field(default_factory=list)
+    untimed: int = 0  # frames that carried no time: frame / frame_rate
 
 
 def load_model(run_dir: Path) -> Predictor:
@@ -93,7 +98,10 @@ class PredictSession:
     def __init__(self, predictor: Predictor, config: PredictConfig, out: TextIO, annotator: Annotator | None):
         self.predictor = predictor
         self.trained_classes = trained_object_classes(config.model)
-        self.smoothing = config.smoothing.model_copy(update={"threshold": predictor.config.threshold})
+        self.given_smoothing = config.smoothing is not None
+        rule = config.smoothing if config.smoothing is not None else model_rule(predictor.config)
+        self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})
+        self.frame_rate = config.frame_rate
         self.features = config.features
         self.events = config.events
         self.out = out
@@ -105,7 +113,9 @@ class PredictSession:
         self._last: dict[str, FrameRecord] = {}
 
     def emit_events(self, from_video: bool) -> bool:
-        return self.events if self.events is not None else from_video or self.smoothing.method != "none"
+        if self.events is not None:
+            return self.events
+        return from_video or (self.given_smoothing and self.smoothing.method != "none")
 
     def run(
         self,
@@ -117,6 +127,7 @@ class PredictSession:
         """`records` in the order to write them (each video in frame order); `images` one RGB image (or None)
         per record to annotate, None for no annotation; `files` each record's image path relative to `self.base`."""
         ok = [record for record in records if record.ok]
+        self.summary.untimed += fill_times(ok, self.frame_rate)
         self._link(ok)
         probabilities = iter(self._probabilities(ok))
         values = iter(self._feature_rows(ok))
@@ -142,6 +153,7 @@ class PredictSession:
         """One frame of a stream, frames arriving in order."""
         if not record.ok:
             return self.decide(record, None, None, {}, events)
+        self.summary.untimed += fill_times([record], self.frame_rate)
         self._link([record])
         (probability,) = self._probabilities([record])
         (features,) = self._feature_rows([record])
@@ -160,11 +172,7 @@ class PredictSession:
         run holds no chain."""
         config = self.predictor.config
         for record in self._last.values():
-            for _ in range(getattr(config, "context", 0) + getattr(config, "window", 1) - 1):
-                if record.previous is None:
-                    break
-                record = record.previous
-            record.previous = None
+            oldest_needed(record, config).previous = None
 
     def decide(
         self, record: FrameRecord, file: str | None, probability: float | None, features: dict[str, float], events: bool
@@ -172,7 +180,8 @@ class PredictSession:
         """A classified record's line (smoothed in its video's state) and the onset event it causes, if any."""
         smoothed = decision = None
         if record.ok:
-            smoothed, decision = self._smoother(record.video_name).update(probability)
+            evidence = is_evidence(record, getattr(self.predictor.config, "no_object_rule", True))
+            smoothed, decision = self._smoother(record.video_name).update(probability, record.time_s, evidence)
         line = PredictionLine(
             key=record.key,
             video_name=record.video_name,

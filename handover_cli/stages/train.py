@@ -13,14 +13,16 @@ from rich.table import Table
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
+from handover_cli.learning.decisions import fit_decided
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
+from handover_cli.learning.temporal import describe
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate, fill_times, times_notice
-from handover_cli.learning.windows import fit_windowed
 from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
     ArtifactMeta,
+    DecisionChoice,
     FeatureStore,
     FrameRecord,
     RunConfig,
@@ -74,7 +76,7 @@ def usable_frames(
 def fit_method(records: Sequence[FrameRecord], config: TrainConfig, store_path: Path, reporter: Reporter) -> Predictor:
     if config.method not in METHODS:
         raise InputError(f"unknown method {config.method!r}; choose from {', '.join(METHODS)}")
-    return fit_windowed(records, config, METHODS[config.method], Path(store_path).parent, reporter)
+    return fit_decided(records, config, METHODS[config.method], Path(store_path).parent, reporter)
 
 
 def train(
@@ -89,6 +91,7 @@ def train(
         "object_classes": list(store.meta.object_classes),
         "n_frames": len(records),
         "n_excluded": excluded,
+        "frame_rate": frame_rate,
     }
     # Scored before anything is written: a run that fails leaves no model.pt behind to be used.
     history = getattr(predictor, "history", None)
@@ -102,10 +105,9 @@ def train(
         n_excluded=excluded,
         epochs_run=len(getattr(history, "train_loss", [])),
         best_epoch=getattr(history, "best_epoch", None),
-        training=split_metrics(score(predictor, fitted), len(fitted), predictor.config.window),
-        validation=split_metrics(score(predictor, validation), len(fitted), predictor.config.window)
-        if validation
-        else None,
+        training=split_metrics(score(predictor, fitted), len(fitted), predictor.config),
+        validation=split_metrics(score(predictor, validation), len(fitted), predictor.config) if validation else None,
+        decision=getattr(predictor, "decision", None),
     )
     predictor.save(out_dir)
     atomic_write_json(out_dir / "config.json", RunConfig(train=config, meta=_meta(store_path, meta)))
@@ -120,11 +122,28 @@ def train(
             f"{config.method} on {config.representation} ({config.preset} preset)",
         )
     reporter.print(_summary(metrics, out_dir))
+    if metrics.decision is not None:
+        reporter.notice(decision_line(metrics.decision))
     return metrics
 
 
 def _meta(store_path: Path, config: dict) -> ArtifactMeta:
     return ArtifactMeta(config=config, inputs=[input_file(store_path)])
+
+
+def decision_line(choice: DecisionChoice) -> str:
+    """What `train` chose for `predict` and live, and what it cost on the streams of the training videos."""
+    rule = f"decision: window {choice.window}, {describe(choice.smoothing)}"
+    inner = choice.inner
+    if inner is None:
+        return f"{rule} (too few training videos to choose on streams)"
+    onset = "-" if inner.onset.median_s is None else f"{inner.onset.median_s:.1f} s"
+    off = "-" if inner.offset.median_s is None else f"{inner.offset.median_s:.1f} s"
+    return (
+        f"{rule}; chosen of {choice.candidates} on {inner.n_streams} streams of training videos (latency budget "
+        f"{choice.latency_budget_s:g} s): median onset {onset}, {inner.onset.misses} of {inner.onset.n} offers "
+        f"missed, {inner.false_starts_per_minute:.2f} false starts per minute, off delay {off}"
+    )
 
 
 def _summary(metrics: TrainMetrics, out_dir: Path) -> Table:

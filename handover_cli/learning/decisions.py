@@ -1,0 +1,185 @@
+"""The decision a model carries for `predict` and live: its window and its decision rule (smoothing), chosen on the
+training videos only by what a robot pays for. Every rule of that choice is here, so the defaults live in one
+place: which methods choose by default, the candidates, the latency budget and the event cost.
+
+The choice (`--window auto`, and the rule with it unless one is given): whole training videos are held out in turn
+(INNER_FOLDS folds, stratified by video label); each held-out part's videos are spliced into streams as
+`eval --split-by stream` splices test videos, and classified per frame by a model fitted on the other training
+videos. Every candidate window × rule is then applied to those probabilities by the functions `predict` applies
+(`window_means`, `Smoother`, `OnsetDetector`), the streams are judged (`learning.streams`), and the candidate of
+the lowest `event_cost` wins (the earlier in CANDIDATE order on a tie).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from handover_cli.config import SmoothingConfig
+from handover_cli.console import QUIET, Reporter
+from handover_cli.errors import InputError
+from handover_cli.learning.inputs import link_videos
+from handover_cli.learning.splits import n_videos, video_splits
+from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
+from handover_cli.learning.temporal import OnsetDetector, Smoother
+from handover_cli.learning.windows import is_evidence, window_means, windowed
+from handover_cli.schemas import DecisionChoice, FrameRecord, StreamOutcome, StreamSummary, TrainConfig
+
+# Methods whose fit takes about a second on kwan2020, so the INNER_FOLDS extra fits of the choice are cheap: they
+# choose their decision by default; the MLP and the image baselines decide per frame (the paper's) unless told.
+CHOOSING_METHODS = ("hgb", "logreg")
+INNER_FOLDS = 5
+# Fewer training videos than this: too few to hold whole videos out; the default decision is per frame.
+MIN_VIDEOS = 3
+
+# The candidates: windows in seconds (1 = the frame alone), and decision rules.
+WINDOWS: tuple[int | str, ...] = (1, "0.5s", "1s", "1.5s", "2s", "3s")
+RULES: tuple[SmoothingConfig, ...] = (
+    SmoothingConfig(),
+    *(
+        SmoothingConfig(method="hysteresis", on=on, off=off, min_duration=hold)
+        for on, off in ((0.5, 0.5), (0.6, 0.4), (0.7, 0.3), (0.8, 0.3))
+        for hold in (0.0, 0.5, 1.0)
+    ),
+    *(SmoothingConfig(method="ema", ema_tau=tau) for tau in (0.5, 1.0, 2.0)),
+)
+
+# The event cost, in units of the targets a robot is held to: a median onset within LATENCY_BUDGET_S, at most
+# 1 offer in 12 missed (likewise offer ends never followed), at most 1 false start per minute of video without an
+# offer. Each target missed by its own size costs 1: a false start per minute, a twelfth of the offers missed, or
+# LATE_UNIT_S of median onset over the budget. The median onset itself breaks near-ties.
+LATENCY_BUDGET_S = 1.5
+LATE_UNIT_S = 0.5
+MISS_UNIT = 1 / 12
+ONSET_TIE_BREAK = 0.05  # per second of median onset
+ALL_MISSED_S = 60.0  # the median onset of a candidate that follows no offer at all
+
+MethodFit = Callable[[Sequence[FrameRecord], TrainConfig, Path, Reporter], object]
+
+
+def decision_defaults(preset: str, method: str) -> dict:
+    """The window and rule when none is given: chosen on training videos for the default preset's quick methods;
+    per frame (as the paper) otherwise."""
+    if preset == "default" and method in CHOOSING_METHODS:
+        return {"window": "auto", "smoothing": "auto"}
+    return {"window": 1, "smoothing": None}
+
+
+def event_cost(summary: StreamSummary) -> float:
+    onset = summary.onset.median_s if summary.onset.median_s is not None else ALL_MISSED_S
+    misses = summary.onset.misses / summary.onset.n if summary.onset.n else 0.0
+    never_off = summary.offset.misses / summary.offset.n if summary.offset.n else 0.0
+    late = max(0.0, onset - LATENCY_BUDGET_S) / LATE_UNIT_S
+    return summary.false_starts_per_minute + (misses + never_off) / MISS_UNIT + late + ONSET_TIE_BREAK * onset
+
+
+@dataclass
+class InnerStream:
+    """A stream of held-out training videos, linked, with each frame's out-of-fold probability."""
+
+    name: str
+    split: int
+    records: list[FrameRecord]
+    sources: list[str]
+    probability: dict[int, float]
+
+
+def inner_streams(
+    records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path
+) -> list[InnerStream]:
+    """The streams of every inner fold's held-out videos; [] when there are too few videos, or a training part
+    holds one class only."""
+    if n_videos(records) < MIN_VIDEOS:
+        return []
+    by_key = {record.key: record for record in records}
+    per_frame = config.model_copy(update={"window": 1, "smoothing": None})
+    streams: list[InnerStream] = []
+    for split in video_splits(records, min(INNER_FOLDS, n_videos(records)), config.seed):
+        try:
+            model = fit([by_key[key] for key in split.train], per_frame, store_dir, QUIET)
+        except InputError:
+            return []
+        videos: dict[str, list[FrameRecord]] = defaultdict(list)
+        for key in split.test:
+            videos[by_key[key].video_name].append(by_key[key])
+        for frames in videos.values():
+            frames.sort(key=lambda r: r.frame)
+        kinds = {name: video_kind([r.label for r in frames]) for name, frames in videos.items()}
+        fold = []
+        for index, names in enumerate(plan_streams(kinds, config.seed + split.index)):
+            name = f"inner{split.index}-stream{index}"
+            stream = splice([videos[video] for video in names], name)
+            link_videos(stream)
+            fold.append(InnerStream(name, split.index, stream, [v for v in names for _ in videos[v]], {}))
+        everything = [record for stream in fold for record in stream.records]
+        probabilities = model.predict_proba(everything) if everything else []
+        of = {stream.name: stream for stream in fold}
+        for record, p in zip(everything, probabilities, strict=True):
+            of[record.video_name].probability[id(record)] = float(p)
+        streams += fold
+    return streams
+
+
+def judge(stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bool) -> StreamOutcome:
+    """One stream decided as `PredictSession` decides it, from its windowed probabilities `values`."""
+    smoother, detector = Smoother(rule), OnsetDetector(stream.name)
+    decisions, starts = [], []
+    for position, (record, value) in enumerate(zip(stream.records, values, strict=True)):
+        _, decision = smoother.update(float(value), record.time_s, is_evidence(record, no_object_rule))
+        event = detector.update(decision, record.frame, record.time_s)
+        if event is not None and event["event"] == "handover_start":
+            starts.append(position)
+        decisions.append(decision)
+    times = [record.time_s for record in stream.records]
+    labels = [record.label for record in stream.records]
+    return stream_outcome(stream.name, stream.split, stream.sources, times, labels, decisions, starts)
+
+
+def choose_decision(
+    records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path
+) -> DecisionChoice:
+    """The window (when "auto") and rule (when "auto") of the lowest event cost on inner streams; per frame when
+    no inner stream can be made."""
+    windows = WINDOWS if config.window == "auto" else (config.window,)
+    given = config.smoothing if isinstance(config.smoothing, SmoothingConfig) else SmoothingConfig()
+    rules = RULES if config.smoothing == "auto" else (given,)
+    rules = tuple(rule.model_copy(update={"threshold": config.threshold}) for rule in rules)
+    streams = inner_streams(records, config, fit, store_dir)
+    if not streams:
+        return DecisionChoice(
+            window=windows[0], smoothing=rules[0], latency_budget_s=LATENCY_BUDGET_S, candidates=0, cost=None
+        )
+    best: tuple[float, int | str, SmoothingConfig, StreamSummary] | None = None
+    for window in windows:
+        values = [window_means(s.records, window, s.probability, config.no_object_rule) for s in streams]
+        for rule in rules:
+            outcomes = [judge(s, v, rule, config.no_object_rule) for s, v in zip(streams, values, strict=True)]
+            summary = summarise_streams(outcomes)
+            cost = event_cost(summary)
+            if best is None or cost < best[0]:
+                best = (cost, window, rule, summary)
+    cost, window, rule, summary = best
+    return DecisionChoice(
+        window=window,
+        smoothing=rule,
+        latency_budget_s=LATENCY_BUDGET_S,
+        candidates=len(windows) * len(rules),
+        cost=round(cost, 6),
+        inner=summary.model_copy(update={"streams": []}),
+    )
+
+
+def fit_decided(
+    records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path, reporter: Reporter
+):
+    """Fit with `fit`, the window and rule chosen first where they are "auto"; the predictor's `decision` holds
+    the choice (None when nothing was chosen)."""
+    choice = None
+    if config.window == "auto" or config.smoothing == "auto":
+        choice = choose_decision(records, config, fit, store_dir)
+        config = config.model_copy(update={"window": choice.window, "smoothing": choice.smoothing})
+    predictor = windowed(fit(records, config, store_dir, reporter))
+    predictor.decision = choice
+    return predictor

@@ -1,0 +1,175 @@
+"""The decision a model carries (`--window auto` and its rule): judged on inner streams exactly as `predict` decides,
+chosen by the event cost, reported by `train`, applied by `predict` unless told otherwise; old checkpoints and
+stores without times keep working."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
+from handover_cli.learning import decisions
+from handover_cli.learning.decisions import InnerStream, event_cost, judge
+from handover_cli.learning.inputs import link_videos
+from handover_cli.learning.methods import load_predictor
+from handover_cli.learning.presets import make_config
+from handover_cli.learning.streams import splice, summarise_streams
+from handover_cli.learning.temporal import Smoother, SmoothingConfig
+from handover_cli.learning.windows import window_means
+from handover_cli.schemas import DelayStats, FeatureStore, StreamSummary
+from handover_cli.stages.evaluate_streams import classify_stream
+from handover_cli.stages.train import train
+
+
+def pure_store(tmp_path, n_videos: int = 8):
+    """A synthetic store whose videos are each all handover or all not (as kwan2020's)."""
+    store = synthetic_store(n_videos, 24, seed=5, p_bad=0.0)
+    frames = [
+        record.model_copy(update={"label": int(record.video_name[-1]) % 2}) for record in store.frames if record.ok
+    ]
+    return write_store(FeatureStore(meta=store.meta, frames=frames), tmp_path / "feats.json")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("decided")
+    store = pure_store(folder)
+    result = {"store": store, "run": folder / "run"}
+    result["metrics"] = train(store, result["run"], make_config(), QUIET)
+    return result
+
+
+def test_a_candidate_is_judged_as_predict_decides(tmp_path):
+    path = pure_store(tmp_path)
+    rule = SmoothingConfig(method="hysteresis", on=0.55, off=0.45, min_duration=0.4)
+    train(path, tmp_path / "run", make_config(window="0.5s", smoothing=rule), QUIET)
+    predictor = load_predictor(tmp_path / "run")
+    frames = FeatureStore.model_validate_json(path.read_text()).frames
+    parts = [[r for r in frames if r.video_name == name] for name in ("video02", "video01", "video04")]
+    stream = splice(parts, "s")
+    sources = [r.video_name for part in parts for r in part]
+    session = classify_stream(predictor, [r.model_copy() for r in stream], sources, tmp_path / "run")
+    # the choice's path: per-frame probabilities, then the functions predict applies
+    link_videos(stream)
+    base = predictor.base.predict_proba(stream)
+    inner = InnerStream("s", 0, stream, sources, dict(zip(map(id, stream), map(float, base), strict=True)))
+    values = window_means(stream, "0.5s", inner.probability, True)
+    np.testing.assert_allclose(values, session.probabilities, rtol=1e-6)
+    judged = judge(inner, values, rule.model_copy(update={"threshold": 0.5}), True)
+    assert judged.start_events == len(session.starts) and judged.start_events > 0
+    assert judged.frame_accuracy == pytest.approx(np.mean(np.asarray(session.decisions) == session.labels))
+
+
+def summary(fs_per_minute: float, onset: float | None, misses: int = 0, never: int = 0) -> StreamSummary:
+    return StreamSummary(
+        n_streams=24,
+        n_frames=0,
+        onset=DelayStats(n=12, misses=misses, median_s=onset, p90_s=onset),
+        offset=DelayStats(n=12, misses=never, median_s=1.0, p90_s=1.0),
+        negative_minutes=10.0,
+        false_starts=int(fs_per_minute * 10),
+        false_starts_per_minute=fs_per_minute,
+        start_events_per_stream=1.0,
+        frame_accuracy=0.9,
+    )
+
+
+def test_the_event_cost_counts_each_target_missed_by_its_own_size():
+    tie = decisions.ONSET_TIE_BREAK
+    assert event_cost(summary(0.0, 0.0)) == 0.0
+    assert event_cost(summary(1.0, 1.0)) == pytest.approx(1.0 + tie)  # within the latency budget
+    assert event_cost(summary(0.0, 2.0)) == pytest.approx(1.0 + 2 * tie)  # 0.5 s over the budget
+    assert event_cost(summary(0.0, 1.0, misses=1)) == pytest.approx(1.0 + tie)  # 1 offer in 12 missed
+    assert event_cost(summary(0.0, 1.0, never=1)) == pytest.approx(1.0 + tie)
+    assert event_cost(summary(0.0, None, misses=12)) > 100
+
+
+def test_train_chooses_and_reports_the_decision_the_model_carries(trained, cli, tmp_path):
+    choice = trained["metrics"].decision
+    assert (
+        choice.window in decisions.WINDOWS and choice.smoothing.model_copy(update={"threshold": 0.5}) in decisions.RULES
+    )
+    assert choice.candidates == len(decisions.WINDOWS) * len(decisions.RULES)
+    assert choice.latency_budget_s == decisions.LATENCY_BUDGET_S and choice.inner.n_streams > 0
+    written = json.loads((trained["run"] / "metrics.json").read_text())
+    assert written["decision"]["window"] == choice.window
+    checkpoint = torch.load(trained["run"] / "model.pt", weights_only=True)
+    assert checkpoint["config"]["window"] == choice.window
+    assert checkpoint["config"]["smoothing"] == choice.smoothing.model_dump()
+    result = cli("train", trained["store"], "-o", tmp_path / "again")
+    assert result.exit_code == 0, result.stderr
+    line = next(text for text in result.stderr.splitlines() if text.startswith("decision: "))
+    assert f"on {choice.inner.n_streams} streams of training videos (latency budget 1.5 s)" in line
+
+
+def test_predict_applies_the_models_rule_unless_told_otherwise(cli, tmp_path):
+    store = pure_store(tmp_path)
+    rule = SmoothingConfig(method="hysteresis", on=0.7, off=0.3, min_duration=1.0)
+    train(store, tmp_path / "run", make_config(window=1, smoothing=rule), QUIET)
+    own = cli("predict", store, "-m", tmp_path / "run", "--no-features")
+    per_frame = cli("predict", store, "-m", tmp_path / "run", "--no-features", "--smooth", "none")
+    assert own.exit_code == per_frame.exit_code == 0
+    own_lines, frame_lines = ([json.loads(t) for t in r.stdout.splitlines()] for r in (own, per_frame))
+    # a store gets event lines only when a rule is given, as before
+    assert not any("event" in line for line in own_lines + frame_lines)
+    assert [line["decision"] for line in frame_lines] == [int(line["probability"] >= 0.5) for line in frame_lines]
+    expected, smoothers = [], {}
+    for line in frame_lines:
+        smoother = smoothers.setdefault(line["video_name"], Smoother(rule))
+        expected.append(smoother.update(line["probability"], line["time_s"], line["has_object"])[1])
+    assert [line["decision"] for line in own_lines] == expected != [line["decision"] for line in frame_lines]
+
+
+def test_an_old_checkpoint_without_a_rule_decides_per_frame(trained, tmp_path, cli):
+    checkpoint = torch.load(trained["run"] / "model.pt", weights_only=True)
+    del checkpoint["config"]["smoothing"]
+    checkpoint["config"]["window"] = 5  # a window in frames, as old checkpoints hold
+    (tmp_path / "old").mkdir()
+    torch.save(checkpoint, tmp_path / "old" / "model.pt")
+    old = load_predictor(tmp_path / "old")
+    assert (old.config.window, old.config.smoothing) == (5, None)
+    result = cli("predict", trained["store"], "-m", tmp_path / "old", "--no-features")
+    lines = [json.loads(t) for t in result.stdout.splitlines()]
+    assert [line["decision"] for line in lines] == [int(line["probability"] >= 0.5) for line in lines]
+
+
+def test_a_store_without_times_is_timed_by_the_frame_rate_it_is_told(cli, tmp_path):
+    legacy = tmp_path / "legacy.json"
+    legacy.write_text(json.dumps(legacy_items(synthetic_store(4, 20, seed=2))))
+    result = cli("eval", legacy, "-o", tmp_path / "run", "--split-by", "stream", "--splits", "2", "--frame-rate", "10")
+    assert result.exit_code == 0, result.stderr
+    n = len(json.loads(legacy.read_text()))
+    assert f"{legacy}: {n} of {n} frames carry no time; time_s = frame number / 10 (--frame-rate to change)" in (
+        result.stderr
+    )
+    streams = json.loads((tmp_path / "run" / "metrics.json").read_text())["results"][1]["streams"]
+    # synthetic frames are 5 apart: at 10 frames a second, 0.5 s
+    first = streams["streams"][0]
+    assert first["duration_s"] == pytest.approx(0.5 * first["n_frames"])
+
+
+def test_a_bad_frame_rate_is_one_line(cli, tmp_path):
+    store = write_store(synthetic_store(2, 4), tmp_path / "feats.json")
+    result = cli("eval", store, "-o", tmp_path / "run", "--frame-rate", "0")
+    assert result.stderr == "error: --frame-rate 0: must be a number of frames per second above 0, at most 100000\n"
+
+
+def test_inner_streams_hold_whole_training_videos_only(trained):
+    frames = [r for r in FeatureStore.model_validate_json(trained["store"].read_text()).frames if r.label is not None]
+    link_videos(frames)
+    seen = []
+
+    def fit(records, config, store_dir, reporter):
+        seen.append({r.video_name for r in records})
+        return type("Half", (), {"config": config, "predict_proba": lambda self, rs: np.full(len(rs), 0.5)})()
+
+    streams = decisions.inner_streams(frames, make_config(), fit, None)
+    assert len(seen) == decisions.INNER_FOLDS
+    for stream in streams:
+        held = set(stream.sources)
+        assert not held & seen[stream.split]  # no video of a stream was fitted on by its model
+    assert summarise_streams([judge(s, [0.5] * len(s.records), SmoothingConfig(), True) for s in streams]).n_streams

@@ -1,0 +1,132 @@
+"""The stream protocol (`eval --split-by stream`): which videos are spliced, how a stream is judged in seconds, and
+that its streams are classified exactly as `handover predict` classifies the same frames."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers import BOX, frame
+
+from handover_cli.console import QUIET
+from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.learning.methods import load_predictor
+from handover_cli.learning.presets import make_config
+from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
+from handover_cli.schemas import FeatureStore, FrameRecord
+from handover_cli.stages.evaluate_streams import fold_streams
+from handover_cli.stages.train import train
+
+
+def clip(video: str, labels: list[int], step: float = 0.5) -> list[FrameRecord]:
+    made = frame(objects=(BOX,))
+    return [
+        made.model_copy(update={"video_name": video, "frame": 10 * i, "time_s": 3.0 + step * i, "label": label})
+        for i, label in enumerate(labels)
+    ]
+
+
+def test_a_stream_is_judged_by_its_label_runs_in_seconds():
+    times = [0.5 * i for i in range(8)]
+    labels = [0, 0, 0, 1, 1, 1, 0, 0]
+    decisions = [0, 1, 0, 0, 1, 1, 1, 0]
+    sources = ["n"] * 3 + ["p"] * 3 + ["m"] * 2
+    outcome = stream_outcome("s", 0, sources, times, labels, decisions, starts=[1, 4])
+    onset, offset = outcome.transitions
+    assert (onset.kind, onset.video, onset.at_s, onset.delay_s, onset.already) == ("onset", "p", 1.5, 0.5, False)
+    assert (offset.kind, offset.at_s, offset.delay_s, offset.already) == ("offset", 3.0, 0.5, False)
+    # the start at frame 1 is on a frame labelled 0; the one at frame 4 is the offer's
+    assert (outcome.start_events, outcome.false_starts) == (2, 1)
+    # label 0 from 0 s to the offer (1.5 s) and from 3.0 s to one step past the last frame (4.0 s)
+    assert outcome.negative_s == pytest.approx(2.5)
+    assert outcome.duration_s == pytest.approx(4.0)
+    assert outcome.frame_accuracy == pytest.approx(5 / 8)
+
+
+def test_an_offer_never_decided_is_a_miss_and_a_change_inside_one_recording_is_real():
+    outcome = stream_outcome(
+        "s", 0, ["a"] * 4 + ["b"] * 2, [0, 1, 2, 3, 4, 5], [1, 1, 0, 0, 1, 1], [1] * 4 + [0] * 2, [0]
+    )
+    offset, onset = outcome.transitions
+    assert (offset.delay_s, offset.within_video) == (None, True)  # never off while labelled 0
+    assert (onset.delay_s, onset.within_video) == (None, False)  # the offer of b is missed
+    summary = summarise_streams([outcome])
+    assert (summary.onset.n, summary.onset.misses, summary.onset.median_s) == (1, 1, None)
+    assert (summary.offset.misses, summary.false_starts, summary.start_events_per_stream) == (1, 0, 1.0)
+    assert [t.video for t in summary.real] == ["a"]
+
+
+def test_every_negative_positive_pair_both_ways_then_the_rest_alone():
+    kinds = {"n1": "negative", "n2": "negative", "p1": "positive", "m": "mixed"}
+    assert plan_streams(kinds, seed=0) == [("n1", "p1"), ("n2", "p1"), ("p1", "n1"), ("p1", "n2"), ("m",)]
+    assert plan_streams({"p1": "positive", "p2": "positive"}, seed=0) == [("p1",), ("p2",)]
+    many = {f"n{i}": "negative" for i in range(5)} | {f"p{i}": "positive" for i in range(5)}
+    sampled = plan_streams(many, 0, max_streams=7)
+    pairs = [stream for stream in sampled if len(stream) == 2]
+    # a seeded sample of 7 of the 50 pairs, then each video no sampled pair holds, alone
+    assert len(set(pairs)) == 7 and sampled == plan_streams(many, 0, max_streams=7)
+    assert {name for (name,) in sampled[7:]} == set(many) - {name for pair in pairs for name in pair}
+    assert video_kind([1, 1]) == "positive" and video_kind([0]) == "negative" and video_kind([0, 1]) == "mixed"
+
+
+def test_a_splice_renumbers_the_frames_and_continues_the_time():
+    negative, positive = clip("n", [0, 0, 0]), clip("p", [1, 1])
+    stream = splice([negative, positive], "s")
+    assert [(r.key, r.time_s, r.label) for r in stream] == [
+        ("s/0", 0.0, 0), ("s/1", 0.5, 0), ("s/2", 1.0, 0), ("s/3", 1.5, 1), ("s/4", 2.0, 1),
+    ]  # fmt: skip
+    # the copies share the detections, and the originals are left as they were
+    assert stream[3].object_detection is positive[0].object_detection
+    assert (positive[0].key, positive[0].time_s) == ("p/0", 3.0)
+
+
+def pure_store(tmp_path, n_videos: int = 8):
+    """A synthetic store whose videos are each all handover or all not (as kwan2020's)."""
+    store = synthetic_store(n_videos, 24, seed=5, p_bad=0.0)
+    frames = [
+        record.model_copy(update={"label": int(record.video_name[-1]) % 2}) for record in store.frames if record.ok
+    ]
+    return write_store(FeatureStore(meta=store.meta, frames=frames), tmp_path / "feats.json")
+
+
+def test_stream_streams_are_classified_as_predict_classifies_them(tmp_path, cli):
+    path = pure_store(tmp_path)
+    train(path, tmp_path / "run", make_config(window=3), QUIET)
+    predictor = load_predictor(tmp_path / "run")
+    records = [r for r in FeatureStore.model_validate_json(path.read_text()).frames if r.video_name < "video04"]
+    outcomes, traces = fold_streams(predictor, records, 0, 0, tmp_path / "run")
+    assert [o.videos for o in outcomes] == [
+        ["video00", "video01"], ["video00", "video03"], ["video02", "video01"], ["video02", "video03"],
+        ["video01", "video00"], ["video01", "video02"], ["video03", "video00"], ["video03", "video02"],
+    ]  # fmt: skip
+    by_video = {name: [r for r in records if r.video_name == name] for name in ("video02", "video03")}
+    stream = splice([by_video["video02"], by_video["video03"]], "split0-stream3")
+    spliced = write_store(FeatureStore(frames=stream), tmp_path / "stream.json")
+    result = cli("predict", spliced, "-m", tmp_path / "run", "--events", "--no-features")
+    assert result.exit_code == 0, result.stderr
+    lines = [json.loads(text) for text in result.stdout.splitlines()]
+    trace = traces[3]
+    assert [line["decision"] for line in lines if "event" not in line] == trace.decisions
+    np.testing.assert_allclose([line["probability"] for line in lines if "event" not in line], trace.probabilities)
+    starts = [line["frame"] for line in lines if line.get("event") == "handover_start"]
+    assert starts == [stream[i].frame for i in trace.starts]
+
+
+def test_eval_by_stream_writes_the_streams_and_their_figure(tmp_path, cli):
+    path = pure_store(tmp_path)
+    result = cli("eval", path, "-o", tmp_path / "eval", "--split-by", "stream", "--splits", "2", "--window", "3")
+    assert result.exit_code == 0, result.stderr
+    assert "by stream: 16 streams" in result.stderr
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert metrics["split_by"] == "stream"
+    rule, stored = metrics["results"]
+    assert rule["streams"] is None and len(rule["per_video"]) == 8
+    streams = stored["streams"]
+    # 2 folds of 2 positive and 2 negative videos: 8 pairs each; one onset per negative -> positive stream, one
+    # offset per positive -> negative one
+    assert (streams["n_streams"], streams["onset"]["n"], streams["offset"]["n"]) == (16, 8, 8)
+    assert streams["n_frames"] == 16 * 48
+    assert (tmp_path / "eval" / "streams.png").stat().st_size > 10_000
+    splits = json.loads((tmp_path / "eval" / "splits.json").read_text())
+    assert splits["split_by"] == "stream"
