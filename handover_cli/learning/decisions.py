@@ -40,7 +40,7 @@ RULES: tuple[SmoothingConfig, ...] = (
     SmoothingConfig(),
     *(
         SmoothingConfig(method="hysteresis", on=on, off=off, min_duration=hold)
-        for on, off in ((0.5, 0.5), (0.6, 0.4), (0.7, 0.3), (0.8, 0.3))
+        for on, off in ((0.5, 0.5), (0.6, 0.4), (0.7, 0.3), (0.7, 0.5), (0.8, 0.3), (0.8, 0.5))
         for hold in (0.0, 0.5, 1.0)
     ),
     *(SmoothingConfig(method="ema", ema_tau=tau) for tau in (0.5, 1.0, 2.0)),
