@@ -118,6 +118,7 @@ def test_eval_by_stream_writes_the_streams_and_their_figure(tmp_path, cli):
     result = cli("eval", path, "-o", tmp_path / "eval", "--split-by", "stream", "--splits", "2", "--window", "3")
     assert result.exit_code == 0, result.stderr
     assert "by stream: 16 streams" in result.stderr
+    assert "geometry / hgb, decisions by split: 0: window 3, " in result.stderr
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert metrics["split_by"] == "stream"
     rule, stored = metrics["results"]

@@ -195,16 +195,19 @@ def _make_splits(
 
 def _print_streams(metrics: Metrics, jobs: list[Job], folder: Path, reporter: Reporter) -> None:
     carrying = [result for result in metrics.results if result.streams is not None]
-    reporter.print(stream_table(carrying, [_decision(job) for job in jobs], folder))
-    for result in carrying:
+    reporter.print(stream_table(carrying, folder))
+    for job, result in zip(jobs, carrying, strict=True):
+        reporter.notice(f"{job.name}, decisions by split: {_decisions(job)}")
         line = real_changes_line(result)
         if line is not None:
             reporter.notice(line)
 
 
-def _decision(job: Job) -> str:
-    """Each split's window and rule, once each (they are chosen per split)."""
-    return "; ".join(dict.fromkeys(f"{config.window} + {describe(model_rule(config))}" for config in job.fitted))
+def _decisions(job: Job) -> str:
+    """Each split's window and rule (each split's model chose its own on its training videos)."""
+    return "; ".join(
+        f"{index}: window {config.window}, {describe(model_rule(config))}" for index, config in enumerate(job.fitted)
+    )
 
 
 def _configs(

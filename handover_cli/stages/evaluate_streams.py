@@ -111,31 +111,25 @@ def _seconds(value: float | None) -> str:
     return "-" if value is None else f"{value:.1f} s"
 
 
-def stream_table(results: Sequence[MethodResult], decisions: Sequence[str], folder: Path) -> Table:
-    """One row per representation × method (the rule-scored result carries the streams)."""
+def stream_table(results: Sequence[MethodResult], folder: Path) -> Table:
+    """One row per representation × method (the `stored`-scored result carries the streams)."""
     first = next((r.streams for r in results if r.streams is not None), None)
     size = f"{first.n_streams} streams, {first.negative_minutes:.1f} min labelled 0" if first else "no streams"
     table = Table(title=f"by stream: {size} -> {folder}", title_justify="left")
-    columns = ["representation", "method", "decision", "onset median", "onset p90", "missed offers", "on before"]
-    columns += ["onset median, off before"]
-    columns += ["false starts / min", "off delay median", "off p90", "never off", "starts / stream", "frame acc."]
+    columns = ["representation", "method", "onset median (p90)", "missed offers", "on before (others' median)"]
+    columns += ["false starts / min", "off delay median (p90)", "never off", "starts / stream", "frame acc."]
     for column in columns:
         table.add_column(column)
-    rows = [r for r in results if r.streams is not None]
-    for result, decision in zip(rows, decisions, strict=True):
+    for result in results:
         s = result.streams
         table.add_row(
             result.representation,
             result.method,
-            decision,
-            _seconds(s.onset.median_s),
-            _seconds(s.onset.p90_s),
+            f"{_seconds(s.onset.median_s)} ({_seconds(s.onset.p90_s)})",
             f"{s.onset.misses} of {s.onset.n}",
-            str(s.onset.already),
-            _seconds(s.onset.fresh_median_s),
+            f"{s.onset.already} ({_seconds(s.onset.fresh_median_s)})",
             f"{s.false_starts_per_minute:.2f}",
-            _seconds(s.offset.median_s),
-            _seconds(s.offset.p90_s),
+            f"{_seconds(s.offset.median_s)} ({_seconds(s.offset.p90_s)})",
             f"{s.offset.misses} of {s.offset.n}",
             f"{s.start_events_per_stream:.2f}",
             f"{s.frame_accuracy:.3f}",
