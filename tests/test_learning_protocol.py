@@ -19,6 +19,7 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import roc_auc_score
 from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
 
+from handover_cli.config import SmoothingConfig
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.io.store import atomic_write_json
@@ -392,7 +393,8 @@ def test_tensor_predictions_equal_scikit_learns_on_any_inputs(fitted_pairs, meth
 @pytest.mark.parametrize("method", ["hgb", "logreg"])
 def test_sklearn_methods_round_trip_through_train_and_predict(cli, store_path, store_records, tmp_path, method):
     run = tmp_path / "run"
-    result = cli("train", store_path, "-o", run, "--method", method, "-r", "relative")
+    # per frame, so the probabilities are the fitted classifier's own (a window would average them)
+    result = cli("train", store_path, "-o", run, "--method", method, "-r", "relative", "--window", "1")
     assert result.exit_code == 0, result.stderr
     checkpoint = torch.load(run / "model.pt", weights_only=True)
     assert checkpoint["method"] == method and checkpoint["representation"] == "relative"
@@ -465,7 +467,9 @@ def test_predict_gives_evals_probabilities_for_a_context_model(cli, monkeypatch,
         return predictor
 
     monkeypatch.setitem(METHODS, "hgb", spy)
-    evaluate(store_path, tmp_path / "eval", split_by="video", n_splits=2, overrides={"context": 2, "window": 1})
+    # window and rule given: no inner fits to choose them, so the first fit seen is split 0's
+    given = {"context": 2, "window": 1, "smoothing": SmoothingConfig()}
+    evaluate(store_path, tmp_path / "eval", split_by="video", n_splits=2, overrides=given)
     predictor, keys, probabilities = seen[0]
     assert predictor.config.context == 2 and len(keys) > 20
     predictor.save(tmp_path / "model")

@@ -79,7 +79,7 @@ def run_demo(workdir: Path, fetch: bool = True, dataset_roots: tuple[Path, ...] 
         ["eval", str(feats), "--splits", "5", "--split-by", "frame", "-o", str(workdir / "eval"),
          "--no-no-object-rule"],
         ["predict", str(clip), "--model", str(run), "--every", "2", "-o", str(workdir / "predictions.jsonl"),
-         "--annotate", str(workdir / "annotated"), "--smooth", "hysteresis"],
+         "--annotate", str(workdir / "annotated")],
     ]  # fmt: skip
     for step in steps:
         if code := run_step(step):
