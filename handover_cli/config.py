@@ -228,7 +228,8 @@ class SmoothingConfig(Strict):
     `hysteresis`: the decision turns on once p >= on has held for `min_frames` consecutive frames (or, with
     `min_duration`, for that many seconds: from the first such frame to the current one) and off likewise with
     p < off. ema and hysteresis take a frame without a detected object (under the no-object rule) as missing
-    evidence: it neither moves the EMA nor starts, extends or breaks a run; `none` decides it per frame (0)."""
+    evidence, up to `missing_s` seconds after the last frame with one: it neither moves the EMA nor starts,
+    extends or breaks a run; `none` decides it per frame (0)."""
 
     model_config = ConfigDict(frozen=True)
 
@@ -243,6 +244,13 @@ class SmoothingConfig(Strict):
     min_frames: int = Field(default=3, ge=1)
     min_duration: float | None = Field(
         default=None, ge=0, le=MAX_SPAN_S, description="seconds a condition must hold; replaces min_frames"
+    )
+    missing_s: float = Field(
+        default=1.0,
+        ge=0,
+        le=MAX_SPAN_S,
+        description="seconds without a detected object that are missing evidence (a detector's miss); longer, the "
+        "object is taken as gone and those frames count (probability 0)",
     )
 
     @field_validator("off")

@@ -116,6 +116,18 @@ def test_a_frame_without_evidence_neither_breaks_nor_extends_a_run():
     assert Smoother(SmoothingConfig()).update(0.0, None, False) == (None, 0)
 
 
+def test_an_object_gone_longer_than_a_detectors_miss_is_evidence_again():
+    rule = SmoothingConfig(method="hysteresis", on=0.6, off=0.4, min_frames=1, missing_s=1.0)
+    smoother = Smoother(rule)
+    times = [i / 3 for i in range(6)]
+    steps = [(0.9, True)] + [(0.0, False)] * 5
+    # no object from 1/3 s: missing evidence for 1 s, then its probability (0) counts and turns the decision off
+    assert [smoother.update(p, t, e)[1] for (p, e), t in zip(steps, times, strict=True)] == [1, 1, 1, 1, 0, 0]
+    # missing_s 0: every frame without an object counts (the rule before issue 17)
+    at_once = Smoother(rule.model_copy(update={"missing_s": 0.0}))
+    assert [at_once.update(p, t, e)[1] for (p, e), t in zip(steps, times, strict=True)] == [1, 0, 0, 0, 0, 0]
+
+
 def test_a_rule_in_words():
     assert describe(SmoothingConfig()) == "per frame"
     assert describe(SmoothingConfig(method="ema", ema_tau=2.0)) == "ema tau 2 s"

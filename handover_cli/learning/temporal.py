@@ -15,8 +15,9 @@ from handover_cli.learning.timeline import TIME_SLACK
 
 class Smoother:
     """One video's smoothing state. Feed probabilities in frame order, each with its frame's time and whether the
-    frame holds evidence (a detected object, under the no-object rule); `update` returns (smoothed probability or
-    None when the method does not smooth values, decision 0/1)."""
+    frame holds evidence (a detected object, under the no-object rule); frames without are missing evidence for
+    `missing_s` seconds, then evidence again (their probability, 0 by the rule: the object is gone).
+    `update` returns (smoothed probability or None when the method does not smooth values, decision 0/1)."""
 
     def __init__(self, config: SmoothingConfig):
         self.config = config
@@ -25,11 +26,16 @@ class Smoother:
         self._state = 0
         self._run = 0
         self._run_start: float | None = None
+        self._absent_since: float | None = None  # the first frame of the current run without evidence
 
     def update(
         self, probability: float, time_s: float | None = None, evidence: bool = True
     ) -> tuple[float | None, int]:
         config = self.config
+        if evidence:
+            self._absent_since = None
+        else:
+            evidence = self._gone(time_s)
         if config.method == "ema":
             if evidence:
                 alpha = self._alpha(time_s)
@@ -41,6 +47,13 @@ class Smoother:
                 self._hysteresis(probability, time_s)
             return None, self._state
         return None, int(probability >= config.threshold)
+
+    def _gone(self, time_s: float | None) -> bool:
+        """Whether the object has been missing for `missing_s` seconds or more (since the first frame of this
+        absence): too long for a detector's miss, so its absence is evidence."""
+        if self._absent_since is None:
+            self._absent_since = time_s
+        return time_s is not None and time_s - self._absent_since >= self.config.missing_s - TIME_SLACK
 
     def _alpha(self, time_s: float | None) -> float:
         tau = self.config.ema_tau
