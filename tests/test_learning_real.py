@@ -63,8 +63,10 @@ def test_the_default_eval_by_stream_reports_events_every_video_and_an_interval(k
     # every negative/positive pair of each fold, both ways: 12 x 12 videos over 5 folds
     assert streams["n_streams"] == 55 and streams["onset"]["n"] == 27 and streams["offset"]["n"] == 28
     # Issue 17's onset targets (median within 1.5 s, at most 1 offer in 12 missed); its false-start target
-    # (1.0 per minute) is not reached: this bounds what the defaults reach (1.9 per minute, see docs/training.md)
+    # (1.0 per minute) is not reached: this bounds what the defaults reach (2.3 per minute, see docs/training.md)
     assert streams["onset"]["median_s"] <= 1.5 and streams["onset"]["misses"] <= streams["onset"]["n"] / 12
-    assert streams["false_starts_per_minute"] <= 2.5
+    assert streams["false_starts_per_minute"] <= 2.5 and streams["offset"]["misses"] <= 1
+    # video 13's real end (frame 540) is followed: frames without the apple count once it is gone for 1 s
     assert [(t["video"], t["kind"]) for t in streams["real"]] == [("video_13_ml.json", "offset")]
+    assert streams["real"][0]["delay_s"] is not None
     assert (tmp_path / "streams.png").is_file()
