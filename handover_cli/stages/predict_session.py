@@ -26,7 +26,9 @@ from handover_cli.io.store import dump_json, read_json, validate
 from handover_cli.learning.detections import has_object
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
-from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
+from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig, model_rule
+from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, fill_times
+from handover_cli.learning.windows import is_evidence, oldest_needed
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, TrainConfig
 
 if TYPE_CHECKING:
@@ -41,16 +43,18 @@ MAX_VIDEOS = 256
 
 @dataclass(frozen=True)
 class PredictConfig:
-    """Everything `predict` needs besides its inputs. `smoothing.threshold` is replaced by the model's.
-    `events=None` means: on for video inputs and whenever smoothing is set."""
+    """Everything `predict` needs besides its inputs. `smoothing` replaces the model's decision rule (None: the
+    model's, per frame for a model without one); its threshold is replaced by the model's. `events=None` means: on
+    for video inputs and whenever smoothing is given. Frames without a time get frame / `frame_rate`."""
 
     model: Path
     output: Path | None = None
     annotate: Path | None = None
-    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    smoothing: SmoothingConfig | None = None
     events: bool | None = None
     features: bool = True
     extract: ExtractConfig | None = None
+    frame_rate: float = DEFAULT_FRAME_RATE
 
 
 @dataclass
@@ -61,6 +65,7 @@ class PredictSummary:
     events: int = 0
     annotated: int = 0
     missing_images: list[str] = field(default_factory=list)
+    untimed: int = 0  # frames that carried no time: frame / frame_rate
 
 
 @dataclass
@@ -113,11 +118,12 @@ _RESTORE = "restore the config.json `handover train` wrote beside this model.pt,
 
 
 def _check_agrees(path: Path, recorded: TrainConfig, checkpoint: TrainConfig) -> None:
-    """config.json's training settings are the checkpoint's (its window may be `auto`: the checkpoint holds the
-    window chosen)."""
+    """config.json's training settings are the checkpoint's (its window and decision rule may be `auto`: the
+    checkpoint holds the ones chosen)."""
     mine, theirs = recorded.model_dump(), checkpoint.model_dump()
-    if mine["window"] == "auto":
-        mine["window"] = theirs["window"]
+    for chosen in ("window", "smoothing"):
+        if mine[chosen] == "auto":
+            mine[chosen] = theirs[chosen]
     for name, value in mine.items():
         if value != theirs[name]:
             raise InputError(
@@ -139,7 +145,10 @@ class PredictSession:
     def __init__(self, predictor: Predictor, config: PredictConfig, out: TextIO, annotator: Annotator | None):
         self.predictor = predictor
         self.trained_classes = trained_object_classes(config.model)
-        self.smoothing = config.smoothing.model_copy(update={"threshold": predictor.config.threshold})
+        self.given_smoothing = config.smoothing is not None
+        rule = config.smoothing if config.smoothing is not None else model_rule(predictor.config)
+        self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})
+        self.frame_rate = config.frame_rate
         self.features = config.features
         self.events = config.events
         self.out = out
@@ -154,7 +163,9 @@ class PredictSession:
         self._input += 1
 
     def emit_events(self, from_video: bool) -> bool:
-        return self.events if self.events is not None else from_video or self.smoothing.method != "none"
+        if self.events is not None:
+            return self.events
+        return from_video or (self.given_smoothing and self.smoothing.method != "none")
 
     def run(
         self,
@@ -166,6 +177,7 @@ class PredictSession:
         """`records` in the order to write them (each video in frame order); `images` one RGB image (or None)
         per record to annotate, None for no annotation; `files` each record's image path relative to `self.base`."""
         ok = [record for record in records if record.ok]
+        self.summary.untimed += fill_times(ok, self.frame_rate)
         self._link(ok)
         probabilities = iter(self._probabilities(ok))
         values = iter(self._feature_rows(ok))
@@ -191,6 +203,7 @@ class PredictSession:
         """One frame of a stream, frames arriving in order."""
         if not record.ok:
             return self.decide(record, None, None, {}, events)
+        self.summary.untimed += fill_times([record], self.frame_rate)
         self._link([record])
         (probability,) = self._probabilities([record])
         (features,) = self._feature_rows([record])
@@ -220,13 +233,8 @@ class PredictSession:
         """Keep only as many previous frames as the model looks back (its context, over its window) behind the
         latest frame of each video in `records`, so a long run holds no chain and a frame walks only its own."""
         config = self.predictor.config
-        depth = getattr(config, "context", 0) + getattr(config, "window", 1) - 1
         for record in {record.video_name: record for record in records}.values():
-            for _ in range(depth):
-                if record.previous is None:
-                    break
-                record = record.previous
-            record.previous = None
+            oldest_needed(record, config).previous = None
 
     def decide(
         self, record: FrameRecord, file: str | None, probability: float | None, features: dict[str, float], events: bool
@@ -234,7 +242,8 @@ class PredictSession:
         """A classified record's line (smoothed in its video's state) and the onset event it causes, if any."""
         smoothed = decision = None
         if record.ok:
-            smoothed, decision = self._video(record).smoother.update(probability)
+            evidence = is_evidence(record, getattr(self.predictor.config, "no_object_rule", True))
+            smoothed, decision = self._video(record).smoother.update(probability, record.time_s, evidence)
         line = PredictionLine(
             key=record.key,
             video_name=record.video_name,
