@@ -12,6 +12,9 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
+	# --profile realtime's models (AGPL-3.0, optional): without its dependencies, which would add opencv-python
+	# beside opencv-python-headless (both are `cv2`); see docs/perception.md
+	$(PY) -m pip install --quiet --no-deps 'ultralytics==8.4.190'
 	touch $@
 
 test: install

@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 from dataclasses import replace
 from pathlib import Path
+
+# ultralytics (--profile realtime) writes its settings file where this points when it is first imported: not the
+# user's home.
+os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="handover-tests-yolo-"))
 
 import pytest
 import torch.hub

@@ -142,7 +142,7 @@ def test_commands_sharing_an_option_type_agree_on_its_default():
     from handover_cli.cli import options
 
     shared = {name: kind.__metadata__[0] for name, kind in vars(options).items() if get_origin(kind) is Annotated}
-    assert len(shared) == 33
+    assert len(shared) == 34
     for name, info in shared.items():
         uses = [param for path in COMMANDS for param in TREE[path].params if param.help == info.help]
         assert len(uses) >= 2, name

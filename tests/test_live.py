@@ -20,6 +20,7 @@ from handover_cli.live import pipeline, sources
 from handover_cli.live.pipeline import LiveOptions, run_live
 from handover_cli.live.preview import Preview
 from handover_cli.live.sources import Captured, Ended, Latest, Stalled
+from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine
 from handover_cli.stages import extract
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
@@ -280,7 +281,7 @@ def test_live_options_are_checked_up_front_in_one_line(cli, tmp_path):
         ("--camera", "0", "--source", "a.mp4"): "error: --camera and --source: give one live source, not both\n",
         ("--camera", "0", "--max-latency", "0"): "error: --max-latency 0.0: must be positive\n",
         ("--camera", "0", "--profile", "turbo"): (
-            "error: --profile turbo: unknown profile; choose one of accurate, fast\n"
+            "error: --profile turbo: unknown profile; choose one of accurate, fast, realtime\n"
         ),
         ("--camera", "0", "--realtime"): (
             "error: --realtime: plays a --source video file at its own rate; a camera is live already\n"
@@ -293,11 +294,11 @@ def test_live_options_are_checked_up_front_in_one_line(cli, tmp_path):
 
 def test_profiles_fill_only_the_options_not_given():
     options = {"detector": "resnet50", "min_size": None, "max_size": 640}
-    fast = pipeline.profile_options("fast", options, given={"max_size"})
-    assert fast == {"detector": "mobilenet", "min_size": 320, "max_size": 640}
-    assert pipeline.profile_options("accurate", options, given=set()) == options
+    fast = profiles.profile_options("fast", options, given={"max_size"})
+    assert fast == {"detector": "mobilenet", "min_size": 320, "max_size": 640, "profile": "fast"}
+    assert profiles.profile_options("accurate", options, given=set()) == {**options, "profile": "accurate"}
     with pytest.raises(InputError):
-        pipeline.profile_options("turbo", options, given=set())
+        profiles.profile_options("turbo", options, given=set())
 
 
 # --- the preview -----------------------------------------------------------------------------------

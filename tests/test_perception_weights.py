@@ -27,6 +27,8 @@ FILES = {
     "keypointrcnn_resnet50_fpn": "keypointrcnn_resnet50_fpn_coco-fc266e95.pth",
     "hopenet": "hopenet_robust_alpha1.pkl",
 }
+# --profile realtime's, written where the optional ultralytics package is installed
+YOLO_FILES = {"yolo11n": "yolo11n.pt", "yolo11n-pose": "yolo11n-pose.pt"}
 
 
 def missing(name: str, path) -> str:
@@ -41,7 +43,8 @@ def empty_checkpoints():
 
 
 def test_standins_sit_under_the_real_file_names(standin_weights):
-    assert {name: path.name for name, path in standin_weights.files.items()} == FILES
+    yolo = YOLO_FILES if "yolo11n" in standin_weights.files else {}
+    assert {name: path.name for name, path in standin_weights.files.items()} == FILES | yolo
     assert standin_weights.checkpoints == standin_weights.torch_home / "hub" / "checkpoints"
     assert standin_weights.hopenet == standin_weights.checkpoints / "hopenet_robust_alpha1.pkl"
     assert all(path.parent == standin_weights.checkpoints for path in standin_weights.files.values())
@@ -317,6 +320,8 @@ def test_models_list_tsv_when_everything_is_missing(cli):
         f"keypointrcnn_resnet50_fpn\tkeypoints\t{FILES['keypointrcnn_resnet50_fpn']}\t226.054\tmissing\t"
         f"{folder}/{FILES['keypointrcnn_resnet50_fpn']}",
         f"hopenet\theadpose\thopenet_robust_alpha1.pkl\t\tmissing\t{folder}/hopenet_robust_alpha1.pkl",
+        f"yolo11n\tobject\tyolo11n.pt\t\tmissing\t{folder}/yolo11n.pt",
+        f"yolo11n-pose\tkeypoints\tyolo11n-pose.pt\t\tmissing\t{folder}/yolo11n-pose.pt",
         f"alexnet\tbaseline\talexnet-owt-7be5be79.pth\t233.087\tmissing\t{folder}/alexnet-owt-7be5be79.pth",
         f"resnet50\tbaseline\tresnet50-0676ba61.pth\t97.781\tmissing\t{folder}/resnet50-0676ba61.pth",
     ]
@@ -329,6 +334,10 @@ def test_models_list_json_with_standins_present(cli, standin_torch_home):
     rows = json.loads(result.stdout)
     assert [(row["name"], row["present"], row["path"]) for row in rows] == [
         *[(name, True, str(standin_torch_home.files[name])) for name in FILES],
+        *[
+            (name, name in standin_torch_home.files, str(standin_torch_home.checkpoints / file))
+            for name, file in YOLO_FILES.items()
+        ],
         ("alexnet", False, str(standin_torch_home.checkpoints / "alexnet-owt-7be5be79.pth")),
         ("resnet50", False, str(standin_torch_home.checkpoints / "resnet50-0676ba61.pth")),
     ]
@@ -353,7 +362,7 @@ def test_models_fetch_unknown_name(cli):
     assert result.exit_code == 1
     assert result.stderr == (
         "error: unknown model 'yolo'; known models: fasterrcnn_resnet50_fpn_v2, fasterrcnn_mobilenet_v3_large_fpn, "
-        "keypointrcnn_resnet50_fpn, hopenet, alexnet, resnet50\n"
+        "keypointrcnn_resnet50_fpn, hopenet, yolo11n, yolo11n-pose, alexnet, resnet50\n"
     )
 
 

@@ -60,6 +60,7 @@ LOCAL_RAY = "local"
 
 @command("extract", aliases=("extract-features",), flags=options.PERCEPTION_FLAGS)
 def extract_cmd(
+    ctx: typer.Context,
     inputs: Annotated[
         list[Path],
         typer.Argument(metavar="INPUT...", help="Frames folders (with or without frames.json), image files or videos."),
@@ -112,21 +113,24 @@ def extract_cmd(
         float | None,
         typer.Option("--ray-gpus-per-worker", metavar="G", help="GPUs per Ray actor (default: 1 with GPUs, else 0)."),
     ] = None,
+    profile: options.Profile = "accurate",
 ) -> None:
     """Run object, body-keypoint and head-pose detection on frames into a feature store.
 
     Resumable: re-running the same command after an interruption continues where it stopped.
     Prints a one-line JSON summary on stdout.
     """
+    from handover_cli.perception.profiles import profile_options
     from handover_cli.stages.extract import extract
     from handover_cli.stages.extract_config import extract_config
 
-    config = extract_config(
+    perception = dict(
         detector=detector, detector_weights=detector_weights, object_classes=object_class, object_score=object_score,
         person_score=person_score, face_prob=face_prob, headpose_weights=headpose_weights, device=device,
         precision=precision, batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size,
         every=every, fps=fps, start=start, end=end, shard=shard,
     )  # fmt: skip
+    config = extract_config(**profile_options(profile, perception, options.given_options(ctx)))
     if ray is None:
         summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
     else:

@@ -235,9 +235,7 @@ def predict_cmd(
         int | None,
         typer.Option("--preview", metavar="PORT", help="Live: annotated frames as an MJPEG page on 127.0.0.1:PORT."),
     ] = None,
-    profile: Annotated[
-        str, typer.Option("--profile", metavar="accurate|fast", help="Perception speed (options given still win).")
-    ] = "accurate",
+    profile: options.Profile = "accurate",
 ) -> None:
     """Classify images, folders, videos or feature stores with a trained model; or a live camera or stream.
 
@@ -256,10 +254,10 @@ def predict_cmd(
         batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size, every=every, fps=fps,
         start=start, end=end, **({"object_classes": object_class} if object_class else {}),
     )  # fmt: skip
-    from handover_cli.live.pipeline import check_live_options, profile_options
+    from handover_cli.live.pipeline import check_live_options
+    from handover_cli.perception.profiles import profile_options
 
-    # typer vendors its own click: compare the source's name, not the enum
-    given = {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
+    given = options.given_options(ctx)
     live = check_live_options(given)
     perception = profile_options(profile, perception, given)
     smoothing = build(SmoothingConfig, method=smooth, ema_alpha=ema_alpha, on=on, off=off, min_frames=min_frames)
@@ -272,8 +270,8 @@ def predict_cmd(
         return
     from handover_cli.live.pipeline import live_predict, source_opener
 
-    options = build(
+    live_options = build(
         LiveOptions, max_latency=max_latency, stall_timeout=stall_timeout, events_only=events_only, preview_port=preview
     )
     opener = source_opener(camera, source, realtime, inputs or [], annotate)
-    live_predict(opener, config, options, reporter=reporter())
+    live_predict(opener, config, live_options, reporter=reporter())

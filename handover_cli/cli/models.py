@@ -37,7 +37,8 @@ def models_list_cmd(
 @command("fetch", target=models_app)
 def models_fetch_cmd(
     names: Annotated[
-        list[str], typer.Argument(help="Models to fetch (see `handover models list`); default: all missing.")
+        list[str],
+        typer.Argument(help="Models to fetch (see `handover models list`); default: the profile's missing ones."),
     ] = None,
     url: Annotated[
         str | None, typer.Option(help="Where to download hopenet from (default: the official release).")
@@ -45,11 +46,19 @@ def models_fetch_cmd(
     headpose_weights: Annotated[
         Path | None, typer.Option(help="Where to save hopenet instead of the default lookup.")
     ] = None,
+    profile: Annotated[
+        str | None,
+        typer.Option(
+            "--profile",
+            metavar="accurate|fast|realtime",
+            help="Without NAME: that profile's models (default: accurate and fast).",
+        ),
+    ] = None,
 ) -> None:
     """Download weights into torch's hub cache (needs the network). Prints each file fetched on stdout."""
     from handover_cli.perception import fetch_models
 
-    for path in fetch_models(names or [], url, headpose_weights, reporter()):
+    for path in fetch_models(names or [], url, headpose_weights, reporter(), profile=profile):
         typer.echo(str(path))
 
 

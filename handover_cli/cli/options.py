@@ -11,6 +11,13 @@ import typer
 
 from handover_cli.learning import catalog
 
+
+def given_options(ctx: typer.Context) -> set[str]:
+    """The parameters given on the command line (the others keep their defaults, or a profile's value)."""
+    # typer vendors its own click: compare the source's name, not the enum
+    return {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
+
+
 # Perception: `extract` and `predict`; the config fields (ExtractConfig) whose flag is spelt otherwise.
 PERCEPTION_FLAGS = {"object_classes": "--object-class"}
 Detector = Annotated[str, typer.Option("--detector", metavar="resnet50|mobilenet", help="Object detector.")]
@@ -42,6 +49,14 @@ VideoEvery = Annotated[int, typer.Option("--every", metavar="N", help="Video inp
 VideoFps = Annotated[float | None, typer.Option("--fps", metavar="F", help="Video inputs: keep F frames per second.")]
 VideoStart = Annotated[float | None, typer.Option("--start", metavar="S", help="Video inputs: skip frames before S s.")]
 VideoEnd = Annotated[float | None, typer.Option("--end", metavar="S", help="Video inputs: stop before S seconds.")]
+Profile = Annotated[
+    str,
+    typer.Option(
+        "--profile",
+        metavar="accurate|fast|realtime",
+        help="Perception models: the paper's, smaller, or YOLO for live use (options given still win).",
+    ),
+]
 
 # Training: `train` and `eval`; None means "the preset's value".
 Preset = Annotated[

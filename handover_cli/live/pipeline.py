@@ -39,27 +39,20 @@ from handover_cli.render.drawing import annotate_frame, draw_status
 from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
 from handover_cli.stages.predict import perception_config
 from handover_cli.stages.predict_output import ReaderGone, output_stream
-from handover_cli.stages.predict_session import PredictConfig, PredictSession, load_model, trained_object_classes
+from handover_cli.stages.predict_session import (
+    PredictConfig,
+    PredictSession,
+    load_model,
+    trained_object_classes,
+    trained_profile,
+)
 
-# Perception options per `--profile`, for those not given on the command line. `fast`: the MobileNet detector and
-# a 320-px shorter side for both detectors (see benchmarks/live_latency.py for what each measures).
-PROFILES: dict[str, dict] = {
-    "accurate": {},
-    "fast": {"detector": "mobilenet", "min_size": 320, "max_size": 512},
-}
 # Latency percentiles are over the most recent frames, so a run of days holds bounded memory.
 LATENCY_WINDOW = 100_000
 # The preview's fps is over the last this many processed frames.
 FPS_WINDOW = 30
 
 Perceive = Callable[[FrameRecord, np.ndarray], FrameRecord]
-
-
-def profile_options(profile: str, options: dict, given: set[str]) -> dict:
-    """`options` with the profile's value for every option the user did not give."""
-    if profile not in PROFILES:
-        raise InputError(f"--profile {profile}: unknown profile; choose one of {', '.join(PROFILES)}")
-    return {**options, **{name: value for name, value in PROFILES[profile].items() if name not in given}}
 
 
 LIVE_SOURCES = ("camera", "source")
@@ -245,7 +238,7 @@ def live_predict(
     from handover_cli.stages.extract import detect_frame, load_modules
 
     predictor = load_model(config.model)
-    extract = perception_config(config, trained_object_classes(config.model), reporter)
+    extract = perception_config(config, trained_object_classes(config.model), reporter, trained_profile(config.model))
     modules = load_modules(extract, modules=modules, reporter=reporter)
     preview = Preview(options.preview_port).start() if options.preview_port is not None else None
     if preview is not None:

@@ -12,16 +12,21 @@ from pathlib import Path
 from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
-from handover_cli.errors import HandoverError
+from handover_cli.errors import HandoverError, InputError
 from handover_cli.perception import weights
 from handover_cli.perception.base import PerceptionModule
 from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet, load_hopenet_state
+from handover_cli.perception.keypoint_headpose import KeypointHeadPose
 from handover_cli.perception.keypoints import KeypointDetector
-from handover_cli.perception.objects import ObjectDetector
+from handover_cli.perception.objects import ObjectDetector, resolve_classes
+from handover_cli.perception.profiles import check_profile
+from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, read_yolo_state
+from handover_cli.vocab import COCO_CATEGORIES
 
 
 def build_modules(
     *,
+    profile: str = "accurate",
     detector: str = "resnet50",
     detector_weights: Path | None = None,
     object_classes: Sequence[str] = ("apple",),
@@ -32,7 +37,16 @@ def build_modules(
     min_size: int | None = None,
     max_size: int | None = None,
 ) -> dict[str, PerceptionModule]:
-    """The paper's three modules, not loaded yet. `None` sizes keep torchvision's defaults (800 / 1333)."""
+    """The profile's three modules, not loaded yet: the paper's (`None` sizes keep torchvision's defaults,
+    800 / 1333), or realtime's YOLO pair at `max_size` (default 640) with head pose from the face keypoints."""
+    if profile == "realtime":
+        return {
+            "object": YoloObjectDetector(
+                resolve_classes(object_classes, COCO_CATEGORIES), object_score, max_size or 640
+            ),
+            "keypoints": YoloPoseDetector(person_score, max_size or 640),
+            "headpose": KeypointHeadPose(face_prob),
+        }
     return {
         "object": ObjectDetector(detector, detector_weights, object_classes, object_score, min_size, max_size),
         "keypoints": KeypointDetector(person_score, min_size, max_size),
@@ -67,10 +81,20 @@ def list_models(as_json: bool = False, hopenet_path: Path | None = None, reporte
 
 
 def fetch_models(
-    names: Sequence[str] = (), url: str | None = None, hopenet_path: Path | None = None, reporter: Reporter = QUIET
+    names: Sequence[str] = (),
+    url: str | None = None,
+    hopenet_path: Path | None = None,
+    reporter: Reporter = QUIET,
+    profile: str | None = None,
 ) -> list[Path]:
-    """Download the named models (default: the missing perception ones); returns the files now in place."""
-    specs = [weights.spec(name) for name in names] or [item for item in weights.SPECS.values() if item.perception]
+    """Download the named models (default: the missing ones of `profile`, or of accurate and fast); returns the
+    files now in place."""
+    if names and profile is not None:
+        raise InputError("--profile: names its models; give either model names or --profile")
+    wanted = ("accurate", "fast") if profile is None else (check_profile(profile),)
+    specs = [weights.spec(name) for name in names] or [
+        item for item in weights.SPECS.values() if set(item.profiles) & set(wanted)
+    ]
     fetched = []
     for item in specs:
         path = item.path(hopenet_path if item is weights.HOPENET else None)
@@ -79,16 +103,19 @@ def fetch_models(
             continue
         reporter.notice(f"{item.name}: downloading to {path}")
         weights.fetch(item.name, url if item is weights.HOPENET else None, hopenet_path)
-        if item is weights.HOPENET:
-            _check_hopenet_download(path)
+        if item.weights is None:
+            _check_download(item, path)
         fetched.append(path)
     return fetched
 
 
-def _check_hopenet_download(path: Path) -> None:
-    """A download that is not a Hopenet checkpoint (e.g. a web page) is removed rather than left to fail later."""
+def _check_download(item: weights.WeightSpec, path: Path) -> None:
+    """A download that is not a loadable checkpoint (e.g. a web page) is removed rather than left to fail later."""
     try:
-        load_hopenet_state(Hopenet(), path)
+        if item is weights.HOPENET:
+            load_hopenet_state(Hopenet(), path)
+        else:
+            read_yolo_state(path, item.name)
     except HandoverError as err:
         path.unlink(missing_ok=True)
         raise HandoverError(f"{err}; the download was removed: fetch it by hand and pass --url or copy it") from err

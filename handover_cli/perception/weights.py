@@ -2,7 +2,8 @@
 
 torchvision weights are looked up exactly where torchvision itself looks
 (`torch.hub.get_dir()/checkpoints/<file name of the weights URL>`, i.e. `$TORCH_HOME/hub/checkpoints`);
-Hopenet at an explicit path, else `$HANDOVER_HOPENET_WEIGHTS`, else the same checkpoints folder.
+Hopenet at an explicit path, else `$HANDOVER_HOPENET_WEIGHTS`, else the same checkpoints folder; the
+ultralytics YOLO files of `--profile realtime` in the same checkpoints folder under their release names.
 Nothing here touches the network except `fetch`.
 """
 
@@ -37,6 +38,8 @@ HOPENET_ENV = "HANDOVER_HOPENET_WEIGHTS"
 HOPENET_URL = (
     "https://drive.usercontent.google.com/download?id=1m25PrSE7g9D2q2XJVMR6IA7RaCvWSzCR&export=download&confirm=t"
 )
+# Where ultralytics itself downloads its YOLO11 release weights from (AGPL-3.0, like the package).
+YOLO_RELEASE = "https://github.com/ultralytics/assets/releases/download/v8.3.0/"
 
 
 def checkpoints_dir() -> Path:
@@ -75,13 +78,18 @@ def _keypoint_rcnn(num_classes: int, **kwargs) -> nn.Module:
 @dataclass(frozen=True)
 class WeightSpec:
     """One model's weights. `builder(num_classes, **kwargs)` makes the architecture those weights fit,
-    without loading anything (torchvision's own builders would load with `weights_only=False`)."""
+    without loading anything (torchvision's own builders would load with `weights_only=False`). A spec without a
+    torchvision `weights` enum names its own `source` URL and `file`. `profiles`: the `--profile`s that use it
+    (a plain `models fetch` fetches those of accurate and fast)."""
 
     name: str
     role: str
     summary: str
     weights: WeightsEnum | None = None
     builder: Callable[..., nn.Module] | None = None
+    source: str | None = None
+    file: str | None = None
+    profiles: tuple[str, ...] = ()
 
     @property
     def perception(self) -> bool:
@@ -90,11 +98,11 @@ class WeightSpec:
 
     @property
     def url(self) -> str:
-        return self.weights.url if self.weights is not None else HOPENET_URL
+        return self.weights.url if self.weights is not None else self.source
 
     @property
     def file_name(self) -> str:
-        return os.path.basename(urlparse(self.weights.url).path) if self.weights is not None else HOPENET_FILE
+        return os.path.basename(urlparse(self.weights.url).path) if self.weights is not None else self.file
 
     @property
     def published_mib(self) -> float | None:
@@ -109,7 +117,7 @@ class WeightSpec:
         """Where the file is looked up now."""
         if override is not None:
             return Path(override)
-        if self.weights is None and os.environ.get(HOPENET_ENV):
+        if self.name == "hopenet" and os.environ.get(HOPENET_ENV):
             return Path(os.environ[HOPENET_ENV])
         return checkpoints_dir() / self.file_name
 
@@ -136,6 +144,7 @@ SPECS: dict[str, WeightSpec] = {
             "object detector (default)",
             FasterRCNN_ResNet50_FPN_V2_Weights.COCO_V1,
             _resnet50_fpn_v2,
+            profiles=("accurate",),
         ),
         WeightSpec(
             "fasterrcnn_mobilenet_v3_large_fpn",
@@ -143,6 +152,7 @@ SPECS: dict[str, WeightSpec] = {
             "object detector (--detector mobilenet)",
             FasterRCNN_MobileNet_V3_Large_FPN_Weights.COCO_V1,
             _mobilenet_v3_fpn,
+            profiles=("fast",),
         ),
         WeightSpec(
             "keypointrcnn_resnet50_fpn",
@@ -150,14 +160,41 @@ SPECS: dict[str, WeightSpec] = {
             "body keypoints",
             KeypointRCNN_ResNet50_FPN_Weights.COCO_V1,
             _keypoint_rcnn,
+            profiles=("accurate", "fast"),
         ),
-        WeightSpec("hopenet", "headpose", "head pose (ResNet-50 Hopenet, robust alpha=1)"),
+        WeightSpec(
+            "hopenet",
+            "headpose",
+            "head pose (ResNet-50 Hopenet, robust alpha=1)",
+            source=HOPENET_URL,
+            file=HOPENET_FILE,
+            profiles=("accurate", "fast"),
+        ),
+        # --profile realtime: ultralytics YOLO11n (COCO's 80 classes) and YOLO11n-pose (people, 17 COCO keypoints);
+        # built from the yaml the ultralytics package ships (perception/yolo.py), AGPL-3.0.
+        WeightSpec(
+            "yolo11n",
+            "object",
+            "object detector (--profile realtime; ultralytics, AGPL-3.0)",
+            source=YOLO_RELEASE + "yolo11n.pt",
+            file="yolo11n.pt",
+            profiles=("realtime",),
+        ),
+        WeightSpec(
+            "yolo11n-pose",
+            "keypoints",
+            "body keypoints (--profile realtime; ultralytics, AGPL-3.0)",
+            source=YOLO_RELEASE + "yolo11n-pose.pt",
+            file="yolo11n-pose.pt",
+            profiles=("realtime",),
+        ),
         # ImageNet backbones of the image baselines (`eval --method e2e-*`, `skeleton-resnet50`); not perception.
         WeightSpec("alexnet", "baseline", "e2e-alexnet backbone (ImageNet)", AlexNet_Weights.IMAGENET1K_V1),
         WeightSpec("resnet50", "baseline", "e2e-resnet50 / skeleton-resnet50 backbone", ResNet50_Weights.IMAGENET1K_V1),
     )
 }
 HOPENET = SPECS["hopenet"]
+YOLO = ("yolo11n", "yolo11n-pose")
 
 
 def spec(name: str) -> WeightSpec:
@@ -240,7 +277,7 @@ def fetch(name: str, url: str | None = None, hopenet_path: Path | None = None) -
     try:
         # torch.hub announces downloads on stdout; stdout is kept for machine-readable output.
         with contextlib.redirect_stdout(sys.stderr):
-            if item is HOPENET:
+            if item.weights is None:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 torch.hub.download_url_to_file(source, str(path), progress=True)
             else:

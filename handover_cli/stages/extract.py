@@ -35,7 +35,7 @@ from handover_cli.schemas import (
 )
 from handover_cli.selection import largest_index, select_face
 from handover_cli.shards import plan_order, shard_plan
-from handover_cli.stages.extract_config import ExtractConfig, _Setup, resolve_precision
+from handover_cli.stages.extract_config import ExtractConfig, _Setup, precision_line, resolve_precision
 from handover_cli.stages.extract_resume import open_sidecar, resume_settings
 from handover_cli.stages.extract_summary import ExtractSummary, store_meta, summarise, summary_table
 
@@ -69,6 +69,7 @@ def default_modules(config: ExtractConfig) -> dict:
     from handover_cli.perception import build_modules
 
     return build_modules(
+        profile=config.profile,
         detector=config.detector,
         detector_weights=Path(config.detector_weights) if config.detector_weights else None,
         object_classes=tuple(config.object_classes),
@@ -102,8 +103,8 @@ def _setup(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None, 
     return _Setup(modules, shard_plan(plan, config.shard), device, precision, plan_order(plan))
 
 
-def _load(setup: _Setup, reporter: Reporter) -> None:
-    reporter.notice(f"loading models on {setup.device} ({setup.precision})")
+def _load(setup: _Setup, reporter: Reporter, requested: str = "auto") -> None:
+    reporter.notice(f"loading models on {setup.device}, {precision_line(requested, setup.precision, setup.device)}")
     for module in setup.modules.values():
         module.load(setup.device, setup.precision)
 
@@ -159,13 +160,23 @@ def _detect(role: str, module, images: list[np.ndarray]) -> list:
     return [_detect(role, module, [image])[0] for image in images]
 
 
+def _headpose(module, images: list[np.ndarray], people: list) -> list:
+    """Head pose from the pixels, or (a module that `reads_keypoints`, profile realtime) from each frame's people."""
+    if not getattr(module, "reads_keypoints", False):
+        return _detect("headpose", module, images)
+    ok = [person for person in people if not isinstance(person, _ModuleFailure)]
+    faces = iter(module.from_keypoints(ok))
+    return [person if isinstance(person, _ModuleFailure) else next(faces) for person in people]
+
+
 def _finish(batch: list[Frame], modules: dict, done: dict[tuple[str, str], FrameRecord]) -> list[_Item]:
     images = [frame.rgb for frame in batch if frame.rgb is not None]
-    results = iter(
-        zip(*(_detect(role, modules[role], images) for role in ("object", "keypoints", "headpose")), strict=True)
-        if images
-        else ()
-    )
+    if images:
+        objects = _detect("object", modules["object"], images)
+        people = _detect("keypoints", modules["keypoints"], images)
+        results = iter(zip(objects, people, _headpose(modules["headpose"], images, people), strict=True))
+    else:
+        results = iter(())
     items = []
     for frame in batch:
         if frame.skipped:
@@ -235,7 +246,7 @@ def iter_extract(
     """Each frame's record (detections selected, `file` relative to `base_dir`) and its RGB image (None when
     it failed to decode), in input order; nothing is written."""
     setup = _setup(inputs, config, modules)
-    _load(setup, reporter)
+    _load(setup, reporter, config.precision)
     for batch in _process(setup, config, Path(base_dir), reporter):
         for item in batch:
             yield item.record, item.rgb
@@ -244,7 +255,7 @@ def iter_extract(
 def load_modules(config: ExtractConfig, *, modules: dict | None = None, reporter: Reporter = QUIET) -> dict:
     """The three perception modules, loaded, for frames that arrive one at a time (`detect_frame`)."""
     modules, device, precision = _checked_modules(config, modules)
-    _load(_Setup(modules, FramePlan(), device, precision), reporter)
+    _load(_Setup(modules, FramePlan(), device, precision), reporter, config.precision)
     return modules
 
 
@@ -284,7 +295,7 @@ def extract(
     sidecar, done = open_sidecar(output, resume_settings(config, setup), overwrite, reporter)
     base_dir = output.parent
     if runner is None:
-        _load(setup, reporter)
+        _load(setup, reporter, config.precision)
         batches = _process(setup, config, base_dir, reporter, done)
     else:
         batches = runner.batches(setup, config, base_dir, reporter, done)

@@ -14,10 +14,11 @@ import torch
 from pydantic import Field, ValidationError
 
 from handover_cli.config import option_error
-from handover_cli.devices import DeviceName
+from handover_cli.devices import DeviceName, cpu_features
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
+from handover_cli.perception.profiles import NOT_FOR_REALTIME
 from handover_cli.schemas import MAX_DETECTOR_SIDE, MIN_DETECTOR_SIDE, Strict
 from handover_cli.shards import parse_shard
 
@@ -25,6 +26,9 @@ from handover_cli.shards import parse_shard
 class ExtractConfig(Strict):
     """Every option of `handover extract`; recorded in the store's `meta.config`."""
 
+    profile: Literal["accurate", "fast", "realtime"] = Field(
+        default="accurate", description="which perception models run (perception/profiles.py)"
+    )
     detector: Literal["resnet50", "mobilenet"] = "resnet50"
     detector_weights: str | None = Field(default=None, description="fine-tuned detector checkpoint")
     object_classes: list[str] = Field(default=["apple"], min_length=1, description="COCO names, or 'any'")
@@ -65,24 +69,29 @@ def extract_config(**options: Any) -> ExtractConfig:
         parse_shard(config.shard)
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
         raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
+    if config.profile == "realtime":
+        _check_realtime(config)
     return config
 
 
+def _check_realtime(config: ExtractConfig) -> None:
+    """One line for an option the realtime profile's models do not take."""
+    for name, why in NOT_FOR_REALTIME.items():
+        if getattr(config, name) is not None:
+            raise InputError(f"--{name.replace('_', '-')}: not with --profile realtime ({why})")
+    if config.detector != "resnet50":
+        raise InputError(f"--detector {config.detector}: not with --profile realtime (it runs yolo11n)")
+
+
 def cpu_has_fast_bf16() -> bool:
-    """True on CPUs with native bf16 matrix units (AMX-BF16 or AVX512-BF16), where bf16 autocast pays off."""
-    capabilities = getattr(torch.cpu, "get_capabilities", None)
-    if capabilities is not None:
-        found = capabilities()
-        return bool(found.get("amx_bf16") or found.get("avx512_bf16"))
-    try:
-        flags = Path("/proc/cpuinfo").read_text().split()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
+    """True where torch uses native bf16 matrix units (AMX-BF16 or AVX512-BF16), where bf16 autocast pays off; not
+    where ATEN_CPU_CAPABILITY or ONEDNN_MAX_CPU_ISA keep torch below them."""
+    return cpu_features().fast_bf16
 
 
 def resolve_precision(requested: str, device: torch.device) -> str:
-    """`auto`: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32 (see docs/perception.md, "Precision")."""
+    """`auto`: fp16 on CUDA, bf16 where torch uses native bf16 on the CPU, else fp32 (docs/perception.md,
+    "Precision"); `precision_line` says why."""
     if requested == "auto":
         if device.type == "cuda":
             return "fp16"
@@ -92,6 +101,13 @@ def resolve_precision(requested: str, device: torch.device) -> str:
     if requested == "fp16" and device.type == "cpu":
         raise InputError("--precision fp16 is for GPUs; on the CPU use bf16 (fast on CPUs with AMX) or fp32")
     return requested
+
+
+def precision_line(requested: str, precision: str, device: torch.device) -> str:
+    """What the models run in and, on the CPU, what the CPU offers, e.g. `bf16 (auto: CPU AVX512 with AMX-BF16)`."""
+    if device.type != "cpu":
+        return f"{precision} ({requested})" if requested == "auto" else precision
+    return f"{precision} ({requested + ': ' if requested == 'auto' else ''}CPU {cpu_features().line()})"
 
 
 @dataclass

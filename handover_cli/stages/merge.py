@@ -17,6 +17,7 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.frames import relative_file
 from handover_cli.io.store import atomic_write_json, ensure_dir
+from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import FeatureStore, FrameRecord, InputFile, StoreMeta, Strict, load_feature_store
 from handover_cli.shards import folder_hash
 from handover_cli.stages.extract_resume import RESUME_IGNORES
@@ -40,6 +41,9 @@ def _config(store: FeatureStore) -> dict[str, Any]:
 
 def _first_difference(first: FeatureStore, other: FeatureStore) -> str | None:
     """What makes `other` another run than `first`, or None."""
+    theirs, mine = recorded_profile(other.meta.config), recorded_profile(first.meta.config)
+    if theirs != mine:
+        return f"another perception profile ({theirs} vs {mine})"
     if [m.model_dump() for m in other.meta.models] != [m.model_dump() for m in first.meta.models]:
         return f"other models or weights ({_models(other)} vs {_models(first)})"
     if other.meta.object_classes != first.meta.object_classes:

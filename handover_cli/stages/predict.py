@@ -23,6 +23,7 @@ from handover_cli.io.images import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
 from handover_cli.io.store import sha256_bytes
 from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.perception.objects import resolve_classes
+from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import FrameRecord, load_feature_store
 from handover_cli.stages.predict_output import Annotator, ReaderGone, output_stream
 from handover_cli.stages.predict_session import (
@@ -30,6 +31,7 @@ from handover_cli.stages.predict_session import (
     PredictSession,
     PredictSummary,
     check_object_classes,
+    check_profile,
     load_model,
 )
 from handover_cli.vocab import COCO_CATEGORIES
@@ -73,6 +75,7 @@ def in_video_order(records: Iterable[FrameRecord]) -> list[FrameRecord]:
 def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> None:
     store = load_feature_store(path, notice=reporter.notice)
     check_object_classes(store.meta.object_classes, session.trained_classes, str(path), reporter)
+    check_profile(recorded_profile(store.meta.config), session.trained_profile, str(path), reporter)
     records = in_video_order(store.frames)
     sources = [path.parent / record.file if record.file else None for record in records]
     images = _store_images(records, sources, session.summary) if session.annotator is not None else None
@@ -100,8 +103,11 @@ def _store_images(
             yield cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def perception_config(config: PredictConfig, trained: Sequence[str], reporter: Reporter) -> ExtractConfig:
-    """The extraction options for pixels: the model's object classes (`trained`) unless --object-class was given."""
+def perception_config(
+    config: PredictConfig, trained: Sequence[str], reporter: Reporter, trained_profile: str | None = None
+) -> ExtractConfig:
+    """The extraction options for pixels: the model's object classes (`trained`) unless --object-class was given;
+    one warning line when `--profile` is not the one the model's training store was extracted with."""
     from handover_cli.stages.extract_config import ExtractConfig
 
     extract = config.extract or ExtractConfig()
@@ -109,6 +115,7 @@ def perception_config(config: PredictConfig, trained: Sequence[str], reporter: R
         extract = extract.model_copy(update={"object_classes": list(trained)})
     requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
     check_object_classes(requested, trained, "--object-class", reporter)
+    check_profile(extract.profile, trained_profile, "--profile", reporter)
     return extract
 
 
@@ -119,7 +126,7 @@ def _predict_media(
     records have the video file as their `file`, which is how they are told from images."""
     from handover_cli.stages.extract import iter_extract
 
-    extract = perception_config(config, session.trained_classes, reporter)
+    extract = perception_config(config, session.trained_classes, reporter, session.trained_profile)
     annotate = session.annotator is not None
     frames = iter_extract(paths, extract, modules=modules, base_dir=session.base, reporter=reporter)
     for record, image in frames:

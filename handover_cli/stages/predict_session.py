@@ -22,6 +22,7 @@ from handover_cli.learning.detections import has_object
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig
+from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine
 
 if TYPE_CHECKING:
@@ -68,15 +69,37 @@ def load_model(run_dir: Path) -> Predictor:
     return predictor
 
 
-def trained_object_classes(run_dir: Path) -> list[str]:
-    """The object classes a model was trained on, as its run's config.json records them; [] when it cannot tell."""
+def _run_record(run_dir: Path) -> dict | None:
+    """What a run's config.json records of the store it was trained on; None when it cannot tell."""
     path = Path(run_dir) / "config.json"
     try:
-        config = read_json(path, "run config") if path.is_file() else {}
+        config = read_json(path, "run config") if path.is_file() else None
     except InputError:
-        return []
-    recorded = config.get("meta", {}).get("config", {}) if isinstance(config, dict) else {}
-    return list(recorded.get("object_classes") or [])
+        return None
+    recorded = config.get("meta", {}).get("config") if isinstance(config, dict) else None
+    return recorded if isinstance(recorded, dict) else None
+
+
+def trained_object_classes(run_dir: Path) -> list[str]:
+    """The object classes a model was trained on, as its run's config.json records them; [] when it cannot tell."""
+    return list((_run_record(run_dir) or {}).get("object_classes") or [])
+
+
+def trained_profile(run_dir: Path) -> str | None:
+    """The perception profile whose detections a model was trained on (a run from before profiles: accurate's);
+    None when it cannot tell."""
+    recorded = _run_record(run_dir)
+    return None if recorded is None else recorded_profile(recorded)
+
+
+def check_profile(profile: str, trained: str | None, where: str, reporter: Reporter) -> None:
+    """One line when detections of one profile meet a model trained on another's (other models, other scores)."""
+    if trained is not None and profile != trained:
+        reporter.notice(
+            f"warning: {where} has detections of --profile {profile} but the model was trained on --profile "
+            f"{trained} detections; predictions may be unreliable (extract the training store with --profile "
+            f"{profile} and train again)"
+        )
 
 
 def check_object_classes(classes: Sequence[str], trained: Sequence[str], where: str, reporter: Reporter) -> None:
@@ -93,6 +116,7 @@ class PredictSession:
     def __init__(self, predictor: Predictor, config: PredictConfig, out: TextIO, annotator: Annotator | None):
         self.predictor = predictor
         self.trained_classes = trained_object_classes(config.model)
+        self.trained_profile = trained_profile(config.model)
         self.smoothing = config.smoothing.model_copy(update={"threshold": predictor.config.threshold})
         self.features = config.features
         self.events = config.events

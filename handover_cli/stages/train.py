@@ -17,6 +17,7 @@ from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
 from handover_cli.learning.windows import fit_windowed
+from handover_cli.perception.profiles import recorded_profile
 from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -77,6 +78,9 @@ def train(store_path: Path, out_dir: Path, config: TrainConfig, reporter: Report
     meta = {
         "store": str(store_path),
         "object_classes": list(store.meta.object_classes),
+        # what made the detections it learnt from: predict warns when it meets another profile's
+        "profile": recorded_profile(store.meta.config),
+        "perception_models": [model.name for model in store.meta.models],
         "n_frames": len(records),
         "n_excluded": excluded,
     }

@@ -1,0 +1,54 @@
+"""The perception profiles (`--profile` of `extract` and `predict`): which models run, and the option values they
+bring for the options not given on the command line.
+
+- `accurate`: the paper's models at torchvision's 800 px: Faster R-CNN ResNet-50 v2, Keypoint R-CNN, MTCNN +
+  Hopenet.
+- `fast`: the same kinds of model, smaller: the MobileNet detector, both detectors at a shorter side of 320 px.
+- `realtime`: ultralytics YOLO11n + YOLO11n-pose at 640 px (the longer side) and head pose read off the face
+  keypoints; needs the optional ultralytics package (AGPL-3.0). Its scores are YOLO's, so its thresholds differ.
+
+A store records its profile (`meta.config.profile`; a store from before profiles is `accurate`), a run folder the
+profile of the store it was trained on; `merge` refuses stores of two profiles and `predict` warns when a model
+meets detections of another profile than it was trained on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from handover_cli.errors import InputError
+
+DEFAULT_PROFILE = "accurate"
+PROFILES: dict[str, dict[str, Any]] = {
+    "accurate": {},
+    "fast": {"detector": "mobilenet", "min_size": 320, "max_size": 512},
+    "realtime": {"object_score": 0.5, "person_score": 0.5, "face_prob": 0.5, "max_size": 640},
+}
+# The options a profile's models do not take, and what to do instead.
+NOT_FOR_REALTIME = {
+    "detector_weights": "a fine-tuned Faster R-CNN; --profile realtime runs yolo11n",
+    "headpose_weights": "Hopenet's; --profile realtime reads head pose off the face keypoints",
+    "min_size": "--profile realtime letterboxes each frame to --max-size (its longer side); leave --min-size out",
+}
+
+
+def check_profile(profile: str) -> str:
+    if profile not in PROFILES:
+        raise InputError(f"--profile {profile}: unknown profile; choose one of {', '.join(PROFILES)}")
+    return profile
+
+
+def profile_options(profile: str, options: dict, given: set[str]) -> dict:
+    """`options` with the profile's value for every option the user did not give, and the profile itself."""
+    check_profile(profile)
+    return {
+        **options,
+        **{name: value for name, value in PROFILES[profile].items() if name not in given},
+        "profile": profile,
+    }
+
+
+def recorded_profile(config: Mapping[str, Any]) -> str:
+    """The profile a store's `meta.config` (or a run's record of it) names; stores from before profiles: accurate."""
+    return str(config.get("profile") or DEFAULT_PROFILE)

@@ -1,0 +1,250 @@
+"""`--profile realtime`'s object and keypoint models: ultralytics YOLO11n (COCO's 80 classes) and YOLO11n-pose
+(people with the 17 COCO keypoints), run by this module: letterboxed to `imgsz` (the longer side, padded to a
+multiple of 32), then each model's decoded output filtered by score and non-maximum suppression, in original pixels.
+
+The architectures come from the yaml files the optional `ultralytics` package ships (AGPL-3.0, installed with
+`pip install --no-deps`, see docs/perception.md); only its network modules are used, never its predictor, so it
+downloads, installs and prints nothing. A release `.pt` file is a pickle of the whole model: it is read with
+`torch.load(weights_only=True)`, allowing only the network classes the file names (torch.nn and ultralytics.nn
+modules, checked before loading), and only its tensors are kept: they are loaded strictly into the model built
+from the yaml.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import math
+import os
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+from torchvision.ops import batched_nms, box_convert
+
+from handover_cli.errors import InputError, MissingWeightsError, first_line
+from handover_cli.perception import weights
+from handover_cli.perception.base import NotLoadedError, check_image, check_precision, floats, inference
+from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
+from handover_cli.vocab import COCO_CATEGORIES
+
+ULTRALYTICS_VERSION = "8.4.190"
+INSTALL = f"pip install --no-deps ultralytics=={ULTRALYTICS_VERSION} pyyaml"
+YAML = {"yolo11n": "yolo11n.yaml", "yolo11n-pose": "yolo11n-pose.yaml"}
+# COCO's 80 detection classes in YOLO's order: torchvision's 91 ids without the background and the unused ids.
+YOLO_CLASSES = [name for name in COCO_CATEGORIES if name not in ("__background__", "N/A")]
+STRIDE = 32
+PAD_VALUE = 114  # ultralytics' letterbox grey
+NMS_IOU = 0.7  # ultralytics' default for prediction
+MAX_DETECTIONS = 100  # as torchvision's detectors keep
+# Globals a release file may name: network modules only (their classes are instantiated bare, then given state).
+ALLOWED_PREFIXES = ("torch.nn.modules.", "ultralytics.nn.")
+LOGIT_CLIP = 1e-6  # keypoint visibilities are stored as logits; 0 and 1 would be infinite
+
+
+def import_ultralytics():
+    """The ultralytics network modules, quietly (it logs on stdout, which is kept for machine-readable output)."""
+    os.environ.setdefault("YOLO_VERBOSE", "False")
+    os.environ.setdefault("YOLO_OFFLINE", "True")
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            return importlib.import_module("ultralytics.nn.tasks")
+    except ImportError as err:
+        raise InputError(
+            f"--profile realtime needs the optional ultralytics package (AGPL-3.0), which is not installed "
+            f"({first_line(err)}); run `{INSTALL}` (see docs/perception.md)"
+        ) from err
+
+
+def build_yolo(name: str, num_classes: int) -> nn.Module:
+    """The exact architecture of `name` from the yaml ultralytics ships, randomly initialised; nothing downloads."""
+    tasks = import_ultralytics()
+    kind = tasks.PoseModel if name.endswith("-pose") else tasks.DetectionModel
+    with contextlib.redirect_stdout(sys.stderr):
+        return kind(YAML[name], nc=num_classes, verbose=False)
+
+
+def _allowed_global(name: str):
+    module, _, attribute = name.rpartition(".")
+    if not name.startswith(ALLOWED_PREFIXES):
+        return None
+    try:
+        value = getattr(importlib.import_module(module), attribute)
+    except (ImportError, AttributeError):
+        return None
+    return value if isinstance(value, type) and issubclass(value, nn.Module) else None
+
+
+def read_yolo_state(path: Path, name: str) -> tuple[dict[str, torch.Tensor], int]:
+    """A release file's tensors (float32) and its number of classes, read as data (see the module's docstring)."""
+    import_ultralytics()
+    try:
+        names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception as err:  # a truncated or foreign file fails in many ways
+        raise InputError(f"{path}: cannot be read as {name} weights ({first_line(err)})") from err
+    allowed = {global_name: _allowed_global(global_name) for global_name in names}
+    refused = [global_name for global_name, value in allowed.items() if value is None]
+    if refused:
+        raise InputError(
+            f"{path}: not loaded: it names {refused[0]}, which is not a network module (only torch.nn and "
+            f"ultralytics.nn modules are allowed); fetch it again with `handover models fetch {name}`"
+        )
+    try:
+        with torch.serialization.safe_globals(list(allowed.values())):
+            data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise InputError(f"{path}: cannot be read as {name} weights ({first_line(err)})") from err
+    model = (data.get("ema") or data.get("model")) if isinstance(data, dict) else None
+    if not isinstance(model, nn.Module):
+        raise InputError(f"{path}: not {name} weights (expected an ultralytics checkpoint with a model)")
+    state = {key: value.float() for key, value in model.state_dict().items()}
+    return state, int(getattr(model, "yaml", {}).get("nc", 0) or len(getattr(model, "names", {}) or YOLO_CLASSES))
+
+
+def load_yolo(name: str, path: Path) -> nn.Module:
+    state, num_classes = read_yolo_state(path, name)
+    model = build_yolo(name, num_classes)
+    weights.load_strict(model, state, path, name)
+    return model
+
+
+def letterbox(images: list[np.ndarray], imgsz: int) -> tuple[torch.Tensor, list[float]]:
+    """The batch as one float tensor: each image scaled so its longer side is `imgsz`, placed top-left on grey,
+    padded to a common size that is a multiple of 32; and each image's scale."""
+    scales, resized = [], []
+    for image in images:
+        check_image(image)
+        height, width = image.shape[:2]
+        scale = imgsz / max(height, width)
+        size = (max(1, round(width * scale)), max(1, round(height * scale)))
+        resized.append(image if size == (width, height) else cv2.resize(image, size, interpolation=cv2.INTER_LINEAR))
+        scales.append(scale)
+    height = math.ceil(max(image.shape[0] for image in resized) / STRIDE) * STRIDE
+    width = math.ceil(max(image.shape[1] for image in resized) / STRIDE) * STRIDE
+    batch = np.full((len(images), height, width, 3), PAD_VALUE, dtype=np.uint8)
+    for index, image in enumerate(resized):
+        batch[index, : image.shape[0], : image.shape[1]] = image
+    return torch.from_numpy(batch).permute(0, 3, 1, 2).float().div_(255), scales
+
+
+def _clip(boxes: torch.Tensor, image: np.ndarray) -> torch.Tensor:
+    height, width = image.shape[:2]
+    boxes[:, 0::2] = boxes[:, 0::2].clamp(0, width)
+    boxes[:, 1::2] = boxes[:, 1::2].clamp(0, height)
+    return boxes
+
+
+class _Yolo:
+    """What the two YOLO modules share: weights, loading, the letterboxed forward pass."""
+
+    name: str
+    role: str
+
+    def __init__(self, imgsz: int = 640):
+        if imgsz < STRIDE:
+            raise InputError(f"--max-size {imgsz}: too small for YOLO; give at least {STRIDE}")
+        self.spec = weights.SPECS[self.name]
+        self.imgsz = int(imgsz)
+        self.model: nn.Module | None = None
+
+    def models(self) -> list[ModelInfo]:
+        return [ModelInfo(role=self.role, name=self.name, weights="ultralytics", weights_file=self.spec.file_name)]
+
+    def missing_weights(self) -> list[str]:
+        line = self.spec.missing_line()
+        return [line] if line else []
+
+    def load(self, device: torch.device, precision: str) -> None:
+        lines = self.missing_weights()
+        if lines:
+            raise MissingWeightsError(lines)
+        self.attach(load_yolo(self.name, self.spec.path()), device, precision)
+
+    def attach(self, model: nn.Module, device: torch.device, precision: str) -> None:
+        """Use an already built ultralytics model (also how tests plug in stand-ins): batch norms fused, eval."""
+        check_precision(precision)
+        with contextlib.redirect_stdout(sys.stderr):
+            model = model.fuse(verbose=False) if hasattr(model, "fuse") else model
+        self.model = model.eval().requires_grad_(False).to(device)
+        if precision != "fp32":
+            self.model.to(memory_format=torch.channels_last)
+        self.device, self.precision = device, precision
+
+    def forward(self, images: list[np.ndarray]) -> tuple[torch.Tensor, list[float]]:
+        """(batch, 4 box + classes (+ 51 keypoint) values, anchors) in letterboxed pixels, float32."""
+        if self.model is None:
+            raise NotLoadedError(f"{type(self).__name__}.load() must be called first")
+        batch, scales = letterbox(images, self.imgsz)
+        batch = batch.to(self.device)
+        if self.precision != "fp32":
+            batch = batch.contiguous(memory_format=torch.channels_last)
+        with inference(self.device, self.precision):
+            output = self.model(batch)
+        return (output[0] if isinstance(output, tuple) else output).float(), scales
+
+
+class YoloObjectDetector(_Yolo):
+    """YOLO11n: every detection of the chosen classes with score >= `score`, one class per box (its best)."""
+
+    name, role = "yolo11n", "object"
+
+    def __init__(self, classes: list[str], score: float = 0.5, imgsz: int = 640):
+        super().__init__(imgsz)
+        self.classes, self.score = list(classes), float(score)
+        self.wanted = torch.tensor([YOLO_CLASSES.index(name) for name in self.classes], dtype=torch.int64)
+
+    def __call__(self, images: list[np.ndarray]) -> list[ObjectDetection]:
+        if not images:
+            return []
+        output, scales = self.forward(images)
+        results = []
+        for image, scale, prediction in zip(images, scales, output, strict=True):
+            scores, labels = prediction[4:][self.wanted.to(prediction.device)].max(dim=0)
+            keep = scores >= self.score
+            boxes = box_convert(prediction[:4, keep].T, "cxcywh", "xyxy") / scale
+            scores, labels = scores[keep], self.wanted.to(labels.device)[labels[keep]]
+            kept = batched_nms(boxes, scores, labels, NMS_IOU)[:MAX_DETECTIONS]
+            results.append(
+                ObjectDetection(
+                    pred_boxes=floats(_clip(boxes[kept], image)),
+                    scores=floats(scores[kept]),
+                    labels=[YOLO_CLASSES[i] for i in labels[kept].tolist()],
+                )
+            )
+        return results
+
+
+class YoloPoseDetector(_Yolo):
+    """YOLO11n-pose: every person with score >= `score`, keypoints as [x, y, logit of YOLO's visibility]."""
+
+    name, role = "yolo11n-pose", "keypoints"
+
+    def __init__(self, score: float = 0.5, imgsz: int = 640):
+        super().__init__(imgsz)
+        self.score = float(score)
+
+    def __call__(self, images: list[np.ndarray]) -> list[KeypointDetection]:
+        if not images:
+            return []
+        output, scales = self.forward(images)
+        results = []
+        for image, scale, prediction in zip(images, scales, output, strict=True):
+            scores = prediction[4]
+            keep = scores >= self.score
+            boxes = box_convert(prediction[:4, keep].T, "cxcywh", "xyxy") / scale
+            scores, points = scores[keep], prediction[5:, keep].T.reshape(-1, 17, 3)
+            kept = batched_nms(boxes, scores, torch.zeros_like(scores, dtype=torch.int64), NMS_IOU)[:MAX_DETECTIONS]
+            points = points[kept]
+            xy = points[..., :2] / scale
+            visible = torch.logit(points[..., 2], eps=LOGIT_CLIP)
+            results.append(
+                KeypointDetection(
+                    pred_boxes=floats(_clip(boxes[kept], image)),
+                    scores=floats(scores[kept]),
+                    pred_keypoints=floats(torch.cat([xy, visible[..., None]], dim=2)),
+                )
+            )
+        return results

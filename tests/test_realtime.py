@@ -1,0 +1,301 @@
+"""`--profile realtime`: the YOLO modules through the production loading path on stand-ins, their safe loading,
+head pose from face keypoints, and how stores, runs, merge and predict keep profiles apart."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from standin_weights import calibrate_yolo, save_yolo, scene, yolo_available
+
+from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.devices import CpuFeatures
+from handover_cli.errors import InputError
+from handover_cli.perception import build_modules, weights
+from handover_cli.perception.keypoint_headpose import KeypointHeadPose, head_angles
+from handover_cli.schemas import KeypointDetection, load_feature_store
+
+needs_yolo = pytest.mark.skipif(not yolo_available(), reason="the optional ultralytics package is not installed")
+CPU = torch.device("cpu")
+
+
+@pytest.fixture(scope="module")
+def calibrated_yolo(tmp_path_factory):
+    """YOLO stand-ins (as the session's) calibrated on `scene()`: 2 apples and 2 people pass 0.5."""
+    from standin_weights import write_standin_weights
+
+    standin = write_standin_weights(tmp_path_factory.mktemp("yolo") / "torch_home")
+    if "yolo11n" not in standin.files:
+        pytest.skip("the optional ultralytics package is not installed")
+    from handover_cli.perception.yolo import YOLO_CLASSES
+
+    calibrate_yolo(standin.files["yolo11n"], "yolo11n", [scene()], YOLO_CLASSES.index("apple"), 2, 0.5, 640)
+    calibrate_yolo(standin.files["yolo11n-pose"], "yolo11n-pose", [scene()], 0, 2, 0.5, 640)
+    return standin
+
+
+@pytest.fixture
+def realtime_home(calibrated_yolo, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(calibrated_yolo.torch_home))
+    return calibrated_yolo
+
+
+def realtime_modules(**options):
+    modules = build_modules(profile="realtime", object_score=0.5, person_score=0.5, face_prob=0.5, **options)
+    for module in modules.values():
+        module.load(CPU, "fp32")
+    return modules
+
+
+# --- the modules ---------------------------------------------------------------------------------
+
+
+@needs_yolo
+def test_calibrated_stand_ins_give_the_frame_its_people_objects_and_faces(realtime_home):
+    modules = realtime_modules(max_size=640)
+    image = scene()
+    (objects,), (people,) = modules["object"]([image]), modules["keypoints"]([image])
+    (faces,) = modules["headpose"].from_keypoints([people])
+    assert (len(objects.pred_boxes), len(people.pred_boxes), len(faces)) == (2, 2, 2)
+    assert set(objects.labels) == {"apple"}
+    for box in objects.pred_boxes + people.pred_boxes:
+        assert 0 <= box[0] <= box[2] <= 640 and 0 <= box[1] <= box[3] <= 480
+    assert all(len(person) == 17 for person in people.pred_keypoints)
+
+
+@needs_yolo
+def test_a_batch_of_other_sizes_is_each_in_its_own_pixels(realtime_home):
+    modules = realtime_modules(max_size=640)
+    small = np.ascontiguousarray(scene()[::2, ::2])  # 320x240: scaled up to 640 inside
+    together = modules["keypoints"]([scene(), small])
+    alone = modules["keypoints"]([small])
+    assert len(together) == 2
+    for a, b in zip(together[1].pred_boxes, alone[0].pred_boxes, strict=True):
+        assert max(abs(x - y) for x, y in zip(a, b, strict=True)) < 0.5
+        assert a[2] <= 320 and a[3] <= 240
+
+
+@needs_yolo
+def test_release_files_load_as_data_only(tmp_path, realtime_home):
+    from handover_cli.perception.yolo import build_yolo, read_yolo_state
+
+    model = build_yolo("yolo11n-pose", 1)
+    good = tmp_path / "good.pt"
+    save_yolo(model, good)
+    state, classes = read_yolo_state(good, "yolo11n-pose")
+    assert classes == 1 and all(value.dtype == torch.float32 for value in state.values())
+    hostile = tmp_path / "hostile.pt"
+    torch.save({"model": model, "args": argparse.Namespace(imgsz=640)}, hostile)
+    with pytest.raises(InputError) as err:
+        read_yolo_state(hostile, "yolo11n-pose")
+    assert str(err.value) == (
+        f"{hostile}: not loaded: it names argparse.Namespace, which is not a network module (only torch.nn and "
+        "ultralytics.nn modules are allowed); fetch it again with `handover models fetch yolo11n-pose`"
+    )
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match=r"broken.pt: cannot be read as yolo11n-pose weights"):
+        read_yolo_state(broken, "yolo11n-pose")
+
+
+def test_without_ultralytics_one_line_says_how_to_install_it(monkeypatch):
+    from handover_cli.perception import yolo
+
+    def missing(name, *args, **kwargs):
+        raise ImportError(f"No module named {name!r}")
+
+    monkeypatch.setattr(yolo.importlib, "import_module", missing)
+    with pytest.raises(InputError) as err:
+        yolo.import_ultralytics()
+    assert str(err.value) == (
+        "--profile realtime needs the optional ultralytics package (AGPL-3.0), which is not installed (No module "
+        "named 'ultralytics.nn.tasks'); run `pip install --no-deps ultralytics==8.4.190 pyyaml` "
+        "(see docs/perception.md)"
+    )
+
+
+# --- head pose from the face keypoints -----------------------------------------------------------------
+
+
+def person(nose, left_eye, right_eye, left_ear=None, right_ear=None, visible=5.0):
+    points = [[*nose, visible], [*left_eye, visible], [*right_eye, visible]]
+    points += [[*(ear or (0, 0)), visible if ear else -5.0] for ear in (left_ear, right_ear)]
+    return points + [[0.0, 0.0, -5.0]] * 12
+
+
+def test_a_frontal_face_looks_straight_ahead():
+    # The person's left eye is on the picture's right; the nose 0.6 eye distances below the eyes.
+    yaw, pitch, roll, score = head_angles(person((100, 112), (110, 100), (90, 100), (125, 102), (75, 102)), 0.5)
+    assert (round(yaw, 6), round(pitch, 6), round(roll, 6)) == (0, 0, 0)
+    assert score == pytest.approx(1 / (1 + math.exp(-5)))
+
+
+def test_turning_tilting_and_nodding_move_their_own_angle():
+    turned = head_angles(person((115, 106), (110, 100), (90, 100), (125, 102), (75, 102)), 0.5)
+    assert turned[0] == pytest.approx(math.degrees(math.asin(0.6)))  # nose at 80 % of the way between the ears
+    tilted = head_angles(person((100, 106), (110, 110), (90, 100)), 0.5)
+    assert tilted[2] == pytest.approx(math.degrees(math.atan2(10, 20)))
+    down = head_angles(person((100, 118), (110, 100), (90, 100)), 0.5)  # the nose lower than a frontal face's
+    up = head_angles(person((100, 106), (110, 100), (90, 100)), 0.5)
+    assert down[1] == pytest.approx(-math.degrees(math.atan(0.5))) == -up[1]
+
+
+def test_no_face_without_a_visible_nose_and_eyes():
+    hidden_nose = person((100, 106), (110, 100), (90, 100))
+    hidden_nose[0][2] = -3.0
+    assert head_angles(hidden_nose, 0.5) is None
+    assert head_angles(person((100, 106), (100, 100), (100, 100)), 0.5) is None  # eyes in one place
+    people = KeypointDetection(pred_boxes=[[0, 0, 200, 300]], scores=[0.9], pred_keypoints=[hidden_nose])
+    assert KeypointHeadPose(0.5).from_keypoints([people, KeypointDetection()]) == [[], []]
+
+
+coordinate = st.floats(-1e4, 1e4, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(coordinate, coordinate, st.floats(-50, 50)), min_size=17, max_size=17))
+def test_angles_are_finite_and_bounded_for_any_keypoints(points):
+    found = head_angles([list(point) for point in points], 0.5)
+    if found is not None:
+        yaw, pitch, roll, score = found
+        assert all(math.isfinite(value) for value in found)
+        assert abs(yaw) <= 90 and abs(pitch) <= 90 and abs(roll) <= 180 and 0.5 <= score <= 1
+
+
+# --- the profile through extract, merge, train and predict ------------------------------------------
+
+
+def frames_folder(tmp_path, count=2):
+    from PIL import Image
+
+    folder = tmp_path / "frames" / "clip"
+    folder.mkdir(parents=True)
+    for i in range(count):
+        Image.fromarray(scene(shift=4 * i)).save(folder / f"clip_{i:06d}.png")
+    return tmp_path / "frames"
+
+
+@needs_yolo
+def test_extract_realtime_records_its_profile_and_models(cli, tmp_path, realtime_home):
+    result = cli("-q", "extract", frames_folder(tmp_path), "-o", tmp_path / "rt.json", "--profile", "realtime")
+    assert result.exit_code == 0, result.stderr
+    store = load_feature_store(tmp_path / "rt.json")
+    assert store.meta.config["profile"] == "realtime"
+    assert store.meta.config["object_score"] == store.meta.config["person_score"] == 0.5
+    assert [(m.role, m.name) for m in store.meta.models] == [
+        ("object", "yolo11n"),
+        ("keypoints", "yolo11n-pose"),
+        ("headpose", "keypoint-geometry"),
+    ]
+    record = store.frames[0]
+    assert len(record.keypoint_detection.pred_boxes) == 2 and len(record.head_pose_estimation.predictions) == 2
+    assert record.head_pose_estimation.selected is not None
+
+
+def test_extract_realtime_without_its_weights_names_them(cli, tmp_path):
+    result = cli("extract", frames_folder(tmp_path, 1), "-o", tmp_path / "rt.json", "--profile", "realtime")
+    assert result.exit_code == 3
+    lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    folder = weights.checkpoints_dir()
+    assert lines == [
+        f"error: yolo11n.pt (yolo11n) is missing: copy it to {folder / 'yolo11n.pt'}, or run `handover models fetch "
+        "yolo11n` on a machine with network",
+        f"error: yolo11n-pose.pt (yolo11n-pose) is missing: copy it to {folder / 'yolo11n-pose.pt'}, or run "
+        "`handover models fetch yolo11n-pose` on a machine with network",
+    ]
+
+
+@pytest.mark.parametrize(
+    "option,line",
+    [
+        (
+            ("--detector-weights", "ft.pt"),
+            "error: --detector-weights: not with --profile realtime (a fine-tuned Faster R-CNN; --profile realtime "
+            "runs yolo11n)\n",
+        ),
+        (
+            ("--headpose-weights", "h.pkl"),
+            "error: --headpose-weights: not with --profile realtime (Hopenet's; --profile realtime reads head pose "
+            "off the face keypoints)\n",
+        ),
+        (
+            ("--min-size", "320"),
+            "error: --min-size: not with --profile realtime (--profile realtime letterboxes each frame to "
+            "--max-size (its longer side); leave --min-size out)\n",
+        ),
+        (("--detector", "mobilenet"), "error: --detector mobilenet: not with --profile realtime (it runs yolo11n)\n"),
+    ],
+)
+def test_options_realtime_does_not_take_are_one_line(cli, tmp_path, option, line):
+    result = cli("extract", tmp_path, "-o", tmp_path / "rt.json", "--profile", "realtime", *option)
+    assert (result.exit_code, result.stderr) == (1, line)
+
+
+def profiled_store(path, profile: str | None, seed=0):
+    store = synthetic_store(4, 12, seed=seed)
+    if profile is not None:
+        store.meta.config["profile"] = profile
+    return write_store(store, path)
+
+
+def test_merge_refuses_stores_of_two_profiles(cli, tmp_path):
+    a = profiled_store(tmp_path / "a.json", None)
+    b = profiled_store(tmp_path / "b.json", "realtime", seed=1)
+    result = cli("merge", a, b, "-o", tmp_path / "all.json")
+    assert result.exit_code == 1
+    assert result.stderr == (
+        f"error: {b}: made with another perception profile (realtime vs accurate) than {a}; "
+        "merge only the parts of one run\n"
+    )
+
+
+def test_predict_warns_once_when_detections_of_another_profile_meet_the_model(cli, tmp_path):
+    trained = profiled_store(tmp_path / "accurate.json", None)
+    assert cli("-q", "train", trained, "-o", tmp_path / "run", "--method", "logreg").exit_code == 0
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())["meta"]["config"]
+    assert recorded["profile"] == "accurate" and recorded["perception_models"] == []
+    other = profiled_store(tmp_path / "rt.json", "realtime", seed=1)
+    result = cli("predict", other, "--model", tmp_path / "run", "-o", tmp_path / "p.jsonl")
+    assert result.exit_code == 0
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    assert warnings == [
+        f"warning: {other} has detections of --profile realtime but the model was trained on --profile accurate "
+        "detections; predictions may be unreliable (extract the training store with --profile realtime and "
+        "train again)"
+    ]
+    same = cli("predict", trained, "--model", tmp_path / "run", "-o", tmp_path / "q.jsonl")
+    assert "warning:" not in same.stderr
+
+
+# --- what --precision auto says about the CPU ----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "features,fast,line",
+    [
+        (CpuFeatures("AVX512", True, True, None), True, "AVX512 with AMX-BF16, AVX512-BF16"),
+        (CpuFeatures("AVX2", False, False, None), False, "AVX2 (no native bf16)"),
+        (CpuFeatures("AVX512", False, True, None), True, "AVX512 with AVX512-BF16"),
+        (
+            CpuFeatures("AVX512", True, True, "AVX2"),
+            False,
+            "AVX512 (limited by ONEDNN_MAX_CPU_ISA=AVX2; the hardware has AMX-BF16, AVX512-BF16)",
+        ),
+    ],
+)
+def test_cpu_features_say_what_torch_uses(monkeypatch, features, fast, line):
+    monkeypatch.delenv("ATEN_CPU_CAPABILITY", raising=False)
+    assert (features.fast_bf16, features.line()) == (fast, line)
+
+
+def test_a_lowered_torch_capability_means_no_bf16(monkeypatch):
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx2")
+    features = CpuFeatures("AVX2", True, True, None)
+    assert not features.fast_bf16
+    assert features.line() == "AVX2 (limited by ATEN_CPU_CAPABILITY=avx2; the hardware has AMX-BF16, AVX512-BF16)"
