@@ -1,11 +1,13 @@
 """`extract` locally and on a local Ray with 1 and 2 workers, on the same frames and the same cores.
 
-Stand-in weights (random, the exact architectures; tests/standin_weights.py) are written to a temporary
-TORCH_HOME, so no download is needed and the cost per frame is the real models'. The local run uses every
-core in one process; Ray gets the same cores (`ray.init(num_cpus=cores)`), as one worker with all of them or
+Stand-in weights (the exact architectures, real file names; the one calibrated helper, tests/standin_weights.py)
+are written to a temporary TORCH_HOME and set on the clip's first and last frames so that about 2 people and 2
+apples pass (the counts seen are printed): no download is needed and the cost per frame is the real models'. By
+default the `fast` profile runs, so the three runs take minutes on any CPU. The local run uses every core in one
+process; Ray gets the same cores (`ray.init(num_cpus=cores)`), as one worker with all of them or
 as two with half each. Ray's start is timed apart: a cluster pays it once, not per command.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/extract_scale.py [--frames 24] [--size 640x480]
+    .venv/bin/python benchmarks/extract_scale.py [--frames 8] [--size 640x480] [--precision auto]
 
 Each result is one line: `<run>: wall S s, F frames/s, overhead +P % vs local` (overhead of wall time).
 """
@@ -21,17 +23,17 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
-from standins import load_standin_helper
+from standins import cpu_line, detection_counts, load_standin_helper
 
 
-def make_frames(folder: Path, count: int, width: int, height: int) -> Path:
+def make_frames(folder: Path, count: int, width: int, height: int, helper) -> tuple[Path, list[np.ndarray]]:
+    """A clip of one scene, the astronaut moving 4 px a frame; and its first and last frames."""
     clip = folder / "frames" / "clip"
     clip.mkdir(parents=True)
-    rng = np.random.default_rng(0)
-    for i in range(count):
-        pixels = rng.integers(0, 256, (height // 8, width // 8, 3), dtype=np.uint8)
-        Image.fromarray(pixels).resize((width, height)).save(clip / f"clip_{i:06d}.png")
-    return folder / "frames"
+    frames = [helper.scene(width, height, shift=4 * i) for i in range(count)]
+    for i, rgb in enumerate(frames):
+        Image.fromarray(rgb).save(clip / f"clip_{i:06d}.png")
+    return folder / "frames", [frames[0], frames[-1]]
 
 
 def line(name: str, wall: float, frames: int, local: float | None) -> str:
@@ -41,32 +43,40 @@ def line(name: str, wall: float, frames: int, local: float | None) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=24)
+    parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--size", default="640x480", help="frame size WxH")
     parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--profile", default="fast", help="perception profile (fast keeps the run in minutes)")
+    parser.add_argument("--precision", default="auto")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     work = Path(tempfile.mkdtemp(prefix="extract_scale_"))
-    standins = load_standin_helper().write_standin_weights(work / "torch_home")
+    helper = load_standin_helper()
+    frames, ends = make_frames(work, args.frames, width, height, helper)
+    standins = helper.calibrated_standins(work / "torch_home", ends)
     os.environ["TORCH_HOME"] = str(standins.torch_home)
     os.environ["HANDOVER_HOPENET_WEIGHTS"] = str(standins.hopenet)
-    frames = make_frames(work, args.frames, width, height)
 
     import ray
-    import torch
 
+    from handover_cli.perception.profiles import profile_options
     from handover_cli.schemas import load_feature_store
     from handover_cli.stages.extract import extract
-    from handover_cli.stages.extract_config import ExtractConfig
+    from handover_cli.stages.extract_config import extract_config
     from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
 
     cores = os.cpu_count() or 1
-    config = ExtractConfig(device="cpu", precision="fp32", batch_size=args.batch_size)
-    print(f"{args.frames} frames {width}x{height}, {cores} cores, torch {torch.__version__}, ray {ray.__version__}")
+    chosen = {"device": "cpu", "precision": args.precision, "batch_size": args.batch_size}
+    config = extract_config(**profile_options(args.profile, chosen, set(chosen)))
+    print(f"{args.frames} frames {width}x{height}, profile {args.profile}, {cores} cores, ray {ray.__version__}")
+    print(cpu_line())
     started = time.perf_counter()
     extract([frames], work / "local.json", config)
     local = time.perf_counter() - started
-    print(line("local", local, args.frames, None))
+    print(
+        line("local", local, args.frames, None)
+        + f"; detections per frame: {detection_counts(load_feature_store(work / 'local.json').frames)}"
+    )
 
     started = time.perf_counter()
     ray.init(num_cpus=cores, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)

@@ -4,17 +4,18 @@
     default construction (box_score_thresh=0.05) and filtered to the paper's thresholds afterwards;
 (b) `extract` with its best settings for this machine (precision `auto`, batches, decoding threads).
 Then, on the first --check-frames frames, the fp32 optimised path is compared with the naive loop (it must
-select the same detections) and bf16 with fp32 (keypoints in px, angles in degrees).
+select the same detections) and, where `auto` chose bf16, bf16 with fp32 (keypoints in px, angles in degrees).
 
-Stand-in weights (random, the exact architectures) are written to a temporary TORCH_HOME: speed does not
-depend on the values, except through how many detections pass the thresholds, because the keypoint head runs
-once per kept person. So the stand-ins' classification heads are biased (calibrated on the first frame) to
-let a realistic few people and objects pass 0.85; the counts actually seen are printed. MTCNN uses its real
-weights (they ship with facenet-pytorch) and finds the face of the astronaut pasted into every frame.
+Stand-in weights (the exact architectures, the real file names) come from the one calibrated helper
+(tests/standin_weights.py): speed does not depend on the weights' values except through how many detections pass
+the thresholds (the keypoint head runs once per kept person), so the classification heads are set on the clip's
+first and last frames to pass about 2 people and 2 apples at 0.85 (and about 8 people at torchvision's 0.05, which
+the naive loop's keypoint head runs on); the counts actually seen are printed. MTCNN has its real weights and
+finds the astronaut's face pasted into every frame. The CPU line says what torch used (AVX2, AVX-512, AMX).
 
-    .venv/bin/python benchmarks/extract_speed.py [--frames 6] [--check-frames 2]
+    .venv/bin/python benchmarks/extract_speed.py [--frames 3] [--check-frames 1]
 
-The last line is `speedup X.XX` (naive seconds per frame / extract seconds per frame).
+The last line is `speedup X.XX` (naive seconds per frame / extract seconds per frame, one run).
 """
 
 from __future__ import annotations
@@ -32,109 +33,26 @@ from pathlib import Path
 import numpy as np
 import torch
 from PIL import Image
-from standins import load_standin_helper
+from standins import cpu_line, load_standin_helper
 
-ROOT = Path(__file__).resolve().parents[1]
-ASTRONAUT = ROOT.parent / "shared" / "fixtures" / "astronaut.png"
 APPLE = "apple"
-PERSON_LABEL = 1
-# How many box-head proposals of the calibration frame should score >= 0.85 (and >= 0.05 for people),
-# before non-maximum suppression; the detections left after it are printed.
-OBJECT_PROPOSALS_PASSING = 12
-PERSON_PROPOSALS_PASSING = 12
-PERSON_PROPOSALS_ABOVE_DEFAULT = 60
-THRESHOLD, DEFAULT_THRESHOLD = 0.85, 0.05
+THRESHOLD = 0.85
 FACE_PROB = 0.95
-
-
-def logit(p: float) -> float:
-    return math.log(p / (1 - p))
 
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-# --- frames --------------------------------------------------------------------------------------
-
-
-def make_frames(folder: Path, count: int) -> list[Path]:
-    """640x480 frames: a smooth coloured background with noise and the astronaut (a real face) pasted in."""
-    rng = np.random.default_rng(0)
-    face = Image.open(ASTRONAUT).convert("RGB").resize((300, 300)) if ASTRONAUT.exists() else None
-    ys, xs = np.mgrid[0:480, 0:640]
+def make_frames(folder: Path, count: int, helper) -> list[Path]:
+    """A 640x480 clip: one scene, the astronaut (a real face) moving 4 px a frame; the first is the warm-up."""
     paths = []
     for i in range(count):
-        base = np.stack([xs / 640 * 200, ys / 480 * 200, np.full_like(xs, 40 + 10 * i)], axis=2)
-        pixels = np.clip(base + rng.normal(0, 12, base.shape), 0, 255).astype(np.uint8)
-        image = Image.fromarray(pixels)
-        if face is not None:
-            image.paste(face, (40 + 35 * i, 90))
         path = folder / ("warmup" if i == 0 else "bench") / f"bench_{i:06d}.png"
         path.parent.mkdir(parents=True, exist_ok=True)
-        image.save(path)
+        Image.fromarray(helper.scene(shift=4 * i)).save(path)
         paths.append(path)
     return paths
-
-
-# --- stand-in weights with calibrated classification heads ---------------------------------------
-
-
-def box_logits(model: torch.nn.Module, image: np.ndarray) -> torch.Tensor:
-    captured = []
-    hook = model.roi_heads.box_predictor.register_forward_hook(lambda m, i, out: captured.append(out[0].detach()))
-    # bf16 is close enough to place the thresholds, and several times faster on CPUs with AMX.
-    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
-        model([torch.from_numpy(image).permute(2, 0, 1).float() / 255])
-    hook.remove()
-    return captured[0].float()
-
-
-def calibrate_detector(path: Path, spec, image: np.ndarray, label: int, passing: int, above_default: int | None):
-    """Rewrite the stand-in so that `passing` proposals of `image` score >= 0.85 for `label` (and, if given,
-    `above_default` score >= 0.05), by scaling and shifting that class's logit."""
-    state = torch.load(path, weights_only=True)
-    model = spec.build()
-    model.load_state_dict(state)
-    model.eval()
-    logits = box_logits(model, image)
-    others = torch.cat([logits[:, :label], logits[:, label + 1 :]], dim=1).logsumexp(dim=1)
-    margin = (logits[:, label] - others).sort(descending=True).values
-    if above_default is None:
-        scale, shift = 1.0, logit(THRESHOLD) - float(margin[passing - 1]) + 1e-3
-    else:
-        high, low = float(margin[passing - 1]), float(margin[above_default - 1])
-        scale = (logit(THRESHOLD) - logit(DEFAULT_THRESHOLD)) / max(high - low, 1e-6)
-        shift = logit(THRESHOLD) - scale * high + 1e-3
-    # The label's logit becomes others + scale * margin + shift, to first order: scale its row, shift its bias.
-    weight, bias = "roi_heads.box_predictor.cls_score.weight", "roi_heads.box_predictor.cls_score.bias"
-    state[weight][label] *= scale
-    state[bias][label] = state[bias][label] * scale + shift + (1 - scale) * float(others.mean())
-    torch.save(state, path)
-
-
-def write_weights(torch_home: Path, image: np.ndarray) -> None:
-    standin = load_standin_helper().write_standin_weights(torch_home)
-    from handover_cli.perception import weights
-    from handover_cli.vocab import COCO_CATEGORIES
-
-    calibrate_detector(
-        standin.files["fasterrcnn_resnet50_fpn_v2"],
-        weights.SPECS["fasterrcnn_resnet50_fpn_v2"],
-        image,
-        COCO_CATEGORIES.index(APPLE),
-        OBJECT_PROPOSALS_PASSING,
-        None,
-    )
-    calibrate_detector(
-        standin.files["keypointrcnn_resnet50_fpn"],
-        weights.SPECS["keypointrcnn_resnet50_fpn"],
-        image,
-        PERSON_LABEL,
-        PERSON_PROPOSALS_PASSING,
-        PERSON_PROPOSALS_ABOVE_DEFAULT,
-    )
-    os.environ["HANDOVER_HOPENET_WEIGHTS"] = str(standin.hopenet)
 
 
 class Timed:
@@ -304,8 +222,8 @@ def bf16_changes(fp32_records, bf16_records) -> dict[str, float | int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=6)
-    parser.add_argument("--check-frames", type=int, default=2, help="frames for the fp32/bf16 comparisons")
+    parser.add_argument("--frames", type=int, default=3)
+    parser.add_argument("--check-frames", type=int, default=1, help="frames for the fp32/bf16 comparisons")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
@@ -323,22 +241,17 @@ def run(args: argparse.Namespace, work: Path, began: float) -> None:
     from handover_cli.stages.extract import default_modules, extract, iter_extract
     from handover_cli.stages.extract_config import ExtractConfig, resolve_precision
 
-    os.environ["TORCH_HOME"] = str(work / "torch_home")
+    helper = load_standin_helper()
     torch.manual_seed(0)
-    paths = make_frames(work / "frames", args.frames + 1)
+    paths = make_frames(work / "frames", args.frames + 1, helper)
     warmup, paths = paths[0], paths[1:]
-    print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU capability "
-        f"{torch.backends.cpu.get_cpu_capability()}; {len(paths)} frames of 640x480",
-        flush=True,
-    )
+    print(f"{cpu_line()}; {len(paths)} frames of 640x480", flush=True)
     started = time.perf_counter()
-    write_weights(work / "torch_home", np.array(Image.open(paths[0]).convert("RGB")))
-    print(
-        f"stand-in weights written and calibrated in {time.perf_counter() - started:.1f} s "
-        "(classification heads biased so a few people/apples pass 0.85)",
-        flush=True,
-    )
+    clip = [np.array(Image.open(path).convert("RGB")) for path in (paths[0], paths[-1])]
+    standins = helper.calibrated_standins(work / "torch_home", clip)
+    os.environ["TORCH_HOME"] = str(standins.torch_home)
+    os.environ["HANDOVER_HOPENET_WEIGHTS"] = str(standins.hopenet)
+    print(f"stand-in weights written and calibrated in {time.perf_counter() - started:.1f} s", flush=True)
 
     naive = Naive()
     naive(warmup)
@@ -375,8 +288,11 @@ def run(args: argparse.Namespace, work: Path, began: float) -> None:
     best_records = load_feature_store(work / "feats.json").frames
 
     check = paths[: args.check_frames]
-    fp32 = ExtractConfig(device="cpu", precision="fp32", batch_size=args.batch_size, workers=args.workers)
-    fp32_records: list[FrameRecord] = [r for r, _ in iter_extract(check, fp32, base_dir=work)]
+    if precision == "fp32":  # (b) ran in fp32 already
+        fp32_records: list[FrameRecord] = best_records[: len(check)]
+    else:
+        fp32 = ExtractConfig(device="cpu", precision="fp32", batch_size=args.batch_size, workers=args.workers)
+        fp32_records = [r for r, _ in iter_extract(check, fp32, base_dir=work)]
     verdicts = [same_detections(n, r) for n, r in zip(naive_results, fp32_records, strict=False)]
     same = all(ok for ok, _ in verdicts)
     print(

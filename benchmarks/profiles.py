@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from standins import cpu_line, load_standin_helper
+from standins import Camera, cpu_line, load_standin_helper
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -115,28 +115,6 @@ class _Timed:
         return self.stages._timed(self.role, self.module.from_keypoints, people)
 
 
-class Camera:
-    """The clip as a 30-fps camera for `seconds`: read blocks until the next frame is due (decoding it)."""
-
-    label, name, kind, paced = "benchmark camera", "bench", "file", True
-
-    def __init__(self, frames: list[bytes], seconds: float, fps: float = 30.0):
-        self.frames, self.fps, self.count = frames, fps, int(seconds * fps)
-        self.index, self.started = 0, None
-
-    def read(self):
-        self.started = time.monotonic() if self.started is None else self.started
-        if self.index >= self.count:
-            return None
-        time.sleep(max(0.0, self.started + self.index / self.fps - time.monotonic()))
-        image = cv2.imdecode(np.frombuffer(self.frames[self.index % len(self.frames)], np.uint8), cv2.IMREAD_COLOR)
-        self.index += 1
-        return image
-
-    def close(self) -> None:
-        pass
-
-
 def classifier(work: Path) -> Path:
     """A real feature model (the default method, hgb on geometry) trained on a small synthetic store."""
     store = write_store(synthetic_store(6, 40, seed=0), work / "synthetic.json")
@@ -164,7 +142,8 @@ def measure(profile: str, frames: list[bytes], run_dir: Path, args: argparse.Nam
     counts = np.array(stages.counts)
     live_seconds = max(args.live_seconds, min(3 * seconds / count, args.budget))
     live = PredictSession(load_model(run_dir), PredictConfig(model=run_dir, features=False), io.StringIO(), None)
-    summary = run_live(Camera(frames, live_seconds), live, stages.perceive, LiveOptions(stall_timeout=60))
+    camera = Camera(frames, live_seconds, decode=lambda data: cv2.imdecode(np.frombuffer(data, np.uint8), 1))
+    summary = run_live(camera, live, stages.perceive, LiveOptions(stall_timeout=60))
     latencies = np.array(summary.latencies) if summary.latencies else np.zeros(1)
     return {
         "profile": profile,
@@ -226,8 +205,8 @@ def main() -> None:
             results.append(measure(profile, frames, run_dir, args))
             print(f"{profile}: {results[-1]['models']} (loaded in {results[-1]['load_s']:.1f} s)", flush=True)
         print(
-            "\n| profile | precision | s/frame: " + " | ".join(STAGES) + " | s/frame end to end | CPU s/frame | fps | live fps "
-            "| latency p50 s | p95 s | objects/frame | people/frame | faces/frame | frames |"
+            "\n| profile | precision | s/frame: " + " | ".join(STAGES) + " | s/frame end to end | CPU s/frame | fps "
+            "| live fps | latency p50 s | p95 s | objects/frame | people/frame | faces/frame | frames |"
         )
         print("|" + " --- |" * (len(STAGES) + 13))
         for result in results:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import ModuleType
 
@@ -29,3 +31,40 @@ def cpu_line() -> str:
     from handover_cli.devices import cpu_features
 
     return f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU {cpu_features().line()}"
+
+
+def detection_counts(records) -> str:
+    """What the calibrated stand-ins let through, per frame: `objects [2, 3], people [2], faces [1]` (the distinct
+    counts seen over `records`, FrameRecords)."""
+    found = [
+        (
+            len(r.object_detection.pred_boxes),
+            len(r.keypoint_detection.pred_boxes),
+            len(r.head_pose_estimation.predictions),
+        )
+        for r in records
+    ]
+    return ", ".join(f"{name} {sorted({c[i] for c in found})}" for i, name in enumerate(("objects", "people", "faces")))
+
+
+class Camera:
+    """`frames` (repeated) as a 30-fps camera for `seconds`: read blocks until the next frame is due, then hands
+    it over (through `decode`, when given: a camera or a video file decodes each frame), then the source ends."""
+
+    label, name, kind, paced = "benchmark camera", "bench", "file", True
+
+    def __init__(self, frames: Sequence, seconds: float, fps: float = 30.0, decode: Callable | None = None):
+        self.frames, self.fps, self.count, self.decode = frames, fps, int(seconds * fps), decode
+        self.index, self.started = 0, None
+
+    def read(self):
+        self.started = time.monotonic() if self.started is None else self.started
+        if self.index >= self.count:
+            return None
+        time.sleep(max(0.0, self.started + self.index / self.fps - time.monotonic()))
+        frame = self.frames[self.index % len(self.frames)]
+        self.index += 1
+        return self.decode(frame) if self.decode is not None else frame
+
+    def close(self) -> None:
+        pass

@@ -33,8 +33,11 @@ ROOT = Path(__file__).resolve().parents[1]
 ASTRONAUT = ROOT.parent / "shared" / "fixtures" / "astronaut.png"
 CALIBRATION_SIDE = 320
 PERSON_LABEL = 1
-# Torchvision's box-head NMS threshold; YOLO's is perception.yolo.NMS_IOU.
+# Torchvision's box-head NMS threshold (YOLO's is perception.yolo.NMS_IOU) and default score threshold; how many
+# people a real Keypoint R-CNN keeps at that default on a frame of one or two people, about.
 BOX_NMS = 0.5
+TORCHVISION_DEFAULT = 0.05
+LOOSE_PEOPLE = 8
 # The release layout of an ultralytics checkpoint (what its `strip_optimizer` leaves), for the YOLO stand-ins.
 YOLO_RELEASE_KEYS = {"epoch": -1, "best_fitness": None, "ema": None, "updates": None, "optimizer": None}
 VISIBLE_LOGIT = 4.0
@@ -199,17 +202,47 @@ def _box_head(model: torch.nn.Module, image: np.ndarray, label: int) -> tuple[to
 
 
 def _spread_and_shift(
-    frames: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]], iou: float, wanted: int, threshold: float
+    frames: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+    iou: float,
+    wanted: int,
+    threshold: float,
+    loose: tuple[float, int] | None = None,
 ) -> tuple[float, float]:
-    """(k, b) such that the scores sigmoid(k * value + b - others) of each frame's proposals (value, others,
-    box) spread over SPREAD logits, and `wanted` boxes per frame pass `threshold` after NMS."""
-    k = SPREAD / max(float(torch.cat([values for values, _, _ in frames]).std()), 1e-6)
-    scaled = [(k * values - others, boxes) for values, others, boxes in frames]
-    return k, logit(threshold) - _threshold_for(scaled, iou, wanted)
+    """(k, b) such that `wanted` boxes per frame pass `threshold` after NMS with the scores
+    sigmoid(k * value + b - others) of each frame's proposals (value, others, box), whose logits spread over
+    SPREAD across the proposals; or, with `loose` = (threshold, count), spread so that `count` boxes pass that
+    lower threshold (what torchvision's default 0.05 lets through, for a naive loop)."""
+    std = max(float(torch.cat([values for values, _, _ in frames]).std()), 1e-12)
+
+    def shift(k: float) -> float:
+        return logit(threshold) - _threshold_for([(k * v - o, boxes) for v, o, boxes in frames], iou, wanted)
+
+    def passing(k: float, low: float) -> float:
+        b = shift(k)
+        return sum(_kept(k * v - o + b, boxes, iou, logit(low)) for v, o, boxes in frames) / len(frames)
+
+    k = SPREAD / std
+    if loose is not None:  # a wider spread lets fewer through the lower threshold: bisect on log k
+        low, count = loose
+        small, large = math.log(k / 100), math.log(k * 100)
+        for _ in range(20):
+            middle = (small + large) / 2
+            small, large = (middle, large) if passing(math.exp(middle), low) > count else (small, middle)
+        k = math.exp(large)
+    return k, shift(k)
 
 
-def calibrate_box_head(path: Path, spec, images: list[np.ndarray], label: int, wanted: int, threshold: float):
-    """Rewrite the stand-in at `path` so that `wanted` detections of `label` pass `threshold` per image."""
+def calibrate_box_head(
+    path: Path,
+    spec,
+    images: list[np.ndarray],
+    label: int,
+    wanted: int,
+    threshold: float,
+    loose: tuple[float, int] | None = None,
+) -> None:
+    """Rewrite the stand-in at `path` so that `wanted` detections of `label` pass `threshold` per image (and
+    `loose` = (threshold, count): that many pass a lower one)."""
     model = spec.build()
     model.load_state_dict(torch.load(path, weights_only=True))
     model.eval().transform.min_size, model.transform.max_size = (CALIBRATION_SIDE,), 4 * CALIBRATION_SIDE
@@ -217,7 +250,7 @@ def calibrate_box_head(path: Path, spec, images: list[np.ndarray], label: int, w
         frames = [_box_head(model, images[0], label)]
     frames += [_box_head(model, image, label) for image in images[1:]]
     state = model.state_dict()
-    k, b = _spread_and_shift(frames, BOX_NMS, wanted, threshold)
+    k, b = _spread_and_shift(frames, BOX_NMS, wanted, threshold, loose)
     state["roi_heads.box_predictor.cls_score.weight"][label] *= k
     state["roi_heads.box_predictor.cls_score.bias"][label] = b
     torch.save(state, path)
@@ -269,10 +302,11 @@ def calibrate_standins(
     threshold: float = 0.85,
     realtime_threshold: float = 0.5,
     imgsz: int = 640,
+    people_above_default: int = LOOSE_PEOPLE,
 ) -> StandinWeights:
     """Set the stand-ins' heads so that `images` give `people` people and `objects` objects of `object_class` per
     frame on average at the default thresholds (`threshold` for the torchvision models, `realtime_threshold`
-    for YOLO)."""
+    for YOLO), and `people_above_default` people at torchvision's default 0.05 (a naive loop's)."""
     from handover_cli.perception.yolo import YOLO_CLASSES
 
     with torch.random.fork_rng():
@@ -281,7 +315,8 @@ def calibrate_standins(
             label = COCO_CATEGORIES.index(object_class)
             calibrate_box_head(standin.files[name], weights.SPECS[name], images, label, objects, threshold)
         name = "keypointrcnn_resnet50_fpn"
-        calibrate_box_head(standin.files[name], weights.SPECS[name], images, PERSON_LABEL, people, threshold)
+        loose = (TORCHVISION_DEFAULT, people_above_default)
+        calibrate_box_head(standin.files[name], weights.SPECS[name], images, PERSON_LABEL, people, threshold, loose)
         if "yolo11n" in standin.files:
             label = YOLO_CLASSES.index(object_class)
             calibrate_yolo(standin.files["yolo11n"], "yolo11n", images, label, objects, realtime_threshold, imgsz)

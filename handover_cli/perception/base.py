@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from handover_cli.errors import InputError
+from handover_cli.errors import InputError, MissingWeightsError
 from handover_cli.schemas import ModelInfo
 
 PRECISIONS = ("fp32", "bf16", "fp16")
@@ -25,7 +25,9 @@ _AUTOCAST_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 class PerceptionModule(Protocol):
     """Anything extraction can run: load once, then call on batches of RGB uint8 HxWx3 arrays.
 
-    `__call__` returns one result per image, in original-image pixels, as plain Python floats.
+    `__call__` returns one result per image, in original-image pixels, as plain Python floats. A head-pose module
+    may instead read the keypoint module's results (`reads_keypoints = True` and `from_keypoints(people)`, as
+    realtime's does); extraction hands it those.
     """
 
     role: str  # "object" | "keypoints" | "headpose"
@@ -37,6 +39,13 @@ class PerceptionModule(Protocol):
     def load(self, device: torch.device, precision: str) -> None: ...
 
     def __call__(self, images: list[np.ndarray]) -> list: ...
+
+
+def require_weights(module: PerceptionModule) -> None:
+    """Before a module loads: its missing weight files, one line each (MissingWeightsError, exit code 3)."""
+    lines = module.missing_weights()
+    if lines:
+        raise MissingWeightsError(lines)
 
 
 class NotLoadedError(RuntimeError):

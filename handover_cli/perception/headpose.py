@@ -12,10 +12,9 @@ import torchvision.transforms.v2.functional as TF
 from torch import nn
 from torchvision.models.resnet import Bottleneck, ResNet
 
-from handover_cli.errors import MissingWeightsError
 from handover_cli.perception import weights
 from handover_cli.perception.accel import channels_last, prepare
-from handover_cli.perception.base import NotLoadedError, check_image, floats, inference
+from handover_cli.perception.base import NotLoadedError, check_image, floats, inference, require_weights
 from handover_cli.schemas import HeadPose, ModelInfo
 
 NUM_BINS = 66  # 3-degree bins covering [-99, +99)
@@ -118,9 +117,7 @@ class HeadPoseEstimator:
         return [line] if line else []
 
     def load(self, device: torch.device, precision: str) -> None:
-        lines = self.missing_weights()
-        if lines:
-            raise MissingWeightsError(lines)
+        require_weights(self)
         from facenet_pytorch import MTCNN  # noqa: PLC0415 - heavy import, only when head pose actually runs
 
         model = Hopenet()

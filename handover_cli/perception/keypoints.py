@@ -6,10 +6,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from handover_cli.errors import MissingWeightsError
 from handover_cli.perception import weights
 from handover_cli.perception.accel import prepare
-from handover_cli.perception.base import NotLoadedError, floats, image_tensors, inference, score_floor
+from handover_cli.perception.base import NotLoadedError, floats, image_tensors, inference, require_weights, score_floor
 from handover_cli.schemas import KeypointDetection, ModelInfo
 
 PERSON_LABEL = 1
@@ -34,13 +33,10 @@ class KeypointDetector:
         ]
 
     def missing_weights(self) -> list[str]:
-        line = self.spec.missing_line()
-        return [line] if line else []
+        return self.spec.missing_lines()
 
     def load(self, device: torch.device, precision: str) -> None:
-        lines = self.missing_weights()
-        if lines:
-            raise MissingWeightsError(lines)
+        require_weights(self)
         state = weights.load_torchvision_state(self.spec)
         # The user's threshold as box_score_thresh yields the same people >= threshold as filtering afterwards
         # (NMS only suppresses a box for a higher-scoring one, top-100 keeps the highest), and the costly

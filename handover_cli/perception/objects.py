@@ -10,10 +10,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from handover_cli.errors import InputError, MissingWeightsError
+from handover_cli.errors import InputError
 from handover_cli.perception import weights
 from handover_cli.perception.accel import prepare
-from handover_cli.perception.base import NotLoadedError, floats, image_tensors, inference, score_floor
+from handover_cli.perception.base import NotLoadedError, floats, image_tensors, inference, require_weights, score_floor
 from handover_cli.schemas import ModelInfo, ObjectDetection
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -101,9 +101,7 @@ class ObjectDetector:
         return [f"{self.weights_path.name} (fine-tuned {self.spec.name}) is missing: check the --detector-weights path"]
 
     def load(self, device: torch.device, precision: str) -> None:
-        lines = self.missing_weights()
-        if lines:
-            raise MissingWeightsError(lines)
+        require_weights(self)
         if self.weights_path is None:
             state, categories, source = weights.load_torchvision_state(self.spec), COCO_CATEGORIES, self.spec.path()
         else:

@@ -131,6 +131,11 @@ class WeightSpec:
             f"or run `handover models fetch {self.name}` on a machine with network"
         )
 
+    def missing_lines(self, override: Path | None = None) -> list[str]:
+        """`missing_line` as a module's `missing_weights()` answers: [] when the file is present."""
+        line = self.missing_line(override)
+        return [line] if line else []
+
     def build(self, **kwargs) -> nn.Module:
         return self.builder(self.num_classes, **kwargs)
 

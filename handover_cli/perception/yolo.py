@@ -25,9 +25,16 @@ import torch
 from torch import nn
 from torchvision.ops import batched_nms, box_convert
 
-from handover_cli.errors import InputError, MissingWeightsError, first_line
+from handover_cli.errors import InputError, first_line
 from handover_cli.perception import weights
-from handover_cli.perception.base import NotLoadedError, check_image, check_precision, floats, inference
+from handover_cli.perception.base import (
+    NotLoadedError,
+    check_image,
+    check_precision,
+    floats,
+    inference,
+    require_weights,
+)
 from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -154,13 +161,10 @@ class _Yolo:
         return [ModelInfo(role=self.role, name=self.name, weights="ultralytics", weights_file=self.spec.file_name)]
 
     def missing_weights(self) -> list[str]:
-        line = self.spec.missing_line()
-        return [line] if line else []
+        return self.spec.missing_lines()
 
     def load(self, device: torch.device, precision: str) -> None:
-        lines = self.missing_weights()
-        if lines:
-            raise MissingWeightsError(lines)
+        require_weights(self)
         self.attach(load_yolo(self.name, self.spec.path()), device, precision)
 
     def attach(self, model: nn.Module, device: torch.device, precision: str) -> None:
