@@ -195,7 +195,7 @@ def main() -> None:
         frames = clip(args.frames + 1, helper)
         print(cpu_line(), flush=True)
         started = time.perf_counter()
-        standins = helper.calibrated_standins(work / "torch_home", [decode(frames[0]), decode(frames[-1])])
+        standins = helper.calibrated_standins(work / "torch_home", [decode(frame) for frame in frames])
         os.environ["TORCH_HOME"] = str(standins.torch_home)
         os.environ["HANDOVER_HOPENET_WEIGHTS"] = str(standins.hopenet)
         print(f"stand-ins written and calibrated in {time.perf_counter() - started:.1f} s", flush=True)

@@ -306,17 +306,19 @@ def calibrate_standins(
 ) -> StandinWeights:
     """Set the stand-ins' heads so that `images` give `people` people and `objects` objects of `object_class` per
     frame on average at the default thresholds (`threshold` for the torchvision models, `realtime_threshold`
-    for YOLO), and `people_above_default` people at torchvision's default 0.05 (a naive loop's)."""
+    for YOLO), and `people_above_default` people at torchvision's default 0.05 (a naive loop's). The torchvision
+    models are calibrated on the first and last image (a pass each costs a second or more), YOLO on them all."""
+    ends = images[:1] + images[-1:] if len(images) > 1 else images
     from handover_cli.perception.yolo import YOLO_CLASSES
 
     with torch.random.fork_rng():
         torch.manual_seed(0)
         for name in ("fasterrcnn_resnet50_fpn_v2", "fasterrcnn_mobilenet_v3_large_fpn"):
             label = COCO_CATEGORIES.index(object_class)
-            calibrate_box_head(standin.files[name], weights.SPECS[name], images, label, objects, threshold)
+            calibrate_box_head(standin.files[name], weights.SPECS[name], ends, label, objects, threshold)
         name = "keypointrcnn_resnet50_fpn"
         loose = (TORCHVISION_DEFAULT, people_above_default)
-        calibrate_box_head(standin.files[name], weights.SPECS[name], images, PERSON_LABEL, people, threshold, loose)
+        calibrate_box_head(standin.files[name], weights.SPECS[name], ends, PERSON_LABEL, people, threshold, loose)
         if "yolo11n" in standin.files:
             label = YOLO_CLASSES.index(object_class)
             calibrate_yolo(standin.files["yolo11n"], "yolo11n", images, label, objects, realtime_threshold, imgsz)

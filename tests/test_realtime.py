@@ -299,3 +299,43 @@ def test_a_lowered_torch_capability_means_no_bf16(monkeypatch):
     features = CpuFeatures("AVX2", True, True, None)
     assert not features.fast_bf16
     assert features.line() == "AVX2 (limited by ATEN_CPU_CAPABILITY=avx2; the hardware has AMX-BF16, AVX512-BF16)"
+
+
+# --- models fetch, resuming ------------------------------------------------------------------------------
+
+
+def test_models_fetch_picks_a_profiles_models(monkeypatch, tmp_path):
+    from handover_cli.perception import catalog
+
+    fetched = []
+    monkeypatch.setattr(catalog.weights, "fetch", lambda name, url, hopenet_path: fetched.append(name))
+    monkeypatch.setattr(catalog, "_check_download", lambda item, path: None)
+    catalog.fetch_models(profile="realtime")
+    assert fetched == ["yolo11n", "yolo11n-pose"]
+    fetched.clear()
+    catalog.fetch_models()
+    assert fetched == [
+        "fasterrcnn_resnet50_fpn_v2",
+        "fasterrcnn_mobilenet_v3_large_fpn",
+        "keypointrcnn_resnet50_fpn",
+        "hopenet",
+    ]
+    with pytest.raises(InputError, match="--profile: names its models; give either model names or --profile"):
+        catalog.fetch_models(["yolo11n"], profile="realtime")
+
+
+def test_an_interrupted_run_from_before_profiles_resumes_as_accurate(tmp_path):
+    from handover_cli.console import QUIET
+    from handover_cli.io.store import Sidecar
+    from handover_cli.stages.extract_resume import SIDECAR_KIND, SIDECAR_VERSION, open_sidecar, sidecar_path
+
+    settings = {"object_score": 0.85, "profile": "accurate"}
+    old = {key: value for key, value in settings.items() if key != "profile"}
+    record = {"video_name": "clip", "frame": 0, "width": 4, "height": 4, "sha256": "ab"}
+    Sidecar(sidecar_path(tmp_path / "feats.json")).append(
+        [{"kind": SIDECAR_KIND, "version": SIDECAR_VERSION, "settings": old}, {"record": record}]
+    )
+    _, done = open_sidecar(tmp_path / "feats.json", settings, False, QUIET)
+    assert list(done) == [("clip/0", "ab")]
+    with pytest.raises(InputError, match=r"\(profile: 'accurate' -> 'realtime'\)"):
+        open_sidecar(tmp_path / "feats.json", {**settings, "profile": "realtime"}, False, QUIET)

@@ -15,6 +15,7 @@ from pydantic import ValidationError
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import Sidecar
+from handover_cli.perception.profiles import DEFAULT_PROFILE
 from handover_cli.schemas import FrameRecord
 from handover_cli.stages.extract_config import ExtractConfig, _Setup
 
@@ -52,8 +53,10 @@ def open_sidecar(
     header = rows[0]
     if header.get("version") != SIDECAR_VERSION:
         raise foreign
-    if header.get("settings") != settings:
-        changed = _changes(header.get("settings") or {}, settings)
+    # a sidecar from before profiles was written by the accurate profile's models
+    recorded = {"profile": DEFAULT_PROFILE, **(header.get("settings") or {})}
+    if recorded != settings:
+        changed = _changes(recorded, settings)
         raise InputError(
             f"{sidecar.path}: an interrupted run with other settings ({changed}); "
             "re-run with its options to resume, or pass --overwrite to start afresh"
