@@ -6,6 +6,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -110,6 +113,7 @@ def test_without_ultralytics_one_line_says_how_to_install_it(monkeypatch):
     def missing(name, *args, **kwargs):
         raise ImportError(f"No module named {name!r}")
 
+    monkeypatch.delitem(sys.modules, "ultralytics.nn.tasks", raising=False)
     monkeypatch.setattr(yolo.importlib, "import_module", missing)
     with pytest.raises(InputError) as err:
         yolo.import_ultralytics()
@@ -118,6 +122,23 @@ def test_without_ultralytics_one_line_says_how_to_install_it(monkeypatch):
         "named 'ultralytics.nn.tasks'); run `pip install --no-deps ultralytics==8.4.190 pyyaml` "
         "(see docs/perception.md)"
     )
+
+
+@needs_yolo
+def test_importing_ultralytics_leaves_the_process_as_it_was():
+    """It patches PIL.Image.open (a HEIF plugin pip-installed on an unknown image), torch.save, OpenCV's threads,
+    print options and the environment at import: all put back."""
+    check = (
+        "import os, cv2, numpy as np, torch, PIL.Image as I\n"
+        "before = (I.open, torch.save, cv2.getNumThreads(), np.get_printoptions()['linewidth'], dict(os.environ))\n"
+        "from handover_cli.perception.yolo import import_ultralytics\n"
+        "assert import_ultralytics().PoseModel\n"
+        "after = (I.open, torch.save, cv2.getNumThreads(), np.get_printoptions()['linewidth'], dict(os.environ))\n"
+        "assert before == after, [b == a for b, a in zip(before, after)]\n"
+    )
+    environment = {key: value for key, value in os.environ.items() if key not in ("YOLO_VERBOSE", "YOLO_OFFLINE")}
+    result = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, env=environment)
+    assert (result.returncode, result.stdout) == (0, ""), result.stderr
 
 
 # --- head pose from the face keypoints -----------------------------------------------------------------
@@ -339,3 +360,14 @@ def test_an_interrupted_run_from_before_profiles_resumes_as_accurate(tmp_path):
     assert list(done) == [("clip/0", "ab")]
     with pytest.raises(InputError, match=r"\(profile: 'accurate' -> 'realtime'\)"):
         open_sidecar(tmp_path / "feats.json", {**settings, "profile": "realtime"}, False, QUIET)
+
+
+def test_models_fetch_of_a_yolo_file_without_network_is_one_line(cli):
+    result = cli("models", "fetch", "yolo11n")
+    assert result.exit_code == 1
+    url = "https://github.com/ultralytics/assets/releases/download/v8.3.0/yolo11n.pt"
+    path = weights.checkpoints_dir() / "yolo11n.pt"
+    assert [line for line in result.stderr.splitlines() if line.startswith("error:")] == [
+        f"error: cannot download yolo11n from {url} (a test tried to download {url}); check the network, "
+        f"or copy yolo11n.pt to {path} by hand"
+    ]

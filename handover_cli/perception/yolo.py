@@ -22,7 +22,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from PIL import Image
 from torch import nn
+from torch._tensor_str import PRINT_OPTS
 from torchvision.ops import batched_nms, box_convert
 
 from handover_cli.errors import InputError, first_line
@@ -53,9 +55,16 @@ LOGIT_CLIP = 1e-6  # keypoint visibilities are stored as logits; 0 and 1 would b
 
 
 def import_ultralytics():
-    """The ultralytics network modules, quietly (it logs on stdout, which is kept for machine-readable output)."""
-    os.environ.setdefault("YOLO_VERBOSE", "False")
-    os.environ.setdefault("YOLO_OFFLINE", "True")
+    """The ultralytics network modules, imported quietly and offline, with what the import changes for the whole
+    process put back: it patches `PIL.Image.open` (to pip-install a HEIF plugin when an image is not
+    recognised) and `torch.save`, sets OpenCV to one thread, numpy's and torch's print options and environment
+    variables, and logs on stdout (kept for machine-readable output)."""
+    if "ultralytics.nn.tasks" in sys.modules:
+        return sys.modules["ultralytics.nn.tasks"]
+    environment = dict(os.environ)
+    saved = (Image.open, torch.save, cv2.getNumThreads(), np.get_printoptions(), dict(vars(PRINT_OPTS)))
+    os.environ.setdefault("YOLO_VERBOSE", "False")  # read once, at import
+    os.environ.setdefault("YOLO_OFFLINE", "True")  # no DNS probe, no telemetry
     try:
         with contextlib.redirect_stdout(sys.stderr):
             return importlib.import_module("ultralytics.nn.tasks")
@@ -64,6 +73,13 @@ def import_ultralytics():
             f"--profile realtime needs the optional ultralytics package (AGPL-3.0), which is not installed "
             f"({first_line(err)}); run `{INSTALL}` (see docs/perception.md)"
         ) from err
+    finally:
+        Image.open, torch.save = saved[0], saved[1]
+        cv2.setNumThreads(saved[2])
+        np.set_printoptions(**saved[3])
+        torch.set_printoptions(**saved[4])
+        os.environ.clear()
+        os.environ.update(environment)
 
 
 def build_yolo(name: str, num_classes: int) -> nn.Module:
