@@ -7,7 +7,7 @@ default the `fast` profile runs, so the three runs take minutes on any CPU. The 
 process; Ray gets the same cores (`ray.init(num_cpus=cores)`), as one worker with all of them or
 as two with half each. Ray's start is timed apart: a cluster pays it once, not per command.
 
-    .venv/bin/python benchmarks/extract_scale.py [--frames 8] [--size 640x480] [--precision auto]
+    .venv/bin/python benchmarks/extract_scale.py [--frames 8] [--size 640x480] [--precision fp32]
 
 Each result is one line: `<run>: wall S s, F frames/s, overhead +P % vs local` (overhead of wall time).
 """
@@ -21,6 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
+import handover_cli  # noqa: F401 - first: it makes torch's OpenMP threads wait passively (set before torch loads)
+
+# isort: split
 import numpy as np
 from PIL import Image
 from standins import cpu_line, detection_counts, load_standin_helper
@@ -47,7 +50,9 @@ def main() -> None:
     parser.add_argument("--size", default="640x480", help="frame size WxH")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--profile", default="fast", help="perception profile (fast keeps the run in minutes)")
-    parser.add_argument("--precision", default="auto")
+    parser.add_argument(
+        "--precision", default="fp32", help="fp32 (default): the stores must be equal, whatever the threads"
+    )
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     work = Path(tempfile.mkdtemp(prefix="extract_scale_"))

@@ -13,7 +13,7 @@ first and last frames to pass about 2 people and 2 apples at 0.85 (and about 8 p
 the naive loop's keypoint head runs on); the counts actually seen are printed. MTCNN has its real weights and
 finds the astronaut's face pasted into every frame. The CPU line says what torch used (AVX2, AVX-512, AMX).
 
-    .venv/bin/python benchmarks/extract_speed.py [--frames 3] [--check-frames 1]
+    .venv/bin/python benchmarks/extract_speed.py [--frames 2] [--check-frames 1]
 
 The last line is `speedup X.XX` (naive seconds per frame / extract seconds per frame, one run).
 """
@@ -30,6 +30,9 @@ import tempfile
 import time
 from pathlib import Path
 
+import handover_cli  # noqa: F401 - first: it makes torch's OpenMP threads wait passively (set before torch loads)
+
+# isort: split
 import numpy as np
 import torch
 from PIL import Image
@@ -222,7 +225,7 @@ def bf16_changes(fp32_records, bf16_records) -> dict[str, float | int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=3)
+    parser.add_argument("--frames", type=int, default=2)
     parser.add_argument("--check-frames", type=int, default=1, help="frames for the fp32/bf16 comparisons")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--workers", type=int, default=1)

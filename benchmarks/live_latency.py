@@ -24,6 +24,9 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import handover_cli  # noqa: F401 - first: it makes torch's OpenMP threads wait passively (set before torch loads)
+
+# isort: split
 import cv2
 import numpy as np
 import torch

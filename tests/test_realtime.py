@@ -371,3 +371,13 @@ def test_models_fetch_of_a_yolo_file_without_network_is_one_line(cli):
         f"error: cannot download yolo11n from {url} (a test tried to download {url}); check the network, "
         f"or copy yolo11n.pt to {path} by hand"
     ]
+
+
+def test_openmp_threads_wait_passively_unless_told_otherwise():
+    """Spinning threads stall beside any other busy process; handover_cli sets the default before torch loads."""
+    check = "import os, handover_cli; print(os.environ['OMP_WAIT_POLICY'])"
+    environment = {key: value for key, value in os.environ.items() if key != "OMP_WAIT_POLICY"}
+    run = [sys.executable, "-c", check]
+    assert subprocess.run(run, capture_output=True, text=True, env=environment).stdout == "PASSIVE\n"
+    chosen = {**environment, "OMP_WAIT_POLICY": "ACTIVE"}
+    assert subprocess.run(run, capture_output=True, text=True, env=chosen).stdout == "ACTIVE\n"
