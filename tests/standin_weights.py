@@ -301,15 +301,18 @@ def calibrate_standins(
     object_class: str = "apple",
     threshold: float = 0.85,
     realtime_threshold: float = 0.5,
-    imgsz: int = 640,
+    imgsz: int | None = None,
     people_above_default: int = LOOSE_PEOPLE,
 ) -> StandinWeights:
     """Set the stand-ins' heads so that `images` give `people` people and `objects` objects of `object_class` per
     frame on average at the default thresholds (`threshold` for the torchvision models, `realtime_threshold`
     for YOLO), and `people_above_default` people at torchvision's default 0.05 (a naive loop's). The torchvision
     models are calibrated on the first and last image (a pass each costs a second or more), YOLO on them all."""
-    ends = images[:1] + images[-1:] if len(images) > 1 else images
+    from handover_cli.perception.profiles import REALTIME_SIZE
     from handover_cli.perception.yolo import YOLO_CLASSES
+
+    ends = images[:1] + images[-1:] if len(images) > 1 else images
+    imgsz = imgsz or REALTIME_SIZE
 
     with torch.random.fork_rng():
         torch.manual_seed(0)

@@ -30,7 +30,7 @@ CPU = torch.device("cpu")
 
 @pytest.fixture(scope="module")
 def calibrated_yolo(tmp_path_factory):
-    """YOLO stand-ins (as the session's) calibrated on `scene()`: 2 apples and 2 people pass 0.5."""
+    """YOLO stand-ins (as the session's) calibrated on `scene()` at realtime's size: 2 apples and 2 people pass 0.5."""
     from standin_weights import write_standin_weights
 
     standin = write_standin_weights(tmp_path_factory.mktemp("yolo") / "torch_home")
@@ -38,8 +38,8 @@ def calibrated_yolo(tmp_path_factory):
         pytest.skip("the optional ultralytics package is not installed")
     from handover_cli.perception.yolo import YOLO_CLASSES
 
-    calibrate_yolo(standin.files["yolo11n"], "yolo11n", [scene()], YOLO_CLASSES.index("apple"), 2, 0.5, 640)
-    calibrate_yolo(standin.files["yolo11n-pose"], "yolo11n-pose", [scene()], 0, 2, 0.5, 640)
+    calibrate_yolo(standin.files["yolo11n"], "yolo11n", [scene()], YOLO_CLASSES.index("apple"), 2, 0.5, 512)
+    calibrate_yolo(standin.files["yolo11n-pose"], "yolo11n-pose", [scene()], 0, 2, 0.5, 512)
     return standin
 
 
@@ -61,7 +61,7 @@ def realtime_modules(**options):
 
 @needs_yolo
 def test_calibrated_stand_ins_give_the_frame_its_people_objects_and_faces(realtime_home):
-    modules = realtime_modules(max_size=640)
+    modules = realtime_modules()
     image = scene()
     (objects,), (people,) = modules["object"]([image]), modules["keypoints"]([image])
     (faces,) = modules["headpose"].from_keypoints([people])
@@ -74,8 +74,8 @@ def test_calibrated_stand_ins_give_the_frame_its_people_objects_and_faces(realti
 
 @needs_yolo
 def test_a_batch_of_other_sizes_is_each_in_its_own_pixels(realtime_home):
-    modules = realtime_modules(max_size=640)
-    small = np.ascontiguousarray(scene()[::2, ::2])  # 320x240: scaled up to 640 inside
+    modules = realtime_modules()
+    small = np.ascontiguousarray(scene()[::2, ::2])  # 320x240: scaled up to 512 inside
     together = modules["keypoints"]([scene(), small])
     alone = modules["keypoints"]([small])
     assert len(together) == 2
@@ -204,7 +204,8 @@ def frames_folder(tmp_path, count=2):
 
 @needs_yolo
 def test_extract_realtime_records_its_profile_and_models(cli, tmp_path, realtime_home):
-    result = cli("-q", "extract", frames_folder(tmp_path), "-o", tmp_path / "rt.json", "--profile", "realtime")
+    frames = frames_folder(tmp_path)
+    result = cli("-q", "extract", frames, "-o", tmp_path / "rt.json", "--profile", "realtime", "--precision", "fp32")
     assert result.exit_code == 0, result.stderr
     store = load_feature_store(tmp_path / "rt.json")
     assert store.meta.config["profile"] == "realtime"

@@ -19,7 +19,7 @@ from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet, load_ho
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose
 from handover_cli.perception.keypoints import KeypointDetector
 from handover_cli.perception.objects import ObjectDetector, resolve_classes
-from handover_cli.perception.profiles import check_profile
+from handover_cli.perception.profiles import REALTIME_SIZE, check_profile
 from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, read_yolo_state
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -38,13 +38,12 @@ def build_modules(
     max_size: int | None = None,
 ) -> dict[str, PerceptionModule]:
     """The profile's three modules, not loaded yet: the paper's (`None` sizes keep torchvision's defaults,
-    800 / 1333), or realtime's YOLO pair at `max_size` (default 640) with head pose from the face keypoints."""
+    800 / 1333), or realtime's YOLO pair at `max_size` (default 512) with head pose from the face keypoints."""
     if profile == "realtime":
+        imgsz = max_size or REALTIME_SIZE
         return {
-            "object": YoloObjectDetector(
-                resolve_classes(object_classes, COCO_CATEGORIES), object_score, max_size or 640
-            ),
-            "keypoints": YoloPoseDetector(person_score, max_size or 640),
+            "object": YoloObjectDetector(resolve_classes(object_classes, COCO_CATEGORIES), object_score, imgsz),
+            "keypoints": YoloPoseDetector(person_score, imgsz),
             "headpose": KeypointHeadPose(face_prob),
         }
     return {

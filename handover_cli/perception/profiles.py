@@ -4,7 +4,7 @@ bring for the options not given on the command line.
 - `accurate`: the paper's models at torchvision's 800 px: Faster R-CNN ResNet-50 v2, Keypoint R-CNN, MTCNN +
   Hopenet.
 - `fast`: the same kinds of model, smaller: the MobileNet detector, both detectors at a shorter side of 320 px.
-- `realtime`: ultralytics YOLO11n + YOLO11n-pose at 640 px (the longer side) and head pose read off the face
+- `realtime`: ultralytics YOLO11n + YOLO11n-pose at 512 px (the longer side) and head pose read off the face
   keypoints; needs the optional ultralytics package (AGPL-3.0). Its scores are YOLO's, so its thresholds differ.
 
 A store records its profile (`meta.config.profile`; a store from before profiles is `accurate`), a run folder the
@@ -20,10 +20,13 @@ from typing import Any
 from handover_cli.errors import InputError
 
 DEFAULT_PROFILE = "accurate"
+# realtime's input, the longer side: a 640x480 frame runs at 512x384, a third cheaper than unscaled, which is what
+# kept 5 frames/s on an AVX2 core shared with other work (docs/benchmarks.md); --max-size 640 for small objects.
+REALTIME_SIZE = 512
 PROFILES: dict[str, dict[str, Any]] = {
     "accurate": {},
     "fast": {"detector": "mobilenet", "min_size": 320, "max_size": 512},
-    "realtime": {"object_score": 0.5, "person_score": 0.5, "face_prob": 0.5, "max_size": 640},
+    "realtime": {"object_score": 0.5, "person_score": 0.5, "face_prob": 0.5, "max_size": REALTIME_SIZE},
 }
 # The options a profile's models do not take, and what to do instead.
 NOT_FOR_REALTIME = {

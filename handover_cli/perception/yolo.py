@@ -37,6 +37,7 @@ from handover_cli.perception.base import (
     inference,
     require_weights,
 )
+from handover_cli.perception.profiles import REALTIME_SIZE
 from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -166,7 +167,7 @@ class _Yolo:
     name: str
     role: str
 
-    def __init__(self, imgsz: int = 640):
+    def __init__(self, imgsz: int = REALTIME_SIZE):
         if imgsz < STRIDE:
             raise InputError(f"--max-size {imgsz}: too small for YOLO; give at least {STRIDE}")
         self.spec = weights.SPECS[self.name]
@@ -211,7 +212,7 @@ class YoloObjectDetector(_Yolo):
 
     name, role = "yolo11n", "object"
 
-    def __init__(self, classes: list[str], score: float = 0.5, imgsz: int = 640):
+    def __init__(self, classes: list[str], score: float = 0.5, imgsz: int = REALTIME_SIZE):
         super().__init__(imgsz)
         self.classes, self.score = list(classes), float(score)
         self.wanted = torch.tensor([YOLO_CLASSES.index(name) for name in self.classes], dtype=torch.int64)
@@ -242,7 +243,7 @@ class YoloPoseDetector(_Yolo):
 
     name, role = "yolo11n-pose", "keypoints"
 
-    def __init__(self, score: float = 0.5, imgsz: int = 640):
+    def __init__(self, score: float = 0.5, imgsz: int = REALTIME_SIZE):
         super().__init__(imgsz)
         self.score = float(score)
 
