@@ -1,6 +1,7 @@
 """The one place a `--device` value becomes a torch device, and the one type every config gives it; the numeric
-precisions (`PRECISIONS`, `resolve_precision`) and what this CPU can do fast (`cpu_capability`), which decides
-`--precision auto` on a CPU and which instruction-set-specific speed-ups `perception.accel` switches on."""
+precisions (`PRECISIONS`, `resolve_precision`, `precision_line`) and what this CPU can do fast (`cpu_capability`),
+which decides `--precision auto` on a CPU, which instruction-set-specific speed-ups `perception.accel` switches
+on, and what benchmarks print beside their timings."""
 
 from __future__ import annotations
 
@@ -97,6 +98,13 @@ def resolve_precision(requested: str, device: torch.device) -> str:
     return requested
 
 
+def precision_line(requested: str, precision: str, device: torch.device) -> str:
+    """What the models run in and, on the CPU, what the CPU offers, e.g. `bf16 (auto: CPU AVX512 with AMX-BF16)`."""
+    if device.type != "cpu":
+        return f"{precision} ({requested})" if requested == "auto" else precision
+    return f"{precision} ({requested + ': ' if requested == 'auto' else ''}CPU {cpu_capability().line()})"
+
+
 # --- what this CPU runs fast -----------------------------------------------------------------------------------
 
 # oneDNN's ISA names (ONEDNN_MAX_CPU_ISA, or the older DNNL_MAX_CPU_ISA) that still include bf16 dot products.
@@ -123,15 +131,28 @@ class CpuCapability:
     """What the CPU offers torch: `machine` (x86_64, aarch64, arm64), `kernels` (the instruction set of ATen's
     vectorised kernels, `torch.backends.cpu.get_cpu_capability()`: AVX512, AVX2, DEFAULT, SVE256, ...) and
     `native_bf16` (bf16 matrix instructions, AMX-BF16 or AVX512-BF16, that oneDNN may use: bf16 runs several times
-    faster than fp32 there, and slower than fp32 everywhere else)."""
+    faster than fp32 there, and slower than fp32 everywhere else); `bf16_units`, the ones the hardware has, and
+    `limits`, the caps set in the environment (`ONEDNN_MAX_CPU_ISA=AVX2`), say why."""
 
     machine: str
     kernels: str
     native_bf16: bool
+    bf16_units: tuple[str, ...] = ()
+    limits: tuple[str, ...] = ()
 
     def describe(self) -> str:
         bf16 = "native bf16" if self.native_bf16 else "no native bf16"
         return f"{self.machine} CPU, {self.kernels} kernels, {bf16}"
+
+    def line(self) -> str:
+        """One line for benchmarks and `--precision auto`: `AVX512 with AMX-BF16, AVX512-BF16`,
+        `AVX2 (no native bf16)`, or `AVX512 (limited by ONEDNN_MAX_CPU_ISA=AVX2; the hardware has AMX-BF16)`."""
+        if self.limits:
+            held = f"; the hardware has {', '.join(self.bf16_units)}" if self.bf16_units else ""
+            return f"{self.kernels} (limited by {', '.join(self.limits)}{held})"
+        if self.bf16_units:
+            return f"{self.kernels} with {', '.join(self.bf16_units)}"
+        return f"{self.kernels} (no native bf16)"
 
 
 @functools.cache
@@ -145,7 +166,14 @@ def cpu_capability() -> CpuCapability:
     flags = _cpu_flags(torch)
     cap = (os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or "DEFAULT").strip().upper()
     native = bool(flags & {"amx_bf16", "avx512_bf16"}) and cap in _ONEDNN_BF16_ISAS
-    return CpuCapability(platform.machine() or "unknown", torch.backends.cpu.get_cpu_capability(), native)
+    units = tuple(name for flag, name in (("amx_bf16", "AMX-BF16"), ("avx512_bf16", "AVX512-BF16")) if flag in flags)
+    limits = tuple(
+        f"{name}={os.environ[name]}"
+        for name in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS")
+        if os.environ.get(name)
+    )
+    kernels = torch.backends.cpu.get_cpu_capability()
+    return CpuCapability(platform.machine() or "unknown", kernels, native, units, limits)
 
 
 def _cpu_flags(torch) -> set[str]:

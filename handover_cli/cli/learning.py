@@ -53,11 +53,6 @@ def _rule(values: dict) -> dict:
     return {name: values[name] for name in RULE_FLAGS}
 
 
-def _given(ctx: typer.Context) -> set[str]:
-    """The options given on the command line (typer vendors its own click: compare the source's name)."""
-    return {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
-
-
 @command("train", aliases=("train-mlp",), flags={"smoothing": "--smooth"})
 def train_cmd(
     ctx: typer.Context,
@@ -116,7 +111,8 @@ def train_cmd(
         batch_size=batch_size, weight_decay=weight_decay, patience=patience, val_fraction=val_fraction,
         no_object_rule=no_object_rule, seed=seed, device=device, extra=_image_extra(image_option, no_pretrained),
         val_split_by=val_split_by, context=context, without=without or None, augment=augment or None,
-        window=parse_window(window), smoothing=_smoothing(smooth, _rule(locals()), _given(ctx), TRAIN_RULES),
+        window=parse_window(window),
+        smoothing=_smoothing(smooth, _rule(locals()), options.given_options(ctx), TRAIN_RULES),
     )  # fmt: skip
     train(feats, output, config, reporter(), frame_rate=frame_rate)
 
@@ -194,7 +190,7 @@ def eval_cmd(
         patience=patience, val_fraction=val_fraction, no_object_rule=no_object_rule, device=device,
         extra=_image_extra(image_option, no_pretrained), context=context, without=without or None,
         augment=augment or None, window=parse_window(window),
-        smoothing=_smoothing(smooth, _rule(locals()), _given(ctx), TRAIN_RULES),
+        smoothing=_smoothing(smooth, _rule(locals()), options.given_options(ctx), TRAIN_RULES),
     )  # fmt: skip
     evaluate(
         feats, output, representations=representation, methods=method, split_by=split_by, n_splits=splits, seed=seed,
@@ -292,9 +288,7 @@ def predict_cmd(
         int | None,
         typer.Option("--preview", metavar="PORT", help="Live: annotated frames as an MJPEG page on 127.0.0.1:PORT."),
     ] = None,
-    profile: Annotated[
-        str, typer.Option("--profile", metavar="accurate|fast", help="Perception speed (options given still win).")
-    ] = "accurate",
+    profile: options.Profile = "accurate",
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Classify images, folders, videos or feature stores with a trained model; or a live camera or stream.
@@ -314,9 +308,10 @@ def predict_cmd(
         batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size, every=every, fps=fps,
         start=start, end=end, **({"object_classes": object_class} if object_class else {}),
     )  # fmt: skip
-    from handover_cli.live.pipeline import check_live_options, profile_options
+    from handover_cli.live.pipeline import check_live_options
+    from handover_cli.perception.profiles import profile_options
 
-    given = _given(ctx)
+    given = options.given_options(ctx)
     live = check_live_options(given)
     perception = profile_options(profile, perception, given)
     smoothing = _smoothing(smooth, _rule(locals()), given, PREDICT_RULES)
@@ -329,8 +324,8 @@ def predict_cmd(
         return
     from handover_cli.live.pipeline import live_predict, source_opener
 
-    options = build(
+    live_options = build(
         LiveOptions, max_latency=max_latency, stall_timeout=stall_timeout, events_only=events_only, preview_port=preview
     )
     opener = source_opener(camera, source, realtime, inputs or [], annotate)
-    live_predict(opener, config, options, reporter=reporter())
+    live_predict(opener, config, live_options, reporter=reporter())

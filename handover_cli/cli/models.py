@@ -39,7 +39,9 @@ def models_list_cmd(
 def models_fetch_cmd(
     names: Annotated[
         list[str],
-        typer.Argument(metavar="NAME", help="Models to fetch (see `handover models list`); default: all missing."),
+        typer.Argument(
+            metavar="NAME", help="Models to fetch (see `handover models list`); default: the profile's missing ones."
+        ),
     ] = None,
     url: Annotated[
         str | None,
@@ -49,11 +51,19 @@ def models_fetch_cmd(
         Path | None,
         typer.Option("--headpose-weights", metavar="PATH", help="Where to save hopenet instead of the default lookup."),
     ] = None,
+    profile: Annotated[
+        str | None,
+        typer.Option(
+            "--profile",
+            metavar="accurate|fast|realtime",
+            help="Without NAME: that profile's models (default: accurate and fast).",
+        ),
+    ] = None,
 ) -> None:
     """Download weights into torch's hub cache (needs the network). Prints each file fetched on stdout."""
     from handover_cli.perception import fetch_models
 
-    for path in fetch_models(names or [], url, headpose_weights, reporter()):
+    for path in fetch_models(names or [], url, headpose_weights, reporter(), profile=profile):
         typer.echo(str(path))
 
 

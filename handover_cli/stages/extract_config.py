@@ -19,6 +19,7 @@ from handover_cli.devices import resolve_precision as resolve_precision  # re-ex
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
+from handover_cli.perception.profiles import NOT_FOR_REALTIME
 from handover_cli.schemas import MAX_DETECTOR_SIDE, MIN_DETECTOR_SIDE, Strict
 from handover_cli.shards import parse_shard
 
@@ -26,6 +27,9 @@ from handover_cli.shards import parse_shard
 class ExtractConfig(Strict):
     """Every option of `handover extract`; recorded in the store's `meta.config`."""
 
+    profile: Literal["accurate", "fast", "realtime"] = Field(
+        default="accurate", description="which perception models run (perception/profiles.py)"
+    )
     detector: Literal["resnet50", "mobilenet"] = "resnet50"
     detector_weights: str | None = Field(default=None, description="fine-tuned detector checkpoint")
     object_classes: list[str] = Field(default=["apple"], min_length=1, description="COCO names, or 'any'")
@@ -66,7 +70,18 @@ def extract_config(**options: Any) -> ExtractConfig:
         parse_shard(config.shard)
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
         raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
+    if config.profile == "realtime":
+        _check_realtime(config)
     return config
+
+
+def _check_realtime(config: ExtractConfig) -> None:
+    """One line for an option the realtime profile's models do not take."""
+    for name, why in NOT_FOR_REALTIME.items():
+        if getattr(config, name) is not None:
+            raise InputError(f"--{name.replace('_', '-')}: not with --profile realtime ({why})")
+    if config.detector != "resnet50":
+        raise InputError(f"--detector {config.detector}: not with --profile realtime (it runs yolo11n)")
 
 
 @dataclass

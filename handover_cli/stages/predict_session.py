@@ -29,6 +29,7 @@ from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predict
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig, model_rule
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, fill_times
 from handover_cli.learning.windows import is_evidence, oldest_needed
+from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, TrainConfig
 
 if TYPE_CHECKING:
@@ -92,26 +93,41 @@ def load_model(run_dir: Path) -> Predictor:
     return predictor
 
 
-def trained_object_classes(run_dir: Path, checkpoint: TrainConfig | None = None) -> list[str]:
-    """The object classes a model was trained on, as its run's config.json records them; [] when the folder has
-    none (made by hand). A config.json that is damaged, or whose settings are not the checkpoint's (`checkpoint`),
-    is refused in one line: its classes choose what extraction detects."""
+def run_config(run_dir: Path) -> RunConfig | None:
+    """The run's config.json, checked; None when the folder has none (made by hand). A damaged one is refused in
+    one line: its object classes choose what extraction detects."""
     path = Path(run_dir) / "config.json"
     if not path.is_file():
-        return []
+        return None
     try:
         data = read_json(path, "run config")
         if not isinstance(data, dict) or data.get("kind") != "run_config":
             raise InputError(f"{path}: not a run config")
-        run = validate(path, RunConfig, data)
+        return validate(path, RunConfig, data)
     except InputError as err:
         raise InputError(f"{err}; {_RESTORE}") from err
+
+
+def trained_object_classes(run_dir: Path, checkpoint: TrainConfig | None = None) -> list[str]:
+    """The object classes a model was trained on, as its run's config.json records them; [] when the folder has
+    none. A config.json whose settings are not the checkpoint's (`checkpoint`) is refused in one line."""
+    run = run_config(run_dir)
+    if run is None:
+        return []
+    path = Path(run_dir) / "config.json"
     classes = run.meta.config.get("object_classes", [])
     if not isinstance(classes, list) or not all(isinstance(name, str) and name for name in classes):
         raise InputError(f"{path}: meta.config.object_classes is not a list of class names; {_RESTORE}")
     if checkpoint is not None:
         _check_agrees(path, run.train, checkpoint)
     return list(classes)
+
+
+def trained_profile(run_dir: Path) -> str | None:
+    """The perception profile whose detections a model was trained on (a run from before profiles: accurate's);
+    None when the folder has no config.json."""
+    run = run_config(run_dir)
+    return None if run is None else recorded_profile(run.meta.config)
 
 
 _RESTORE = "restore the config.json `handover train` wrote beside this model.pt, or train again"
@@ -129,6 +145,16 @@ def _check_agrees(path: Path, recorded: TrainConfig, checkpoint: TrainConfig) ->
             raise InputError(
                 f"{path}: train.{name} is {value!r} but model.pt was trained with {theirs[name]!r}; {_RESTORE}"
             )
+
+
+def warn_other_profile(profile: str, trained: str | None, where: str, reporter: Reporter) -> None:
+    """One line when detections of one profile meet a model trained on another's (other models, other scores)."""
+    if trained is not None and profile != trained:
+        reporter.notice(
+            f"warning: {where} has detections of --profile {profile} but the model was trained on --profile "
+            f"{trained} detections; predictions may be unreliable (extract the training store with --profile "
+            f"{profile} and train again)"
+        )
 
 
 def check_object_classes(classes: Sequence[str], trained: Sequence[str], where: str, reporter: Reporter) -> None:
@@ -149,6 +175,7 @@ class PredictSession:
         rule = config.smoothing if config.smoothing is not None else model_rule(predictor.config)
         self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})
         self.frame_rate = config.frame_rate
+        self.trained_profile = trained_profile(config.model)
         self.features = config.features
         self.events = config.events
         self.out = out

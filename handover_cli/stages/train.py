@@ -20,6 +20,7 @@ from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
 from handover_cli.learning.temporal import describe
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate, fill_times, times_notice
+from handover_cli.perception.profiles import recorded_profile
 from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -89,6 +90,9 @@ def train(
     meta = {
         "store": str(store_path),
         "object_classes": list(store.meta.object_classes),
+        # what made the detections it learnt from: predict warns when it meets another profile's
+        "profile": recorded_profile(store.meta.config),
+        "perception_models": [model.name for model in store.meta.models],
         "n_frames": len(records),
         "n_excluded": excluded,
         "frame_rate": frame_rate,
