@@ -2,7 +2,7 @@
 the whole run): the largest absolute and relative difference of any number in the records, per precision.
 
 `handover merge` counts a frame two stores hold as one when every number agrees within its tolerance
-(stages/merge.py `TOLERANCE`); this is the measurement behind it. Stand-in weights (the exact architectures,
+(stages/extract/merge.py `TOLERANCE`); this is the measurement behind it. Stand-in weights (the exact architectures,
 random; tests/standin_weights.py) in a temporary TORCH_HOME, low thresholds so that boxes, people and faces pass.
 
     PYTHONPATH=. .venv/bin/python benchmarks/batch_noise.py [--frames 6] [--precision fp32 bf16]
@@ -48,8 +48,7 @@ def main() -> None:
     import torch
     from PIL import Image
 
-    from handover_cli.stages.extract import extract
-    from handover_cli.stages.extract_config import ExtractConfig
+    from handover_cli.stages.extract import ExtractConfig, extract
 
     frames = work / "frames"
     frames.mkdir()

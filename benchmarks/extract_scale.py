@@ -66,9 +66,7 @@ def main() -> None:
 
     from handover_cli.perception.profiles import profile_options
     from handover_cli.schemas import load_feature_store
-    from handover_cli.stages.extract import extract
-    from handover_cli.stages.extract_config import extract_config
-    from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
+    from handover_cli.stages.extract import RayOptions, extract, extract_config, extract_on_ray
 
     cores = os.cpu_count() or 1
     chosen = {"device": "cpu", "precision": args.precision, "batch_size": args.batch_size}

@@ -242,8 +242,7 @@ def main() -> None:
 def run(args: argparse.Namespace, work: Path, began: float) -> None:
     from handover_cli.devices import resolve_precision
     from handover_cli.schemas import FrameRecord, load_feature_store
-    from handover_cli.stages.extract import default_modules, extract, iter_extract
-    from handover_cli.stages.extract_config import ExtractConfig
+    from handover_cli.stages.extract import ExtractConfig, default_modules, extract, iter_extract
 
     helper = load_standin_helper()
     torch.manual_seed(0)

@@ -7,8 +7,8 @@ camera path of `predict`), `render` (overlays, skeleton images, plots), `schemas
 model) and `io` (atomic files, frame sources, videos). Beside them: `config` (every setting as a pydantic
 model), `errors` (the user-facing errors and their exit codes), `console` (progress and tables on stderr),
 `devices` (the one device resolver), `datasets` (the dataset registry and its fetch), `vocab` (COCO names,
-keypoints, skeleton edges), `selection` (which box is the object, the person, the face), `shards` (`--shard
-K/N` and the blocks Ray workers take) and `loopback` (which requests the local web servers answer); `dev`
+keypoints, skeleton edges), `selection` (which box is the object, the person, the face) and `loopback` (which
+requests the local web servers answer); `dev`
 (synthetic stores, the demo, the docs' reference) uses the rest and nothing uses it. ARCHITECTURE.md has a row
 per module.
 """

@@ -3,7 +3,7 @@ that turns a validation error into words.
 
 A config error carries the field, the value and the problem (`errors.ConfigError`); its own line names the field,
 and the command line's error guard (`cli.main`) names the flag instead: `batch_size` -> `--batch-size`, unless the
-command registers another flag for the field. `ExtractConfig` (in `stages/extract_config.py`, beside
+command registers another flag for the field. `ExtractConfig` (in `stages/extract/config.py`, beside
 the extraction it shapes) uses the same translation. Importable without torch, so `--help` stays fast.
 """
 

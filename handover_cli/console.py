@@ -1,4 +1,4 @@
-"""Progress and notices on stderr; stdout is left for machine-readable output."""
+"""Progress and notices on stderr; stdout is left for machine-readable output. `plural` words a count in them."""
 
 from __future__ import annotations
 
@@ -73,3 +73,8 @@ class Reporter:
 
 
 QUIET = Reporter(quiet=True)
+
+
+def plural(n: float, noun: str) -> str:
+    """`1 frame`, `3 frames`; a float as `:g` (`0.5 CPUs`, `1 GPU`)."""
+    return (f"{n:g}" if isinstance(n, float) else f"{n}") + f" {noun}" + ("" if n == 1 else "s")

@@ -11,8 +11,7 @@ import torch
 from PIL import Image
 
 from handover_cli.schemas import HeadPose, KeypointDetection, ModelInfo, ObjectDetection, load_feature_store
-from handover_cli.stages.extract import extract
-from handover_cli.stages.extract_config import ExtractConfig
+from handover_cli.stages.extract import ExtractConfig, extract
 
 
 def _shade(image: np.ndarray) -> float:

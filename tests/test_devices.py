@@ -10,8 +10,7 @@ from handover_cli.devices import CpuCapability, cpu_capability, resolve_device, 
 from handover_cli.errors import InputError
 from handover_cli.learning import image_methods
 from handover_cli.schemas import TrainConfig
-from handover_cli.stages import extract_config as extract_config_module
-from handover_cli.stages.extract_config import extract_config
+from handover_cli.stages.extract import extract_config
 
 
 def test_cpu_and_auto_without_accelerators(monkeypatch):
@@ -75,7 +74,6 @@ def test_precision_auto_follows_the_cpu_capability(monkeypatch):
     with pytest.raises(InputError) as err:
         resolve_precision("fp16", cpu)
     assert str(err.value) == "--precision fp16 is for GPUs; on the CPU use bf16 (fast on CPUs with AMX) or fp32"
-    assert extract_config_module.resolve_precision is resolve_precision  # its old home still imports
 
 
 AMX_FLAGS = {"avx2": True, "avx512_f": True, "avx512_bf16": True, "amx_bf16": True, "num_sockets": 1}

@@ -227,7 +227,9 @@ def test_every_model_written_to_disk_or_stdout_is_in_the_artifact_reference():
     nested = {name for model in listed for name in model.model_json_schema().get("$defs", {})}
     bases = {base for model in listed for base in model.__mro__[1:]}  # their fields are in the tables of these
     models = package_models()
-    assert {"handover_cli.schemas.results.LivePredictionLine", "handover_cli.stages.merge.MergeSummary"} <= set(models)
+    assert {"handover_cli.schemas.results.LivePredictionLine", "handover_cli.stages.extract.merge.MergeSummary"} <= set(
+        models
+    )
     missing = [
         name
         for name, model in sorted(models.items())

@@ -14,10 +14,9 @@ from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, MissingWeightsError, OutputError
 from handover_cli.io import images
 from handover_cli.schemas import load_feature_store
-from handover_cli.stages import extract as extract_stage
-from handover_cli.stages.extract import extract, iter_extract
-from handover_cli.stages.extract_config import ExtractConfig
-from handover_cli.stages.extract_resume import sidecar_path
+from handover_cli.stages.extract import ExtractConfig, extract, iter_extract
+from handover_cli.stages.extract import loop as extract_loop
+from handover_cli.stages.extract.resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -142,7 +141,7 @@ def test_missing_weights_are_reported_first_all_at_once(tmp_path):
 
 def test_cli_missing_weights_exit_code_and_lines(tmp_path, cli):
     make_frames(tmp_path, shades=(10,))
-    expected = [line for m in extract_stage.default_modules(ExtractConfig()).values() for line in m.missing_weights()]
+    expected = [line for m in extract_loop.default_modules(ExtractConfig()).values() for line in m.missing_weights()]
     result = cli("extract", tmp_path / "frames", "-o", tmp_path / "feats.json")
     assert result.exit_code == 3
     assert expected and result.stderr.splitlines() == [f"error: {line}" for line in expected]
@@ -150,7 +149,7 @@ def test_cli_missing_weights_exit_code_and_lines(tmp_path, cli):
 
 
 def test_cli_runs_and_prints_one_json_line(tmp_path, cli, monkeypatch):
-    monkeypatch.setattr(extract_stage, "default_modules", lambda config: fake_modules())
+    monkeypatch.setattr(extract_loop, "default_modules", lambda config: fake_modules())
     make_frames(tmp_path, shades=(10, 20, 30))
     args = ("extract", tmp_path / "frames", "-o", tmp_path / "feats.json", "--device", "cpu", "--precision", "fp32")
     result = cli("-q", *args, "--object-score", "0.5", "--batch-size", "2")

@@ -35,10 +35,8 @@ from rich.console import Console
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.schemas import load_feature_store
-from handover_cli.stages.extract import extract
-from handover_cli.stages.extract_config import ExtractConfig
-from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
-from handover_cli.stages.extract_resume import sidecar_path
+from handover_cli.stages.extract import ExtractConfig, RayOptions, extract, extract_on_ray
+from handover_cli.stages.extract.resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]
 SHADES = (10, 20, 30, 40, 50, 60, 70, 80)
@@ -139,10 +137,10 @@ def fakes(config):
 def run_cli(modules: str, argv: list[str]) -> None:
     """Entry point of a subprocess driver: the real command line, its Ray workers on this module's fakes."""
     from handover_cli.cli import app
-    from handover_cli.stages import extract_ray
+    from handover_cli.stages import extract as extract_stage
 
     chosen = {"fakes": fakes, "slow": slow_modules}.get(modules) or dying_modules(modules)
-    extract_ray.RayOptions = functools.partial(RayOptions, modules=chosen, block_size=1)
+    extract_stage.RayOptions = functools.partial(RayOptions, modules=chosen, block_size=1)
     app(argv, prog_name="handover")
 
 
@@ -368,7 +366,7 @@ def test_an_address_that_accepts_but_never_answers_is_one_line_after_the_timeout
 
 def connect_only(address: str, timeout: float) -> None:
     """Entry point of a subprocess: reach `address` as `extract --ray` does, and print the error line."""
-    from handover_cli.stages.extract_ray import RayRunner
+    from handover_cli.stages.extract.ray_runner import RayRunner
 
     try:
         with RayRunner(RayOptions(address=address, connect_timeout=timeout)):

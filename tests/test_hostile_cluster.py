@@ -23,8 +23,8 @@ from fake_perception import CONFIG, fake_modules, make_frames
 from handover_cli import __version__
 from handover_cli.errors import InputError
 from handover_cli.stages.extract import extract
-from handover_cli.stages.extract_ray import fit_pool, fit_workers
-from handover_cli.stages.merge import TOLERANCE
+from handover_cli.stages.extract.merge import TOLERANCE
+from handover_cli.stages.extract.ray_runner import fit_pool, fit_workers
 
 ROOT = Path(__file__).resolve().parents[1]
 PAYLOAD = b'[{"video_name": "video_1_ml.json", "frame": 0}]\n'

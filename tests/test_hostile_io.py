@@ -34,10 +34,9 @@ from handover_cli.schemas import (
     ObjectDetection,
     load_feature_store,
 )
-from handover_cli.stages import extract as extract_stage
-from handover_cli.stages.extract import extract, iter_extract
-from handover_cli.stages.extract_config import ExtractConfig
-from handover_cli.stages.extract_resume import sidecar_path
+from handover_cli.stages.extract import ExtractConfig, extract, iter_extract
+from handover_cli.stages.extract import loop as extract_loop
+from handover_cli.stages.extract.resume import sidecar_path
 from handover_cli.stages.predict import _store_images
 from handover_cli.stages.predict_session import PredictSummary
 
@@ -411,7 +410,7 @@ def enospc(*args):
 
 def test_a_full_disk_during_extract_is_one_line_naming_the_file(tmp_path, cli, monkeypatch):
     write_png(tmp_path / "frames" / "cam" / "cam_000000.png")
-    monkeypatch.setattr(extract_stage, "default_modules", lambda config: fake_modules())
+    monkeypatch.setattr(extract_loop, "default_modules", lambda config: fake_modules())
     monkeypatch.setattr(store.os, "fsync", enospc)
     output = tmp_path / "feats.json"
     result = cli("extract", tmp_path / "frames", "-o", output, "--device", "cpu", "--precision", "fp32")

@@ -31,9 +31,8 @@ from handover_cli.labels.book import Assignment, LabelBook, journal_path, open_s
 from handover_cli.labels.sources import ranges_layer
 from handover_cli.learning.presets import make_config
 from handover_cli.schemas import FeatureStore, LabelEvent, LabelsAudit, load_feature_store
-from handover_cli.stages.extract import extract
+from handover_cli.stages.extract import extract, merge_stores
 from handover_cli.stages.label import run_label
-from handover_cli.stages.merge import merge_stores
 from handover_cli.stages.predict import PredictConfig, predict
 from handover_cli.stages.render_skeleton import render_skeleton_images
 from handover_cli.stages.train import train

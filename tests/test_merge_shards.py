@@ -14,10 +14,8 @@ from hypothesis import strategies as st
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.frames import plan_frames
 from handover_cli.schemas import load_feature_store
-from handover_cli.shards import parse_shard, shard_of_key, shard_plan
-from handover_cli.stages.extract import extract
-from handover_cli.stages.extract_config import extract_config
-from handover_cli.stages.merge import merge_stores
+from handover_cli.stages.extract import extract, extract_config, merge_stores
+from handover_cli.stages.extract.shards import parse_shard, shard_of_key, shard_plan
 
 SHADES = tuple(range(10, 130, 10))  # 12 frames
 

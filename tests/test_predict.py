@@ -294,7 +294,7 @@ def lookup(trained):
 
 
 def extraction():
-    from handover_cli.stages.extract_config import ExtractConfig
+    from handover_cli.stages.extract import ExtractConfig
 
     return ExtractConfig(device="cpu", precision="fp32", workers=0, batch_size=2)
 

@@ -10,8 +10,7 @@ from conftest import USER_HOPENET, USER_TORCH_HOME
 
 from handover_cli.perception import build_modules
 from handover_cli.schemas import load_feature_store
-from handover_cli.stages.extract import extract
-from handover_cli.stages.extract_config import ExtractConfig
+from handover_cli.stages.extract import ExtractConfig, extract
 
 pytestmark = pytest.mark.slow
 

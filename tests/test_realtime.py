@@ -349,7 +349,7 @@ def test_models_fetch_picks_a_profiles_models(monkeypatch, tmp_path):
 def test_an_interrupted_run_from_before_profiles_resumes_as_accurate(tmp_path):
     from handover_cli.console import QUIET
     from handover_cli.io.store import Sidecar
-    from handover_cli.stages.extract_resume import SIDECAR_KIND, SIDECAR_VERSION, open_sidecar, sidecar_path
+    from handover_cli.stages.extract.resume import SIDECAR_KIND, SIDECAR_VERSION, open_sidecar, sidecar_path
 
     settings = {"object_score": 0.85, "profile": "accurate"}
     old = {key: value for key, value in settings.items() if key != "profile"}

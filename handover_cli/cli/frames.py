@@ -122,8 +122,7 @@ def extract_cmd(
     Prints a one-line JSON summary on stdout.
     """
     from handover_cli.perception.profiles import profile_options
-    from handover_cli.stages.extract import extract
-    from handover_cli.stages.extract_config import extract_config
+    from handover_cli.stages.extract import extract, extract_config
 
     perception = dict(
         detector=detector, detector_weights=detector_weights, object_classes=object_class, object_score=object_score,
@@ -138,7 +137,7 @@ def extract_cmd(
                 raise InputError(f"{flag}: only with --ray; add --ray local (or auto, or the cluster's address)")
         summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
     else:
-        from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
+        from handover_cli.stages.extract import RayOptions, extract_on_ray
 
         options_ = RayOptions(
             address=None if ray == LOCAL_RAY else ray, workers=ray_workers, gpus_per_worker=ray_gpus_per_worker
@@ -160,7 +159,7 @@ def merge_cmd(
     Refuses stores made with other models, weights, settings or object classes, and a frame two stores
     disagree on; labels are kept. Prints a one-line JSON summary on stdout.
     """
-    from handover_cli.stages.merge import merge_stores
+    from handover_cli.stages.extract import merge_stores
 
     summary = merge_stores(stores, output, overwrite=overwrite, reporter=reporter())
     typer.echo(summary.model_dump_json())

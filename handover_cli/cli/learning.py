@@ -299,7 +299,7 @@ def predict_cmd(
     latency_s; Ctrl-C stops with a summary.
     """
     from handover_cli.config import LiveOptions, build
-    from handover_cli.stages.extract_config import extract_config
+    from handover_cli.stages.extract import extract_config
     from handover_cli.stages.predict import PredictConfig, predict
 
     perception = dict(

@@ -19,9 +19,7 @@ from rich.text import Text
 from handover_cli import schemas
 from handover_cli.cli import app
 from handover_cli.config import ImageSettings
-from handover_cli.stages.extract_config import ExtractConfig
-from handover_cli.stages.extract_summary import ExtractSummary
-from handover_cli.stages.merge import MergeSummary
+from handover_cli.stages.extract import ExtractConfig, ExtractSummary, MergeSummary
 
 CLI_PAGE = "reference/cli.md"
 ARTIFACTS_PAGE = "reference/artifacts.md"

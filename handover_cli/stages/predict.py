@@ -40,7 +40,7 @@ from handover_cli.stages.predict_session import (
 from handover_cli.vocab import COCO_CATEGORIES
 
 if TYPE_CHECKING:
-    from handover_cli.stages.extract_config import ExtractConfig
+    from handover_cli.stages.extract import ExtractConfig
 
 InputKind = Literal["store", "image", "folder", "video"]
 
@@ -111,7 +111,7 @@ def perception_config(
 ) -> ExtractConfig:
     """The extraction options for pixels: the model's object classes (`trained`) unless --object-class was given;
     one warning line when `--profile` is not the one the model's training store was extracted with."""
-    from handover_cli.stages.extract_config import ExtractConfig
+    from handover_cli.stages.extract import ExtractConfig
 
     extract = config.extract or ExtractConfig()
     if trained and "object_classes" not in extract.model_fields_set:

@@ -33,7 +33,7 @@ from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, TrainConfig
 
 if TYPE_CHECKING:
-    from handover_cli.stages.extract_config import ExtractConfig
+    from handover_cli.stages.extract import ExtractConfig
     from handover_cli.stages.predict_output import Annotator
 
 

@@ -1,17 +1,14 @@
-"""`handover extract`: frames in, the paper's feature store out.
+"""The batched loop of `handover extract`: frames in, selected detections out.
 
-One loop (`_process`) serves `extract` (which writes the store, resumably), `iter_extract` (which `predict`
-consumes) and, one frame at a time, `load_modules`/`detect_frame` (live): frames are decoded ahead in worker
-threads, run through the three perception modules in fixed-size batches, and the object, person and face of each
-frame are selected (the largest box wins). A `Runner` (extract_ray) may run the models elsewhere instead. The
-options live in extract_config, the resumable sidecar in extract_resume, the summary and store meta in
-extract_summary.
+One loop (`process`) serves `extract` (stage.py, which writes the store, resumably), `iter_extract` (which
+`predict` consumes), the Ray workers (ray_runner.py) and, one frame at a time, `load_modules`/`detect_frame`
+(live): frames are decoded ahead in worker threads, run through the three perception modules in fixed-size
+batches, and the object, person and face of each frame are selected (the largest box wins). `prepare` does what
+can fail cheaply before any model loads; a `Runner` (ray_runner.py) may run the models elsewhere instead.
 """
 
 from __future__ import annotations
 
-import contextlib
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,12 +19,9 @@ import torch
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.devices import precision_line, resolve_device, resolve_precision
-from handover_cli.errors import HandoverError, InputError, MissingWeightsError, OutputError, first_line
+from handover_cli.errors import HandoverError, MissingWeightsError, first_line
 from handover_cli.io.frames import Frame, FramePlan, iter_frames, plan_frames
-from handover_cli.io.store import atomic_write_json, ensure_dir
-from handover_cli.labels.book import open_store
 from handover_cli.schemas import (
-    FeatureStore,
     FrameRecord,
     HeadPose,
     HeadPoseEstimation,
@@ -35,10 +29,8 @@ from handover_cli.schemas import (
     ObjectDetection,
 )
 from handover_cli.selection import largest_index, select_face
-from handover_cli.shards import plan_order, shard_plan
-from handover_cli.stages.extract_config import ExtractConfig, _Setup
-from handover_cli.stages.extract_resume import open_sidecar, resume_settings
-from handover_cli.stages.extract_summary import ExtractSummary, store_meta, summarise, summary_table
+from handover_cli.stages.extract.config import ExtractConfig, Setup
+from handover_cli.stages.extract.shards import plan_order, shard_plan
 
 # A batch also closes after this many frames that need no model (already done, or failed to decode),
 # so a long resumed stretch still reports progress and memory stays bounded.
@@ -49,7 +41,7 @@ PASS_THROUGH_LIMIT = 256
 
 
 @dataclass
-class _Item:
+class Item:
     record: FrameRecord
     rgb: np.ndarray | None
     fresh: bool  # computed in this run (not taken from the sidecar)
@@ -57,13 +49,13 @@ class _Item:
 
 
 class Runner(Protocol):
-    """Where the models run when not in this process (extract_ray): the same batches `_process` yields."""
+    """Where the models run when not in this process (ray_runner.py): the same batches `process` yields."""
 
     def device(self, config: ExtractConfig) -> torch.device: ...
 
     def batches(
-        self, setup: _Setup, config: ExtractConfig, base_dir: Path, reporter: Reporter, done: dict
-    ) -> Iterator[list[_Item]]: ...
+        self, setup: Setup, config: ExtractConfig, base_dir: Path, reporter: Reporter, done: dict
+    ) -> Iterator[list[Item]]: ...
 
 
 def default_modules(config: ExtractConfig) -> dict:
@@ -95,28 +87,28 @@ def _checked_modules(
     return modules, device, resolve_precision(config.precision, device)
 
 
-def _setup(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None, runner: Runner | None = None) -> _Setup:
+def prepare(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None, runner: Runner | None = None) -> Setup:
     """Everything that can fail cheaply, before any model loads: weights first, then device and inputs."""
     modules, device, precision = _checked_modules(config, modules, runner)
     plan = plan_frames([Path(p) for p in inputs], config.slice_options())
     if config.shard is None:
-        return _Setup(modules, plan, device, precision)
-    return _Setup(modules, shard_plan(plan, config.shard), device, precision, plan_order(plan))
+        return Setup(modules, plan, device, precision)
+    return Setup(modules, shard_plan(plan, config.shard), device, precision, plan_order(plan))
 
 
-def _load(setup: _Setup, reporter: Reporter, requested: str = "auto") -> None:
+def load_models(setup: Setup, reporter: Reporter, requested: str = "auto") -> None:
     reporter.notice(f"loading models on {setup.device}, {precision_line(requested, setup.precision, setup.device)}")
     for module in setup.modules.values():
         module.load(setup.device, setup.precision)
 
 
-def _process(
-    setup: _Setup,
+def process(
+    setup: Setup,
     config: ExtractConfig,
     base_dir: Path,
     reporter: Reporter,
     done: dict[tuple[str, str], FrameRecord] | None = None,
-) -> Iterator[list[_Item]]:
+) -> Iterator[list[Item]]:
     """Batches of finished records, in input order. `done` maps (frame key, sha256) to records of an
     interrupted run: those frames are hashed, not decoded or run again."""
     done = done or {}
@@ -170,7 +162,7 @@ def _headpose(module, images: list[np.ndarray], people: list) -> list:
     return [person if isinstance(person, _ModuleFailure) else next(faces) for person in people]
 
 
-def _finish(batch: list[Frame], modules: dict, done: dict[tuple[str, str], FrameRecord]) -> list[_Item]:
+def _finish(batch: list[Frame], modules: dict, done: dict[tuple[str, str], FrameRecord]) -> list[Item]:
     images = [frame.rgb for frame in batch if frame.rgb is not None]
     if images:
         objects = _detect("object", modules["object"], images)
@@ -181,16 +173,16 @@ def _finish(batch: list[Frame], modules: dict, done: dict[tuple[str, str], Frame
     items = []
     for frame in batch:
         if frame.skipped:
-            items.append(_Item(done[(frame.record.key, frame.record.sha256)], None, fresh=False))
+            items.append(Item(done[(frame.record.key, frame.record.sha256)], None, fresh=False))
         elif frame.rgb is None:
-            items.append(_Item(frame.record, None, fresh=True))
+            items.append(Item(frame.record, None, fresh=True))
         else:
             detections = next(results)
             failure = next((d for d in detections if isinstance(d, _ModuleFailure)), None)
             if failure is not None:
-                items.append(_Item(frame.record.model_copy(update={"status": failure.status}), None, fresh=True))
+                items.append(Item(frame.record.model_copy(update={"status": failure.status}), None, fresh=True))
             else:
-                items.append(_Item(_with_detections(frame, *detections), frame.rgb, fresh=True, modelled=True))
+                items.append(Item(_with_detections(frame, *detections), frame.rgb, fresh=True, modelled=True))
     return items
 
 
@@ -246,9 +238,9 @@ def iter_extract(
 ) -> Iterator[tuple[FrameRecord, np.ndarray | None]]:
     """Each frame's record (detections selected, `file` relative to `base_dir`) and its RGB image (None when
     it failed to decode), in input order; nothing is written."""
-    setup = _setup(inputs, config, modules)
-    _load(setup, reporter, config.precision)
-    for batch in _process(setup, config, Path(base_dir), reporter):
+    setup = prepare(inputs, config, modules)
+    load_models(setup, reporter, config.precision)
+    for batch in process(setup, config, Path(base_dir), reporter):
         for item in batch:
             yield item.record, item.rgb
 
@@ -256,7 +248,7 @@ def iter_extract(
 def load_modules(config: ExtractConfig, *, modules: dict | None = None, reporter: Reporter = QUIET) -> dict:
     """The three perception modules, loaded, for frames that arrive one at a time (`detect_frame`)."""
     modules, device, precision = _checked_modules(config, modules)
-    _load(_Setup(modules, FramePlan(), device, precision), reporter, config.precision)
+    load_models(Setup(modules, FramePlan(), device, precision), reporter, config.precision)
     return modules
 
 
@@ -264,81 +256,3 @@ def detect_frame(record: FrameRecord, rgb: np.ndarray, modules: dict) -> FrameRe
     """One decoded frame through the loaded modules: its record with detections selected, or the error status
     of a module that failed on it."""
     return _finish([Frame(record, rgb)], modules, {})[0].record
-
-
-# --- the stage -----------------------------------------------------------------------------------
-
-
-def extract(
-    inputs: Sequence[Path],
-    output: Path,
-    config: ExtractConfig,
-    *,
-    overwrite: bool = False,
-    reporter: Reporter = QUIET,
-    modules: dict | None = None,
-    runner: Runner | None = None,
-) -> ExtractSummary:
-    """Run the perception modules on every frame of `inputs` and write the feature store to `output`; with a
-    `runner`, the models run there (e.g. on Ray workers) and only the records come back."""
-    started = time.perf_counter()
-    output = Path(output)
-    setup = _setup(inputs, config, modules, runner)
-    if output.is_dir():
-        raise OutputError(f"{output}: is a folder; give the feature store's file path, e.g. {output / 'feats.json'}")
-    if output.exists() and not overwrite:
-        raise OutputError(f"{output}: exists; pass --overwrite to replace it")
-    if setup.plan.skipped:
-        reporter.notice(
-            f"skipped {_count(len(setup.plan.skipped), 'file')} that are not images (e.g. {setup.plan.skipped[0]})"
-        )
-    ensure_dir(output.parent)
-    sidecar, done = open_sidecar(output, resume_settings(config, setup), overwrite, reporter)
-    base_dir = output.parent
-    if runner is None:
-        _load(setup, reporter, config.precision)
-        batches = _process(setup, config, base_dir, reporter, done)
-    else:
-        batches = runner.batches(setup, config, base_dir, reporter, done)
-    records: list[FrameRecord] = []
-    resumed = modelled = 0
-    model_seconds = 0.0
-    batch_started = time.perf_counter()
-    try:
-        with contextlib.closing(batches):
-            for batch in batches:
-                sidecar.append([{"record": item.record.model_dump(mode="json")} for item in batch if item.fresh])
-                records.extend(item.record for item in batch)
-                resumed += sum(1 for item in batch if not item.fresh)
-                modelled += sum(1 for item in batch if item.modelled)
-                model_seconds += time.perf_counter() - batch_started
-                batch_started = time.perf_counter()
-    except KeyboardInterrupt:
-        reporter.notice(f"stopped: {len(records)} frames are kept in {sidecar.path}; run the same command to resume")
-        raise
-    # A runner hands blocks back as they finish; the store keeps the plan's order.
-    position = {key: i for i, key in enumerate(setup.plan.keys())}
-    records.sort(key=lambda record: position[record.key])
-    if not records:
-        reporter.notice(f"shard {config.shard} holds none of the {setup.order['frames']} frames; its store is empty")
-    elif not any(record.ok for record in records):
-        sidecar.remove()
-        first = records[0]
-        raise InputError(f"none of the {len(records)} frames could be decoded (e.g. {first.file}: {first.status})")
-    store = FeatureStore(meta=store_meta(config, setup, records, base_dir), frames=records)
-    atomic_write_json(output, store)
-    sidecar.remove()
-    open_store(output, reporter.notice)  # the journal's labels onto the store (a re-extraction keeps them)
-    summary = summarise(records, setup, output)
-    summary.resumed = resumed
-    summary.seconds = round(time.perf_counter() - started, 3)
-    summary.frames_per_s = round(modelled / model_seconds, 3) if modelled and model_seconds > 0 else None
-    failed = [record for record in records if not record.ok]
-    if failed:
-        reporter.notice(f"{_count(len(failed), 'frame')} failed (e.g. {failed[0].file}: {failed[0].status})")
-    reporter.print(summary_table(summary))
-    return summary
-
-
-def _count(n: int, noun: str) -> str:
-    return f"{n} {noun}" + ("" if n == 1 else "s")

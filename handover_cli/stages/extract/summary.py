@@ -14,8 +14,8 @@ from rich.table import Table
 
 from handover_cli.io.frames import MANIFEST_NAME, FramePlan, relative_file
 from handover_cli.schemas import FrameRecord, InputFile, StoreMeta, Strict, input_file
-from handover_cli.shards import folder_hash
-from handover_cli.stages.extract_config import ExtractConfig, _Setup
+from handover_cli.stages.extract.config import ExtractConfig, Setup
+from handover_cli.stages.extract.shards import folder_hash
 
 
 class ExtractSummary(Strict):
@@ -36,7 +36,7 @@ class ExtractSummary(Strict):
     frames_per_s: float | None = Field(default=None, description="frames run through the models per second")
 
 
-def summarise(records: Sequence[FrameRecord], setup: _Setup, output: Path | None = None) -> ExtractSummary:
+def summarise(records: Sequence[FrameRecord], setup: Setup, output: Path | None = None) -> ExtractSummary:
     ok = [record for record in records if record.ok]
     return ExtractSummary(
         output=str(output) if output is not None else None,
@@ -60,7 +60,7 @@ def summary_table(summary: ExtractSummary) -> Table:
     return table
 
 
-def store_meta(config: ExtractConfig, setup: _Setup, records: list[FrameRecord], base_dir: Path) -> StoreMeta:
+def store_meta(config: ExtractConfig, setup: Setup, records: list[FrameRecord], base_dir: Path) -> StoreMeta:
     obj = setup.modules["object"]
     return StoreMeta(
         config={
@@ -96,7 +96,7 @@ def folder_prefix(path: Path, base_dir: Path) -> str:
     return "" if folder == "." else folder + "/"
 
 
-def _shard_of(setup: _Setup, base_dir: Path) -> dict:
+def _shard_of(setup: Setup, base_dir: Path) -> dict:
     """What `merge` needs to rebuild the whole plan's store from its shards: its order, and which inputs are
     frames folders without a manifest (whose hash is over their frames, so each shard's differs)."""
     folders = [

@@ -17,7 +17,7 @@ from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import Sidecar
 from handover_cli.perception.profiles import DEFAULT_PROFILE
 from handover_cli.schemas import FrameRecord
-from handover_cli.stages.extract_config import ExtractConfig, _Setup
+from handover_cli.stages.extract.config import ExtractConfig, Setup
 
 SIDECAR_KIND = "extract_sidecar"
 SIDECAR_VERSION = 1
@@ -29,7 +29,7 @@ def sidecar_path(output: Path) -> Path:
     return Path(output).with_name(Path(output).name + ".partial.jsonl")
 
 
-def resume_settings(config: ExtractConfig, setup: _Setup) -> dict[str, Any]:
+def resume_settings(config: ExtractConfig, setup: Setup) -> dict[str, Any]:
     """The settings that shape the results; a sidecar is only resumed when they are equal."""
     settings = config.model_dump(mode="json", exclude=set(RESUME_IGNORES))
     settings.update(device=setup.device.type, precision=setup.precision)

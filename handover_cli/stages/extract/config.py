@@ -1,7 +1,7 @@
 """The options of `handover extract`: `ExtractConfig` (recorded in the store's `meta.config`), `extract_config`,
-which turns command-line values into one and checks them before any model loads, and `_Setup`, what the options
-resolve to for one run (modules, frame plan, device, precision). The precisions and `resolve_precision` live beside
-the device resolver, in `handover_cli.devices` (re-exported here).
+which turns command-line values into one and checks them before any model loads, and `Setup`, what the options
+resolve to for one run (modules, frame plan, device, precision). The precisions live beside the device resolver,
+in `handover_cli.devices`.
 """
 
 from __future__ import annotations
@@ -15,13 +15,12 @@ from pydantic import Field, ValidationError
 
 from handover_cli.config import option_error
 from handover_cli.devices import DeviceName, PrecisionName
-from handover_cli.devices import resolve_precision as resolve_precision  # re-exported: its old home
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
 from handover_cli.perception.profiles import NOT_FOR_REALTIME
 from handover_cli.schemas import MAX_DETECTOR_SIDE, MIN_DETECTOR_SIDE, Strict
-from handover_cli.shards import parse_shard
+from handover_cli.stages.extract.shards import parse_shard
 
 
 class ExtractConfig(Strict):
@@ -85,7 +84,7 @@ def _check_realtime(config: ExtractConfig) -> None:
 
 
 @dataclass
-class _Setup:
+class Setup:
     modules: dict
     plan: FramePlan
     device: torch.device

@@ -1,8 +1,8 @@
 """`handover extract ... --ray [ADDRESS]`: the same extraction, its models on Ray actors.
 
 The driver plans the frames, opens the resumable sidecar and writes the store exactly as a local run does
-(stages/extract.py); only the batches come from elsewhere. The plan is cut into blocks of consecutive frames;
-each actor loads the three modules once and runs a block through the same `_process` loop a local run uses,
+(stage.py); only the batches come from elsewhere. The plan is cut into blocks of consecutive frames;
+each actor loads the three modules once and runs a block through the same `process` loop a local run uses,
 decoding the frames itself (so every input must be at the same path on every node: a shared filesystem).
 Finished blocks stream back as they complete and go straight into the sidecar, so killing the driver loses at
 most the blocks in flight. An actor that dies is restarted by Ray and its blocks retried (whole blocks, their
@@ -22,16 +22,17 @@ from pathlib import Path
 
 import torch
 
-from handover_cli.console import QUIET, Reporter
+from handover_cli.console import QUIET, Reporter, plural
 from handover_cli.devices import resolve_device
 from handover_cli.errors import HandoverError, InputError, OutputError, first_line
 from handover_cli.io.frames import FramePlan
 from handover_cli.schemas import FrameRecord
-from handover_cli.shards import blocks
-from handover_cli.stages.extract import _count, _Item, _process, _Setup, default_modules, extract
-from handover_cli.stages.extract_config import ExtractConfig
-from handover_cli.stages.extract_ray_connect import CONNECT_TIMEOUT_S, connect
-from handover_cli.stages.extract_summary import ExtractSummary
+from handover_cli.stages.extract.config import ExtractConfig, Setup
+from handover_cli.stages.extract.loop import Item, default_modules, process
+from handover_cli.stages.extract.ray_connect import CONNECT_TIMEOUT_S, connect
+from handover_cli.stages.extract.shards import blocks
+from handover_cli.stages.extract.stage import extract
+from handover_cli.stages.extract.summary import ExtractSummary
 
 INSTALL_HINT = (
     "--ray needs Ray, which is not installed: pip install 'handover-cli[ray]' (or pip install 'ray[client]==2.60.0')"
@@ -70,7 +71,7 @@ class RayOptions:
 
 
 class Worker:
-    """One Ray actor: the three modules loaded once, then blocks of the plan through `_process`."""
+    """One Ray actor: the three modules loaded once, then blocks of the plan through `process`."""
 
     def __init__(self, config: ExtractConfig, device: str, precision: str, threads: int, modules: Callable):
         torch.set_num_threads(threads)
@@ -80,11 +81,11 @@ class Worker:
         loaded = modules(config)
         for module in loaded.values():
             module.load(target, precision)
-        self.setup = _Setup(loaded, FramePlan(), target, precision)
+        self.setup = Setup(loaded, FramePlan(), target, precision)
 
-    def run(self, plan: FramePlan, base_dir: str, done: dict[tuple[str, str], FrameRecord]) -> list[_Item]:
+    def run(self, plan: FramePlan, base_dir: str, done: dict[tuple[str, str], FrameRecord]) -> list[Item]:
         setup = replace(self.setup, plan=plan)
-        batches = _process(setup, self.config, Path(base_dir), QUIET, done)
+        batches = process(setup, self.config, Path(base_dir), QUIET, done)
         return [replace(item, rgb=None) for batch in batches for item in batch]
 
 
@@ -149,8 +150,8 @@ class RayRunner:
         return max(1, len(self.nodes))
 
     def batches(
-        self, setup: _Setup, config: ExtractConfig, base_dir: Path, reporter: Reporter, done: dict
-    ) -> Iterator[list[_Item]]:
+        self, setup: Setup, config: ExtractConfig, base_dir: Path, reporter: Reporter, done: dict
+    ) -> Iterator[list[Item]]:
         ray, options = self.ray, self.options
         wanted = self._workers()
         size = options.block_size or block_size(len(setup.plan), wanted, config.batch_size)
@@ -168,10 +169,10 @@ class RayRunner:
             runtime_env={"env_vars": env} if env else None,
         )
         sizes = sorted({len(part) for part in parts})
-        share = f"{_amount(cpus, 'CPU')} each"
+        share = f"{plural(cpus, 'CPU')} each"
         reporter.notice(
-            f"ray: {_count(count, 'worker')} on {setup.device} ({setup.precision}, {share}), "
-            f"{_count(len(parts), 'block')} of {'' if len(sizes) == 1 else 'up to '}{_count(sizes[-1], 'frame')}"
+            f"ray: {plural(count, 'worker')} on {setup.device} ({setup.precision}, {share}), "
+            f"{plural(len(parts), 'block')} of {'' if len(sizes) == 1 else 'up to '}{plural(sizes[-1], 'frame')}"
         )
         threads = max(1, int(cpus))
         workers = [
@@ -197,7 +198,7 @@ class RayRunner:
             for worker in workers:
                 ray.kill(worker)
 
-    def _get(self, ref, part: FramePlan) -> list[_Item]:
+    def _get(self, ref, part: FramePlan) -> list[Item]:
         """A block's records; a worker that died more than max_restarts times, or a user error raised on a
         worker (e.g. weights missing on its node), is one line."""
         ray = self.ray
@@ -228,7 +229,7 @@ def fit_pool(nodes: Sequence[dict[str, float]], gpus: float, count: int) -> floa
         return share
     if not gpus:
         raise InputError(
-            f"--ray-workers {count}: the cluster's {_amount(sum(cpus), 'CPU')} cannot hold {_count(count, 'worker')}"
+            f"--ray-workers {count}: the cluster's {plural(sum(cpus), 'CPU')} cannot hold {plural(count, 'worker')}"
         )
     room = sum(slot for slot, cpu in zip(slots, cpus, strict=True) if cpu > 0)
     if not room:
@@ -238,13 +239,9 @@ def fit_pool(nodes: Sequence[dict[str, float]], gpus: float, count: int) -> floa
             "pass a smaller value, or 0 for CPU workers"
         )
     raise InputError(
-        f"--ray-workers {count}: the cluster has room for {_count(room, 'worker')} of {_amount(gpus, 'GPU')} each; "
+        f"--ray-workers {count}: the cluster has room for {plural(room, 'worker')} of {plural(gpus, 'GPU')} each; "
         f"pass --ray-workers {room}, or a smaller --ray-gpus-per-worker"
     )
-
-
-def _amount(value: float, unit: str) -> str:
-    return f"{value:g} {unit}" + ("" if value == 1 else "s")
 
 
 def fit_workers(cpus: Sequence[float], slots: Sequence[int | None], count: int) -> float | None:
