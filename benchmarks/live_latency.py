@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from standins import Camera, cpu_line, detection_counts, load_standin_helper
 
-from handover_cli.live.pipeline import LiveOptions, run_live
 from handover_cli.perception.profiles import PROFILES, profile_options
 from handover_cli.stages.extract import detect_frame, extract_config, load_modules
+from handover_cli.stages.live.pipeline import LiveOptions, run_live
 from handover_cli.stages.predict import PredictConfig, PredictSession
 
 

@@ -30,12 +30,12 @@ from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.sklearn_methods import fit_hgb
-from handover_cli.live import pipeline, sources
-from handover_cli.live.preview import Preview
 from handover_cli.loopback import foreign_host, foreign_origin
 from handover_cli.schemas import FrameRecord
 from handover_cli.stages import extract
 from handover_cli.stages import predict_session as session_module
+from handover_cli.stages.live import pipeline, sources
+from handover_cli.stages.live.preview import Preview
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 

@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 
 from handover_cli.errors import InputError
-from handover_cli.live import pipeline, sources
-from handover_cli.live.pipeline import LiveOptions, run_live
-from handover_cli.live.preview import Preview
-from handover_cli.live.sources import Captured, Ended, Latest, Stalled
 from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine
 from handover_cli.stages import extract
+from handover_cli.stages.live import pipeline, sources
+from handover_cli.stages.live.pipeline import LiveOptions, run_live
+from handover_cli.stages.live.preview import Preview
+from handover_cli.stages.live.sources import Captured, Ended, Latest, Stalled
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from helpers import NEEDS_BROWSER, wait_for
 
-from handover_cli.live.preview import Preview
+from handover_cli.stages.live.preview import Preview
 
 pytestmark = NEEDS_BROWSER
 

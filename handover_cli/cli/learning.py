@@ -308,8 +308,8 @@ def predict_cmd(
         batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size, every=every, fps=fps,
         start=start, end=end, **({"object_classes": object_class} if object_class else {}),
     )  # fmt: skip
-    from handover_cli.live.pipeline import check_live_options
     from handover_cli.perception.profiles import profile_options
+    from handover_cli.stages.live.pipeline import check_live_options
 
     given = options.given_options(ctx)
     live = check_live_options(given)
@@ -322,7 +322,7 @@ def predict_cmd(
     if not live:
         predict(inputs or [], config, reporter=reporter())
         return
-    from handover_cli.live.pipeline import live_predict, source_opener
+    from handover_cli.stages.live.pipeline import live_predict, source_opener
 
     live_options = build(
         LiveOptions, max_latency=max_latency, stall_timeout=stall_timeout, events_only=events_only, preview_port=preview

@@ -26,8 +26,10 @@ from handover_cli.config import LiveOptions
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, first_line
 from handover_cli.io.store import dump_json
-from handover_cli.live.preview import Preview
-from handover_cli.live.sources import (
+from handover_cli.render.drawing import annotate_frame, draw_status
+from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
+from handover_cli.stages.live.preview import Preview
+from handover_cli.stages.live.sources import (
     Captured,
     Ended,
     Latest,
@@ -38,8 +40,6 @@ from handover_cli.live.sources import (
     open_camera,
     open_stream,
 )
-from handover_cli.render.drawing import annotate_frame, draw_status
-from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
 from handover_cli.stages.predict import perception_config
 from handover_cli.stages.predict_output import ReaderGone, output_stream
 from handover_cli.stages.predict_session import (
