@@ -11,7 +11,7 @@ import platform
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal, get_args
 
 from pydantic import AfterValidator, Field
 from pydantic_core import PydanticCustomError
@@ -80,9 +80,9 @@ def free_memory(device: torch.device) -> int | None:
 
 # --- numeric precision ---------------------------------------------------------------------------------------
 
-PRECISIONS = ("fp32", "bf16", "fp16")
-PRECISION_NAMES = "auto|" + "|".join(PRECISIONS)
 PrecisionName = Literal["auto", "fp32", "bf16", "fp16"]
+PRECISIONS = get_args(PrecisionName)[1:]  # what `auto` resolves to: fp32, bf16, fp16
+PRECISION_NAMES = "|".join(get_args(PrecisionName))
 
 
 def resolve_precision(requested: str, device: torch.device) -> str:

@@ -1,5 +1,6 @@
 """The package's layout holds: no module imports another that (directly or not) imports it back, lazy imports
-inside functions included, and every module imports in a fresh interpreter."""
+inside functions included; every module imports in a fresh interpreter; no module reaches for another's private
+(`_name`) names; and the lists several modules need (precisions, image suffixes) are each written once."""
 
 from __future__ import annotations
 
@@ -52,6 +53,75 @@ def test_no_import_cycles():
     for name in sorted(graph):
         visit(name, [])
     assert "handover_cli.labels.book" in graph["handover_cli.labels.server"]
+
+
+def private_uses(name: str, path: Path, known: dict[str, Path]) -> list[str]:
+    """Where `name` takes a `_private` name from another package module: `from M import _x`, or `m._x` of a module
+    `m` it imported (lazily included). Dunders are not private."""
+
+    def private(attr: str) -> bool:
+        return attr.startswith("_") and not attr.startswith("__")
+
+    found, modules = [], {}
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module in known and node.module != name:
+            for alias in node.names:
+                if f"{node.module}.{alias.name}" in known:
+                    modules[alias.asname or alias.name] = f"{node.module}.{alias.name}"
+                elif private(alias.name):
+                    found.append(f"{name}:{node.lineno} imports {alias.name} from {node.module}")
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name in known and alias.asname:
+                    modules[alias.asname] = alias.name
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and private(node.attr):
+            other = modules.get(node.value.id)
+            if other is not None and other != name:
+                found.append(f"{name}:{node.lineno} uses {other}.{node.attr}")
+    return found
+
+
+def test_no_module_uses_another_modules_private_names():
+    known = modules()
+    found = [use for name, path in sorted(known.items()) for use in private_uses(name, path, known)]
+    assert not found, "\n".join(
+        f"{use}: make it public in its module (no leading _), or keep it there" for use in found
+    )
+
+
+def test_the_private_name_finder_reads_every_form(tmp_path):
+    module = tmp_path / "m.py"
+    module.write_text(
+        "from handover_cli.io.store import _x, __version__, atomic_write_json\n"
+        "from handover_cli.io import store as io_store\n"
+        "import handover_cli.io.frames as frames\n"
+        "def f():\n    return io_store._y, frames._z, frames.__doc__\n"
+    )
+    known = {"handover_cli.io": ROOT / "io", "handover_cli.io.store": ROOT, "handover_cli.io.frames": ROOT}
+    uses = [use.split(" ", 1)[1] for use in private_uses("m", module, known)]
+    assert uses == [
+        "imports _x from handover_cli.io.store",
+        "uses handover_cli.io.store._y",
+        "uses handover_cli.io.frames._z",
+    ]
+
+
+ONCE = {  # a list several modules need -> the one module that spells it out
+    "precision names": ({"fp32", "bf16", "fp16"}, "handover_cli.devices"),
+    "image suffixes": ({".jpg", ".png", ".tif"}, "handover_cli.io.images"),
+}
+
+
+def test_each_shared_list_is_written_once():
+    written: dict[str, list[str]] = {what: [] for what in ONCE}
+    for name, path in sorted(modules().items()):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Tuple | ast.List | ast.Set):
+                strings = {item.value for item in node.elts if isinstance(item, ast.Constant)}
+                written.update({what: [*written[what], name] for what, (names, _) in ONCE.items() if names <= strings})
+    assert written == {what: [home] for what, (_, home) in ONCE.items()}
 
 
 def test_every_module_imports_in_a_fresh_interpreter():
