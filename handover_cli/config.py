@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from typing import Any, Literal, TypeVar
 
 import annotated_types
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from handover_cli.devices import DeviceName
 from handover_cli.errors import NO_VALUE, ConfigError
@@ -133,11 +133,72 @@ def _number(value: Any) -> str:
 
 # --- train / eval ------------------------------------------------------------------------------------------
 
+# The recipes by name (`--preset`). The authors' released recipe: five hidden layers (their paper's text says four),
+# raw inputs with the -999 sentinels as they are, Adam at 1e-6, batch 64, no weight decay and no early stopping.
+PRESETS: dict[str, str] = {
+    "default": "ours: standardised inputs with missing flags, 256-128 ReLU, Adam 2e-3, batch 128, 120 epochs",
+    "paper": "the authors' recipe: 512-1024-2048-1024-512, unscaled inputs, Adam 1e-6, batch 64, 500/100 epochs",
+}
+PAPER = {
+    "hidden": [512, 1024, 2048, 1024, 512],
+    "lr": 1e-6,
+    "batch_size": 64,
+    "weight_decay": 0.0,
+    "standardize": False,
+    "patience": 0,
+    "val_fraction": 0.0,
+}
+PAPER_EPOCHS = {"absolute": 100, "relative": 500}
+# Methods whose fit takes about a second on kwan2020, so the extra fits of choosing a decision on training videos
+# (learning/decisions.py) are cheap: they choose their window and rule by default; the MLP and the image baselines
+# decide per frame (the paper's) unless told.
+CHOOSING_METHODS = ("hgb", "logreg")
+# What an artifact written before decision windows and rules existed meant by their absence: per frame.
+BEFORE_DECISIONS = {"window": 1, "smoothing": None}
+
+
+def default_method(preset: str) -> str:
+    """The method when none is named: the paper preset is the MLP's recipe, so it means the MLP."""
+    return "mlp" if preset == "paper" else TrainConfig.model_fields["method"].default
+
+
+def preset_values(preset: str, representation: str) -> dict[str, Any]:
+    """The settings a preset brings (the default preset's are the fields' defaults)."""
+    if preset != "paper":
+        return {}
+    epochs = PAPER_EPOCHS["absolute" if representation.startswith("absolute") else "relative"]
+    return {**PAPER, "epochs": epochs}
+
+
+def decision_defaults(preset: str, method: str) -> dict[str, Any]:
+    """The window and rule when none is given: chosen on training videos for the default preset's quick methods;
+    per frame (as the paper) otherwise."""
+    if preset == "default" and method in CHOOSING_METHODS:
+        return {"window": "auto", "smoothing": "auto"}
+    return dict(BEFORE_DECISIONS)
+
+
+def train_defaults(given: Mapping[str, Any]) -> dict[str, Any]:
+    """The one rule of the training defaults that depend on other settings, for the fields not in `given`: the
+    method by the preset, the preset's recipe by the representation, the window and rule by preset and method.
+    `TrainConfig` applies it to every config it is given (the command line's, a Python caller's)."""
+    fields = TrainConfig.model_fields
+    preset = given.get("preset", fields["preset"].default)
+    representation = given.get("representation", fields["representation"].default)
+    method = given.get("method", default_method(preset))
+    if not isinstance(preset, str) or not isinstance(representation, str) or not isinstance(method, str):
+        return {}  # the field checks say what is wrong
+    found = {"method": method, **preset_values(preset, representation), **decision_defaults(preset, method)}
+    return {name: value for name, value in found.items() if name not in given}
+
 
 class TrainConfig(Strict):
-    representation: str = "relative"
-    method: str = "mlp"
-    preset: str = "default"
+    """`handover train` and `eval`: `TrainConfig()` is what `handover train FEATS -o RUN` fits. The fields a
+    preset, method or representation decide are filled by `train_defaults` where not given."""
+
+    representation: str = "geometry"
+    method: str = "hgb"
+    preset: Literal["default", "paper"] = Field(default="default", description="the recipe (PRESETS)")
     hidden: list[int] = [256, 128]
     lr: float = Field(default=2e-3, gt=0)
     weight_decay: float = Field(default=0.0, ge=0, le=MAX_WEIGHT_DECAY)
@@ -164,16 +225,27 @@ class TrainConfig(Strict):
     )
     augment: list[Literal["mirror"]] = Field(default=[], description="training copies: mirror = the other hand")
     window: int | str = Field(
-        default=1,
+        default="auto",
         description="a frame's probability is the mean over it and the frames before it in its video: a number of "
         'frames (1 = per frame), or seconds ("1.5s": the frames less than 1.5 s older); "auto": chosen with the '
-        "decision rule on training videos (a trained model holds the choice)",
+        "decision rule on training videos (a trained model holds the choice); not given: `decision_defaults`",
     )
     smoothing: SmoothingConfig | Literal["auto"] | None = Field(
-        default=None,
+        default="auto",
         description='the decision rule `predict` and live apply unless told otherwise; "auto": chosen with the '
-        "window on streams of training videos; None: per frame (the model's threshold)",
+        "window on streams of training videos; None: per frame (the model's threshold); not given: "
+        "`decision_defaults`",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _defaults(cls, data: Any) -> Any:
+        return {**train_defaults(data), **data} if isinstance(data, Mapping) else data
+
+    @classmethod
+    def stored(cls, data: Any) -> TrainConfig:
+        """A config an artifact holds, of any version: one from before decisions decides per frame."""
+        return cls.model_validate(stored_train(data))
 
     @field_validator("window", mode="before")
     @classmethod
@@ -188,6 +260,11 @@ class TrainConfig(Strict):
         if not all(size <= MAX_WIDTH for size in hidden):
             raise ValueError(f"layer sizes are at most {MAX_WIDTH}")
         return hidden
+
+
+def stored_train(data: Any) -> Any:
+    """A stored config's values with what their absence meant where its version had no decisions."""
+    return {**BEFORE_DECISIONS, **data} if isinstance(data, Mapping) else data
 
 
 class ImageSettings(Strict):

@@ -4,9 +4,12 @@ field's declared bounds (the library's line), and the flag in the field's place 
 from __future__ import annotations
 
 import pytest
+from helpers import Cli
 
 from handover_cli.config import FinetuneConfig, LiveOptions, SmoothingConfig, TrainConfig, build
 from handover_cli.errors import ConfigError
+from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
+from handover_cli.stages import evaluate as evaluate_stage
 
 
 @pytest.mark.parametrize(
@@ -91,3 +94,91 @@ def test_a_cross_field_check_names_the_later_field():
 def test_the_command_line_names_the_flag_in_the_fields_place(cli, tmp_path, args, line):
     result = cli(*(arg.format(tmp=tmp_path) for arg in args))
     assert (result.exit_code, result.stderr) == (1, f"error: {line}\n")
+
+
+# --- the models hold the command line's defaults ---------------------------------------------------------------
+
+
+class _Stop(Exception):
+    """Raised by a stand-in stage once it has what the command built."""
+
+
+def _capture(monkeypatch, target: str, name: str, seen: dict) -> None:
+    def stand_in(*args, **kwargs):
+        seen.update(kwargs, args=args)
+        raise _Stop
+
+    monkeypatch.setattr(target, stand_in)
+    seen.setdefault("name", name)
+
+
+def test_train_with_no_options_fits_the_default_train_config(monkeypatch, tmp_path):
+    seen: dict = {}
+    _capture(monkeypatch, "handover_cli.stages.train.train", "train", seen)
+    with pytest.raises(_Stop):
+        Cli()("train", tmp_path / "feats.json", "-o", tmp_path / "run")
+    assert seen["args"][2] == TrainConfig()
+    assert seen["frame_rate"] == DEFAULT_FRAME_RATE
+
+
+def test_eval_with_no_options_fits_the_default_train_config(monkeypatch, tmp_path):
+    built: list = []
+    real = evaluate_stage.make_config
+    monkeypatch.setattr(evaluate_stage, "make_config", lambda *a, **k: built.append(real(*a, **k)) or built[-1])
+    monkeypatch.setattr(evaluate_stage, "usable_frames", lambda *a, **k: (_ for _ in ()).throw(_Stop()))
+    with pytest.raises(_Stop):
+        Cli()("eval", tmp_path / "feats.json", "-o", tmp_path / "run")
+    assert built == [TrainConfig()]
+
+
+def test_the_paper_preset_is_the_same_rule_from_python_and_the_command_line(monkeypatch, tmp_path):
+    seen: dict = {}
+    _capture(monkeypatch, "handover_cli.stages.train.train", "train", seen)
+    with pytest.raises(_Stop):
+        Cli()("train", tmp_path / "feats.json", "-o", tmp_path / "run", "--preset", "paper", "-r", "absolute")
+    assert seen["args"][2] == TrainConfig(preset="paper", representation="absolute")
+    assert (seen["args"][2].method, seen["args"][2].epochs, seen["args"][2].window) == ("mlp", 100, 1)
+
+
+def test_predict_and_extract_with_no_options_use_the_default_extract_config(monkeypatch, tmp_path):
+    from handover_cli.stages.extract_config import ExtractConfig
+    from handover_cli.stages.predict_session import PredictConfig
+
+    seen: dict = {}
+    _capture(monkeypatch, "handover_cli.stages.predict.predict", "predict", seen)
+    with pytest.raises(_Stop):
+        Cli()("predict", tmp_path / "a.jpg", "-m", tmp_path / "run")
+    config = seen["args"][1]
+    assert config == PredictConfig(model=tmp_path / "run", extract=ExtractConfig())
+    extracted: dict = {}
+    _capture(monkeypatch, "handover_cli.stages.extract.extract", "extract", extracted)
+    with pytest.raises(_Stop):
+        Cli()("extract", tmp_path / "frames", "-o", tmp_path / "feats.json")
+    assert extracted["args"][2] == ExtractConfig()
+
+
+def test_live_with_no_options_uses_the_default_live_options(monkeypatch, tmp_path):
+    seen: dict = {}
+    _capture(monkeypatch, "handover_cli.live.pipeline.live_predict", "live", seen)
+    with pytest.raises(_Stop):
+        Cli()("predict", "--camera", "0", "-m", tmp_path / "run")
+    assert seen["args"][2] == LiveOptions()
+
+
+def test_the_rule_flags_show_the_smoothing_configs_defaults():
+    import inspect
+
+    from handover_cli.cli.learning import predict_cmd, train_cmd
+
+    for command in (train_cmd, predict_cmd):
+        parameters = inspect.signature(command).parameters
+        for name in ("ema_alpha", "ema_tau", "on", "off", "min_frames", "min_duration"):
+            assert parameters[name].default == SmoothingConfig.model_fields[name].default, (command, name)
+
+
+def test_an_artifact_from_before_decisions_decides_per_frame():
+    old = TrainConfig().model_dump()
+    del old["window"], old["smoothing"]
+    assert (TrainConfig.stored(old).window, TrainConfig.stored(old).smoothing) == (1, None)
+    # a config given afresh takes the rule's defaults for what it leaves out
+    assert (TrainConfig.model_validate(old).window, TrainConfig.model_validate(old).smoothing) == ("auto", "auto")

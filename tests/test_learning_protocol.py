@@ -19,7 +19,7 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import roc_auc_score
 from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
 
-from handover_cli.config import SmoothingConfig
+from handover_cli.config import SmoothingConfig, TrainConfig
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.io.store import atomic_write_json
@@ -27,7 +27,7 @@ from handover_cli.learning import catalog, features, sklearn_methods
 from handover_cli.learning.body_features import INVARIANT_NAMES
 from handover_cli.learning.features import ANGLE_SENTINEL, feature_matrix, training_labels
 from handover_cli.learning.inputs import classifier_inputs, input_names, link_videos, mirror_record, mirrored
-from handover_cli.learning.methods import METHODS, load_predictor
+from handover_cli.learning.methods import BARE_FITS, METHODS, decided, load_predictor
 from handover_cli.learning.metrics import rank_auc, record_labels, score
 from handover_cli.learning.mlp import Standardiser, fit_mlp
 from handover_cli.learning.presets import make_config
@@ -74,7 +74,8 @@ def register_fixed(monkeypatch, probabilities: dict[str, float] | None = None) -
         fits.append(([record.key for record in records], config))
         return Fixed(config, probabilities or {})
 
-    monkeypatch.setitem(METHODS, "fixed", fit)
+    monkeypatch.setitem(BARE_FITS, "fixed", fit)
+    monkeypatch.setitem(METHODS, "fixed", decided("fixed"))
     return fits
 
 
@@ -302,7 +303,7 @@ def test_the_camera_invariant_representations_do_not_depend_on_the_camera(unseen
 
 @pytest.mark.parametrize("camera", CAMERAS)
 def test_the_default_models_decisions_do_not_depend_on_the_camera(default_hgb, unseen, camera):
-    assert default_hgb.config.representation == catalog.DEFAULT_REPRESENTATION == "geometry"
+    assert default_hgb.config.representation == TrainConfig().representation == "geometry"
     assert features.REPRESENTATIONS["geometry"].camera_invariant
     copies = CAMERAS[camera](unseen)
     decisions = default_hgb.predict_proba(unseen) >= 0.5
@@ -548,7 +549,7 @@ def test_help_lists_every_representation_and_method(cli, monkeypatch, command):
 def test_the_catalog_names_the_registries():
     assert set(catalog.REPRESENTATIONS) == set(features.REPRESENTATIONS)
     assert set(catalog.METHODS) == set(METHODS)
-    assert catalog.DEFAULT_REPRESENTATION in features.REPRESENTATIONS and catalog.DEFAULT_METHOD in METHODS
+    assert TrainConfig().representation in features.REPRESENTATIONS and TrainConfig().method in METHODS
     modules = {features.feature_module(name) for rep in features.REPRESENTATIONS.values() for name in rep.names}
     assert modules == set(catalog.MODULES)
 

@@ -318,3 +318,27 @@ def test_a_checkpoint_of_another_format_says_which_version_wrote_it(run_dir, tmp
         f"{tmp_path / 'model.pt'}: checkpoint format 2 was written by {writer}; handover {__version__} reads format 1: "
         "load it with the version that wrote it, or train the model again"
     )
+
+
+def test_a_model_fitted_from_python_loads_back_deciding_the_same(tmp_path):
+    """docs/training.md's "From Python": a fit from the registry with the default config chooses its window as
+    `train` does, so `load_predictor` reads back what it saved."""
+    frames = [record for record in synthetic_store(n_videos=8, frames_per_video=40, seed=0).frames if record.ok]
+    predictor = METHODS["hgb"](frames, TrainConfig(), tmp_path, QUIET)
+    assert predictor.config.window != "auto" and predictor.config.smoothing != "auto"
+    predictor.save(tmp_path / "run")
+    loaded = load_predictor(tmp_path / "run")
+    assert loaded.config == predictor.config
+    np.testing.assert_array_equal(loaded.predict_proba(frames), predictor.predict_proba(frames))
+
+
+def test_a_checkpoint_from_before_decisions_still_loads_per_frame(tmp_path):
+    frames = [record for record in synthetic_store(n_videos=4, frames_per_video=20, seed=0).frames if record.ok]
+    predictor = METHODS["hgb"](frames, TrainConfig(window=1, smoothing=None), tmp_path, QUIET)
+    predictor.save(tmp_path / "run")
+    checkpoint = torch.load(tmp_path / "run" / "model.pt", weights_only=True)
+    del checkpoint["config"]["window"], checkpoint["config"]["smoothing"]
+    torch.save(checkpoint, tmp_path / "run" / "model.pt")
+    loaded = load_predictor(tmp_path / "run")
+    assert (loaded.config.window, loaded.config.smoothing) == (1, None)
+    np.testing.assert_array_equal(loaded.predict_proba(frames), predictor.predict_proba(frames))

@@ -12,12 +12,13 @@ from helpers import BOX, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from handover_cli.config import decision_defaults
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.learning import decisions
-from handover_cli.learning.decisions import choose_decision, decision_defaults
+from handover_cli.learning.decisions import choose_decision
 from handover_cli.learning.inputs import link_videos
-from handover_cli.learning.methods import METHODS, load_predictor
+from handover_cli.learning.methods import BARE_FITS, load_predictor
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.windows import WindowedPredictor, in_window, window_means
 from handover_cli.schemas import FeatureStore, FrameRecord, TrainConfig
@@ -148,13 +149,13 @@ def test_auto_with_too_few_videos_decides_per_frame():
 
 def test_eval_chooses_each_window_from_that_splits_training_videos_only(monkeypatch, tmp_path):
     store = write_store(synthetic_store(12, 10, seed=0), tmp_path / "feats.json")
-    original, fits = METHODS["hgb"], []
+    original, fits = BARE_FITS["hgb"], []
 
     def spy(records, config, store_dir, reporter):
         fits.append(({r.key for r in records}, config.window))
         return original(records, config, store_dir, reporter)
 
-    monkeypatch.setitem(METHODS, "hgb", spy)
+    monkeypatch.setitem(BARE_FITS, "hgb", spy)
     metrics = evaluate(store, tmp_path / "eval", split_by="video", n_splits=2)["video"]
     splits = json.loads((tmp_path / "eval" / "splits.json").read_text())["splits"]
     # per split: one fit per inner fold (window 1), then the final fit with the chosen window
@@ -269,7 +270,7 @@ def test_by_frame_a_test_frames_window_holds_test_frames_only(monkeypatch, tmp_p
         def predict_proba(self, records):
             return np.asarray([self.get(r.key, 0.5) for r in records], dtype=np.float32)
 
-    monkeypatch.setitem(METHODS, "hgb", memorise)
+    monkeypatch.setitem(BARE_FITS, "hgb", memorise)
     for protocol in ("frame", "paper"):
         metrics = evaluate(
             store, tmp_path / protocol, split_by=protocol, n_splits=2, overrides={"window": 5, "no_object_rule": False}

@@ -10,6 +10,7 @@ import typer
 
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
+from handover_cli.config import TrainConfig
 from handover_cli.learning import catalog
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 
@@ -62,7 +63,7 @@ def train_cmd(
     ],
     representation: Annotated[
         str, typer.Option("--representation", "-r", metavar="NAME", help=_REPRESENTATION_HELP)
-    ] = catalog.DEFAULT_REPRESENTATION,
+    ] = TrainConfig.model_fields["representation"].default,
     method: Annotated[str | None, typer.Option("--method", metavar="NAME", help=_METHOD_HELP)] = None,
     preset: options.Preset = "default",
     hidden: options.Hidden = None,
@@ -140,7 +141,7 @@ def eval_cmd(
     ] = None,
     representation: Annotated[
         list[str], typer.Option("--representation", "-r", metavar="NAME[,NAME]|all", help=_REPRESENTATION_HELP)
-    ] = (catalog.DEFAULT_REPRESENTATION,),
+    ] = (TrainConfig.model_fields["representation"].default,),
     method: Annotated[list[str], typer.Option("--method", metavar="NAME[,NAME]|all", help=_METHOD_HELP)] = (),
     preset: options.Preset = "default",
     seed: Annotated[int, typer.Option("--seed", metavar="N", help="Seed of the splits and of every fit.")] = 0,

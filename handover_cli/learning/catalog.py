@@ -23,8 +23,6 @@ METHODS = {
 }
 MODULES = ("object", "keypoints", "head-pose", "confidences")
 AUGMENTATIONS = ("mirror",)
-DEFAULT_REPRESENTATION = "geometry"
-DEFAULT_METHOD = "hgb"
 
 
 def listing(names: dict[str, str]) -> str:

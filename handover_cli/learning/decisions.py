@@ -1,6 +1,7 @@
 """The decision a model carries for `predict` and live: its window and its decision rule (smoothing), chosen on the
 training videos only by what a robot pays for. Every rule of that choice is here, so the defaults live in one
-place: which methods choose by default, the candidates, the latency budget and the event cost.
+place: the candidates, the latency budget and the event cost (which methods choose by default is
+`config.decision_defaults`, beside every other default).
 
 The choice (`--window auto`, and the rule with it unless one is given): whole training videos are held out in turn
 (INNER_FOLDS folds, stratified by video label); each held-out part's videos are spliced into streams as
@@ -27,9 +28,6 @@ from handover_cli.learning.temporal import OnsetDetector, Smoother
 from handover_cli.learning.windows import is_evidence, window_means, windowed
 from handover_cli.schemas import DecisionChoice, FrameRecord, StreamOutcome, StreamSummary, TrainConfig
 
-# Methods whose fit takes about a second on kwan2020, so the INNER_FOLDS extra fits of the choice are cheap: they
-# choose their decision by default; the MLP and the image baselines decide per frame (the paper's) unless told.
-CHOOSING_METHODS = ("hgb", "logreg")
 INNER_FOLDS = 5
 # Fewer training videos than this: too few to hold whole videos out; the default decision is per frame.
 MIN_VIDEOS = 3
@@ -57,14 +55,6 @@ ONSET_TIE_BREAK = 0.05  # per second of median onset
 ALL_MISSED_S = 60.0  # the median onset of a candidate that follows no offer at all
 
 MethodFit = Callable[[Sequence[FrameRecord], TrainConfig, Path, Reporter], object]
-
-
-def decision_defaults(preset: str, method: str) -> dict:
-    """The window and rule when none is given: chosen on training videos for the default preset's quick methods;
-    per frame (as the paper) otherwise."""
-    if preset == "default" and method in CHOOSING_METHODS:
-        return {"window": "auto", "smoothing": "auto"}
-    return {"window": 1, "smoothing": None}
 
 
 def event_cost(summary: StreamSummary) -> float:

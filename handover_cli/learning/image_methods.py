@@ -91,7 +91,7 @@ class ImagePredictor:
         method = SPECS[checkpoint["method"]]
         model = ImageClassifier(method.arch)
         model.load_state_dict(checkpoint["state_dict"])
-        config = TrainConfig.model_validate(checkpoint["config"])
+        config = TrainConfig.stored(checkpoint["config"])
         settings = ImageSettings.model_validate(checkpoint["settings"])
         history = History(train_loss=[float(value) for value in checkpoint["train_loss"]])
         return cls(method, config, settings, model, history=history)

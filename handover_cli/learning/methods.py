@@ -1,11 +1,14 @@
 """The classifiers `train` and `eval` can fit, by name, and loading a trained one back from its run folder.
 
 A method is `fit(train_records, config, store_dir, reporter) -> Predictor`; its predictor saves `model.pt` (a
-dict loadable with `torch.load(weights_only=True)`) whose "method" entry picks the loader in LOADERS.
+dict loadable with `torch.load(weights_only=True)`) whose "method" entry picks the loader in LOADERS. Every fit in
+METHODS decides as `train` does (the window and rule chosen where "auto", the window applied), and every load
+applies the window the checkpoint holds, so a model fits, saves and loads back the same whoever calls them.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Protocol
@@ -18,6 +21,7 @@ from handover_cli import __version__
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, first_line
 from handover_cli.io.store import first_problem
+from handover_cli.learning.decisions import fit_decided
 from handover_cli.learning.image_methods import IMAGE_FITS, IMAGE_LOADERS
 from handover_cli.learning.mlp import CHECKPOINT, MLPPredictor, fit_mlp
 from handover_cli.learning.sklearn_methods import SKLEARN_FITS, SKLEARN_LOADERS
@@ -39,7 +43,20 @@ class Predictor(Protocol):
 
 Fit = Callable[[Sequence[FrameRecord], TrainConfig, Path, Reporter], Predictor]
 
-METHODS: dict[str, Fit] = {"mlp": fit_mlp, **SKLEARN_FITS, **IMAGE_FITS}
+
+def decided(name: str) -> Fit:
+    """The fit of method `name` that decides as `train` does (`decisions.fit_decided`) over `BARE_FITS[name]`."""
+
+    @functools.wraps(BARE_FITS[name])
+    def fit(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter):
+        return fit_decided(records, config, BARE_FITS[name], Path(store_dir), reporter)
+
+    return fit
+
+
+# The methods' own fits (the config's window and rule as given, "auto" unresolved), and the fits every caller uses.
+BARE_FITS: dict[str, Fit] = {"mlp": fit_mlp, **SKLEARN_FITS, **IMAGE_FITS}
+METHODS: dict[str, Fit] = {name: decided(name) for name in BARE_FITS}
 # checkpoint dict, run folder -> predictor
 LOADERS: dict[str, Callable[[dict, Path], Predictor]] = {
     "mlp": MLPPredictor.from_checkpoint,

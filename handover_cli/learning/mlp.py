@@ -220,7 +220,7 @@ class MLPPredictor:
 
     @classmethod
     def from_checkpoint(cls, checkpoint: dict, run_dir: Path) -> MLPPredictor:
-        config = TrainConfig.model_validate(checkpoint["config"])
+        config = TrainConfig.stored(checkpoint["config"])
         args = checkpoint["model_args"]
         normalisation = checkpoint["normalisation"]
         standardiser = Standardiser.from_dict(normalisation) if normalisation is not None else None

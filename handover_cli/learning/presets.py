@@ -1,62 +1,24 @@
-"""Training recipes by name, and the option values that override them, into one validated TrainConfig."""
+"""The option values of `train` and `eval` into one validated TrainConfig (the recipes and every default are in
+`handover_cli.config`), and the parsers of the options that are text."""
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from handover_cli.config import SECONDS, TrainConfig, ascii_digits, build
+from handover_cli.config import PRESETS, SECONDS, TrainConfig, ascii_digits, build
 from handover_cli.errors import InputError
-from handover_cli.learning.catalog import DEFAULT_METHOD, DEFAULT_REPRESENTATION
-from handover_cli.learning.decisions import decision_defaults
-
-# The authors' released recipe: five hidden layers (their paper's text says four), raw inputs with the −999
-# sentinels as they are, Adam at 1e-6, batch 64, no weight decay and no early stopping.
-PAPER = {
-    "hidden": [512, 1024, 2048, 1024, 512],
-    "lr": 1e-6,
-    "batch_size": 64,
-    "weight_decay": 0.0,
-    "standardize": False,
-    "patience": 0,
-    "val_fraction": 0.0,
-}
-PAPER_EPOCHS = {"absolute": 100, "relative": 500}
-
-PRESETS: dict[str, str] = {
-    "default": "ours: standardised inputs with missing flags, 256-128 ReLU, Adam 2e-3, batch 128, 120 epochs",
-    "paper": "the authors' recipe: 512-1024-2048-1024-512, unscaled inputs, Adam 1e-6, batch 64, 500/100 epochs",
-}
-
-
-def preset_values(preset: str, representation: str) -> dict[str, Any]:
-    if preset not in PRESETS:
-        raise InputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-    if preset == "default":
-        return {}
-    epochs = PAPER_EPOCHS["absolute" if representation.startswith("absolute") else "relative"]
-    return {**PAPER, "epochs": epochs}
-
-
-def default_method(preset: str) -> str:
-    """The method when none is named: the paper preset is the MLP's recipe, so it means the MLP."""
-    return "mlp" if preset == "paper" else DEFAULT_METHOD
 
 
 def make_config(
-    preset: str = "default", representation: str = DEFAULT_REPRESENTATION, method: str | None = None, **overrides: Any
+    preset: str | None = None, representation: str | None = None, method: str | None = None, **overrides: Any
 ) -> TrainConfig:
-    """The preset's TrainConfig for this representation and method (None: `default_method`); overrides that are
-    None are ignored."""
-    method = method or default_method(preset)
-    given = {name: value for name, value in overrides.items() if value is not None}
-    return build(
-        TrainConfig,
-        **{**decision_defaults(preset, method), **preset_values(preset, representation), **given},
-        representation=representation,
-        method=method,
-        preset=preset,
-    )
+    """A TrainConfig of the values given; None is "not given" (the preset's, method's or field's default, by
+    `config.train_defaults`)."""
+    if preset is not None and preset not in PRESETS:
+        raise InputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    given = dict(preset=preset, representation=representation, method=method, **overrides)
+    return build(TrainConfig, **{name: value for name, value in given.items() if value is not None})
 
 
 def parse_hidden(text: str | None) -> list[int] | None:

@@ -62,7 +62,7 @@ class SklearnPredictor(ABC):
     @classmethod
     def from_checkpoint(cls, checkpoint: dict, run_dir: Path) -> SklearnPredictor:
         del run_dir
-        config = TrainConfig.model_validate(checkpoint["config"])
+        config = TrainConfig.stored(checkpoint["config"])
         parameters = {name: value.numpy() for name, value in checkpoint["parameters"].items()}
         missing = sorted(set(cls.parameter_names) - set(parameters))
         if missing:

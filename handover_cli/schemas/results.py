@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from handover_cli import __version__
-from handover_cli.config import FinetuneConfig, SmoothingConfig, Strict, TrainConfig
+from handover_cli.config import FinetuneConfig, SmoothingConfig, Strict, TrainConfig, stored_train
 from handover_cli.schemas.records import Artifact, Label
 
 # --- training, splits, metrics (train / eval) -----------------------------------------------------
@@ -38,6 +38,11 @@ class CheckpointHeader(BaseModel):
     threshold: float = Field(ge=0, le=1)
     config: TrainConfig
 
+    @field_validator("config", mode="before")
+    @classmethod
+    def _stored(cls, config: Any) -> Any:
+        return stored_train(config)
+
     @model_validator(mode="after")
     def _agrees_with_config(self):
         for name in ("method", "representation", "threshold"):
@@ -50,6 +55,11 @@ class CheckpointHeader(BaseModel):
 class RunConfig(Artifact):
     kind: Literal["run_config"] = "run_config"
     train: TrainConfig
+
+    @field_validator("train", mode="before")
+    @classmethod
+    def _stored(cls, train: Any) -> Any:
+        return stored_train(train)
 
 
 class Split(Strict):

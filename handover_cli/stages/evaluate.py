@@ -16,11 +16,10 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from handover_cli.config import ascii_digits
+from handover_cli.config import ascii_digits, default_method
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
-from handover_cli.learning.catalog import DEFAULT_REPRESENTATION
 from handover_cli.learning.features import REPRESENTATIONS
 from handover_cli.learning.methods import IMAGE_METHODS, METHODS
 from handover_cli.learning.metrics import (
@@ -33,7 +32,7 @@ from handover_cli.learning.metrics import (
     summarise,
     video_bootstrap,
 )
-from handover_cli.learning.presets import default_method, expand_choices, make_config
+from handover_cli.learning.presets import expand_choices, make_config
 from handover_cli.learning.splits import MAX_SPLITS, check_split_options, check_splits, make_splits, n_videos
 from handover_cli.learning.streams import summarise_streams
 from handover_cli.learning.temporal import describe, model_rule
@@ -117,7 +116,7 @@ def evaluate(
     store_path: Path,
     out_dir: Path,
     *,
-    representations: Sequence[str] = (DEFAULT_REPRESENTATION,),
+    representations: Sequence[str] = (TrainConfig.model_fields["representation"].default,),
     methods: Sequence[str] = (),
     split_by: str | None = None,
     n_splits: int | str = 5,

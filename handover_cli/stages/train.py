@@ -14,7 +14,6 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
-from handover_cli.learning.decisions import fit_decided
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
@@ -77,7 +76,7 @@ def usable_frames(
 def fit_method(records: Sequence[FrameRecord], config: TrainConfig, store_path: Path, reporter: Reporter) -> Predictor:
     if config.method not in METHODS:
         raise InputError(f"unknown method {config.method!r}; choose from {', '.join(METHODS)}")
-    return fit_decided(records, config, METHODS[config.method], Path(store_path).parent, reporter)
+    return METHODS[config.method](records, config, Path(store_path).parent, reporter)
 
 
 def train(
