@@ -50,6 +50,55 @@ def test_each_command_and_group_has_help(cli, path):
     assert f"Usage: handover {' '.join(path)}" in result.stdout
 
 
+# typer's names for a value's Python type, which the help shows where a parameter has no metavar.
+TYPER_TYPES = re.compile(r"<(path|int|integer|float|str|text|bool|list\[\w+\])>")
+
+
+@pytest.mark.parametrize("path", [(), *sorted(GROUPS - {()}), *COMMANDS], ids=" ".join)
+def test_the_terminal_help_names_each_value_by_its_metavar(cli, path):
+    result = cli(*path, "--help")
+    assert not TYPER_TYPES.search(result.stdout), result.stdout
+
+
+def _panels(text: str) -> dict[str, list[str]]:
+    """The options of each panel of a rich help text, by the panel's title."""
+    panels: dict[str, list[str]] = {}
+    current = None
+    for line in text.splitlines():
+        if title := re.match(r"╭─ (.+?) ─", line):
+            current = panels.setdefault(title.group(1), [])
+        elif current is not None and (flag := re.match(r"│ (?:\*  |   )?(--[\w-]+)", line)):
+            current.append(flag.group(1))
+    return panels
+
+
+def test_predict_help_reads_in_panels(cli):
+    panels = _panels(cli("predict", "--help").stdout)
+    assert list(panels) == ["Arguments", "Options", "Output", "Decision rule", "Perception", "Video inputs", "Live"]
+    assert panels["Options"] == ["--model", "--frame-rate", "--help"]
+    assert panels["Output"] == ["--output", "--annotate", "--events", "--features"]
+    assert panels["Decision rule"][0] == "--smooth" and "--min-duration" in panels["Decision rule"]
+    assert {"--detector", "--object-class", "--profile", "--device", "--precision"} <= set(panels["Perception"])
+    assert panels["Video inputs"] == ["--every", "--fps", "--start", "--end"]
+    assert panels["Live"] == [
+        "--camera", "--source", "--realtime", "--max-latency", "--stall-timeout", "--events-only", "--preview"
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "name,titles",
+    [
+        ("train", ["Arguments", "Options", "Model", "Decision rule"]),
+        ("eval", ["Arguments", "Options", "Model", "Decision rule"]),
+        ("extract", ["Arguments", "Options", "Perception", "Video inputs", "Shards and Ray"]),
+    ],
+)
+def test_long_option_lists_read_in_panels(cli, name, titles):
+    panels = _panels(cli(name, "--help").stdout)
+    assert list(panels) == titles
+    assert "--device" in panels[titles[2]] and "--device" not in panels["Options"]
+
+
 @pytest.mark.parametrize("alias,name", sorted(ALIASES.items()))
 def test_alias_help_names_its_command(cli, alias, name):
     result = cli(alias, "--help")

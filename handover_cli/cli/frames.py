@@ -72,7 +72,10 @@ def extract_cmd(
     object_class: Annotated[
         list[str],
         typer.Option(
-            "--object-class", metavar="NAME", help="Object class, COCO name (repeatable; `any`: all but person)."
+            "--object-class",
+            rich_help_panel=options.PERCEPTION,
+            metavar="NAME",
+            help="Object class, COCO name (repeatable; `any`: all but person).",
         ),
     ] = ("apple",),
     object_score: options.ObjectScore = 0.85,
@@ -95,24 +98,38 @@ def extract_cmd(
     shard: Annotated[
         str | None,
         typer.Option(
-            "--shard", metavar="K/N", help="Only the Kth of N parts of the frames, by key (see `handover merge`)."
+            "--shard",
+            rich_help_panel=options.CLUSTER,
+            metavar="K/N",
+            help="Only the Kth of N parts of the frames, by key (see `handover merge`).",
         ),
     ] = None,
     ray: Annotated[
         str | None,
         typer.Option(
             "--ray",
+            rich_help_panel=options.CLUSTER,
             metavar="local|auto|ADDRESS",
             help="Run the models on Ray workers: `local`, a Ray started for this command; `auto`, the running cluster.",
         ),
     ] = None,
     ray_workers: Annotated[
         int | None,
-        typer.Option("--ray-workers", metavar="N", help="Ray actors (default: one per GPU, else one per node)."),
+        typer.Option(
+            "--ray-workers",
+            rich_help_panel=options.CLUSTER,
+            metavar="N",
+            help="Ray actors (default: one per GPU, else one per node).",
+        ),
     ] = None,
     ray_gpus_per_worker: Annotated[
         float | None,
-        typer.Option("--ray-gpus-per-worker", metavar="G", help="GPUs per Ray actor (default: 1 with GPUs, else 0)."),
+        typer.Option(
+            "--ray-gpus-per-worker",
+            rich_help_panel=options.CLUSTER,
+            metavar="G",
+            help="GPUs per Ray actor (default: 1 with GPUs, else 0).",
+        ),
     ] = None,
     profile: options.Profile = "accurate",
 ) -> None:

@@ -59,7 +59,13 @@ def train_cmd(
     ctx: typer.Context,
     feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
     output: Annotated[
-        Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="model.pt, config.json, ... go here.")
+        Path,
+        typer.Option(
+            "--output",
+            "-o",
+            metavar="RUN_DIR",
+            help="model.pt, config.json, ... go here.",
+        ),
     ],
     representation: Annotated[
         str, typer.Option("--representation", "-r", metavar="NAME", help=_REPRESENTATION_HELP)
@@ -75,12 +81,21 @@ def train_cmd(
     val_fraction: options.ValFraction = None,
     no_object_rule: options.NoObjectRule = None,
     seed: Annotated[
-        int, typer.Option("--seed", metavar="N", help="Seed of the weights, shuffling and validation part.")
+        int,
+        typer.Option(
+            "--seed",
+            rich_help_panel=options.MODEL,
+            metavar="N",
+            help="Seed of the weights, shuffling and validation part.",
+        ),
     ] = 0,
     val_split_by: Annotated[
         str | None,
         typer.Option(
-            "--val-split-by", metavar="frame|video", help="Early-stopping part: random frames (default) or videos."
+            "--val-split-by",
+            rich_help_panel=options.MODEL,
+            metavar="frame|video",
+            help="Early-stopping part: random frames (default) or videos.",
         ),
     ] = None,
     device: options.TrainDevice = None,
@@ -123,7 +138,13 @@ def eval_cmd(
     ctx: typer.Context,
     feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
     output: Annotated[
-        Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="splits.json, metrics.json, ... here.")
+        Path,
+        typer.Option(
+            "--output",
+            "-o",
+            metavar="RUN_DIR",
+            help="splits.json, metrics.json, ... here.",
+        ),
     ],
     splits: Annotated[
         str,
@@ -144,7 +165,10 @@ def eval_cmd(
     ] = (TrainConfig.model_fields["representation"].default,),
     method: Annotated[list[str], typer.Option("--method", metavar="NAME[,NAME]|all", help=_METHOD_HELP)] = (),
     preset: options.Preset = "default",
-    seed: Annotated[int, typer.Option("--seed", metavar="N", help="Seed of the splits and of every fit.")] = 0,
+    seed: Annotated[
+        int,
+        typer.Option("--seed", rich_help_panel=options.MODEL, metavar="N", help="Seed of the splits and of every fit."),
+    ] = 0,
     splits_file: Annotated[
         Path | None,
         typer.Option("--splits-file", metavar="SPLITS_JSON", help="Reuse the splits a previous eval saved."),
@@ -215,18 +239,30 @@ def predict_cmd(
     output: Annotated[
         Path | None,
         typer.Option(
-            "--output", "-o", metavar="FILE", help="Write the JSON lines to FILE (atomically) instead of stdout."
+            "--output",
+            "-o",
+            rich_help_panel=options.OUTPUT,
+            metavar="FILE",
+            help="Write the JSON lines to FILE (atomically) instead of stdout.",
         ),
     ] = None,
     annotate: Annotated[
         Path | None,
         typer.Option(
-            "--annotate", metavar="DIR", help="Draw detections and decisions: DIR/<video>_<frame>.jpg or <video>.mp4."
+            "--annotate",
+            rich_help_panel=options.OUTPUT,
+            metavar="DIR",
+            help="Draw detections and decisions: DIR/<video>_<frame>.jpg or <video>.mp4.",
         ),
     ] = None,
     smooth: Annotated[
         str | None,
-        typer.Option("--smooth", metavar="none|ema|hysteresis", help="Per-video decision rule (default: the model's)."),
+        typer.Option(
+            "--smooth",
+            rich_help_panel=options.DECISION,
+            metavar="none|ema|hysteresis",
+            help="Per-video decision rule (default: the model's).",
+        ),
     ] = None,
     ema_alpha: options.EmaAlpha = 0.5,
     ema_tau: options.EmaTau = None,
@@ -237,18 +273,26 @@ def predict_cmd(
     events: Annotated[
         bool | None,
         typer.Option(
-            "--events/--no-events", help="Onset event lines (default: for videos, and whenever --smooth is set)."
+            "--events/--no-events",
+            rich_help_panel=options.OUTPUT,
+            help="Onset event lines (default: for videos, and whenever --smooth is set).",
         ),
     ] = None,
     features: Annotated[
-        bool, typer.Option("--features/--no-features", help="Include each frame's feature values.")
+        bool,
+        typer.Option(
+            "--features/--no-features", rich_help_panel=options.OUTPUT, help="Include each frame's feature values."
+        ),
     ] = True,
     detector: options.Detector = "resnet50",
     detector_weights: options.DetectorWeights = None,
     object_class: Annotated[
         list[str] | None,
         typer.Option(
-            "--object-class", metavar="NAME", help="Object class (repeatable; default: the model's, else apple)."
+            "--object-class",
+            rich_help_panel=options.PERCEPTION,
+            metavar="NAME",
+            help="Object class (repeatable; default: the model's, else apple).",
         ),
     ] = None,
     object_score: options.ObjectScore = 0.85,
@@ -266,28 +310,54 @@ def predict_cmd(
     start: options.VideoStart = None,
     end: options.VideoEnd = None,
     camera: Annotated[
-        int | None, typer.Option("--camera", metavar="N", help="Live: the local camera N (OpenCV).")
+        int | None,
+        typer.Option("--camera", rich_help_panel=options.LIVE, metavar="N", help="Live: the local camera N (OpenCV)."),
     ] = None,
     source: Annotated[
         str | None,
-        typer.Option("--source", metavar="URL", help="Live: an RTSP/HTTP stream, or a video file (see --realtime)."),
+        typer.Option(
+            "--source",
+            rich_help_panel=options.LIVE,
+            metavar="URL",
+            help="Live: an RTSP/HTTP stream, or a video file (see --realtime).",
+        ),
     ] = None,
     realtime: Annotated[
-        bool, typer.Option("--realtime", help="Live: play a --source file at its own frame rate.")
+        bool,
+        typer.Option(
+            "--realtime", rich_help_panel=options.LIVE, help="Live: play a --source file at its own frame rate."
+        ),
     ] = False,
     max_latency: Annotated[
         float | None,
-        typer.Option("--max-latency", metavar="S", help="Live: skip a frame older than S seconds when its turn comes."),
+        typer.Option(
+            "--max-latency",
+            rich_help_panel=options.LIVE,
+            metavar="S",
+            help="Live: skip a frame older than S seconds when its turn comes.",
+        ),
     ] = None,
     stall_timeout: Annotated[
-        float, typer.Option("--stall-timeout", metavar="S", help="Live: fail when no frame arrives for S seconds.")
+        float,
+        typer.Option(
+            "--stall-timeout",
+            rich_help_panel=options.LIVE,
+            metavar="S",
+            help="Live: fail when no frame arrives for S seconds.",
+        ),
     ] = 5.0,
     events_only: Annotated[
-        bool, typer.Option("--events-only", help="Live: print only handover_start/_end lines.")
+        bool,
+        typer.Option("--events-only", rich_help_panel=options.LIVE, help="Live: print only handover_start/_end lines."),
     ] = False,
     preview: Annotated[
         int | None,
-        typer.Option("--preview", metavar="PORT", help="Live: annotated frames as an MJPEG page on 127.0.0.1:PORT."),
+        typer.Option(
+            "--preview",
+            rich_help_panel=options.LIVE,
+            metavar="PORT",
+            help="Live: annotated frames as an MJPEG page on 127.0.0.1:PORT.",
+        ),
     ] = None,
     profile: options.Profile = "accurate",
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,

@@ -12,10 +12,43 @@ from collections.abc import Callable, Mapping
 from typing import Annotated
 
 import typer
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from handover_cli import __version__
 from handover_cli.console import Reporter
 from handover_cli.errors import ConfigError, HandoverError
+
+
+class _Argument(TyperArgument):
+    def display_type_rich(self, ctx) -> str | None:
+        return None  # its metavar names it; typer would add the Python type (`<list[Path]>`)
+
+
+class _Flag(TyperOption):
+    def display_type_rich(self, ctx) -> str | None:
+        return None  # a flag takes no value; typer would show `<bool>`
+
+
+class _Metavars:
+    """Help that shows each value by its metavar only, never by typer's name for its Python type."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for param in params:
+            if isinstance(param, TyperArgument):
+                param.__class__ = _Argument
+            elif isinstance(param, TyperOption) and (param.is_flag or param.is_bool_flag):
+                param.__class__ = _Flag
+        return params
+
+
+class Command(_Metavars, TyperCommand):
+    pass
+
+
+class Group(_Metavars, TyperGroup):
+    pass
+
 
 app = typer.Typer(
     name="handover",
@@ -24,6 +57,7 @@ app = typer.Typer(
     rich_markup_mode="rich",
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
+    cls=Group,
 )
 
 _state = {"quiet": False, "debug": False}
@@ -79,9 +113,9 @@ def command(
     def register(func: Callable) -> Callable:
         guarded = _guarded(func, flags or {})
         summary = (func.__doc__ or "").strip().splitlines()[0] if func.__doc__ else ""
-        target.command(name, help=func.__doc__)(guarded)
+        target.command(name, help=func.__doc__, cls=Command)(guarded)
         for alias in aliases:
-            target.command(alias, help=f"Alias of [bold]{name}[/bold]. {summary}")(guarded)
+            target.command(alias, help=f"Alias of [bold]{name}[/bold]. {summary}", cls=Command)(guarded)
         return func
 
     return register

@@ -9,11 +9,15 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli import options
-from handover_cli.cli.main import app, command, reporter
+from handover_cli.cli.main import Group, app, command, reporter
 
-models_app = typer.Typer(help="List and fetch the pretrained weights the perception modules use.", no_args_is_help=True)
+models_app = typer.Typer(
+    help="List and fetch the pretrained weights the perception modules use.", no_args_is_help=True, cls=Group
+)
 app.add_typer(models_app, name="models")
-datasets_app = typer.Typer(help="List and fetch public datasets (downloaded, checked by sha256).", no_args_is_help=True)
+datasets_app = typer.Typer(
+    help="List and fetch public datasets (downloaded, checked by sha256).", no_args_is_help=True, cls=Group
+)
 app.add_typer(datasets_app, name="datasets")
 
 
