@@ -6,7 +6,7 @@ variants: the defaults, per frame, each rule, windows in frames and in seconds; 
 --store defaults to datasets/kwan2020/post_processing.json, else ../shared/datasets/kwan2020/post_processing.json
 (`handover datasets fetch kwan2020` downloads it). Each cell is one `evaluate(..., split_by="stream")`: 5 by-video
 folds, each fold's test videos spliced into every negative → positive and positive → negative pair and classified
-through `PredictSession`, as `predict` and live do. A variant's options are `eval`'s (`--window`, `--smooth` and the
+through `PredictSession`, as `predict` and live do. A variant's options are `eval`'s (`--window`, `--smoothing` and the
 rule's flags: the decision each fold's model carries). The by-video column is the same fits' frame scores (pooled,
 rule scoring). Prints a markdown table on stdout.
 """
@@ -31,12 +31,12 @@ STORES = [Path("datasets/kwan2020/post_processing.json"), Path("../shared/datase
 # label -> evaluate's overrides (what `eval` options set: the window, the rule each fold's model carries, ...)
 VARIANTS: dict[str, dict] = {
     "defaults": {},
-    "--window 1 --smooth none (per frame)": {"window": 1, "smoothing": {}},
-    "--window 1.5s --smooth none": {"window": "1.5s", "smoothing": {}},
-    "--window 40 --smooth none (13 s)": {"window": 40, "smoothing": {}},
-    "--window 1 --smooth ema --ema-tau 1": {"window": 1, "smoothing": {"method": "ema", "ema_tau": 1.0}},
-    "--window 1 --smooth hysteresis": {"window": 1, "smoothing": {"method": "hysteresis"}},
-    "--window 1.5s --smooth hysteresis --min-duration 1": {
+    "--window 1 --smoothing none (per frame)": {"window": 1, "smoothing": {}},
+    "--window 1.5s --smoothing none": {"window": "1.5s", "smoothing": {}},
+    "--window 40 --smoothing none (13 s)": {"window": 40, "smoothing": {}},
+    "--window 1 --smoothing ema --ema-tau 1": {"window": 1, "smoothing": {"method": "ema", "ema_tau": 1.0}},
+    "--window 1 --smoothing hysteresis": {"window": 1, "smoothing": {"method": "hysteresis"}},
+    "--window 1.5s --smoothing hysteresis --min-duration 1": {
         "window": "1.5s",
         "smoothing": {"method": "hysteresis", "min_duration": 1.0},
     },

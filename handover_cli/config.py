@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from typing import Any, Literal, TypeVar
 
 import annotated_types
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from handover_cli.devices import DeviceName
 from handover_cli.errors import NO_VALUE, ConfigError
@@ -353,7 +353,7 @@ class SmoothingConfig(Strict):
 
 class LiveOptions(Strict):
     """`predict --camera/--source`: how stale a frame may be, how long a silent source is waited for, the output,
-    the preview's port."""
+    the preview's port (`preview`; the older name `preview_port` is read too)."""
 
     model_config = ConfigDict(frozen=True)
 
@@ -362,7 +362,13 @@ class LiveOptions(Strict):
         default=5.0, gt=0, le=MAX_STALL_S, description="seconds without a frame before giving up"
     )
     events_only: bool = False
-    preview_port: int | None = Field(default=None, ge=0, le=65535, description="0 picks a free port")
+    preview: int | None = Field(
+        default=None,
+        ge=0,
+        le=65535,
+        validation_alias=AliasChoices("preview", "preview_port"),  # its name before it was the flag's
+        description="the MJPEG preview's port on 127.0.0.1; 0 picks a free port",
+    )
 
 
 # --- finetune-detector -------------------------------------------------------------------------------------

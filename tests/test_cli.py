@@ -7,7 +7,6 @@ from __future__ import annotations
 import ast
 import re
 from pathlib import Path
-from typing import Annotated, get_origin
 
 import pytest
 
@@ -77,8 +76,8 @@ def test_predict_help_reads_in_panels(cli):
     assert list(panels) == ["Arguments", "Options", "Output", "Decision rule", "Perception", "Video inputs", "Live"]
     assert panels["Options"] == ["--model", "--frame-rate", "--help"]
     assert panels["Output"] == ["--output", "--annotate", "--events", "--features"]
-    assert panels["Decision rule"][0] == "--smooth" and "--min-duration" in panels["Decision rule"]
-    assert {"--detector", "--object-class", "--profile", "--device", "--precision"} <= set(panels["Perception"])
+    assert panels["Decision rule"][0] == "--smoothing" and "--min-duration" in panels["Decision rule"]
+    assert {"--detector", "--object-classes", "--profile", "--device", "--precision"} <= set(panels["Perception"])
     assert panels["Video inputs"] == ["--every", "--fps", "--start", "--end"]
     assert panels["Live"] == [
         "--camera", "--source", "--realtime", "--max-latency", "--stall-timeout", "--events-only", "--preview"
@@ -186,13 +185,42 @@ def test_the_scan_counts_runs_after_global_options_and_never_a_help():
     assert scan('cli("train", "--help")') == scan('cli(name, "--help")', {"name": ["eval"]}) == set()
 
 
-def test_commands_sharing_an_option_type_agree_on_its_default():
-    # The defaults of shared options live in each command's signature (Annotated style), so they could drift apart.
+# The option groups and the commands that take them, each group declared once (cli/options.py).
+GROUPS_TAKEN = {
+    "perception": [("extract",), ("predict",)],
+    "training": [("train",), ("eval",)],
+    "rule": [("train",), ("eval",), ("predict",)],
+    "live": [("predict",)],
+}
+
+
+@pytest.mark.parametrize("group,paths", sorted(GROUPS_TAKEN.items()))
+def test_every_command_taking_an_option_group_shows_its_one_declaration(group, paths):
+    import inspect
+
     from handover_cli.cli import options
 
-    shared = {name: kind.__metadata__[0] for name, kind in vars(options).items() if get_origin(kind) is Annotated}
-    assert len(shared) == 42
-    for name, info in shared.items():
-        uses = [param for path in COMMANDS for param in TREE[path].params if param.help == info.help]
-        assert len(uses) >= 2, name
-        assert len({(tuple(param.opts), repr(param.default)) for param in uses}) == 1, name
+    names = list(inspect.signature(getattr(options, group)).parameters)
+    shown = {}
+    for path in paths:
+        params = {param.name: param for param in TREE[path].params}
+        assert set(names) <= set(params), path
+        for name in names:
+            param = params[name]
+            shown.setdefault(name, set()).add((tuple(param.opts), param.help, repr(param.default)))
+    assert all(len(declarations) == 1 for declarations in shown.values()), shown
+
+
+def test_an_option_is_named_as_the_field_it_sets_and_keeps_its_old_spelling(cli):
+    renamed = [
+        (("extract",), "object_classes", "--object-classes", "--object-class"),
+        (("predict",), "object_classes", "--object-classes", "--object-class"),
+        (("train",), "smoothing", "--smoothing", "--smooth"),
+        (("predict",), "smoothing", "--smoothing", "--smooth"),
+        (("finetune-detector",), "categories", "--categories", "--category"),
+    ]
+    for path, name, flag, old in renamed:
+        (param,) = [param for param in TREE[path].params if param.name == name]
+        assert param.opts == [flag, old], path
+    result = cli("predict", "x.jpg", "-m", "nowhere", "--smooth", "median")
+    assert result.stderr == "error: --smoothing 'median': must be 'none', 'ema' or 'hysteresis'\n"

@@ -56,7 +56,7 @@ def test_a_cross_field_check_names_the_later_field():
         (["train", "{tmp}/f.json", "-o", "{tmp}", "--val-fraction", "1"], "--val-fraction 1.0: must be in [0, 1)"),
         (
             ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "median"],
-            "--smooth 'median': must be 'none', 'ema' or 'hysteresis'",
+            "--smoothing 'median': must be 'none', 'ema' or 'hysteresis'",
         ),  # fmt: skip
         (
             ["predict", "{tmp}", "-m", "{tmp}", "--camera", "0", "--preview", "70000"],
@@ -70,7 +70,7 @@ def test_a_cross_field_check_names_the_later_field():
             ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "hysteresis", "--min-duration", "-1"],
             "--min-duration -1.0: must be in [0, 600]",
         ),
-        (["train", "{tmp}", "-o", "{tmp}", "--on", "0.7"], "--on: shapes a rule; give --smooth ema or hysteresis"),
+        (["train", "{tmp}", "-o", "{tmp}", "--on", "0.7"], "--on: shapes a rule; give --smoothing ema or hysteresis"),
         (
             [
                 "finetune-detector",
@@ -182,3 +182,8 @@ def test_an_artifact_from_before_decisions_decides_per_frame():
     assert (TrainConfig.stored(old).window, TrainConfig.stored(old).smoothing) == (1, None)
     # a config given afresh takes the rule's defaults for what it leaves out
     assert (TrainConfig.model_validate(old).window, TrainConfig.model_validate(old).smoothing) == ("auto", "auto")
+
+
+def test_live_options_read_the_preview_port_by_its_old_name():
+    assert LiveOptions(preview_port=8080) == LiveOptions(preview=8080)
+    assert LiveOptions.model_validate({"preview_port": 0}).preview == 0

@@ -373,7 +373,7 @@ def test_extraction_uses_the_model_object_classes_unless_told_and_warns_when_the
     assert seen == [["banana"], ["cup"]]
     err = capsys.readouterr().err
     assert err.count("warning: ") == 1
-    assert "warning: --object-class has object classes cup but the model was trained on banana;" in err
+    assert "warning: --object-classes has object classes cup but the model was trained on banana;" in err
 
 
 def test_annotate_images_writes_one_jpeg_per_frame(trained, lookup, tmp_path):
@@ -459,7 +459,7 @@ def test_an_image_method_model_is_refused_in_one_line(trained, tmp_path, monkeyp
 def test_bad_smoothing_option_is_one_line(cli, trained):
     result = cli("predict", trained["store_path"], "--model", trained["run_dir"], "--smooth", "median")
     assert result.exit_code == 1
-    assert result.stderr == "error: --smooth 'median': must be 'none', 'ema' or 'hysteresis'\n"
+    assert result.stderr == "error: --smoothing 'median': must be 'none', 'ema' or 'hysteresis'\n"
     assert result.stdout == ""
 
 

@@ -59,7 +59,8 @@ def slice_cmd(
 LOCAL_RAY = "local"
 
 
-@command("extract", aliases=("extract-features",), flags=options.PERCEPTION_FLAGS)
+@command("extract", aliases=("extract-features",))
+@options.groups(perception=options.perception)
 def extract_cmd(
     ctx: typer.Context,
     inputs: Annotated[
@@ -67,31 +68,17 @@ def extract_cmd(
         typer.Argument(metavar="INPUT", help="Frames folders (with or without frames.json), image files or videos."),
     ],
     output: Annotated[Path, typer.Option("--output", "-o", metavar="FEATS_JSON", help="The feature store to write.")],
-    detector: options.Detector = "resnet50",
-    detector_weights: options.DetectorWeights = None,
-    object_class: Annotated[
+    object_classes: Annotated[
         list[str],
         typer.Option(
+            "--object-classes",
             "--object-class",
-            rich_help_panel=options.PERCEPTION,
             metavar="NAME",
             help="Object class, COCO name (repeatable; `any`: all but person).",
+            rich_help_panel=options.PERCEPTION,
         ),
     ] = ("apple",),
-    object_score: options.ObjectScore = 0.85,
-    person_score: options.PersonScore = 0.85,
-    face_prob: options.FaceProb = 0.95,
-    headpose_weights: options.HeadposeWeights = None,
-    device: options.PerceptionDevice = "auto",
-    precision: options.Precision = "auto",
-    batch_size: options.FramesPerCall = 4,
-    workers: options.Workers = 2,
-    min_size: options.MinSize = None,
-    max_size: options.MaxSize = None,
-    every: options.VideoEvery = 1,
-    fps: options.VideoFps = None,
-    start: options.VideoStart = None,
-    end: options.VideoEnd = None,
+    perception: dict = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace the store and discard an interrupted run.")
     ] = False,
@@ -131,7 +118,6 @@ def extract_cmd(
             help="GPUs per Ray actor (default: 1 with GPUs, else 0).",
         ),
     ] = None,
-    profile: options.Profile = "accurate",
 ) -> None:
     """Run object, body-keypoint and head-pose detection on frames into a feature store.
 
@@ -142,13 +128,9 @@ def extract_cmd(
     from handover_cli.stages.extract import extract
     from handover_cli.stages.extract_config import extract_config
 
-    perception = dict(
-        detector=detector, detector_weights=detector_weights, object_classes=object_class, object_score=object_score,
-        person_score=person_score, face_prob=face_prob, headpose_weights=headpose_weights, device=device,
-        precision=precision, batch_size=batch_size, workers=workers, min_size=min_size, max_size=max_size,
-        every=every, fps=fps, start=start, end=end, shard=shard,
-    )  # fmt: skip
-    config = extract_config(**profile_options(profile, perception, options.given_options(ctx)))
+    profile = perception.pop("profile")
+    chosen = {**perception, "object_classes": object_classes, "shard": shard}
+    config = extract_config(**profile_options(profile, chosen, options.given_options(ctx)))
     if ray is None:
         for flag, value in (("--ray-workers", ray_workers), ("--ray-gpus-per-worker", ray_gpus_per_worker)):
             if value is not None:

@@ -8,7 +8,7 @@ exit code; `--debug` shows the traceback instead.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Annotated
 
 import typer
@@ -72,12 +72,12 @@ def fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-def flag_of(field: str, flags: Mapping[str, str]) -> str:
-    """The option a config field comes from: the command's own spelling in `flags`, else `--field-name`."""
-    return flags.get(field) or "--" + field.replace("_", "-")
+def flag_of(field: str) -> str:
+    """The option a config field comes from: every option is named as the field it sets (`cli/options.py`)."""
+    return "--" + field.replace("_", "-")
 
 
-def _guarded(func: Callable, flags: Mapping[str, str]) -> Callable:
+def _guarded(func: Callable) -> Callable:
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         try:
@@ -85,7 +85,7 @@ def _guarded(func: Callable, flags: Mapping[str, str]) -> Callable:
         except ConfigError as err:
             if _state["debug"]:
                 raise
-            fail(err.line(flag_of(err.field, flags)))
+            fail(err.line(flag_of(err.field)))
         except HandoverError as err:
             if _state["debug"]:
                 raise
@@ -104,14 +104,11 @@ def _guarded(func: Callable, flags: Mapping[str, str]) -> Callable:
     return wrapper
 
 
-def command(
-    name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app, flags: Mapping[str, str] | None = None
-) -> Callable:
-    """Register one implementation under its short name and each long alias (help shows the alias). `flags`: the
-    command's options named otherwise than their config field (field -> flag), for its error lines."""
+def command(name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app) -> Callable:
+    """Register one implementation under its short name and each long alias (help shows the alias)."""
 
     def register(func: Callable) -> Callable:
-        guarded = _guarded(func, flags or {})
+        guarded = _guarded(func)
         summary = (func.__doc__ or "").strip().splitlines()[0] if func.__doc__ else ""
         target.command(name, help=func.__doc__, cls=Command)(guarded)
         for alias in aliases:

@@ -129,15 +129,18 @@ def render_skeleton_cmd(
     render_skeleton_images(feats, output, size, parse_source_size(source_size), reporter())
 
 
-@command("finetune-detector", flags={"categories": "--category"})
+@command("finetune-detector")
 def finetune_detector_cmd(
     coco: Annotated[
         Path,
         typer.Option("--coco", metavar="FILE", help="COCO-format annotation file (e.g. instances_train2017.json)."),
     ],
     images: Annotated[Path, typer.Option("--images", metavar="DIR", help="Folder holding its images.")],
-    category: Annotated[
-        list[str], typer.Option("--category", metavar="NAME", help="COCO category name to detect; repeat for several.")
+    categories: Annotated[
+        list[str],
+        typer.Option(
+            "--categories", "--category", metavar="NAME", help="COCO category name to detect; repeat for several."
+        ),
     ],
     output: Annotated[
         Path,
@@ -184,7 +187,7 @@ def finetune_detector_cmd(
     config = finetune_config(
         coco=str(coco),
         images=str(images),
-        categories=category,
+        categories=categories,
         arch=parse_arch(arch),
         iterations=iterations,
         batch_size=batch_size,

@@ -1,14 +1,21 @@
-"""Option types that several commands share, in typer's `Annotated` style: each carries its flag, metavar and
-help; the default stays in each command's signature, where a reader of the command sees it (a test checks that the
-commands sharing an option agree on its default)."""
+"""The option groups several commands take, each declared once as a signature fragment (a function whose parameters
+are typer options in the `Annotated` style: flag, metavar, help, help panel, default), and `groups`, which puts a
+fragment's parameters into each command that takes it. A parameter is named as the config field it sets, and its flag
+is that name (`object_classes` -> `--object-classes`), so an error about a field names its flag; an older spelling
+stays as a second flag (`--object-class`). Defaults that a config model holds are read from it."""
 
 from __future__ import annotations
 
+import functools
+import inspect
+import typing
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
+from handover_cli.config import LiveOptions, SmoothingConfig
 from handover_cli.devices import PRECISION_NAMES
 from handover_cli.learning import catalog
 
@@ -28,212 +35,400 @@ def given_options(ctx: typer.Context) -> set[str]:
     return {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
 
 
-# Perception: `extract` and `predict`; the config fields (ExtractConfig) whose flag is spelt otherwise.
-PERCEPTION_FLAGS = {"object_classes": "--object-class"}
-Detector = Annotated[
-    str, typer.Option("--detector", rich_help_panel=PERCEPTION, metavar="resnet50|mobilenet", help="Object detector.")
-]
-DetectorWeights = Annotated[
-    Path | None,
-    typer.Option(
-        "--detector-weights",
-        rich_help_panel=PERCEPTION,
-        metavar="PATH",
-        help="A fine-tuned detector checkpoint instead of COCO's.",
-    ),
-]
-ObjectScore = Annotated[
-    float,
-    typer.Option("--object-score", rich_help_panel=PERCEPTION, metavar="S", help="Keep objects scoring at least S."),
-]
-PersonScore = Annotated[
-    float,
-    typer.Option("--person-score", rich_help_panel=PERCEPTION, metavar="S", help="Keep people scoring at least S."),
-]
-FaceProb = Annotated[
-    float,
-    typer.Option(
-        "--face-prob", rich_help_panel=PERCEPTION, metavar="P", help="Keep faces with MTCNN probability >= P."
-    ),
-]
-HeadposeWeights = Annotated[
-    Path | None,
-    typer.Option(
-        "--headpose-weights",
-        rich_help_panel=PERCEPTION,
-        metavar="PATH",
-        help="Hopenet checkpoint (else $HANDOVER_HOPENET_WEIGHTS / cache).",
-    ),
-]
-PerceptionDevice = Annotated[
-    str,
-    typer.Option(
-        "--device", rich_help_panel=PERCEPTION, metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, then mps, then cpu."
-    ),
-]
-Precision = Annotated[
-    str,
-    typer.Option(
-        "--precision",
-        rich_help_panel=PERCEPTION,
-        metavar=PRECISION_NAMES,
-        help="auto: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32.",
-    ),
-]
-FramesPerCall = Annotated[
-    int, typer.Option("--batch-size", rich_help_panel=PERCEPTION, metavar="N", help="Frames per model call.")
-]
-Workers = Annotated[
-    int,
-    typer.Option(
-        "--workers", rich_help_panel=PERCEPTION, metavar="N", help="Threads decoding frames ahead (0: inline)."
-    ),
-]
-MinSize = Annotated[
-    int | None,
-    typer.Option("--min-size", rich_help_panel=PERCEPTION, metavar="PX", help="Detector input's shorter side (800)."),
-]
-MaxSize = Annotated[
-    int | None,
-    typer.Option("--max-size", rich_help_panel=PERCEPTION, metavar="PX", help="Detector input's longest side (1333)."),
-]
-VideoEvery = Annotated[
-    int, typer.Option("--every", rich_help_panel=VIDEO, metavar="N", help="Video inputs: keep frames 0, N, 2N, ...")
-]
-VideoFps = Annotated[
-    float | None,
-    typer.Option("--fps", rich_help_panel=VIDEO, metavar="F", help="Video inputs: keep F frames per second."),
-]
-VideoStart = Annotated[
-    float | None,
-    typer.Option("--start", rich_help_panel=VIDEO, metavar="S", help="Video inputs: skip frames before S s."),
-]
-VideoEnd = Annotated[
-    float | None, typer.Option("--end", rich_help_panel=VIDEO, metavar="S", help="Video inputs: stop before S seconds.")
-]
-Profile = Annotated[
-    str,
-    typer.Option(
-        "--profile",
-        rich_help_panel=PERCEPTION,
-        metavar="accurate|fast|realtime",
-        help="Perception models: the paper's, smaller, or YOLO for live use (options given still win).",
-    ),
-]
+def groups(**fragments: Callable) -> Callable:
+    """Put each fragment's parameters in place of the command's parameter of the same name, for typer to read (it
+    reads `inspect.signature`); the command gets that group's values as one dict under the name."""
 
-# Training: `train` and `eval`; None means "the preset's value".
-Preset = Annotated[
-    str,
-    typer.Option(
-        "--preset",
-        rich_help_panel=MODEL,
-        metavar="default|paper",
-        help="MLP recipe; paper = the authors' (and --method mlp).",
-    ),
-]
-Hidden = Annotated[
-    str | None,
-    typer.Option(
-        "--hidden", rich_help_panel=MODEL, metavar="N,N,...", help="MLP hidden sizes (default 256,128; paper 512-...)."
-    ),
-]
-LearningRate = Annotated[
-    float | None,
-    typer.Option(
-        "--lr", rich_help_panel=MODEL, metavar="LR", help="MLP Adam learning rate (default 2e-3; paper 1e-6)."
-    ),
-]
-Epochs = Annotated[
-    int | None,
-    typer.Option(
-        "--epochs", rich_help_panel=MODEL, metavar="N", help="MLP epochs (default 120; paper 500 relative, 100 abs.)."
-    ),
-]
-MlpBatchSize = Annotated[
-    int | None,
-    typer.Option(
-        "--batch-size", rich_help_panel=MODEL, metavar="N", help="MLP frames per step (default 128; paper 64)."
-    ),
-]
-WeightDecay = Annotated[
-    float | None,
-    typer.Option("--weight-decay", rich_help_panel=MODEL, metavar="W", help="MLP Adam weight decay (default 0)."),
-]
-Patience = Annotated[
-    int | None,
-    typer.Option(
-        "--patience", rich_help_panel=MODEL, metavar="N", help="MLP early-stopping patience (default 0: none)."
-    ),
-]
-ValFraction = Annotated[
-    float | None,
-    typer.Option(
-        "--val-fraction", rich_help_panel=MODEL, metavar="F", help="Training part held out for early stopping (0)."
-    ),
-]
-Context = Annotated[
-    int | None,
-    typer.Option(
-        "--context",
-        rich_help_panel=MODEL,
-        metavar="K",
-        help="Add the mean and delta of each input over the K previous frames of its video.",
-    ),
-]
-Window = Annotated[
-    str | None,
-    typer.Option(
-        "--window",
-        rich_help_panel=DECISION,
-        metavar="N|Ss|auto",
-        help="Decide on the mean probability over a frame and the N - 1 before it in its video, or over the last S "
-        "seconds (1.5s); auto: chosen with the decision rule on streams of training videos (default for hgb and "
-        "logreg; 1, per frame, otherwise).",
-    ),
-]
-TrainSmooth = Annotated[
-    str | None,
-    typer.Option(
-        "--smooth",
-        rich_help_panel=DECISION,
-        metavar="auto|none|ema|hysteresis",
-        help="The decision rule the model carries for predict and live; auto: chosen with the window (default "
-        "for hgb and logreg; none, per frame, otherwise).",
-    ),
-]
-# The decision rule: `predict` (replacing the model's), `train` and `eval` (the rule the model carries).
-EmaAlpha = Annotated[
-    float, typer.Option("--ema-alpha", rich_help_panel=DECISION, metavar="A", help="ema: weight of the newest frame.")
-]
-EmaTau = Annotated[
-    float | None,
-    typer.Option(
-        "--ema-tau",
-        rich_help_panel=DECISION,
-        metavar="S",
-        help="ema: time constant in seconds instead (the same at any fps).",
-    ),
-]
-On = Annotated[
-    float,
-    typer.Option("--on", rich_help_panel=DECISION, metavar="P", help="hysteresis: turn on at probability >= P ..."),
-]
-Off = Annotated[
-    float, typer.Option("--off", rich_help_panel=DECISION, metavar="P", help="hysteresis: ... and off below P ...")
-]
-MinFrames = Annotated[
-    int,
-    typer.Option("--min-frames", rich_help_panel=DECISION, metavar="N", help="hysteresis: ... for N frames in a row."),
-]
-MinDuration = Annotated[
-    float | None,
-    typer.Option(
-        "--min-duration",
-        rich_help_panel=DECISION,
-        metavar="S",
-        help="hysteresis: ... held for S seconds instead of N frames.",
-    ),
-]
+    def decorate(func: Callable) -> Callable:
+        parameters, members = [], {}
+        for parameter in _parameters(func):
+            if parameter.name in fragments:
+                group = _parameters(fragments[parameter.name])
+                members[parameter.name] = [member.name for member in group]
+                parameters += group
+            else:
+                parameters.append(parameter)
+
+        @functools.wraps(func)
+        def command(**values: Any):
+            for name, names in members.items():
+                values[name] = {member: values.pop(member) for member in names}
+            return func(**values)
+
+        command.__signature__ = inspect.Signature(parameters)
+        command.__annotations__ = {parameter.name: parameter.annotation for parameter in parameters}
+        return command
+
+    return decorate
+
+
+def _parameters(func: Callable) -> list[inspect.Parameter]:
+    """`func`'s parameters with their annotations evaluated, keyword-only (typer passes every value by name)."""
+    hints = typing.get_type_hints(func, include_extras=True)
+    return [
+        parameter.replace(annotation=hints.get(parameter.name, parameter.annotation), kind=parameter.KEYWORD_ONLY)
+        for parameter in inspect.signature(func).parameters.values()
+    ]
+
+
+def _default(model, name: str):
+    return model.model_fields[name].default
+
+
+# --- perception: `extract` and `predict` (ExtractConfig's fields; its defaults, checked by tests/test_config.py) ---
+
+
+def perception(
+    detector: Annotated[
+        str,
+        typer.Option("--detector", metavar="resnet50|mobilenet", help="Object detector.", rich_help_panel=PERCEPTION),
+    ] = "resnet50",
+    detector_weights: Annotated[
+        Path | None,
+        typer.Option(
+            "--detector-weights",
+            metavar="PATH",
+            help="A fine-tuned detector checkpoint instead of COCO's.",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = None,
+    object_score: Annotated[
+        float,
+        typer.Option(
+            "--object-score", metavar="S", help="Keep objects scoring at least S.", rich_help_panel=PERCEPTION
+        ),
+    ] = 0.85,
+    person_score: Annotated[
+        float,
+        typer.Option("--person-score", metavar="S", help="Keep people scoring at least S.", rich_help_panel=PERCEPTION),
+    ] = 0.85,
+    face_prob: Annotated[
+        float,
+        typer.Option(
+            "--face-prob", metavar="P", help="Keep faces with MTCNN probability >= P.", rich_help_panel=PERCEPTION
+        ),
+    ] = 0.95,
+    headpose_weights: Annotated[
+        Path | None,
+        typer.Option(
+            "--headpose-weights",
+            metavar="PATH",
+            help="Hopenet checkpoint (else $HANDOVER_HOPENET_WEIGHTS / cache).",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = None,
+    device: Annotated[
+        str,
+        typer.Option(
+            "--device",
+            metavar="auto|cpu|cuda[:N]|mps",
+            help="auto: cuda, then mps, then cpu.",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = "auto",
+    precision: Annotated[
+        str,
+        typer.Option(
+            "--precision",
+            metavar=PRECISION_NAMES,
+            help="auto: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32.",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = "auto",
+    batch_size: Annotated[
+        int, typer.Option("--batch-size", metavar="N", help="Frames per model call.", rich_help_panel=PERCEPTION)
+    ] = 4,
+    workers: Annotated[
+        int,
+        typer.Option(
+            "--workers", metavar="N", help="Threads decoding frames ahead (0: inline).", rich_help_panel=PERCEPTION
+        ),
+    ] = 2,
+    min_size: Annotated[
+        int | None,
+        typer.Option(
+            "--min-size", metavar="PX", help="Detector input's shorter side (800).", rich_help_panel=PERCEPTION
+        ),
+    ] = None,
+    max_size: Annotated[
+        int | None,
+        typer.Option(
+            "--max-size", metavar="PX", help="Detector input's longest side (1333).", rich_help_panel=PERCEPTION
+        ),
+    ] = None,
+    every: Annotated[
+        int, typer.Option("--every", metavar="N", help="Video inputs: keep frames 0, N, 2N, ...", rich_help_panel=VIDEO)
+    ] = 1,
+    fps: Annotated[
+        float | None,
+        typer.Option("--fps", metavar="F", help="Video inputs: keep F frames per second.", rich_help_panel=VIDEO),
+    ] = None,
+    start: Annotated[
+        float | None,
+        typer.Option("--start", metavar="S", help="Video inputs: skip frames before S s.", rich_help_panel=VIDEO),
+    ] = None,
+    end: Annotated[
+        float | None,
+        typer.Option("--end", metavar="S", help="Video inputs: stop before S seconds.", rich_help_panel=VIDEO),
+    ] = None,
+    profile: Annotated[
+        str,
+        typer.Option(
+            "--profile",
+            metavar="accurate|fast|realtime",
+            help="Perception models: the paper's, smaller, or YOLO for live use (options given still win).",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = "accurate",
+) -> None:
+    """The perception models and their settings, and which frames of a video they see."""
+
+
+# --- training: `train` and `eval` (TrainConfig's fields; None: not given, the preset's or the field's default) ----
+
+
+def training(
+    preset: Annotated[
+        str,
+        typer.Option(
+            "--preset",
+            metavar="default|paper",
+            help="MLP recipe; paper = the authors' (and --method mlp).",
+            rich_help_panel=MODEL,
+        ),
+    ] = "default",
+    hidden: Annotated[
+        str | None,
+        typer.Option(
+            "--hidden",
+            metavar="N,N,...",
+            help="MLP hidden sizes (default 256,128; paper 512-...).",
+            rich_help_panel=MODEL,
+        ),
+    ] = None,
+    lr: Annotated[
+        float | None,
+        typer.Option(
+            "--lr", metavar="LR", help="MLP Adam learning rate (default 2e-3; paper 1e-6).", rich_help_panel=MODEL
+        ),
+    ] = None,
+    epochs: Annotated[
+        int | None,
+        typer.Option(
+            "--epochs",
+            metavar="N",
+            help="MLP epochs (default 120; paper 500 relative, 100 abs.).",
+            rich_help_panel=MODEL,
+        ),
+    ] = None,
+    batch_size: Annotated[
+        int | None,
+        typer.Option(
+            "--batch-size", metavar="N", help="MLP frames per step (default 128; paper 64).", rich_help_panel=MODEL
+        ),
+    ] = None,
+    weight_decay: Annotated[
+        float | None,
+        typer.Option("--weight-decay", metavar="W", help="MLP Adam weight decay (default 0).", rich_help_panel=MODEL),
+    ] = None,
+    patience: Annotated[
+        int | None,
+        typer.Option(
+            "--patience", metavar="N", help="MLP early-stopping patience (default 0: none).", rich_help_panel=MODEL
+        ),
+    ] = None,
+    val_fraction: Annotated[
+        float | None,
+        typer.Option(
+            "--val-fraction", metavar="F", help="Training part held out for early stopping (0).", rich_help_panel=MODEL
+        ),
+    ] = None,
+    no_object_rule: Annotated[
+        bool | None,
+        typer.Option(
+            "--no-object-rule/--no-no-object-rule",
+            help="No detected object => not a handover (default: on).",
+            rich_help_panel=MODEL,
+        ),
+    ] = None,
+    device: Annotated[
+        str | None,
+        typer.Option(
+            "--device",
+            metavar="auto|cpu|cuda[:N]|mps",
+            help="Where it trains (MLP: cpu; image baselines: auto).",
+            rich_help_panel=MODEL,
+        ),
+    ] = None,
+    image_option: Annotated[
+        list[str],
+        typer.Option(
+            "--image-option",
+            metavar="NAME=VALUE",
+            help="Image baselines' settings, repeatable (see the docs: Baselines).",
+            rich_help_panel=MODEL,
+        ),
+    ] = (),
+    no_pretrained: Annotated[
+        bool,
+        typer.Option(
+            "--no-pretrained", help="Image baselines: from scratch, not ImageNet weights.", rich_help_panel=MODEL
+        ),
+    ] = False,
+    context: Annotated[
+        int | None,
+        typer.Option(
+            "--context",
+            metavar="K",
+            help="Add the mean and delta of each input over the K previous frames of its video.",
+            rich_help_panel=MODEL,
+        ),
+    ] = None,
+    without: Annotated[
+        list[str],
+        typer.Option(
+            "--without",
+            metavar="|".join(catalog.MODULES),
+            help="Leave out one module's feature columns (repeatable).",
+            rich_help_panel=MODEL,
+        ),
+    ] = (),
+    augment: Annotated[
+        list[str],
+        typer.Option(
+            "--augment",
+            metavar="mirror",
+            help="Train on mirrored copies too (the other hand, the mirrored room).",
+            rich_help_panel=MODEL,
+        ),
+    ] = (),
+    window: Annotated[
+        str | None,
+        typer.Option(
+            "--window",
+            metavar="N|Ss|auto",
+            help="Decide on the mean probability over a frame and the N - 1 before it in its video, or over the last "
+            "S seconds (1.5s); auto: chosen with the decision rule on streams of training videos (default for hgb "
+            "and logreg; 1, per frame, otherwise).",
+            rich_help_panel=DECISION,
+        ),
+    ] = None,
+    smoothing: Annotated[
+        str | None,
+        typer.Option(
+            "--smoothing",
+            "--smooth",
+            metavar="auto|none|ema|hysteresis",
+            help="The decision rule the model carries for predict and live; auto: chosen with the window (default "
+            "for hgb and logreg; none, per frame, otherwise).",
+            rich_help_panel=DECISION,
+        ),
+    ] = None,
+) -> None:
+    """The recipe of a fit and the decision its model carries."""
+
+
+# --- the decision rule's shape: `predict` (replacing the model's), `train` and `eval` (the rule the model carries) -
+
+
+def rule(
+    ema_alpha: Annotated[
+        float,
+        typer.Option("--ema-alpha", metavar="A", help="ema: weight of the newest frame.", rich_help_panel=DECISION),
+    ] = _default(SmoothingConfig, "ema_alpha"),
+    ema_tau: Annotated[
+        float | None,
+        typer.Option(
+            "--ema-tau",
+            metavar="S",
+            help="ema: time constant in seconds instead (the same at any fps).",
+            rich_help_panel=DECISION,
+        ),
+    ] = _default(SmoothingConfig, "ema_tau"),
+    on: Annotated[
+        float,
+        typer.Option("--on", metavar="P", help="hysteresis: turn on at probability >= P ...", rich_help_panel=DECISION),
+    ] = _default(SmoothingConfig, "on"),
+    off: Annotated[
+        float, typer.Option("--off", metavar="P", help="hysteresis: ... and off below P ...", rich_help_panel=DECISION)
+    ] = _default(SmoothingConfig, "off"),
+    min_frames: Annotated[
+        int,
+        typer.Option(
+            "--min-frames", metavar="N", help="hysteresis: ... for N frames in a row.", rich_help_panel=DECISION
+        ),
+    ] = _default(SmoothingConfig, "min_frames"),
+    min_duration: Annotated[
+        float | None,
+        typer.Option(
+            "--min-duration",
+            metavar="S",
+            help="hysteresis: ... held for S seconds instead of N frames.",
+            rich_help_panel=DECISION,
+        ),
+    ] = _default(SmoothingConfig, "min_duration"),
+) -> None:
+    """The shape of an ema or hysteresis rule (SmoothingConfig's fields and defaults)."""
+
+
+# --- live: `predict --camera/--source` (LiveOptions' fields and defaults, and the source) -------------------------
+
+
+def live(
+    camera: Annotated[
+        int | None,
+        typer.Option("--camera", metavar="N", help="Live: the local camera N (OpenCV).", rich_help_panel=LIVE),
+    ] = None,
+    source: Annotated[
+        str | None,
+        typer.Option(
+            "--source",
+            metavar="URL",
+            help="Live: an RTSP/HTTP stream, or a video file (see --realtime).",
+            rich_help_panel=LIVE,
+        ),
+    ] = None,
+    realtime: Annotated[
+        bool,
+        typer.Option("--realtime", help="Live: play a --source file at its own frame rate.", rich_help_panel=LIVE),
+    ] = False,
+    max_latency: Annotated[
+        float | None,
+        typer.Option(
+            "--max-latency",
+            metavar="S",
+            help="Live: skip a frame older than S seconds when its turn comes.",
+            rich_help_panel=LIVE,
+        ),
+    ] = _default(LiveOptions, "max_latency"),
+    stall_timeout: Annotated[
+        float,
+        typer.Option(
+            "--stall-timeout",
+            metavar="S",
+            help="Live: fail when no frame arrives for S seconds.",
+            rich_help_panel=LIVE,
+        ),
+    ] = _default(LiveOptions, "stall_timeout"),
+    events_only: Annotated[
+        bool,
+        typer.Option("--events-only", help="Live: print only handover_start/_end lines.", rich_help_panel=LIVE),
+    ] = _default(LiveOptions, "events_only"),
+    preview: Annotated[
+        int | None,
+        typer.Option(
+            "--preview",
+            metavar="PORT",
+            help="Live: annotated frames as an MJPEG page on 127.0.0.1:PORT.",
+            rich_help_panel=LIVE,
+        ),
+    ] = _default(LiveOptions, "preview"),
+) -> None:
+    """A live source and how it is run."""
+
+
+# --- single options several commands share ---------------------------------------------------------------------
+
 FrameRate = Annotated[
     float,
     typer.Option(
@@ -242,55 +437,6 @@ FrameRate = Annotated[
         help="Frames without a time (the authors' legacy store, plain image folders): time = frame number / FPS.",
     ),
 ]
-Without = Annotated[
-    list[str],
-    typer.Option(
-        "--without",
-        rich_help_panel=MODEL,
-        metavar="|".join(catalog.MODULES),
-        help="Leave out one module's feature columns (repeatable).",
-    ),
-]
-Augment = Annotated[
-    list[str],
-    typer.Option(
-        "--augment",
-        rich_help_panel=MODEL,
-        metavar="mirror",
-        help="Train on mirrored copies too (the other hand, the mirrored room).",
-    ),
-]
-NoObjectRule = Annotated[
-    bool | None,
-    typer.Option(
-        "--no-object-rule/--no-no-object-rule",
-        rich_help_panel=MODEL,
-        help="No detected object => not a handover (default: on).",
-    ),
-]
-TrainDevice = Annotated[
-    str | None,
-    typer.Option(
-        "--device",
-        rich_help_panel=MODEL,
-        metavar="auto|cpu|cuda[:N]|mps",
-        help="Where it trains (MLP: cpu; image baselines: auto).",
-    ),
-]
-ImageOption = Annotated[
-    list[str],
-    typer.Option(
-        "--image-option",
-        rich_help_panel=MODEL,
-        metavar="NAME=VALUE",
-        help="Image baselines' settings, repeatable (see the docs: Baselines).",
-    ),
-]
-NoPretrained = Annotated[
-    bool,
-    typer.Option("--no-pretrained", rich_help_panel=MODEL, help="Image baselines: from scratch, not ImageNet weights."),
-]
-
 # `datasets list` and `datasets fetch`.
 DatasetsRoot = Annotated[
     Path, typer.Option("--root", metavar="DIR", help="Datasets live in DIR/<name>/ (default: ./datasets).")

@@ -58,7 +58,7 @@ def run_demo(workdir: Path, fetch: bool = True, dataset_roots: tuple[Path, ...] 
     print(f"Generated {clip} ({CLIP_SECONDS} s at {CLIP_FPS} fps).", flush=True)
     if code := run_step(["slice", str(clip), "-o", str(frames), "--every", "2"]):
         return code
-    extract = ["extract", str(frames), "-o", str(feats), "--object-class", "any"]
+    extract = ["extract", str(frames), "-o", str(feats), "--object-classes", "any"]
     code = run_step(extract)
     if code == MissingWeightsError.exit_code and fetch and run_step(["models", "fetch"]) == 0:
         code = run_step(extract)

@@ -288,7 +288,7 @@ def _live_predict(
     predictor = load_model(config.model)
     extract = perception_config(config, trained_object_classes(config.model), reporter, trained_profile(config.model))
     modules = load_modules(extract, modules=modules, reporter=reporter)
-    preview = Preview(options.preview_port).start() if options.preview_port is not None else None
+    preview = Preview(options.preview).start() if options.preview is not None else None
     if preview is not None:
         reporter.notice(f"preview: {preview.url}")
     fault: SourceFault | None = None

@@ -246,8 +246,8 @@ class PredictionLine(Strict):
     status: str
     has_object: bool | None
     probability: float | None = Field(description="the classifier's P(handover), no-object rule applied")
-    smoothed: float | None = Field(default=None, description="the EMA of the probability with --smooth ema")
-    decision: Label | None = Field(description="after smoothing, when --smooth is set")
+    smoothed: float | None = Field(default=None, description="the EMA of the probability with --smoothing ema")
+    decision: Label | None = Field(description="after smoothing, when --smoothing is set")
     features: dict[str, float] = Field(default={}, description="the model's feature vector, by name")
 
 

@@ -62,7 +62,7 @@ def load_coco_subset(coco_path: Path, images_dir: Path, categories: Sequence[str
         if name not in by_name:
             raise InputError(f"{coco_path}: category {name!r} is not in it; available: {', '.join(by_name)}")
     if len(set(categories)) != len(categories):
-        raise InputError(f"--category: {', '.join(categories)}: each category once")
+        raise InputError(f"--categories: {', '.join(categories)}: each category once")
     chosen = [by_name[name] for name in categories]
     label_of = {category["id"]: index + 1 for index, category in enumerate(chosen)}
 

@@ -109,7 +109,7 @@ def _store_images(
 def perception_config(
     config: PredictConfig, trained: Sequence[str], reporter: Reporter, trained_profile: str | None = None
 ) -> ExtractConfig:
-    """The extraction options for pixels: the model's object classes (`trained`) unless --object-class was given;
+    """The extraction options for pixels: the model's object classes (`trained`) unless --object-classes was given;
     one warning line when `--profile` is not the one the model's training store was extracted with."""
     from handover_cli.stages.extract_config import ExtractConfig
 
@@ -117,7 +117,7 @@ def perception_config(
     if trained and "object_classes" not in extract.model_fields_set:
         extract = extract.model_copy(update={"object_classes": list(trained)})
     requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
-    check_object_classes(requested, trained, "--object-class", reporter)
+    check_object_classes(requested, trained, "--object-classes", reporter)
     warn_other_profile(extract.profile, trained_profile, "--profile", reporter)
     return extract
 
