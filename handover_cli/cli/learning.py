@@ -99,11 +99,9 @@ def train_cmd(
     from handover_cli.learning.presets import make_config
     from handover_cli.stages.train import train
 
+    name = get_representation(representation).name
     values = _training(training, rule, options.given_options(ctx))
-    config = make_config(
-        representation=get_representation(representation).name, method=method, seed=seed, val_split_by=val_split_by,
-        **values,
-    )  # fmt: skip
+    config = make_config(representation=name, method=method, seed=seed, val_split_by=val_split_by, **values)
     train(feats, output, config, reporter(), frame_rate=frame_rate)
 
 
