@@ -8,14 +8,47 @@ exit code; `--debug` shows the traceback instead.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Annotated
 
 import typer
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from handover_cli import __version__
 from handover_cli.console import Reporter
 from handover_cli.errors import ConfigError, HandoverError
+
+
+class _Argument(TyperArgument):
+    def display_type_rich(self, ctx) -> str | None:
+        return None  # its metavar names it; typer would add the Python type (`<list[Path]>`)
+
+
+class _Flag(TyperOption):
+    def display_type_rich(self, ctx) -> str | None:
+        return None  # a flag takes no value; typer would show `<bool>`
+
+
+class _Metavars:
+    """Help that shows each value by its metavar only, never by typer's name for its Python type."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for param in params:
+            if isinstance(param, TyperArgument):
+                param.__class__ = _Argument
+            elif isinstance(param, TyperOption) and (param.is_flag or param.is_bool_flag):
+                param.__class__ = _Flag
+        return params
+
+
+class Command(_Metavars, TyperCommand):
+    pass
+
+
+class Group(_Metavars, TyperGroup):
+    pass
+
 
 app = typer.Typer(
     name="handover",
@@ -24,6 +57,7 @@ app = typer.Typer(
     rich_markup_mode="rich",
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
+    cls=Group,
 )
 
 _state = {"quiet": False, "debug": False}
@@ -38,12 +72,12 @@ def fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-def flag_of(field: str, flags: Mapping[str, str]) -> str:
-    """The option a config field comes from: the command's own spelling in `flags`, else `--field-name`."""
-    return flags.get(field) or "--" + field.replace("_", "-")
+def flag_of(field: str) -> str:
+    """The option a config field comes from: every option is named as the field it sets (`cli/options.py`)."""
+    return "--" + field.replace("_", "-")
 
 
-def _guarded(func: Callable, flags: Mapping[str, str]) -> Callable:
+def _guarded(func: Callable) -> Callable:
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         try:
@@ -51,7 +85,7 @@ def _guarded(func: Callable, flags: Mapping[str, str]) -> Callable:
         except ConfigError as err:
             if _state["debug"]:
                 raise
-            fail(err.line(flag_of(err.field, flags)))
+            fail(err.line(flag_of(err.field)))
         except HandoverError as err:
             if _state["debug"]:
                 raise
@@ -70,18 +104,15 @@ def _guarded(func: Callable, flags: Mapping[str, str]) -> Callable:
     return wrapper
 
 
-def command(
-    name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app, flags: Mapping[str, str] | None = None
-) -> Callable:
-    """Register one implementation under its short name and each long alias (help shows the alias). `flags`: the
-    command's options named otherwise than their config field (field -> flag), for its error lines."""
+def command(name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app) -> Callable:
+    """Register one implementation under its short name and each long alias (help shows the alias)."""
 
     def register(func: Callable) -> Callable:
-        guarded = _guarded(func, flags or {})
+        guarded = _guarded(func)
         summary = (func.__doc__ or "").strip().splitlines()[0] if func.__doc__ else ""
-        target.command(name, help=func.__doc__)(guarded)
+        target.command(name, help=func.__doc__, cls=Command)(guarded)
         for alias in aliases:
-            target.command(alias, help=f"Alias of [bold]{name}[/bold]. {summary}")(guarded)
+            target.command(alias, help=f"Alias of [bold]{name}[/bold]. {summary}", cls=Command)(guarded)
         return func
 
     return register

@@ -9,11 +9,15 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli import options
-from handover_cli.cli.main import app, command, reporter
+from handover_cli.cli.main import Group, app, command, reporter
 
-models_app = typer.Typer(help="List and fetch the pretrained weights the perception modules use.", no_args_is_help=True)
+models_app = typer.Typer(
+    help="List and fetch the pretrained weights the perception modules use.", no_args_is_help=True, cls=Group
+)
 app.add_typer(models_app, name="models")
-datasets_app = typer.Typer(help="List and fetch public datasets (downloaded, checked by sha256).", no_args_is_help=True)
+datasets_app = typer.Typer(
+    help="List and fetch public datasets (downloaded, checked by sha256).", no_args_is_help=True, cls=Group
+)
 app.add_typer(datasets_app, name="datasets")
 
 
@@ -125,15 +129,18 @@ def render_skeleton_cmd(
     render_skeleton_images(feats, output, size, parse_source_size(source_size), reporter())
 
 
-@command("finetune-detector", flags={"categories": "--category"})
+@command("finetune-detector")
 def finetune_detector_cmd(
     coco: Annotated[
         Path,
         typer.Option("--coco", metavar="FILE", help="COCO-format annotation file (e.g. instances_train2017.json)."),
     ],
     images: Annotated[Path, typer.Option("--images", metavar="DIR", help="Folder holding its images.")],
-    category: Annotated[
-        list[str], typer.Option("--category", metavar="NAME", help="COCO category name to detect; repeat for several.")
+    categories: Annotated[
+        list[str],
+        typer.Option(
+            "--categories", "--category", metavar="NAME", help="COCO category name to detect; repeat for several."
+        ),
     ],
     output: Annotated[
         Path,
@@ -180,7 +187,7 @@ def finetune_detector_cmd(
     config = finetune_config(
         coco=str(coco),
         images=str(images),
-        categories=category,
+        categories=categories,
         arch=parse_arch(arch),
         iterations=iterations,
         batch_size=batch_size,
