@@ -3,8 +3,9 @@ that turns a validation error into words.
 
 A config error carries the field, the value and the problem (`errors.ConfigError`); its own line names the field,
 and the command line's error guard (`cli.main`) names the flag instead: `batch_size` -> `--batch-size`, unless the
-command registers another flag for the field. `ExtractConfig` (in `stages/extract/config.py`, beside
-the extraction it shapes) uses the same translation. Importable without torch, so `--help` stays fast.
+command registers another flag for the field. The defaults here are the command line's: `TrainConfig()` is what
+`handover train FEATS` fits and `ExtractConfig()` what `handover extract` runs, and the CLI's option groups read
+theirs from these models. Importable without torch, so `--help` stays fast.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any, Literal, TypeVar
 import annotated_types
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from handover_cli.devices import DeviceName
+from handover_cli.devices import DeviceName, PrecisionName
 from handover_cli.errors import NO_VALUE, ConfigError
 
 # The detector's input sides (--min-size / --max-size): a smaller input breaks the detector's feature pyramid.
@@ -369,6 +370,39 @@ class LiveOptions(Strict):
         validation_alias=AliasChoices("preview", "preview_port"),  # its name before it was the flag's
         description="the MJPEG preview's port on 127.0.0.1; 0 picks a free port",
     )
+
+
+# --- extract (and predict's perception) ----------------------------------------------------------------------
+
+
+class ExtractConfig(Strict):
+    """Every option of `handover extract`; recorded in the store's `meta.config`."""
+
+    profile: Literal["accurate", "fast", "realtime"] = Field(
+        default="accurate", description="which perception models run (perception/profiles.py)"
+    )
+    detector: Literal["resnet50", "mobilenet"] = "resnet50"
+    detector_weights: str | None = Field(default=None, description="fine-tuned detector checkpoint")
+    object_classes: list[str] = Field(default=["apple"], min_length=1, description="COCO names, or 'any'")
+    object_score: float = Field(default=0.85, ge=0, le=1)
+    person_score: float = Field(default=0.85, ge=0, le=1)
+    face_prob: float = Field(default=0.95, ge=0, le=1)
+    headpose_weights: str | None = None
+    device: DeviceName = "auto"
+    precision: PrecisionName = "auto"
+    batch_size: int = Field(default=4, ge=1, le=1024)
+    workers: int = Field(default=2, ge=0, le=64, description="threads decoding frames ahead of the models; 0 = inline")
+    min_size: int | None = Field(
+        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's shorter side (800)"
+    )
+    max_size: int | None = Field(
+        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's longer side cap (1333)"
+    )
+    every: int = Field(default=1, ge=1, description="video inputs: every Nth frame")
+    fps: float | None = Field(default=None, gt=0, description="video inputs: resample to this rate")
+    start: float | None = Field(default=None, ge=0, description="video inputs: from this time (s)")
+    end: float | None = Field(default=None, gt=0, description="video inputs: up to this time (s)")
+    shard: str | None = Field(default=None, description="K/N: only the Kth of N parts of the frames, by key")
 
 
 # --- finetune-detector -------------------------------------------------------------------------------------

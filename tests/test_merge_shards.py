@@ -15,6 +15,7 @@ from handover_cli.errors import InputError, OutputError
 from handover_cli.io.frames import plan_frames
 from handover_cli.schemas import load_feature_store
 from handover_cli.stages.extract import extract, extract_config, merge_stores
+from handover_cli.stages.extract.config import slice_options
 from handover_cli.stages.extract.shards import parse_shard, shard_of_key, shard_plan
 
 SHADES = tuple(range(10, 130, 10))  # 12 frames
@@ -163,7 +164,7 @@ def test_video_shards_decode_only_their_frames_and_merge_to_one_run(tmp_path):
     config = CONFIG.model_copy(update={"every": 2})
     extract([video], tmp_path / "whole.json", config, modules=fake_modules())
     parts = _shards(tmp_path, video, 3, config=config)
-    plan = plan_frames([video], config.slice_options())
+    plan = plan_frames([video], slice_options(config))
     assert [len(load_feature_store(p).frames) for p in parts] == [
         len(list(shard_plan(plan, f"{k}/3").keys())) for k in (1, 2, 3)
     ]

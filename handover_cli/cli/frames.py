@@ -9,6 +9,7 @@ import typer
 
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
+from handover_cli.config import ExtractConfig
 from handover_cli.errors import InputError
 
 
@@ -77,7 +78,7 @@ def extract_cmd(
             help="Object class, COCO name (repeatable; `any`: all but person).",
             rich_help_panel=options.PERCEPTION,
         ),
-    ] = ("apple",),
+    ] = tuple(options.default_of(ExtractConfig, "object_classes")),
     perception: dict = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace the store and discard an interrupted run.")

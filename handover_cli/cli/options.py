@@ -15,7 +15,7 @@ from typing import Annotated, Any
 
 import typer
 
-from handover_cli.config import LiveOptions, SmoothingConfig
+from handover_cli.config import ExtractConfig, LiveOptions, SmoothingConfig
 from handover_cli.devices import PRECISION_NAMES
 from handover_cli.learning import catalog
 
@@ -71,18 +71,19 @@ def _parameters(func: Callable) -> list[inspect.Parameter]:
     ]
 
 
-def _default(model, name: str):
+def default_of(model, name: str):
+    """A config model's default for a field: the one place it is written."""
     return model.model_fields[name].default
 
 
-# --- perception: `extract` and `predict` (ExtractConfig's fields; its defaults, checked by tests/test_config.py) ---
+# --- perception: `extract` and `predict` (ExtractConfig's fields and defaults) ------------------------------------
 
 
 def perception(
     detector: Annotated[
         str,
         typer.Option("--detector", metavar="resnet50|mobilenet", help="Object detector.", rich_help_panel=PERCEPTION),
-    ] = "resnet50",
+    ] = default_of(ExtractConfig, "detector"),
     detector_weights: Annotated[
         Path | None,
         typer.Option(
@@ -91,23 +92,23 @@ def perception(
             help="A fine-tuned detector checkpoint instead of COCO's.",
             rich_help_panel=PERCEPTION,
         ),
-    ] = None,
+    ] = default_of(ExtractConfig, "detector_weights"),
     object_score: Annotated[
         float,
         typer.Option(
             "--object-score", metavar="S", help="Keep objects scoring at least S.", rich_help_panel=PERCEPTION
         ),
-    ] = 0.85,
+    ] = default_of(ExtractConfig, "object_score"),
     person_score: Annotated[
         float,
         typer.Option("--person-score", metavar="S", help="Keep people scoring at least S.", rich_help_panel=PERCEPTION),
-    ] = 0.85,
+    ] = default_of(ExtractConfig, "person_score"),
     face_prob: Annotated[
         float,
         typer.Option(
             "--face-prob", metavar="P", help="Keep faces with MTCNN probability >= P.", rich_help_panel=PERCEPTION
         ),
-    ] = 0.95,
+    ] = default_of(ExtractConfig, "face_prob"),
     headpose_weights: Annotated[
         Path | None,
         typer.Option(
@@ -116,7 +117,7 @@ def perception(
             help="Hopenet checkpoint (else $HANDOVER_HOPENET_WEIGHTS / cache).",
             rich_help_panel=PERCEPTION,
         ),
-    ] = None,
+    ] = default_of(ExtractConfig, "headpose_weights"),
     device: Annotated[
         str,
         typer.Option(
@@ -125,7 +126,7 @@ def perception(
             help="auto: cuda, then mps, then cpu.",
             rich_help_panel=PERCEPTION,
         ),
-    ] = "auto",
+    ] = default_of(ExtractConfig, "device"),
     precision: Annotated[
         str,
         typer.Option(
@@ -134,43 +135,43 @@ def perception(
             help="auto: fp16 on CUDA, bf16 on CPUs with native bf16, else fp32.",
             rich_help_panel=PERCEPTION,
         ),
-    ] = "auto",
+    ] = default_of(ExtractConfig, "precision"),
     batch_size: Annotated[
         int, typer.Option("--batch-size", metavar="N", help="Frames per model call.", rich_help_panel=PERCEPTION)
-    ] = 4,
+    ] = default_of(ExtractConfig, "batch_size"),
     workers: Annotated[
         int,
         typer.Option(
             "--workers", metavar="N", help="Threads decoding frames ahead (0: inline).", rich_help_panel=PERCEPTION
         ),
-    ] = 2,
+    ] = default_of(ExtractConfig, "workers"),
     min_size: Annotated[
         int | None,
         typer.Option(
             "--min-size", metavar="PX", help="Detector input's shorter side (800).", rich_help_panel=PERCEPTION
         ),
-    ] = None,
+    ] = default_of(ExtractConfig, "min_size"),
     max_size: Annotated[
         int | None,
         typer.Option(
             "--max-size", metavar="PX", help="Detector input's longest side (1333).", rich_help_panel=PERCEPTION
         ),
-    ] = None,
+    ] = default_of(ExtractConfig, "max_size"),
     every: Annotated[
         int, typer.Option("--every", metavar="N", help="Video inputs: keep frames 0, N, 2N, ...", rich_help_panel=VIDEO)
-    ] = 1,
+    ] = default_of(ExtractConfig, "every"),
     fps: Annotated[
         float | None,
         typer.Option("--fps", metavar="F", help="Video inputs: keep F frames per second.", rich_help_panel=VIDEO),
-    ] = None,
+    ] = default_of(ExtractConfig, "fps"),
     start: Annotated[
         float | None,
         typer.Option("--start", metavar="S", help="Video inputs: skip frames before S s.", rich_help_panel=VIDEO),
-    ] = None,
+    ] = default_of(ExtractConfig, "start"),
     end: Annotated[
         float | None,
         typer.Option("--end", metavar="S", help="Video inputs: stop before S seconds.", rich_help_panel=VIDEO),
-    ] = None,
+    ] = default_of(ExtractConfig, "end"),
     profile: Annotated[
         str,
         typer.Option(
@@ -179,7 +180,7 @@ def perception(
             help="Perception models: the paper's, smaller, or YOLO for live use (options given still win).",
             rich_help_panel=PERCEPTION,
         ),
-    ] = "accurate",
+    ] = default_of(ExtractConfig, "profile"),
 ) -> None:
     """The perception models and their settings, and which frames of a video they see."""
 
@@ -335,7 +336,7 @@ def rule(
     ema_alpha: Annotated[
         float,
         typer.Option("--ema-alpha", metavar="A", help="ema: weight of the newest frame.", rich_help_panel=DECISION),
-    ] = _default(SmoothingConfig, "ema_alpha"),
+    ] = default_of(SmoothingConfig, "ema_alpha"),
     ema_tau: Annotated[
         float | None,
         typer.Option(
@@ -344,20 +345,20 @@ def rule(
             help="ema: time constant in seconds instead (the same at any fps).",
             rich_help_panel=DECISION,
         ),
-    ] = _default(SmoothingConfig, "ema_tau"),
+    ] = default_of(SmoothingConfig, "ema_tau"),
     on: Annotated[
         float,
         typer.Option("--on", metavar="P", help="hysteresis: turn on at probability >= P ...", rich_help_panel=DECISION),
-    ] = _default(SmoothingConfig, "on"),
+    ] = default_of(SmoothingConfig, "on"),
     off: Annotated[
         float, typer.Option("--off", metavar="P", help="hysteresis: ... and off below P ...", rich_help_panel=DECISION)
-    ] = _default(SmoothingConfig, "off"),
+    ] = default_of(SmoothingConfig, "off"),
     min_frames: Annotated[
         int,
         typer.Option(
             "--min-frames", metavar="N", help="hysteresis: ... for N frames in a row.", rich_help_panel=DECISION
         ),
-    ] = _default(SmoothingConfig, "min_frames"),
+    ] = default_of(SmoothingConfig, "min_frames"),
     min_duration: Annotated[
         float | None,
         typer.Option(
@@ -366,7 +367,7 @@ def rule(
             help="hysteresis: ... held for S seconds instead of N frames.",
             rich_help_panel=DECISION,
         ),
-    ] = _default(SmoothingConfig, "min_duration"),
+    ] = default_of(SmoothingConfig, "min_duration"),
 ) -> None:
     """The shape of an ema or hysteresis rule (SmoothingConfig's fields and defaults)."""
 
@@ -400,7 +401,7 @@ def live(
             help="Live: skip a frame older than S seconds when its turn comes.",
             rich_help_panel=LIVE,
         ),
-    ] = _default(LiveOptions, "max_latency"),
+    ] = default_of(LiveOptions, "max_latency"),
     stall_timeout: Annotated[
         float,
         typer.Option(
@@ -409,11 +410,11 @@ def live(
             help="Live: fail when no frame arrives for S seconds.",
             rich_help_panel=LIVE,
         ),
-    ] = _default(LiveOptions, "stall_timeout"),
+    ] = default_of(LiveOptions, "stall_timeout"),
     events_only: Annotated[
         bool,
         typer.Option("--events-only", help="Live: print only handover_start/_end lines.", rich_help_panel=LIVE),
-    ] = _default(LiveOptions, "events_only"),
+    ] = default_of(LiveOptions, "events_only"),
     preview: Annotated[
         int | None,
         typer.Option(
@@ -422,7 +423,7 @@ def live(
             help="Live: annotated frames as an MJPEG page on 127.0.0.1:PORT.",
             rich_help_panel=LIVE,
         ),
-    ] = _default(LiveOptions, "preview"),
+    ] = default_of(LiveOptions, "preview"),
 ) -> None:
     """A live source and how it is run."""
 

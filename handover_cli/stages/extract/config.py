@@ -1,59 +1,24 @@
-"""The options of `handover extract`: `ExtractConfig` (recorded in the store's `meta.config`), `extract_config`,
-which turns command-line values into one and checks them before any model loads, and `Setup`, what the options
-resolve to for one run (modules, frame plan, device, precision). The precisions live beside the device resolver,
-in `handover_cli.devices`.
+"""The options of `handover extract`: `extract_config`, which turns command-line values into an `ExtractConfig`
+(defined with every other setting in `handover_cli.config`; recorded in the store's `meta.config`) and checks them
+before any model loads, and `Setup`, what the options resolve to for one run (modules, frame plan, device,
+precision). The precisions live beside the device resolver, in `handover_cli.devices`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import torch
-from pydantic import Field, ValidationError
+from pydantic import ValidationError
 
-from handover_cli.config import option_error
-from handover_cli.devices import DeviceName, PrecisionName
+from handover_cli.config import ExtractConfig, option_error
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
 from handover_cli.perception.profiles import NOT_FOR_REALTIME
-from handover_cli.schemas import MAX_DETECTOR_SIDE, MIN_DETECTOR_SIDE, Strict
 from handover_cli.stages.extract.shards import parse_shard
-
-
-class ExtractConfig(Strict):
-    """Every option of `handover extract`; recorded in the store's `meta.config`."""
-
-    profile: Literal["accurate", "fast", "realtime"] = Field(
-        default="accurate", description="which perception models run (perception/profiles.py)"
-    )
-    detector: Literal["resnet50", "mobilenet"] = "resnet50"
-    detector_weights: str | None = Field(default=None, description="fine-tuned detector checkpoint")
-    object_classes: list[str] = Field(default=["apple"], min_length=1, description="COCO names, or 'any'")
-    object_score: float = Field(default=0.85, ge=0, le=1)
-    person_score: float = Field(default=0.85, ge=0, le=1)
-    face_prob: float = Field(default=0.95, ge=0, le=1)
-    headpose_weights: str | None = None
-    device: DeviceName = "auto"
-    precision: PrecisionName = "auto"
-    batch_size: int = Field(default=4, ge=1, le=1024)
-    workers: int = Field(default=2, ge=0, le=64, description="threads decoding frames ahead of the models; 0 = inline")
-    min_size: int | None = Field(
-        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's shorter side (800)"
-    )
-    max_size: int | None = Field(
-        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's longer side cap (1333)"
-    )
-    every: int = Field(default=1, ge=1, description="video inputs: every Nth frame")
-    fps: float | None = Field(default=None, gt=0, description="video inputs: resample to this rate")
-    start: float | None = Field(default=None, ge=0, description="video inputs: from this time (s)")
-    end: float | None = Field(default=None, gt=0, description="video inputs: up to this time (s)")
-    shard: str | None = Field(default=None, description="K/N: only the Kth of N parts of the frames, by key")
-
-    def slice_options(self) -> SliceOptions:
-        return SliceOptions(every=self.every, fps=self.fps, start=self.start, end=self.end)
 
 
 def extract_config(**options: Any) -> ExtractConfig:
@@ -72,6 +37,11 @@ def extract_config(**options: Any) -> ExtractConfig:
     if config.profile == "realtime":
         _check_realtime(config)
     return config
+
+
+def slice_options(config: ExtractConfig) -> SliceOptions:
+    """The video frames an extract run keeps."""
+    return SliceOptions(every=config.every, fps=config.fps, start=config.start, end=config.end)
 
 
 def _check_realtime(config: ExtractConfig) -> None:

@@ -29,7 +29,7 @@ from handover_cli.schemas import (
     ObjectDetection,
 )
 from handover_cli.selection import largest_index, select_face
-from handover_cli.stages.extract.config import ExtractConfig, Setup
+from handover_cli.stages.extract.config import ExtractConfig, Setup, slice_options
 from handover_cli.stages.extract.shards import plan_order, shard_plan
 
 # A batch also closes after this many frames that need no model (already done, or failed to decode),
@@ -90,7 +90,7 @@ def _checked_modules(
 def prepare(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None, runner: Runner | None = None) -> Setup:
     """Everything that can fail cheaply, before any model loads: weights first, then device and inputs."""
     modules, device, precision = _checked_modules(config, modules, runner)
-    plan = plan_frames([Path(p) for p in inputs], config.slice_options())
+    plan = plan_frames([Path(p) for p in inputs], slice_options(config))
     if config.shard is None:
         return Setup(modules, plan, device, precision)
     return Setup(modules, shard_plan(plan, config.shard), device, precision, plan_order(plan))
