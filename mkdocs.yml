@@ -44,6 +44,7 @@ nav:
       - Live camera: live.md
       - Running on a cluster: cluster.md
       - Datasets: datasets.md
+      - Python API: api.md
   - Reliability: reliability.md
   - Benchmarks: benchmarks.md
   - Design: design.md

@@ -9,7 +9,6 @@ import typer
 
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
-from handover_cli.errors import InputError
 
 
 @command("slice", aliases=("slice-video",))
@@ -53,10 +52,6 @@ def slice_cmd(
         reporter=reporter(),
     )
     typer.echo(output / MANIFEST_NAME)
-
-
-# `--ray local`: a Ray started for the command and shut down after it (Ray's own name for that is no address).
-LOCAL_RAY = "local"
 
 
 @command("extract", aliases=("extract-features",), flags=options.PERCEPTION_FLAGS)
@@ -124,6 +119,7 @@ def extract_cmd(
     from handover_cli.perception.profiles import profile_options
     from handover_cli.stages.extract import extract
     from handover_cli.stages.extract_config import extract_config
+    from handover_cli.stages.extract_ray import extract_on_ray, ray_options
 
     perception = dict(
         detector=detector, detector_weights=detector_weights, object_classes=object_class, object_score=object_score,
@@ -132,18 +128,11 @@ def extract_cmd(
         every=every, fps=fps, start=start, end=end, shard=shard,
     )  # fmt: skip
     config = extract_config(**profile_options(profile, perception, options.given_options(ctx)))
-    if ray is None:
-        for flag, value in (("--ray-workers", ray_workers), ("--ray-gpus-per-worker", ray_gpus_per_worker)):
-            if value is not None:
-                raise InputError(f"{flag}: only with --ray; add --ray local (or auto, or the cluster's address)")
+    on_ray = ray_options(ray, ray_workers, ray_gpus_per_worker)
+    if on_ray is None:
         summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
     else:
-        from handover_cli.stages.extract_ray import RayOptions, extract_on_ray
-
-        options_ = RayOptions(
-            address=None if ray == LOCAL_RAY else ray, workers=ray_workers, gpus_per_worker=ray_gpus_per_worker
-        )
-        summary = extract_on_ray(inputs, output, config, options_, overwrite=overwrite, reporter=reporter())
+        summary = extract_on_ray(inputs, output, config, on_ray, overwrite=overwrite, reporter=reporter())
     typer.echo(summary.model_dump_json())
 
 

@@ -11,6 +11,7 @@ with a one-line summary.
 from __future__ import annotations
 
 import collections
+import contextlib
 import functools
 import signal
 import threading
@@ -18,6 +19,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import cv2
 import numpy as np
@@ -262,14 +264,16 @@ def live_predict(
     *,
     modules: dict | None = None,
     reporter: Reporter = QUIET,
+    out: TextIO | None = None,
 ) -> LiveSummary:
     """Load the model and the perception modules, open the source, and run until it ends, fails, Ctrl-C or SIGTERM.
-    A fault (SourceFault) is raised after `-o` FILE is written complete up to the last frame."""
+    A fault (SourceFault) is raised after `-o` FILE is written complete up to the last frame. `out`: where the lines
+    go instead of `-o` FILE or stdout (the Python API's iterator)."""
     stops = _SigtermStops()
     in_main = threading.current_thread() is threading.main_thread()  # only there can a handler be set
     previous = signal.signal(signal.SIGTERM, stops) if in_main else None
     try:
-        return _live_predict(open_source, config, options, modules, reporter, stops)
+        return _live_predict(open_source, config, options, modules, reporter, stops, out)
     finally:
         if in_main:  # None: a handler set outside Python
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
@@ -282,6 +286,7 @@ def _live_predict(
     modules: dict | None,
     reporter: Reporter,
     stops: _SigtermStops,
+    out: TextIO | None,
 ) -> LiveSummary:
     from handover_cli.stages.extract import detect_frame, load_modules
 
@@ -293,8 +298,8 @@ def _live_predict(
         reporter.notice(f"preview: {preview.url}")
     fault: SourceFault | None = None
     try:
-        with output_stream(config.output) as out:
-            session = PredictSession(predictor, config, out, None)
+        with contextlib.nullcontext(out) if out is not None else output_stream(config.output) as lines:
+            session = PredictSession(predictor, config, lines, None)
             source = open_source()  # a missing camera leaves no -o file: the error leaves the block
             try:
                 perceive = functools.partial(detect_frame, modules=modules)

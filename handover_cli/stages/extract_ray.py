@@ -36,12 +36,24 @@ from handover_cli.stages.extract_summary import ExtractSummary
 INSTALL_HINT = (
     "--ray needs Ray, which is not installed: pip install 'handover-cli[ray]' (or pip install 'ray[client]==2.60.0')"
 )
+# `--ray local`: a Ray started for the command and shut down after it (Ray's own name for that is no address).
+LOCAL_RAY = "local"
 # Where the workers look for weights: passed on from the driver, so they load what it checked.
 WEIGHT_ENV = ("TORCH_HOME", "HANDOVER_HOPENET_WEIGHTS")
 # Blocks queued per actor: one running, one waiting, so an actor never idles between blocks.
 IN_FLIGHT = 2
 # Ray's resolution of fractional resources: a worker's CPU share is rounded down to it, so the shares fit.
 RESOURCE_STEP = 1e-4
+
+
+def ray_options(ray: str | None, workers: int | None, gpus_per_worker: float | None) -> RayOptions | None:
+    """`--ray`, `--ray-workers` and `--ray-gpus-per-worker` as RayOptions; None without `--ray` (a local run)."""
+    if ray is None:
+        for flag, value in (("--ray-workers", workers), ("--ray-gpus-per-worker", gpus_per_worker)):
+            if value is not None:
+                raise InputError(f"{flag}: only with --ray; add --ray local (or auto, or the cluster's address)")
+        return None
+    return RayOptions(address=None if ray == LOCAL_RAY else ray, workers=workers, gpus_per_worker=gpus_per_worker)
 
 
 def import_ray():

@@ -1,0 +1,270 @@
+"""The Python API (`handover_cli.api`): every function on synthetic data, the same names as its command's options,
+and the same settings as the command when none is given."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+
+import cv2
+import numpy as np
+import pytest
+from fake_perception import fake_modules, make_frames
+from helpers import app_command, write_csv
+
+from handover_cli import api
+from handover_cli.config import LiveOptions, TrainConfig
+from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.errors import ConfigError, InputError
+from handover_cli.schemas import (
+    FeatureStore,
+    LabelEvent,
+    LiveOnsetEvent,
+    LivePredictionLine,
+    Metrics,
+    OnsetEvent,
+    PredictionLine,
+    TrainMetrics,
+)
+from handover_cli.stages.extract_config import ExtractConfig
+from handover_cli.stages.extract_summary import ExtractSummary
+
+# Cheap fits: a fixed window and rule skip the choice on streams of training videos (seconds per fit).
+QUICK = {"method": "logreg", "window": 1, "smoothing": {"method": "hysteresis"}}
+# Settings for pixels that run the fakes on this CPU as they are.
+PIXELS = {"device": "cpu", "precision": "fp32", "workers": 0}
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("api")
+    store = write_store(synthetic_store(n_videos=4, frames_per_video=20, seed=1), folder / "feats.json")
+    run = folder / "runs" / "mine"
+    metrics = api.train(store, run, progress=False, **QUICK)
+    return {"folder": folder, "store": store, "run": run, "metrics": metrics}
+
+
+def test_train_returns_the_metrics_it_writes(workspace):
+    metrics = workspace["metrics"]
+    assert isinstance(metrics, TrainMetrics)
+    assert (metrics.method, metrics.representation) == ("logreg", "geometry")
+    written = TrainMetrics.model_validate_json((workspace["run"] / "metrics.json").read_text())
+    assert written == metrics
+    assert (workspace["run"] / "model.pt").is_file()
+
+
+def test_evaluate_returns_the_metrics_per_protocol(workspace, tmp_path):
+    results = api.evaluate(workspace["store"], tmp_path / "eval", splits=2, progress=False, **QUICK)
+    assert list(results) == ["frame"]
+    assert isinstance(results["frame"], Metrics)
+    assert {(result.representation, result.method) for result in results["frame"].results} == {("geometry", "logreg")}
+    assert (tmp_path / "eval" / "splits.json").is_file()
+
+
+def test_predict_returns_the_lines_of_a_store_in_order(workspace, tmp_path):
+    out = tmp_path / "p.jsonl"
+    lines = api.predict(workspace["store"], workspace["run"], output=out, events=True, progress=False)
+    frames = [line for line in lines if isinstance(line, PredictionLine)]
+    assert len(frames) == 80
+    assert all(isinstance(line, PredictionLine | OnsetEvent) for line in lines)
+    assert len(out.read_text().splitlines()) == len(lines)
+    assert api.predict([workspace["store"]], workspace["run"], events=True, progress=False) == lines
+
+
+def test_label_applies_and_summarises(workspace, tmp_path):
+    store = write_store(synthetic_store(n_videos=2, frames_per_video=5, seed=2, labelled=False), tmp_path / "f.json")
+    outcome = api.label(store, video="video00=1", ranges=["video01:0-10=0"], user="me", progress=False)
+    assert [event.key for event in outcome.events] == [f"video00/{i}" for i in range(0, 25, 5)] + [
+        "video01/0",
+        "video01/5",
+        "video01/10",
+    ]
+    assert all(isinstance(event, LabelEvent) and event.user == "me" for event in outcome.events)
+    csv = write_csv(tmp_path, "frame,label\nvideo01/15,1\n")
+    assert len(api.label(store, csv_path=csv, progress=False).events) == 1
+    summary = api.label(store, summary=True, progress=False).summary
+    assert (summary["frames"], summary["unlabelled"]) == (10, 1)
+    read = api.read_store(store, progress=False)
+    assert isinstance(read, FeatureStore)
+    assert [record.label for record in read.frames].count(None) == 1
+
+
+def test_extract_then_predict_frames_with_fake_modules(workspace, tmp_path):
+    frames = make_frames(tmp_path)
+    summary = api.extract(frames, tmp_path / "new.json", modules=fake_modules(), progress=False, **PIXELS)
+    assert isinstance(summary, ExtractSummary)
+    assert (summary.frames, summary.ok) == (5, 5)
+    assert [record.key for record in api.read_store(tmp_path / "new.json", progress=False).frames] == [
+        f"clip/{i}" for i in range(5)
+    ]
+    lines = api.predict(frames, workspace["run"], modules=fake_modules(), events=False, progress=False, **PIXELS)
+    assert [line.key for line in lines] == [f"clip/{i}" for i in range(5)]
+
+
+def _video(path, n: int):
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (80, 60))
+    for index in range(n):
+        writer.write(np.full((60, 80, 3), 5 * (index + 1), np.uint8))
+    writer.release()
+    return path
+
+
+def test_live_yields_each_line_as_its_frame_is_decided(workspace, tmp_path):
+    clip = _video(tmp_path / "clip.avi", 6)
+    lines = list(api.live(workspace["run"], source=str(clip), modules=fake_modules(), progress=False, **PIXELS))
+    frames = [line for line in lines if isinstance(line, LivePredictionLine)]
+    assert [line.frame for line in frames] == list(range(6))
+    assert all(isinstance(line, LivePredictionLine | LiveOnsetEvent) for line in lines)
+    assert all(line.latency_s >= 0 for line in lines)
+
+
+def test_closing_the_live_iterator_stops_the_loop(workspace, tmp_path):
+    clip = _video(tmp_path / "clip.avi", 40)
+    lines = api.live(workspace["run"], source=str(clip), modules=fake_modules(), progress=False, **PIXELS)
+    first = next(lines)
+    lines.close()
+    assert first.frame == 0
+
+
+def test_settings_are_checked_by_the_commands_models(workspace, tmp_path):
+    with pytest.raises(ConfigError) as err:
+        api.train(workspace["store"], tmp_path / "x", epochs=0, progress=False)
+    assert str(err.value) == "epochs 0: must be 1 to 1000000"
+    with pytest.raises(ConfigError) as err:
+        api.train(workspace["store"], tmp_path / "x", bogus=1, progress=False)
+    assert str(err.value) == "bogus 1: Extra inputs are not permitted"
+    with pytest.raises(InputError) as err:
+        api.label(workspace["store"], bogus=1, progress=False)
+    assert str(err.value).startswith("label: no setting 'bogus'; the settings are clear, csv_path, frames, host, ")
+    with pytest.raises(InputError) as err:
+        next(api.live(workspace["run"], progress=False))
+    assert str(err.value) == "live: give camera=N (a local camera) or source=URL (a stream, or a video file)"
+    with pytest.raises(InputError) as err:
+        api.extract(tmp_path, tmp_path / "f.json", ray_workers=2, progress=False)
+    assert str(err.value) == "--ray-workers: only with --ray; add --ray local (or auto, or the cluster's address)"
+
+
+# --- the command line's names and defaults ------------------------------------------------------------------
+
+# A command's option -> the API's name for it, where the two are spelt otherwise today (the config field's name;
+# the rule flags of `--smooth` are the fields of one `smoothing`, `--image-option`s the dict `extra`).
+RULE = {name: "smoothing" for name in ("smooth", "ema_alpha", "ema_tau", "on", "off", "min_frames", "min_duration")}
+IMAGE = {"image_option": "extra", "no_pretrained": "extra"}
+SPELT_OTHERWISE = {
+    "extract": {"object_class": "object_classes"},
+    "label": {},
+    "train": {**RULE, **IMAGE},
+    "eval": {**RULE, **IMAGE},
+    "predict": {**RULE, "object_class": "object_classes", "preview": "preview_port"},
+}
+# The API's arguments no command has: progress (the CLI's --quiet), perception modules (fakes), and the TrainConfig
+# fields the command line leaves at their defaults; per command, the config fields its command does not offer
+# (eval sets val_split_by by protocol; predict's perception is ExtractConfig, whose shard only extract offers).
+API_ONLY = {"progress", "modules", "standardize", "threshold"}
+UNOFFERED = {"eval": {"val_split_by"}, "predict": {"shard"}}
+FUNCTIONS = {
+    "extract": [(api.extract, [ExtractConfig])],
+    "label": [(api.label, [])],
+    "train": [(api.train, [TrainConfig])],
+    "eval": [(api.evaluate, [TrainConfig])],
+    "predict": [(api.predict, [ExtractConfig]), (api.live, [ExtractConfig, LiveOptions])],
+}
+
+
+def _cli_names(command: str) -> set[str]:
+    return {param.name for param in app_command().commands[command].params}
+
+
+def _api_names(function, models) -> set[str]:
+    """What a function takes: its named parameters, and the settings its `**settings` hands to the stage or to the
+    commands' config models."""
+    import handover_cli.stages.evaluate as evaluate
+    import handover_cli.stages.label as label
+
+    names = {name for name, param in inspect.signature(function).parameters.items() if param.kind != param.VAR_KEYWORD}
+    names |= {name for model in models for name in model.model_fields}
+    stage = {api.label: label.label, api.evaluate: evaluate.evaluate}.get(function)
+    if stage is not None:
+        renamed = {value: key for key, value in {**api.LABEL_NAMES, **api.EVAL_NAMES}.items()}
+        names |= {renamed.get(name, name) for name in inspect.signature(stage).parameters} - set(api.STAGE_ONLY)
+    if function in (api.train, api.evaluate):
+        names.add("frame_rate")
+    if function in (api.predict, api.live):
+        names |= set(api.PREDICT_FIELDS)
+    return names
+
+
+@pytest.mark.parametrize("command", sorted(FUNCTIONS))
+def test_each_function_takes_its_commands_option_names(command):
+    cli = _cli_names(command)
+    taken = set().union(*(_api_names(function, models) for function, models in FUNCTIONS[command]))
+    renamed = SPELT_OTHERWISE[command]
+    stale = sorted(name for name in renamed if name in taken or name not in cli)
+    assert not stale, f"{command}: SPELT_OTHERWISE names {stale}, which the API now takes as they are: drop them"
+    missing = sorted(name for name in cli - taken if renamed.get(name) not in taken)
+    assert not missing, f"{command}: options {missing} have no keyword in the API"
+    extra = sorted(taken - cli - set(renamed.values()) - API_ONLY - UNOFFERED.get(command, set()))
+    assert not extra, f"{command}: the API takes {extra}, which `handover {command}` has no option for"
+
+
+class Stop(Exception):
+    """Raised by a stage function replaced by `_stopping`, once it has what it was called with."""
+
+
+def _stopping(monkeypatch, module, name: str) -> list[dict]:
+    """Replace a stage function by one that records its arguments (defaults applied) and raises Stop."""
+    calls = []
+    signature = inspect.signature(getattr(module, name))
+
+    def record(*args, **kwargs):
+        bound = signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        calls.append({key: value for key, value in bound.arguments.items() if key not in ("reporter", "open_source")})
+        raise Stop
+
+    monkeypatch.setattr(module, name, record)
+    return calls
+
+
+def _same_eval(call: dict) -> dict:
+    """evaluate's arguments as it reads them: None overrides ignored, lists as lists, `--splits` parsed."""
+    from handover_cli.stages.evaluate import parse_splits
+
+    return {
+        **call,
+        "overrides": {key: value for key, value in call["overrides"].items() if value is not None},
+        "representations": list(call["representations"]),
+        "methods": list(call["methods"]),
+        "n_splits": parse_splits(call["n_splits"]),
+    }
+
+
+def test_no_settings_are_the_commands_defaults(cli, monkeypatch, workspace, tmp_path):
+    import handover_cli.live.pipeline as pipeline
+    import handover_cli.stages.evaluate as evaluate
+    import handover_cli.stages.extract as extract
+    import handover_cli.stages.predict as predict
+    import handover_cli.stages.train as train
+
+    store, run, frames = workspace["store"], workspace["run"], make_frames(tmp_path)
+    feats = tmp_path / "f.json"
+    cases = [
+        (train, "train", ["train", store, "-o", tmp_path], lambda: api.train(store, tmp_path)),
+        (evaluate, "evaluate", ["eval", store, "-o", tmp_path], lambda: api.evaluate(store, tmp_path)),
+        (extract, "extract", ["extract", frames, "-o", feats], lambda: api.extract(frames, feats)),
+        (predict, "predict", ["predict", store, "-m", run], lambda: api.predict(store, run)),
+        (pipeline, "live_predict", ["predict", "--camera", "0", "-m", run], lambda: next(api.live(run, camera=0))),
+    ]
+    for module, name, args, call in cases:
+        calls = _stopping(monkeypatch, module, name)
+        with pytest.raises(Stop):
+            cli(*args)
+        with pytest.raises(Stop):
+            call()
+        by_cli, by_api = calls
+        if module is evaluate:
+            by_cli, by_api = _same_eval(by_cli), _same_eval(by_api)
+        if module in (predict, pipeline):  # the API reads the lines back from a file of its own, or an iterator
+            by_api["config"] = dataclasses.replace(by_api["config"], output=None)
+            by_api.pop("out", None), by_cli.pop("out", None)
+        assert by_cli == by_api, name
