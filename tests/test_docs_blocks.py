@@ -41,8 +41,9 @@ MARKER = re.compile(r"<!-- docs-test: (?P<what>not run \((?P<why>[^)]+)\)|synops
 SHELL, PYTHON = ("bash", "sh", "shell"), ("python", "py")
 # typer vendors its own click: its usage errors are not click's.
 UsageError = next(cls for cls in typer.BadParameter.__mro__ if cls.__name__ == "UsageError")
-# Video names the docs' examples use (cam1 ... cam4), each FRAMES frames, FRAME_STEP apart (to frame 125).
-VIDEOS, FRAMES = 4, 26
+# Video names the docs' examples use (cam1 ... cam5: 5 splits by video), each FRAMES frames, FRAME_STEP apart (to
+# frame 125).
+VIDEOS, FRAMES = 5, 26
 # What the live page's robot script reads on stdin: a frame line and an event line of `predict --camera`.
 LIVE_LINES = (
     '{"key": "camera0/0", "frame": 0, "captured_at": 9e12, "latency_s": 0.1}\n'
@@ -166,7 +167,7 @@ def template(tmp_path_factory) -> Path:
     """What the docs' commands name, in work/ (their folder) and authors/ beside it: a labelled feats.json (cam1 to
     cam6) with labels.csv, its legacy layout (legacy.json, ../authors/feats_legacy.json), a trained runs/mine,
     frames/ (images of cam1 with a labeller session's labels.json), photos/, clip.mp4, videos/ and
-    datasets/mine/videos/, and kwan2020.json where the shared dataset is present."""
+    datasets/mine/videos/, and where the shared dataset is present kwan2020.json and datasets/kwan2020/."""
     root = tmp_path_factory.mktemp("docs-blocks")
     work = root / "work"
     store = _renamed(synthetic_store(n_videos=VIDEOS, frames_per_video=FRAMES, seed=0))
@@ -188,8 +189,10 @@ def template(tmp_path_factory) -> Path:
     _video(work / "clip.mp4")
     _video(work / "videos" / "take1.mp4")
     _video(work / "datasets" / "mine" / "videos" / "cam1.mp4")
-    if KWAN2020.exists():
+    if KWAN2020.exists():  # where `datasets fetch kwan2020` puts it: present, so nothing is downloaded
         (work / "kwan2020.json").symlink_to(KWAN2020)
+        (work / "datasets" / "kwan2020").mkdir(parents=True)
+        (work / "datasets" / "kwan2020" / KWAN2020.name).symlink_to(KWAN2020)
     return root
 
 
@@ -223,16 +226,23 @@ def run_shell(block: Block, cli) -> None:
 # --- the tests -------------------------------------------------------------------------------------------------
 
 
-def test_the_blocks_are_found():
+def test_the_blocks_are_found_and_every_marker_is_one():
     assert len(CODE) >= 40
-    assert {block.marker for block in CODE} >= {None, "not run", "synopsis", "slow"}
+    assert {block.marker for block in CODE} >= {None, "not run", "synopsis", "slow", "from scratch"}
+    for page in PAGES:
+        lines = page.read_text(encoding="utf-8").splitlines()
+        for number, line in enumerate(lines, 1):
+            if "docs-test" in line:
+                where = f"{page.relative_to(ROOT)}:{number}"
+                assert MARKER.fullmatch(line.strip()), f"{where}: not a docs-test marker: {line.strip()}"
+                assert number < len(lines) and lines[number].lstrip().startswith("```"), (
+                    f"{where}: a docs-test marker goes on the line right before a code block's fence"
+                )
 
 
 @pytest.mark.parametrize("block", CODE, ids=lambda block: block.where)
 def test_a_block_runs_here_or_says_why_not(block):
-    if block.marker is not None:
-        return
-    if block.lang in SHELL:
+    if block.lang in SHELL and block.marker not in ("not run", "synopsis"):
         stray = [command.text for command in commands(block.body) if not runnable(command)]
         assert not stray, (
             f"{block.where}: `{stray[0]}` cannot run in the tests; put <!-- docs-test: not run (why) --> right "
