@@ -24,7 +24,7 @@ import tempfile
 import threading
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel
 
@@ -40,6 +40,10 @@ from handover_cli.schemas import (
     PredictionLine,
     TrainMetrics,
 )
+
+if TYPE_CHECKING:  # the stages load torch: imported when called
+    from handover_cli.stages.extract_summary import ExtractSummary
+    from handover_cli.stages.label import LabelOutcome
 
 PathLike = str | Path
 # The options whose stage parameter is spelt otherwise: option name -> the stage function's parameter.
@@ -105,7 +109,7 @@ def extract(
     modules: dict | None = None,
     progress: bool = True,
     **settings: Any,
-):
+) -> ExtractSummary:
     """`handover extract`: detections on every frame of `inputs` (frames folders, images, videos) into the feature
     store `output`; returns its `ExtractSummary`. Settings: `ExtractConfig`'s fields (`profile`, `object_classes`,
     `device`, ...). `ray`: `local`, `auto` or a cluster's address; `modules`: perception modules to use instead
@@ -125,7 +129,7 @@ def extract(
     return extract_on_ray(paths, Path(output), config, on_ray, overwrite=overwrite, reporter=_reporter(progress))
 
 
-def label(target: PathLike, *, progress: bool = True, **settings: Any):
+def label(target: PathLike, *, progress: bool = True, **settings: Any) -> LabelOutcome | None:
     """`handover label`: labels onto a feature store or frames folder from `csv_path`, `video` ("cam1=1"
     strings), `ranges` ("cam1:0-120=1"), `source` (`--from`: another store, journal or frames folder), `clear`;
     `summary=True` counts them; `serve=True` runs the browser labeller until interrupted (its URL is printed).
