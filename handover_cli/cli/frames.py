@@ -10,7 +10,6 @@ import typer
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
 from handover_cli.config import ExtractConfig
-from handover_cli.errors import InputError
 
 
 @command("slice", aliases=("slice-video",))
@@ -54,10 +53,6 @@ def slice_cmd(
         reporter=reporter(),
     )
     typer.echo(output / MANIFEST_NAME)
-
-
-# `--ray local`: a Ray started for the command and shut down after it (Ray's own name for that is no address).
-LOCAL_RAY = "local"
 
 
 @command("extract", aliases=("extract-features",))
@@ -126,23 +121,16 @@ def extract_cmd(
     Prints a one-line JSON summary on stdout.
     """
     from handover_cli.perception.profiles import profile_options
-    from handover_cli.stages.extract import extract, extract_config
+    from handover_cli.stages.extract import extract, extract_config, extract_on_ray, ray_options
 
     profile = perception.pop("profile")
     chosen = {**perception, "object_classes": object_classes, "shard": shard}
     config = extract_config(**profile_options(profile, chosen, options.given_options(ctx)))
-    if ray is None:
-        for flag, value in (("--ray-workers", ray_workers), ("--ray-gpus-per-worker", ray_gpus_per_worker)):
-            if value is not None:
-                raise InputError(f"{flag}: only with --ray; add --ray local (or auto, or the cluster's address)")
+    on_ray = ray_options(ray, ray_workers, ray_gpus_per_worker)
+    if on_ray is None:
         summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
     else:
-        from handover_cli.stages.extract import RayOptions, extract_on_ray
-
-        options_ = RayOptions(
-            address=None if ray == LOCAL_RAY else ray, workers=ray_workers, gpus_per_worker=ray_gpus_per_worker
-        )
-        summary = extract_on_ray(inputs, output, config, options_, overwrite=overwrite, reporter=reporter())
+        summary = extract_on_ray(inputs, output, config, on_ray, overwrite=overwrite, reporter=reporter())
     typer.echo(summary.model_dump_json())
 
 

@@ -9,7 +9,7 @@ Ray actors take) and `merge` (`handover merge`, the parts of one run as one stor
 from handover_cli.stages.extract.config import ExtractConfig, extract_config
 from handover_cli.stages.extract.loop import default_modules, detect_frame, iter_extract, load_modules
 from handover_cli.stages.extract.merge import MergeSummary, merge_stores
-from handover_cli.stages.extract.ray_runner import RayOptions, extract_on_ray
+from handover_cli.stages.extract.ray_runner import RayOptions, extract_on_ray, ray_options
 from handover_cli.stages.extract.stage import extract
 from handover_cli.stages.extract.summary import ExtractSummary
 
@@ -23,6 +23,7 @@ __all__ = [
     "extract",
     "extract_config",
     "extract_on_ray",
+    "ray_options",
     "iter_extract",
     "load_modules",
     "merge_stores",
