@@ -64,11 +64,15 @@ def test_a_candidate_is_judged_as_predict_decides(tmp_path):
     assert judged.frame_accuracy == pytest.approx(np.mean(np.asarray(session.decisions) == session.labels))
 
 
-def summary(fs_per_minute: float, onset: float | None, misses: int = 0, never: int = 0) -> StreamSummary:
+def summary(
+    fs_per_minute: float, onset: float | None, misses: int = 0, never: int = 0, fresh: float | None = -1.0
+) -> StreamSummary:
+    """`fresh`: the median onset of the offers the decision was off for (-1: the same as `onset`)."""
+    fresh = onset if fresh == -1.0 else fresh
     return StreamSummary(
         n_streams=24,
         n_frames=0,
-        onset=DelayStats(n=12, misses=misses, median_s=onset, p90_s=onset),
+        onset=DelayStats(n=12, misses=misses, median_s=onset, p90_s=onset, fresh_median_s=fresh),
         offset=DelayStats(n=12, misses=never, median_s=1.0, p90_s=1.0),
         negative_minutes=10.0,
         false_starts=int(fs_per_minute * 10),
@@ -78,14 +82,24 @@ def summary(fs_per_minute: float, onset: float | None, misses: int = 0, never: i
     )
 
 
+def test_false_alarms_are_false_starts_and_offer_ends_never_followed_per_minute_without_an_offer():
+    assert decisions.false_alarms_per_minute(summary(0.3, 1.0, never=2)) == pytest.approx(0.5)
+    assert decisions.false_alarms_per_minute(summary(0.0, 1.0).model_copy(update={"negative_minutes": 0.0})) == 0.0
+
+
 def test_the_event_cost_counts_each_target_missed_by_its_own_size():
     tie = decisions.ONSET_TIE_BREAK
     assert event_cost(summary(0.0, 0.0)) == 0.0
     assert event_cost(summary(1.0, 1.0)) == pytest.approx(1.0 + tie)  # within the latency budget
     assert event_cost(summary(0.0, 2.0)) == pytest.approx(1.0 + 2 * tie)  # 0.5 s over the budget
     assert event_cost(summary(0.0, 1.0, misses=1)) == pytest.approx(1.0 + tie)  # 1 offer in 12 missed
-    assert event_cost(summary(0.0, 1.0, never=1)) == pytest.approx(1.0 + tie)
+    # an offer end never followed is a false alarm, as a false start is: 1 in 10 minutes, 0.1 per minute
+    assert event_cost(summary(0.0, 1.0, never=1)) == pytest.approx(0.1 + tie)
+    assert event_cost(summary(0.5, 1.0, never=5)) == pytest.approx(1.0 + tie)
     assert event_cost(summary(0.0, None, misses=12)) > 100
+    # the onset paid for is that of the offers the decision was off for: one already on after a false start is 0 s
+    assert event_cost(summary(0.0, 0.0, fresh=2.0)) == pytest.approx(1.0 + 2 * tie)
+    assert event_cost(summary(0.0, 0.0, fresh=None)) == event_cost(summary(0.0, None))
 
 
 def test_train_chooses_and_reports_the_decision_the_model_carries(trained, cli, tmp_path):

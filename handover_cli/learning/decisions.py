@@ -14,8 +14,10 @@ from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from handover_cli.config import SmoothingConfig
 from handover_cli.console import QUIET, Reporter
@@ -23,7 +25,7 @@ from handover_cli.errors import InputError
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.splits import n_videos, video_splits
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
-from handover_cli.learning.temporal import OnsetDetector, Smoother
+from handover_cli.learning.temporal import Smoother
 from handover_cli.learning.windows import is_evidence, window_means, windowed
 from handover_cli.schemas import DecisionChoice, FrameRecord, StreamOutcome, StreamSummary, TrainConfig
 
@@ -34,27 +36,31 @@ INNER_FOLDS = 5
 # Fewer training videos than this: too few to hold whole videos out; the default decision is per frame.
 MIN_VIDEOS = 3
 
-# The candidates: windows in seconds (1 = the frame alone), and decision rules.
-WINDOWS: tuple[int | str, ...] = (1, "0.5s", "1s", "1.5s", "2s", "3s")
+# The candidates: windows in seconds (1 = the frame alone), and decision rules. Windows up to 5 s, a threshold of
+# 0.9 and holds up to 1.5 s let the choice buy fewer false starts with the onset the latency budget leaves.
+WINDOWS: tuple[int | str, ...] = (1, "0.5s", "1s", "1.5s", "2s", "3s", "4s", "5s")
 RULES: tuple[SmoothingConfig, ...] = (
     SmoothingConfig(),
     *(
         SmoothingConfig(method="hysteresis", on=on, off=off, min_duration=hold)
-        for on, off in ((0.5, 0.5), (0.6, 0.4), (0.7, 0.3), (0.7, 0.5), (0.8, 0.3), (0.8, 0.5))
-        for hold in (0.0, 0.5, 1.0)
+        for on, off in ((0.5, 0.5), (0.6, 0.4), (0.7, 0.3), (0.7, 0.5), (0.8, 0.3), (0.8, 0.5), (0.9, 0.3), (0.9, 0.5))
+        for hold in (0.0, 0.5, 1.0, 1.5)
     ),
     *(SmoothingConfig(method="ema", ema_tau=tau) for tau in (0.5, 1.0, 2.0)),
 )
 
 # The event cost, in units of the targets a robot is held to: a median onset within LATENCY_BUDGET_S, at most
-# 1 offer in 12 missed (likewise offer ends never followed), at most 1 false start per minute of video without an
-# offer. Each target missed by its own size costs 1: a false start per minute, a twelfth of the offers missed, or
-# LATE_UNIT_S of median onset over the budget. The median onset itself breaks near-ties.
+# 1 offer in 12 missed, at most 1 false alarm per minute of video without an offer. A false alarm is a false start
+# or an offer end never followed: either way the robot believes in an offer the person is not making (a rule that
+# stays on through a negative video instead of starting again there is no better). The onset is the median over
+# the offers the decision was off for: one it was already on for (after a false start) has delay 0 by no merit of
+# the rule. Each target missed by its own size costs 1: a false alarm per minute, a twelfth of the offers missed,
+# or LATE_UNIT_S of median onset over the budget. The median onset itself breaks near-ties.
 LATENCY_BUDGET_S = 1.5
 LATE_UNIT_S = 0.5
 MISS_UNIT = 1 / 12
 ONSET_TIE_BREAK = 0.05  # per second of median onset
-ALL_MISSED_S = 60.0  # the median onset of a candidate that follows no offer at all
+ALL_MISSED_S = 60.0  # the median onset of a candidate that follows no offer it was off for
 
 MethodFit = Callable[[Sequence[FrameRecord], TrainConfig, Path, Reporter], object]
 
@@ -67,12 +73,17 @@ def decision_defaults(preset: str, method: str) -> dict:
     return {"window": 1, "smoothing": None}
 
 
+def false_alarms_per_minute(summary: StreamSummary) -> float:
+    """False starts and offer ends never followed, per minute of video without an offer."""
+    alarms = summary.false_starts + summary.offset.misses
+    return alarms / summary.negative_minutes if summary.negative_minutes > 0 else 0.0
+
+
 def event_cost(summary: StreamSummary) -> float:
-    onset = summary.onset.median_s if summary.onset.median_s is not None else ALL_MISSED_S
+    onset = summary.onset.fresh_median_s if summary.onset.fresh_median_s is not None else ALL_MISSED_S
     misses = summary.onset.misses / summary.onset.n if summary.onset.n else 0.0
-    never_off = summary.offset.misses / summary.offset.n if summary.offset.n else 0.0
     late = max(0.0, onset - LATENCY_BUDGET_S) / LATE_UNIT_S
-    return summary.false_starts_per_minute + (misses + never_off) / MISS_UNIT + late + ONSET_TIE_BREAK * onset
+    return false_alarms_per_minute(summary) + misses / MISS_UNIT + late + ONSET_TIE_BREAK * onset
 
 
 @dataclass
@@ -84,6 +95,19 @@ class InnerStream:
     records: list[FrameRecord]
     sources: list[str]
     probability: dict[int, float]
+    # what every candidate reads of the records, read once (hundreds of candidates judge each stream)
+    _frames: dict[bool, tuple[list[float], list[int], list[bool]]] = field(default_factory=dict, repr=False)
+
+    def frames(self, no_object_rule: bool) -> tuple[list[float], list[int], list[bool]]:
+        """Each frame's time, label and whether it is evidence."""
+        if no_object_rule not in self._frames:
+            records = self.records
+            self._frames[no_object_rule] = (
+                [record.time_s for record in records],
+                [record.label for record in records],
+                [is_evidence(record, no_object_rule) for record in records],
+            )
+        return self._frames[no_object_rule]
 
 
 def inner_streams(
@@ -124,16 +148,18 @@ def inner_streams(
 
 def judge(stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bool) -> StreamOutcome:
     """One stream decided as `PredictSession` decides it, from its windowed probabilities `values`."""
-    smoother, detector = Smoother(rule), OnsetDetector(stream.name)
-    decisions, starts = [], []
-    for position, (record, value) in enumerate(zip(stream.records, values, strict=True)):
-        _, decision = smoother.update(float(value), record.time_s, is_evidence(record, no_object_rule))
-        event = detector.update(decision, record.frame, record.time_s)
-        if event is not None and event["event"] == "handover_start":
-            starts.append(position)
-        decisions.append(decision)
-    times = [record.time_s for record in stream.records]
-    labels = [record.label for record in stream.records]
+    times, labels, evidence = stream.frames(no_object_rule)
+    update = Smoother(rule).update
+    decisions = [
+        update(value, time, seen)[1]
+        for value, time, seen in zip(np.asarray(values, float).tolist(), times, evidence, strict=True)
+    ]
+    # OnsetDetector's starts: each 0 -> 1 edge of the decisions, the state before the first frame 0
+    starts = [
+        position
+        for position, decision in enumerate(decisions)
+        if decision and not (position and decisions[position - 1])
+    ]
     return stream_outcome(stream.name, stream.split, stream.sources, times, labels, decisions, starts)
 
 
