@@ -10,6 +10,7 @@ import pytest
 
 from handover_cli.config import SmoothingConfig
 from handover_cli.learning import decisions
+from handover_cli.schemas import StreamSummary
 from handover_cli.stages.evaluate import evaluate
 
 KWAN2020 = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "kwan2020" / "post_processing.json"
@@ -62,10 +63,17 @@ def test_the_default_eval_by_stream_reports_events_every_video_and_an_interval(k
     streams = metrics["results"][1]["streams"]
     # every negative/positive pair of each fold, both ways: 12 x 12 videos over 5 folds
     assert streams["n_streams"] == 55 and streams["onset"]["n"] == 27 and streams["offset"]["n"] == 28
-    # Issue 17's onset targets (median within 1.5 s, at most 1 offer in 12 missed); its false-start target
-    # (1.0 per minute) is not reached: this bounds what the defaults reach (2.3 per minute, see docs/training.md)
+    # Issue 17's onset targets (median within 1.5 s, at most 1 offer in 12 missed), also over the offers the
+    # decision was off for; its false-start target (1.0 per minute) is not reached: this bounds what the defaults
+    # reach (1.6 per minute, 2.3 before the event cost counted false alarms; see docs/training.md)
     assert streams["onset"]["median_s"] <= 1.5 and streams["onset"]["misses"] <= streams["onset"]["n"] / 12
-    assert streams["false_starts_per_minute"] <= 2.5 and streams["offset"]["misses"] <= 1
+    assert streams["onset"]["fresh_median_s"] <= 2.0
+    assert streams["false_starts_per_minute"] <= 1.8 and streams["offset"]["misses"] <= 2
+    alarms = (streams["false_starts"] + streams["offset"]["misses"]) / streams["negative_minutes"]
+    assert (
+        alarms == pytest.approx(decisions.false_alarms_per_minute(StreamSummary.model_validate(streams)))
+        and alarms <= 1.9
+    )
     # video 13's real end (frame 540) is followed: frames without the apple count once it is gone for 1 s
     assert [(t["video"], t["kind"]) for t in streams["real"]] == [("video_13_ml.json", "offset")]
     assert streams["real"][0]["delay_s"] is not None
