@@ -18,7 +18,7 @@ from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.streams import splice, summarise_streams
-from handover_cli.learning.temporal import Smoother, SmoothingConfig
+from handover_cli.learning.temporal import Smoother, SmoothingConfig, onset_events
 from handover_cli.learning.windows import window_means
 from handover_cli.schemas import DelayStats, FeatureStore, StreamSummary
 from handover_cli.stages.evaluate_streams import classify_stream
@@ -187,3 +187,19 @@ def test_inner_streams_hold_whole_training_videos_only(trained):
         held = set(stream.sources)
         assert not held & seen[stream.split]  # no video of a stream was fitted on by its model
     assert summarise_streams([judge(s, [0.5] * len(s.records), SmoothingConfig(), True) for s in streams]).n_streams
+
+
+def test_judged_starts_are_the_onset_detectors_edges_the_first_frame_included(tmp_path):
+    frames = FeatureStore.model_validate_json(pure_store(tmp_path).read_text()).frames
+    parts = [[r for r in frames if r.video_name == name] for name in ("video02", "video01")]
+    stream = splice(parts, "s")
+    link_videos(stream)
+    on = [1, 1, 0, 1] * (len(stream) // 4)
+    on += [1] * (len(stream) - len(on))
+    sources = [r.video_name for part in parts for r in part]
+    judged = judge(InnerStream("s", 0, stream, sources, {}), np.asarray(on, np.float32), SmoothingConfig(), False)
+    events = onset_events(on, [r.frame for r in stream], [r.time_s for r in stream], "s")
+    starts = [event["frame"] for event in events if event["event"] == "handover_start"]
+    assert starts[:3] == [0, 3, 7]
+    assert judged.start_events == len(starts) == len(stream) // 4 * 2 - (len(stream) // 4 - 1)
+    assert judged.false_starts == sum(1 for frame in starts if frame < len(parts[0]))
