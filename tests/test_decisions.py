@@ -18,7 +18,7 @@ from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.streams import splice, summarise_streams
-from handover_cli.learning.temporal import Smoother, SmoothingConfig
+from handover_cli.learning.temporal import Smoother, SmoothingConfig, onset_events
 from handover_cli.learning.windows import window_means
 from handover_cli.schemas import DelayStats, FeatureStore, StreamSummary
 from handover_cli.stages.evaluate_streams import classify_stream
@@ -64,11 +64,15 @@ def test_a_candidate_is_judged_as_predict_decides(tmp_path):
     assert judged.frame_accuracy == pytest.approx(np.mean(np.asarray(session.decisions) == session.labels))
 
 
-def summary(fs_per_minute: float, onset: float | None, misses: int = 0, never: int = 0) -> StreamSummary:
+def summary(
+    fs_per_minute: float, onset: float | None, misses: int = 0, never: int = 0, fresh: float | None = -1.0
+) -> StreamSummary:
+    """`fresh`: the median onset of the offers the decision was off for (-1: the same as `onset`)."""
+    fresh = onset if fresh == -1.0 else fresh
     return StreamSummary(
         n_streams=24,
         n_frames=0,
-        onset=DelayStats(n=12, misses=misses, median_s=onset, p90_s=onset),
+        onset=DelayStats(n=12, misses=misses, median_s=onset, p90_s=onset, fresh_median_s=fresh),
         offset=DelayStats(n=12, misses=never, median_s=1.0, p90_s=1.0),
         negative_minutes=10.0,
         false_starts=int(fs_per_minute * 10),
@@ -78,14 +82,24 @@ def summary(fs_per_minute: float, onset: float | None, misses: int = 0, never: i
     )
 
 
+def test_false_alarms_are_false_starts_and_offer_ends_never_followed_per_minute_without_an_offer():
+    assert decisions.false_alarms_per_minute(summary(0.3, 1.0, never=2)) == pytest.approx(0.5)
+    assert decisions.false_alarms_per_minute(summary(0.0, 1.0).model_copy(update={"negative_minutes": 0.0})) == 0.0
+
+
 def test_the_event_cost_counts_each_target_missed_by_its_own_size():
     tie = decisions.ONSET_TIE_BREAK
     assert event_cost(summary(0.0, 0.0)) == 0.0
     assert event_cost(summary(1.0, 1.0)) == pytest.approx(1.0 + tie)  # within the latency budget
     assert event_cost(summary(0.0, 2.0)) == pytest.approx(1.0 + 2 * tie)  # 0.5 s over the budget
     assert event_cost(summary(0.0, 1.0, misses=1)) == pytest.approx(1.0 + tie)  # 1 offer in 12 missed
-    assert event_cost(summary(0.0, 1.0, never=1)) == pytest.approx(1.0 + tie)
+    # an offer end never followed is a false alarm, as a false start is: 1 in 10 minutes, 0.1 per minute
+    assert event_cost(summary(0.0, 1.0, never=1)) == pytest.approx(0.1 + tie)
+    assert event_cost(summary(0.5, 1.0, never=5)) == pytest.approx(1.0 + tie)
     assert event_cost(summary(0.0, None, misses=12)) > 100
+    # the onset paid for is that of the offers the decision was off for: one already on after a false start is 0 s
+    assert event_cost(summary(0.0, 0.0, fresh=2.0)) == pytest.approx(1.0 + 2 * tie)
+    assert event_cost(summary(0.0, 0.0, fresh=None)) == event_cost(summary(0.0, None))
 
 
 def test_train_chooses_and_reports_the_decision_the_model_carries(trained, cli, tmp_path):
@@ -173,3 +187,19 @@ def test_inner_streams_hold_whole_training_videos_only(trained):
         held = set(stream.sources)
         assert not held & seen[stream.split]  # no video of a stream was fitted on by its model
     assert summarise_streams([judge(s, [0.5] * len(s.records), SmoothingConfig(), True) for s in streams]).n_streams
+
+
+def test_judged_starts_are_the_onset_detectors_edges_the_first_frame_included(tmp_path):
+    frames = FeatureStore.model_validate_json(pure_store(tmp_path).read_text()).frames
+    parts = [[r for r in frames if r.video_name == name] for name in ("video02", "video01")]
+    stream = splice(parts, "s")
+    link_videos(stream)
+    on = [1, 1, 0, 1] * (len(stream) // 4)
+    on += [1] * (len(stream) - len(on))
+    sources = [r.video_name for part in parts for r in part]
+    judged = judge(InnerStream("s", 0, stream, sources, {}), np.asarray(on, np.float32), SmoothingConfig(), False)
+    events = onset_events(on, [r.frame for r in stream], [r.time_s for r in stream], "s")
+    starts = [event["frame"] for event in events if event["event"] == "handover_start"]
+    assert starts[:3] == [0, 3, 7]
+    assert judged.start_events == len(starts) == len(stream) // 4 * 2 - (len(stream) // 4 - 1)
+    assert judged.false_starts == sum(1 for frame in starts if frame < len(parts[0]))
