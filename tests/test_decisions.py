@@ -20,9 +20,9 @@ from handover_cli.learning.presets import make_config
 from handover_cli.learning.streams import splice, summarise_streams
 from handover_cli.learning.temporal import Smoother, SmoothingConfig, onset_events
 from handover_cli.learning.windows import window_means
-from handover_cli.schemas import DelayStats, FeatureStore, StreamSummary
+from handover_cli.schemas import DecisionChoice, DelayStats, FeatureStore, StreamSummary
 from handover_cli.stages.evaluate_streams import classify_stream
-from handover_cli.stages.train import train
+from handover_cli.stages.train import decision_line, train
 
 
 def pure_store(tmp_path, n_videos: int = 8):
@@ -100,6 +100,20 @@ def test_the_event_cost_counts_each_target_missed_by_its_own_size():
     # the onset paid for is that of the offers the decision was off for: one already on after a false start is 0 s
     assert event_cost(summary(0.0, 0.0, fresh=2.0)) == pytest.approx(1.0 + 2 * tie)
     assert event_cost(summary(0.0, 0.0, fresh=None)) == event_cost(summary(0.0, None))
+
+
+def test_the_decision_line_says_what_the_choice_cost_on_the_training_streams():
+    rule = SmoothingConfig(method="hysteresis", on=0.8, off=0.3, min_duration=0.5)
+    inner = summary(1.5, 1.0, misses=1, never=2, fresh=1.3)
+    choice = DecisionChoice(window="1s", smoothing=rule, latency_budget_s=1.5, candidates=288, cost=2.0, inner=inner)
+    assert decision_line(choice) == (
+        "decision: window 1s, hysteresis 0.8/0.3 for 0.5 s; chosen of 288 on 24 streams of training videos (latency "
+        "budget 1.5 s): median onset 1.0 s (1.3 s for offers it was off for), 1 of 12 offers missed, 1.50 false "
+        "starts per minute, off delay 1.0 s, 2 of 12 offer ends never followed"
+    )
+    assert decision_line(choice.model_copy(update={"inner": None})) == (
+        "decision: window 1s, hysteresis 0.8/0.3 for 0.5 s (too few training videos to choose on streams)"
+    )
 
 
 def test_train_chooses_and_reports_the_decision_the_model_carries(trained, cli, tmp_path):

@@ -140,13 +140,17 @@ def decision_line(choice: DecisionChoice) -> str:
     inner = choice.inner
     if inner is None:
         return f"{rule} (too few training videos to choose on streams)"
-    onset = "-" if inner.onset.median_s is None else f"{inner.onset.median_s:.1f} s"
-    off = "-" if inner.offset.median_s is None else f"{inner.offset.median_s:.1f} s"
     return (
         f"{rule}; chosen of {choice.candidates} on {inner.n_streams} streams of training videos (latency budget "
-        f"{choice.latency_budget_s:g} s): median onset {onset}, {inner.onset.misses} of {inner.onset.n} offers "
-        f"missed, {inner.false_starts_per_minute:.2f} false starts per minute, off delay {off}"
+        f"{choice.latency_budget_s:g} s): median onset {_seconds(inner.onset.median_s)} "
+        f"({_seconds(inner.onset.fresh_median_s)} for offers it was off for), {inner.onset.misses} of "
+        f"{inner.onset.n} offers missed, {inner.false_starts_per_minute:.2f} false starts per minute, off delay "
+        f"{_seconds(inner.offset.median_s)}, {inner.offset.misses} of {inner.offset.n} offer ends never followed"
     )
+
+
+def _seconds(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f} s"
 
 
 def _summary(metrics: TrainMetrics, out_dir: Path) -> Table:
