@@ -76,6 +76,15 @@ def site(tmp_path_factory) -> Path:
     return build_docs(tmp_path_factory.mktemp("docs") / "site")
 
 
+def open_page(browser, page: Path) -> None:
+    """`page`, once its article is there: on a loaded 2-core machine Chromium may run the check before the
+    document is parsed (CI saw "no <article> element" once on a page that has one)."""
+    browser.get(page.as_uri())
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not browser.execute_script("return document.querySelector('article')"):
+        time.sleep(0.1)
+
+
 def screenshot(browser, name: str, element_id: str | None = None) -> None:
     """The viewport, scrolled to `element_id` (just below Material's 64 px header) when given, as
     runs/test-artifacts/NAME."""
@@ -93,9 +102,9 @@ def test_no_page_shows_stray_elements_paragraph_lists_or_empty_cells(browser, si
     assert {"index.html", "perception.html", "reference/cli.html"} <= {p.relative_to(site).as_posix() for p in pages}
     found = []
     for page in pages:
-        browser.get(page.as_uri())
+        open_page(browser, page)
         found += [f"{page.relative_to(site)}: {problem}" for problem in browser.execute_script(DEFECTS, ELEMENTS)]
-    browser.get((site / "perception.html").as_uri())
+    open_page(browser, site / "perception.html")
     screenshot(browser, "docs-guide.png", "handover-extract-frames-to-the-feature-store")
     assert not found, "\n".join(found)
 
@@ -118,7 +127,7 @@ def _expected_rows(command, title: str) -> list[list[str]]:
 
 
 def test_the_cli_reference_reads_as_the_apps_help(browser, site):
-    browser.get((site / "reference" / "cli.html").as_uri())
+    open_page(browser, site / "reference" / "cli.html")
     sections = {section["title"]: section for section in browser.execute_script(SECTIONS)}
     commands = dict(walk(root_command()))
     assert set(sections) == {" ".join(["handover", *path]) for path in commands}

@@ -137,10 +137,11 @@ def fakes(config):
 def run_cli(modules: str, argv: list[str]) -> None:
     """Entry point of a subprocess driver: the real command line, its Ray workers on this module's fakes."""
     from handover_cli.cli import app
-    from handover_cli.stages import extract as extract_stage
+    from handover_cli.stages.extract import ray_runner
 
     chosen = {"fakes": fakes, "slow": slow_modules}.get(modules) or dying_modules(modules)
-    extract_stage.RayOptions = functools.partial(RayOptions, modules=chosen, block_size=1)
+    # the options --ray gives, built by ray_runner.ray_options
+    ray_runner.RayOptions = functools.partial(RayOptions, modules=chosen, block_size=1)
     app(argv, prog_name="handover")
 
 
