@@ -372,6 +372,17 @@ class LiveOptions(Strict):
     )
 
 
+class EvalConfig(Strict):
+    """`handover eval`'s protocol, the defaults the command, `stages.evaluate` and the Python API share (its fits
+    take a TrainConfig; `evaluate` checks the values, its lines naming the options)."""
+
+    splits: int | Literal["loo"] = Field(default=5, description="splits (folds by video); loo: one video out each")
+    split_by: Literal["frame", "video", "paper", "both", "stream"] | None = Field(
+        default=None, description="None: by frame, or what the splits file holds"
+    )
+    test_fraction: float = Field(default=0.2, gt=0, lt=1, description="by frame: the test share")
+
+
 # --- extract (and predict's perception) ----------------------------------------------------------------------
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from helpers import Cli
 
-from handover_cli.config import FinetuneConfig, LiveOptions, SmoothingConfig, TrainConfig, build
+from handover_cli.config import EvalConfig, FinetuneConfig, LiveOptions, SmoothingConfig, TrainConfig, build
 from handover_cli.errors import ConfigError
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 from handover_cli.stages import evaluate as evaluate_stage
@@ -129,6 +129,30 @@ def test_eval_with_no_options_fits_the_default_train_config(monkeypatch, tmp_pat
     with pytest.raises(_Stop):
         Cli()("eval", tmp_path / "feats.json", "-o", tmp_path / "run")
     assert built == [TrainConfig()]
+
+
+def test_eval_with_no_options_runs_the_default_protocol(monkeypatch, tmp_path):
+    import inspect
+
+    from handover_cli.stages.evaluate import evaluate
+
+    seen: dict = {}
+    _capture(monkeypatch, "handover_cli.stages.evaluate.evaluate", "eval", seen)
+    with pytest.raises(_Stop):
+        Cli()("eval", tmp_path / "feats.json", "-o", tmp_path / "run")
+    protocol = EvalConfig()
+    # the command passes --splits as typed ("5"); the stage parses it
+    assert (seen["n_splits"], seen["split_by"], seen["test_fraction"]) == (
+        str(protocol.splits),
+        protocol.split_by,
+        protocol.test_fraction,
+    )
+    stage = inspect.signature(evaluate).parameters  # called from Python, the stage has the same defaults
+    assert (stage["n_splits"].default, stage["split_by"].default, stage["test_fraction"].default) == (
+        protocol.splits,
+        protocol.split_by,
+        protocol.test_fraction,
+    )
 
 
 def test_the_paper_preset_is_the_same_rule_from_python_and_the_command_line(monkeypatch, tmp_path):

@@ -207,6 +207,7 @@ def test_no_prose_reads_as_an_html_tag(name):
 NEVER_WRITTEN = {
     "handover_cli.config.SmoothingConfig": "predict's --smoothing settings, used and not recorded",
     "handover_cli.config.LiveOptions": "predict --camera/--source's settings, used and not recorded",
+    "handover_cli.config.EvalConfig": "eval's protocol defaults; metrics.json and splits.json record the protocol",
     "handover_cli.labels.api.LabelRequest": "the labeller's POST /api/labels body, read and not written",
 }
 

@@ -10,7 +10,7 @@ import typer
 
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
-from handover_cli.config import TrainConfig
+from handover_cli.config import EvalConfig, TrainConfig
 from handover_cli.learning import catalog
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 
@@ -116,7 +116,7 @@ def eval_cmd(
     splits: Annotated[
         str,
         typer.Option("--splits", metavar="N|loo", help="Number of splits (folds by video); loo: leave one video out."),
-    ] = "5",
+    ] = str(options.default_of(EvalConfig, "splits")),
     split_by: Annotated[
         str | None,
         typer.Option(
@@ -126,7 +126,7 @@ def eval_cmd(
             "split (each class of video 80/20); both: frame and video; stream: by video, then each fold's test "
             "videos spliced into streams and judged by onset delay and false starts, as predict decides.",
         ),
-    ] = None,
+    ] = options.default_of(EvalConfig, "split_by"),
     representation: Annotated[
         list[str], typer.Option("--representation", "-r", metavar="NAME[,NAME]|all", help=_REPRESENTATION_HELP)
     ] = (TrainConfig.model_fields["representation"].default,),
@@ -140,8 +140,8 @@ def eval_cmd(
         typer.Option("--splits-file", metavar="SPLITS_JSON", help="Reuse the splits a previous eval saved."),
     ] = None,
     test_fraction: Annotated[
-        float, typer.Option("--test-fraction", metavar="F", help="By frame: test share (0.2).")
-    ] = 0.2,
+        float, typer.Option("--test-fraction", metavar="F", help="By frame: the test share.")
+    ] = options.default_of(EvalConfig, "test_fraction"),
     training: dict = None,
     rule: dict = None,
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,

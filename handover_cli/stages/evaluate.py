@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from handover_cli.config import ascii_digits, default_method
+from handover_cli.config import EvalConfig, ascii_digits, default_method
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
@@ -118,10 +118,10 @@ def evaluate(
     *,
     representations: Sequence[str] = (TrainConfig.model_fields["representation"].default,),
     methods: Sequence[str] = (),
-    split_by: str | None = None,
-    n_splits: int | str = 5,
-    seed: int = 0,
-    test_fraction: float = 0.2,
+    split_by: str | None = EvalConfig.model_fields["split_by"].default,
+    n_splits: int | str = EvalConfig.model_fields["splits"].default,
+    seed: int = TrainConfig.model_fields["seed"].default,
+    test_fraction: float = EvalConfig.model_fields["test_fraction"].default,
     preset: str = "default",
     overrides: dict[str, Any] | None = None,
     splits_file: Path | None = None,
