@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 import pkgutil
 import re
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -161,6 +162,14 @@ def test_a_full_synopsis_names_every_option_of_its_command():
         and not any(re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", block) for flag in param.opts)
     ]
     assert missing == []
+    # and names each once (two edits adding the same option leave a twin a reader must compare)
+    twice = [
+        f"docs/{page}: the synopsis of handover {' '.join(command)} names {flag} {count} times"
+        for page, command, block in found
+        for flag, count in Counter(re.findall(r"\[(--[\w-]+)", block)).items()
+        if count > 1
+    ]
+    assert twice == []
 
 
 def _prose(text: str):
