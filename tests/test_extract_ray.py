@@ -315,6 +315,9 @@ def test_token_mode_with_a_wrong_or_no_token_is_one_line(tmp_path, ray_cluster, 
     )
 
 
+# Slow: the client server starts a Python process per connection, 20-50 s on 2 loaded cores, and on a busy
+# machine it gave up ("Initialization failure from server") once in three full runs.
+@pytest.mark.slow
 def test_a_ray_client_address_runs_with_the_extra_and_prints_only_the_summary(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:2])
     argv = ["-q", "extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.client]
