@@ -155,6 +155,18 @@ def test_eval_with_no_options_runs_the_default_protocol(monkeypatch, tmp_path):
     )
 
 
+def test_finetune_with_no_options_uses_the_default_finetune_config(monkeypatch, tmp_path):
+    seen: dict = {}
+    _capture(monkeypatch, "handover_cli.stages.finetune_detector.finetune_detector", "finetune", seen)
+    required = {"coco": str(tmp_path / "c.json"), "images": str(tmp_path / "im"), "categories": ["apple"]}
+    with pytest.raises(_Stop):
+        Cli()(
+            "finetune-detector", "--coco", required["coco"], "--images", required["images"], "--categories", "apple",
+            "-o", tmp_path / "run",
+        )  # fmt: skip
+    assert seen["args"][0] == FinetuneConfig(**required)
+
+
 def test_the_paper_preset_is_the_same_rule_from_python_and_the_command_line(monkeypatch, tmp_path):
     seen: dict = {}
     _capture(monkeypatch, "handover_cli.stages.train.train", "train", seen)

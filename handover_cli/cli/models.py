@@ -10,6 +10,7 @@ import typer
 
 from handover_cli.cli import options
 from handover_cli.cli.main import Group, app, command, reporter
+from handover_cli.config import FinetuneConfig
 
 models_app = typer.Typer(
     help="List and fetch the pretrained weights the perception modules use.", no_args_is_help=True, cls=Group
@@ -151,35 +152,37 @@ def finetune_detector_cmd(
         typer.Option(
             "--arch", metavar="resnet50|mobilenet", help="resnet50 (fasterrcnn_resnet50_fpn_v2) or mobilenet."
         ),
-    ] = "resnet50",
+    ] = options.default_of(FinetuneConfig, "arch"),
     iterations: Annotated[
         int, typer.Option("--iterations", metavar="N", help="Training iterations (the paper: 6000).")
-    ] = 6000,
+    ] = options.default_of(FinetuneConfig, "iterations"),
     batch_size: Annotated[
         int, typer.Option("--batch-size", metavar="N", help="Images per iteration (the paper: 2).")
-    ] = 2,
-    lr: Annotated[float, typer.Option("--lr", metavar="LR", help="SGD learning rate (the paper: 1e-4).")] = 1e-4,
+    ] = options.default_of(FinetuneConfig, "batch_size"),
+    lr: Annotated[
+        float, typer.Option("--lr", metavar="LR", help="SGD learning rate (the paper: 1e-4).")
+    ] = options.default_of(FinetuneConfig, "lr"),
     val_fraction: Annotated[
         float, typer.Option("--val-fraction", metavar="F", help="Images held out for the box AP.")
-    ] = 0.2,
+    ] = options.default_of(FinetuneConfig, "val_fraction"),
     min_size: Annotated[
         int, typer.Option("--min-size", metavar="PX", help="Shorter side the detector resizes images to.")
-    ] = 800,
+    ] = options.default_of(FinetuneConfig, "min_size"),
     max_size: Annotated[
         int, typer.Option("--max-size", metavar="PX", help="Longest side the detector resizes images to.")
-    ] = 1333,
+    ] = options.default_of(FinetuneConfig, "max_size"),
     rois_per_image: Annotated[
         int, typer.Option("--rois-per-image", metavar="N", help="Proposals per image in the box head's loss.")
-    ] = 512,
+    ] = options.default_of(FinetuneConfig, "rois_per_image"),
     from_scratch: Annotated[
         bool, typer.Option("--from-scratch", help="Random initialisation, no COCO weights.")
-    ] = False,
+    ] = options.default_of(FinetuneConfig, "from_scratch"),
     device: Annotated[
         str, typer.Option("--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, mps, cpu.")
-    ] = "auto",
+    ] = options.default_of(FinetuneConfig, "device"),
     seed: Annotated[
         int, typer.Option("--seed", metavar="N", help="Seed of the held-out split, shuffling and flips.")
-    ] = 0,
+    ] = options.default_of(FinetuneConfig, "seed"),
 ) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""
     from handover_cli.stages.finetune_detector import finetune_config, finetune_detector, parse_arch
