@@ -147,3 +147,8 @@ def summarise_streams(outcomes: Sequence[StreamOutcome]) -> StreamSummary:
         real=[t for t in transitions if t.within_video],
         streams=list(outcomes),
     )
+
+
+def seconds_text(value: float | None) -> str:
+    """A delay as the stream table and `train`'s decision line print it: "-" where there is none."""
+    return "-" if value is None else f"{value:.1f} s"

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from rich.table import Table
 
-from handover_cli.learning.streams import plan_streams, splice, stream_outcome, video_kind
+from handover_cli.learning.streams import plan_streams, seconds_text, splice, stream_outcome, video_kind
 from handover_cli.render.plots import stream_traces
 from handover_cli.schemas import FrameRecord, MethodResult, StreamOutcome
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
@@ -107,10 +107,6 @@ def draw_streams(traces: Sequence[Trace], path: Path, title: str) -> Path:
     )  # fmt: skip
 
 
-def _seconds(value: float | None) -> str:
-    return "-" if value is None else f"{value:.1f} s"
-
-
 def stream_table(results: Sequence[MethodResult], folder: Path) -> Table:
     """One row per representation × method (the `stored`-scored result carries the streams)."""
     first = next((r.streams for r in results if r.streams is not None), None)
@@ -125,11 +121,11 @@ def stream_table(results: Sequence[MethodResult], folder: Path) -> Table:
         table.add_row(
             result.representation,
             result.method,
-            f"{_seconds(s.onset.median_s)} ({_seconds(s.onset.p90_s)})",
+            f"{seconds_text(s.onset.median_s)} ({seconds_text(s.onset.p90_s)})",
             f"{s.onset.misses} of {s.onset.n}",
-            f"{s.onset.already} ({_seconds(s.onset.fresh_median_s)})",
+            f"{s.onset.already} ({seconds_text(s.onset.fresh_median_s)})",
             f"{s.false_starts_per_minute:.2f}",
-            f"{_seconds(s.offset.median_s)} ({_seconds(s.offset.p90_s)})",
+            f"{seconds_text(s.offset.median_s)} ({seconds_text(s.offset.p90_s)})",
             f"{s.offset.misses} of {s.offset.n}",
             f"{s.start_events_per_stream:.2f}",
             f"{s.frame_accuracy:.3f}",

@@ -17,6 +17,7 @@ from handover_cli.labels.book import open_store
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
+from handover_cli.learning.streams import seconds_text
 from handover_cli.learning.temporal import describe
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate, fill_times, times_notice
 from handover_cli.perception.profiles import recorded_profile
@@ -142,15 +143,11 @@ def decision_line(choice: DecisionChoice) -> str:
         return f"{rule} (too few training videos to choose on streams)"
     return (
         f"{rule}; chosen of {choice.candidates} on {inner.n_streams} streams of training videos (latency budget "
-        f"{choice.latency_budget_s:g} s): median onset {_seconds(inner.onset.median_s)} "
-        f"({_seconds(inner.onset.fresh_median_s)} for offers it was off for), {inner.onset.misses} of "
+        f"{choice.latency_budget_s:g} s): median onset {seconds_text(inner.onset.median_s)} "
+        f"({seconds_text(inner.onset.fresh_median_s)} for offers it was off for), {inner.onset.misses} of "
         f"{inner.onset.n} offers missed, {inner.false_starts_per_minute:.2f} false starts per minute, off delay "
-        f"{_seconds(inner.offset.median_s)}, {inner.offset.misses} of {inner.offset.n} offer ends never followed"
+        f"{seconds_text(inner.offset.median_s)}, {inner.offset.misses} of {inner.offset.n} offer ends never followed"
     )
-
-
-def _seconds(value: float | None) -> str:
-    return "-" if value is None else f"{value:.1f} s"
 
 
 def _summary(metrics: TrainMetrics, out_dir: Path) -> Table:
