@@ -164,7 +164,9 @@ class FrameRecord(Strict):
 
     @property
     def previous(self) -> FrameRecord | None:
-        return self._previous
+        # pydantic's own store of private attributes, read directly: windows and context walk these links hundreds
+        # of thousands of times in a decision's choice, and `self._previous` through pydantic costs 30 times more
+        return self.__pydantic_private__["_previous"]
 
     @previous.setter
     def previous(self, record: FrameRecord | None) -> None:
