@@ -43,9 +43,6 @@ LOCAL_RAY = "local"
 WEIGHT_ENV = ("TORCH_HOME", "HANDOVER_HOPENET_WEIGHTS")
 # Blocks queued per actor: one running, one waiting, so an actor never idles between blocks.
 IN_FLIGHT = 2
-# Seconds of one wait for a finished block: a blocking wait inside Ray holds off Ctrl-C until a block finishes,
-# which a stuck worker never does.
-WAIT_S = 0.5
 # Ray's resolution of fractional resources: a worker's CPU share is rounded down to it, so the shares fit.
 RESOURCE_STEP = 1e-4
 
@@ -203,10 +200,7 @@ class RayRunner:
                         keys = set(part.keys())
                         own = {pair: record for pair, record in done.items() if pair[0] in keys}
                         pending[worker.run.remote(part, str(Path(base_dir).absolute()), own)] = (worker, part)
-                    ready = []
-                    while not ready:  # in short waits: Python hears Ctrl-C between them, not inside a long one
-                        ready, _ = ray.wait(list(pending), num_returns=1, timeout=WAIT_S)
-                    [ready] = ready
+                    [ready], _ = ray.wait(list(pending), num_returns=1)
                     worker, part = pending.pop(ready)
                     items = self._get(ready, part)
                     slots.append(worker)
