@@ -122,29 +122,12 @@ class Slow(FakeModule):
         return super().__call__(images)
 
 
-class Stalls(FakeModule):
-    """The object module of a run that must still be running when the test signals it: each worker's first call
-    returns, the later ones sleep for longer than the test waits."""
-
-    answered = 0
-
-    def __call__(self, images):
-        self.answered += 1
-        if self.answered > 1:
-            time.sleep(600)
-        return super().__call__(images)
-
-
 def dying_modules(marker: str):
     return lambda config: {**fake_modules(), "object": DiesOnce(marker)}
 
 
 def slow_modules(config):
     return {**fake_modules(), "object": Slow("object", fake_objects)}
-
-
-def stalling_modules(config):
-    return {**fake_modules(), "object": Stalls("object", fake_objects)}
 
 
 def fakes(config):
@@ -156,7 +139,7 @@ def run_cli(modules: str, argv: list[str]) -> None:
     from handover_cli.cli import app
     from handover_cli.stages.extract import ray_runner
 
-    chosen = {"fakes": fakes, "slow": slow_modules, "stalls": stalling_modules}.get(modules) or dying_modules(modules)
+    chosen = {"fakes": fakes, "slow": slow_modules}.get(modules) or dying_modules(modules)
     # the options --ray gives, built by ray_runner.ray_options
     ray_runner.RayOptions = functools.partial(RayOptions, modules=chosen, block_size=1)
     app(argv, prog_name="handover")
@@ -360,8 +343,7 @@ def test_ctrl_c_leaves_stdout_empty_and_says_interrupted(tmp_path, ray_cluster):
     output = tmp_path / "f.json"
     argv = ["extract", str(frames_dir), "-o", str(output), "--ray", "local", "--ray-workers", "2"]
     # Its own process group, which Ctrl-C in a terminal signals whole: the driver and the Ray it started.
-    # Stalling workers: the run cannot end before the signal, however loaded the machine (a slow run once did).
-    driver = _driver("run_cli", "stalls", argv, start_new_session=True)
+    driver = _driver("run_cli", "slow", argv, start_new_session=True)
     _wait_for_blocks(driver, sidecar_path(output), 1)
     os.killpg(driver.pid, signal.SIGINT)
     out, err = driver.communicate(timeout=60)
