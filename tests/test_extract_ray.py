@@ -147,7 +147,10 @@ def run_cli(modules: str, argv: list[str]) -> None:
 
 def _driver(function: str, *args, env: dict | None = None, **popen) -> subprocess.Popen:
     """`test_extract_ray.<function>(*args)` in a subprocess, its stdout and stderr piped apart."""
+    # Ctrl-C as in a terminal: a job started in the background by a script inherits SIGINT ignored (as a CI
+    # runner may start the suite), and Python then keeps ignoring it.
     script = (
+        "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         f"import sys; sys.path[:0] = [{str(ROOT / 'tests')!r}]\n"
         f"import test_extract_ray\ntest_extract_ray.{function}(*{args!r})\n"
     )
