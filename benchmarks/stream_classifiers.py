@@ -24,14 +24,23 @@ from sklearn.ensemble import HistGradientBoostingClassifier
 from streams import STORES, cell
 
 from handover_cli.learning import methods, sklearn_methods
-from handover_cli.learning.detections import body_scale, box_centre, object_box, upper_body_points
+from handover_cli.learning.detections import (
+    L_SHOULDER,
+    L_WRIST,
+    R_SHOULDER,
+    R_WRIST,
+    body_scale,
+    box_centre,
+    object_box,
+    upper_body_points,
+)
 from handover_cli.learning.windows import in_window, oldest_needed
 from handover_cli.stages import predict_session
 
 SMALL_TREES = {"max_leaf_nodes": 8, "min_samples_leaf": 50}
 BAGS, BAG_FRACTION = 10, 0.7
 STILLNESS_S = "2s"
-WRISTS, SHOULDERS = (9, 10), (5, 6)  # indices into the 11 upper-body points
+WRISTS, SHOULDERS = [L_WRIST, R_WRIST], [L_SHOULDER, R_SHOULDER]
 
 
 def fit_bagged(records, config, store_dir, reporter):
@@ -78,14 +87,17 @@ def stillness(record) -> list[float]:
     if len(seen) < 2:
         return [0.0] * 5
     scale = seen[0][1]
-    wrists = np.asarray([points[list(WRISTS)].ravel() for points, _, _ in seen]) / scale
-    shoulders = np.asarray([points[list(SHOULDERS)].ravel() for points, _, _ in seen]) / scale
+    wrists = np.asarray([points[WRISTS].ravel() for points, _, _ in seen]) / scale
+    shoulders = np.asarray([points[SHOULDERS].ravel() for points, _, _ in seen]) / scale
     boxes = [box for _, _, box in seen if box is not None]
     centres = np.asarray([box_centre(box) for box in boxes]) / scale
     sizes = [np.sqrt((box[2] - box[0]) * (box[3] - box[1])) / s for _, s, box in seen if box is not None]
     spread = float(centres.std(axis=0).mean()) if len(boxes) >= 2 else 0.0
     size_spread, growth = (float(np.std(sizes)), sizes[0] - float(np.mean(sizes))) if len(sizes) >= 2 else (0.0, 0.0)
     return [float(wrists.std(axis=0).mean()), spread, size_spread, growth, float(shoulders.std(axis=0).mean())]
+
+
+ORIGINAL_INPUTS = sklearn_methods.classifier_inputs  # before `still` patches it
 
 
 def inputs_with_stillness(records, config):
@@ -98,9 +110,6 @@ def needed_with_stillness(record, config):
     """PredictSession keeps the frames the window needs; stillness needs STILLNESS_S of them too."""
     a, b = oldest_needed(record, config), in_window(record, STILLNESS_S)[-1]
     return a if a.time_s <= b.time_s else b
-
-
-ORIGINAL_INPUTS = sklearn_methods.classifier_inputs
 
 
 @contextlib.contextmanager
