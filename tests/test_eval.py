@@ -180,6 +180,15 @@ def test_bad_options_are_one_clear_line(cli, store_path, tmp_path, args, message
     assert result.stderr.strip().splitlines()[-1] == message
 
 
+@pytest.mark.parametrize("command", ["eval", "train"])
+def test_a_missing_store_is_one_line_saying_how_to_make_one(cli, tmp_path, command):
+    result = cli(command, tmp_path / "nope.json", "-o", tmp_path / "run")
+    assert result.exit_code == 1
+    assert result.stderr.strip().splitlines() == [
+        f"error: {tmp_path / 'nope.json'}: no such feature store; write one with `handover extract FRAMES -o FILE`"
+    ]
+
+
 def test_unlabelled_store_is_refused_by_eval(cli, tmp_path):
     store = write_store(synthetic_store(2, 5, labelled=False), tmp_path / "feats.json")
     result = cli("eval", store, "-o", tmp_path / "run")

@@ -99,6 +99,16 @@ def test_read_json_on_a_folder(tmp_path):
     assert str(caught.value) == f"{tmp_path}: is a folder, expected a feature store (JSON)"
 
 
+def test_read_json_says_what_to_do_when_the_file_is_missing_or_a_folder(tmp_path):
+    for path, message in [
+        (tmp_path / "x.json", f"{tmp_path / 'x.json'}: no such thing; make one"),
+        (tmp_path, f"{tmp_path}: is a folder, expected a thing (JSON); make one"),
+    ]:
+        with pytest.raises(InputError) as caught:
+            read_json(path, "thing", "make one")
+        assert str(caught.value) == message
+
+
 def test_load_artifact_names_the_field(tmp_path):
     path = tmp_path / "input.json"
     path.write_text(json.dumps({"path": "a", "sha256": 3}))

@@ -224,13 +224,15 @@ def atomic_write_json(path: Path, data: BaseModel | dict | list) -> None:
     atomic_write_text(path, text)
 
 
-def read_json(path: Path, what: str = "file"):
-    """Parse JSON or raise one line naming the file and the position of the problem."""
+def read_json(path: Path, what: str = "file", fix: str = ""):
+    """Parse JSON or raise one line naming the file and the position of the problem; `fix`, where given, says what
+    to do next when the file is missing or a folder."""
     path = Path(path)
+    then = f"; {fix}" if fix else ""
     if not path.exists():
-        raise InputError(f"{path}: no such {what}")
+        raise InputError(f"{path}: no such {what}{then}")
     if path.is_dir():
-        raise InputError(f"{path}: is a folder, expected a {what} (JSON)")
+        raise InputError(f"{path}: is a folder, expected a {what} (JSON){then}")
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:

@@ -192,7 +192,9 @@ def from_layer(other: Path, book: LabelBook, notice) -> tuple[dict[str, Assignme
     other = Path(other)
     if other.is_dir():
         other = other / AUDIT_NAME
-    data = read_json(other, "feature store or label journal")
+    data = read_json(
+        other, "feature store or label journal", "give a feature store, a labels journal or a frames folder"
+    )
     if isinstance(data, dict) and data.get("kind") == "labels":
         labels = {key: label for key, label in replay(validate(other, LabelsAudit, data)).items() if label is not None}
     else:

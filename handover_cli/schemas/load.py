@@ -24,7 +24,7 @@ from handover_cli.selection import largest_index, select_face
 def load_feature_store(path: Path, notice=None) -> FeatureStore:
     """Load a feature store; a legacy list file is normalised and `notice` (a callable) is told so."""
     path = Path(path)
-    data = read_json(path, "feature store")
+    data = read_json(path, "feature store", "write one with `handover extract FRAMES -o FILE`")
     if isinstance(data, list):
         store = normalise_legacy(data, path)
         if notice is not None:
@@ -65,7 +65,7 @@ def check_schema_version(path: Path, data: dict) -> None:
 def load_frames_manifest(path: Path) -> FramesManifest:
     """Load a `frames.json` that `handover slice` wrote; errors name the file and the field."""
     path = Path(path)
-    data = read_json(path, "frames manifest")
+    data = read_json(path, "frames manifest", "give the frames.json `handover slice` wrote")
     if not isinstance(data, dict) or data.get("kind") != "frames_manifest":
         kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
         raise SchemaError(f"{path}: not a frames manifest (kind {kind!r}); give the frames.json `handover slice` wrote")

@@ -105,7 +105,7 @@ def parse_splits(value: str | int) -> int | str:
 
 
 def load_splits(path: Path) -> SplitsFile:
-    data = read_json(path, "splits file")
+    data = read_json(path, "splits file", "give the splits.json that `handover eval` wrote")
     if not isinstance(data, dict) or data.get("kind") != "splits":
         raise InputError(f"{path}: not a splits file; give the splits.json that `handover eval` wrote")
     check_schema_version(path, data)

@@ -45,7 +45,7 @@ def _field(path: Path, item: dict, where: str, name: str):
 def load_coco_subset(coco_path: Path, images_dir: Path, categories: Sequence[str]) -> CocoSubset:
     """The images holding at least one box of `categories`, with those boxes; every problem as one line."""
     coco_path, images_dir = Path(coco_path), Path(images_dir)
-    data = read_json(coco_path, "COCO annotation file")
+    data = read_json(coco_path, "COCO annotation file", "give an annotations file such as instances_train2017.json")
     missing_keys = [
         key for key in ("images", "annotations", "categories") if not isinstance(data, dict) or key not in data
     ]
