@@ -21,6 +21,7 @@ from unittest import mock
 import numpy as np
 import torch
 from sklearn.ensemble import HistGradientBoostingClassifier
+from sklearn.model_selection import GroupKFold
 from streams import STORES, cell
 
 from handover_cli.learning import methods, sklearn_methods
@@ -41,6 +42,14 @@ SMALL_TREES = {"max_leaf_nodes": 8, "min_samples_leaf": 50}
 BAGS, BAG_FRACTION = 10, 0.7
 STILLNESS_S = "2s"
 WRISTS, SHOULDERS = [L_WRIST, R_WRIST], [L_SHOULDER, R_SHOULDER]
+CLEAN_FOLDS, CLEAN_KEEP = 3, 0.5
+
+
+def hgb(seed: int, **settings) -> HistGradientBoostingClassifier:
+    """The default method's classifier, `settings` changed."""
+    return HistGradientBoostingClassifier(
+        **{**sklearn_methods.HGB_SETTINGS, **settings}, early_stopping=False, random_state=seed
+    )
 
 
 def fit_bagged(records, config, store_dir, reporter):
@@ -49,18 +58,15 @@ def fit_bagged(records, config, store_dir, reporter):
     del store_dir, reporter
     x, y, names = sklearn_methods._fit_data(records, config)
     rng = np.random.default_rng(config.seed)
-    videos = np.asarray([record.video_name for record in records])
+    videos = np.asarray([record.video_name for record in sklearn_methods.training_records(records, config)])
     distinct = sorted(set(videos))
     fitted = []
     for bag in range(BAGS):
         rows = np.isin(videos, rng.choice(distinct, size=round(BAG_FRACTION * len(distinct)), replace=False))
         if len(np.unique(y[rows])) < 2:
             continue
-        model = HistGradientBoostingClassifier(
-            **{**sklearn_methods.HGB_SETTINGS, **SMALL_TREES}, early_stopping=False, random_state=config.seed + bag
-        )
         with sklearn_methods.one_thread():
-            model.fit(x[rows], y[rows])
+            model = hgb(config.seed + bag, **SMALL_TREES).fit(x[rows], y[rows])
         fitted.append(sklearn_methods._tree_arrays(model))
     offsets = np.cumsum([0] + [len(arrays["leaf"]) for arrays in fitted[:-1]])
     merged = {
@@ -72,6 +78,29 @@ def fit_bagged(records, config, store_dir, reporter):
     merged["value"] = np.concatenate([arrays["value"] for arrays in fitted]) / len(fitted)
     merged["baseline"] = np.asarray([np.mean([arrays["baseline"][0] for arrays in fitted])])
     return sklearn_methods.BoostedTreesPredictor(config, names, merged)
+
+
+def fit_cleaned(records, config, store_dir, reporter):
+    """hgb fitted on cleaned labels, as in multiple-instance learning: a positive video holds offers, not every frame
+    of it is one. Out-of-fold probabilities (CLEAN_FOLDS folds by training video) rank each positive video's frames;
+    the least offer-like (1 - CLEAN_KEEP) of them are dropped before the final fit, negatives all kept."""
+    del store_dir, reporter
+    fitted = sklearn_methods.training_records(records, config)
+    x, y, names = sklearn_methods._fit_data(records, config)
+    videos = np.asarray([record.video_name for record in fitted])
+    out_of_fold = np.full(len(y), np.nan)
+    with sklearn_methods.one_thread():
+        for train, test in GroupKFold(CLEAN_FOLDS).split(x, y, videos):
+            if len(np.unique(y[train])) == 2:
+                out_of_fold[test] = hgb(config.seed).fit(x[train], y[train]).predict_proba(x[test])[:, 1]
+    keep = np.ones(len(y), dtype=bool)
+    for video in np.unique(videos[y == 1]):
+        rows = np.flatnonzero((videos == video) & (y == 1) & ~np.isnan(out_of_fold))
+        if len(rows) >= 4:
+            keep[rows[out_of_fold[rows] < np.quantile(out_of_fold[rows], 1 - CLEAN_KEEP)]] = False
+    with sklearn_methods.one_thread():
+        model = hgb(config.seed).fit(x[keep], y[keep])
+    return sklearn_methods.BoostedTreesPredictor(config, names, sklearn_methods._tree_arrays(model))
 
 
 def stillness(record) -> list[float]:
@@ -125,6 +154,12 @@ def bagged():
 
 
 @contextlib.contextmanager
+def cleaned():
+    with mock.patch.dict(methods.BARE_FITS, {"hgb": fit_cleaned}):
+        yield
+
+
+@contextlib.contextmanager
 def still():
     with (
         mock.patch.object(sklearn_methods, "classifier_inputs", inputs_with_stillness),
@@ -138,6 +173,7 @@ VARIANTS = {
     "hgb, at most 8 leaves of at least 50 frames": small_trees,
     f"hgb bagged: {BAGS} fits on {BAG_FRACTION:.0%} of the training videos, small trees": bagged,
     f"geometry + stillness over the last {STILLNESS_S}": still,
+    f"hgb on cleaned labels: the top {CLEAN_KEEP:.0%} of each positive video's frames": cleaned,
 }
 
 
