@@ -48,7 +48,7 @@ if TYPE_CHECKING:  # the stages load torch: imported when called
 PathLike = str | Path
 # The options whose stage parameter is spelt otherwise: option name -> the stage function's parameter.
 LABEL_NAMES = {"video": "videos"}
-EVAL_NAMES = {"representation": "representations", "method": "methods", "splits": "n_splits"}
+EVAL_NAMES = {"representation": "representations", "method": "methods", "splits": "n_splits", "jobs": "n_jobs"}
 # The stage functions' parameters that are no setting.
 STAGE_ONLY = ("target", "store_path", "out_dir", "overrides", "reporter", "announce")
 # predict's and live's settings that are `PredictConfig` fields (the rest are perception's, `ExtractConfig`).
@@ -168,7 +168,8 @@ def evaluate(feats: PathLike, output: PathLike, *, progress: bool = True, **sett
     """`handover eval`: representations × methods fitted and scored over saved splits, written to `output`;
     returns the `Metrics` per protocol ("frame", "video", "paper", "stream"). Settings: `representation` and
     `method` (a name, a list, "a,b" or "all"), `splits` (N or "loo"), `split_by`, `splits_file`,
-    `test_fraction`, `seed`, `preset`, `frame_rate`, and any other `TrainConfig` field for every fit."""
+    `test_fraction`, `seed`, `preset`, `frame_rate`, `jobs` (processes fitting side by side; 0: one per CPU), and
+    any other `TrainConfig` field for every fit."""
     from handover_cli.stages.evaluate import evaluate as run_evaluate
 
     names = [

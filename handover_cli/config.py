@@ -381,6 +381,7 @@ class EvalConfig(Strict):
         default=None, description="None: by frame, or what the splits file holds"
     )
     test_fraction: float = Field(default=0.2, gt=0, lt=1, description="by frame: the test share")
+    jobs: int = Field(default=0, ge=0, description="processes fitting side by side; 0: one per CPU")
 
 
 # --- extract (and predict's perception) ----------------------------------------------------------------------

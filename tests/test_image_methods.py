@@ -187,15 +187,18 @@ def test_all_methods_through_the_eval_command(cli, store, tmp_path):
     feats = root / "feats.json"
     atomic_write_json(feats, FeatureStore(frames=records))
     options = [f"{name}={value}" for name, value in {**TINY, "freeze_backbone": True}.items()]
+    # Both protocols: the second's workers are forked after this process has trained the image methods on torch.
     result = cli("eval", feats, "--method", "all", "--splits", "2", "--epochs", "5", "-o", tmp_path / "eval",
+                 "--split-by", "both", "--jobs", "2",
                  *[arg for option in options for arg in ("--image-option", option)])  # fmt: skip
     assert result.exit_code == 0, result.stderr
-    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
-    rows = {(row["representation"], row["method"]) for row in metrics["results"]}
-    feature_methods = {("geometry", name) for name in ("mlp", "logreg", "hgb")}
-    assert {("image", name) for name in IMAGE_FITS} | feature_methods == rows
-    assert metrics["n_splits"] == 2
-    assert all(len(row["splits"]) == 2 for row in metrics["results"])
+    for protocol in ("frame", "video"):
+        metrics = json.loads((tmp_path / "eval" / protocol / "metrics.json").read_text())
+        rows = {(row["representation"], row["method"]) for row in metrics["results"]}
+        feature_methods = {("geometry", name) for name in ("mlp", "logreg", "hgb")}
+        assert {("image", name) for name in IMAGE_FITS} | feature_methods == rows
+        assert metrics["n_splits"] == 2
+        assert all(len(row["splits"]) == 2 for row in metrics["results"])
 
 
 def test_train_stage_saves_an_image_method_run(store, tmp_path):

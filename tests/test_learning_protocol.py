@@ -166,7 +166,9 @@ def test_a_fit_never_sees_a_test_frame_and_the_threshold_is_the_configs(
     rng = np.random.default_rng(0)
     probabilities = {record.key: float(rng.random()) for record in store_records}
     fits = register_fixed(monkeypatch, probabilities)
-    metrics = evaluate(store_path, tmp_path, methods=["fixed"], split_by=split_by, n_splits=n_splits)[split_by]
+    # one process: the spy's list is this process's
+    evaluated = evaluate(store_path, tmp_path, methods=["fixed"], split_by=split_by, n_splits=n_splits, n_jobs=1)
+    metrics = evaluated[split_by]
     splits = SplitsFile.model_validate_json((tmp_path / "splits.json").read_text())
     assert len(fits) == len(splits.splits) == (6 if n_splits == "loo" else 3)
     by_key = {record.key: record for record in store_records}
@@ -195,7 +197,7 @@ def test_mlp_early_stopping_validates_on_training_frames_only(monkeypatch, tmp_p
 
     monkeypatch.setitem(METHODS, "mlp", spy)
     overrides = {"epochs": 3, "hidden": [8], "patience": 2, "val_fraction": 0.2}
-    evaluate(store, tmp_path / "run", methods=["mlp"], split_by=split_by, n_splits=2, overrides=overrides)
+    evaluate(store, tmp_path / "run", methods=["mlp"], split_by=split_by, n_splits=2, overrides=overrides, n_jobs=1)
     splits = SplitsFile.model_validate_json((tmp_path / "run" / "splits.json").read_text())
     for (fitted, val_keys, val_split_by), split in zip(seen, splits.splits, strict=True):
         assert val_keys and set(val_keys) < fitted == set(split.train)
@@ -470,7 +472,7 @@ def test_predict_gives_evals_probabilities_for_a_context_model(cli, monkeypatch,
     monkeypatch.setitem(METHODS, "hgb", spy)
     # window and rule given: no inner fits to choose them, so the first fit seen is split 0's
     given = {"context": 2, "window": 1, "smoothing": SmoothingConfig()}
-    evaluate(store_path, tmp_path / "eval", split_by="video", n_splits=2, overrides=given)
+    evaluate(store_path, tmp_path / "eval", split_by="video", n_splits=2, overrides=given, n_jobs=1)
     predictor, keys, probabilities = seen[0]
     assert predictor.config.context == 2 and len(keys) > 20
     predictor.save(tmp_path / "model")

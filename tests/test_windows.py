@@ -156,7 +156,7 @@ def test_eval_chooses_each_window_from_that_splits_training_videos_only(monkeypa
         return original(records, config, store_dir, reporter)
 
     monkeypatch.setitem(BARE_FITS, "hgb", spy)
-    metrics = evaluate(store, tmp_path / "eval", split_by="video", n_splits=2)["video"]
+    metrics = evaluate(store, tmp_path / "eval", split_by="video", n_splits=2, n_jobs=1)["video"]
     splits = json.loads((tmp_path / "eval" / "splits.json").read_text())["splits"]
     # per split: one fit per inner fold (window 1), then the final fit with the chosen window
     assert len(fits) == 2 * (decisions.INNER_FOLDS + 1)

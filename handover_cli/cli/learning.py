@@ -142,6 +142,15 @@ def eval_cmd(
     test_fraction: Annotated[
         float, typer.Option("--test-fraction", metavar="F", help="By frame: the test share.")
     ] = options.default_of(EvalConfig, "test_fraction"),
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs",
+            "-j",
+            metavar="N",
+            help="Fit the splits side by side in N processes (0: one per CPU); the numbers are the same for any N.",
+        ),
+    ] = options.default_of(EvalConfig, "jobs"),
     training: dict = None,
     rule: dict = None,
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
@@ -160,7 +169,7 @@ def eval_cmd(
     evaluate(
         feats, output, representations=representation, methods=method, split_by=split_by, n_splits=splits, seed=seed,
         test_fraction=test_fraction, preset=preset, overrides=overrides, splits_file=splits_file,
-        frame_rate=frame_rate, reporter=reporter(),
+        frame_rate=frame_rate, n_jobs=jobs, reporter=reporter(),
     )  # fmt: skip
 
 

@@ -37,7 +37,6 @@ from handover_cli.learning.splits import MAX_SPLITS, check_split_options, check_
 from handover_cli.learning.streams import summarise_streams
 from handover_cli.learning.temporal import describe, model_rule
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate
-from handover_cli.learning.windows import WindowedPredictor
 from handover_cli.render.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -51,14 +50,13 @@ from handover_cli.schemas import (
     check_schema_version,
     input_file,
 )
-from handover_cli.stages.evaluate_streams import Trace, draw_streams, fold_streams, real_changes_line, stream_table
-from handover_cli.stages.train import fit_method, usable_frames
+from handover_cli.stages.evaluate_folds import BY_VIDEO, Plan, check_jobs, run_folds
+from handover_cli.stages.evaluate_streams import Trace, draw_streams, real_changes_line, stream_table
+from handover_cli.stages.train import usable_frames
 
 PROTOCOLS = ("frame", "video")
 SPLIT_BY = ("frame", "video", "paper", "both", "stream")
 IMAGE_REPRESENTATION = "image"
-# Leaving whole videos out: these results also get a per-video table and a bootstrap interval over videos.
-BY_VIDEO = ("video", "stream")
 
 
 @dataclass
@@ -126,12 +124,14 @@ def evaluate(
     overrides: dict[str, Any] | None = None,
     splits_file: Path | None = None,
     frame_rate: float = DEFAULT_FRAME_RATE,
+    n_jobs: int = EvalConfig.model_fields["jobs"].default,
     reporter: Reporter = QUIET,
 ) -> dict[str, Metrics]:
     """Metrics per protocol ("frame", "video", "paper", "stream"). `representations`/`methods` accept comma lists
     and "all"; no method means the preset's default; `n_splits` "loo" holds out one video per split. By stream,
     each fold's model decides with its own window and rule (`overrides` "window" and "smoothing" set them, as
-    `train` would); frames without a time get frame / `frame_rate`."""
+    `train` would); frames without a time get frame / `frame_rate`; `n_jobs` processes fit side by side (0: one per
+    CPU), with the same numbers as one."""
     store_path, out_dir = Path(store_path), Path(out_dir)
     representations = expand_choices(representations, list(REPRESENTATIONS), "representation")
     methods = expand_choices(methods or [default_method(preset)], list(METHODS), "method")
@@ -145,6 +145,7 @@ def evaluate(
     configs = _configs(representations, methods, preset, overrides, seed)
     check_split_options(1 if n_splits == "loo" else n_splits, test_fraction)
     check_frame_rate(frame_rate)
+    check_jobs(n_jobs)
     _, records, excluded = usable_frames(store_path, reporter, frame_rate)
     by_key = {record.key: record for record in records}
 
@@ -177,7 +178,7 @@ def evaluate(
     for protocol, splits in plan.items():
         jobs = [Job(config) for config in configs]
         folder = ensure_dir(out_dir / protocol if len(plan) > 1 else out_dir)
-        _run(jobs, splits, by_key, store_path, reporter, folder)
+        _run(jobs, Plan(configs, splits, by_key, store_path, folder), n_jobs, reporter)
         meta = ArtifactMeta(config={**settings, "split_by": protocol}, inputs=list(inputs))
         metrics = _write(folder, splits, jobs, meta)
         reporter.print(_table(metrics, jobs, folder))
@@ -226,50 +227,15 @@ def _configs(
     return configs
 
 
-def _run(
-    jobs: list[Job],
-    splits: SplitsFile,
-    by_key: dict[str, FrameRecord],
-    store_path: Path,
-    reporter: Reporter,
-    folder: Path,
-):
-    with reporter.progress(len(jobs) * len(splits.splits), f"eval by {splits.split_by}", unit="fits") as advance:
-        for job in jobs:
-            for split in splits.splits:
-                train = [by_key[key] for key in split.train]
-                test = [by_key[key] for key in split.test]
-                # Each split its own seed, all derived from the one recorded seed; by video, early stopping
-                # (when on) also holds out whole videos, so it picks the epoch that carries over to unseen people.
-                # The fit sees the training frames only: every choice it makes is made without the test fold.
-                config = job.config.model_copy(
-                    update={"seed": job.config.seed + split.index, "val_split_by": _val_split_by(splits.split_by)}
-                )
-                try:
-                    predictor = fit_method(train, config, store_path, QUIET)
-                except InputError as err:
-                    raise InputError(f"{splits.split_by} split {split.index}, {job.name}: {err}") from err
-                job.tests.append(test)
-                job.probabilities.append(_test_probabilities(predictor, test, splits.split_by))
-                job.n_train.append(len(train))
-                job.fitted.append(predictor.config)
-                if splits.split_by == "stream":
-                    outcomes, traces = fold_streams(predictor, test, split.index, splits.seed, folder)
-                    job.streams += outcomes
-                    job.traces += traces if split.index == splits.splits[0].index else []
-                advance()
-
-
-def _test_probabilities(predictor, test: list[FrameRecord], split_by: str) -> np.ndarray:
-    """By frame (and the authors' split) a test frame's window holds test frames only: the training frames between
-    them are near-duplicates the model has fitted, whose in-sample probabilities would carry their labels in."""
-    if split_by in BY_VIDEO or not isinstance(predictor, WindowedPredictor):
-        return predictor.predict_proba(test)
-    return predictor.predict_within(test)
-
-
-def _val_split_by(split_by: str) -> str:
-    return "video" if split_by in BY_VIDEO else "frame"
+def _run(jobs: list[Job], plan: Plan, n_jobs: int, reporter: Reporter) -> None:
+    for job, folds in zip(jobs, run_folds(plan, n_jobs, reporter), strict=True):
+        for split, fold in zip(plan.splits.splits, folds, strict=True):
+            job.tests.append([plan.by_key[key] for key in split.test])
+            job.probabilities.append(fold.probabilities)
+            job.n_train.append(fold.n_train)
+            job.fitted.append(fold.fitted)
+            job.streams += fold.streams
+            job.traces += fold.traces
 
 
 def _result(job: Job, scoring: str, by_video: bool, seed: int) -> MethodResult:
