@@ -14,6 +14,7 @@ rule scoring). Prints a markdown table on stdout.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -47,14 +48,20 @@ def seconds(value: float | None) -> str:
     return "-" if value is None else f"{value:.1f}"
 
 
+def cpu_seconds() -> float:
+    """This process's CPU time and its finished children's: eval's fits run in forked workers (`--jobs`)."""
+    times = os.times()
+    return times.user + times.system + times.children_user + times.children_system
+
+
 def cell(store: Path, folder: Path, splits: int, seed: int, overrides: dict) -> tuple[str, float]:
     if "smoothing" in overrides:
         overrides = {**overrides, "smoothing": SmoothingConfig(**overrides["smoothing"])}
-    start, cpu = time.perf_counter(), time.process_time()
+    start, cpu = time.perf_counter(), cpu_seconds()
     metrics = evaluate(
         store, folder, split_by="stream", n_splits=splits, seed=seed, overrides=overrides, reporter=QUIET
     )["stream"]
-    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    wall, cpu = time.perf_counter() - start, cpu_seconds() - cpu
     rule_result = next(r for r in metrics.results if r.scoring == "rule")
     s = next(r for r in metrics.results if r.streams is not None).streams
     decisions = dict.fromkeys(
