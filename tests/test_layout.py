@@ -132,6 +132,14 @@ def test_every_module_imports_in_a_fresh_interpreter():
     assert (result.returncode, result.stderr) == (0, "")
 
 
+def test_the_commands_that_read_a_feature_store_never_import_torchvision():
+    # torchvision (and the torch._dynamo its ops pull in) took about 3 s of every train and eval before
+    stages = ["handover_cli.cli", "handover_cli.stages.train", "handover_cli.stages.evaluate", "handover_cli.api"]
+    script = f"import sys\nfor name in {stages!r}:\n    __import__(name)\nprint('torchvision' in sys.modules)\n"
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert (result.returncode, result.stdout, result.stderr) == (0, "False\n", "")
+
+
 def test_test_modules_share_helpers_through_conftest_or_helpers_never_through_each_other():
     tests = Path(__file__).parent
     for path in sorted(tests.glob("*.py")):

@@ -22,7 +22,7 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError, first_line
 from handover_cli.io.store import first_problem
 from handover_cli.learning.decisions import fit_decided
-from handover_cli.learning.image_methods import IMAGE_FITS, IMAGE_LOADERS
+from handover_cli.learning.image_settings import SPECS as IMAGE_SPECS
 from handover_cli.learning.mlp import CHECKPOINT, MLPPredictor, fit_mlp
 from handover_cli.learning.sklearn_methods import SKLEARN_FITS, SKLEARN_LOADERS
 from handover_cli.learning.windows import windowed
@@ -54,6 +54,20 @@ def decided(name: str) -> Fit:
     return fit
 
 
+def _image_method(name: str, table: str) -> Callable:
+    """Image method `name`'s entry of `image_methods.<table>`, imported at its first call: the image networks import
+    torchvision, about 3 s, which the feature methods never need."""
+
+    def call(*args):
+        from handover_cli.learning import image_methods
+
+        return getattr(image_methods, table)[name](*args)
+
+    return call
+
+
+IMAGE_FITS: dict[str, Callable] = {name: _image_method(name, "IMAGE_FITS") for name in IMAGE_SPECS}
+IMAGE_LOADERS: dict[str, Callable] = {name: _image_method(name, "IMAGE_LOADERS") for name in IMAGE_SPECS}
 # The methods' own fits (the config's window and rule as given, "auto" unresolved), and the fits every caller uses.
 BARE_FITS: dict[str, Fit] = {"mlp": fit_mlp, **SKLEARN_FITS, **IMAGE_FITS}
 METHODS: dict[str, Fit] = {name: decided(name) for name in BARE_FITS}

@@ -6,18 +6,24 @@ models each runs, `yolo.py` realtime's YOLO11n modules and `keypoint_headpose.py
 keypoints; `weights.py` is the weight registry and `catalog.py` builds, lists and fetches the models. The names
 below are importable from here."""
 
-from handover_cli.perception.base import PerceptionModule
-from handover_cli.perception.catalog import build_modules, fetch_models, list_models
-from handover_cli.perception.headpose import HeadPoseEstimator
-from handover_cli.perception.keypoints import KeypointDetector
-from handover_cli.perception.objects import ObjectDetector
+import importlib
 
-__all__ = [
-    "HeadPoseEstimator",
-    "KeypointDetector",
-    "ObjectDetector",
-    "PerceptionModule",
-    "build_modules",
-    "fetch_models",
-    "list_models",
-]
+# name -> the module holding it
+_WHERE = {
+    "HeadPoseEstimator": "headpose",
+    "KeypointDetector": "keypoints",
+    "ObjectDetector": "objects",
+    "PerceptionModule": "base",
+    "build_modules": "catalog",
+    "fetch_models": "catalog",
+    "list_models": "catalog",
+}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    """Each name imported at its first use: the models import torchvision (about 3 s), which the commands that read
+    a feature store (`train`, `eval`, `predict` on a store) never need."""
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
