@@ -65,10 +65,11 @@ def check_schema_version(path: Path, data: dict) -> None:
 def load_frames_manifest(path: Path) -> FramesManifest:
     """Load a `frames.json` that `handover slice` wrote; errors name the file and the field."""
     path = Path(path)
-    data = read_json(path, "frames manifest", "give the frames.json `handover slice` wrote")
+    give = "give the frames.json `handover slice` wrote"
+    data = read_json(path, "frames manifest", give)
     if not isinstance(data, dict) or data.get("kind") != "frames_manifest":
         kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
-        raise SchemaError(f"{path}: not a frames manifest (kind {kind!r}); give the frames.json `handover slice` wrote")
+        raise SchemaError(f"{path}: not a frames manifest (kind {kind!r}); {give}")
     check_schema_version(path, data)
     return validate(path, FramesManifest, data)
 

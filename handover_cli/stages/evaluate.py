@@ -103,9 +103,10 @@ def parse_splits(value: str | int) -> int | str:
 
 
 def load_splits(path: Path) -> SplitsFile:
-    data = read_json(path, "splits file", "give the splits.json that `handover eval` wrote")
+    give = "give the splits.json that `handover eval` wrote"
+    data = read_json(path, "splits file", give)
     if not isinstance(data, dict) or data.get("kind") != "splits":
-        raise InputError(f"{path}: not a splits file; give the splits.json that `handover eval` wrote")
+        raise InputError(f"{path}: not a splits file; {give}")
     check_schema_version(path, data)
     return validate(path, SplitsFile, data)
 
@@ -232,7 +233,7 @@ def _run(jobs: list[Job], plan: Plan, n_jobs: int, reporter: Reporter) -> None:
         for split, fold in zip(plan.splits.splits, folds, strict=True):
             job.tests.append([plan.by_key[key] for key in split.test])
             job.probabilities.append(fold.probabilities)
-            job.n_train.append(fold.n_train)
+            job.n_train.append(len(split.train))
             job.fitted.append(fold.fitted)
             job.streams += fold.streams
             job.traces += fold.traces

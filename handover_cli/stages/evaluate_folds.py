@@ -29,7 +29,7 @@ BY_VIDEO = ("video", "stream")
 # Workers are forked, so they share the loaded store instead of each reading and pickling it; where the platform
 # cannot fork (Windows; macOS, where forking is unsafe), the fits run one after another.
 FORK = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
-_PLAN = None  # the Plan, while `run_folds` runs, for its forked workers
+_PLAN = None  # a worker's Plan, inherited through the fork (`_start_worker`)
 
 
 @dataclass
@@ -38,7 +38,6 @@ class Fold:
     traces kept for the first split only, which `streams.png` draws)."""
 
     probabilities: np.ndarray
-    n_train: int
     fitted: TrainConfig
     streams: list[StreamOutcome]
     traces: list[Trace]
@@ -72,26 +71,25 @@ def run_folds(plan: Plan, jobs: int, reporter: Reporter) -> list[list[Fold]]:
     workers = min(jobs or available_cpus(), len(forked)) if FORK is not None else 1
     if workers < 2:
         forked = []
+    inline = [task for task in tasks if task not in forked]
     done: dict[tuple[int, int], Fold] = {}
-    global _PLAN
-    _PLAN = plan
-    pool = ProcessPoolExecutor(workers, mp_context=FORK, initializer=_ignore_interrupts) if forked else None
+    pool = None
+    if forked:
+        pool = ProcessPoolExecutor(workers, mp_context=FORK, initializer=_start_worker, initargs=(plan,))
     finished = False
     try:
         # The first submit forks every worker (the fork context does not add them later), before the progress
         # display starts its thread.
-        futures = {pool.submit(_forked_fold, plan_task): plan_task for plan_task in forked} if pool else {}
+        futures = {pool.submit(_forked_fold, task): task for task in forked} if pool else {}
         with reporter.progress(len(tasks), f"eval by {plan.splits.split_by}", unit="fits") as advance:
-            for task in tasks:
-                if task not in futures.values():
-                    done[task] = fit_fold(plan, *task)
-                    advance()
+            for task in inline:
+                done[task] = fit_fold(plan, *task)
+                advance()
             for future in as_completed(futures):
                 done[futures[future]] = _forked_result(future)
                 advance()
         finished = True
     finally:
-        _PLAN = None
         if pool is not None:
             _stop(pool, finished)
     return [[done[(job, split)] for split in range(len(plan.splits.splits))] for job in range(len(plan.configs))]
@@ -117,7 +115,6 @@ def fit_fold(plan: Plan, job: int, index: int) -> Fold:
         streams, traces = fold_streams(predictor, test, split.index, splits.seed, plan.folder)
     return Fold(
         probabilities=_test_probabilities(predictor, test, splits.split_by),
-        n_train=len(train),
         fitted=predictor.config,
         streams=streams,
         traces=traces if index == 0 else [],
@@ -154,8 +151,11 @@ def _stop(pool: ProcessPoolExecutor, finished: bool) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _ignore_interrupts() -> None:
-    """Ctrl-C reaches the whole process group: this process stops the workers, which need not hear it."""
+def _start_worker(plan: Plan) -> None:
+    """A worker keeps the plan it was forked with (not pickled: forked processes take their arguments as they
+    are). Ctrl-C reaches the whole process group: the command stops the workers, which need not hear it."""
+    global _PLAN
+    _PLAN = plan
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
