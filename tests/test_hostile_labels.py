@@ -1,7 +1,7 @@
 """Labelling under hostile use: writers in several processes at once, odd CSV rows and option values, hostile
 request bodies and links, and a store normalised from the authors' legacy file (issue 10, items 1, 9-11, 14);
-hard links to the journal, every command rolling a store's journal forward, and no spurious restore notice under
-concurrent writers (issue 21, rows 7, 25, 26)."""
+hard links to the journal, every command using a store's journal, and no spurious restore notice under
+concurrent writers (issue 21, rows 7, 25, 26; issue 26, row 2: commands that only read a store never write it)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,8 @@ from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import OutputError
 from handover_cli.io.store import atomic_write_json, lock_path
 from handover_cli.labels import book as label_book
-from handover_cli.labels.book import Assignment, LabelBook, journal_path, open_store, replay
+from handover_cli.labels.book import Assignment, LabelBook, journal_path, open_store
+from handover_cli.labels.journal import replay
 from handover_cli.labels.sources import ranges_layer
 from handover_cli.learning.presets import make_config
 from handover_cli.schemas import FeatureStore, LabelEvent, LabelsAudit, load_feature_store
@@ -376,7 +377,7 @@ def test_a_store_normalised_from_the_legacy_file_is_labelled_in_place(cli, tmp_p
     )
 
 
-# --- issue 21, row 7: every command that opens a store rolls its journal forward -----------------------------------
+# --- issue 21, row 7: every command that opens a store uses its journal's labels (issue 26, row 2: writing nothing) --
 
 
 def detach(store: FeatureStore, path: Path) -> dict[str, int]:
@@ -426,18 +427,19 @@ def _label_from(path, tmp_path, model_dir):
 
 
 @pytest.mark.parametrize("command", [_train, _merge, _predict, _render, _label_from])
-def test_a_command_that_opens_a_store_rolls_its_journal_forward_first(tmp_path, model_dir, command):
+def test_a_command_that_opens_a_store_uses_its_journals_labels_and_writes_nothing(tmp_path, model_dir, command):
     path = tmp_path / "feats.json"
     labels = detach(synthetic_store(3, 10, seed=4, p_bad=0.0), path)
+    before = path.read_bytes()
     notices = []
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(QUIET, "notice", notices.append)
         result = command(path, tmp_path, model_dir)
     assert result == (30 if command in (_predict, _render) else len(labels))  # every frame, or every label
-    assert {r.key: r.label for r in load_feature_store(path).frames if r.label is not None} == labels
+    assert path.read_bytes() == before
     assert notices[:1] == [
-        f"{path}: restored {len(labels)} labels recorded in feats.json.labels.json that the store lacked "
-        "(an interrupted write, or a re-created store)"
+        f"{path}: {len(labels)} labels recorded in feats.json.labels.json that the store lacks are used for this "
+        f"command only (an interrupted write, or a re-created store); `handover label {path} --summary` writes them"
     ]
 
 
@@ -455,7 +457,7 @@ def test_extract_overwrite_keeps_the_labels_of_the_store_it_replaces(tmp_path):
     assert f"{output}: restored 5 labels recorded in feats.json.labels.json that the store lacked " in " ".join(notices)
 
 
-def test_a_reader_goes_on_with_the_journals_labels_where_the_store_cannot_be_written(tmp_path, monkeypatch):
+def test_a_reader_uses_the_journals_labels_without_the_lock_a_read_only_folder_refuses(tmp_path, monkeypatch):
     path = tmp_path / "feats.json"
     labels = detach(synthetic_store(3, 10, seed=4, p_bad=0.0), path)
     before = path.read_bytes()
@@ -471,8 +473,8 @@ def test_a_reader_goes_on_with_the_journals_labels_where_the_store_cannot_be_wri
     assert {r.key: r.label for r in store.frames if r.label is not None} == labels
     assert path.read_bytes() == before
     assert notices == [
-        f"{path}: labels from feats.json.labels.json used for this command only; {path}.lock: cannot create the "
-        "lock file (Read-only file system); choose a writable location"
+        f"{path}: {len(labels)} labels recorded in feats.json.labels.json that the store lacks are used for this "
+        f"command only (an interrupted write, or a re-created store); `handover label {path} --summary` writes them"
     ]
 
 

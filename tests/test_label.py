@@ -1,5 +1,5 @@
 """`handover label` from files and options: matching by key, exact problem lines, all-or-nothing writes, the
-audit trail and its crash ordering."""
+audit trail and its crash ordering, and which journal is a store's (issue 26, rows 2 and 12)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,11 @@ import pytest
 from helpers import VIDEOS, audit_of, make_dataset, stored_labels, unlabelled, write_csv
 from PIL import Image
 
+from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json
 from handover_cli.labels import book as label_book
-from handover_cli.labels.book import LabelBook, journal_path
+from handover_cli.labels.book import LabelBook, journal_path, open_store
 from handover_cli.schemas import FeatureStore, FrameRecord, LabelEvent, LabelsAudit
 from handover_cli.stages.label import run_label
 
@@ -372,12 +373,13 @@ def crash_on_write(monkeypatch, target_name: str):
 
 
 def test_a_crash_after_the_journal_write_is_rolled_forward_on_the_next_open(monkeypatch, feats):
+    run_label(feats, ranges=["cam2:0-10=0"])  # the store has its id and journal; then a crash relabels
     crash_on_write(monkeypatch, "feats.json")
     with pytest.raises(Crash):
         run_label(feats, videos=["cam2=1"])
     monkeypatch.undo()
-    assert stored_labels(feats) == unlabelled()  # the store write never happened
-    assert len(audit_of(feats).events) == 4  # but the journal has it
+    assert stored_labels(feats) == unlabelled(cam2_0=0, cam2_10=0)  # the store write never happened
+    assert len(audit_of(feats).events) == 6  # but the journal has it
     notices = []
     book = LabelBook.open(feats, notice=notices.append)
     assert notices == [
@@ -388,13 +390,27 @@ def test_a_crash_after_the_journal_write_is_rolled_forward_on_the_next_open(monk
 
 
 def test_a_crash_during_the_journal_write_changes_nothing(monkeypatch, feats):
-    before = feats.read_bytes()
+    run_label(feats, ranges=["cam1:0-0=1"])
+    before, journal = feats.read_bytes(), journal_path(feats).read_bytes()
     crash_on_write(monkeypatch, "feats.json.labels.json")
     with pytest.raises(Crash):
         run_label(feats, videos=["cam2=1"])
-    assert feats.read_bytes() == before
-    assert not journal_path(feats).exists()
+    assert (feats.read_bytes(), journal_path(feats).read_bytes()) == (before, journal)
     assert [p.name for p in feats.parent.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_a_crash_in_a_stores_first_labelled_write_loses_nothing_and_changes_no_label(monkeypatch, feats):
+    """The first write gives the store its id before the journal names it: a crash between leaves a store with an
+    id and no journal, which the next write starts."""
+    crash_on_write(monkeypatch, "feats.json.labels.json")
+    with pytest.raises(Crash):
+        run_label(feats, videos=["cam2=1"])
+    monkeypatch.undo()
+    assert not journal_path(feats).exists() and stored_labels(feats) == unlabelled()
+    store_id = FeatureStore.model_validate_json(feats.read_text()).meta.store_id
+    run_label(feats, videos=["cam2=1"])
+    assert audit_of(feats).store_id == store_id is not None
+    assert stored_labels(feats) == unlabelled(cam2_0=1, cam2_10=1, cam2_20=1, cam2_30=1)
 
 
 def test_a_missing_csv_is_one_line(cli, tmp_path, feats):
@@ -402,3 +418,101 @@ def test_a_missing_csv_is_one_line(cli, tmp_path, feats):
     assert result.stderr == f"error: {tmp_path / 'none.csv'}: cannot read labels CSV (No such file or directory)\n"
     with pytest.raises(InputError):
         run_label(feats, csv_path=write_csv(tmp_path, "\n\n", "empty.csv"))
+
+
+# --- issue 26, rows 2 and 12: a journal is bound to its store by the store id both record -------------------------
+
+
+def test_a_journal_left_beside_a_new_store_of_its_name_is_not_its_own_and_train_writes_nothing(cli, tmp_path):
+    """Row 2: `train`, a reading command, rewrote the new store's labels from the old store's journal."""
+    feats = write_store(synthetic_store(4, 20, seed=1, labelled=False), tmp_path / "feats.json")
+    assert cli("label", feats, "--ranges", "video00:0-95=1").exit_code == 0
+    feats.rename(tmp_path / "old.json")
+    write_store(synthetic_store(4, 20, seed=2), feats)  # a new, already-labelled store
+    before = feats.read_bytes()
+    result = cli("train", feats, "-o", tmp_path / "run", "--method", "logreg")
+    assert result.exit_code == 0, result.stderr
+    assert feats.read_bytes() == before
+    journal = journal_path(feats)
+    why = (
+        f"{journal}: is the label journal of another store (store id {audit_of(feats).store_id}, last named "
+        "'feats.json'), not of 'feats.json' (which has no store id)"
+    )
+    assert flat(result.stderr).startswith(f"{why}; its labels are left out of this command ")
+    assert "restored" not in result.stderr
+    assert cli("label", feats, "--video", "video01=0").stderr == (
+        f"error: {why}; move it away to start a journal of its own\n"
+    )
+    assert feats.read_bytes() == before
+    journal.rename(tmp_path / "old.json.labels.json")  # back beside its own store, which it still labels
+    assert cli("label", tmp_path / "old.json", "--video", "video01=0").exit_code == 0
+    assert cli("label", feats, "--video", "video01=0").exit_code == 0  # and the new store starts its own
+
+
+def test_a_store_renamed_with_its_journal_is_labelled_with_its_audit_trail(cli, tmp_path, feats):
+    """Row 12: renaming a store with its journal locked labelling, and the only way out dropped the trail."""
+    assert cli("label", feats, "--video", "cam1=1").exit_code == 0
+    renamed = tmp_path / "c.json"
+    feats.rename(renamed)
+    journal_path(feats).rename(journal_path(renamed))
+    result = cli("label", renamed, "--ranges", "cam2:0-10=0")
+    assert result.exit_code == 0, result.stderr
+    assert stored_labels(renamed) == unlabelled(**{f"cam1_{f}": 1 for f in VIDEOS["cam1"]}, cam2_0=0, cam2_10=0)
+    audit = audit_of(renamed)
+    store_id = FeatureStore.model_validate_json(renamed.read_text()).meta.store_id
+    assert (audit.store, audit.store_id) == ("c.json", store_id)  # its name updated by that write
+    assert [(e.key, e.label) for e in audit.events] == [
+        *((f"cam1/{f}", 1) for f in VIDEOS["cam1"]),
+        ("cam2/0", 0),
+        ("cam2/10", 0),
+    ]
+
+
+def test_a_label_set_outside_handover_label_is_kept_and_named_never_rewritten(cli, tmp_path, feats):
+    """Row 2: where the store holds a label its journal does not say it has, the store's stands: readers say which
+    frames and write nothing; the next labelling write records them in the journal."""
+    run_label(feats, videos=["cam1=1"])
+    store = FeatureStore.model_validate_json(feats.read_text())
+    store.by_key()["cam1/0"].label = 0  # edited outside handover label
+    store.by_key()["cam1/10"].label = None  # lost (a store re-written without its labels)
+    atomic_write_json(feats, store)
+    before = feats.read_bytes()
+    notices = []
+    labels = {r.key: r.label for r in open_store(feats, notices.append).frames}
+    assert labels == unlabelled(**{**{f"cam1_{f}": 1 for f in VIDEOS["cam1"]}, "cam1_0": 0})
+    assert feats.read_bytes() == before
+    label = f"`handover label {feats} --summary`"
+    differ = (
+        f"{feats}: 1 labels differ from its journal feats.json.labels.json, set outside handover label (cam1/0; "
+        "e.g. cam1/0: 0 in the store, 1 in the journal); the store's are kept"
+    )
+    assert notices == [
+        f"{feats}: 1 labels recorded in feats.json.labels.json that the store lacks are used for this command only "
+        f"(an interrupted write, or a re-created store); {label} writes them",
+        f"{differ}; {label} records them in the journal",
+    ]
+    result = cli("label", feats, "--summary")
+    assert result.exit_code == 0
+    assert flat(f"{differ}; the journal now records them") in flat(result.stderr)
+    assert stored_labels(feats) == labels
+    last = audit_of(feats).events[-1]
+    assert (last.key, last.label, last.previous, last.source) == ("cam1/0", 0, 1, "store")
+    notices.clear()
+    assert LabelBook.open(feats, notice=notices.append).labels == labels and notices == []
+
+
+def test_a_journal_and_store_from_before_store_ids_are_bound_by_name_and_given_one(tmp_path, feats):
+    events = [{"key": "cam1/0", "label": 1, "previous": None, "source": "video", "user": "u", "time": "t"}]
+    journal = journal_path(feats)
+    journal.write_text(json.dumps({"schema_version": 1, "kind": "labels", "store": "feats.json", "events": events}))
+    notices = []
+    assert LabelBook.open(feats, notice=notices.append).labels == unlabelled(cam1_0=1)
+    assert notices == [
+        f"{feats}: restored 1 labels recorded in feats.json.labels.json that the store lacked "
+        "(an interrupted write, or a re-created store)"
+    ]
+    run_label(feats, videos=["cam2=0"])  # the next labelled write gives both the store's id
+    store_id = FeatureStore.model_validate_json(feats.read_text()).meta.store_id
+    assert store_id is not None and audit_of(feats).store_id == store_id
+    assert [e.key for e in audit_of(feats).events] == ["cam1/0", *(f"cam2/{f}" for f in VIDEOS["cam2"])]
+    assert stored_labels(feats) == unlabelled(cam1_0=1, **{f"cam2_{f}": 0 for f in VIDEOS["cam2"]})

@@ -5,11 +5,12 @@ a folder), and the two atomic writes that change them.
 Matching is by frame key (`<video>/<frame>`) only, never by position. Write order: the journal first, then the
 store. On every open (`LabelBook.open`, and `open_store` for the commands that only read a store), a label the
 journal records but the store lacks (a crash between the two writes, or a re-created store) is rolled forward onto
-the store, so a crash can neither lose a label nor leave the two files contradicting each other. Every write holds
-the store's OS lock (`store.store_lock`) and re-reads both files under it first, so writers in other processes (the
-CLI, a running labeller) never drop each other's labels. Before per-store journals, every store's was `labels.json`
-in its folder: one whose `store` names the store is still read, and moved to the store's own name by the next
-write.
+the store, so a crash can neither lose a label nor leave the two files contradicting each other; a command that only
+reads the store uses them without writing it. Whose journal is whose, and which of its labels are the store's due,
+is `labels.journal`. Every write holds the store's OS lock (`store.store_lock`) and re-reads both files under it
+first, so writers in other processes (the CLI, a running labeller) never drop each other's labels. Before per-store
+journals, every store's was `labels.json` in its folder: one whose `store` names the store is still read, and moved
+to the store's own name by the next write.
 """
 
 from __future__ import annotations
@@ -23,24 +24,24 @@ from typing import TYPE_CHECKING
 
 from handover_cli.console import QUIET
 from handover_cli.errors import InputError, OutputError
-from handover_cli.io.store import atomic_write_json, read_json, sha256_file, store_lock, validate
+from handover_cli.io.store import atomic_write_json, sha256_file, store_lock
+from handover_cli.labels.journal import (
+    AUDIT_NAME,
+    FOLDER_STORE,
+    find_journal,
+    journal_path,
+    new_store_id,
+    not_its_own,
+    reconcile,
+    refuse_existing_output,
+    roll_notices,
+)
 from handover_cli.labels.names import NameIndex
 from handover_cli.labels.report import summarise
 from handover_cli.schemas import FeatureStore, FrameRecord, Label, LabelEvent, LabelsAudit, load_feature_store, now_iso
 
 if TYPE_CHECKING:
     from handover_cli.io.frames import ImageTask
-
-AUDIT_NAME = "labels.json"  # a frames folder's journal; every store's, in its folder, before per-store journals
-FOLDER_STORE = "."  # LabelsAudit.store of a frames folder's labels (no feature store)
-JOURNAL_SUFFIX = ".labels.json"
-
-
-def journal_path(store_path: Path) -> Path:
-    """The journal of the store `FEATS`: `FEATS.labels.json` beside it (`feats.json.labels.json`), named after the
-    whole file name as its lock is (`feats.json.lock`), so that every store in a folder has its own."""
-    store_path = Path(store_path)
-    return store_path.with_name(store_path.name + JOURNAL_SUFFIX)
 
 
 def current_user() -> str:
@@ -91,6 +92,7 @@ class LabelBook:
         store_path: Path | None = None,
         legacy: bool = False,
         create: bool = False,
+        disk: tuple = (),
     ):
         self.target = target
         self.entries = entries
@@ -106,10 +108,12 @@ class LabelBook:
         self.legacy = legacy
         self.create = create
         self.audit = LabelsAudit(store=audit_owner)
-        self.foreign_audit: str | None = None
+        self.foreign: tuple[str, str] | None = None  # a journal not this store's: why, and what to do
         self.unmatched: list[str] = []  # keys the journal labels that name no frame here
+        self.differ: dict[str, tuple[Label | None, Label | None]] = {}  # key -> (store's label, journal's)
         self.restored: list[str] = []  # keys the last write under the lock rolled forward from the journal
-        self._disk: tuple = ()
+        self.kept: dict[str, tuple[Label | None, Label | None]] = {}  # the store's labels it journalled
+        self._disk = disk  # the files' state when last read (taken before reading them) or written
         self._names: NameIndex | None = None
 
     # --- opening ---
@@ -123,11 +127,13 @@ class LabelBook:
         frames: Path | None = None,
         notice: Callable[[str], None] | None = None,
         reading: bool = False,
+        writes: bool = True,
     ) -> LabelBook:
         """A feature store (new or legacy layout) or a frames folder. `output`: write the labelled store there
         instead (required for a legacy file, which is never overwritten); `frames`: where the images are when the
-        store's records do not say (legacy stores); `reading`: for a command that only reads the store, which goes
-        on (with a notice) where the labels the journal restores cannot be written back."""
+        store's records do not say (legacy stores); `reading`: for a command that reads the store, which goes on
+        without a damaged or foreign journal (with a notice); `writes`: whether the labels the journal restores
+        are written into the store (else they hold for this command only, with a notice)."""
         path = Path(path)
         notice = notice or QUIET.notice
         if path.is_dir():
@@ -136,99 +142,69 @@ class LabelBook:
             book = _open_folder(path, notice)
         else:
             book = _open_store(path, output, frames, notice)
-        disk = book._disk_state()
-        try:
-            found = book._load_audit()
-        except InputError as err:
-            if not reading:
-                raise
-            notice(f"{err}; its labels are left out of this command")  # a damaged journal never stops a reader
-            found = []
-        book._disk = disk
+        found = book._journal_read(book._load_audit, notice, reading)
+        if book.changed_on_disk():  # another writer between reading the store and its journal: both again
+            found = book._journal_read(book.reread, notice, reading)
+        if book.foreign and reading:
+            notice(f"{book.foreign[0]}; its labels are left out of this command")
         if book.unmatched:
             notice(
                 f"{book.audit_read}: {len(book.unmatched)} of its labels are for frames not in {book.target.name} "
                 f"(e.g. {book.unmatched[0]}); they stay in the journal"
             )
-        if found and book.store is not None and not book.legacy:
-            book._roll_forward(notice, reading)
+        if (found or book.differ) and book.store is not None and not book.legacy:
+            book._roll_forward(notice, found if not writes else None)
         return book
 
-    def _roll_forward(self, notice: Callable[[str], None], reading: bool) -> None:
-        """Write what the journal has and the store lacks into the store, under its lock; the notice counts what
-        was still missing there (another writer may have written it meanwhile). `reading`: where the store cannot
-        be written, the labels hold for this command only, with a notice saying so."""
-        journal = self.audit_read.name if self.audit_read else self.audit_path.name
+    @staticmethod
+    def _journal_read(read: Callable[[], list[str]], notice: Callable[[str], None], reading: bool) -> list[str]:
         try:
-            self.apply([])
-        except OutputError as err:
+            return read()
+        except InputError as err:
             if not reading:
                 raise
-            notice(f"{self.store_path}: labels from {journal} used for this command only; {err}")
-            return
-        if self.restored:
-            notice(
-                f"{self.store_path}: restored {len(self.restored)} labels recorded in {journal} that the store "
-                "lacked (an interrupted write, or a re-created store)"
-            )
+            notice(f"{err}; its labels are left out of this command")  # a damaged journal never stops a reader
+            return []
 
-    def _journal(self) -> tuple[Path, LabelsAudit] | None:
-        """The journal file and what it holds: the store's own, else the shared `labels.json` of older versions
-        when its `store` names this store (another store's is not ours, and not a problem)."""
-        for path in (self.audit_path, self.old_audit_path):
-            if path is not None and path.exists():
-                audit = validate(path, LabelsAudit, read_json(path, "labels journal"))
-                if path == self.audit_path or audit.store == self.audit_owner:
-                    return path, audit
-        return None
+    def _roll_forward(self, notice: Callable[[str], None], used: list[str] | None) -> None:
+        """Write what the journal has and the store lacks into the store, and the store's labels set outside
+        `handover label` into the journal, under the lock; the notices count what was still to do then (another
+        writer may have done it meanwhile). `used`: the journal's labels this command uses without writing them."""
+        journal = self.audit_read.name if self.audit_read else self.audit_path.name
+        if used is None:
+            self.apply([])
+        filled, differ = (self.restored, self.kept) if used is None else (used, self.differ)
+        for line in roll_notices(self.store_path, journal, filled, differ, written=used is None):
+            notice(line)
 
     def _load_audit(self) -> list[str]:
-        """Roll the audit trail forward onto the labels read from the store; returns the keys it changed."""
+        """Roll the audit trail forward onto the labels read from the store (`journal.reconcile`); returns the
+        keys it changed."""
         self.audit = LabelsAudit(store=self.audit_owner)
-        self.foreign_audit = None
+        self.foreign = None
         self.audit_read = None
-        self.unmatched = []
-        journal = None if self.create else self._journal()
+        self.unmatched, self.differ = [], {}
+        journal = None if self.create else find_journal(self.audit_path, self.old_audit_path, self.audit_owner)
         if journal is None:
             return []
         path, audit = journal
         self.audit_read = path
-        if audit.store != self.audit_owner:
-            # Not this store's (copied, or its store renamed): ignored for reading, refused for writing.
-            if self.audit_owner == FOLDER_STORE:  # a store's, from before per-store journals
-                what = f"rename it {audit.store}{JOURNAL_SUFFIX} (its store's own journal), then label this folder"
-            else:
-                what = "move it away to start a journal of its own"
-            self.foreign_audit = f"{path}: is the label journal of {audit.store!r}, not {self.audit_owner!r}; {what}"
+        self.foreign = not_its_own(path, audit, self.audit_owner, self._store_id())
+        if self.foreign is not None:  # ignored for reading, refused for writing
             return []
         self.audit = audit
-        replayed = self._replay(audit)
-        restored = [key for key, label in replayed.items() if key in self.index and self.index[key].label != label]
-        self.unmatched = [key for key, label in replayed.items() if key not in self.index and label is not None]
-        for key in restored:
-            self._set(key, replayed[key])
-        return restored
-
-    def _replay(self, audit: LabelsAudit) -> dict[str, Label | None]:
-        """The journal's labels by this book's keys: a key of the older named form (`<video>/<file name>`) of a
-        frame now keyed by its number is the same file, so it is read as that frame's key."""
-        named: dict[str, list[str]] = {}
-        for entry in self.entries:
-            if entry.file is not None:
-                named.setdefault(f"{entry.video}/{Path(entry.file).name}", []).append(entry.key)
-        aliases = {name: keys[0] for name, keys in named.items() if len(keys) == 1}  # a video file is no frame's
-        final: dict[str, Label | None] = {}
-        for event in audit.events:
-            key = event.key if event.key in self.index else aliases.get(event.key, event.key)
-            final[key] = event.label
-        return final
+        found = reconcile(audit, self.entries)
+        self.unmatched, self.differ = found.unmatched, found.differ
+        for key, label in found.fill.items():
+            self._set(key, label)
+        return list(found.fill)
 
     def reread(self) -> list[str]:
         """Take the labels from the files as they are now (another process may have written them): the store's,
         then the audit trail rolled forward onto them. Returns the keys the audit changed."""
         disk = self._disk_state()
         if self.create:
-            _refuse_existing_output(self.store_path)
+            refuse_existing_output(self.store_path)
         elif self.store is not None:
             store = load_feature_store(self.store_path)
             records = store.by_key()
@@ -271,8 +247,8 @@ class LabelBook:
     # --- writing ---
 
     def check_writable(self) -> None:
-        if self.foreign_audit:
-            raise OutputError(self.foreign_audit)
+        if self.foreign:
+            raise OutputError("; ".join(self.foreign))
         if self.legacy:
             raise OutputError(
                 f"{self.target}: legacy list layout (authors' release); labels are saved in a normalised store, "
@@ -281,48 +257,64 @@ class LabelBook:
 
     def apply(self, assignments: Iterable[Assignment], user: str | None = None) -> list[LabelEvent]:
         """Under the store's lock, re-read the files, then journal and store every assignment that changes a
-        label there (and any label the journal restored); returns the events written."""
+        label there (and any label the journal restored, and journal the store's labels set outside `handover
+        label`); returns the events of the assignments."""
         self.check_writable()
         assignments = list(assignments)
         with store_lock(self.store_path or self.audit_path):
             self._adopt_old_journal()
             restored = self.restored = self.reread()
             self.check_writable()
-            user = user or current_user()
-            time = now_iso()
-            events = []
-            for assignment in assignments:
-                previous = self.index[assignment.key].label
-                if previous != assignment.label:
-                    events.append(
-                        LabelEvent(
-                            key=assignment.key,
-                            label=assignment.label,
-                            previous=previous,
-                            source=assignment.source,
-                            user=user,
-                            time=time,
-                        )
-                    )
+            user, time = user or current_user(), now_iso()
+            kept = self.kept = dict(self.differ)
+            events = [
+                LabelEvent(key=key, label=held, previous=journalled, source="store", user=user, time=time)
+                for key, (held, journalled) in kept.items()
+            ]
+            changes = [
+                LabelEvent(
+                    key=a.key, label=a.label, previous=self.index[a.key].label, source=a.source, user=user, time=time
+                )
+                for a in assignments
+                if self.index[a.key].label != a.label
+            ]
+            events += changes
             if events or self.create:
-                audit = self.audit.model_copy(update={"events": [*self.audit.events, *events]})
+                self._give_store_id()
+                update = {
+                    "store": self.audit_owner,
+                    "store_id": self._store_id(),
+                    "events": [*self.audit.events, *events],
+                }
+                audit = self.audit.model_copy(update=update)
                 atomic_write_json(self.audit_path, audit)
                 self.audit = audit
                 for event in events:
                     self._set(event.key, event.label)
-            if self.store is not None and (events or restored or self.create):
+            if self.store is not None and (changes or restored or self.create):
                 atomic_write_json(self.store_path, self.store)
             self.create = False
             self._remember_disk()
-        return events
+        return changes
+
+    def _store_id(self) -> str | None:
+        return self.store.meta.store_id if self.store is not None else None
+
+    def _give_store_id(self) -> None:
+        """A store's first labelled write gives it its id, written into the store before the journal names it: a
+        crash between leaves a journal that still binds to the store by its name."""
+        if self.store is None or self.store.meta.store_id is not None:
+            return
+        self.store.meta.store_id = new_store_id()
+        if not self.create:
+            atomic_write_json(self.store_path, self.store)
 
     def _adopt_old_journal(self) -> None:
         """Under the lock: the shared `labels.json` that is this store's journal becomes `FEATS.labels.json` (one
         rename: nothing is copied, nothing can be lost). Left alone when the store has its own journal already."""
-        if self.old_audit_path is None or self.audit_path.exists() or not self.old_audit_path.exists():
+        if self.old_audit_path is None or self.audit_path.exists():
             return
-        audit = validate(self.old_audit_path, LabelsAudit, read_json(self.old_audit_path, "labels journal"))
-        if audit.store == self.audit_owner:
+        if find_journal(self.audit_path, self.old_audit_path, self.audit_owner) is not None:
             os.replace(self.old_audit_path, self.audit_path)
 
     def changed_on_disk(self) -> bool:
@@ -335,35 +327,21 @@ class LabelBook:
             self.records[key].label = label
 
     def _disk_state(self) -> tuple:
-        def stat(path: Path | None):
-            try:
-                info = os.stat(path) if path is not None else None
-            except FileNotFoundError:
-                return None
-            return info and (info.st_mtime_ns, info.st_size, info.st_ino)
-
-        return stat(self.store_path), stat(self.audit_path)
+        return _files_state(self.store_path, self.audit_path)
 
     def _remember_disk(self) -> None:
         self._disk = self._disk_state()
 
 
-def open_store(path: Path, notice: Callable[[str], None] | None = None) -> FeatureStore:
+def open_store(path: Path, notice: Callable[[str], None] | None = None, writes: bool = False) -> FeatureStore:
     """A feature store as every command that reads one opens it (train, eval, predict, merge, render-skeleton,
-    `label --from`, extract after writing one): its journal rolled forward first, so a label acknowledged before
-    a crash or a re-extraction is in it. Legacy list files are normalised (`load_feature_store`)."""
+    `label --from`): with the labels its journal has and the store lacks, so a label acknowledged before a crash or
+    a re-extraction is used, and nothing written; `writes`, for the store's own writer (extract, after writing
+    it), writes them into it. Legacy list files are normalised (`load_feature_store`)."""
     path = Path(path)
     if path.is_dir():
         return load_feature_store(path, notice=notice)  # the one line saying a folder is not a store
-    return LabelBook.open(path, notice=notice, reading=True).store
-
-
-def replay(audit: LabelsAudit) -> dict[str, Label | None]:
-    """The labels an audit trail leaves: the last event of each key."""
-    final: dict[str, Label | None] = {}
-    for event in audit.events:
-        final[event.key] = event.label
-    return final
+    return LabelBook.open(path, notice=notice, reading=True, writes=writes).store
 
 
 def _inside(path: Path, root: Path) -> str | None:
@@ -381,31 +359,24 @@ def _is_legacy_list(path: Path) -> bool:
         return handle.read(4096).lstrip()[:1] == b"["
 
 
-def _refuse_existing_output(store_path: Path) -> None:
-    """`-o` makes a new store with its own journal; it never takes over an existing one (nor an old journal left
-    by an earlier store of that name)."""
-    if store_path.exists():
-        raise OutputError(
-            f"{store_path}: exists; label it in place (handover label {store_path} ...) or choose a new -o path"
-        )
-    journal = journal_path(store_path)
-    old = store_path.parent / AUDIT_NAME
-    if not journal.exists() and old.exists():
-        audit = validate(old, LabelsAudit, read_json(old, "labels journal"))
-        journal = old if audit.store == store_path.name else journal
-    if journal.exists():
-        raise OutputError(
-            f"{journal}: exists already (the label journal of an earlier {store_path.name}); "
-            "move it away or choose another -o path"
-        )
+def _files_state(*paths: Path | None) -> tuple:
+    def stat(path: Path | None):
+        try:
+            info = os.stat(path) if path is not None else None
+        except FileNotFoundError:
+            return None
+        return info and (info.st_mtime_ns, info.st_size, info.st_ino)
+
+    return tuple(stat(path) for path in paths)
 
 
 def _open_store(path: Path, output: Path | None, frames: Path | None, notice) -> LabelBook:
+    store_path = Path(output) if output is not None else path
+    disk = _files_state(store_path, journal_path(store_path))
     store = load_feature_store(path, notice=notice)
     legacy = output is None and store.meta.legacy_source is not None and _is_legacy_list(path)
-    store_path = Path(output) if output is not None else path
     if output is not None:
-        _refuse_existing_output(store_path)
+        refuse_existing_output(store_path)
     store_dir = path.parent
     if output is not None and os.path.abspath(store_path.parent) != os.path.abspath(store_dir):
         # Files are relative to the store: re-base them for the new location.
@@ -431,6 +402,7 @@ def _open_store(path: Path, output: Path | None, frames: Path | None, notice) ->
         store_path=store_path,
         legacy=legacy,
         create=output is not None,
+        disk=disk,
     )
 
 
@@ -461,6 +433,7 @@ def _found_image(record: FrameRecord, task: ImageTask | None, root: Path) -> str
 
 
 def _open_folder(folder: Path, notice) -> LabelBook:
+    disk = _files_state(None, folder / AUDIT_NAME)
     images = _folder_images(folder, notice)
     entries = []
     for key, task in images.items():
@@ -468,5 +441,5 @@ def _open_folder(folder: Path, notice) -> LabelBook:
         entries.append(FrameEntry(key, task.video_name, task.frame, image, image, None))
     entries.sort(key=lambda e: (e.video, e.frame))
     return LabelBook(
-        target=folder, entries=entries, root=folder, audit_path=folder / AUDIT_NAME, audit_owner=FOLDER_STORE
+        target=folder, entries=entries, root=folder, audit_path=folder / AUDIT_NAME, audit_owner=FOLDER_STORE, disk=disk
     )

@@ -16,7 +16,8 @@ from pathlib import Path
 from handover_cli.console import QUIET
 from handover_cli.errors import InputError
 from handover_cli.io.store import read_json, validate
-from handover_cli.labels.book import AUDIT_NAME, Assignment, LabelBook, open_store, replay
+from handover_cli.labels.book import Assignment, LabelBook, open_store
+from handover_cli.labels.journal import AUDIT_NAME, replay
 from handover_cli.labels.names import MAX_FRAME_DIGITS
 from handover_cli.labels.report import Problem, label_text, sample, shown
 from handover_cli.schemas import Label, LabelsAudit

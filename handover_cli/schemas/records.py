@@ -200,6 +200,11 @@ class StoreMeta(ArtifactMeta):
     categories: list[str] = Field(default_factory=lambda: list(COCO_CATEGORIES))
     keypoint_names: list[str] = Field(default_factory=lambda: list(COCO_KEYPOINT_NAMES))
     legacy_source: str | None = Field(default=None, description="path of the legacy list file this came from")
+    store_id: str | None = Field(
+        default=None,
+        description="the store's identity, which its label journal records too: given by its first labelled write, "
+        "kept by `extract --overwrite`; None before (and in stores of earlier versions)",
+    )
 
 
 class FeatureStore(Artifact):
@@ -227,12 +232,20 @@ class LabelEvent(Strict):
     key: str
     label: Label | None
     previous: Label | None
-    source: str = Field(description="how it was set: csv:FILE:LINE, video, ranges, from:FILE, browser, clear")
+    source: str = Field(
+        description="how it was set: csv:FILE:LINE, video, ranges, from:FILE, browser, clear; store: found in the "
+        "store, set outside handover label"
+    )
     user: str
     time: str = Field(default_factory=now_iso)
 
 
 class LabelsAudit(Artifact):
     kind: Literal["labels"] = "labels"
-    store: str = Field(description="the feature store these labels belong to")
+    store: str = Field(description="the file name of the feature store these labels belong to, when last written")
+    store_id: str | None = Field(
+        default=None,
+        description="the store_id of that store, which binds the journal to it under any name; None in a frames "
+        "folder's and in journals of earlier versions (bound by `store`)",
+    )
     events: list[LabelEvent] = []

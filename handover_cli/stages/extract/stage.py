@@ -13,6 +13,7 @@ from handover_cli.console import QUIET, Reporter, plural
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
+from handover_cli.labels.journal import store_id_of
 from handover_cli.schemas import FeatureStore, FrameRecord
 from handover_cli.stages.extract.config import ExtractConfig
 from handover_cli.stages.extract.loop import Runner, load_models, prepare, process
@@ -77,9 +78,10 @@ def extract(
         first = records[0]
         raise InputError(f"none of the {len(records)} frames could be decoded (e.g. {first.file}: {first.status})")
     store = FeatureStore(meta=store_meta(config, setup, records, base_dir), frames=records)
+    store.meta.store_id = store_id_of(output)  # the store it replaces (--overwrite) keeps its journal
     atomic_write_json(output, store)
     sidecar.remove()
-    open_store(output, reporter.notice)  # the journal's labels onto the store (a re-extraction keeps them)
+    open_store(output, reporter.notice, writes=True)  # the journal's labels onto the store (a re-extraction keeps them)
     summary = summarise(records, setup, output)
     summary.resumed = resumed
     summary.seconds = round(time.perf_counter() - started, 3)
