@@ -8,13 +8,16 @@ from pathlib import Path
 
 import pytest
 from helpers import VIDEOS, audit_of, make_dataset, stored_labels, unlabelled, write_csv
+from hypothesis import given
+from hypothesis import strategies as st
 from PIL import Image
 
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json
 from handover_cli.labels import book as label_book
-from handover_cli.labels.book import LabelBook, journal_path, open_store
+from handover_cli.labels.book import FrameEntry, LabelBook, journal_path, open_store
+from handover_cli.labels.journal import reconcile
 from handover_cli.schemas import FeatureStore, FrameRecord, LabelEvent, LabelsAudit
 from handover_cli.stages.label import run_label
 
@@ -516,3 +519,27 @@ def test_a_journal_and_store_from_before_store_ids_are_bound_by_name_and_given_o
     assert store_id is not None and audit_of(feats).store_id == store_id
     assert [e.key for e in audit_of(feats).events] == ["cam1/0", *(f"cam2/{f}" for f in VIDEOS["cam2"])]
     assert stored_labels(feats) == unlabelled(cam1_0=1, **{f"cam2_{f}": 0 for f in VIDEOS["cam2"]})
+
+
+LABELS = st.sampled_from([None, 0, 1])
+
+
+@given(held=st.lists(LABELS, min_size=4, max_size=4), changes=st.lists(st.tuples(st.integers(0, 4), LABELS)))
+def test_a_journal_fills_only_what_the_store_lacks_or_holds_as_before_its_last_change(held, changes):
+    entries = [FrameEntry(f"v/{i}", "v", i, None, None, label) for i, label in enumerate(held)]
+    events, previous = [], {}
+    for frame, label in changes:  # frame 4 is in no store here
+        key = f"v/{frame}"
+        events.append(LabelEvent(key=key, label=label, previous=previous.get(key), source="video", user="u"))
+        previous[key] = label
+    found = reconcile(LabelsAudit(store="s.json", events=events), entries)
+    last = {event.key: event for event in events}
+    for entry in entries:
+        event = last.get(entry.key)
+        if event is None or event.label == entry.label:
+            assert entry.key not in found.fill and entry.key not in found.differ
+        elif entry.label is None or entry.label == event.previous:
+            assert found.fill[entry.key] == event.label and entry.key not in found.differ
+        else:
+            assert found.differ[entry.key] == (entry.label, event.label) and entry.key not in found.fill
+    assert found.unmatched == (["v/4"] if last.get("v/4") and last["v/4"].label is not None else [])
