@@ -9,13 +9,14 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from standin_weights import calibrate_yolo, save_yolo, scene, yolo_available
+from standin_weights import YOLO_RELEASE_KEYS, calibrate_yolo, save_yolo, scene, yolo_available
 
 from handover_cli import devices
 from handover_cli.dev.synthetic import synthetic_store, write_store
@@ -86,26 +87,95 @@ def test_a_batch_of_other_sizes_is_each_in_its_own_pixels(realtime_home):
 
 
 @needs_yolo
-def test_release_files_load_as_data_only(tmp_path, realtime_home):
+def test_release_files_load_as_data_only(tmp_path):
     from handover_cli.perception.yolo import build_yolo, read_yolo_state
 
     model = build_yolo("yolo11n-pose", 1)
     good = tmp_path / "good.pt"
     save_yolo(model, good)
-    state, classes = read_yolo_state(good, "yolo11n-pose")
-    assert classes == 1 and all(value.dtype == torch.float32 for value in state.values())
+    state = read_yolo_state(good, "yolo11n-pose", model)
+    assert state.keys() == model.state_dict().keys() and all(value.dtype == torch.float32 for value in state.values())
     hostile = tmp_path / "hostile.pt"
     torch.save({"model": model, "args": argparse.Namespace(imgsz=640)}, hostile)
     with pytest.raises(InputError) as err:
-        read_yolo_state(hostile, "yolo11n-pose")
+        read_yolo_state(hostile, "yolo11n-pose", model)
     assert str(err.value) == (
-        f"{hostile}: not loaded: it names argparse.Namespace, which is not a network module (only torch.nn and "
-        "ultralytics.nn modules are allowed); fetch it again with `handover models fetch yolo11n-pose`"
+        f"{hostile}: not loaded: it names argparse.Namespace, which is not a class of the yolo11n-pose network (a "
+        "weights file holds only those); fetch it again with `handover models fetch yolo11n-pose`"
     )
+    with pytest.raises(InputError) as err:  # exact per architecture: the detector's classes are not the pose model's
+        read_yolo_state(good, "yolo11n", build_yolo("yolo11n", 80))
+    assert str(err.value).startswith(f"{good}: not loaded: it names ultralytics.nn.tasks.PoseModel, which is not a")
     broken = tmp_path / "broken.pt"
     broken.write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match=r"broken.pt: cannot be read as yolo11n-pose weights"):
-        read_yolo_state(broken, "yolo11n-pose")
+        read_yolo_state(broken, "yolo11n-pose", model)
+
+
+class _Calls:
+    """Pickles as `function(*args)`: what a hostile file asks the unpickler to run."""
+
+    def __init__(self, function, *args):
+        self.function, self.args = function, args
+
+    def __reduce__(self):
+        return self.function, self.args
+
+
+def hostile_realtime_home(tmp_path, payload) -> tuple[Path, Path]:
+    """A TORCH_HOME whose yolo11n.pt pickles `payload(other.pt)`, beside a real-layout pose file, and other.pt: a
+    full pickle that writes the marker when it is unpickled. Returns (the hostile yolo11n.pt, the marker)."""
+    checkpoints = tmp_path / "torch_home" / "hub" / "checkpoints"
+    checkpoints.mkdir(parents=True)
+    from handover_cli.perception.yolo import build_yolo
+
+    save_yolo(build_yolo("yolo11n-pose", 1), checkpoints / "yolo11n-pose.pt")
+    marker = tmp_path / "code_ran"
+    other = checkpoints / "other.pt"
+    torch.save(_Calls(exec, f"open({str(marker)!r}, 'w').write('ran')"), other)
+    torch.save(payload(other), checkpoints / "yolo11n.pt")
+    return checkpoints / "yolo11n.pt", marker
+
+
+def _autobackend(other: Path):
+    from ultralytics.nn.autobackend import AutoBackend
+
+    return _Calls(AutoBackend, str(other))
+
+
+def _detection_model(other: Path):
+    """DetectionModel is the architecture's own class, and its constructor evaluates the config's activation."""
+    from ultralytics.nn.tasks import DetectionModel
+
+    config = {"activation": f"torch.load({str(other)!r}, weights_only=False)", "nc": 80}
+    config |= {"backbone": [[-1, 1, "Conv", [16, 3, 2]]], "head": []}
+    return {**YOLO_RELEASE_KEYS, "model": _Calls(DetectionModel, config)}
+
+
+@needs_yolo
+def test_a_release_file_that_names_a_class_outside_the_network_runs_nothing(cli, tmp_path, monkeypatch):
+    hostile, marker = hostile_realtime_home(tmp_path, _autobackend)
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "realtime")
+    assert not marker.exists()
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {hostile}: not loaded: it names ultralytics.nn.autobackend.AutoBackend, which is not a class of "
+        "the yolo11n network (a weights file holds only those); fetch it again with `handover models fetch yolo11n`\n",
+    )
+
+
+@needs_yolo
+def test_the_networks_own_classes_are_never_called_with_a_files_arguments(cli, tmp_path, monkeypatch):
+    hostile, marker = hostile_realtime_home(tmp_path, _detection_model)
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "realtime")
+    assert not marker.exists()
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {hostile}: not yolo11n weights (expected an ultralytics checkpoint with a model); fetch it again "
+        "with `handover models fetch yolo11n`\n",
+    )
 
 
 def test_without_ultralytics_one_line_says_how_to_install_it(monkeypatch):

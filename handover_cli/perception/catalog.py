@@ -20,7 +20,7 @@ from handover_cli.perception.keypoint_headpose import KeypointHeadPose
 from handover_cli.perception.keypoints import KeypointDetector
 from handover_cli.perception.objects import ObjectDetector, resolve_classes
 from handover_cli.perception.profiles import REALTIME_SIZE, check_profile
-from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, read_yolo_state
+from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, load_yolo
 from handover_cli.vocab import COCO_CATEGORIES
 
 
@@ -114,7 +114,7 @@ def _check_download(item: weights.WeightSpec, path: Path) -> None:
         if item is weights.HOPENET:
             load_hopenet_state(Hopenet(), path)
         else:
-            read_yolo_state(path, item.name)
+            load_yolo(item.name, path)
     except HandoverError as err:
         path.unlink(missing_ok=True)
         raise HandoverError(f"{err}; the download was removed: fetch it by hand and pass --url or copy it") from err

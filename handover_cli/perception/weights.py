@@ -10,9 +10,10 @@ Nothing here touches the network except `fetch`.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlparse
@@ -214,6 +215,38 @@ def read_checkpoint(path: Path, what: str):
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch.load raises many types (UnpicklingError, RuntimeError, EOFError, ...)
         raise InputError(f"{path}: cannot be read as a {what} checkpoint ({first_line(err)})") from err
+
+
+def _keep_bare(self, *args, **kwargs) -> None:
+    """A pickle makes objects with `__new__` and gives them their state; only a hostile file calls the class."""
+
+
+@functools.cache
+def _bare(kind: type) -> type:
+    """`kind` whose constructor does nothing, under its own pickled name."""
+    return type(kind.__name__, (kind,), {"__init__": _keep_bare, "__module__": kind.__module__})
+
+
+def read_network_pickle(path: Path, name: str, classes: Mapping[str, type]):
+    """A file that pickles a whole network (ultralytics' release files), read as data. Every global it names must
+    be one of `classes` (the network's own classes, by pickled name), checked before anything is unpickled; each
+    is then only made bare and given its state, never called with the file's arguments (ultralytics'
+    `DetectionModel(config)` evaluates strings from its config). Everything else is `weights_only=True` data."""
+    try:
+        names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception as err:  # a truncated or foreign file fails in many ways
+        raise InputError(f"{path}: cannot be read as {name} weights ({first_line(err)})") from err
+    refused = [key for key in names if key not in classes]
+    if refused:
+        raise InputError(
+            f"{path}: not loaded: it names {refused[0]}, which is not a class of the {name} network (a weights "
+            f"file holds only those); fetch it again with `handover models fetch {name}`"
+        )
+    try:
+        with torch.serialization.safe_globals([(_bare(classes[key]), key) for key in names]):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise InputError(f"{path}: cannot be read as {name} weights ({first_line(err)})") from err
 
 
 def load_torchvision_state(spec: WeightSpec) -> dict:

@@ -5,9 +5,9 @@ multiple of 32), then each model's decoded output filtered by score and non-maxi
 The architectures come from the yaml files the optional `ultralytics` package ships (AGPL-3.0, installed with
 `pip install --no-deps`, see docs/perception.md); only its network modules are used, never its predictor, so it
 downloads, installs and prints nothing. A release `.pt` file is a pickle of the whole model: it is read with
-`torch.load(weights_only=True)`, allowing only the network classes the file names (torch.nn and ultralytics.nn
-modules, checked before loading), and only its tensors are kept: they are loaded strictly into the model built
-from the yaml.
+`weights.read_network_pickle`: it may name only the classes of the architecture built from the yaml (checked
+before loading), each made bare and given its state, never constructed from the file's arguments; only its
+tensors are kept, loaded strictly into that model.
 """
 
 from __future__ import annotations
@@ -46,12 +46,11 @@ INSTALL = f"pip install --no-deps ultralytics=={ULTRALYTICS_VERSION} pyyaml"
 YAML = {"yolo11n": "yolo11n.yaml", "yolo11n-pose": "yolo11n-pose.yaml"}
 # COCO's 80 detection classes in YOLO's order: torchvision's 91 ids without the background and the unused ids.
 YOLO_CLASSES = [name for name in COCO_CATEGORIES if name not in ("__background__", "N/A")]
+NUM_CLASSES = {"yolo11n": len(YOLO_CLASSES), "yolo11n-pose": 1}  # the release files'; the pose model's is a person
 STRIDE = 32
 PAD_VALUE = 114  # ultralytics' letterbox grey
 NMS_IOU = 0.7  # ultralytics' default for prediction
 MAX_DETECTIONS = 100  # as torchvision's detectors keep
-# Globals a release file may name: network modules only (their classes are instantiated bare, then given state).
-ALLOWED_PREFIXES = ("torch.nn.modules.", "ultralytics.nn.")
 LOGIT_CLIP = 1e-6  # keypoint visibilities are stored as logits; 0 and 1 would be infinite
 
 
@@ -91,47 +90,28 @@ def build_yolo(name: str, num_classes: int) -> nn.Module:
         return kind(YAML[name], nc=num_classes, verbose=False)
 
 
-def _allowed_global(name: str):
-    module, _, attribute = name.rpartition(".")
-    if not name.startswith(ALLOWED_PREFIXES):
-        return None
-    try:
-        value = getattr(importlib.import_module(module), attribute)
-    except (ImportError, AttributeError):
-        return None
-    return value if isinstance(value, type) and issubclass(value, nn.Module) else None
+def network_classes(model: nn.Module) -> dict[str, type]:
+    """The classes `model` is made of, by the names a pickle gives them: all a release file of it may name."""
+    return {f"{kind.__module__}.{kind.__qualname__}": kind for kind in {type(module) for module in model.modules()}}
 
 
-def read_yolo_state(path: Path, name: str) -> tuple[dict[str, torch.Tensor], int]:
-    """A release file's tensors (float32) and its number of classes, read as data (see the module's docstring)."""
-    import_ultralytics()
+def read_yolo_state(path: Path, name: str, model: nn.Module) -> dict[str, torch.Tensor]:
+    """A release file of `model`'s architecture: its tensors (float32), read as data (see the module's docstring)."""
+    data = weights.read_network_pickle(path, name, network_classes(model))
     try:
-        names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
-    except Exception as err:  # a truncated or foreign file fails in many ways
-        raise InputError(f"{path}: cannot be read as {name} weights ({first_line(err)})") from err
-    allowed = {global_name: _allowed_global(global_name) for global_name in names}
-    refused = [global_name for global_name, value in allowed.items() if value is None]
-    if refused:
+        network = (data.get("ema") or data.get("model")) if isinstance(data, dict) else None
+        state = {key: value.float() for key, value in network.state_dict().items()}
+    except Exception as err:  # a bare object the file made without its state, or no network at all
         raise InputError(
-            f"{path}: not loaded: it names {refused[0]}, which is not a network module (only torch.nn and "
-            f"ultralytics.nn modules are allowed); fetch it again with `handover models fetch {name}`"
-        )
-    try:
-        with torch.serialization.safe_globals(list(allowed.values())):
-            data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise InputError(f"{path}: cannot be read as {name} weights ({first_line(err)})") from err
-    model = (data.get("ema") or data.get("model")) if isinstance(data, dict) else None
-    if not isinstance(model, nn.Module):
-        raise InputError(f"{path}: not {name} weights (expected an ultralytics checkpoint with a model)")
-    state = {key: value.float() for key, value in model.state_dict().items()}
-    return state, int(getattr(model, "yaml", {}).get("nc", 0) or len(getattr(model, "names", {}) or YOLO_CLASSES))
+            f"{path}: not {name} weights (expected an ultralytics checkpoint with a model); fetch it again with "
+            f"`handover models fetch {name}`"
+        ) from err
+    return state
 
 
 def load_yolo(name: str, path: Path) -> nn.Module:
-    state, num_classes = read_yolo_state(path, name)
-    model = build_yolo(name, num_classes)
-    weights.load_strict(model, state, path, name)
+    model = build_yolo(name, NUM_CLASSES[name])
+    weights.load_strict(model, read_yolo_state(path, name, model), path, name)
     return model
 
 
