@@ -1,6 +1,7 @@
 """The package's layout holds: no module imports another that (directly or not) imports it back, lazy imports
 inside functions included; every module imports in a fresh interpreter; no module reaches for another's private
-(`_name`) names; and the lists several modules need (precisions, image suffixes) are each written once."""
+(`_name`) names; the lists several modules need (precisions, image suffixes) are each written once; and every
+loader reads weights as data."""
 
 from __future__ import annotations
 
@@ -122,6 +123,54 @@ def test_each_shared_list_is_written_once():
                 strings = {item.value for item in node.elts if isinstance(item, ast.Constant)}
                 written.update({what: [*written[what], name] for what, (names, _) in ONCE.items() if names <= strings})
     assert written == {what: [home] for what, (_, home) in ONCE.items()}
+
+
+PICKLERS = {"pickle", "dill", "cloudpickle", "joblib", "shelve", "marshal"}
+
+
+def unsafe_loads(tree: ast.AST) -> list[str]:
+    """What in `tree` could unpickle code: a pickle module imported, torch.load or torchvision's get_state_dict
+    without weights_only=True, a numpy load with allow_pickle=True."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            names = [alias.name for alias in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+            found += [name for name in names if name.split(".")[0] in PICKLERS]
+        elif isinstance(node, ast.Call):
+            flags = {k.arg: getattr(k.value, "value", None) for k in node.keywords}
+            loads = ast.unparse(node.func) == "torch.load" or getattr(node.func, "attr", "") == "get_state_dict"
+            if (loads and flags.get("weights_only") is not True) or flags.get("allow_pickle") is True:
+                found.append(ast.unparse(node))
+    return found
+
+
+def test_every_loader_reads_weights_as_data():
+    """Extra safe globals only in `weights.read_network_pickle`, the one exact allow-list."""
+    trees = {name: ast.parse(path.read_text()) for name, path in sorted(modules().items())}
+    assert {name: unsafe_loads(tree) for name, tree in trees.items() if unsafe_loads(tree)} == {}
+    safe_globals = {
+        name
+        for name, tree in trees.items()
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Attribute) and node.attr in ("safe_globals", "add_safe_globals")
+    }
+    assert safe_globals == {"handover_cli.perception.weights"}
+
+
+def test_the_unsafe_load_finder_reads_every_form():
+    text = (
+        "import pickle\nfrom joblib import load\nimport json\ntorch.load(p)\ntorch.load(p, weights_only=False)\n"
+        "torch.load(p, weights_only=True)\nw.get_state_dict(progress=True)\nnp.load(p, allow_pickle=True)\n"
+        "np.load(p)\njson.load(f)\n"
+    )
+    assert unsafe_loads(ast.parse(text)) == [
+        "pickle",
+        "joblib",
+        "torch.load(p)",
+        "torch.load(p, weights_only=False)",
+        "w.get_state_dict(progress=True)",
+        "np.load(p, allow_pickle=True)",
+    ]
 
 
 def test_every_module_imports_in_a_fresh_interpreter():
