@@ -18,6 +18,7 @@ from typing import Any, Literal, TypeVar
 
 import annotated_types
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from handover_cli.devices import DeviceName, PrecisionName
 from handover_cli.errors import NO_VALUE, ConfigError
@@ -264,8 +265,15 @@ class TrainConfig(Strict):
 
 
 def stored_train(data: Any) -> Any:
-    """A stored config's values with what their absence meant where its version had no decisions."""
-    return {**BEFORE_DECISIONS, **data} if isinstance(data, Mapping) else data
+    """A stored config's values with what their absence meant where its version had no decisions, its rule without
+    the options it ignored (a version before the rule's own options were checked took them)."""
+    if not isinstance(data, Mapping):
+        return data
+    stored = {**BEFORE_DECISIONS, **data}
+    rule = stored["smoothing"]
+    if isinstance(rule, Mapping):
+        stored["smoothing"] = {name: value for name, value in rule.items() if name not in ignored_options(rule)}
+    return stored
 
 
 class ImageSettings(Strict):
@@ -350,6 +358,43 @@ class SmoothingConfig(Strict):
         if on is not None and off > on:
             raise ValueError(f"must not exceed the on threshold ({on})")
         return off
+
+    @model_validator(mode="after")
+    def _takes_its_own_options(self) -> SmoothingConfig:
+        ignored = ignored_options(self.model_dump())
+        if ignored:
+            name, problem = next(iter(ignored.items()))
+            details = InitErrorDetails(
+                type=PydanticCustomError("value_error", "{error}", {"error": problem}),
+                loc=(name,),
+                input=getattr(self, name),
+            )
+            raise ValidationError.from_exception_data(type(self).__name__, [details])
+        return self
+
+
+# The rule each of SmoothingConfig's shaping fields belongs to, and the field that replaces one given beside it.
+RULE_OF = {
+    **dict.fromkeys(("ema_alpha", "ema_tau"), "ema"),
+    **dict.fromkeys(("on", "off", "min_frames", "min_duration"), "hysteresis"),
+}
+REPLACED_BY = {"ema_alpha": "ema_tau", "min_frames": "min_duration"}
+
+
+def ignored_options(rule: Mapping[str, Any]) -> dict[str, str]:
+    """The fields of a rule (SmoothingConfig's values) its method would ignore, each with why: another rule's, or
+    replaced by the field given beside it. A field at its default is taken as not given: the rule decides the same,
+    and a rule's dump holds every field."""
+    fields = SmoothingConfig.model_fields
+    method = rule.get("method", fields["method"].default)
+    given = [name for name in RULE_OF if name in rule and rule[name] != fields[name].default]
+    ignored = {}
+    for name in given:
+        if RULE_OF[name] != method:
+            ignored[name] = f"applies to --smoothing {RULE_OF[name]}, not {method}"
+        elif REPLACED_BY.get(name) in given:
+            ignored[name] = f"replaced by --{REPLACED_BY[name].replace('_', '-')}; give one of the two"
+    return ignored
 
 
 class LiveOptions(Strict):

@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import pytest
 from helpers import Cli
+from hypothesis import given
+from hypothesis import strategies as st
 
 from handover_cli.config import EvalConfig, FinetuneConfig, LiveOptions, SmoothingConfig, TrainConfig, build
 from handover_cli.errors import ConfigError
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
+from handover_cli.schemas import RunConfig
 from handover_cli.stages import evaluate as evaluate_stage
 
 
@@ -223,3 +226,93 @@ def test_an_artifact_from_before_decisions_decides_per_frame():
 def test_live_options_read_the_preview_port_by_its_old_name():
     assert LiveOptions(preview_port=8080) == LiveOptions(preview=8080)
     assert LiveOptions.model_validate({"preview_port": 0}).preview == 0
+
+
+# --- a rule takes its own options only ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "options,line",
+    [
+        (["--smoothing", "hysteresis", "--ema-tau", "1"], "--ema-tau 1.0: applies to --smoothing ema, not hysteresis"),
+        (
+            ["--smoothing", "ema", "--min-duration", "1"],
+            "--min-duration 1.0: applies to --smoothing hysteresis, not ema",
+        ),
+        (["--smoothing", "none", "--ema-tau", "1"], "--ema-tau 1.0: applies to --smoothing ema, not none"),
+        (
+            ["--smoothing", "ema", "--ema-alpha", "0.3", "--ema-tau", "1"],
+            "--ema-alpha 0.3: replaced by --ema-tau; give one of the two",
+        ),
+        (
+            ["--smoothing", "hysteresis", "--min-frames", "5", "--min-duration", "1"],
+            "--min-frames 5: replaced by --min-duration; give one of the two",
+        ),
+        # without --smoothing, or with auto (train chooses among its own candidates), a rule's option is refused
+        (
+            ["--min-frames", "5", "--min-duration", "1"],
+            "--min-frames: shapes a rule; give --smoothing ema or hysteresis",
+        ),
+        (["--smoothing", "auto", "--ema-tau", "1"], "--ema-tau: shapes a rule; give --smoothing ema or hysteresis"),
+    ],
+)
+def test_train_refuses_an_option_its_rule_would_drop(cli, tmp_path, options, line):
+    result = cli("train", tmp_path / "f.json", "-o", tmp_path / "run", *options)
+    assert (result.exit_code, result.stderr) == (1, f"error: {line}\n")
+
+
+@pytest.mark.parametrize(
+    "command,options,line",
+    [
+        (
+            ["predict", "{tmp}/f.json", "-m", "{tmp}/run"],
+            ["--smoothing", "hysteresis", "--ema-tau", "1"],
+            "--ema-tau 1.0: applies to --smoothing ema, not hysteresis",
+        ),
+        (
+            ["predict", "{tmp}/f.json", "-m", "{tmp}/run", "--camera", "0"],
+            ["--smoothing", "none", "--on", "0.7"],
+            "--on 0.7: applies to --smoothing hysteresis, not none",
+        ),
+        (
+            ["eval", "{tmp}/f.json", "-o", "{tmp}/run"],
+            ["--smoothing", "ema", "--ema-alpha", "0.3", "--ema-tau", "1"],
+            "--ema-alpha 0.3: replaced by --ema-tau; give one of the two",
+        ),
+    ],
+)
+def test_predict_live_and_eval_refuse_an_option_their_rule_would_drop(cli, tmp_path, command, options, line):
+    result = cli(*(arg.format(tmp=tmp_path) for arg in command), *options)
+    assert (result.exit_code, result.stderr) == (1, f"error: {line}\n")
+
+
+def test_a_rule_from_python_takes_its_own_options_only():
+    with pytest.raises(ConfigError) as caught:
+        build(SmoothingConfig, method="hysteresis", on=0.7, ema_alpha=0.3)
+    assert str(caught.value) == "ema_alpha 0.3: applies to --smoothing ema, not hysteresis"
+    # an option at its default changes nothing, so a rule's own dump (every field) reads back as the rule
+    assert SmoothingConfig(method="hysteresis", ema_alpha=0.5, min_frames=3, min_duration=1.0).min_duration == 1.0
+
+
+@given(
+    st.sampled_from(["none", "ema", "hysteresis"]),
+    st.floats(0.01, 1.0),
+    st.none() | st.floats(0.01, 600.0),
+    st.integers(1, 50),
+    st.none() | st.floats(0.0, 600.0),
+)
+def test_every_rule_reads_back_from_its_dump(method, alpha, tau, frames, duration):
+    ema = {"ema_alpha": alpha} if tau is None else {"ema_tau": tau}
+    hysteresis = {"min_frames": frames} if duration is None else {"min_duration": duration}
+    rule = SmoothingConfig(method=method, **{"ema": ema, "hysteresis": hysteresis, "none": {}}[method])
+    assert SmoothingConfig.model_validate(rule.model_dump()) == rule
+    assert SmoothingConfig.model_validate_json(rule.model_dump_json()) == rule
+
+
+def test_a_stored_rule_with_options_it_ignored_still_loads_as_it_decided():
+    # written before a rule took its own options only: the options it ignored then are dropped on load
+    stored = TrainConfig(method="logreg", smoothing=SmoothingConfig(method="hysteresis", min_duration=1.0)).model_dump()
+    stored["smoothing"].update(ema_tau=1.0, ema_alpha=0.3, min_frames=5)
+    run = RunConfig.model_validate({"train": stored})
+    assert run.train.smoothing == SmoothingConfig(method="hysteresis", min_duration=1.0)
+    assert TrainConfig.stored(stored).smoothing == run.train.smoothing
