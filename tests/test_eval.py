@@ -276,3 +276,29 @@ def test_method_all_covers_every_registered_feature_method(store_path, tmp_path)
         "normalised",
     ]
     assert "mlp" in METHODS and "mlp" not in IMAGE_METHODS
+
+
+QUICK = ["--method", "logreg", "--splits", "2", "--window", "1", "--smoothing", "none"]
+
+
+def test_eval_refuses_an_output_folder_holding_a_model(cli, store_path, tmp_path):
+    run = tmp_path / "run"
+    assert (
+        cli("train", store_path, "-o", run, "--method", "logreg", "--window", "1", "--smoothing", "none").exit_code == 0
+    )
+    trained = (run / "metrics.json").read_text()
+    result = cli("eval", store_path, "-o", run, *QUICK)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {run}: holds `handover train`'s model.pt; give eval another -o folder\n",
+    )
+    assert (run / "metrics.json").read_text() == trained
+
+
+def test_eval_by_stream_never_reads_its_output_folder_as_a_model(cli, store_path, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "config.json").write_text("{")  # not a run config: eval's folds are no run folder's
+    result = cli("eval", store_path, "-o", out, "--split-by", "stream", *QUICK)
+    assert result.exit_code == 0, result.stderr
+    assert json.loads((out / "metrics.json").read_text())["kind"] == "metrics"

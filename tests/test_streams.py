@@ -95,7 +95,7 @@ def test_stream_streams_are_classified_as_predict_classifies_them(tmp_path, cli)
     train(path, tmp_path / "run", make_config(window=3), QUIET)
     predictor = load_predictor(tmp_path / "run")
     records = [r for r in FeatureStore.model_validate_json(path.read_text()).frames if r.video_name < "video04"]
-    outcomes, traces = fold_streams(predictor, records, 0, 0, tmp_path / "run")
+    outcomes, traces = fold_streams(predictor, records, 0, 0)
     assert [o.videos for o in outcomes] == [
         ["video00", "video01"], ["video00", "video03"], ["video02", "video01"], ["video02", "video03"],
         ["video01", "video00"], ["video01", "video02"], ["video03", "video00"], ["video03", "video02"],

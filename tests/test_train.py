@@ -342,3 +342,19 @@ def test_a_checkpoint_from_before_decisions_still_loads_per_frame(tmp_path):
     loaded = load_predictor(tmp_path / "run")
     assert (loaded.config.window, loaded.config.smoothing) == (1, None)
     np.testing.assert_array_equal(loaded.predict_proba(frames), predictor.predict_proba(frames))
+
+
+def test_train_refuses_an_output_folder_holding_eval_results(cli, store_path, tmp_path):
+    quick = ["--method", "logreg", "--window", "1", "--smoothing", "none"]
+    out = tmp_path / "out"
+    assert cli("eval", store_path, "-o", out, "--splits", "2", *quick).exit_code == 0
+    evaluated = (out / "metrics.json").read_text()
+    result = cli("train", store_path, "-o", out, *quick)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {out}: holds `handover eval`'s splits.json; give train another -o folder\n",
+    )
+    assert (out / "metrics.json").read_text() == evaluated
+    # a run folder of train's own is trained again
+    assert cli("train", store_path, "-o", tmp_path / "run", *quick).exit_code == 0
+    assert cli("train", store_path, "-o", tmp_path / "run", *quick).exit_code == 0

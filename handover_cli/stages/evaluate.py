@@ -52,7 +52,7 @@ from handover_cli.schemas import (
 )
 from handover_cli.stages.evaluate_folds import BY_VIDEO, Plan, check_jobs, run_folds
 from handover_cli.stages.evaluate_streams import Trace, draw_streams, real_changes_line, stream_table
-from handover_cli.stages.train import usable_frames
+from handover_cli.stages.train import check_run_folder, usable_frames
 
 PROTOCOLS = ("frame", "video")
 SPLIT_BY = ("frame", "video", "paper", "both", "stream")
@@ -147,6 +147,7 @@ def evaluate(
     check_split_options(1 if n_splits == "loo" else n_splits, test_fraction)
     check_frame_rate(frame_rate)
     check_jobs(n_jobs)
+    check_run_folder(out_dir, "eval")
     _, records, excluded = usable_frames(store_path, reporter, frame_rate)
     by_key = {record.key: record for record in records}
 
@@ -179,7 +180,7 @@ def evaluate(
     for protocol, splits in plan.items():
         jobs = [Job(config) for config in configs]
         folder = ensure_dir(out_dir / protocol if len(plan) > 1 else out_dir)
-        _run(jobs, Plan(configs, splits, by_key, store_path, folder), n_jobs, reporter)
+        _run(jobs, Plan(configs, splits, by_key, store_path), n_jobs, reporter)
         meta = ArtifactMeta(config={**settings, "split_by": protocol}, inputs=list(inputs))
         metrics = _write(folder, splits, jobs, meta)
         reporter.print(_table(metrics, jobs, folder))

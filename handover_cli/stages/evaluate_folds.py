@@ -51,7 +51,6 @@ class Plan:
     splits: SplitsFile
     by_key: dict[str, FrameRecord]
     store_path: Path
-    folder: Path
 
 
 def available_cpus() -> int:
@@ -112,7 +111,7 @@ def fit_fold(plan: Plan, job: int, index: int) -> Fold:
         raise InputError(f"{splits.split_by} split {split.index}, {name}: {err}") from err
     streams, traces = [], []
     if splits.split_by == "stream":
-        streams, traces = fold_streams(predictor, test, split.index, splits.seed, plan.folder)
+        streams, traces = fold_streams(predictor, test, split.index, splits.seed)
     return Fold(
         probabilities=_test_probabilities(predictor, test, splits.split_by),
         fitted=predictor.config,

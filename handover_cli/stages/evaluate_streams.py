@@ -37,11 +37,11 @@ class Trace:
     ends: list[int] = field(default_factory=list)
 
 
-def classify_stream(predictor, records: Sequence[FrameRecord], sources: Sequence[str], model: Path) -> Trace:
+def classify_stream(predictor, records: Sequence[FrameRecord], sources: Sequence[str]) -> Trace:
     """`records` (one stream, in order) through a fresh `PredictSession` with the model's own window and rule;
     the lines it writes read back."""
     out = io.StringIO()
-    config = PredictConfig(model=model, events=True, features=False)
+    config = PredictConfig(model=None, events=True, features=False)
     session = PredictSession(predictor, config, out, None)
     session.run(records, None, [None] * len(records), from_video=True)
     trace = Trace(records[0].video_name, list(sources), [r.time_s for r in records], [int(r.label) for r in records])
@@ -56,7 +56,7 @@ def classify_stream(predictor, records: Sequence[FrameRecord], sources: Sequence
 
 
 def fold_streams(
-    predictor, test: Sequence[FrameRecord], split: int, seed: int, model: Path
+    predictor, test: Sequence[FrameRecord], split: int, seed: int
 ) -> tuple[list[StreamOutcome], list[Trace]]:
     """Every stream of one fold's test videos (`plan_streams`), classified and judged."""
     videos: dict[str, list[FrameRecord]] = defaultdict(list)
@@ -69,7 +69,7 @@ def fold_streams(
     for index, names in enumerate(plan_streams(kinds, seed + split)):
         records = splice([videos[name] for name in names], f"split{split}-stream{index}")
         sources = [name for name in names for _ in videos[name]]
-        trace = classify_stream(predictor, records, sources, model)
+        trace = classify_stream(predictor, records, sources)
         outcomes.append(
             stream_outcome(trace.name, split, sources, trace.times, trace.labels, trace.decisions, trace.starts)
         )

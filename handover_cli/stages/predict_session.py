@@ -46,9 +46,10 @@ MAX_VIDEOS = 256
 class PredictConfig:
     """Everything `predict` needs besides its inputs. `smoothing` replaces the model's decision rule (None: the
     model's, per frame for a model without one); its threshold is replaced by the model's. `events=None` means: on
-    for video inputs and whenever smoothing is given. Frames without a time get frame / `frame_rate`."""
+    for video inputs and whenever smoothing is given. Frames without a time get frame / `frame_rate`. `model` None: a
+    model fitted in this process (eval's folds), with no run folder to read its object classes and profile from."""
 
-    model: Path
+    model: Path | None
     output: Path | None = None
     annotate: Path | None = None
     smoothing: SmoothingConfig | None = None
@@ -170,12 +171,13 @@ class PredictSession:
 
     def __init__(self, predictor: Predictor, config: PredictConfig, out: TextIO, annotator: Annotator | None):
         self.predictor = predictor
-        self.trained_classes = trained_object_classes(config.model)
+        run = config.model
+        self.trained_classes = trained_object_classes(run) if run is not None else []
         self.given_smoothing = config.smoothing is not None
         rule = config.smoothing if config.smoothing is not None else model_rule(predictor.config)
         self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})
         self.frame_rate = config.frame_rate
-        self.trained_profile = trained_profile(config.model)
+        self.trained_profile = trained_profile(run) if run is not None else None
         self.features = config.features
         self.events = config.events
         self.out = out

@@ -11,11 +11,11 @@ from pathlib import Path
 from rich.table import Table
 
 from handover_cli.console import Reporter
-from handover_cli.errors import InputError
+from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
 from handover_cli.learning.inputs import link_videos
-from handover_cli.learning.methods import METHODS, Predictor
+from handover_cli.learning.methods import CHECKPOINT, METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
 from handover_cli.learning.streams import seconds_text
 from handover_cli.learning.temporal import describe
@@ -33,6 +33,17 @@ from handover_cli.schemas import (
     TrainMetrics,
     input_file,
 )
+
+# The file that marks a folder as each command's output: a folder holding one is refused as the other's -o, whose
+# metrics.json would replace its own.
+RUN_MARKS = {"train": CHECKPOINT, "eval": "splits.json"}
+
+
+def check_run_folder(out_dir: Path, command: str) -> None:
+    """Refuse an -o folder that holds another command's output (a folder of the command's own is written again)."""
+    for other, mark in RUN_MARKS.items():
+        if other != command and (out_dir / mark).exists():
+            raise OutputError(f"{out_dir}: holds `handover {other}`'s {mark}; give {command} another -o folder")
 
 
 def usable_frames(
@@ -84,6 +95,7 @@ def train(
     store_path: Path, out_dir: Path, config: TrainConfig, reporter: Reporter, frame_rate: float = DEFAULT_FRAME_RATE
 ) -> TrainMetrics:
     store_path, out_dir = Path(store_path), Path(out_dir)
+    check_run_folder(out_dir, "train")
     store, records, excluded = usable_frames(store_path, reporter, frame_rate)
     ensure_dir(out_dir)
     predictor = fit_method(records, config, store_path, reporter)
