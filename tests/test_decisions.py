@@ -52,7 +52,7 @@ def test_a_candidate_is_judged_as_predict_decides(tmp_path):
     parts = [[r for r in frames if r.video_name == name] for name in ("video02", "video01", "video04")]
     stream = splice(parts, "s")
     sources = [r.video_name for part in parts for r in part]
-    session = classify_stream(predictor, [r.model_copy() for r in stream], sources, tmp_path / "run")
+    session = classify_stream(predictor, [r.model_copy() for r in stream], sources)
     # the choice's path: per-frame probabilities, then the functions predict applies
     link_videos(stream)
     base = predictor.base.predict_proba(stream)
@@ -178,6 +178,26 @@ def test_a_store_without_times_is_timed_by_the_frame_rate_it_is_told(cli, tmp_pa
     # synthetic frames are 5 apart: at 10 frames a second, 0.5 s
     first = streams["streams"][0]
     assert first["duration_s"] == pytest.approx(0.5 * first["n_frames"])
+
+
+def test_a_choice_no_inner_fold_can_make_says_why(cli, tmp_path):
+    # four videos, one with handovers: the inner fold holding it out trains on one class
+    store = synthetic_store(4, 40)
+    frames = [
+        record.model_copy(update={"label": 0}) if record.video_name != "video00" else record for record in store.frames
+    ]
+    path = write_store(store.model_copy(update={"frames": frames}), tmp_path / "feats.json")
+    result = cli("train", path, "-o", tmp_path / "run")
+    assert result.exit_code == 0, result.stderr
+    assert result.stderr.splitlines()[-1] == (
+        "decision: window 1, per frame (inner fold 1 of 4 could not be fitted: the training frames hold one class only "
+        "(after the no-object rule); label both classes)"
+    )
+    two = write_store(synthetic_store(2, 20), tmp_path / "two.json")
+    result = cli("train", two, "-o", tmp_path / "run2")
+    assert (
+        result.stderr.splitlines()[-1] == "decision: window 1, per frame (too few training videos to choose on streams)"
+    )
 
 
 def test_a_bad_frame_rate_is_one_line(cli, tmp_path):

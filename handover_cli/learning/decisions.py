@@ -33,6 +33,7 @@ from handover_cli.schemas import DecisionChoice, FrameRecord, StreamOutcome, Str
 INNER_FOLDS = 5
 # Fewer training videos than this: too few to hold whole videos out; the default decision is per frame.
 MIN_VIDEOS = 3
+TOO_FEW_VIDEOS = "too few training videos to choose on streams"
 
 # The candidates: windows in seconds (1 = the frame alone), and decision rules. Windows up to 5 s, a threshold of
 # 0.9 and holds up to 1.5 s let the choice buy fewer false starts with the onset the latency budget leaves.
@@ -76,6 +77,11 @@ def event_cost(summary: StreamSummary) -> float:
     return false_alarms_per_minute(summary) + misses / MISS_UNIT + late + ONSET_TIE_BREAK * onset
 
 
+class NoInnerStreams(Exception):
+    """Why no inner stream can be made (the decision stays per frame): too few videos, or an inner fold that cannot
+    be fitted."""
+
+
 @dataclass
 class InnerStream:
     """A stream of held-out training videos, linked, with each frame's out-of-fold probability."""
@@ -103,18 +109,19 @@ class InnerStream:
 def inner_streams(
     records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path
 ) -> list[InnerStream]:
-    """The streams of every inner fold's held-out videos; [] when there are too few videos, or a training part
-    holds one class only."""
+    """The streams of every inner fold's held-out videos (one or more); raises NoInnerStreams when there are too few
+    videos, or a fold's fit fails (its training part holds one class only, say)."""
     if n_videos(records) < MIN_VIDEOS:
-        return []
+        raise NoInnerStreams(TOO_FEW_VIDEOS)
     by_key = {record.key: record for record in records}
     per_frame = config.model_copy(update={"window": 1, "smoothing": None})
     streams: list[InnerStream] = []
-    for split in video_splits(records, min(INNER_FOLDS, n_videos(records)), config.seed):
+    folds = min(INNER_FOLDS, n_videos(records))
+    for split in video_splits(records, folds, config.seed):
         try:
             model = fit([by_key[key] for key in split.train], per_frame, store_dir, QUIET)
-        except InputError:
-            return []
+        except InputError as err:
+            raise NoInnerStreams(f"inner fold {split.index} of {folds} could not be fitted: {err}") from err
         videos: dict[str, list[FrameRecord]] = defaultdict(list)
         for key in split.test:
             videos[by_key[key].video_name].append(by_key[key])
@@ -157,15 +164,21 @@ def choose_decision(
     records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path
 ) -> DecisionChoice:
     """The window (when "auto") and rule (when "auto") of the lowest event cost on inner streams; per frame when
-    no inner stream can be made."""
+    no inner stream can be made, saying why."""
     windows = WINDOWS if config.window == "auto" else (config.window,)
     given = config.smoothing if isinstance(config.smoothing, SmoothingConfig) else SmoothingConfig()
     rules = RULES if config.smoothing == "auto" else (given,)
     rules = tuple(rule.model_copy(update={"threshold": config.threshold}) for rule in rules)
-    streams = inner_streams(records, config, fit, store_dir)
-    if not streams:
+    try:
+        streams = inner_streams(records, config, fit, store_dir)
+    except NoInnerStreams as err:
         return DecisionChoice(
-            window=windows[0], smoothing=rules[0], latency_budget_s=LATENCY_BUDGET_S, candidates=0, cost=None
+            window=windows[0],
+            smoothing=rules[0],
+            latency_budget_s=LATENCY_BUDGET_S,
+            candidates=0,
+            cost=None,
+            unchosen=str(err),
         )
     best: tuple[float, int | str, SmoothingConfig, StreamSummary] | None = None
     for window in windows:

@@ -210,9 +210,12 @@ class DecisionChoice(Strict):
     window: int | str
     smoothing: SmoothingConfig
     latency_budget_s: float = Field(description="the median onset the choice allowed before it cost more")
-    candidates: int = Field(description="window x rule candidates judged; 0: too few videos to choose, per frame")
+    candidates: int = Field(description="window x rule candidates judged; 0: none could be (`unchosen`), per frame")
     cost: float | None = Field(description="the chosen candidate's event cost; None when nothing was judged")
     inner: StreamSummary | None = Field(default=None, description="the chosen candidate on the inner streams")
+    unchosen: str | None = Field(
+        default=None, description="why no candidate was judged (too few videos, an inner fold not fitted); None else"
+    )
 
 
 class TrainMetrics(Artifact):

@@ -14,6 +14,7 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
+from handover_cli.learning.decisions import TOO_FEW_VIDEOS
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import CHECKPOINT, METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
@@ -152,7 +153,7 @@ def decision_line(choice: DecisionChoice) -> str:
     rule = f"decision: window {choice.window}, {describe(choice.smoothing)}"
     inner = choice.inner
     if inner is None:
-        return f"{rule} (too few training videos to choose on streams)"
+        return f"{rule} ({choice.unchosen or TOO_FEW_VIDEOS})"  # an older metrics.json says no why
     return (
         f"{rule}; chosen of {choice.candidates} on {inner.n_streams} streams of training videos (latency budget "
         f"{choice.latency_budget_s:g} s): median onset {seconds_text(inner.onset.median_s)} "
