@@ -31,9 +31,13 @@ class ConfigError(InputError):
         self.field, self.problem, self.value = field, problem, value
         super().__init__(self.line(field))
 
-    def line(self, name: str) -> str:
-        value = "" if self.value is NO_VALUE else f" {self.value!r}"
-        return f"{name}{value}: {self.problem}"
+    def line(self, name: str, typed: str | None = None) -> str:
+        """`name value: problem`; a number as `typed` on the command line when given (`1000001`, not the float
+        `1000001.0`), a string quoted."""
+        if self.value is NO_VALUE:
+            return f"{name}: {self.problem}"
+        shown = typed if typed is not None and not isinstance(self.value, str) else repr(self.value)
+        return f"{name} {shown}: {self.problem}"
 
 
 class OutputError(HandoverError):

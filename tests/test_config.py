@@ -53,7 +53,7 @@ def test_a_cross_field_check_names_the_later_field():
     "args,line",
     [
         (["train", "{tmp}/f.json", "-o", "{tmp}", "--batch-size", "0"], "--batch-size 0: must be 1 to 1000000"),
-        (["train", "{tmp}/f.json", "-o", "{tmp}", "--val-fraction", "1"], "--val-fraction 1.0: must be in [0, 1)"),
+        (["train", "{tmp}/f.json", "-o", "{tmp}", "--val-fraction", "1"], "--val-fraction 1: must be in [0, 1)"),
         (
             ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "median"],
             "--smoothing 'median': must be 'none', 'ema' or 'hysteresis'",
@@ -68,7 +68,7 @@ def test_a_cross_field_check_names_the_later_field():
         ),
         (
             ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "hysteresis", "--min-duration", "-1"],
-            "--min-duration -1.0: must be in [0, 600]",
+            "--min-duration -1: must be in [0, 600]",
         ),
         (["train", "{tmp}", "-o", "{tmp}", "--on", "0.7"], "--on: shapes a rule; give --smoothing ema or hysteresis"),
         (

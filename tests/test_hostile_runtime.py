@@ -221,7 +221,7 @@ def test_a_whole_video_source_still_ends_normally(live_source, tmp_path):
 @pytest.mark.parametrize(
     "options,line",
     [
-        (("--camera", "0", "--stall-timeout", "1e308"), "error: --stall-timeout 1e+308: must be in (0, 86400]"),
+        (("--camera", "0", "--stall-timeout", "1e308"), "error: --stall-timeout 1e308: must be in (0, 86400]"),
         (
             ("--camera", "99999999999999999999"),
             "error: --camera 99999999999999999999: must be a camera index, 0 to 2147483647",
@@ -476,7 +476,7 @@ DIGITS = "9" * 5000  # more than int() converts
             ("eval", "{feats}", "-o", "{tmp}", "--splits", "-99999999999999"),
             "--splits -99999999999999: must be at least 1",
         ),
-        (("train", "{feats}", "-o", "{tmp}", "--weight-decay", "1e308"), "--weight-decay 1e+308: must be in [0, 1000]"),
+        (("train", "{feats}", "-o", "{tmp}", "--weight-decay", "1e308"), "--weight-decay 1e308: must be in [0, 1000]"),
     ],
     ids="window hidden window-5000-digits hidden-5000-digits splits splits-huge splits-negative weight-decay".split(),
 )

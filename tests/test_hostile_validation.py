@@ -355,14 +355,14 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
         (["train", "{tmp}/f.json", "-o", "{tmp}", "--epochs", "10000000"], "--epochs 10000000: must be 1 to 1000000"),
         (
             ["train", "{tmp}/f.json", "-o", "{tmp}", "--hidden", "100000"],
-            "--hidden [100000]: layer sizes are at most 65536",
+            "--hidden 100000: layer sizes are at most 65536",
         ),
         (["eval", "{tmp}/f.json", "-o", "{tmp}", "--splits", "100000"], "--splits 100000: must be at most 1000"),
         (
             ["eval", "{tmp}/f.json", "-o", "{tmp}", "--test-fraction", "nan"],
             "--test-fraction nan: must be between 0 and 1",
         ),
-        (["eval", "{tmp}/f.json", "-o", "{tmp}", "--lr", "-1"], "--lr -1.0: must be positive"),
+        (["eval", "{tmp}/f.json", "-o", "{tmp}", "--lr", "-1"], "--lr -1: must be positive"),
         (
             ["label", "{tmp}/f.json", "--serve", "--port", "70000"],
             "--port 70000: must be 0 to 65535 (0 picks a free one)",

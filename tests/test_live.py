@@ -279,7 +279,7 @@ def test_live_options_are_checked_up_front_in_one_line(cli, tmp_path):
     cases = {
         ("--max-latency", "1"): "error: --max-latency: only for live input; add --camera N or --source URL\n",
         ("--camera", "0", "--source", "a.mp4"): "error: --camera and --source: give one live source, not both\n",
-        ("--camera", "0", "--max-latency", "0"): "error: --max-latency 0.0: must be positive\n",
+        ("--camera", "0", "--max-latency", "0"): "error: --max-latency 0: must be positive\n",
         ("--camera", "0", "--profile", "turbo"): (
             "error: --profile turbo: unknown profile; choose one of accurate, fast, realtime\n"
         ),

@@ -219,7 +219,7 @@ def other_version(tmp_path):
         (
             lambda tmp: write(tmp, synthetic_store(2, 10)),
             ["--lr", "0"],
-            "error: --lr 0.0: must be positive",
+            "error: --lr 0: must be positive",
         ),
         (
             lambda tmp: write(tmp, synthetic_store(2, 10)),

@@ -7,7 +7,6 @@ exit code; `--debug` shows the traceback instead.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from typing import Annotated
 
@@ -18,10 +17,21 @@ from handover_cli import __version__
 from handover_cli.console import Reporter
 from handover_cli.errors import ConfigError, HandoverError
 
+# ctx.meta key: each option's text as the user typed it, by parameter name, for its error line (`Command`).
+TYPED = "handover.typed"
+
 
 class _Argument(TyperArgument):
     def display_type_rich(self, ctx) -> str | None:
         return None  # its metavar names it; typer would add the Python type (`<list[Path]>`)
+
+
+class _Option(TyperOption):
+    def process_value(self, ctx, value):
+        # The text as typed: once converted, `1000001` is the float 1000001.0.
+        if isinstance(value, str) and ctx.get_parameter_source(self.name).name == "COMMANDLINE":
+            ctx.meta.setdefault(TYPED, {})[self.name] = value
+        return super().process_value(ctx, value)
 
 
 class _Flag(TyperOption):
@@ -30,20 +40,43 @@ class _Flag(TyperOption):
 
 
 class _Metavars:
-    """Help that shows each value by its metavar only, never by typer's name for its Python type."""
+    """Help that shows each value by its metavar only, never by typer's name for its Python type; each option
+    keeps the text it was typed as (`_Option`)."""
 
     def get_params(self, ctx):
         params = super().get_params(ctx)
         for param in params:
             if isinstance(param, TyperArgument):
                 param.__class__ = _Argument
-            elif isinstance(param, TyperOption) and (param.is_flag or param.is_bool_flag):
-                param.__class__ = _Flag
+            elif isinstance(param, TyperOption):
+                param.__class__ = _Flag if param.is_flag or param.is_bool_flag else _Option
         return params
 
 
 class Command(_Metavars, TyperCommand):
-    pass
+    """A command under the one error guard: a user-caused error is one line on stderr and an exit code."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except ConfigError as err:
+            if _state["debug"]:
+                raise
+            fail(err.line(flag_of(err.field), ctx.meta.get(TYPED, {}).get(err.field)))
+        except HandoverError as err:
+            if _state["debug"]:
+                raise
+            for line in str(err).splitlines() or [type(err).__name__]:
+                typer.echo(f"error: {line}", err=True)
+            raise typer.Exit(err.exit_code) from None
+        except OSError as err:
+            if _state["debug"]:
+                raise
+            where = f"{err.filename}: " if err.filename else ""
+            fail(f"{where}{err.strerror or err}; check the path and its permissions")
+        except KeyboardInterrupt:
+            typer.echo("interrupted", err=True)
+            raise typer.Exit(130) from None
 
 
 class Group(_Metavars, TyperGroup):
@@ -77,42 +110,14 @@ def flag_of(field: str) -> str:
     return "--" + field.replace("_", "-")
 
 
-def _guarded(func: Callable) -> Callable:
-    @functools.wraps(func)
-    def wrapper(*args, **kwargs):
-        try:
-            return func(*args, **kwargs)
-        except ConfigError as err:
-            if _state["debug"]:
-                raise
-            fail(err.line(flag_of(err.field)))
-        except HandoverError as err:
-            if _state["debug"]:
-                raise
-            for line in str(err).splitlines() or [type(err).__name__]:
-                typer.echo(f"error: {line}", err=True)
-            raise typer.Exit(err.exit_code) from None
-        except OSError as err:
-            if _state["debug"]:
-                raise
-            where = f"{err.filename}: " if err.filename else ""
-            fail(f"{where}{err.strerror or err}; check the path and its permissions")
-        except KeyboardInterrupt:
-            typer.echo("interrupted", err=True)
-            raise typer.Exit(130) from None
-
-    return wrapper
-
-
 def command(name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app) -> Callable:
     """Register one implementation under its short name and each long alias (help shows the alias)."""
 
     def register(func: Callable) -> Callable:
-        guarded = _guarded(func)
         summary = (func.__doc__ or "").strip().splitlines()[0] if func.__doc__ else ""
-        target.command(name, help=func.__doc__, cls=Command)(guarded)
+        target.command(name, help=func.__doc__, cls=Command)(func)
         for alias in aliases:
-            target.command(alias, help=f"Alias of [bold]{name}[/bold]. {summary}", cls=Command)(guarded)
+            target.command(alias, help=f"Alias of [bold]{name}[/bold]. {summary}", cls=Command)(func)
         return func
 
     return register
