@@ -6,6 +6,8 @@ from __future__ import annotations
 import hashlib
 import http.client
 import json
+import socket
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -16,7 +18,7 @@ from pathlib import Path
 from rich.table import Table
 
 from handover_cli.console import QUIET, Reporter
-from handover_cli.errors import HandoverError, InputError, first_line
+from handover_cli.errors import ConfigError, HandoverError, InputError, first_line
 from handover_cli.io.store import atomic_open, sha256_file
 
 DEFAULT_ROOT = Path("datasets")
@@ -156,6 +158,102 @@ def _unreachable(item: DatasetSpec, source: str, path: Path, err: BaseException)
     )
 
 
+class _Clock:
+    """One fetch's `--deadline`, over every connection it opens (each redirect's too). urllib's timeout bounds
+    each wait for the server, so a server that sends a byte now and then never trips it: when the time is up,
+    the clock shuts its connections down, which ends whatever read is waiting on one."""
+
+    def __init__(self, seconds: float):
+        self.seconds, self._ends = seconds, time.monotonic() + seconds
+        self._lock, self._cut, self._sockets = threading.Lock(), False, []
+        self._timer = threading.Timer(seconds, self._cut_all)
+        self._timer.daemon = True
+
+    def __enter__(self) -> _Clock:
+        self._timer.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._timer.cancel()
+        with self._lock:
+            for sock in self._sockets:
+                sock.close()
+            self._sockets.clear()
+
+    @property
+    def expired(self) -> bool:
+        return time.monotonic() >= self._ends
+
+    def left(self) -> float:
+        """The seconds still to go; a TimeoutError when there are none."""
+        left = self._ends - time.monotonic()
+        if left <= 0:
+            raise TimeoutError("the --deadline has passed")
+        return left
+
+    def watch(self, sock: socket.socket) -> None:
+        # A duplicate, so the clock can shut the connection down (for every descriptor of it, the TLS layer's
+        # too) without racing the connection's own close.
+        with self._lock:
+            self._sockets.append(sock.dup())
+            if self._cut:
+                _shut(self._sockets[-1])
+
+    def _cut_all(self) -> None:
+        with self._lock:
+            self._cut = True
+            for sock in self._sockets:
+                _shut(sock)
+
+
+def _shut(sock: socket.socket) -> None:
+    try:
+        sock.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass  # the server has closed it already
+
+
+class _Timed(http.client.HTTPConnection):
+    """A connection on a `_Clock`: connecting waits at most the time left, and the clock can cut it."""
+
+    clock: _Clock
+
+    def connect(self) -> None:
+        self.timeout = min(self.timeout, self.clock.left())
+        super().connect()
+        self.clock.watch(self.sock)
+
+
+class _TimedTLS(http.client.HTTPSConnection, _Timed):
+    """HTTPS over `_Timed.connect`, so the clock watches the socket before the TLS handshake runs on it."""
+
+
+class _OnClock:
+    """A urllib handler whose connections are on `clock`."""
+
+    def __init__(self, clock: _Clock):
+        super().__init__()
+        self.clock = clock
+
+    def do_open(self, http_class, req, **http_conn_args):
+        timed = _TimedTLS if issubclass(http_class, http.client.HTTPSConnection) else _Timed
+
+        def connection(*args, **kwargs) -> _Timed:
+            made = timed(*args, **kwargs)
+            made.clock = self.clock
+            return made
+
+        return super().do_open(connection, req, **http_conn_args)
+
+
+class _HTTP(_OnClock, urllib.request.HTTPHandler):
+    pass
+
+
+class _HTTPS(_OnClock, urllib.request.HTTPSHandler):
+    pass
+
+
 def fetch(
     name: str,
     root: Path = DEFAULT_ROOT,
@@ -167,13 +265,13 @@ def fetch(
     """Download dataset `name` to `root/<name>/<file>` from `url` (default: its pinned URL), streamed into a temp
     file beside the target and hashed while written; only a file with the pinned size and sha256 is renamed
     into place. A file already there is checked, never overwritten. `timeout` bounds each wait for the server,
-    `deadline` the whole download (seconds)."""
+    `deadline` the whole download, from connecting through redirects to the last byte (seconds)."""
     item = spec(name)
     path = item.path(root)
     if url is not None and not url.strip():
         raise InputError("--url '': empty; give a mirror's URL, or leave --url out for the pinned one")
     if not 0 < deadline <= 10**6:
-        raise InputError(f"--deadline {deadline:g}: must be more than 0 and at most 1000000 seconds")
+        raise ConfigError("deadline", "must be more than 0 and at most 1000000 seconds", deadline)
     source = url or item.url
     if path.is_file():
         found = _check_present(item, path)
@@ -185,43 +283,46 @@ def fetch(
             )
         reporter.notice(f"{item.name}: already present at {path} (sha256 verified); nothing downloaded")
         return FetchResult(item.name, path, "present")
-    started = time.monotonic()
+    with _Clock(deadline) as clock:
+        _download(item, source, path, timeout, clock, reporter)
+    reporter.notice(f"{item.name}: written to {path} (sha256 verified)")
+    return FetchResult(item.name, path, "fetched")
+
+
+def _download(item: DatasetSpec, source: str, path: Path, timeout: float, clock: _Clock, reporter: Reporter) -> None:
+    def failed(err: BaseException, size: int | None = None) -> HandoverError:
+        if clock.expired:  # whatever broke, the clock cut it
+            done = "no answer within" if size is None else f"{size} of {item.size} bytes after"
+            err = ConnectionError(f"{done} the {clock.seconds:.15g} s --deadline")  # .15g: never 1e+06
+        return _unreachable(item, source, path, err)
+
     try:
-        response = urllib.request.urlopen(source, timeout=min(timeout, deadline))
+        response = urllib.request.build_opener(_HTTP(clock), _HTTPS(clock)).open(source, timeout=timeout)
     except ValueError as err:
         raise InputError(f"--url {source}: not a URL urllib can open ({err})") from err
     except (OSError, http.client.HTTPException) as err:
-        raise _unreachable(item, source, path, err) from err
+        raise failed(err) from err
     reporter.notice(f"{item.name}: downloading {source} to {path}")
     with response, atomic_open(path) as handle, reporter.progress(item.size, item.name, unit="bytes") as advance:
         digest, size = hashlib.sha256(), 0
         # One byte past the pinned size is enough to refuse, so a wrong URL cannot fill the disk.
         while size <= item.size:
-            if time.monotonic() - started > deadline:
-                raise _unreachable(
-                    item,
-                    source,
-                    path,
-                    ConnectionError(f"{size} of {item.size} bytes after the {deadline:g} s --deadline"),
-                )
             try:
-                # read1: whatever has arrived (at most CHUNK), so a slow server still moves the bar and the clock.
+                # read1: whatever has arrived (at most CHUNK), so a slow server still moves the bar.
                 block = response.read1(min(CHUNK, item.size + 1 - size))
             except (OSError, http.client.HTTPException) as err:
-                raise _unreachable(item, source, path, err) from err
+                raise failed(err, size) from err
             if not block:
                 break
             digest.update(block)
             handle.write(block)
             size += len(block)
             advance(len(block))
-        if size <= item.size and getattr(response, "length", None):  # announced bytes that never came
-            raise _unreachable(item, source, path, ConnectionError(f"connection closed after {size} bytes"))
+        if size <= item.size and (clock.expired or getattr(response, "length", None)):  # bytes that never came
+            raise failed(ConnectionError(f"connection closed after {size} bytes"), size)
         if size != item.size or digest.hexdigest() != item.sha256:
             found = f"more than {item.size} bytes" if size > item.size else _describe(size, digest.hexdigest())
             raise InputError(
                 f"{source}: not the pinned {item.name} file ({found}; expected {_describe(item.size, item.sha256)}); "
                 f"nothing was kept: check --url, or copy the right file to {path}"
             )
-    reporter.notice(f"{item.name}: written to {path} (sha256 verified)")
-    return FetchResult(item.name, path, "fetched")

@@ -6,9 +6,14 @@ from __future__ import annotations
 import hashlib
 import json
 import socket
+import threading
+import time
 from pathlib import Path
 
 import pytest
+from helpers import Cli
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from handover_cli import datasets
 from handover_cli.errors import HandoverError, InputError
@@ -231,3 +236,120 @@ def test_the_pinned_size_and_hash_match_the_shared_copy():
     if not shared.is_file():
         pytest.skip(f"{shared} is not present (shared datasets missing)")
     assert datasets.find_dataset("kwan2020", (SHARED_DATASETS,)) == shared
+
+
+# --- --deadline bounds the whole fetch: a server that answers slowly at any step is cut off at it ---------------
+
+DEADLINE_S = 0.5
+SLACK_S = 1.5  # the cut is at the deadline; the slack is for a loaded machine
+
+
+def _trickle_headers(handler) -> None:
+    """The status line and headers a byte every 0.05 s (about 3 s in all, then it stops by itself)."""
+    head = f"HTTP/1.0 200 OK\r\nContent-Length: {len(PAYLOAD)}\r\nX-Pad: {'.' * 20}\r\n\r\n".encode()
+    try:
+        for byte in head:
+            handler.wfile.write(bytes([byte]))
+            handler.wfile.flush()
+            time.sleep(0.05)
+    except (BrokenPipeError, ConnectionResetError):
+        pass  # cut off, as it should be
+
+
+def _slow_hop(handler) -> None:
+    """/hop/N waits 0.3 s, then redirects to /hop/N+1, nine times (about 3 s in all), then serves PAYLOAD."""
+    hop = int(handler.path.rsplit("/", 1)[1])
+    time.sleep(0.3)
+    try:
+        handler.send_response(302 if hop < 9 else 200)
+        if hop < 9:
+            handler.send_header("Location", f"/hop/{hop + 1}")
+        handler.send_header("Content-Length", "0" if hop < 9 else str(len(PAYLOAD)))
+        handler.end_headers()
+        if hop == 9:
+            handler.wfile.write(PAYLOAD)
+    except (BrokenPipeError, ConnectionResetError):
+        pass
+
+
+@pytest.mark.parametrize("answer", [_trickle_headers, _slow_hop], ids=["trickled-headers", "slow-redirects"])
+def test_the_deadline_cuts_off_headers_and_redirects_too(cli, pin_kwan2020, tmp_path, file_server, answer):
+    for hop in range(10):
+        file_server.answer(f"/hop/{hop}", answer)
+    url = file_server.url("/hop/0")
+    pin_kwan2020(PAYLOAD, url)
+    path = tmp_path / "kwan2020" / "post_processing.json"
+
+    started = time.monotonic()
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--deadline", str(DEADLINE_S))
+
+    assert time.monotonic() - started < DEADLINE_S + SLACK_S
+    assert (result.exit_code, result.stderr.splitlines()[-1]) == (
+        1,
+        f"error: cannot download kwan2020 from {url} (no answer within the 0.5 s --deadline); check the network, "
+        f"or download it elsewhere and copy it to {path}",
+    )
+    assert not path.exists()
+
+
+def test_a_deadline_above_the_bound_is_echoed_as_typed(cli, pin_kwan2020, tmp_path):
+    pin_kwan2020(PAYLOAD)
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--deadline", "1000001")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --deadline 1000001: must be more than 0 and at most 1000000 seconds\n",
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.one_of(st.floats(max_value=0), st.floats(min_value=1e6, exclude_min=True)),
+    st.sampled_from(["{!r}", "{:e}", "{:.3f}", "{:g}"]),
+)
+def test_any_out_of_bounds_deadline_is_echoed_as_typed(seconds, spelling):
+    typed = spelling.format(seconds)
+    assume(not 0 < float(typed) <= 10**6)  # `{:g}` rounds 1000000.5 into the bounds
+    result = Cli()("datasets", "fetch", "kwan2020", "--deadline", typed)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: --deadline {typed}: must be more than 0 and at most 1000000 seconds\n",
+    )
+
+
+@pytest.fixture
+def tls_trickle():
+    """A port that takes a TLS ClientHello, then sends a record header and its body a byte every 0.1 s (about
+    3 s in all): each byte comes well within a read timeout, the handshake never ends."""
+    server = socket.create_server(("127.0.0.1", 0))
+
+    def answer():
+        conn, _ = server.accept()
+        with conn:
+            conn.recv(4096)
+            try:
+                conn.sendall(b"\x16\x03\x03\x40\x00")
+                for _ in range(30):
+                    conn.sendall(b"\x00")
+                    time.sleep(0.1)
+            except OSError:
+                pass  # cut off, as it should be
+
+    thread = threading.Thread(target=answer, daemon=True)
+    thread.start()
+    yield server.getsockname()[1]
+    server.close()
+
+
+def test_the_deadline_cuts_off_a_tls_handshake(pin_kwan2020, tmp_path, tls_trickle):
+    pin_kwan2020(PAYLOAD)
+    url = f"https://127.0.0.1:{tls_trickle}/post_processing.json"
+
+    started = time.monotonic()
+    with pytest.raises(HandoverError) as raised:
+        datasets.fetch("kwan2020", tmp_path, url=url, deadline=DEADLINE_S)
+
+    assert time.monotonic() - started < DEADLINE_S + SLACK_S
+    assert str(raised.value) == (
+        f"cannot download kwan2020 from {url} (no answer within the 0.5 s --deadline); check the network, "
+        f"or download it elsewhere and copy it to {tmp_path / 'kwan2020' / 'post_processing.json'}"
+    )

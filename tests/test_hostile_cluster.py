@@ -248,7 +248,7 @@ def test_a_deadline_out_of_bounds_is_one_line(cli, pin_kwan2020, tmp_path, deadl
     result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--deadline", deadline)
     assert (result.exit_code, result.stderr) == (
         1,
-        f"error: --deadline {float(deadline):g}: must be more than 0 and at most 1000000 seconds\n",
+        f"error: --deadline {deadline}: must be more than 0 and at most 1000000 seconds\n",
     )
 
 
