@@ -129,14 +129,22 @@ def test_no_decodable_frame_is_an_error_and_writes_nothing(tmp_path):
     assert not sidecar_path(tmp_path / "feats.json").exists()
 
 
-def test_missing_weights_are_reported_first_all_at_once(tmp_path):
+def test_missing_weights_are_reported_all_at_once_before_any_model_loads(tmp_path):
+    frames = make_frames(tmp_path, shades=(10,))
     modules = fake_modules(missing=("a.pth is missing: copy it to /x/a.pth",))
     modules["headpose"].missing = ["h.pkl is missing: copy it to /y/h.pkl"]
     with pytest.raises(MissingWeightsError) as err:
-        extract([tmp_path / "does-not-exist"], tmp_path / "feats.json", CONFIG, modules=modules)
+        extract([frames], tmp_path / "feats.json", CONFIG, modules=modules)
     assert err.value.lines == ["a.pth is missing: copy it to /x/a.pth", "h.pkl is missing: copy it to /y/h.pkl"]
-    assert list(tmp_path.iterdir()) == []
+    assert not (tmp_path / "feats.json").exists()
     assert modules["object"].loaded is None
+
+
+def test_a_missing_input_is_reported_before_missing_weights(tmp_path, cli):
+    missing = tmp_path / "nope"  # and TORCH_HOME holds no weights (conftest)
+    result = cli("extract", missing, "-o", tmp_path / "x.json")
+    assert (result.exit_code, result.stderr) == (1, f"error: {missing}: no such file or folder\n")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_cli_missing_weights_exit_code_and_lines(tmp_path, cli):

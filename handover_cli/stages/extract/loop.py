@@ -88,9 +88,10 @@ def _checked_modules(
 
 
 def prepare(inputs: Sequence[Path], config: ExtractConfig, modules: dict | None, runner: Runner | None = None) -> Setup:
-    """Everything that can fail cheaply, before any model loads: weights first, then device and inputs."""
-    modules, device, precision = _checked_modules(config, modules, runner)
+    """Everything that can fail cheaply, before any model loads: the inputs first (a missing one is the user's
+    first mistake, whatever the machine holds), then weights and device."""
     plan = plan_frames([Path(p) for p in inputs], slice_options(config))
+    modules, device, precision = _checked_modules(config, modules, runner)
     if config.shard is None:
         return Setup(modules, plan, device, precision)
     return Setup(modules, shard_plan(plan, config.shard), device, precision, plan_order(plan))
