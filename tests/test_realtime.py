@@ -4,26 +4,33 @@ head pose from face keypoints, and how stores, runs, merge and predict keep prof
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rich.console import Console
 from standin_weights import calibrate_yolo, save_yolo, scene, yolo_available
 
 from handover_cli import devices
+from handover_cli.console import Reporter
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.devices import CpuCapability
 from handover_cli.errors import InputError
 from handover_cli.perception import build_modules, weights
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose, head_angles
 from handover_cli.schemas import KeypointDetection, load_feature_store
+from handover_cli.stages.extract import ExtractConfig
+from handover_cli.stages.predict import perception_config
+from handover_cli.stages.predict_session import PredictConfig
 
 needs_yolo = pytest.mark.skipif(not yolo_available(), reason="the optional ultralytics package is not installed")
 CPU = torch.device("cpu")
@@ -288,12 +295,21 @@ def test_predict_warns_once_when_detections_of_another_profile_meet_the_model(cl
     assert result.exit_code == 0
     warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
     assert warnings == [
-        f"warning: {other} has detections of --profile realtime but the model was trained on --profile accurate "
-        "detections; predictions may be unreliable (extract the training store with --profile realtime and "
-        "train again)"
+        f"warning: the model was trained on --profile accurate detections and {other} holds --profile realtime "
+        "ones; predictions may be unreliable (extract the training store with --profile realtime and train again)"
     ]
     same = cli("predict", trained, "--model", tmp_path / "run", "-o", tmp_path / "q.jsonl")
     assert "warning:" not in same.stderr
+
+
+def test_the_profile_warning_for_frames_this_run_extracts_reads_as_a_sentence():
+    said = io.StringIO()
+    config = PredictConfig(model=Path("run"), extract=ExtractConfig(profile="realtime"))
+    perception_config(config, [], Reporter(console=Console(file=said, width=500)), trained_profile="accurate")
+    assert said.getvalue() == (
+        "warning: the model was trained on --profile accurate detections and this run extracts --profile realtime "
+        "ones; predictions may be unreliable (extract the training store with --profile realtime and train again)\n"
+    )
 
 
 # --- what --precision auto says about the CPU ----------------------------------------------------------

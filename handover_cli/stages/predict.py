@@ -78,7 +78,7 @@ def in_video_order(records: Iterable[FrameRecord]) -> list[FrameRecord]:
 def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> None:
     store = open_store(path, notice=reporter.notice)
     check_object_classes(store.meta.object_classes, session.trained_classes, str(path), reporter)
-    warn_other_profile(recorded_profile(store.meta.config), session.trained_profile, str(path), reporter)
+    warn_other_profile(recorded_profile(store.meta.config), session.trained_profile, path, reporter)
     records = in_video_order(store.frames)
     sources = [path.parent / record.file if record.file else None for record in records]
     images = _store_images(records, sources, session.summary) if session.annotator is not None else None
@@ -118,7 +118,7 @@ def perception_config(
         extract = extract.model_copy(update={"object_classes": list(trained)})
     requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
     check_object_classes(requested, trained, "--object-classes", reporter)
-    warn_other_profile(extract.profile, trained_profile, "--profile", reporter)
+    warn_other_profile(extract.profile, trained_profile, None, reporter)
     return extract
 
 

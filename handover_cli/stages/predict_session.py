@@ -147,13 +147,15 @@ def _check_agrees(path: Path, recorded: TrainConfig, checkpoint: TrainConfig) ->
             )
 
 
-def warn_other_profile(profile: str, trained: str | None, where: str, reporter: Reporter) -> None:
-    """One line when detections of one profile meet a model trained on another's (other models, other scores)."""
+def warn_other_profile(profile: str, trained: str | None, store: Path | None, reporter: Reporter) -> None:
+    """One line when detections of one profile meet a model trained on another's (other models, other scores):
+    those `store` holds, or (None) those this run extracts."""
     if trained is not None and profile != trained:
+        holds = f"{store} holds" if store is not None else "this run extracts"
         reporter.notice(
-            f"warning: {where} has detections of --profile {profile} but the model was trained on --profile "
-            f"{trained} detections; predictions may be unreliable (extract the training store with --profile "
-            f"{profile} and train again)"
+            f"warning: the model was trained on --profile {trained} detections and {holds} --profile {profile} "
+            f"ones; predictions may be unreliable (extract the training store with --profile {profile} and train "
+            "again)"
         )
 
 
