@@ -6,15 +6,23 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
+import select
+import signal
+import subprocess
+import sys
 import threading
 import time
 import urllib.request
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from helpers import write_video
 
+from handover_cli import api
 from handover_cli.errors import InputError
 from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine
@@ -22,7 +30,8 @@ from handover_cli.stages import extract
 from handover_cli.stages.live import pipeline, sources
 from handover_cli.stages.live.pipeline import LiveOptions, run_live
 from handover_cli.stages.live.preview import Preview
-from handover_cli.stages.live.sources import Captured, Ended, Latest, Stalled
+from handover_cli.stages.live.sources import Captured, Ended, Latest, SourceFault, Stalled
+from handover_cli.stages.live.stops import Terminated, sigterm_stops
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 
@@ -352,3 +361,100 @@ def test_a_file_not_played_in_real_time_gives_every_frame(tmp_path):
     assert [line["frame"] for line in lines] == list(range(6))
     assert [line["time_s"] for line in lines] == [round(i / 30, 3) for i in range(6)]
     assert summary.dropped == 0
+
+
+# --- inputs first, and SIGTERM before the first frame ----------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+STOPPED_AT_START = (
+    "stopped (SIGTERM): 0 frames processed, 0 dropped, 0 skipped (older than --max-latency), 0 events; "
+    "latency mean 0.000 s, p95 0.000 s\n"
+)
+
+
+def _no_model(path):
+    raise AssertionError("a model loaded")
+
+
+def test_a_missing_source_file_is_refused_before_any_model_loads(cli, tmp_path, monkeypatch):
+    monkeypatch.setattr(pipeline, "load_model", _no_model)
+    missing = tmp_path / "clip.mp4"
+    line = f"--source {missing}: no such video file; give a video file or a stream URL"
+
+    result = cli("predict", "--source", missing, "--model", tmp_path)
+
+    assert (result.exit_code, result.stderr) == (4, f"error: {line}\n")
+    with pytest.raises(SourceFault) as raised:
+        next(api.live(tmp_path, source=str(missing)))
+    assert str(raised.value) == line
+
+
+def _unhandled(signum, frame):
+    raise AssertionError("SIGTERM reached the test: the live run did not handle it")
+
+
+def test_a_sigterm_before_the_run_starts_is_held_and_stops_it_as_it_starts(cli, tmp_path, monkeypatch):
+    video = write_video(tmp_path / "clip.avi", "MJPG", 4)
+    opener = pipeline.source_opener
+
+    def sigterm_meanwhile(*args):  # while the command line still checks its options
+        os.kill(os.getpid(), signal.SIGTERM)
+        return opener(*args)
+
+    monkeypatch.setattr(pipeline, "source_opener", sigterm_meanwhile)
+    monkeypatch.setattr(pipeline, "load_model", _no_model)
+    before = signal.signal(signal.SIGTERM, _unhandled)
+    try:
+        result = cli("predict", "--source", video, "--model", tmp_path, "-o", tmp_path / "out.jsonl")
+        assert signal.getsignal(signal.SIGTERM) is _unhandled  # the run put the handler back
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    assert (result.exit_code, result.stderr) == (0, STOPPED_AT_START)
+    assert not (tmp_path / "out.jsonl").exists()
+
+
+def test_sigterm_stops_holds_a_signal_until_armed_then_raises_once():
+    before = signal.signal(signal.SIGTERM, _unhandled)
+    try:
+        with sigterm_stops() as stops:
+            os.kill(os.getpid(), signal.SIGTERM)  # held
+            with sigterm_stops() as inner:
+                assert inner is stops  # the one already set
+            with pytest.raises(Terminated):
+                stops.arm()
+            os.kill(os.getpid(), signal.SIGTERM)  # ignored: the run is ending
+        assert signal.getsignal(signal.SIGTERM) is _unhandled
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+# A live run whose model takes a minute to load (it says when it begins), on the real command line.
+SLOW_LOAD = """
+import sys, time
+from handover_cli.stages.live import pipeline
+
+def load_model(path):
+    print("loading the model", file=sys.stderr, flush=True)
+    time.sleep(60)
+
+pipeline.load_model = load_model
+from handover_cli.cli import app
+app(sys.argv[1:], prog_name="handover")
+"""
+
+
+def test_sigterm_while_the_models_load_ends_with_the_stopped_line(tmp_path):
+    video = write_video(tmp_path / "clip.avi", "MJPG", 4)
+    argv = ["predict", "--source", str(video), "--model", str(tmp_path), "-o", str(tmp_path / "out.jsonl")]
+    run = subprocess.Popen(
+        [sys.executable, "-c", SLOW_LOAD, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        ready, _, _ = select.select([run.stderr], [], [], 120)  # the imports take seconds on a busy machine
+        assert ready and run.stderr.readline() == "loading the model\n"
+        run.send_signal(signal.SIGTERM)
+        out, err = run.communicate(timeout=30)
+    finally:
+        run.kill()
+    assert (run.returncode, out, err) == (0, "", STOPPED_AT_START)
+    assert not (tmp_path / "out.jsonl").exists()

@@ -3,6 +3,7 @@ live stream. Their option groups (perception, training, the rule's shape, live) 
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Annotated
 
@@ -251,26 +252,31 @@ def predict_cmd(
     Live (--camera/--source): the newest frame is processed, each line carries captured_at, decided_at and
     latency_s; Ctrl-C stops with a summary.
     """
-    from handover_cli.config import LiveOptions, build
-    from handover_cli.perception.profiles import profile_options
-    from handover_cli.stages.extract import extract_config
-    from handover_cli.stages.live.pipeline import check_live_options
-    from handover_cli.stages.predict import PredictConfig, predict
+    from handover_cli.stages.live.stops import sigterm_stops
 
-    given = options.given_options(ctx)
-    is_live = check_live_options(given)
-    profile = perception.pop("profile")
-    chosen = {**perception, **({"object_classes": object_classes} if object_classes else {})}
-    config = PredictConfig(
-        model=model, output=output, annotate=annotate, smoothing=_smoothing(smoothing, rule, given, PREDICT_RULES),
-        events=events, features=features, extract=extract_config(**profile_options(profile, chosen, given)),
-        frame_rate=frame_rate,
-    )  # fmt: skip
-    if not is_live:
-        predict(inputs or [], config, reporter=reporter())
-        return
-    from handover_cli.stages.live.pipeline import live_predict, source_opener
+    # A live run's SIGTERM handler comes before the imports, which take seconds: a stop meanwhile is held, and the
+    # run ends with its summary as it starts.
+    with sigterm_stops() if live["camera"] is not None or live["source"] is not None else contextlib.nullcontext():
+        from handover_cli.config import LiveOptions, build
+        from handover_cli.perception.profiles import profile_options
+        from handover_cli.stages.extract import extract_config
+        from handover_cli.stages.live.pipeline import check_live_options
+        from handover_cli.stages.predict import PredictConfig, predict
 
-    live_options = build(LiveOptions, **{name: live[name] for name in LiveOptions.model_fields})
-    opener = source_opener(live["camera"], live["source"], live["realtime"], inputs or [], annotate)
-    live_predict(opener, config, live_options, reporter=reporter())
+        given = options.given_options(ctx)
+        is_live = check_live_options(given)
+        profile = perception.pop("profile")
+        chosen = {**perception, **({"object_classes": object_classes} if object_classes else {})}
+        config = PredictConfig(
+            model=model, output=output, annotate=annotate, smoothing=_smoothing(smoothing, rule, given, PREDICT_RULES),
+            events=events, features=features, extract=extract_config(**profile_options(profile, chosen, given)),
+            frame_rate=frame_rate,
+        )  # fmt: skip
+        if not is_live:
+            predict(inputs or [], config, reporter=reporter())
+            return
+        from handover_cli.stages.live.pipeline import live_predict, source_opener
+
+        live_options = build(LiveOptions, **{name: live[name] for name in LiveOptions.model_fields})
+        opener = source_opener(live["camera"], live["source"], live["realtime"], inputs or [], annotate)
+        live_predict(opener, config, live_options, reporter=reporter())

@@ -13,8 +13,6 @@ from __future__ import annotations
 import collections
 import contextlib
 import functools
-import signal
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -42,6 +40,7 @@ from handover_cli.stages.live.sources import (
     open_camera,
     open_stream,
 )
+from handover_cli.stages.live.stops import SigtermStops, Terminated, sigterm_stops
 from handover_cli.stages.predict import perception_config
 from handover_cli.stages.predict_output import ReaderGone, output_stream
 from handover_cli.stages.predict_session import (
@@ -97,29 +96,12 @@ def source_opener(
         if realtime:
             raise InputError("--realtime: plays a --source video file at its own rate; a camera is live already")
         return lambda: open_camera(camera)
-    if realtime and "://" in url:
-        raise InputError("--realtime: plays a --source video file at its own rate; a stream is live already")
+    if "://" in url:
+        if realtime:
+            raise InputError("--realtime: plays a --source video file at its own rate; a stream is live already")
+    elif not Path(url).is_file():  # before the models load: a stream is reached only when the run starts
+        raise SourceFault(f"--source {url}: no such video file; give a video file or a stream URL")
     return lambda: open_stream(url, realtime)
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised where Ctrl-C's KeyboardInterrupt would be, so that the run ends the same way."""
-
-
-class _SigtermStops:
-    """The SIGTERM handler while a live run is on: the first signal raises Terminated in the main thread; later
-    ones, and any after `disarm` (the run is ending anyway), are ignored so that the output is finished."""
-
-    def __init__(self):
-        self.armed = True
-
-    def __call__(self, signum, frame) -> None:
-        if self.armed:
-            self.armed = False
-            raise Terminated
-
-    def disarm(self) -> None:
-        self.armed = False
 
 
 @dataclass
@@ -133,6 +115,10 @@ class LiveSummary:
     latency_total: float = 0.0
     latencies: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=LATENCY_WINDOW))
     decided: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=FPS_WINDOW))
+
+    def stop(self, by: KeyboardInterrupt) -> LiveSummary:
+        self.interrupted, self.stopped_by = True, "SIGTERM" if isinstance(by, Terminated) else "Ctrl-C"
+        return self
 
     def add(self, latency: float, decided_mono: float) -> None:
         self.processed += 1
@@ -208,8 +194,7 @@ def run_live(
                 continue
             _step(frame, source, session, perceive, options, events, summary, preview, latest, clock)
     except KeyboardInterrupt as stop:
-        summary.interrupted = True
-        summary.stopped_by = "SIGTERM" if isinstance(stop, Terminated) else "Ctrl-C"
+        summary.stop(stop)
     finally:
         # a read still blocked (a stalled stream) keeps its capture: releasing it under the read is unsafe
         if reader.stop():
@@ -269,14 +254,8 @@ def live_predict(
     """Load the model and the perception modules, open the source, and run until it ends, fails, Ctrl-C or SIGTERM.
     A fault (SourceFault) is raised after `-o` FILE is written complete up to the last frame. `out`: where the lines
     go instead of `-o` FILE or stdout (the Python API's iterator)."""
-    stops = _SigtermStops()
-    in_main = threading.current_thread() is threading.main_thread()  # only there can a handler be set
-    previous = signal.signal(signal.SIGTERM, stops) if in_main else None
-    try:
+    with sigterm_stops() as stops:
         return _live_predict(open_source, config, options, modules, reporter, stops, out)
-    finally:
-        if in_main:  # None: a handler set outside Python
-            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 def _live_predict(
@@ -285,14 +264,21 @@ def _live_predict(
     options: LiveOptions,
     modules: dict | None,
     reporter: Reporter,
-    stops: _SigtermStops,
+    stops: SigtermStops,
     out: TextIO | None,
 ) -> LiveSummary:
-    from handover_cli.stages.extract import detect_frame, load_modules
+    try:  # loading takes seconds: a stop meanwhile ends the run as one during it would
+        stops.arm()
+        from handover_cli.stages.extract import detect_frame, load_modules
 
-    predictor = load_model(config.model)
-    extract = perception_config(config, trained_object_classes(config.model), reporter, trained_profile(config.model))
-    modules = load_modules(extract, modules=modules, reporter=reporter)
+        predictor = load_model(config.model)
+        profile = trained_profile(config.model)
+        extract = perception_config(config, trained_object_classes(config.model), reporter, profile)
+        modules = load_modules(extract, modules=modules, reporter=reporter)
+    except KeyboardInterrupt as stop:
+        summary = LiveSummary().stop(stop)
+        reporter.notice(summary.line())
+        return summary
     preview = Preview(options.preview).start() if options.preview is not None else None
     if preview is not None:
         reporter.notice(f"preview: {preview.url}")
