@@ -234,12 +234,12 @@ def test_live_options_read_the_preview_port_by_its_old_name():
 @pytest.mark.parametrize(
     "options,line",
     [
-        (["--smoothing", "hysteresis", "--ema-tau", "1"], "--ema-tau 1.0: applies to --smoothing ema, not hysteresis"),
+        (["--smoothing", "hysteresis", "--ema-tau", "1"], "--ema-tau 1: applies to --smoothing ema, not hysteresis"),
         (
             ["--smoothing", "ema", "--min-duration", "1"],
-            "--min-duration 1.0: applies to --smoothing hysteresis, not ema",
+            "--min-duration 1: applies to --smoothing hysteresis, not ema",
         ),
-        (["--smoothing", "none", "--ema-tau", "1"], "--ema-tau 1.0: applies to --smoothing ema, not none"),
+        (["--smoothing", "none", "--ema-tau", "1"], "--ema-tau 1: applies to --smoothing ema, not none"),
         (
             ["--smoothing", "ema", "--ema-alpha", "0.3", "--ema-tau", "1"],
             "--ema-alpha 0.3: replaced by --ema-tau; give one of the two",
@@ -267,7 +267,7 @@ def test_train_refuses_an_option_its_rule_would_drop(cli, tmp_path, options, lin
         (
             ["predict", "{tmp}/f.json", "-m", "{tmp}/run"],
             ["--smoothing", "hysteresis", "--ema-tau", "1"],
-            "--ema-tau 1.0: applies to --smoothing ema, not hysteresis",
+            "--ema-tau 1: applies to --smoothing ema, not hysteresis",
         ),
         (
             ["predict", "{tmp}/f.json", "-m", "{tmp}/run", "--camera", "0"],

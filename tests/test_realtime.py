@@ -111,7 +111,7 @@ def test_release_files_load_as_data_only(tmp_path):
     )
     with pytest.raises(InputError) as err:  # exact per architecture: the detector's classes are not the pose model's
         read_yolo_state(good, "yolo11n", build_yolo("yolo11n", 80))
-    assert str(err.value).startswith(f"{good}: not loaded: it names ultralytics.nn.tasks.PoseModel, which is not a")
+    assert str(err.value).startswith(f"{good}: not loaded: it names ultralytics.nn.modules.head.Pose, which is not a")
     broken = tmp_path / "broken.pt"
     broken.write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match=r"broken.pt: cannot be read as yolo11n-pose weights"):

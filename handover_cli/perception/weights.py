@@ -236,7 +236,7 @@ def read_network_pickle(path: Path, name: str, classes: Mapping[str, type]):
         names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
     except Exception as err:  # a truncated or foreign file fails in many ways
         raise InputError(f"{path}: cannot be read as {name} weights ({first_line(err)})") from err
-    refused = [key for key in names if key not in classes]
+    refused = sorted(key for key in names if key not in classes)  # the file's own order is a set's: not stable
     if refused:
         raise InputError(
             f"{path}: not loaded: it names {refused[0]}, which is not a class of the {name} network (a weights "
