@@ -31,6 +31,7 @@ MAX_EPOCHS = 1_000_000
 MAX_BATCH = 1_000_000
 MAX_WIDTH = 65_536
 MAX_ITERATIONS = 10_000_000
+# Windows and hysteresis's run in frames.
 MAX_WINDOW = 1000
 # Adam's weight decay: past 1 it only shrinks the weights to 0, and past float32's range (3.4e38) the loss is NaN.
 MAX_WEIGHT_DECAY = 1000.0
@@ -38,7 +39,13 @@ MAX_WEIGHT_DECAY = 1000.0
 MAX_STALL_S = 86_400.0
 # Windows, hysteresis's minimum duration and the EMA's time constant in seconds: at most 10 minutes, at least 1 ms
 # (their resolution: "1.5s" keeps three decimals).
-MAX_SPAN_S = 600.0
+MIN_SPAN_S, MAX_SPAN_S = 0.001, 600.0
+# Frame rates (--frame-rate, a frames manifest's fps, a video's): one frame in 1000 s to beyond any camera; below,
+# a frame's time (frame number / rate) overflows to infinity.
+MIN_FRAME_RATE, MAX_FRAME_RATE = 0.001, 10_000.0
+# A frame's time_s, about 31 years: a float still resolves a microsecond there, and times added end to end (the
+# stream protocol splices videos) stay finite.
+MAX_TIME_S = 1e9
 SECONDS = re.compile(r"([0-9]+(?:\.[0-9]+)?)s", re.ASCII)
 
 M = TypeVar("M", bound=BaseModel)
@@ -299,10 +306,10 @@ def check_window(window: Any) -> int | str:
     if window == "auto":
         return window
     found = SECONDS.fullmatch(window) if isinstance(window, str) else None
-    if found is not None and 0.001 <= float(found[1]) <= MAX_SPAN_S:
+    if found is not None and MIN_SPAN_S <= float(found[1]) <= MAX_SPAN_S:
         return f"{float(found[1]):.3f}".rstrip("0").rstrip(".") + "s"
     raise ValueError(
-        f"must be auto, a number of frames from 1 to {MAX_WINDOW}, or seconds from 0.001s to {MAX_SPAN_S:g}s"
+        f"must be auto, a number of frames from 1 to {MAX_WINDOW}, or seconds from {MIN_SPAN_S:g}s to {MAX_SPAN_S:g}s"
     )
 
 
@@ -331,7 +338,7 @@ class SmoothingConfig(Strict):
     )
     on: float = Field(default=0.6, ge=0, le=1)
     off: float = Field(default=0.4, ge=0, le=1)
-    min_frames: int = Field(default=3, ge=1)
+    min_frames: int = Field(default=3, ge=1, le=MAX_WINDOW)
     min_duration: float | None = Field(
         default=None, ge=0, le=MAX_SPAN_S, description="seconds a condition must hold; replaces min_frames"
     )
@@ -342,6 +349,14 @@ class SmoothingConfig(Strict):
         description="seconds without a detected object that are missing evidence (a detector's miss); longer, the "
         "object is taken as gone and those frames count (probability 0)",
     )
+
+    @field_validator("ema_tau", "min_duration", "missing_s")
+    @classmethod
+    def _millisecond_spans(cls, seconds: float | None, info) -> float | None:
+        if seconds is not None and 0 < seconds < MIN_SPAN_S:
+            least = f"at least {MIN_SPAN_S:g}" if info.field_name == "ema_tau" else f"0 or at least {MIN_SPAN_S:g}"
+            raise ValueError(f"must be {least} seconds: times are kept to the millisecond")
+        return seconds
 
     @field_validator("off")
     @classmethod

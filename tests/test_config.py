@@ -31,7 +31,29 @@ from handover_cli.stages import evaluate as evaluate_stage
             "must be 'object', 'keypoints', 'head-pose' or 'confidences'",
         ),  # fmt: skip
         (LiveOptions, {"stall_timeout": 0.0}, "stall_timeout", 0.0, "must be in (0, 86400]"),
-        (SmoothingConfig, {"min_frames": 0}, "min_frames", 0, "must be at least 1"),
+        (SmoothingConfig, {"min_frames": 0}, "min_frames", 0, "must be 1 to 1000"),
+        (SmoothingConfig, {"min_frames": 10**23}, "min_frames", 10**23, "must be 1 to 1000"),
+        (
+            SmoothingConfig,
+            {"ema_tau": 5e-324},
+            "ema_tau",
+            5e-324,
+            "must be at least 0.001 seconds: times are kept to the millisecond",
+        ),
+        (
+            SmoothingConfig,
+            {"min_duration": 1e-300},
+            "min_duration",
+            1e-300,
+            "must be 0 or at least 0.001 seconds: times are kept to the millisecond",
+        ),
+        (
+            SmoothingConfig,
+            {"missing_s": 0.0005},
+            "missing_s",
+            0.0005,
+            "must be 0 or at least 0.001 seconds: times are kept to the millisecond",
+        ),
     ],
 )
 def test_a_config_error_carries_the_field_value_and_problem(model, values, field, value, problem):
@@ -64,7 +86,15 @@ def test_a_cross_field_check_names_the_later_field():
         ),  # fmt: skip
         (
             ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "hysteresis", "--min-frames", "0"],
-            "--min-frames 0: must be at least 1",
+            "--min-frames 0: must be 1 to 1000",
+        ),
+        (
+            ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "hysteresis", "--min-frames", "99999999999999999999999"],
+            "--min-frames 99999999999999999999999: must be 1 to 1000",
+        ),
+        (
+            ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "ema", "--ema-tau", "1e-300"],
+            "--ema-tau 1e-300: must be at least 0.001 seconds: times are kept to the millisecond",
         ),
         (
             ["predict", "{tmp}", "-m", "{tmp}", "--smooth", "hysteresis", "--min-duration", "-1"],

@@ -4,11 +4,20 @@ stores without times keep working."""
 
 from __future__ import annotations
 
+import itertools
 import json
+import math
+import tempfile
+from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
 import torch
+from helpers import Cli
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from matplotlib.figure import Figure
 
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
@@ -180,10 +189,21 @@ def test_a_store_without_times_is_timed_by_the_frame_rate_it_is_told(cli, tmp_pa
     assert first["duration_s"] == pytest.approx(0.5 * first["n_frames"])
 
 
-def test_a_bad_frame_rate_is_one_line(cli, tmp_path):
-    store = write_store(synthetic_store(2, 4), tmp_path / "feats.json")
-    result = cli("eval", store, "-o", tmp_path / "run", "--frame-rate", "0")
-    assert result.stderr == "error: --frame-rate 0: must be a number of frames per second above 0, at most 100000\n"
+@pytest.mark.parametrize("value", ["0", "5e-324", "1e-320", "1e-300", "20000"])
+@pytest.mark.parametrize("command", ["predict", "train", "eval"])
+def test_a_frame_rate_out_of_bounds_is_one_line_before_anything_is_written(cli, tmp_path, trained, command, value):
+    store, out = trained["store"], tmp_path / "out"
+    args = {
+        "predict": ["predict", store, "-m", trained["run"]],
+        "train": ["train", store, "-o", out, "--method", "logreg"],
+        "eval": ["eval", store, "-o", out, "--split-by", "stream", "--method", "logreg"],
+    }[command]
+    result = cli(*args, "--frame-rate", value)
+    assert (result.exit_code, result.stdout, out.exists()) == (1, "", False)
+    assert result.stderr == (
+        f"error: --frame-rate {value}: must be 0.001 to 10000 frames per second (one frame in 1000 s to beyond any "
+        "camera)\n"
+    )
 
 
 def test_inner_streams_hold_whole_training_videos_only(trained):
@@ -217,3 +237,71 @@ def test_judged_starts_are_the_onset_detectors_edges_the_first_frame_included(tm
     assert starts[:3] == [0, 3, 7]
     assert judged.start_events == len(starts) == len(stream) // 4 * 2 - (len(stream) // 4 - 1)
     assert judged.false_starts == sum(1 for frame in starts if frame < len(parts[0]))
+
+
+# --- frame times, any order, gaps, repeats, mixed (issue 26) -------------------------------------------------------
+
+N_FRAMES = 8
+ANY_TIME = st.one_of(
+    st.none(),
+    st.floats(min_value=-1.0, max_value=2e9, allow_nan=False),
+    st.sampled_from([0.0, -0.0, 5e-324, 1e-300, 1e-6, 1e9, float("inf"), float("nan")]),
+)
+GAP = st.one_of(st.floats(min_value=0.0, max_value=1e8), st.sampled_from([0.0, 5e-324, 1e-3, 0.2]))
+INCREASING = st.tuples(
+    st.floats(min_value=0.0, max_value=2e8), st.lists(GAP, min_size=N_FRAMES - 1, max_size=N_FRAMES - 1)
+).map(lambda drawn: list(itertools.accumulate(drawn[1], initial=drawn[0])))
+FRAME_TIMES = st.one_of(
+    st.lists(ANY_TIME, min_size=N_FRAMES, max_size=N_FRAMES), INCREASING, st.just([None] * N_FRAMES)
+)
+RULE = ["--smoothing", "hysteresis", "--min-duration", "0.2"]
+TIMED_KEYS = ("time", "time_s", "negative_minutes", "false_starts_per_minute")
+
+
+def _times_hold(value, key: str = "") -> None:
+    """Every number finite; every time, duration and rate of time non-negative."""
+    if isinstance(value, dict):
+        for name, item in value.items():
+            _times_hold(item, name)
+    elif isinstance(value, list):
+        for item in value:
+            _times_hold(item, key)
+    elif isinstance(value, float):
+        assert math.isfinite(value), key
+        assert value >= 0 or not (key in TIMED_KEYS or key.endswith("_s")), (key, value)
+
+
+def _valid(times: list) -> bool:
+    if all(time is None for time in times):
+        return True
+    finite = all(time is not None and math.isfinite(time) and 0 <= time <= 1e9 for time in times)
+    return finite and all(later > earlier for earlier, later in itertools.pairwise(times))
+
+
+@pytest.mark.parametrize("command", ["predict", "eval", "train"])
+@settings(max_examples=8, deadline=None)
+@given(times=FRAME_TIMES, order=st.permutations(range(N_FRAMES)))
+def test_any_frame_times_give_finite_times_or_one_error_line(trained, command, times, order):
+    base = synthetic_store(4, N_FRAMES, seed=3, p_bad=0.0).model_dump(mode="json")
+    video = [frame for frame in base["frames"] if frame["video_name"] == "video00"]
+    for frame, time_s in zip(video, times, strict=True):
+        frame["time_s"] = time_s
+    base["frames"][: len(video)] = [video[i] for i in order]
+    with tempfile.TemporaryDirectory() as folder, mock.patch.object(Figure, "savefig"):
+        store, out = Path(folder) / "feats.json", Path(folder) / "out"
+        store.write_text(json.dumps(base))
+        args = {
+            "predict": ["predict", store, "-m", trained["run"], *RULE],
+            "eval": ["eval", store, "-o", out, "--split-by", "stream", "--splits", "2", "--method", "logreg", *RULE],
+            "train": ["train", store, "-o", out, "--method", "logreg"],
+        }[command]
+        result = Cli()(*args)
+        if not _valid(times):
+            assert (result.exit_code, result.stdout) == (1, "")
+            assert result.stderr.startswith("error: ") and result.stderr.count("\n") == 1, result.stderr
+            return
+        assert result.exit_code == 0, result.stderr
+        for line in result.stdout.splitlines():
+            _times_hold(json.loads(line))
+        if command != "predict":
+            _times_hold(json.loads((out / "metrics.json").read_text()))

@@ -402,3 +402,41 @@ def test_a_real_video_is_sliced_in_memory(tmp_path):
     out = list(iter_frames(plan, tmp_path, workers=2))
     assert [(f.record.key, f.record.time_s) for f in out] == [("walk/0", 0.0), ("walk/2", 0.2), ("walk/4", 0.4)]
     assert [abs(int(f.rgb[5, 5, 0]) - 40 * i) <= 4 for f, i in zip(out, (0, 2, 4), strict=True)] == [True] * 3
+
+
+def _manifest_of(root: Path, entries: list[tuple[int, float, str]]) -> Path:
+    for _index, _time, file in entries:
+        write_png(root / file)
+    frames_ = [ManifestFrame(index=i, time_s=t, file=f, sha256="0" * 64) for i, t, f in entries]
+    video_ = ManifestVideo(
+        name="clip", path="clip.mp4", sha256="0" * 64, fps=25.0, frame_count=100, width=8, height=6, frames=frames_
+    )
+    atomic_write_json(root / "frames.json", FramesManifest(videos=[video_]))
+    return root / "frames.json"
+
+
+@pytest.mark.parametrize(
+    "entries,message",
+    [
+        (
+            [(0, 0.0, "clip/a.png"), (40, 1.6, "clip/b.png"), (40, 1.6, "clip/b.png")],
+            "video clip: index 40 appears twice; give the frames.json `handover slice` wrote",
+        ),
+        (
+            [(0, 0.0, "clip/a.png"), (40, 1.6, "clip/b.png"), (41, 1.64, "clip/b.png")],
+            "video clip: index 41 names the file of clip index 40 (clip/b.png); each frame has a file of its own: "
+            "give the frames.json `handover slice` wrote",
+        ),
+    ],
+)
+def test_a_manifest_entry_repeated_or_sharing_a_file_is_refused_not_dropped(tmp_path, entries, message):
+    manifest = _manifest_of(tmp_path, entries)
+    with pytest.raises(InputError) as err:
+        plan_frames([tmp_path])
+    assert str(err.value) == f"{manifest}: {message}"
+
+
+def test_a_manifest_out_of_index_order_is_planned_in_index_order(tmp_path):
+    _manifest_of(tmp_path, [(10, 0.4, "clip/b.png"), (0, 0.0, "clip/a.png"), (20, 0.8, "clip/c.png")])
+    plan = plan_frames([tmp_path])
+    assert [(task.key, task.time_s) for task in plan.tasks] == [("clip/0", 0.0), ("clip/10", 0.4), ("clip/20", 0.8)]

@@ -435,3 +435,96 @@ def test_legacy_errors_name_the_item(tmp_path, change, message):
 def test_legacy_sample_reads_from_any_folder(tmp_path):
     copied = Path(shutil.copy(LEGACY_SAMPLE, tmp_path / "features.json"))
     assert len(load_feature_store(copied).frames) == 4
+
+
+# --- time within a video (issue 26) -------------------------------------------------------------------------------
+
+
+def _store_with(tmp_path, change) -> Path:
+    data = json.loads(examples()["feature_store"].model_dump_json())
+    change(data["frames"])
+    path = tmp_path / "feats.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        (
+            lambda frames: frames[0].update(time_s=1.0),
+            "video clip: frame 10 at 0.3333333333 s is not after frame 0 at 1 s; times must increase with the frame "
+            "number (re-extract the store)",
+        ),
+        (
+            lambda frames: frames[1].update(time_s=0.0),
+            "video clip: frame 10 at 0 s is not after frame 0 at 0 s; times must increase with the frame number "
+            "(re-extract the store)",
+        ),
+        (
+            lambda frames: frames[1].update(time_s=None),
+            "video clip: frame 0 has a time_s, frame 10 none; a video's frames are all timed or none are (re-extract "
+            "the store, or remove time_s from all its frames)",
+        ),
+        (
+            lambda frames: frames[0].update(time_s=-0.5),
+            "frame clip/0: field 'frames.0.time_s': Input should be greater than or equal to 0",
+        ),
+        (
+            lambda frames: frames[1].update(time_s=1e300),
+            "frame clip/10: field 'frames.1.time_s': Input should be less than or equal to 1000000000",
+        ),
+    ],
+)
+def test_times_that_do_not_increase_within_a_video_are_refused(tmp_path, change, message):
+    path = _store_with(tmp_path, change)
+    with pytest.raises(SchemaError) as caught:
+        load_feature_store(path)
+    assert str(caught.value) == f"{path}: {message}"
+
+
+def test_a_video_out_of_frame_order_is_sorted_with_a_notice_in_its_own_places(tmp_path):
+    # clip's two records swapped around other's: clip keeps places 0 and 2, in frame order
+    path = _store_with(tmp_path, lambda frames: frames.__setitem__(slice(None), [frames[1], frames[2], frames[0]]))
+    notices = []
+    store = load_feature_store(path, notice=notices.append)
+    assert [record.key for record in store.frames] == ["clip/0", "other/0", "clip/10"]
+    assert notices == [
+        f"{path}: frames out of frame order in 1 video (first clip); sorted by frame number, along which their "
+        "times increase"
+    ]
+
+
+def test_a_failed_frame_without_a_time_does_not_make_a_timed_video_mixed(tmp_path):
+    # extract records a truncated video's undecoded frames without a time
+    failed = {"video_name": "clip", "frame": 20, "status": "error: video truncated: only its first 11 frames decode"}
+    store = load_feature_store(_store_with(tmp_path, lambda frames: frames.append(failed)))
+    assert [record.time_s for record in store.frames] == [0.0, 1 / 3, None, None]
+
+
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        (
+            lambda video: video["frames"].append({**video["frames"][0], "index": 20, "file": "clip/b.jpg"}),
+            "video clip: frame 20 at 0.3336670003 s is not after frame 10 at 0.3336670003 s; times must increase "
+            "with the frame number (give the frames.json `handover slice` wrote)",
+        ),
+        (
+            lambda video: video.update(fps=-30.0),
+            "field 'videos.0.fps': Input should be greater than or equal to 0.001",
+        ),
+        (
+            lambda video: video.update(fps=1e6),
+            "field 'videos.0.fps': Input should be less than or equal to 10000",
+        ),
+    ],
+)
+def test_a_manifest_whose_times_do_not_increase_or_whose_fps_is_out_of_bounds_is_refused(tmp_path, change, message):
+    data = json.loads(examples()["frames_manifest"].model_dump_json())
+    change(data["videos"][0])
+    path = tmp_path / "frames.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(SchemaError) as caught:
+        load_frames_manifest(path)
+    assert str(caught.value) == f"{path}: {message}"

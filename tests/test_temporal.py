@@ -69,7 +69,7 @@ def test_no_events_while_off_and_none_at_the_end_of_a_video_still_on():
         ({"method": "median"}, "method 'median': must be 'none', 'ema' or 'hysteresis'"),
         ({"ema_alpha": 0.0}, "ema_alpha 0.0: must be in (0, 1]"),
         ({"on": 0.3, "off": 0.4}, "off 0.4: must not exceed the on threshold (0.3)"),
-        ({"min_frames": 0}, "min_frames 0: must be at least 1"),
+        ({"min_frames": 0}, "min_frames 0: must be 1 to 1000"),
     ],
 )
 def test_bad_smoothing_settings_name_the_field(kwargs, message):

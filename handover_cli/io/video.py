@@ -25,6 +25,7 @@ os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from handover_cli.config import MIN_FRAME_RATE  # noqa: E402
 from handover_cli.errors import InputError  # noqa: E402
 
 VIDEO_EXTENSIONS = frozenset(
@@ -106,7 +107,8 @@ def probe_video(path: Path) -> VideoInfo:
     try:
         fps = capture.get(cv2.CAP_PROP_FPS)
         frame_count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-        if not (math.isfinite(fps) and 0 < fps <= MAX_FPS):
+        # From the least fps a frames manifest may hold (a slower video could be sliced but not read back).
+        if not (math.isfinite(fps) and MIN_FRAME_RATE <= fps <= MAX_FPS):
             raise InputError(f"{path}: video has no usable frame rate ({fps}); re-encode it at a constant frame rate")
         ok, first = capture.read()
         if not ok:

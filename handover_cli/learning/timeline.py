@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
+from handover_cli.config import MAX_FRAME_RATE, MAX_TIME_S, MIN_FRAME_RATE
 from handover_cli.errors import InputError
 from handover_cli.schemas import FrameRecord
 
@@ -20,21 +21,28 @@ TIME_SLACK = 1e-6
 DEFAULT_FRAME_RATE = 30.0
 
 
-# Beyond any camera; past it the times of a legacy store's frame numbers round to nothing.
-MAX_FRAME_RATE = 100_000.0
-
-
 def check_frame_rate(frame_rate: float) -> None:
-    if not (math.isfinite(frame_rate) and 0 < frame_rate <= MAX_FRAME_RATE):
-        raise InputError(f"--frame-rate {frame_rate:g}: must be a number of frames per second above 0, at most 100000")
+    if not (math.isfinite(frame_rate) and MIN_FRAME_RATE <= frame_rate <= MAX_FRAME_RATE):
+        raise InputError(
+            f"--frame-rate {repr(frame_rate).removesuffix('.0')}: must be {MIN_FRAME_RATE:g} to {MAX_FRAME_RATE:g} "
+            "frames per second (one frame in 1000 s to beyond any camera)"
+        )
 
 
 def fill_times(records: Iterable[FrameRecord], frame_rate: float = DEFAULT_FRAME_RATE) -> int:
-    """Give every record without a `time_s` frame / `frame_rate`; how many were given one."""
+    """Give every record without a `time_s` frame / `frame_rate`; how many were given one. A video's frames are
+    all timed or none are (`schemas.load` refuses a store that mixes them), so filled times increase with the
+    frame number as given ones do."""
     filled = 0
     for record in records:
         if record.time_s is None:
-            record.time_s = record.frame / frame_rate
+            time_s = record.frame / frame_rate
+            if time_s > MAX_TIME_S:
+                raise InputError(
+                    f"frame {record.key}: frame number / --frame-rate {frame_rate:g} is {time_s:g} s, past "
+                    f"{MAX_TIME_S:g} s; give a higher --frame-rate"
+                )
+            record.time_s = time_s
             filled += 1
     return filled
 

@@ -1,13 +1,25 @@
 """Loading the feature store and the frames manifest, errors naming the file and the field; the authors' legacy
-feature-store layout (a bare JSON list with inconsistent shapes) is normalised on load."""
+feature-store layout (a bare JSON list with inconsistent shapes) is normalised on load.
+
+Time within a video is checked here, so every command that reads a store or a manifest gets the same rule: a
+video's frames (those with status ok) are all timed or none are, and their times increase with the frame number.
+A video whose records are out of frame order is sorted (the store with a notice); times that stand still or run
+backwards are refused, naming the video, the two frames and their times. A video mixing timed and untimed frames
+is refused rather than filled: frame / --frame-rate need not fall between the times it has (a live clock, a
+manifest at the video's own fps), and no extract writes one (a manifest times every frame, a folder none).
+"""
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable, Sequence
+from itertools import pairwise
 from pathlib import Path
 
 from pydantic import ValidationError
 
 from handover_cli import __version__
+from handover_cli.console import plural
 from handover_cli.errors import SchemaError
 from handover_cli.io.store import read_json, validate, validation_message
 from handover_cli.schemas.records import (
@@ -22,19 +34,60 @@ from handover_cli.selection import largest_index, select_face
 
 
 def load_feature_store(path: Path, notice=None) -> FeatureStore:
-    """Load a feature store; a legacy list file is normalised and `notice` (a callable) is told so."""
+    """Load a feature store, each video's frames in frame order with increasing times; a legacy list file is
+    normalised, and `notice` (a callable) is told of that and of frames put in order."""
     path = Path(path)
     data = read_json(path, "feature store", "write one with `handover extract FRAMES -o FILE`")
     if isinstance(data, list):
         store = normalise_legacy(data, path)
         if notice is not None:
             notice(f"{path}: legacy list layout (authors' release), normalised on load: {len(store.frames)} frames")
-        return store
+        return _in_frame_order(path, store, notice)
     if not isinstance(data, dict) or data.get("kind", "feature_store") != "feature_store":
         kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
         raise SchemaError(f"{path}: not a feature store (kind {kind!r}); give the JSON that `handover extract` wrote")
     check_schema_version(path, data)
-    return _validate_store(path, data)
+    return _in_frame_order(path, _validate_store(path, data), notice)
+
+
+def _in_frame_order(path: Path, store: FeatureStore, notice: Callable[[str], None] | None) -> FeatureStore:
+    """Each video's records in frame order, in the places its records hold among other videos'; its times
+    checked (`check_video_times`)."""
+    places: dict[str, list[int]] = {}
+    for place, record in enumerate(store.frames):
+        places.setdefault(record.video_name, []).append(place)
+    moved = []
+    for video, at in places.items():
+        records = [store.frames[place] for place in at]
+        ordered = sorted(records, key=lambda record: record.frame)
+        check_video_times(path, video, [(r.frame, r.time_s) for r in ordered if r.ok], "re-extract the store")
+        if any(a is not b for a, b in zip(records, ordered, strict=True)):
+            moved.append(video)
+            for place, record in zip(at, ordered, strict=True):
+                store.frames[place] = record
+    if moved and notice is not None:
+        notice(
+            f"{path}: frames out of frame order in {plural(len(moved), 'video')} (first {moved[0]}); sorted by "
+            "frame number, along which their times increase"
+        )
+    return store
+
+
+def check_video_times(path: Path, video: str, frames: Sequence[tuple[int, float | None]], fix: str) -> None:
+    """One video's (frame number, time_s) in frame order: all timed or none, each time after the one before."""
+    timed = [(frame, time_s) for frame, time_s in frames if time_s is not None]
+    if timed and len(timed) < len(frames):
+        untimed = next(frame for frame, time_s in frames if time_s is None)
+        raise SchemaError(
+            f"{path}: video {video}: frame {timed[0][0]} has a time_s, frame {untimed} none; a video's frames are "
+            f"all timed or none are ({fix}, or remove time_s from all its frames)"
+        )
+    for (before, earlier), (frame, time_s) in pairwise(timed):
+        if not time_s > earlier:
+            raise SchemaError(
+                f"{path}: video {video}: frame {frame} at {time_s:.10g} s is not after frame {before} at "
+                f"{earlier:.10g} s; times must increase with the frame number ({fix})"
+            )
 
 
 def _validate_store(path: Path, data: dict) -> FeatureStore:
@@ -71,7 +124,23 @@ def load_frames_manifest(path: Path) -> FramesManifest:
         kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
         raise SchemaError(f"{path}: not a frames manifest (kind {kind!r}); {give}")
     check_schema_version(path, data)
-    return validate(path, FramesManifest, data)
+    manifest = validate(path, FramesManifest, data)
+    owners: dict[str, str] = {}
+    for video in manifest.videos:
+        video.frames.sort(key=lambda frame: frame.index)
+        for before, frame in pairwise(video.frames):
+            if frame.index == before.index:
+                raise SchemaError(f"{path}: video {video.name}: index {frame.index} appears twice; {give}")
+        for frame in video.frames:
+            file = os.path.normpath(frame.file)
+            if file in owners:
+                raise SchemaError(
+                    f"{path}: video {video.name}: index {frame.index} names the file of {owners[file]} "
+                    f"({frame.file}); each frame has a file of its own: {give}"
+                )
+            owners[file] = f"{video.name} index {frame.index}"
+        check_video_times(path, video.name, [(f.index, f.time_s) for f in video.frames], give)
+    return manifest
 
 
 def _as_list(value) -> list:

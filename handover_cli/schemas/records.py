@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, PrivateAttr, model_validator
 
 from handover_cli import __version__
-from handover_cli.config import Strict
+from handover_cli.config import MAX_FRAME_RATE, MAX_TIME_S, MIN_FRAME_RATE, Strict
 from handover_cli.io.store import sha256_file
 from handover_cli.vocab import COCO_CATEGORIES, COCO_KEYPOINT_NAMES
 
@@ -63,7 +63,7 @@ class Artifact(Strict):
 
 class ManifestFrame(Strict):
     index: int = Field(ge=0, description="frame index in the video")
-    time_s: float = Field(ge=0)
+    time_s: float = Field(ge=0, le=MAX_TIME_S, description="seconds into the video; increases with the index")
     file: str = Field(description="image path relative to the manifest's folder")
     sha256: str
 
@@ -72,7 +72,7 @@ class ManifestVideo(Strict):
     name: str = Field(description="the video's stem; also the frames' sub-folder")
     path: str
     sha256: str
-    fps: float
+    fps: float = Field(ge=MIN_FRAME_RATE, le=MAX_FRAME_RATE)
     frame_count: int
     width: int
     height: int
@@ -153,7 +153,13 @@ class FrameRecord(Strict):
     sha256: str | None = None
     width: int | None = None
     height: int | None = None
-    time_s: float | None = None
+    time_s: float | None = Field(
+        default=None,
+        ge=0,
+        le=MAX_TIME_S,
+        description="seconds into the video, increasing with the frame number; None for all of a video's frames or "
+        "none (then frame / --frame-rate)",
+    )
     status: str = Field(default="ok", description='"ok" or what went wrong with this frame')
     label: Label | None = None
     object_detection: ObjectDetection = Field(default_factory=ObjectDetection)

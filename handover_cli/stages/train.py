@@ -41,6 +41,7 @@ def usable_frames(
     """The store, its frames fit to learn from (status ok and labelled, each with a time: frame / `frame_rate`
     where the store has none), and how many were left out.
     Raises one clear line for an empty, failed, unlabelled or one-class store."""
+    check_frame_rate(frame_rate)
     store = open_store(store_path, notice=reporter.notice)
     frames = store.frames
     if not frames:
@@ -61,7 +62,6 @@ def usable_frames(
             f"{store_path}: all {len(usable)} labelled frames have label {only}; "
             "label frames of both classes (1 = handover, 0 = not)"
         )
-    check_frame_rate(frame_rate)
     filled = fill_times(ok, frame_rate)
     if filled:
         reporter.notice(times_notice(str(store_path), filled, len(ok), frame_rate))
