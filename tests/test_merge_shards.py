@@ -170,3 +170,26 @@ def test_video_shards_decode_only_their_frames_and_merge_to_one_run(tmp_path):
     ]
     merge_stores(parts, tmp_path / "all.json")
     assert _store_view(tmp_path / "all.json") == _store_view(tmp_path / "whole.json")
+
+
+@pytest.mark.parametrize(
+    ("field", "held", "other"),
+    [("width", 10000, 10001), ("height", 100000, 100001), ("time_s", 1000.0, 1000.01)],
+)
+def test_merge_compares_all_but_the_models_floats_exactly(tmp_path, cli, field, held, other):
+    # 10000 and 10001 are within the 1e-4 relative tolerance, which only the floats batching moves may use.
+    frames_dir = make_frames(tmp_path, shades=SHADES[:1])
+    extract([frames_dir], tmp_path / "run.json", CONFIG, modules=fake_modules())
+    data = json.loads((tmp_path / "run.json").read_text())
+    paths = []
+    for name, value in (("a.json", held), ("b.json", other)):
+        data["frames"][0][field] = value
+        (tmp_path / name).write_text(json.dumps(data))
+        paths.append(tmp_path / name)
+    key = load_feature_store(paths[0]).frames[0].key
+    result = cli("merge", *paths, "-o", tmp_path / "all.json")
+    assert result.stderr == (
+        f"error: frame {key}: {paths[0]} and {paths[1]} disagree on its {field} ({held!r} vs {other!r}); they hold "
+        "other detections of it: merge stores whose frames do not overlap, e.g. the --shard K/N parts of one run\n"
+    )
+    assert result.exit_code == 1

@@ -5,7 +5,8 @@ Stores made with another toolkit version, other models, weights, settings or obj
 line naming the first difference), and so is a frame that two stores hold with different records. Two runs
 over the same frame agree only up to float noise (a batch of other frames, or another thread count, changes
 the last bits of a convolution: measured up to 6e-4 px), so a frame held twice counts as the same when every
-number agrees within `TOLERANCE`. Labels stay with their frames.
+float the models compute (boxes, scores, keypoints, angles) agrees within `TOLERANCE` and all else (image size,
+frame index, time, hashes, class names, selected indices, label) is equal. Labels stay with their frames.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ MERGE_IGNORES = frozenset({"shard", "shard_of", *RESUME_IGNORES})
 # How far two records' numbers (pixels, degrees, scores) may differ and still be one frame's: float noise of
 # batch make-up and thread count, far below anything a detection means (docs/cluster.md has the measurement).
 TOLERANCE = {"abs_tol": 1e-2, "rel_tol": 1e-4}
+# The parts of a record whose floats batching moves: the models' outputs. Everything else is compared exactly.
+BATCH_MOVED = frozenset({"object_detection", "keypoint_detection", "head_pose_estimation"})
 
 
 class MergeSummary(Strict):
@@ -88,29 +91,37 @@ def _rebased(record: FrameRecord, store_dir: Path, base_dir: Path) -> FrameRecor
     return record.model_copy(update={"file": relative_file(store_dir / record.file, base_dir)})
 
 
-def _disagreement(left: Any, right: Any, where: str = "") -> str | None:
-    """Where two records (as plain data) differ beyond float noise, e.g. `label` or
-    `head_pose_estimation.predictions[0].yaw (12.5 vs 14.0)`; None when they agree."""
+def _disagreement(left: Any, right: Any, where: str = "", moved: bool = False) -> str | None:
+    """Where two records (as plain data) differ, e.g. `label`, `width (10000 vs 10001)` or
+    `head_pose_estimation.predictions[0].yaw (12.5 vs 14.0), beyond float noise (...)`; None when they agree.
+    Only a float batching moves (`moved`: under `BATCH_MOVED`) may differ, within `TOLERANCE`."""
     if isinstance(left, dict) and isinstance(right, dict) and left.keys() == right.keys():
-        found = (_disagreement(left[k], right[k], f"{where}.{k}" if where else k) for k in left)
+        found = (
+            _disagreement(left[k], right[k], f"{where}.{k}" if where else k, moved or k in BATCH_MOVED) for k in left
+        )
         return next((d for d in found if d is not None), None)
     if isinstance(left, list) and isinstance(right, list):
         if len(left) != len(right):
             return f"{where} ({len(left)} vs {len(right)} entries)"
-        found = (_disagreement(a, b, f"{where}[{i}]") for i, (a, b) in enumerate(zip(left, right, strict=True)))
+        pairs = enumerate(zip(left, right, strict=True))
+        found = (_disagreement(a, b, f"{where}[{i}]", moved) for i, (a, b) in pairs)
         return next((d for d in found if d is not None), None)
-    numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (left, right))
-    if numbers and math.isclose(left, right, **TOLERANCE) or left == right:
+    if left == right:
         return None
-    return where if where == "label" else f"{where} ({left!r} vs {right!r})"
+    noise = moved and isinstance(left, float) and isinstance(right, float)
+    if noise and math.isclose(left, right, **TOLERANCE):
+        return None
+    if where == "label":
+        return where
+    beyond = f", beyond float noise (±{TOLERANCE['abs_tol']:g} or {TOLERANCE['rel_tol']:g} relative)" if noise else ""
+    return f"{where} ({left!r} vs {right!r}){beyond}"
 
 
 def _refusal(key: str, held: Path, other: Path, difference: str) -> str:
     if difference == "label":
         return f"frame {key}: {held} and {other} disagree on its label; relabel one of them, or merge stores of one run"
     return (
-        f"frame {key}: {held} and {other} disagree on its {difference}, beyond float noise "
-        f"(±{TOLERANCE['abs_tol']:g} or {TOLERANCE['rel_tol']:g} relative); they hold other detections of it: "
+        f"frame {key}: {held} and {other} disagree on its {difference}; they hold other detections of it: "
         "merge stores whose frames do not overlap, e.g. the --shard K/N parts of one run"
     )
 
