@@ -3,9 +3,11 @@
 Each function takes the command's inputs and outputs as arguments and its settings as keyword arguments named as
 the command's options are (`--object-score` -> `object_score`), validated by the config model the command builds
 (`ExtractConfig`, `TrainConfig`, `SmoothingConfig`, `LiveOptions`), so a setting left out has the command's
-default; then it calls the stage function the command calls and returns the artifact's model. `progress=False`
-silences the progress bars and notices the command prints on stderr. Errors are the command's one-line
-`HandoverError`s (`ConfigError` naming the field).
+default; then it calls the stage function the command calls and returns the artifact's model. Every argument is
+first checked, strictly, against the type declared where it goes (this module's signatures, the config models, the
+stage functions): "2" is no number, 2.0 no whole number, "no" no bool. `progress=False` silences the progress bars
+and notices the command prints on stderr. Errors are the command's one-line `HandoverError`s
+(`ConfigError` naming the setting).
 
     store = api.read_store("feats.json")
     metrics = api.train("feats.json", "runs/mine", method="hgb")
@@ -16,21 +18,30 @@ silences the progress bars and notices the command prints on stderr. Errors are 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import io
 import json
 import queue
 import tempfile
 import threading
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict, ValidationError, create_model
 
-from handover_cli.config import LiveOptions, SmoothingConfig, build
+from handover_cli.config import (
+    EvalConfig,
+    ExtractConfig,
+    LiveOptions,
+    SmoothingConfig,
+    TrainConfig,
+    build,
+    option_error,
+)
 from handover_cli.console import QUIET, Reporter
-from handover_cli.errors import InputError
+from handover_cli.errors import ConfigError, InputError
 from handover_cli.schemas import (
     FeatureStore,
     LiveOnsetEvent,
@@ -53,12 +64,55 @@ EVAL_NAMES = {"representation": "representations", "method": "methods", "splits"
 STAGE_ONLY = ("target", "store_path", "out_dir", "overrides", "reporter", "announce")
 # predict's and live's settings that are `PredictConfig` fields (the rest are perception's, `ExtractConfig`).
 PREDICT_FIELDS = ("smoothing", "events", "features", "frame_rate")
+# The rule's shape, given flat as on the command line (`ema_tau=2.0` for `--ema-tau 2`) or inside `smoothing`.
+RULE = ("ema_alpha", "ema_tau", "on", "off", "min_frames", "min_duration")
+# pydantic's lax mode takes "2" and 2.0 for a whole number and "no" for True; the API takes what is declared.
+STRICTLY = ConfigDict(strict=True, arbitrary_types_allowed=True)
 # How long closing a live iterator waits for its loop to see the next frame and stop.
 LIVE_STOP_S = 10.0
 
 
 def _reporter(progress: bool) -> Reporter:
     return Reporter() if progress else QUIET
+
+
+@functools.cache
+def _declared(declaration: Any, names: frozenset[str]) -> type[BaseModel]:
+    """A strict model of the fields or parameters `names` of a config model, dataclass or function, typed as it
+    annotates them (in its module's names); the value constraints stay with the declaration itself."""
+    annotations = inspect.get_annotations(declaration)
+    fields: Any = {name: (annotations[name], None) for name in names}
+    return create_model(declaration.__name__, __config__=STRICTLY, __module__=declaration.__module__, **fields)
+
+
+def _check(values: Mapping[str, Any], declaration: Any, renamed: Mapping[str, str] | None = None) -> None:
+    """The `values` that `declaration` declares checked against their declared types, strictly; a wrong type is the
+    `ConfigError` naming the setting (the API's name for it where `renamed` maps the declaration's to it)."""
+    annotations = inspect.get_annotations(declaration)
+    names = [name for name in values if name in annotations and name != "return"]
+    model = _declared(declaration, frozenset(names))
+    for name in names:
+        try:
+            value = getattr(model.model_validate({name: values[name]}), name)
+            if isinstance(value, Iterator):  # pydantic checks an Iterable's items as they are read
+                list(value)
+        except ValidationError as err:
+            error = option_error(err)
+            raise ConfigError((renamed or {}).get(name, name), error.problem, error.value) from None
+
+
+def _typed(function):
+    """`function` with its named arguments checked against its own annotations (`_check`) before it runs."""
+    signature = inspect.signature(function)
+    named = [name for name, param in signature.parameters.items() if param.kind != param.VAR_KEYWORD]
+
+    @functools.wraps(function)
+    def checked(*args, **kwargs):
+        arguments = signature.bind_partial(*args, **kwargs).arguments
+        _check({name: arguments[name] for name in named if name in arguments}, function)
+        return function(*args, **kwargs)
+
+    return checked
 
 
 def _take(settings: dict[str, Any], names: Sequence[str], renamed: Mapping[str, str] | None = None) -> dict:
@@ -79,18 +133,43 @@ def _perception(settings: dict[str, Any]):
     from handover_cli.perception.profiles import DEFAULT_PROFILE, profile_options
     from handover_cli.stages.extract import extract_config
 
+    # a weights file may be a Path, as on the command line (`extract_config` turns it into the field's text)
+    _check({name: str(value) if isinstance(value, Path) else value for name, value in settings.items()}, ExtractConfig)
     profile = settings.pop("profile", DEFAULT_PROFILE)
     return extract_config(**profile_options(profile, settings, set(settings)))
 
 
-def _smoothing(value: SmoothingConfig | Mapping[str, Any] | str | None, auto: bool) -> SmoothingConfig | str | None:
-    """A decision rule given as a `SmoothingConfig`, its fields as a dict, or a method name ("hysteresis"); with
-    `auto` (train and eval), "auto" stays: chosen on training videos."""
-    if value is None or (auto and value == "auto") or isinstance(value, SmoothingConfig):
-        return value
-    return build(SmoothingConfig, **({"method": value} if isinstance(value, str) else value))
+def _rule(
+    smoothing: SmoothingConfig | Mapping[str, Any] | str | None, settings: dict[str, Any], auto: bool
+) -> SmoothingConfig | str | None:
+    """The decision rule `smoothing` (a `SmoothingConfig`, its fields as a dict, or a method name: "hysteresis")
+    shaped by the `RULE` settings, which it takes out of `settings`; with `auto` (train and eval), "auto" stays:
+    chosen on training videos."""
+    _check({"smoothing": smoothing}, _rule)
+    shape = _take(settings, RULE)
+    if not shape and (smoothing is None or (auto and smoothing == "auto") or isinstance(smoothing, SmoothingConfig)):
+        return smoothing
+    if smoothing is None or (auto and smoothing == "auto"):
+        name = next(iter(shape))
+        raise ConfigError(name, "shapes a rule; give smoothing='ema' or 'hysteresis' with it", shape[name])
+    if isinstance(smoothing, str):
+        fields = {"method": smoothing}
+    elif isinstance(smoothing, SmoothingConfig):
+        fields = smoothing.model_dump(exclude_unset=True)
+    else:
+        fields = dict(smoothing)
+    fields.update(shape)
+    _check(fields, SmoothingConfig)
+    return build(SmoothingConfig, **fields)
 
 
+def _rule_setting(settings: dict[str, Any], auto: bool) -> None:
+    """`settings`' rule (`smoothing` and the `RULE` settings) as the one `smoothing` a config holds, when given."""
+    if "smoothing" in settings or any(name in settings for name in RULE):
+        settings["smoothing"] = _rule(settings.pop("smoothing", None), settings, auto)
+
+
+@_typed
 def read_store(path: PathLike, *, progress: bool = True) -> FeatureStore:
     """A feature store (the legacy layout too) with its label journal rolled forward, as every command opens it."""
     from handover_cli.labels.book import open_store
@@ -98,6 +177,7 @@ def read_store(path: PathLike, *, progress: bool = True) -> FeatureStore:
     return open_store(Path(path), notice=_reporter(progress).notice)
 
 
+@_typed
 def extract(
     inputs: PathLike | Sequence[PathLike],
     output: PathLike,
@@ -129,6 +209,7 @@ def extract(
     return extract_on_ray(paths, Path(output), config, on_ray, overwrite=overwrite, reporter=_reporter(progress))
 
 
+@_typed
 def label(target: PathLike, *, progress: bool = True, **settings: Any) -> LabelOutcome | None:
     """`handover label`: labels onto a feature store or frames folder from `csv_path`, `video` ("cam1=1"
     strings), `ranges` ("cam1:0-120=1"), `source` (`--from`: another store, journal or frames folder), `clear`;
@@ -142,28 +223,33 @@ def label(target: PathLike, *, progress: bool = True, **settings: Any) -> LabelO
     given = _take(settings, known, LABEL_NAMES)
     _refuse_unknown("label", settings, known)
     for name in ("csv_path", "source", "output", "frames"):
-        if given.get(name) is not None:
+        if isinstance(given.get(name), str):
             given[name] = Path(given[name])
     for name in ("videos", "ranges"):
-        if isinstance(given.get(name), str):
-            given[name] = [given[name]]
+        if isinstance(given.get(name), str | Iterable):  # one or many, read once (a generator too)
+            given[name] = [given[name]] if isinstance(given[name], str) else list(given[name])
+    _check(given, run_label, {value: key for key, value in LABEL_NAMES.items()})
     return run_label(Path(target), reporter=_reporter(progress), **given)
 
 
+@_typed
 def train(feats: PathLike, output: PathLike, *, progress: bool = True, **settings: Any) -> TrainMetrics:
     """`handover train`: one classifier on a labelled feature store, written as the run folder `output`
     (model.pt, config.json, metrics.json); returns its `TrainMetrics`. Settings: `TrainConfig`'s fields
     (`representation`, `method`, `preset`, `window`, `smoothing`: "auto", a method name or a rule as for `predict`,
-    ...) and `frame_rate`; the preset's and the method's defaults fill the rest, as on the command line."""
+    ...), the rule's shape (`ema_tau`, `min_frames`, ...) and `frame_rate`; the preset's and the method's defaults
+    fill the rest, as on the command line."""
     from handover_cli.learning.presets import make_config
     from handover_cli.stages.train import train as run_train
 
     stage = _take(settings, ["frame_rate"])
-    if "smoothing" in settings:
-        settings["smoothing"] = _smoothing(settings["smoothing"], auto=True)
+    _check(stage, run_train)
+    _rule_setting(settings, auto=True)
+    _check(settings, TrainConfig)
     return run_train(Path(feats), Path(output), make_config(**settings), _reporter(progress), **stage)
 
 
+@_typed
 def evaluate(feats: PathLike, output: PathLike, *, progress: bool = True, **settings: Any) -> dict[str, Metrics]:
     """`handover eval`: representations × methods fitted and scored over saved splits, written to `output`;
     returns the `Metrics` per protocol ("frame", "video", "paper", "stream"). Settings: `representation` and
@@ -176,23 +262,25 @@ def evaluate(feats: PathLike, output: PathLike, *, progress: bool = True, **sett
         *EVAL_NAMES,
         *(name for name in inspect.signature(run_evaluate).parameters if name not in EVAL_NAMES.values()),
     ]
+    _check(settings, EvalConfig)
     stage = _take(settings, [name for name in names if name not in STAGE_ONLY], EVAL_NAMES)
     for name in ("representations", "methods"):
         if isinstance(stage.get(name), str):
             stage[name] = [stage[name]]
-    if stage.get("splits_file") is not None:
+    if isinstance(stage.get("splits_file"), str):
         stage["splits_file"] = Path(stage["splits_file"])
-    if "smoothing" in settings:
-        settings["smoothing"] = _smoothing(settings["smoothing"], auto=True)
+    _check(stage, run_evaluate, {value: key for key, value in EVAL_NAMES.items()})
+    _rule_setting(settings, auto=True)
+    _check(settings, TrainConfig)
     return run_evaluate(Path(feats), Path(output), overrides=settings, reporter=_reporter(progress), **stage)
 
 
 def _predict_config(model: PathLike, settings: dict[str, Any], **paths: PathLike | None):
     from handover_cli.stages.predict_session import PredictConfig
 
+    _rule_setting(settings, auto=False)
     given = _take(settings, PREDICT_FIELDS)
-    if "smoothing" in given:
-        given["smoothing"] = _smoothing(given["smoothing"], auto=False)
+    _check(given, PredictConfig)
     paths = {name: None if path is None else Path(path) for name, path in paths.items()}
     return PredictConfig(model=Path(model), extract=_perception(settings), **paths, **given)
 
@@ -205,6 +293,7 @@ def _line(text: str) -> BaseModel:
     return (LivePredictionLine if live else PredictionLine).model_validate(data)
 
 
+@_typed
 def predict(
     inputs: PathLike | Sequence[PathLike],
     model: PathLike,
@@ -218,7 +307,8 @@ def predict(
     """`handover predict`: every frame of `inputs` (images, folders, videos, feature stores) classified by the run
     folder `model`; returns the lines it writes (to `output` when given), `PredictionLine`s and `OnsetEvent`s.
     Settings: `smoothing` (a `SmoothingConfig`, its fields as a dict, or "ema"/"hysteresis"; default: the
-    model's rule), `events`, `features`, `frame_rate`, and for pixels the perception settings of `extract`."""
+    model's rule) and its shape (`ema_alpha`, `ema_tau`, `on`, `off`, `min_frames`, `min_duration`), `events`,
+    `features`, `frame_rate`, and for pixels the perception settings of `extract`."""
     from handover_cli.stages.predict import predict as run_predict
 
     paths = [Path(inputs)] if isinstance(inputs, str | Path) else [Path(path) for path in inputs]
@@ -251,6 +341,7 @@ class _Lines(io.TextIOBase):
 _END = object()
 
 
+@_typed
 def live(
     model: PathLike,
     *,
@@ -269,7 +360,9 @@ def live(
 
     if not check_live_options({name for name, value in (("camera", camera), ("source", source)) if value is not None}):
         raise InputError("live: give camera=N (a local camera) or source=URL (a stream, or a video file)")
-    options = build(LiveOptions, **_take(settings, list(LiveOptions.model_fields)))
+    live_settings = _take(settings, list(LiveOptions.model_fields))
+    _check(live_settings, LiveOptions)
+    options = build(LiveOptions, **live_settings)
     config = _predict_config(model, settings)
     opener = source_opener(camera, source, realtime, [], None)
     lines = _Lines()

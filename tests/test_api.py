@@ -5,15 +5,20 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import typing
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from fake_perception import fake_modules, make_frames
 from helpers import app_command, write_csv
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from handover_cli import api
-from handover_cli.config import LiveOptions, TrainConfig
+from handover_cli.cli.main import app
+from handover_cli.config import LiveOptions, SmoothingConfig, TrainConfig
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import ConfigError, InputError
 from handover_cli.schemas import (
@@ -145,17 +150,10 @@ def test_settings_are_checked_by_the_commands_models(workspace, tmp_path):
 
 # --- the command line's names and defaults ------------------------------------------------------------------
 
-# A command's option -> the API's name for it, where the API takes a model instead of flat options: the rule's
-# shape flags are the fields of one `smoothing`, `--image-option`s (and --no-pretrained) the dict `extra`.
-RULE = {name: "smoothing" for name in ("ema_alpha", "ema_tau", "on", "off", "min_frames", "min_duration")}
+# A command's option -> the API's name for it, where the API takes a model instead of flat options: `--image-option`s
+# (and --no-pretrained) are the dict `extra`.
 IMAGE = {"image_option": "extra", "no_pretrained": "extra"}
-SPELT_OTHERWISE = {
-    "extract": {},
-    "label": {},
-    "train": {**RULE, **IMAGE},
-    "eval": {**RULE, **IMAGE},
-    "predict": RULE,
-}
+SPELT_OTHERWISE = {"extract": {}, "label": {}, "train": IMAGE, "eval": IMAGE, "predict": {}}
 # The API's arguments no command has: progress (the CLI's --quiet), perception modules (fakes), and the TrainConfig
 # fields the command line leaves at their defaults; per command, the config fields its command does not offer
 # (eval sets val_split_by by protocol; predict's perception is ExtractConfig, whose shard only extract offers).
@@ -190,6 +188,8 @@ def _api_names(function, models) -> set[str]:
         names.add("frame_rate")
     if function in (api.predict, api.live):
         names |= set(api.PREDICT_FIELDS)
+    if function in (api.train, api.evaluate, api.predict, api.live):
+        names |= set(api.RULE)
     return names
 
 
@@ -267,3 +267,115 @@ def test_no_settings_are_the_commands_defaults(cli, monkeypatch, workspace, tmp_
             by_api["config"] = dataclasses.replace(by_api["config"], output=None)
             by_api.pop("out", None), by_cli.pop("out", None)
         assert by_cli == by_api, name
+
+
+def test_the_rules_shape_is_taken_flat_as_on_the_command_line(cli, monkeypatch, workspace, tmp_path):
+    import handover_cli.stages.predict as predict
+    import handover_cli.stages.train as train
+
+    store, run = workspace["store"], workspace["run"]
+    calls = _stopping(monkeypatch, train, "train")
+    for call in (
+        lambda: cli("train", store, "-o", tmp_path, "--smoothing", "ema", "--ema-tau", "1.5"),
+        lambda: api.train(store, tmp_path, smoothing="ema", ema_tau=1.5),
+        lambda: api.train(store, tmp_path, smoothing={"method": "ema"}, ema_tau=1.5),
+    ):
+        with pytest.raises(Stop):
+            call()
+    assert [call["config"].smoothing for call in calls] == [SmoothingConfig(method="ema", ema_tau=1.5)] * 3
+    calls = _stopping(monkeypatch, predict, "predict")
+    with pytest.raises(Stop):
+        cli("predict", store, "-m", run, "--smoothing", "hysteresis", "--min-frames", "2")
+    with pytest.raises(Stop):
+        api.predict(store, run, smoothing=SmoothingConfig(method="hysteresis", on=0.7), min_frames=2)
+    assert [call["config"].smoothing for call in calls] == [
+        SmoothingConfig(method="hysteresis", min_frames=2),
+        SmoothingConfig(method="hysteresis", on=0.7, min_frames=2),
+    ]
+
+
+def test_a_wrong_type_is_a_config_error_naming_the_setting(workspace, tmp_path):
+    store, run = workspace["store"], workspace["run"]
+    cases = [
+        (lambda: api.evaluate(store, tmp_path, jobs="2"), "jobs '2': Input should be a valid integer"),
+        (lambda: next(api.live(run, camera="0")), "camera '0': Input should be a valid integer"),
+        (lambda: api.train(store, tmp_path, frame_rate="30"), "frame_rate '30': Input should be a valid number"),
+        (
+            lambda: api.train(store, tmp_path, smoothing=3),
+            "smoothing 3: Input should be a valid dictionary or instance of SmoothingConfig",
+        ),
+        (lambda: api.train(123, tmp_path), "feats 123: Input should be a valid string"),
+        (
+            lambda: api.train(store, tmp_path, ema_tau=1.0),
+            "ema_tau 1.0: shapes a rule; give smoothing='ema' or 'hysteresis' with it",
+        ),
+        (
+            lambda: api.predict(store, run, ema_tau=1.0),
+            "ema_tau 1.0: shapes a rule; give smoothing='ema' or 'hysteresis' with it",
+        ),
+        (
+            lambda: api.predict(store, run, smoothing="ema", ema_tau="1"),
+            "ema_tau '1': Input should be a valid number",
+        ),
+        (lambda: api.predict(store, run, events="no"), "events 'no': Input should be a valid boolean"),
+        (lambda: api.train(store, tmp_path, epochs=2.0), "epochs 2.0: Input should be a valid integer"),
+        (lambda: api.label(store, port="80"), "port '80': Input should be a valid integer"),
+        (lambda: api.label(store, video=[3]), "video 3: Input should be a valid string"),
+        (
+            lambda: api.extract(tmp_path, tmp_path / "f.json", detector_weights=3),
+            "detector_weights 3: Input should be a valid string",
+        ),
+    ]
+    for call, line in cases:
+        with pytest.raises(ConfigError) as err:
+            call()
+        assert str(err.value) == line
+
+
+def _option_kinds(command: str) -> dict[str, tuple[type, bool]]:
+    """Each option of the command as its declaration types it: (the scalar type, whether None is a value)."""
+    callback = next(info.callback for info in app.registered_commands if info.name == command)
+    kinds = {}
+    for name, hint in typing.get_type_hints(callback).items():
+        args = [arg for arg in typing.get_args(hint) if arg is not type(None)] or [hint]
+        scalar = typing.get_args(args[0])[0] if typing.get_origin(args[0]) is list else args[0]
+        kinds[name] = (scalar, type(None) in typing.get_args(hint))
+    return kinds
+
+
+# Per scalar type, values of another type: "2" is no number, 2.5 no whole number, "no" no bool, 7 no text or path.
+WRONG = {int: ["2", 2.5], float: ["2.5", "x"], bool: ["no", "yes", ""], str: [7], Path: [7]}
+# The options whose API type takes a number where the command takes text (`window=3`, `splits=5`): 2.5 is neither.
+NUMBERS_TOO = {"window", "splits"}
+
+
+def _wrong_calls(workspace) -> list[tuple]:
+    """(function, its base arguments, option, wrong value) for every option of every function's command."""
+    store, run, folder = workspace["store"], workspace["run"], workspace["folder"]
+    bases = [
+        (api.extract, "extract", {"inputs": folder, "output": folder / "f.json", "modules": fake_modules(), **PIXELS}),
+        (api.label, "label", {"target": store}),
+        (api.train, "train", {"feats": store, "output": folder / "t"}),
+        (api.evaluate, "eval", {"feats": store, "output": folder / "e"}),
+        (api.predict, "predict", {"inputs": store, "model": run}),
+        (api.live, "predict", {"model": run, "source": "nowhere.mp4", "modules": fake_modules(), **PIXELS}),
+    ]
+    calls = []
+    for function, command, base in bases:
+        for name, (scalar, optional) in _option_kinds(command).items():
+            if name in ("ctx", "return") or name in SPELT_OTHERWISE[command]:
+                continue
+            values = [2.5] if name in NUMBERS_TOO else list(WRONG[scalar])
+            shaped = {"smoothing": "ema" if name.startswith("ema") else "hysteresis"} if name in api.RULE else {}
+            calls += [(function, {**base, **shaped}, name, value) for value in values + ([] if optional else [None])]
+    return calls
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_every_option_of_every_function_refuses_a_wrong_type(workspace, data):
+    function, base, name, value = data.draw(st.sampled_from(_wrong_calls(workspace)))
+    with pytest.raises(ConfigError) as err:
+        result = function(**{**base, name: value})
+        next(result) if function is api.live else None
+    assert err.value.field == name
