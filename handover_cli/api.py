@@ -66,6 +66,8 @@ STAGE_ONLY = ("target", "store_path", "out_dir", "overrides", "reporter", "annou
 PREDICT_FIELDS = ("smoothing", "events", "features", "frame_rate")
 # The rule's shape, given flat as on the command line (`ema_tau=2.0` for `--ema-tau 2`) or inside `smoothing`.
 RULE = ("ema_alpha", "ema_tau", "on", "off", "min_frames", "min_duration")
+# The image baselines' settings as on the command line (`image_option=["resolution=96"]`), or as the dict `extra`.
+IMAGE = ("image_option", "no_pretrained")
 # pydantic's lax mode takes "2" and 2.0 for a whole number and "no" for True; the API takes what is declared.
 STRICTLY = ConfigDict(strict=True, arbitrary_types_allowed=True)
 # How long closing a live iterator waits for its loop to see the next frame and stop.
@@ -169,6 +171,20 @@ def _rule_setting(settings: dict[str, Any], auto: bool) -> None:
         settings["smoothing"] = _rule(settings.pop("smoothing", None), settings, auto)
 
 
+def _training(settings: dict[str, Any]) -> None:
+    """`settings` as `TrainConfig` fields, checked: the rule as one `smoothing`, the `IMAGE` settings as `extra`."""
+    from handover_cli.learning.image_settings import image_extra
+
+    _rule_setting(settings, auto=True)
+    image = _take(settings, IMAGE)
+    if image:
+        _check(image, image_extra)
+        if "extra" in settings:
+            raise ConfigError(next(iter(image)), "give the image settings as extra or as image_option, not both")
+        settings["extra"] = image_extra(**image)
+    _check(settings, TrainConfig)
+
+
 @_typed
 def read_store(path: PathLike, *, progress: bool = True) -> FeatureStore:
     """A feature store (the legacy layout too) with its label journal rolled forward, as every command opens it."""
@@ -237,15 +253,15 @@ def train(feats: PathLike, output: PathLike, *, progress: bool = True, **setting
     """`handover train`: one classifier on a labelled feature store, written as the run folder `output`
     (model.pt, config.json, metrics.json); returns its `TrainMetrics`. Settings: `TrainConfig`'s fields
     (`representation`, `method`, `preset`, `window`, `smoothing`: "auto", a method name or a rule as for `predict`,
-    ...), the rule's shape (`ema_tau`, `min_frames`, ...) and `frame_rate`; the preset's and the method's defaults
+    ...), the rule's shape (`ema_tau`, `min_frames`, ...), `image_option` and `no_pretrained` (or `extra`) and
+    `frame_rate`; the preset's and the method's defaults
     fill the rest, as on the command line."""
     from handover_cli.learning.presets import make_config
     from handover_cli.stages.train import train as run_train
 
     stage = _take(settings, ["frame_rate"])
     _check(stage, run_train)
-    _rule_setting(settings, auto=True)
-    _check(settings, TrainConfig)
+    _training(settings)
     return run_train(Path(feats), Path(output), make_config(**settings), _reporter(progress), **stage)
 
 
@@ -270,8 +286,7 @@ def evaluate(feats: PathLike, output: PathLike, *, progress: bool = True, **sett
     if isinstance(stage.get("splits_file"), str):
         stage["splits_file"] = Path(stage["splits_file"])
     _check(stage, run_evaluate, {value: key for key, value in EVAL_NAMES.items()})
-    _rule_setting(settings, auto=True)
-    _check(settings, TrainConfig)
+    _training(settings)
     return run_evaluate(Path(feats), Path(output), overrides=settings, reporter=_reporter(progress), **stage)
 
 

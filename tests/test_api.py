@@ -150,14 +150,11 @@ def test_settings_are_checked_by_the_commands_models(workspace, tmp_path):
 
 # --- the command line's names and defaults ------------------------------------------------------------------
 
-# A command's option -> the API's name for it, where the API takes a model instead of flat options: `--image-option`s
-# (and --no-pretrained) are the dict `extra`.
-IMAGE = {"image_option": "extra", "no_pretrained": "extra"}
-SPELT_OTHERWISE = {"extract": {}, "label": {}, "train": IMAGE, "eval": IMAGE, "predict": {}}
 # The API's arguments no command has: progress (the CLI's --quiet), perception modules (fakes), and the TrainConfig
-# fields the command line leaves at their defaults; per command, the config fields its command does not offer
-# (eval sets val_split_by by protocol; predict's perception is ExtractConfig, whose shard only extract offers).
-API_ONLY = {"progress", "modules", "standardize", "threshold"}
+# fields the command line leaves at their defaults or sets by other options (extra: --image-option); per command, the
+# config fields its command does not offer (eval sets val_split_by by protocol; predict's perception is
+# ExtractConfig, whose shard only extract offers).
+API_ONLY = {"progress", "modules", "standardize", "threshold", "extra"}
 UNOFFERED = {"eval": {"val_split_by"}, "predict": {"shard"}}
 FUNCTIONS = {
     "extract": [(api.extract, [ExtractConfig])],
@@ -185,7 +182,7 @@ def _api_names(function, models) -> set[str]:
         renamed = {value: key for key, value in {**api.LABEL_NAMES, **api.EVAL_NAMES}.items()}
         names |= {renamed.get(name, name) for name in inspect.signature(stage).parameters} - set(api.STAGE_ONLY)
     if function in (api.train, api.evaluate):
-        names.add("frame_rate")
+        names |= {"frame_rate", *api.IMAGE}
     if function in (api.predict, api.live):
         names |= set(api.PREDICT_FIELDS)
     if function in (api.train, api.evaluate, api.predict, api.live):
@@ -197,12 +194,9 @@ def _api_names(function, models) -> set[str]:
 def test_each_function_takes_its_commands_option_names(command):
     cli = _cli_names(command)
     taken = set().union(*(_api_names(function, models) for function, models in FUNCTIONS[command]))
-    renamed = SPELT_OTHERWISE[command]
-    stale = sorted(name for name in renamed if name in taken or name not in cli)
-    assert not stale, f"{command}: SPELT_OTHERWISE names {stale}, which the API now takes as they are: drop them"
-    missing = sorted(name for name in cli - taken if renamed.get(name) not in taken)
+    missing = sorted(cli - taken)
     assert not missing, f"{command}: options {missing} have no keyword in the API"
-    extra = sorted(taken - cli - set(renamed.values()) - API_ONLY - UNOFFERED.get(command, set()))
+    extra = sorted(taken - cli - API_ONLY - UNOFFERED.get(command, set()))
     assert not extra, f"{command}: the API takes {extra}, which `handover {command}` has no option for"
 
 
@@ -269,7 +263,7 @@ def test_no_settings_are_the_commands_defaults(cli, monkeypatch, workspace, tmp_
         assert by_cli == by_api, name
 
 
-def test_the_rules_shape_is_taken_flat_as_on_the_command_line(cli, monkeypatch, workspace, tmp_path):
+def test_the_rule_and_image_options_are_taken_flat_as_on_the_command_line(cli, monkeypatch, workspace, tmp_path):
     import handover_cli.stages.predict as predict
     import handover_cli.stages.train as train
 
@@ -283,6 +277,12 @@ def test_the_rules_shape_is_taken_flat_as_on_the_command_line(cli, monkeypatch, 
         with pytest.raises(Stop):
             call()
     assert [call["config"].smoothing for call in calls] == [SmoothingConfig(method="ema", ema_tau=1.5)] * 3
+    calls.clear()
+    with pytest.raises(Stop):
+        cli("train", store, "-o", tmp_path, "--image-option", "resolution=96", "--no-pretrained")
+    with pytest.raises(Stop):
+        api.train(store, tmp_path, image_option=["resolution=96"], no_pretrained=True)
+    assert [call["config"].extra for call in calls] == [{"resolution": 96, "pretrained": False}] * 2
     calls = _stopping(monkeypatch, predict, "predict")
     with pytest.raises(Stop):
         cli("predict", store, "-m", run, "--smoothing", "hysteresis", "--min-frames", "2")
@@ -363,7 +363,7 @@ def _wrong_calls(workspace) -> list[tuple]:
     calls = []
     for function, command, base in bases:
         for name, (scalar, optional) in _option_kinds(command).items():
-            if name in ("ctx", "return") or name in SPELT_OTHERWISE[command]:
+            if name in ("ctx", "return"):
                 continue
             values = [2.5] if name in NUMBERS_TOO else list(WRONG[scalar])
             shaped = {"smoothing": "ema" if name.startswith("ema") else "hysteresis"} if name in api.RULE else {}

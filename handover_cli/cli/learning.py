@@ -41,15 +41,15 @@ def _smoothing(smoothing: str | None, rule: dict, given: set[str], choices: tupl
 
 def _training(training: dict, rule: dict, given: set[str]) -> dict:
     """The training group's values as TrainConfig fields (None: not given)."""
-    from handover_cli.learning.image_settings import parse_image_options
+    from handover_cli.learning.image_settings import image_extra
     from handover_cli.learning.presets import parse_hidden, parse_window
 
     values = dict(training)
-    image = [*values.pop("image_option"), *(["pretrained=false"] if values.pop("no_pretrained") else [])]
+    extra = image_extra(values.pop("image_option"), values.pop("no_pretrained"))
     return {
         **values,
         "hidden": parse_hidden(values["hidden"]),
-        "extra": parse_image_options(image) or None,
+        "extra": extra or None,
         "without": values["without"] or None,
         "augment": values["augment"] or None,
         "window": parse_window(values["window"]),

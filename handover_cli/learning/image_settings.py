@@ -50,6 +50,11 @@ def settings_of(method: ImageMethod, config: TrainConfig) -> ImageSettings:
         raise InputError(f"{method.name}: option {problem.line(repr(problem.field))} (options: {known})") from None
 
 
+def image_extra(image_option: Sequence[str] = (), no_pretrained: bool = False) -> dict:
+    """`--image-option NAME=VALUE`s and `--no-pretrained` (= `pretrained=false`) as a checked `TrainConfig.extra`."""
+    return parse_image_options([*image_option, *(["pretrained=false"] if no_pretrained else [])])
+
+
 def parse_image_options(pairs: Sequence[str]) -> dict:
     """`["resolution=96", "pretrained=false", "source_size=640,480"]` -> a checked `TrainConfig.extra` dict."""
     extra: dict = {}
