@@ -329,7 +329,7 @@ def test_a_rule_from_python_takes_its_own_options_only():
     st.floats(0.01, 1.0),
     st.none() | st.floats(0.01, 600.0),
     st.integers(1, 50),
-    st.none() | st.floats(0.0, 600.0),
+    st.none() | st.just(0.0) | st.floats(0.001, 600.0),  # a hold is 0 or at least 1 ms
 )
 def test_every_rule_reads_back_from_its_dump(method, alpha, tau, frames, duration):
     ema = {"ema_alpha": alpha} if tau is None else {"ema_tau": tau}
