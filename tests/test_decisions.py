@@ -73,7 +73,7 @@ def summary(
         n_streams=24,
         n_frames=0,
         onset=DelayStats(n=12, misses=misses, median_s=onset, p90_s=onset, fresh_median_s=fresh),
-        offset=DelayStats(n=12, misses=never, median_s=1.0, p90_s=1.0),
+        offset=DelayStats(n=12, misses=never, median_s=1.0, p90_s=1.0, fresh_median_s=1.0),
         negative_minutes=10.0,
         false_starts=int(fs_per_minute * 10),
         false_starts_per_minute=fs_per_minute,
@@ -109,7 +109,7 @@ def test_the_decision_line_says_what_the_choice_cost_on_the_training_streams():
     assert decision_line(choice) == (
         "decision: window 1s, hysteresis 0.8/0.3 for 0.5 s; chosen of 288 on 24 streams of training videos (latency "
         "budget 1.5 s): median onset 1.0 s (1.3 s for offers it was off for), 1 of 12 offers missed, 1.50 false "
-        "starts per minute, off delay 1.0 s, 2 of 12 offer ends never followed"
+        "starts per minute, off delay 1.0 s for ends it was on for, 2 of 12 offer ends never followed"
     )
     assert decision_line(choice.model_copy(update={"inner": None})) == (
         "decision: window 1s, hysteresis 0.8/0.3 for 0.5 s (too few training videos to choose on streams)"

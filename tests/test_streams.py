@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 from helpers import BOX, frame
+from hypothesis import given
+from hypothesis import strategies as st
 
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
@@ -55,6 +57,32 @@ def test_an_offer_never_decided_is_a_miss_and_a_change_inside_one_recording_is_r
     assert (summary.onset.n, summary.onset.misses, summary.onset.median_s) == (1, 1, None)
     assert (summary.offset.misses, summary.false_starts, summary.start_events_per_stream) == (1, 0, 1.0)
     assert [t.video for t in summary.real] == ["a"]
+
+
+def test_one_frame_per_video_puts_each_offer_and_end_in_one_category():
+    # issue 26 row 6: on before the offer, off on its only frame: a miss, not also "on before"; likewise an end
+    onset = stream_outcome("s", 0, ["n", "p"], [0.0, 0.5], [0, 1], [1, 0], [0]).transitions[0]
+    offset = stream_outcome("s", 0, ["p", "n"], [0.0, 0.5], [1, 0], [0, 1], [1]).transitions[0]
+    assert (onset.delay_s, onset.already) == (None, False)
+    assert (offset.delay_s, offset.already) == (None, False)
+    # off before the end and off on it: "off before", and not a delay of 0 in the off-delay median
+    summary = summarise_streams(
+        [stream_outcome("s", 0, ["p"] * 2 + ["n"] * 2, [0, 1, 2, 3], [1, 1, 0, 0], [1, 0, 0, 0], [0])]
+    )
+    assert (summary.offset.n, summary.offset.misses, summary.offset.already) == (1, 0, 1)
+    assert (summary.offset.fresh_median_s, summary.offset.fresh_p90_s) == (None, None)
+
+
+@given(st.lists(st.tuples(st.integers(0, 1), st.integers(0, 1)), min_size=1, max_size=30))
+def test_misses_already_and_followed_add_up_to_every_transition(frames):
+    labels, decisions = [label for label, _ in frames], [decision for _, decision in frames]
+    outcome = stream_outcome("s", 0, ["v"] * len(frames), [0.5 * i for i in range(len(frames))], labels, decisions, [])
+    summary = summarise_streams([outcome])
+    for kind, stats in (("onset", summary.onset), ("offset", summary.offset)):
+        mine = [t for t in outcome.transitions if t.kind == kind]
+        followed = [t for t in mine if t.delay_s is not None and not t.already]
+        assert stats.misses + stats.already + len(followed) == stats.n == len(mine)
+        assert all(t.delay_s == 0 for t in mine if t.already)
 
 
 def test_every_negative_positive_pair_both_ways_then_the_rest_alone():

@@ -7,6 +7,9 @@ A stream is judged by its label runs (stored labels: a person offers whether or 
   frame decided 1, or a miss when none is;
 - an **offset** is a run of 0s after a run of 1s; its delay is the time to the first frame decided 0 (never off
   when none is);
+- each is in exactly one category: **already** (the decision had the new label on the frame before and on the
+  run's first frame, so no event marks it: delay 0 by no merit of the rule), **missed** (never followed while the
+  label held), or **followed** after a delay;
 - a **false start** is a `handover_start` event on a frame labelled 0, counted per minute of label-0 time.
 Transitions inside one recording (kwan2020's video 13) are real ones and are listed apart as well.
 """
@@ -90,6 +93,7 @@ def stream_outcome(
         if first == 0:
             continue
         hits = np.flatnonzero(decisions[first:end] == label)
+        already = bool(decisions[first - 1] == label and decisions[first] == label)
         transitions.append(
             StreamTransition(
                 kind="onset" if label else "offset",
@@ -97,7 +101,7 @@ def stream_outcome(
                 at_s=round(float(times[first]), 6),
                 delay_s=round(float(times[first + hits[0]] - times[first]), 6) if len(hits) else None,
                 within_video=sources[first] == sources[first - 1],
-                already=bool(decisions[first - 1] == label),
+                already=already,
             )
         )
     return StreamOutcome(
@@ -114,16 +118,26 @@ def stream_outcome(
     )
 
 
+def _median_p90(delays: Sequence[float]) -> tuple[float | None, float | None]:
+    if not len(delays):
+        return None, None
+    return round(float(np.median(delays)), 6), round(float(np.percentile(delays, 90)), 6)
+
+
 def delay_stats(transitions: Sequence[StreamTransition]) -> DelayStats:
-    found = np.asarray([t.delay_s for t in transitions if t.delay_s is not None], dtype=float)
+    """Each transition counted once: missed, already, or followed (the fresh delays)."""
+    found = [t.delay_s for t in transitions if t.delay_s is not None]
     fresh = [t.delay_s for t in transitions if t.delay_s is not None and not t.already]
+    median_s, p90_s = _median_p90(found)
+    fresh_median_s, fresh_p90_s = _median_p90(fresh)
     return DelayStats(
         n=len(transitions),
         misses=len(transitions) - len(found),
         already=sum(t.already for t in transitions),
-        median_s=round(float(np.median(found)), 6) if len(found) else None,
-        p90_s=round(float(np.percentile(found, 90)), 6) if len(found) else None,
-        fresh_median_s=round(float(np.median(fresh)), 6) if fresh else None,
+        median_s=median_s,
+        p90_s=p90_s,
+        fresh_median_s=fresh_median_s,
+        fresh_p90_s=fresh_p90_s,
     )
 
 

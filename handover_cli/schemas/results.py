@@ -133,8 +133,9 @@ class StreamTransition(Strict):
     within_video: bool = Field(description="a change inside one recording (a real one), not where two were spliced")
     already: bool = Field(
         default=False,
-        description="the decision had the new label on the frame before the change (an onset: on since a false "
-        "start; an offset: off before the offer ended), so no event marks this change",
+        description="the decision had the new label on the frame before the change and on its first frame (an "
+        "onset: on since a false start; an offset: off before the offer ended), so no event marks this change; "
+        "never also a miss",
     )
 
 
@@ -156,12 +157,17 @@ class StreamOutcome(Strict):
 class DelayStats(Strict):
     n: int = Field(description="transitions")
     misses: int = Field(description="transitions the decision never followed while the label held")
-    already: int = Field(default=0, description="transitions the decision had reached before they happened")
+    already: int = Field(
+        default=0,
+        description="transitions the decision had reached before they happened; n = misses + already + "
+        "the transitions followed after a delay",
+    )
     median_s: float | None = Field(description="over the transitions followed (delay 0 where already reached)")
     p90_s: float | None
     fresh_median_s: float | None = Field(
         default=None, description="over the transitions followed that the decision had not already reached"
     )
+    fresh_p90_s: float | None = Field(default=None, description="the 90th percentile of those")
 
 
 class StreamSummary(Strict):

@@ -112,8 +112,10 @@ def stream_table(results: Sequence[MethodResult], folder: Path) -> Table:
     first = next((r.streams for r in results if r.streams is not None), None)
     size = f"{first.n_streams} streams, {first.negative_minutes:.1f} min labelled 0" if first else "no streams"
     table = Table(title=f"by stream: {size} -> {folder}", title_justify="left")
-    columns = ["representation", "method", "onset median (p90)", "missed offers", "on before (others' median)"]
-    columns += ["false starts / min", "off delay median (p90)", "never off", "starts / stream", "frame acc."]
+    # each offer is missed, on before, or followed after the delay shown (and each end likewise)
+    columns = ["representation", "method", "onset median (p90)", "missed offers", "on before"]
+    columns += ["false starts / min", "off delay median (p90)", "never off", "off before", "starts / stream"]
+    columns += ["frame acc."]
     for column in columns:
         table.add_column(column)
     for result in results:
@@ -121,12 +123,13 @@ def stream_table(results: Sequence[MethodResult], folder: Path) -> Table:
         table.add_row(
             result.representation,
             result.method,
-            f"{seconds_text(s.onset.median_s)} ({seconds_text(s.onset.p90_s)})",
+            f"{seconds_text(s.onset.fresh_median_s)} ({seconds_text(s.onset.fresh_p90_s)})",
             f"{s.onset.misses} of {s.onset.n}",
-            f"{s.onset.already} ({seconds_text(s.onset.fresh_median_s)})",
+            f"{s.onset.already} of {s.onset.n}",
             f"{s.false_starts_per_minute:.2f}",
-            f"{seconds_text(s.offset.median_s)} ({seconds_text(s.offset.p90_s)})",
+            f"{seconds_text(s.offset.fresh_median_s)} ({seconds_text(s.offset.fresh_p90_s)})",
             f"{s.offset.misses} of {s.offset.n}",
+            f"{s.offset.already} of {s.offset.n}",
             f"{s.start_events_per_stream:.2f}",
             f"{s.frame_accuracy:.3f}",
         )

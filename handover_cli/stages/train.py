@@ -146,7 +146,8 @@ def decision_line(choice: DecisionChoice) -> str:
         f"{choice.latency_budget_s:g} s): median onset {seconds_text(inner.onset.median_s)} "
         f"({seconds_text(inner.onset.fresh_median_s)} for offers it was off for), {inner.onset.misses} of "
         f"{inner.onset.n} offers missed, {inner.false_starts_per_minute:.2f} false starts per minute, off delay "
-        f"{seconds_text(inner.offset.median_s)}, {inner.offset.misses} of {inner.offset.n} offer ends never followed"
+        f"{seconds_text(inner.offset.fresh_median_s)} for ends it was on for, {inner.offset.misses} of "
+        f"{inner.offset.n} offer ends never followed"
     )
 
 
