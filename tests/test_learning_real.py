@@ -9,9 +9,13 @@ from pathlib import Path
 import pytest
 
 from handover_cli.config import SmoothingConfig
+from handover_cli.console import QUIET
 from handover_cli.learning import decisions
-from handover_cli.schemas import StreamSummary
+from handover_cli.learning.stream_scores import event_scores
+from handover_cli.learning.streams import plan_streams, splice, stream_outcome, video_kind
+from handover_cli.schemas import SplitsFile, StreamSummary
 from handover_cli.stages.evaluate import evaluate
+from handover_cli.stages.train import usable_frames
 
 KWAN2020 = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "kwan2020" / "post_processing.json"
 VIDEOS = [f"video_{index}_ml.json" for index in range(1, 26)]
@@ -78,3 +82,37 @@ def test_the_default_eval_by_stream_reports_events_every_video_and_an_interval(k
     assert [(t["video"], t["kind"]) for t in streams["real"]] == [("video_13_ml.json", "offset")]
     assert streams["real"][0]["delay_s"] is not None
     assert (tmp_path / "streams.png").is_file()
+    # issue 28's headline: always on, never on and toggling, on the same streams, score below the defaults
+    events = streams["events"]
+    low, high = events["intervals"]["score"]
+    assert low <= events["score"] <= high and events["recordings"] == 25
+    trivial = trivial_scores(kwan2020, tmp_path / "splits.json")
+    assert all(score < low for score in trivial.values()), (trivial, events["score"])
+
+
+def trivial_scores(store: Path, splits_path: Path) -> dict[str, float]:
+    """The headline score of each trivial rule on the streams `eval --split-by stream` judged."""
+    _, records, _ = usable_frames(store, QUIET)
+    by_key = {record.key: record for record in records}
+    splits = SplitsFile.model_validate_json(splits_path.read_text())
+    rules = {
+        "always on": lambda n: [1] * n,
+        "never on": lambda n: [0] * n,
+        "toggling": lambda n: [i % 2 for i in range(n)],
+    }
+    outcomes: dict[str, list] = {name: [] for name in rules}
+    for index, split in enumerate(splits.splits):
+        videos: dict[str, list] = {}
+        for key in split.test:
+            videos.setdefault(by_key[key].video_name, []).append(by_key[key])
+        kinds = {name: video_kind([r.label for r in frames]) for name, frames in videos.items()}
+        for names in plan_streams(kinds, splits.seed + index):
+            parts = [sorted(videos[name], key=lambda r: r.frame) for name in names]
+            stream = splice(parts, "s")
+            sources = [name for name, part in zip(names, parts, strict=True) for _ in part]
+            for name, rule in rules.items():
+                decided = rule(len(stream))
+                starts = [i for i, d in enumerate(decided) if d and not (i and decided[i - 1])]
+                times, labels = [r.time_s for r in stream], [r.label for r in stream]
+                outcomes[name].append(stream_outcome("s", index, sources, times, labels, decided, starts))
+    return {name: event_scores(judged).score for name, judged in outcomes.items()}

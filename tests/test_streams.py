@@ -15,6 +15,7 @@ from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
+from handover_cli.learning.stream_scores import FIGURES, event_scores
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
 from handover_cli.schemas import FeatureStore, FrameRecord
 from handover_cli.stages.evaluate_streams import fold_streams
@@ -159,3 +160,61 @@ def test_eval_by_stream_writes_the_streams_and_their_figure(tmp_path, cli):
     assert (tmp_path / "eval" / "streams.png").stat().st_size > 10_000
     splits = json.loads((tmp_path / "eval" / "splits.json").read_text())
     assert splits["split_by"] == "stream"
+
+
+def judged(name: str, parts: list[tuple[str, int, int]], decisions: list[int]):
+    """A stream of `parts` (video, label, frames) at 2 fps, decided as `decisions` (starts at each 0 -> 1)."""
+    sources = [video for video, _, count in parts for _ in range(count)]
+    labels = [label for _, label, count in parts for _ in range(count)]
+    starts = [i for i, d in enumerate(decisions) if d and not (i and decisions[i - 1])]
+    return stream_outcome(name, 0, sources, [0.5 * i for i in range(len(labels))], labels, decisions, starts)
+
+
+def rule_outcomes(rule) -> list:
+    """Two negative and two positive recordings, every pair both ways, decided by `rule(labels)`."""
+    outcomes = []
+    for first, second in [("n1", "p1"), ("n1", "p2"), ("n2", "p1"), ("n2", "p2"), ("p1", "n1"), ("p2", "n2")]:
+        parts = [(video, int(video[0] == "p"), 12) for video in (first, second)]
+        labels = [label for _, label, count in parts for _ in range(count)]
+        outcomes.append(judged(f"{first}-{second}", parts, rule(labels)))
+    return outcomes
+
+
+def useful(labels: list[int]) -> list[int]:
+    # follows each change two frames (1 s) late, with one false start of one frame in n1
+    decided = [0, 0, *labels[:-2]]
+    decided[4] = 1 if labels[4] == 0 else decided[4]
+    return decided
+
+
+TRIVIAL = {
+    "always on": lambda labels: [1] * len(labels),
+    "never on": lambda labels: [0] * len(labels),
+    "toggling": lambda labels: [i % 2 for i in range(len(labels))],
+}
+
+
+def test_always_on_never_on_and_toggling_score_below_a_useful_rule():
+    good = event_scores(rule_outcomes(useful))
+    assert (good.offers, good.hits, good.recall) == (4, 4, 1.0)
+    assert 0.5 < good.score < 1.0 and good.fresh_onset_median_s == 1.0
+    scores = {name: event_scores(rule_outcomes(rule)) for name, rule in TRIVIAL.items()}
+    assert all(trivial.score < good.score for trivial in scores.values())
+    # always on starts before each offer and stays on: no hit, and every second without an offer on
+    assert (scores["always on"].recall, scores["always on"].negative_on_fraction, scores["always on"].score) == (
+        0.0, 1.0, 0.0,
+    )  # fmt: skip
+    assert (scores["never on"].starts, scores["never on"].score) == (0, 0.0)
+    assert scores["toggling"].recall == 1.0 and scores["toggling"].precision < 0.2
+
+
+def test_intervals_are_drawn_over_recordings_so_replicated_streams_add_nothing():
+    outcomes = rule_outcomes(useful)
+    once = event_scores(outcomes, resamples=200, seed=1)
+    four = event_scores(outcomes * 4, resamples=200, seed=1)
+    assert once.intervals == four.intervals and set(once.intervals) == set(FIGURES)
+    low, high = once.intervals["score"]
+    assert low <= once.score <= high
+    # 4 recordings, the offers in 2 of them; 12 frames of 0.5 s labelled 0 in each negative recording, once
+    assert (four.recordings, four.offer_recordings, four.offers) == (4, 2, 16)
+    assert four.distinct_negative_minutes == pytest.approx(2 * 6.0 / 60)

@@ -20,8 +20,16 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from handover_cli.learning.stream_scores import event_scores
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
-from handover_cli.schemas import DelayStats, FrameRecord, StreamOutcome, StreamSummary, StreamTransition
+from handover_cli.schemas import (
+    DelayStats,
+    FrameRecord,
+    RecordingTally,
+    StreamOutcome,
+    StreamSummary,
+    StreamTransition,
+)
 
 KINDS = ("negative", "positive", "mixed")
 # At most this many spliced streams per fold (a seeded sample when a fold allows more), so a store of many
@@ -84,16 +92,13 @@ def stream_outcome(
     step = float(np.median(np.diff(times))) if n > 1 else 0.0
     change = np.flatnonzero(np.diff(labels)) + 1
     bounds = [0, *change.tolist(), n]
-    transitions, negative_s = [], 0.0
-    for first, end in zip(bounds, bounds[1:], strict=False):
+    started = np.zeros(n, bool)
+    started[list(starts)] = True
+    transitions = []
+    for first, end in zip(bounds[1:], bounds[2:], strict=False):
         label = int(labels[first])
-        until = times[end] if end < n else times[-1] + step
-        if label == 0:
-            negative_s += float(until - times[first])
-        if first == 0:
-            continue
         hits = np.flatnonzero(decisions[first:end] == label)
-        already = bool(decisions[first - 1] == label and decisions[first] == label)
+        inside = np.flatnonzero(started[first:end]) if label else []
         transitions.append(
             StreamTransition(
                 kind="onset" if label else "offset",
@@ -101,21 +106,42 @@ def stream_outcome(
                 at_s=round(float(times[first]), 6),
                 delay_s=round(float(times[first + hits[0]] - times[first]), 6) if len(hits) else None,
                 within_video=sources[first] == sources[first - 1],
-                already=already,
+                already=bool(decisions[first - 1] == label and decisions[first] == label),
+                start_s=round(float(times[first + inside[0]] - times[first]), 6) if len(inside) else None,
             )
         )
+    # each frame lasts until the next one (the last one a step); a stream's opening offer is not judged
+    lasts = np.diff(np.append(times, times[-1] + step)) if n else np.zeros(0)
+    judged = started & (np.arange(n) >= (bounds[1] if n and labels[0] == 1 else 0))
     return StreamOutcome(
         stream=stream,
         split=split,
         videos=list(dict.fromkeys(sources)),
         n_frames=n,
-        duration_s=round(float(times[-1] - times[0] + step), 6) if n else 0.0,
-        negative_s=round(negative_s, 6),
+        duration_s=round(float(lasts.sum()), 6),
+        negative_s=round(float(lasts[labels == 0].sum()), 6),
         start_events=len(starts),
         false_starts=int(sum(labels[i] == 0 for i in starts)),
         frame_accuracy=float((decisions == labels).mean()) if n else 0.0,
         transitions=transitions,
+        tallies=_tallies(np.asarray(sources), lasts, labels, decisions, judged),
     )
+
+
+def _tallies(sources: np.ndarray, lasts: np.ndarray, labels, decisions, judged) -> list[RecordingTally]:
+    out = []
+    for video in dict.fromkeys(sources.tolist()):
+        mine, negative = sources == video, labels == 0
+        out.append(
+            RecordingTally(
+                video=video,
+                negative_s=round(float(lasts[mine & negative].sum()), 6),
+                negative_on_s=round(float(lasts[mine & negative & (decisions == 1)].sum()), 6),
+                starts=int((judged & mine).sum()),
+                false_starts=int((judged & mine & negative).sum()),
+            )
+        )
+    return out
 
 
 def _median_p90(delays: Sequence[float]) -> tuple[float | None, float | None]:
@@ -141,9 +167,10 @@ def delay_stats(transitions: Sequence[StreamTransition]) -> DelayStats:
     )
 
 
-def summarise_streams(outcomes: Sequence[StreamOutcome]) -> StreamSummary:
+def summarise_streams(outcomes: Sequence[StreamOutcome], resamples: int = 0, seed: int = 0) -> StreamSummary:
     """Every stream's events pooled: onset and offset delays, false starts per minute of label-0 time, start
-    events per stream, frame accuracy over every stream frame; the transitions inside one recording apart."""
+    events per stream, frame accuracy over every stream frame; the transitions inside one recording apart; the
+    headline scores (`stream_scores`), with `resamples` bootstrap intervals over recordings."""
     transitions = [t for outcome in outcomes for t in outcome.transitions]
     minutes = sum(outcome.negative_s for outcome in outcomes) / 60.0
     false_starts = sum(outcome.false_starts for outcome in outcomes)
@@ -159,6 +186,7 @@ def summarise_streams(outcomes: Sequence[StreamOutcome]) -> StreamSummary:
         start_events_per_stream=sum(o.start_events for o in outcomes) / len(outcomes) if outcomes else 0.0,
         frame_accuracy=sum(o.frame_accuracy * o.n_frames for o in outcomes) / frames if frames else 0.0,
         real=[t for t in transitions if t.within_video],
+        events=event_scores(outcomes, resamples=resamples, seed=seed),
         streams=list(outcomes),
     )
 

@@ -137,6 +137,21 @@ class StreamTransition(Strict):
         "onset: on since a false start; an offset: off before the offer ended), so no event marks this change; "
         "never also a miss",
     )
+    start_s: float | None = Field(
+        default=None,
+        description="an onset: seconds from the change to the first handover_start inside the offer; None: no start "
+        "there (missed, or on before); an offset: None",
+    )
+
+
+class RecordingTally(Strict):
+    """What one source recording of a stream holds, for scores resampled over recordings."""
+
+    video: str
+    negative_s: float = Field(description="its seconds labelled 0 in this stream")
+    negative_on_s: float = Field(description="of those, the seconds decided 1")
+    starts: int = Field(description="handover_start events on its frames (none of a stream's opening offer)")
+    false_starts: int = Field(description="of those, on frames labelled 0")
 
 
 class StreamOutcome(Strict):
@@ -152,6 +167,31 @@ class StreamOutcome(Strict):
     false_starts: int = Field(description="handover_start events on frames labelled 0")
     frame_accuracy: float = Field(description="decisions against the stored labels")
     transitions: list[StreamTransition] = []
+    tallies: list[RecordingTally] = Field(default=[], description="per source recording; [] in old files")
+
+
+class EventScores(Strict):
+    """Scores a rule cannot game by staying on, off or toggling (`learning/stream_scores.py`), with 95 %
+    intervals by bootstrap over the source recordings (not over the streams that replicate them)."""
+
+    tolerance_s: float = Field(description="a start no later than this after an offer begins, inside it, is a hit")
+    offers: int
+    hits: int
+    starts: int = Field(description="handover_start events judged (not those in a stream's opening offer)")
+    precision: float = Field(description="hits / starts: every other start costs")
+    recall: float = Field(description="hits / offers")
+    negative_on_fraction: float = Field(description="share of the time without an offer decided 1")
+    fresh_onset_median_s: float | None = Field(description="median onset over the offers the decision was off for")
+    score: float = Field(description="event F1 x (1 - negative_on_fraction); 0 for always on, never on, toggling")
+    false_alarms_per_minute: float = Field(description="false starts and ends never followed, per minute labelled 0")
+    miss_rate: float
+    offer_recordings: int = Field(description="distinct recordings holding the offers the figures rest on")
+    distinct_negative_minutes: float = Field(description="minutes labelled 0, each recording counted once")
+    recordings: int
+    intervals: dict[str, list[float]] = Field(
+        default={}, description="figure -> [low, high], 95 % percentile bootstrap over recordings; {} when not drawn"
+    )
+    resamples: int = 0
 
 
 class DelayStats(Strict):
@@ -183,6 +223,8 @@ class StreamSummary(Strict):
     start_events_per_stream: float
     frame_accuracy: float
     real: list[StreamTransition] = Field(default=[], description="the changes inside one recording")
+    events: EventScores | None = Field(default=None, description="the headline scores; None in old files")
+    seeds: list[int] = Field(default=[], description="fold seeds pooled (eval --seeds); [] for one")
     streams: list[StreamOutcome] = []
 
 

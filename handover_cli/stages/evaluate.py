@@ -34,6 +34,7 @@ from handover_cli.learning.metrics import (
 )
 from handover_cli.learning.presets import expand_choices, make_config
 from handover_cli.learning.splits import MAX_SPLITS, check_split_options, check_splits, make_splits, n_videos
+from handover_cli.learning.stream_scores import RESAMPLES
 from handover_cli.learning.streams import summarise_streams
 from handover_cli.learning.temporal import describe, model_rule
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate
@@ -51,7 +52,7 @@ from handover_cli.schemas import (
     input_file,
 )
 from handover_cli.stages.evaluate_folds import BY_VIDEO, Plan, check_jobs, run_folds
-from handover_cli.stages.evaluate_streams import Trace, draw_streams, real_changes_line, stream_table
+from handover_cli.stages.evaluate_streams import Trace, draw_streams, headline_table, real_changes_line, stream_table
 from handover_cli.stages.train import usable_frames
 
 PROTOCOLS = ("frame", "video")
@@ -202,6 +203,7 @@ def _make_splits(
 
 def _print_streams(metrics: Metrics, jobs: list[Job], folder: Path, reporter: Reporter) -> None:
     carrying = [result for result in metrics.results if result.streams is not None]
+    reporter.print(headline_table(carrying, folder))
     reporter.print(stream_table(carrying, folder))
     for job, result in zip(jobs, carrying, strict=True):
         reporter.notice(f"{job.name}, decisions by split: {_decisions(job)}")
@@ -252,7 +254,7 @@ def _result(job: Job, scoring: str, by_video: bool, seed: int) -> MethodResult:
             "interval": video_bootstrap(videos, labels, probabilities, threshold, seed),
         }
     if job.streams and scoring == "stored":  # streams are judged on the stored labels
-        extra["streams"] = summarise_streams(job.streams)
+        extra["streams"] = summarise_streams(job.streams, RESAMPLES, seed)
     return MethodResult(
         representation=job.config.representation,
         method=job.config.method,

@@ -16,7 +16,7 @@ from rich.table import Table
 
 from handover_cli.learning.streams import plan_streams, seconds_text, splice, stream_outcome, video_kind
 from handover_cli.render.plots import stream_traces
-from handover_cli.schemas import FrameRecord, MethodResult, StreamOutcome
+from handover_cli.schemas import EventScores, FrameRecord, MethodResult, StreamOutcome
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 # streams.png shows this many streams of the first split (each kind of splice, and a recording with a real change).
@@ -105,6 +105,43 @@ def draw_streams(traces: Sequence[Trace], path: Path, title: str) -> Path:
         path,
         title,
     )  # fmt: skip
+
+
+def _with_interval(events: EventScores, name: str, form: str) -> str:
+    value, interval = getattr(events, name), events.intervals.get(name)
+    text = "-" if value is None else format(value, form)
+    return text + (f" [{interval[0]:{form}}, {interval[1]:{form}}]" if interval else "")
+
+
+def headline_table(results: Sequence[MethodResult], folder: Path) -> Table:
+    """The scores staying on, off or toggling cannot game (`learning.stream_scores`), each with its 95 % interval
+    over recordings, and what they rest on."""
+    first = next((r.streams.events for r in results if r.streams is not None and r.streams.events), None)
+    rests = (
+        f"{first.offers} offers of {first.offer_recordings} recordings, {first.distinct_negative_minutes:.1f} "
+        f"distinct min labelled 0, {first.recordings} recordings"
+        if first
+        else "no streams"
+    )
+    tolerance = f"{first.tolerance_s:g} s" if first else "-"
+    table = Table(title=f"by stream, headline (hit: a start within {tolerance}): {rests}", title_justify="left")
+    columns = ["representation", "method", "score", "event precision", "event recall", "on without offer"]
+    columns += ["fresh onset median", "false alarms / min", "missed"]
+    for column in columns:
+        table.add_column(column)
+    for result in results:
+        e = result.streams.events
+        if e is None:
+            continue
+        table.add_row(
+            result.representation,
+            result.method,
+            *(_with_interval(e, name, ".2f") for name in ("score", "precision", "recall", "negative_on_fraction")),
+            _with_interval(e, "fresh_onset_median_s", ".1f"),
+            _with_interval(e, "false_alarms_per_minute", ".2f"),
+            _with_interval(e, "miss_rate", ".2f"),
+        )
+    return table
 
 
 def stream_table(results: Sequence[MethodResult], folder: Path) -> Table:
