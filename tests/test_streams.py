@@ -218,3 +218,39 @@ def test_intervals_are_drawn_over_recordings_so_replicated_streams_add_nothing()
     # 4 recordings, the offers in 2 of them; 12 frames of 0.5 s labelled 0 in each negative recording, once
     assert (four.recordings, four.offer_recordings, four.offers) == (4, 2, 16)
     assert four.distinct_negative_minutes == pytest.approx(2 * 6.0 / 60)
+
+
+def test_eval_seeds_pools_each_seeds_streams_with_intervals_over_recordings(tmp_path, cli):
+    path = pure_store(tmp_path)
+    args = ("eval", path, "-o", tmp_path / "eval", "--split-by", "stream", "--splits", "2", "--window", "3")
+    result = cli(*args, "--seeds", "0-1")
+    assert result.exit_code == 0, result.stderr
+    pooled = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    each = [json.loads((tmp_path / "eval" / f"seed-{s}" / "metrics.json").read_text()) for s in (0, 1)]
+    streams = pooled["results"][1]["streams"]
+    assert streams["seeds"] == [0, 1] and pooled["n_splits"] == 4
+    assert streams["n_streams"] == sum(run["results"][1]["streams"]["n_streams"] for run in each) == 32
+    # 8 recordings in both seeds: the distinct minutes are those of one seed
+    events = streams["events"]
+    assert events["recordings"] == 8 and events["resamples"] == 1000
+    one = each[0]["results"][1]["streams"]["events"]
+    assert events["distinct_negative_minutes"] == pytest.approx(one["distinct_negative_minutes"])
+    assert events["offers"] == 2 * one["offers"]
+    assert "geometry / hgb, by video (rule, pooled per seed): accuracy " in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("extra", "line"),
+    [
+        (("--seeds", "0-x"), "--seeds '0-x': give a range A-B or a list A,B,... of seeds (e.g. 0-4)"),
+        (("--seeds", "4-0"), "--seeds 4-0: give between 1 and 100 seeds, the first no greater than the last"),
+        (("--seeds", "0-1", "--seed", "3"), "--seeds draws each seed's folds: drop --seed and --splits-file"),
+        (("--seeds", "0-1", "--split-by", "frame"), "--seeds pools by-video folds: use it with --split-by video or "
+         "stream, not frame"),
+    ],
+)  # fmt: skip
+def test_eval_seeds_refuses_what_it_cannot_pool(tmp_path, cli, extra, line):
+    path = pure_store(tmp_path)
+    result = cli("eval", path, "-o", tmp_path / "eval", *extra)
+    assert result.exit_code != 0
+    assert result.stderr.strip().splitlines()[-1] == f"error: {line}"

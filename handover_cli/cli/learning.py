@@ -135,6 +135,16 @@ def eval_cmd(
         int,
         typer.Option("--seed", metavar="N", help="Seed of the splits and of every fit.", rich_help_panel=options.MODEL),
     ] = TrainConfig.model_fields["seed"].default,
+    seeds: Annotated[
+        str | None,
+        typer.Option(
+            "--seeds",
+            metavar="A-B|A,B,...",
+            help="By video or stream: run once per fold seed (RUN_DIR/seed-N/) and pool them in RUN_DIR/metrics.json, "
+            "stream figures with intervals over recordings.",
+            rich_help_panel=options.MODEL,
+        ),
+    ] = None,
     splits_file: Annotated[
         Path | None,
         typer.Option("--splits-file", metavar="SPLITS_JSON", help="Reuse the splits a previous eval saved."),
@@ -162,15 +172,23 @@ def eval_cmd(
     scored twice: rule (a frame without a detected object counts as label 0, the paper's) and stored (the
     stored label, end to end).
     """
+    from handover_cli.errors import InputError
     from handover_cli.stages.evaluate import evaluate
+    from handover_cli.stages.evaluate_seeds import evaluate_seeds, parse_seeds
 
     overrides = _training(training, rule, options.given_options(ctx))
     preset = overrides.pop("preset")
-    evaluate(
-        feats, output, representations=representation, methods=method, split_by=split_by, n_splits=splits, seed=seed,
+    common = dict(
+        representations=representation, methods=method, split_by=split_by, n_splits=splits,
         test_fraction=test_fraction, preset=preset, overrides=overrides, splits_file=splits_file,
-        frame_rate=frame_rate, n_jobs=jobs, reporter=reporter(),
+        frame_rate=frame_rate, n_jobs=jobs,
     )  # fmt: skip
+    if seeds is None:
+        evaluate(feats, output, seed=seed, reporter=reporter(), **common)
+        return
+    if "seed" in options.given_options(ctx) or splits_file is not None:
+        raise InputError("--seeds draws each seed's folds: drop --seed and --splits-file")
+    evaluate_seeds(feats, output, parse_seeds(seeds), evaluate, reporter(), **common)
 
 
 @command("predict")
