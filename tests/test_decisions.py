@@ -17,6 +17,7 @@ from handover_cli.learning.decisions import InnerStream, event_cost, judge
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
+from handover_cli.learning.splits import make_splits
 from handover_cli.learning.streams import splice, summarise_streams
 from handover_cli.learning.temporal import Smoother, SmoothingConfig, onset_events
 from handover_cli.learning.windows import window_means
@@ -201,6 +202,15 @@ def test_inner_streams_hold_whole_training_videos_only(trained):
         held = set(stream.sources)
         assert not held & seen[stream.split]  # no video of a stream was fitted on by its model
     assert summarise_streams([judge(s, [0.5] * len(s.records), SmoothingConfig(), True) for s in streams]).n_streams
+
+
+def test_train_holds_out_other_folds_than_eval_with_the_same_seed(tmp_path):
+    # issue 28 item 7: else train's decision line on all videos is in-sample on `eval --seed S`'s streams
+    frames = [r for r in FeatureStore.model_validate_json(pure_store(tmp_path, 10).read_text()).frames]
+    for seed in (0, 1, 2):
+        outer = {frozenset(split.test) for split in make_splits(frames, "video", 5, seed).splits}
+        inner = {frozenset(split.test) for split in decisions.inner_splits(frames, seed)}
+        assert inner != outer and len(inner) == 5
 
 
 def test_judged_starts_are_the_onset_detectors_edges_the_first_frame_included(tmp_path):

@@ -28,9 +28,12 @@ from handover_cli.learning.splits import n_videos, video_splits
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
 from handover_cli.learning.temporal import Smoother
 from handover_cli.learning.windows import is_evidence, window_means, windowed
-from handover_cli.schemas import DecisionChoice, FrameRecord, StreamOutcome, StreamSummary, TrainConfig
+from handover_cli.schemas import DecisionChoice, FrameRecord, Split, StreamOutcome, StreamSummary, TrainConfig
 
 INNER_FOLDS = 5
+# Mixed into the seed of the inner folds, so `train --seed S` on all videos never holds out the same folds as
+# `eval --seed S` does: its decision line would be in-sample on eval's streams.
+INNER_SEED_STREAM = 28
 # Fewer training videos than this: too few to hold whole videos out; the default decision is per frame.
 MIN_VIDEOS = 3
 
@@ -100,6 +103,11 @@ class InnerStream:
         return self._frames[no_object_rule]
 
 
+def inner_splits(records: Sequence[FrameRecord], seed: int) -> list[Split]:
+    """The inner folds over the training videos, drawn apart from `eval`'s outer folds of the same seed."""
+    return video_splits(records, min(INNER_FOLDS, n_videos(records)), [seed, INNER_SEED_STREAM])
+
+
 def inner_streams(
     records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path
 ) -> list[InnerStream]:
@@ -110,7 +118,7 @@ def inner_streams(
     by_key = {record.key: record for record in records}
     per_frame = config.model_copy(update={"window": 1, "smoothing": None})
     streams: list[InnerStream] = []
-    for split in video_splits(records, min(INNER_FOLDS, n_videos(records)), config.seed):
+    for split in inner_splits(records, config.seed):
         try:
             model = fit([by_key[key] for key in split.train], per_frame, store_dir, QUIET)
         except InputError:

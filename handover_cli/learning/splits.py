@@ -84,9 +84,10 @@ def n_videos(records: Sequence[FrameRecord]) -> int:
     return len({record.video_name for record in records})
 
 
-def video_splits(records: Sequence[FrameRecord], n_splits: int, seed: int) -> list[Split]:
+def video_splits(records: Sequence[FrameRecord], n_splits: int, seed: int | Sequence[int]) -> list[Split]:
     """K folds over videos, stratified by each video's majority label: videos of each kind are shuffled and
-    dealt round-robin to the folds; each video is a test video in exactly one split."""
+    dealt round-robin to the folds; each video is a test video in exactly one split. `seed` is numpy's (an int,
+    or a sequence that keeps one stream of draws apart from another)."""
     frames: dict[str, list[FrameRecord]] = defaultdict(list)
     for record in records:
         frames[record.video_name].append(record)
