@@ -17,7 +17,7 @@ from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.stream_scores import FIGURES, event_scores
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
-from handover_cli.schemas import FeatureStore, FrameRecord
+from handover_cli.schemas import FeatureStore, FrameRecord, StreamSummary
 from handover_cli.stages.evaluate_streams import fold_streams
 from handover_cli.stages.train import train
 
@@ -254,3 +254,21 @@ def test_eval_seeds_refuses_what_it_cannot_pool(tmp_path, cli, extra, line):
     result = cli("eval", path, "-o", tmp_path / "eval", *extra)
     assert result.exit_code != 0
     assert result.stderr.strip().splitlines()[-1] == f"error: {line}"
+
+
+def test_a_stream_summary_written_before_the_headline_still_loads():
+    old = {
+        "n_streams": 1, "n_frames": 2, "negative_minutes": 0.1, "false_starts": 0, "false_starts_per_minute": 0.0,
+        "start_events_per_stream": 1.0, "frame_accuracy": 0.5,
+        "onset": {"n": 1, "misses": 0, "already": 1, "median_s": 0.0, "p90_s": 0.0, "fresh_median_s": None},
+        "offset": {"n": 0, "misses": 0, "median_s": None, "p90_s": None},
+        "streams": [{
+            "stream": "s", "split": 0, "videos": ["n", "p"], "n_frames": 2, "duration_s": 1.0, "negative_s": 0.5,
+            "start_events": 1, "false_starts": 1, "frame_accuracy": 0.5,
+            "transitions": [{"kind": "onset", "video": "p", "at_s": 0.5, "delay_s": 0.0, "within_video": False,
+                             "already": True}],
+        }],
+    }  # fmt: skip
+    summary = StreamSummary.model_validate(old)
+    assert summary.events is None and summary.seeds == [] and summary.streams[0].tallies == []
+    assert summary.streams[0].transitions[0].start_s is None
