@@ -26,6 +26,7 @@ from handover_cli.learning.decisions import InnerStream, event_cost, judge
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
+from handover_cli.learning.splits import make_splits
 from handover_cli.learning.streams import splice, summarise_streams
 from handover_cli.learning.temporal import Smoother, SmoothingConfig, onset_events
 from handover_cli.learning.windows import window_means
@@ -82,7 +83,7 @@ def summary(
         n_streams=24,
         n_frames=0,
         onset=DelayStats(n=12, misses=misses, median_s=onset, p90_s=onset, fresh_median_s=fresh),
-        offset=DelayStats(n=12, misses=never, median_s=1.0, p90_s=1.0),
+        offset=DelayStats(n=12, misses=never, median_s=1.0, p90_s=1.0, fresh_median_s=1.0),
         negative_minutes=10.0,
         false_starts=int(fs_per_minute * 10),
         false_starts_per_minute=fs_per_minute,
@@ -118,7 +119,7 @@ def test_the_decision_line_says_what_the_choice_cost_on_the_training_streams():
     assert decision_line(choice) == (
         "decision: window 1s, hysteresis 0.8/0.3 for 0.5 s; chosen of 288 on 24 streams of training videos (latency "
         "budget 1.5 s): median onset 1.0 s (1.3 s for offers it was off for), 1 of 12 offers missed, 1.50 false "
-        "starts per minute, off delay 1.0 s, 2 of 12 offer ends never followed"
+        "starts per minute, off delay 1.0 s for ends it was on for, 2 of 12 offer ends never followed"
     )
     assert decision_line(choice.model_copy(update={"inner": None})) == (
         "decision: window 1s, hysteresis 0.8/0.3 for 0.5 s (too few training videos to choose on streams)"
@@ -241,6 +242,15 @@ def test_inner_streams_hold_whole_training_videos_only(trained):
         held = set(stream.sources)
         assert not held & seen[stream.split]  # no video of a stream was fitted on by its model
     assert summarise_streams([judge(s, [0.5] * len(s.records), SmoothingConfig(), True) for s in streams]).n_streams
+
+
+def test_train_holds_out_other_folds_than_eval_with_the_same_seed(tmp_path):
+    # issue 28 item 7: else train's decision line on all videos is in-sample on `eval --seed S`'s streams
+    frames = [r for r in FeatureStore.model_validate_json(pure_store(tmp_path, 10).read_text()).frames]
+    for seed in (0, 1, 2):
+        outer = {frozenset(split.test) for split in make_splits(frames, "video", 5, seed).splits}
+        inner = {frozenset(split.test) for split in decisions.inner_splits(frames, seed)}
+        assert inner != outer and len(inner) == 5
 
 
 def test_judged_starts_are_the_onset_detectors_edges_the_first_frame_included(tmp_path):

@@ -8,13 +8,16 @@ import json
 import numpy as np
 import pytest
 from helpers import BOX, frame
+from hypothesis import given
+from hypothesis import strategies as st
 
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
+from handover_cli.learning.stream_scores import FIGURES, event_scores
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
-from handover_cli.schemas import FeatureStore, FrameRecord
+from handover_cli.schemas import FeatureStore, FrameRecord, StreamSummary
 from handover_cli.stages.evaluate_streams import fold_streams
 from handover_cli.stages.train import train
 
@@ -55,6 +58,32 @@ def test_an_offer_never_decided_is_a_miss_and_a_change_inside_one_recording_is_r
     assert (summary.onset.n, summary.onset.misses, summary.onset.median_s) == (1, 1, None)
     assert (summary.offset.misses, summary.false_starts, summary.start_events_per_stream) == (1, 0, 1.0)
     assert [t.video for t in summary.real] == ["a"]
+
+
+def test_one_frame_per_video_puts_each_offer_and_end_in_one_category():
+    # issue 26 row 6: on before the offer, off on its only frame: a miss, not also "on before"; likewise an end
+    onset = stream_outcome("s", 0, ["n", "p"], [0.0, 0.5], [0, 1], [1, 0], [0]).transitions[0]
+    offset = stream_outcome("s", 0, ["p", "n"], [0.0, 0.5], [1, 0], [0, 1], [1]).transitions[0]
+    assert (onset.delay_s, onset.already) == (None, False)
+    assert (offset.delay_s, offset.already) == (None, False)
+    # off before the end and off on it: "off before", and not a delay of 0 in the off-delay median
+    summary = summarise_streams(
+        [stream_outcome("s", 0, ["p"] * 2 + ["n"] * 2, [0, 1, 2, 3], [1, 1, 0, 0], [1, 0, 0, 0], [0])]
+    )
+    assert (summary.offset.n, summary.offset.misses, summary.offset.already) == (1, 0, 1)
+    assert (summary.offset.fresh_median_s, summary.offset.fresh_p90_s) == (None, None)
+
+
+@given(st.lists(st.tuples(st.integers(0, 1), st.integers(0, 1)), min_size=1, max_size=30))
+def test_misses_already_and_followed_add_up_to_every_transition(frames):
+    labels, decisions = [label for label, _ in frames], [decision for _, decision in frames]
+    outcome = stream_outcome("s", 0, ["v"] * len(frames), [0.5 * i for i in range(len(frames))], labels, decisions, [])
+    summary = summarise_streams([outcome])
+    for kind, stats in (("onset", summary.onset), ("offset", summary.offset)):
+        mine = [t for t in outcome.transitions if t.kind == kind]
+        followed = [t for t in mine if t.delay_s is not None and not t.already]
+        assert stats.misses + stats.already + len(followed) == stats.n == len(mine)
+        assert all(t.delay_s == 0 for t in mine if t.already)
 
 
 def test_every_negative_positive_pair_both_ways_then_the_rest_alone():
@@ -131,3 +160,115 @@ def test_eval_by_stream_writes_the_streams_and_their_figure(tmp_path, cli):
     assert (tmp_path / "eval" / "streams.png").stat().st_size > 10_000
     splits = json.loads((tmp_path / "eval" / "splits.json").read_text())
     assert splits["split_by"] == "stream"
+
+
+def judged(name: str, parts: list[tuple[str, int, int]], decisions: list[int]):
+    """A stream of `parts` (video, label, frames) at 2 fps, decided as `decisions` (starts at each 0 -> 1)."""
+    sources = [video for video, _, count in parts for _ in range(count)]
+    labels = [label for _, label, count in parts for _ in range(count)]
+    starts = [i for i, d in enumerate(decisions) if d and not (i and decisions[i - 1])]
+    return stream_outcome(name, 0, sources, [0.5 * i for i in range(len(labels))], labels, decisions, starts)
+
+
+def rule_outcomes(rule) -> list:
+    """Two negative and two positive recordings, every pair both ways, decided by `rule(labels)`."""
+    outcomes = []
+    for first, second in [("n1", "p1"), ("n1", "p2"), ("n2", "p1"), ("n2", "p2"), ("p1", "n1"), ("p2", "n2")]:
+        parts = [(video, int(video[0] == "p"), 12) for video in (first, second)]
+        labels = [label for _, label, count in parts for _ in range(count)]
+        outcomes.append(judged(f"{first}-{second}", parts, rule(labels)))
+    return outcomes
+
+
+def useful(labels: list[int]) -> list[int]:
+    # follows each change two frames (1 s) late, with one false start of one frame in n1
+    decided = [0, 0, *labels[:-2]]
+    decided[4] = 1 if labels[4] == 0 else decided[4]
+    return decided
+
+
+TRIVIAL = {
+    "always on": lambda labels: [1] * len(labels),
+    "never on": lambda labels: [0] * len(labels),
+    "toggling": lambda labels: [i % 2 for i in range(len(labels))],
+}
+
+
+def test_always_on_never_on_and_toggling_score_below_a_useful_rule():
+    good = event_scores(rule_outcomes(useful))
+    assert (good.offers, good.hits, good.recall) == (4, 4, 1.0)
+    assert 0.5 < good.score < 1.0 and good.fresh_onset_median_s == 1.0
+    scores = {name: event_scores(rule_outcomes(rule)) for name, rule in TRIVIAL.items()}
+    assert all(trivial.score < good.score for trivial in scores.values())
+    # always on starts before each offer and stays on: no hit, and every second without an offer on
+    assert (scores["always on"].recall, scores["always on"].negative_on_fraction, scores["always on"].score) == (
+        0.0, 1.0, 0.0,
+    )  # fmt: skip
+    assert (scores["never on"].starts, scores["never on"].score) == (0, 0.0)
+    assert scores["toggling"].recall == 1.0 and scores["toggling"].precision < 0.2
+
+
+def test_intervals_are_drawn_over_recordings_so_replicated_streams_add_nothing():
+    outcomes = rule_outcomes(useful)
+    once = event_scores(outcomes, resamples=200, seed=1)
+    four = event_scores(outcomes * 4, resamples=200, seed=1)
+    assert once.intervals == four.intervals and set(once.intervals) == set(FIGURES)
+    low, high = once.intervals["score"]
+    assert low <= once.score <= high
+    # 4 recordings, the offers in 2 of them; 12 frames of 0.5 s labelled 0 in each negative recording, once
+    assert (four.recordings, four.offer_recordings, four.offers) == (4, 2, 16)
+    assert four.distinct_negative_minutes == pytest.approx(2 * 6.0 / 60)
+
+
+def test_eval_seeds_pools_each_seeds_streams_with_intervals_over_recordings(tmp_path, cli):
+    path = pure_store(tmp_path)
+    args = ("eval", path, "-o", tmp_path / "eval", "--split-by", "stream", "--splits", "2", "--window", "3")
+    result = cli(*args, "--seeds", "0-1")
+    assert result.exit_code == 0, result.stderr
+    pooled = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    each = [json.loads((tmp_path / "eval" / f"seed-{s}" / "metrics.json").read_text()) for s in (0, 1)]
+    streams = pooled["results"][1]["streams"]
+    assert streams["seeds"] == [0, 1] and pooled["n_splits"] == 4
+    assert streams["n_streams"] == sum(run["results"][1]["streams"]["n_streams"] for run in each) == 32
+    # 8 recordings in both seeds: the distinct minutes are those of one seed
+    events = streams["events"]
+    assert events["recordings"] == 8 and events["resamples"] == 1000
+    one = each[0]["results"][1]["streams"]["events"]
+    assert events["distinct_negative_minutes"] == pytest.approx(one["distinct_negative_minutes"])
+    assert events["offers"] == 2 * one["offers"]
+    assert "geometry / hgb, by video (rule, pooled per seed): accuracy " in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("extra", "line"),
+    [
+        (("--seeds", "0-x"), "--seeds '0-x': give a range A-B or a list A,B,... of seeds (e.g. 0-4)"),
+        (("--seeds", "4-0"), "--seeds 4-0: give between 1 and 100 seeds, the first no greater than the last"),
+        (("--seeds", "0-1", "--seed", "3"), "--seeds draws each seed's folds: drop --seed and --splits-file"),
+        (("--seeds", "0-1", "--split-by", "frame"), "--seeds pools by-video folds: use it with --split-by video or "
+         "stream, not frame"),
+    ],
+)  # fmt: skip
+def test_eval_seeds_refuses_what_it_cannot_pool(tmp_path, cli, extra, line):
+    path = pure_store(tmp_path)
+    result = cli("eval", path, "-o", tmp_path / "eval", *extra)
+    assert result.exit_code != 0
+    assert result.stderr.strip().splitlines()[-1] == f"error: {line}"
+
+
+def test_a_stream_summary_written_before_the_headline_still_loads():
+    old = {
+        "n_streams": 1, "n_frames": 2, "negative_minutes": 0.1, "false_starts": 0, "false_starts_per_minute": 0.0,
+        "start_events_per_stream": 1.0, "frame_accuracy": 0.5,
+        "onset": {"n": 1, "misses": 0, "already": 1, "median_s": 0.0, "p90_s": 0.0, "fresh_median_s": None},
+        "offset": {"n": 0, "misses": 0, "median_s": None, "p90_s": None},
+        "streams": [{
+            "stream": "s", "split": 0, "videos": ["n", "p"], "n_frames": 2, "duration_s": 1.0, "negative_s": 0.5,
+            "start_events": 1, "false_starts": 1, "frame_accuracy": 0.5,
+            "transitions": [{"kind": "onset", "video": "p", "at_s": 0.5, "delay_s": 0.0, "within_video": False,
+                             "already": True}],
+        }],
+    }  # fmt: skip
+    summary = StreamSummary.model_validate(old)
+    assert summary.events is None and summary.seeds == [] and summary.streams[0].tallies == []
+    assert summary.streams[0].transitions[0].start_s is None

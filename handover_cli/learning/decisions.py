@@ -28,9 +28,12 @@ from handover_cli.learning.splits import n_videos, video_splits
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
 from handover_cli.learning.temporal import Smoother
 from handover_cli.learning.windows import is_evidence, window_means, windowed
-from handover_cli.schemas import DecisionChoice, FrameRecord, StreamOutcome, StreamSummary, TrainConfig
+from handover_cli.schemas import DecisionChoice, FrameRecord, Split, StreamOutcome, StreamSummary, TrainConfig
 
 INNER_FOLDS = 5
+# Mixed into the seed of the inner folds, so `train --seed S` on all videos never holds out the same folds as
+# `eval --seed S` does: its decision line would be in-sample on eval's streams.
+INNER_SEED_STREAM = 28
 # Fewer training videos than this: too few to hold whole videos out; the default decision is per frame.
 MIN_VIDEOS = 3
 TOO_FEW_VIDEOS = "too few training videos to choose on streams"
@@ -106,6 +109,11 @@ class InnerStream:
         return self._frames[no_object_rule]
 
 
+def inner_splits(records: Sequence[FrameRecord], seed: int) -> list[Split]:
+    """The inner folds over the training videos, drawn apart from `eval`'s outer folds of the same seed."""
+    return video_splits(records, min(INNER_FOLDS, n_videos(records)), [seed, INNER_SEED_STREAM])
+
+
 def inner_streams(
     records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path
 ) -> list[InnerStream]:
@@ -116,12 +124,12 @@ def inner_streams(
     by_key = {record.key: record for record in records}
     per_frame = config.model_copy(update={"window": 1, "smoothing": None})
     streams: list[InnerStream] = []
-    folds = min(INNER_FOLDS, n_videos(records))
-    for split in video_splits(records, folds, config.seed):
+    splits = inner_splits(records, config.seed)
+    for split in splits:
         try:
             model = fit([by_key[key] for key in split.train], per_frame, store_dir, QUIET)
         except InputError as err:
-            raise NoInnerStreams(f"inner fold {split.index} of {folds} could not be fitted: {err}") from err
+            raise NoInnerStreams(f"inner fold {split.index} of {len(splits)} could not be fitted: {err}") from err
         videos: dict[str, list[FrameRecord]] = defaultdict(list)
         for key in split.test:
             videos[by_key[key].video_name].append(by_key[key])
