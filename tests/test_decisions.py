@@ -200,7 +200,7 @@ def test_a_choice_no_inner_fold_can_make_says_why(cli, tmp_path):
     result = cli("train", path, "-o", tmp_path / "run")
     assert result.exit_code == 0, result.stderr
     assert result.stderr.splitlines()[-1] == (
-        "decision: window 1, per frame (inner fold 1 of 4 could not be fitted: the training frames hold one class only "
+        "decision: window 1, per frame (inner fold 2 of 4 could not be fitted: the training frames hold one class only "
         "(after the no-object rule); label both classes)"
     )
     two = write_store(synthetic_store(2, 20), tmp_path / "two.json")
