@@ -4,7 +4,7 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: install test test-slow lint bench demo docs clean
+.PHONY: install install-yolo test test-slow lint bench demo docs clean
 
 install: $(VENV)/.installed
 
@@ -12,10 +12,16 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
-	# --profile realtime's models (AGPL-3.0, optional): without its dependencies, which would add opencv-python
-	# beside opencv-python-headless (both are `cv2`); see docs/perception.md
-	$(PY) -m pip install --quiet --no-deps 'ultralytics==8.4.190'
+	# --profile realtime's MediaPipe (Apache-2.0): the last wheel that bundles its models, without its own
+	# requirements (opencv-contrib-python beside our opencv-python-headless, and an unpinned protobuf: 7.x breaks
+	# it); the [mediapipe] extra pins the protobuf it and Ray both run on. See docs/perception.md.
+	$(PY) -m pip install --quiet --no-deps 'mediapipe==0.10.21'
 	touch $@
+
+# --profile yolo's models (AGPL-3.0, optional, not installed by `install`): without its dependencies, which would
+# add opencv-python beside opencv-python-headless (both are `cv2`); see docs/perception.md
+install-yolo: install
+	$(PY) -m pip install --quiet --no-deps 'ultralytics==8.4.190'
 
 test: install
 	$(PY) -m pytest -q

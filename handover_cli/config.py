@@ -390,7 +390,7 @@ class EvalConfig(Strict):
 class ExtractConfig(Strict):
     """Every option of `handover extract`; recorded in the store's `meta.config`."""
 
-    profile: Literal["accurate", "fast", "realtime"] = Field(
+    profile: Literal["accurate", "fast", "realtime", "yolo"] = Field(
         default="accurate", description="which perception models run (perception/profiles.py)"
     )
     detector: Literal["resnet50", "mobilenet"] = "resnet50"

@@ -8,7 +8,7 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-# ultralytics (--profile realtime) writes its settings file where this points when it is first imported: not the
+# ultralytics (--profile yolo) writes its settings file where this points when it is first imported: not the
 # user's home.
 os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="handover-tests-yolo-"))
 
@@ -44,6 +44,15 @@ def no_downloads(monkeypatch, tmp_path_factory):
 def astronaut_path() -> Path:
     path = SHARED_FIXTURES / "astronaut.png"
     if not path.exists():
+        pytest.skip(f"{path} is not present (shared fixtures missing)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def corsmal_dir() -> Path:
+    """The two views of a real handover (README: 77 frames, the handover annotated from frame 56)."""
+    path = SHARED_FIXTURES / "corsmal"
+    if not path.is_dir():
         pytest.skip(f"{path} is not present (shared fixtures missing)")
     return path
 

@@ -281,7 +281,7 @@ def test_live_options_are_checked_up_front_in_one_line(cli, tmp_path):
         ("--camera", "0", "--source", "a.mp4"): "error: --camera and --source: give one live source, not both\n",
         ("--camera", "0", "--max-latency", "0"): "error: --max-latency 0.0: must be positive\n",
         ("--camera", "0", "--profile", "turbo"): (
-            "error: --profile turbo: unknown profile; choose one of accurate, fast, realtime\n"
+            "error: --profile turbo: unknown profile; choose one of accurate, fast, realtime, yolo\n"
         ),
         ("--camera", "0", "--realtime"): (
             "error: --realtime: plays a --source video file at its own rate; a camera is live already\n"

@@ -1,14 +1,18 @@
-"""`--profile realtime`: the YOLO modules through the production loading path on stand-ins, their safe loading,
-head pose from face keypoints, and how stores, runs, merge and predict keep profiles apart."""
+"""`--profile yolo` (MediaPipe BlazePose and the hand proxy) and `--profile yolo` (the YOLO modules through the
+production loading path on stand-ins, their safe loading), head pose from face keypoints, and how stores, runs,
+merge and predict keep profiles apart."""
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -23,7 +27,9 @@ from handover_cli.devices import CpuCapability
 from handover_cli.errors import InputError
 from handover_cli.perception import build_modules, weights
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose, head_angles
-from handover_cli.schemas import KeypointDetection, load_feature_store
+from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_side, person_from_landmarks
+from handover_cli.perception.profiles import recorded_profile
+from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_store
 
 needs_yolo = pytest.mark.skipif(not yolo_available(), reason="the optional ultralytics package is not installed")
 CPU = torch.device("cpu")
@@ -31,7 +37,7 @@ CPU = torch.device("cpu")
 
 @pytest.fixture(scope="module")
 def calibrated_yolo(tmp_path_factory):
-    """YOLO stand-ins (as the session's) calibrated on `scene()` at realtime's size: 2 apples and 2 people pass 0.5."""
+    """YOLO stand-ins (as the session's) calibrated on `scene()` at yolo's size: 2 apples and 2 people pass 0.5."""
     from standin_weights import write_standin_weights
 
     standin = write_standin_weights(tmp_path_factory.mktemp("yolo") / "torch_home")
@@ -45,13 +51,13 @@ def calibrated_yolo(tmp_path_factory):
 
 
 @pytest.fixture
-def realtime_home(calibrated_yolo, monkeypatch):
+def yolo_home(calibrated_yolo, monkeypatch):
     monkeypatch.setenv("TORCH_HOME", str(calibrated_yolo.torch_home))
     return calibrated_yolo
 
 
-def realtime_modules(**options):
-    modules = build_modules(profile="realtime", object_score=0.5, person_score=0.5, face_prob=0.5, **options)
+def yolo_modules(**options):
+    modules = build_modules(profile="yolo", object_score=0.5, person_score=0.5, face_prob=0.5, **options)
     for module in modules.values():
         module.load(CPU, "fp32")
     return modules
@@ -61,8 +67,8 @@ def realtime_modules(**options):
 
 
 @needs_yolo
-def test_calibrated_stand_ins_give_the_frame_its_people_objects_and_faces(realtime_home):
-    modules = realtime_modules()
+def test_calibrated_stand_ins_give_the_frame_its_people_objects_and_faces(yolo_home):
+    modules = yolo_modules()
     image = scene()
     (objects,), (people,) = modules["object"]([image]), modules["keypoints"]([image])
     (faces,) = modules["headpose"].from_keypoints([people])
@@ -74,8 +80,8 @@ def test_calibrated_stand_ins_give_the_frame_its_people_objects_and_faces(realti
 
 
 @needs_yolo
-def test_a_batch_of_other_sizes_is_each_in_its_own_pixels(realtime_home):
-    modules = realtime_modules()
+def test_a_batch_of_other_sizes_is_each_in_its_own_pixels(yolo_home):
+    modules = yolo_modules()
     small = np.ascontiguousarray(scene()[::2, ::2])  # 320x240: scaled up to 512 inside
     together = modules["keypoints"]([scene(), small])
     alone = modules["keypoints"]([small])
@@ -86,7 +92,7 @@ def test_a_batch_of_other_sizes_is_each_in_its_own_pixels(realtime_home):
 
 
 @needs_yolo
-def test_release_files_load_as_data_only(tmp_path, realtime_home):
+def test_release_files_load_as_data_only(tmp_path, yolo_home):
     from handover_cli.perception.yolo import build_yolo, read_yolo_state
 
     model = build_yolo("yolo11n-pose", 1)
@@ -119,7 +125,7 @@ def test_without_ultralytics_one_line_says_how_to_install_it(monkeypatch):
     with pytest.raises(InputError) as err:
         yolo.import_ultralytics()
     assert str(err.value) == (
-        "--profile realtime needs the optional ultralytics package (AGPL-3.0), which is not installed (No module "
+        "--profile yolo needs the optional ultralytics package (AGPL-3.0), which is not installed (No module "
         "named 'ultralytics.nn.tasks'); run `pip install --no-deps ultralytics==8.4.190 pyyaml` "
         "(see docs/perception.md)"
     )
@@ -204,12 +210,12 @@ def frames_folder(tmp_path, count=2):
 
 
 @needs_yolo
-def test_extract_realtime_records_its_profile_and_models(cli, tmp_path, realtime_home):
+def test_extract_yolo_records_its_profile_and_models(cli, tmp_path, yolo_home):
     frames = frames_folder(tmp_path)
-    result = cli("-q", "extract", frames, "-o", tmp_path / "rt.json", "--profile", "realtime", "--precision", "fp32")
+    result = cli("-q", "extract", frames, "-o", tmp_path / "rt.json", "--profile", "yolo", "--precision", "fp32")
     assert result.exit_code == 0, result.stderr
     store = load_feature_store(tmp_path / "rt.json")
-    assert store.meta.config["profile"] == "realtime"
+    assert store.meta.config["profile"] == "yolo"
     assert store.meta.config["object_score"] == store.meta.config["person_score"] == 0.5
     assert [(m.role, m.name) for m in store.meta.models] == [
         ("object", "yolo11n"),
@@ -221,8 +227,8 @@ def test_extract_realtime_records_its_profile_and_models(cli, tmp_path, realtime
     assert record.head_pose_estimation.selected is not None
 
 
-def test_extract_realtime_without_its_weights_names_them(cli, tmp_path):
-    result = cli("extract", frames_folder(tmp_path, 1), "-o", tmp_path / "rt.json", "--profile", "realtime")
+def test_extract_yolo_without_its_weights_names_them(cli, tmp_path):
+    result = cli("extract", frames_folder(tmp_path, 1), "-o", tmp_path / "rt.json", "--profile", "yolo")
     assert result.exit_code == 3
     lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     folder = weights.checkpoints_dir()
@@ -239,24 +245,24 @@ def test_extract_realtime_without_its_weights_names_them(cli, tmp_path):
     [
         (
             ("--detector-weights", "ft.pt"),
-            "error: --detector-weights: not with --profile realtime (a fine-tuned Faster R-CNN; --profile realtime "
+            "error: --detector-weights: not with --profile yolo (a fine-tuned Faster R-CNN; --profile yolo "
             "runs yolo11n)\n",
         ),
         (
             ("--headpose-weights", "h.pkl"),
-            "error: --headpose-weights: not with --profile realtime (Hopenet's; --profile realtime reads head pose "
+            "error: --headpose-weights: not with --profile yolo (Hopenet's; --profile yolo reads head pose "
             "off the face keypoints)\n",
         ),
         (
             ("--min-size", "320"),
-            "error: --min-size: not with --profile realtime (--profile realtime letterboxes each frame to "
+            "error: --min-size: not with --profile yolo (--profile yolo letterboxes each frame to "
             "--max-size (its longer side); leave --min-size out)\n",
         ),
-        (("--detector", "mobilenet"), "error: --detector mobilenet: not with --profile realtime (it runs yolo11n)\n"),
+        (("--detector", "mobilenet"), "error: --detector mobilenet: not with --profile yolo (it runs yolo11n)\n"),
     ],
 )
-def test_options_realtime_does_not_take_are_one_line(cli, tmp_path, option, line):
-    result = cli("extract", tmp_path, "-o", tmp_path / "rt.json", "--profile", "realtime", *option)
+def test_options_yolo_does_not_take_are_one_line(cli, tmp_path, option, line):
+    result = cli("extract", tmp_path, "-o", tmp_path / "rt.json", "--profile", "yolo", *option)
     assert (result.exit_code, result.stderr) == (1, line)
 
 
@@ -269,11 +275,11 @@ def profiled_store(path, profile: str | None, seed=0):
 
 def test_merge_refuses_stores_of_two_profiles(cli, tmp_path):
     a = profiled_store(tmp_path / "a.json", None)
-    b = profiled_store(tmp_path / "b.json", "realtime", seed=1)
+    b = profiled_store(tmp_path / "b.json", "yolo", seed=1)
     result = cli("merge", a, b, "-o", tmp_path / "all.json")
     assert result.exit_code == 1
     assert result.stderr == (
-        f"error: {b}: made with another perception profile (realtime vs accurate) than {a}; "
+        f"error: {b}: made with another perception profile (yolo vs accurate) than {a}; "
         "merge only the parts of one run\n"
     )
 
@@ -283,13 +289,13 @@ def test_predict_warns_once_when_detections_of_another_profile_meet_the_model(cl
     assert cli("-q", "train", trained, "-o", tmp_path / "run", "--method", "logreg").exit_code == 0
     recorded = json.loads((tmp_path / "run" / "config.json").read_text())["meta"]["config"]
     assert recorded["profile"] == "accurate" and recorded["perception_models"] == []
-    other = profiled_store(tmp_path / "rt.json", "realtime", seed=1)
+    other = profiled_store(tmp_path / "rt.json", "yolo", seed=1)
     result = cli("predict", other, "--model", tmp_path / "run", "-o", tmp_path / "p.jsonl")
     assert result.exit_code == 0
     warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
     assert warnings == [
-        f"warning: {other} has detections of --profile realtime but the model was trained on --profile accurate "
-        "detections; predictions may be unreliable (extract the training store with --profile realtime and "
+        f"warning: {other} has detections of --profile yolo but the model was trained on --profile accurate "
+        "detections; predictions may be unreliable (extract the training store with --profile yolo and "
         "train again)"
     ]
     same = cli("predict", trained, "--model", tmp_path / "run", "-o", tmp_path / "q.jsonl")
@@ -332,7 +338,7 @@ def test_models_fetch_picks_a_profiles_models(monkeypatch, tmp_path):
     fetched = []
     monkeypatch.setattr(catalog.weights, "fetch", lambda name, url, hopenet_path: fetched.append(name))
     monkeypatch.setattr(catalog, "_check_download", lambda item, path: None)
-    catalog.fetch_models(profile="realtime")
+    catalog.fetch_models(profile="yolo")
     assert fetched == ["yolo11n", "yolo11n-pose"]
     fetched.clear()
     catalog.fetch_models()
@@ -343,7 +349,7 @@ def test_models_fetch_picks_a_profiles_models(monkeypatch, tmp_path):
         "hopenet",
     ]
     with pytest.raises(InputError, match="--profile: names its models; give either model names or --profile"):
-        catalog.fetch_models(["yolo11n"], profile="realtime")
+        catalog.fetch_models(["yolo11n"], profile="yolo")
 
 
 def test_an_interrupted_run_from_before_profiles_resumes_as_accurate(tmp_path):
@@ -359,8 +365,8 @@ def test_an_interrupted_run_from_before_profiles_resumes_as_accurate(tmp_path):
     )
     _, done = open_sidecar(tmp_path / "feats.json", settings, False, QUIET)
     assert list(done) == [("clip/0", "ab")]
-    with pytest.raises(InputError, match=r"\(profile: 'accurate' -> 'realtime'\)"):
-        open_sidecar(tmp_path / "feats.json", {**settings, "profile": "realtime"}, False, QUIET)
+    with pytest.raises(InputError, match=r"\(profile: 'accurate' -> 'yolo'\)"):
+        open_sidecar(tmp_path / "feats.json", {**settings, "profile": "yolo"}, False, QUIET)
 
 
 def test_models_fetch_of_a_yolo_file_without_network_is_one_line(cli):
@@ -382,3 +388,192 @@ def test_openmp_threads_wait_passively_unless_told_otherwise():
     assert subprocess.run(run, capture_output=True, text=True, env=environment).stdout == "PASSIVE\n"
     chosen = {**environment, "OMP_WAIT_POLICY": "ACTIVE"}
     assert subprocess.run(run, capture_output=True, text=True, env=chosen).stdout == "ACTIVE\n"
+
+
+# --- realtime: MediaPipe BlazePose and the hand proxy ------------------------------------------------------
+
+needs_mediapipe = pytest.mark.skipif(
+    importlib.util.find_spec("mediapipe") is None, reason="mediapipe is not installed (`make install` installs it)"
+)
+
+
+def landmarks(visible=0.9, **moved):
+    """33 BlazePose landmarks in normalised coordinates: every one at (0.5, 0.5) but those `moved` (index: (x, y))."""
+    marks = [SimpleNamespace(x=0.5, y=0.5, z=0.0, visibility=visible) for _ in range(33)]
+    for index, (x, y) in moved.items():
+        marks[int(index[1:])] = SimpleNamespace(x=x, y=y, z=-0.1 * int(index[1:]), visibility=visible)
+    return marks
+
+
+def test_blazepose_becomes_the_stores_coco_keypoints_in_pixels():
+    marks = landmarks(m2=(0.6, 0.2), m5=(0.4, 0.2), m16=(1.2, 0.5))
+    marks[28].visibility = 0.1  # below the floor
+    person = person_from_landmarks(marks, marks, 200, 100)
+    points = person.pred_keypoints[0]
+    assert points[1][:2] == [120.0, 20.0] and points[2][:2] == [80.0, 20.0]  # COCO left eye is BlazePose's 2
+    assert points[1][2] == pytest.approx(math.log(0.9 / 0.1))
+    assert points[10][2] == points[16][2] == HIDDEN  # the right wrist is outside the image; the right ankle unseen
+    assert person.pred_boxes == [[80.0, 20.0, 120.0, 50.0]]  # around the visible points only
+    assert person.world_keypoints[0][1] == [0.6, 0.2, -0.2]
+    assert person.hand_points[0][4][:2] == [240.0, 50.0] and len(person.hand_points[0]) == 8
+
+
+def reaching(right_wrist, left_wrist=(100.0, 120.0), world=True):
+    points = [[100.0, 100.0, 5.0]] * 17
+    points[5], points[6] = [120.0, 50.0, 5.0], [80.0, 50.0, 5.0]
+    points[9], points[10] = [*left_wrist, 5.0], [*right_wrist, 5.0]
+    hands = [[*left_wrist, 5.0]] * 4 + [
+        [right_wrist[0], right_wrist[1], 5.0],
+        [right_wrist[0] + 10, right_wrist[1], 5.0],
+    ]
+    hands += [[right_wrist[0], right_wrist[1] + 10, 5.0]] * 2
+    metres = [[x / 100, y / 100, 0.0] for x, y, _ in points] if world else []
+    return KeypointDetection(
+        pred_boxes=[[0, 0, 200, 200]],
+        scores=[0.9],
+        pred_keypoints=[points],
+        world_keypoints=[metres] if world else [],
+        hand_points=[hands],
+    )
+
+
+@pytest.mark.parametrize("world", [True, False])
+def test_the_hand_proxy_is_around_the_hand_that_reaches_further(world):
+    (objects,) = HandProxy(0.5).from_keypoints([reaching((10.0, 60.0), world=world)])
+    assert objects.labels == ["hand"] and objects.scores == [pytest.approx(1 / (1 + math.exp(-5)))]
+    assert objects.pred_boxes == [[5.0, 55.0, 25.0, 75.0]]  # a square twice the hand points' extent
+    hidden = reaching((10.0, 60.0))
+    hidden.pred_keypoints[0][10][2] = hidden.pred_keypoints[0][9][2] = HIDDEN
+    assert HandProxy(0.5).from_keypoints([hidden, KeypointDetection()])[0].pred_boxes == []
+
+
+def test_a_hidden_wrist_does_not_hold_and_a_depth_counts():
+    """In metres the wrist held towards the camera (-z) reaches further than one as far out in the picture."""
+    detection = reaching((60.0, 100.0), left_wrist=(140.0, 100.0))
+    detection.world_keypoints[0][10][2] = -0.5
+    assert holding_side(detection.pred_keypoints[0], detection.world_keypoints[0]) == 1
+    assert holding_side(detection.pred_keypoints[0], None) == 0  # in pixels a tie: the left
+
+
+def test_a_store_of_realtime_from_before_mediapipe_is_yolos():
+    assert recorded_profile({"profile": "realtime"}, ["yolo11n", "yolo11n-pose", "keypoint-geometry"]) == "yolo"
+    assert recorded_profile({"profile": "realtime"}, ["hand-proxy", "blazepose-full"]) == "realtime"
+    assert recorded_profile({}, ["fasterrcnn_resnet50_fpn_v2"]) == "accurate"
+
+
+def test_a_model_trained_on_old_realtime_stores_is_a_yolo_model(cli, tmp_path):
+    store = synthetic_store(4, 12, seed=0)
+    store.meta.config["profile"] = "realtime"
+    store.meta.models = [ModelInfo(role="object", name="yolo11n", weights="file")]
+    old = write_store(store, tmp_path / "old.json")
+    assert cli("-q", "train", old, "-o", tmp_path / "run", "--method", "logreg").exit_code == 0
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["meta"]["config"]["profile"] == "yolo"
+    same = cli("predict", old, "--model", tmp_path / "run", "-o", tmp_path / "p.jsonl")
+    assert same.exit_code == 0 and "warning:" not in same.stderr
+
+
+def test_old_stores_still_read_and_new_ones_carry_their_version(tmp_path):
+    store = synthetic_store(2, 3, seed=0)
+    old = json.loads(store.model_dump_json())
+    old["schema_version"] = 1
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    assert load_feature_store(tmp_path / "old.json").frames[0].keypoint_detection.world_keypoints == []
+    assert json.loads(store.model_dump_json())["schema_version"] == 2
+
+
+def test_without_mediapipe_realtime_says_how_to_install_it(cli, tmp_path, monkeypatch):
+    from handover_cli.perception import mediapipe_body
+
+    monkeypatch.setattr(mediapipe_body.importlib.util, "find_spec", lambda name: None)
+    result = cli("extract", frames_folder(tmp_path, 1), "-o", tmp_path / "rt.json", "--profile", "realtime")
+    assert (result.exit_code, result.stderr) == (
+        3,
+        "error: mediapipe (BlazePose, its models inside the wheel) is not installed: run `pip install --no-deps "
+        "mediapipe==0.10.21 'handover-cli[mediapipe]'`\n",
+    )
+
+
+@pytest.mark.parametrize(
+    "option,line",
+    [
+        (
+            ("--max-size", "640"),
+            "error: --max-size: not with --profile realtime (BlazePose scales each frame itself; leave --max-size "
+            "out)\n",
+        ),
+        (
+            ("--detector", "mobilenet"),
+            "error: --detector mobilenet: not with --profile realtime (it runs the hand proxy)\n",
+        ),
+    ],
+)
+def test_options_realtime_does_not_take_are_one_line(cli, tmp_path, option, line):
+    result = cli("extract", tmp_path, "-o", tmp_path / "rt.json", "--profile", "realtime", *option)
+    assert (result.exit_code, result.stderr) == (1, line)
+
+
+# Real BlazePose (its models are inside the mediapipe wheel): what a person can check on real people.
+MTCNN_EYES_NOSE = [(246.8, 103.7), (205.0, 101.7), (224.7, 129.0)]  # left eye, right eye, nose (fixtures README)
+
+
+@needs_mediapipe
+def test_blazepose_finds_the_astronauts_face_where_mtcnn_does(cli, astronaut_path, tmp_path):
+    frames = tmp_path / "frames" / "astronaut"
+    frames.mkdir(parents=True)
+    shutil.copy(astronaut_path, frames / "astronaut_000000.png")
+    result = cli("-q", "extract", tmp_path / "frames", "-o", tmp_path / "rt.json", "--profile", "realtime")
+    assert result.exit_code == 0, result.stderr
+    record = load_feature_store(tmp_path / "rt.json").frames[0]
+    people = record.keypoint_detection
+    assert len(people.pred_boxes) == 1 and record.head_pose_estimation.selected == 0
+    points = people.pred_keypoints[0]
+    found = [points[1][:2], points[2][:2], points[0][:2]]
+    # BlazePose's eye points sit in the eyes' middle, MTCNN's a little higher: within 10 px (1/9 of the face)
+    assert [math.dist(a, b) < 10 for a, b in zip(found, MTCNN_EYES_NOSE, strict=True)] == [True] * 3
+    assert math.dist(found[1], MTCNN_EYES_NOSE[1]) < 3 and math.dist(found[2], MTCNN_EYES_NOSE[2]) < 3
+    assert points[9][2] == points[10][2] == HIDDEN  # the hands are below the picture
+    assert record.object_detection.pred_boxes == []
+
+
+@pytest.fixture(scope="module")
+def corsmal_stores(corsmal_dir, tmp_path_factory):
+    """Both views through `extract --profile realtime`, every second frame."""
+    if importlib.util.find_spec("mediapipe") is None:
+        pytest.skip("mediapipe is not installed (`make install` installs it)")
+    from helpers import Cli
+
+    out = tmp_path_factory.mktemp("corsmal")
+    stores = {}
+    for view in ("c1", "c2"):
+        video = corsmal_dir / f"s0_fi0_fu0_b0_l0_{view}.mp4"
+        result = Cli()("-q", "extract", video, "-o", out / f"{view}.json", "--profile", "realtime", "--every", "2")
+        assert result.exit_code == 0, result.stderr
+        stores[view] = load_feature_store(out / f"{view}.json")
+    return stores
+
+
+@needs_mediapipe
+@pytest.mark.parametrize("view", ["c1", "c2"])
+def test_the_person_of_the_real_handover_is_found_in_its_frames(corsmal_stores, view):
+    frames = corsmal_stores[view].frames
+    assert len(frames) == 39
+    assert sum(record.keypoint_detection.selected is not None for record in frames) >= 0.95 * len(frames)
+
+
+@needs_mediapipe
+def test_the_right_wrist_moves_out_after_the_annotated_start(corsmal_stores):
+    """The fixtures README: in c1 the right wrist, in shoulder widths from the shoulders' midpoint, stays near 0
+    over frames 40-56 and moves out (to about +0.3) by frame 76; the hand proxy is around a wrist (there, the left
+    resting on the table, which lies further out from the shoulders' midpoint than the offering right)."""
+    out = {}
+    for record in corsmal_stores["c1"].frames:
+        points = record.keypoint_detection.pred_keypoints[record.keypoint_detection.selected]
+        shoulders = abs(points[5][0] - points[6][0])
+        out[record.frame] = (points[10][0] - (points[5][0] + points[6][0]) / 2) / shoulders
+    assert max(abs(out[frame]) for frame in range(40, 57, 2)) < 0.1
+    assert out[76] > 0.2 and out[76] - out[56] > 0.2
+    last = corsmal_stores["c1"].frames[-1]
+    box = last.object_detection.pred_boxes[last.object_detection.selected]
+    points = last.keypoint_detection.pred_keypoints[0]
+    wrist = points[9 + holding_side(points, last.keypoint_detection.world_keypoints[0])]
+    assert box[0] <= wrist[0] <= box[2] and box[1] <= wrist[1] <= box[3]

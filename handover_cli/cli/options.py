@@ -176,8 +176,9 @@ def perception(
         str,
         typer.Option(
             "--profile",
-            metavar="accurate|fast|realtime",
-            help="Perception models: the paper's, smaller, or YOLO for live use (options given still win).",
+            metavar="accurate|fast|realtime|yolo",
+            help="Perception models: the paper's, smaller, MediaPipe for live use, or YOLO (AGPL, optional); "
+            "options given still win.",
             rich_help_panel=PERCEPTION,
         ),
     ] = default_of(ExtractConfig, "profile"),

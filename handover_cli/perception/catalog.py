@@ -18,8 +18,9 @@ from handover_cli.perception.base import PerceptionModule
 from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet, load_hopenet_state
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose
 from handover_cli.perception.keypoints import KeypointDetector
+from handover_cli.perception.mediapipe_body import BlazePoseDetector, HandProxy
 from handover_cli.perception.objects import ObjectDetector, resolve_classes
-from handover_cli.perception.profiles import REALTIME_SIZE, check_profile
+from handover_cli.perception.profiles import YOLO_SIZE, check_profile
 from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, read_yolo_state
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -38,9 +39,16 @@ def build_modules(
     max_size: int | None = None,
 ) -> dict[str, PerceptionModule]:
     """The profile's three modules, not loaded yet: the paper's (`None` sizes keep torchvision's defaults,
-    800 / 1333), or realtime's YOLO pair at `max_size` (default 512) with head pose from the face keypoints."""
+    800 / 1333), realtime's BlazePose with the hand proxy, or yolo's pair at `max_size` (default 512); both of
+    these read head pose off the face keypoints."""
     if profile == "realtime":
-        imgsz = max_size or REALTIME_SIZE
+        return {
+            "object": HandProxy(object_score),
+            "keypoints": BlazePoseDetector(person_score),
+            "headpose": KeypointHeadPose(face_prob),
+        }
+    if profile == "yolo":
+        imgsz = max_size or YOLO_SIZE
         return {
             "object": YoloObjectDetector(resolve_classes(object_classes, COCO_CATEGORIES), object_score, imgsz),
             "keypoints": YoloPoseDetector(person_score, imgsz),

@@ -1,5 +1,5 @@
-"""`--profile realtime`'s head pose: yaw, pitch and roll read off each person's five face keypoints (nose, eyes,
-ears, COCO 0-4) instead of MTCNN + Hopenet, so it costs nothing beside the keypoint model.
+"""`--profile realtime`'s and `yolo`'s head pose: yaw, pitch and roll read off each person's five face keypoints
+(nose, eyes, ears, COCO 0-4) instead of MTCNN + Hopenet, so it costs nothing beside the keypoint model.
 
 The geometry, in image coordinates (degrees; the signs follow the picture, not a calibration against Hopenet):
 roll is the tilt of the line from the right eye to the left; yaw is where the nose sits between the ears (or,

@@ -4,8 +4,12 @@ bring for the options not given on the command line.
 - `accurate`: the paper's models at torchvision's 800 px: Faster R-CNN ResNet-50 v2, Keypoint R-CNN, MTCNN +
   Hopenet.
 - `fast`: the same kinds of model, smaller: the MobileNet detector, both detectors at a shorter side of 320 px.
-- `realtime`: ultralytics YOLO11n + YOLO11n-pose at 512 px (the longer side) and head pose read off the face
-  keypoints; needs the optional ultralytics package (AGPL-3.0). Its scores are YOLO's, so its thresholds differ.
+- `realtime`: MediaPipe BlazePose (one person, 17 COCO keypoints with world coordinates), head pose read off its
+  face keypoints and the held-object proxy around the hand that reaches further (any object, not COCO's classes);
+  Apache-2.0, its models inside the mediapipe wheel. Its scores are BlazePose's, so its thresholds differ.
+- `yolo`: ultralytics YOLO11n + YOLO11n-pose at 512 px (the longer side) and head pose read off the face
+  keypoints; needs the optional ultralytics package (AGPL-3.0). Before MediaPipe this was `realtime`: a store or
+  run that records `realtime` with YOLO's models is `yolo` (`recorded_profile`).
 
 A store records its profile (`meta.config.profile`; a store from before profiles is `accurate`), a run folder the
 profile of the store it was trained on; `merge` refuses stores of two profiles and `predict` warns when a model
@@ -14,26 +18,39 @@ meets detections of another profile than it was trained on.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from handover_cli.errors import InputError
 
 DEFAULT_PROFILE = "accurate"
-# realtime's input, the longer side: a 640x480 frame runs at 512x384, a third cheaper than unscaled, which is what
+# yolo's input, the longer side: a 640x480 frame runs at 512x384, a third cheaper than unscaled, which is what
 # kept 5 frames/s on an AVX2 core shared with other work (docs/benchmarks.md); --max-size 640 for small objects.
-REALTIME_SIZE = 512
+YOLO_SIZE = 512
 PROFILES: dict[str, dict[str, Any]] = {
     "accurate": {},
     "fast": {"detector": "mobilenet", "min_size": 320, "max_size": 512},
-    "realtime": {"object_score": 0.5, "person_score": 0.5, "face_prob": 0.5, "max_size": REALTIME_SIZE},
+    "realtime": {"object_score": 0.5, "person_score": 0.5, "face_prob": 0.5},
+    "yolo": {"object_score": 0.5, "person_score": 0.5, "face_prob": 0.5, "max_size": YOLO_SIZE},
 }
-# The options a profile's models do not take, and what to do instead.
-NOT_FOR_REALTIME = {
-    "detector_weights": "a fine-tuned Faster R-CNN; --profile realtime runs yolo11n",
-    "headpose_weights": "Hopenet's; --profile realtime reads head pose off the face keypoints",
-    "min_size": "--profile realtime letterboxes each frame to --max-size (its longer side); leave --min-size out",
+# The options a profile's models do not take, and what to do instead; and what its detector is.
+_HEADPOSE = "Hopenet's; --profile {} reads head pose off the face keypoints"
+NOT_TAKEN: dict[str, dict[str, str]] = {
+    "realtime": {
+        "detector_weights": "a fine-tuned Faster R-CNN; --profile realtime's object is the hand that holds it",
+        "headpose_weights": _HEADPOSE.format("realtime"),
+        "min_size": "BlazePose scales each frame itself; leave --min-size out",
+        "max_size": "BlazePose scales each frame itself; leave --max-size out",
+    },
+    "yolo": {
+        "detector_weights": "a fine-tuned Faster R-CNN; --profile yolo runs yolo11n",
+        "headpose_weights": _HEADPOSE.format("yolo"),
+        "min_size": "--profile yolo letterboxes each frame to --max-size (its longer side); leave --min-size out",
+    },
 }
+DETECTOR_OF = {"realtime": "the hand proxy", "yolo": "yolo11n"}
+# The models a store made by `realtime` before MediaPipe records (then YOLO's): such a store is `yolo`'s.
+YOLO_MODELS = ("yolo11n", "yolo11n-pose")
 
 
 def check_profile(profile: str) -> str:
@@ -52,6 +69,9 @@ def profile_options(profile: str, options: dict, given: set[str]) -> dict:
     }
 
 
-def recorded_profile(config: Mapping[str, Any]) -> str:
-    """The profile a store's `meta.config` (or a run's record of it) names; stores from before profiles: accurate."""
-    return str(config.get("profile") or DEFAULT_PROFILE)
+def recorded_profile(config: Mapping[str, Any], models: Sequence[str] = ()) -> str:
+    """The profile a store's `meta.config` (or a run's record of it) names, given the names of the models it
+    records (a run's `perception_models`): stores from before profiles are accurate, and `realtime` with YOLO's
+    models (from before MediaPipe) is yolo."""
+    profile = str(config.get("profile") or DEFAULT_PROFILE)
+    return "yolo" if profile == "realtime" and set(models) & set(YOLO_MODELS) else profile

@@ -3,7 +3,7 @@
 torchvision weights are looked up exactly where torchvision itself looks
 (`torch.hub.get_dir()/checkpoints/<file name of the weights URL>`, i.e. `$TORCH_HOME/hub/checkpoints`);
 Hopenet at an explicit path, else `$HANDOVER_HOPENET_WEIGHTS`, else the same checkpoints folder; the
-ultralytics YOLO files of `--profile realtime` in the same checkpoints folder under their release names.
+ultralytics YOLO files of `--profile yolo` in the same checkpoints folder under their release names.
 Nothing here touches the network except `fetch`.
 """
 
@@ -175,23 +175,23 @@ SPECS: dict[str, WeightSpec] = {
             file=HOPENET_FILE,
             profiles=("accurate", "fast"),
         ),
-        # --profile realtime: ultralytics YOLO11n (COCO's 80 classes) and YOLO11n-pose (people, 17 COCO keypoints);
+        # --profile yolo: ultralytics YOLO11n (COCO's 80 classes) and YOLO11n-pose (people, 17 COCO keypoints);
         # built from the yaml the ultralytics package ships (perception/yolo.py), AGPL-3.0.
         WeightSpec(
             "yolo11n",
             "object",
-            "object detector (--profile realtime; ultralytics, AGPL-3.0)",
+            "object detector (--profile yolo; ultralytics, AGPL-3.0)",
             source=YOLO_RELEASE + "yolo11n.pt",
             file="yolo11n.pt",
-            profiles=("realtime",),
+            profiles=("yolo",),
         ),
         WeightSpec(
             "yolo11n-pose",
             "keypoints",
-            "body keypoints (--profile realtime; ultralytics, AGPL-3.0)",
+            "body keypoints (--profile yolo; ultralytics, AGPL-3.0)",
             source=YOLO_RELEASE + "yolo11n-pose.pt",
             file="yolo11n-pose.pt",
-            profiles=("realtime",),
+            profiles=("yolo",),
         ),
         # ImageNet backbones of the image baselines (`eval --method e2e-*`, `skeleton-resnet50`); not perception.
         WeightSpec("alexnet", "baseline", "e2e-alexnet backbone (ImageNet)", AlexNet_Weights.IMAGENET1K_V1),

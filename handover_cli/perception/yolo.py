@@ -1,4 +1,4 @@
-"""`--profile realtime`'s object and keypoint models: ultralytics YOLO11n (COCO's 80 classes) and YOLO11n-pose
+"""`--profile yolo`'s object and keypoint models: ultralytics YOLO11n (COCO's 80 classes) and YOLO11n-pose
 (people with the 17 COCO keypoints), run by this module: letterboxed to `imgsz` (the longer side, padded to a
 multiple of 32), then each model's decoded output filtered by score and non-maximum suppression, in original pixels.
 
@@ -37,7 +37,7 @@ from handover_cli.perception.base import (
     inference,
     require_weights,
 )
-from handover_cli.perception.profiles import REALTIME_SIZE
+from handover_cli.perception.profiles import YOLO_SIZE
 from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -71,7 +71,7 @@ def import_ultralytics():
             return importlib.import_module("ultralytics.nn.tasks")
     except ImportError as err:
         raise InputError(
-            f"--profile realtime needs the optional ultralytics package (AGPL-3.0), which is not installed "
+            f"--profile yolo needs the optional ultralytics package (AGPL-3.0), which is not installed "
             f"({first_line(err)}); run `{INSTALL}` (see docs/perception.md)"
         ) from err
     finally:
@@ -167,7 +167,7 @@ class _Yolo:
     name: str
     role: str
 
-    def __init__(self, imgsz: int = REALTIME_SIZE):
+    def __init__(self, imgsz: int = YOLO_SIZE):
         if imgsz < STRIDE:
             raise InputError(f"--max-size {imgsz}: too small for YOLO; give at least {STRIDE}")
         self.spec = weights.SPECS[self.name]
@@ -212,7 +212,7 @@ class YoloObjectDetector(_Yolo):
 
     name, role = "yolo11n", "object"
 
-    def __init__(self, classes: list[str], score: float = 0.5, imgsz: int = REALTIME_SIZE):
+    def __init__(self, classes: list[str], score: float = 0.5, imgsz: int = YOLO_SIZE):
         super().__init__(imgsz)
         self.classes, self.score = list(classes), float(score)
         self.wanted = torch.tensor([YOLO_CLASSES.index(name) for name in self.classes], dtype=torch.int64)
@@ -243,7 +243,7 @@ class YoloPoseDetector(_Yolo):
 
     name, role = "yolo11n-pose", "keypoints"
 
-    def __init__(self, score: float = 0.5, imgsz: int = REALTIME_SIZE):
+    def __init__(self, score: float = 0.5, imgsz: int = YOLO_SIZE):
         super().__init__(imgsz)
         self.score = float(score)
 

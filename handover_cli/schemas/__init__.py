@@ -9,6 +9,7 @@ from handover_cli.config import MAX_DETECTOR_SIDE, MAX_SEED, MIN_DETECTOR_SIDE, 
 from handover_cli.schemas.load import check_schema_version, load_feature_store, load_frames_manifest, normalise_legacy
 from handover_cli.schemas.records import (
     SCHEMA_VERSION,
+    STORE_SCHEMA_VERSION,
     Artifact,
     ArtifactMeta,
     Box,
@@ -101,6 +102,7 @@ __all__ = [
     "PredictionLine",
     "RunConfig",
     "SCHEMA_VERSION",
+    "STORE_SCHEMA_VERSION",
     "Split",
     "SplitMetrics",
     "SplitsFile",

@@ -12,6 +12,7 @@ from handover_cli.errors import SchemaError
 from handover_cli.io.store import read_json, validate, validation_message
 from handover_cli.schemas.records import (
     SCHEMA_VERSION,
+    STORE_SCHEMA_VERSIONS,
     FeatureStore,
     FramesManifest,
     StoreMeta,
@@ -33,7 +34,7 @@ def load_feature_store(path: Path, notice=None) -> FeatureStore:
     if not isinstance(data, dict) or data.get("kind", "feature_store") != "feature_store":
         kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
         raise SchemaError(f"{path}: not a feature store (kind {kind!r}); give the JSON that `handover extract` wrote")
-    check_schema_version(path, data)
+    check_schema_version(path, data, STORE_SCHEMA_VERSIONS)
     return _validate_store(path, data)
 
 
@@ -53,12 +54,12 @@ def _validate_store(path: Path, data: dict) -> FeatureStore:
         raise SchemaError(validation_message(path, err)) from err
 
 
-def check_schema_version(path: Path, data: dict) -> None:
+def check_schema_version(path: Path, data: dict, accepted: tuple[int, ...] = (SCHEMA_VERSION,)) -> None:
     version = data.get("schema_version")
-    if version != SCHEMA_VERSION:
+    if version not in accepted:
         raise SchemaError(
             f"{path}: schema_version {version!r} is not supported by handover {__version__} "
-            f"(expects {SCHEMA_VERSION}); re-create the file with this version"
+            f"(expects {' or '.join(map(str, accepted))}); re-create the file with this version"
         )
 
 

@@ -22,9 +22,14 @@ from handover_cli.io.store import sha256_file
 from handover_cli.vocab import COCO_CATEGORIES, COCO_KEYPOINT_NAMES
 
 SCHEMA_VERSION = 1
+# A feature store's: 2 adds the optional `world_keypoints` and `hand_points` (MediaPipe's); a store of version 1
+# still reads, as a store without them.
+STORE_SCHEMA_VERSION = 2
+STORE_SCHEMA_VERSIONS = (1, STORE_SCHEMA_VERSION)
 
 Box = Annotated[list[float], Field(min_length=4, max_length=4, description="[x1, y1, x2, y2] in pixels")]
 Keypoint = Annotated[list[float], Field(min_length=3, max_length=3, description="[x, y, score]")]
+Point3 = Annotated[list[float], Field(min_length=3, max_length=3, description="[x, y, z] in metres")]
 Label = Literal[0, 1]
 
 
@@ -107,11 +112,26 @@ class ObjectDetection(Strict):
         return self
 
 
+def _empty(value: list) -> bool:
+    """An optional field left out of the file when empty: a store without it reads (and writes) as before."""
+    return not value
+
+
 class KeypointDetection(Strict):
     pred_boxes: list[Box] = []
     scores: list[float] = []
     pred_keypoints: list[Annotated[list[Keypoint], Field(min_length=17, max_length=17)]] = Field(
         default=[], description="per person, 17 COCO keypoints as [x, y, score]"
+    )
+    world_keypoints: list[Annotated[list[Point3], Field(min_length=17, max_length=17)]] = Field(
+        default=[],
+        description="per person, the 17 keypoints' world coordinates (hip-centred metres); [] if none",
+        exclude_if=_empty,
+    )
+    hand_points: list[Annotated[list[Keypoint], Field(min_length=8, max_length=8)]] = Field(
+        default=[],
+        description="per person, wrist, pinky, index and thumb of the left then the right hand as [x, y, score]",
+        exclude_if=_empty,
     )
     selected: int | None = Field(default=None, description="index of the selected person (largest box)")
 
@@ -119,6 +139,9 @@ class KeypointDetection(Strict):
     def _consistent(self):
         if not len(self.pred_boxes) == len(self.scores) == len(self.pred_keypoints):
             raise ValueError("pred_boxes, scores and pred_keypoints must have one entry per person")
+        for name in ("world_keypoints", "hand_points"):
+            if getattr(self, name) and len(getattr(self, name)) != len(self.pred_boxes):
+                raise ValueError(f"{name} must be empty or have one entry per person")
         _check_selected(self.selected, len(self.pred_boxes), "keypoint_detection")
         return self
 
@@ -203,6 +226,7 @@ class StoreMeta(ArtifactMeta):
 
 
 class FeatureStore(Artifact):
+    schema_version: int = STORE_SCHEMA_VERSION
     kind: Literal["feature_store"] = "feature_store"
     meta: StoreMeta = Field(default_factory=StoreMeta)
     frames: list[FrameRecord] = []

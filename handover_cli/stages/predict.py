@@ -78,7 +78,12 @@ def in_video_order(records: Iterable[FrameRecord]) -> list[FrameRecord]:
 def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> None:
     store = open_store(path, notice=reporter.notice)
     check_object_classes(store.meta.object_classes, session.trained_classes, str(path), reporter)
-    warn_other_profile(recorded_profile(store.meta.config), session.trained_profile, str(path), reporter)
+    warn_other_profile(
+        recorded_profile(store.meta.config, [m.name for m in store.meta.models]),
+        session.trained_profile,
+        str(path),
+        reporter,
+    )
     records = in_video_order(store.frames)
     sources = [path.parent / record.file if record.file else None for record in records]
     images = _store_images(records, sources, session.summary) if session.annotator is not None else None

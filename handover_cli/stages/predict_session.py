@@ -127,7 +127,7 @@ def trained_profile(run_dir: Path) -> str | None:
     """The perception profile whose detections a model was trained on (a run from before profiles: accurate's);
     None when the folder has no config.json."""
     run = run_config(run_dir)
-    return None if run is None else recorded_profile(run.meta.config)
+    return None if run is None else recorded_profile(run.meta.config, run.meta.config.get("perception_models", []))
 
 
 _RESTORE = "restore the config.json `handover train` wrote beside this model.pt, or train again"

@@ -91,7 +91,7 @@ def train(
         "store": str(store_path),
         "object_classes": list(store.meta.object_classes),
         # what made the detections it learnt from: predict warns when it meets another profile's
-        "profile": recorded_profile(store.meta.config),
+        "profile": recorded_profile(store.meta.config, [model.name for model in store.meta.models]),
         "perception_models": [model.name for model in store.meta.models],
         "n_frames": len(records),
         "n_excluded": excluded,

@@ -17,7 +17,7 @@ from handover_cli.config import ExtractConfig, option_error
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
-from handover_cli.perception.profiles import NOT_FOR_REALTIME
+from handover_cli.perception.profiles import DETECTOR_OF, NOT_TAKEN
 from handover_cli.stages.extract.shards import parse_shard
 
 
@@ -34,8 +34,8 @@ def extract_config(**options: Any) -> ExtractConfig:
         parse_shard(config.shard)
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
         raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
-    if config.profile == "realtime":
-        _check_realtime(config)
+    if config.profile in NOT_TAKEN:
+        _check_taken(config)
     return config
 
 
@@ -44,13 +44,15 @@ def slice_options(config: ExtractConfig) -> SliceOptions:
     return SliceOptions(every=config.every, fps=config.fps, start=config.start, end=config.end)
 
 
-def _check_realtime(config: ExtractConfig) -> None:
-    """One line for an option the realtime profile's models do not take."""
-    for name, why in NOT_FOR_REALTIME.items():
+def _check_taken(config: ExtractConfig) -> None:
+    """One line for an option the profile's models do not take."""
+    for name, why in NOT_TAKEN[config.profile].items():
         if getattr(config, name) is not None:
-            raise InputError(f"--{name.replace('_', '-')}: not with --profile realtime ({why})")
+            raise InputError(f"--{name.replace('_', '-')}: not with --profile {config.profile} ({why})")
     if config.detector != "resnet50":
-        raise InputError(f"--detector {config.detector}: not with --profile realtime (it runs yolo11n)")
+        raise InputError(
+            f"--detector {config.detector}: not with --profile {config.profile} (it runs {DETECTOR_OF[config.profile]})"
+        )
 
 
 @dataclass

@@ -153,21 +153,23 @@ def _detect(role: str, module, images: list[np.ndarray]) -> list:
     return [_detect(role, module, [image])[0] for image in images]
 
 
-def _headpose(module, images: list[np.ndarray], people: list) -> list:
-    """Head pose from the pixels, or (a module that `reads_keypoints`, profile realtime) from each frame's people."""
+def _detect_after(role: str, module, images: list[np.ndarray], people: list) -> list:
+    """Objects or head pose from the pixels, or (a module that `reads_keypoints`, profiles realtime and yolo) from
+    each frame's people."""
     if not getattr(module, "reads_keypoints", False):
-        return _detect("headpose", module, images)
+        return _detect(role, module, images)
     ok = [person for person in people if not isinstance(person, _ModuleFailure)]
-    faces = iter(module.from_keypoints(ok))
-    return [person if isinstance(person, _ModuleFailure) else next(faces) for person in people]
+    found = iter(module.from_keypoints(ok))
+    return [person if isinstance(person, _ModuleFailure) else next(found) for person in people]
 
 
 def _finish(batch: list[Frame], modules: dict, done: dict[tuple[str, str], FrameRecord]) -> list[Item]:
     images = [frame.rgb for frame in batch if frame.rgb is not None]
     if images:
-        objects = _detect("object", modules["object"], images)
         people = _detect("keypoints", modules["keypoints"], images)
-        results = iter(zip(objects, people, _headpose(modules["headpose"], images, people), strict=True))
+        objects = _detect_after("object", modules["object"], images, people)
+        faces = _detect_after("headpose", modules["headpose"], images, people)
+        results = iter(zip(objects, people, faces, strict=True))
     else:
         results = iter(())
     items = []
@@ -219,6 +221,7 @@ def _rescaled(objects: ObjectDetection, people: KeypointDetection, faces: list[H
         update={
             "pred_boxes": [_scale_box(b, sx, sy) for b in people.pred_boxes],
             "pred_keypoints": [[[x * sx, y * sy, s] for x, y, s in person] for person in people.pred_keypoints],
+            "hand_points": [[[x * sx, y * sy, s] for x, y, s in person] for person in people.hand_points],
         }
     )
     faces = [face.model_copy(update={"box": _scale_box(face.box, sx, sy)}) for face in faces]

@@ -1,0 +1,199 @@
+"""`--profile realtime`'s body and object: MediaPipe BlazePose (full, complexity 1; Apache-2.0, its models inside
+the `mediapipe==0.10.21` wheel, so nothing is downloaded) and the held-object proxy read off its hand points.
+
+BlazePose finds one person per image (the most prominent; a second person is not seen). Its 33 landmarks become
+the store's 17 COCO keypoints (`COCO_FROM_BLAZEPOSE`, the subject's left and right in both), in pixels, each scored
+with the logit of BlazePose's visibility (the store's keypoint scores are logits, as Keypoint R-CNN's and YOLO's);
+a point outside the image or with visibility under `VISIBILITY_FLOOR` is scored `HIDDEN` (BlazePose extrapolates
+body parts it cannot see, at visibility <= 0.32 on ../shared/fixtures/astronaut.png). Beside them the store keeps
+each keypoint's world coordinates (x, y, z in metres, hip-centred, +z away from the camera) and the wrist, pinky,
+index and thumb of each hand (`HAND_POINTS`), which the proxy reads.
+
+Each image runs alone in static-image mode (no tracking): a frame's record does not depend on the frames before
+it, so shards, Ray blocks and resumed runs agree.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from handover_cli.errors import InputError, first_line
+from handover_cli.perception.base import NotLoadedError, check_image
+from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
+
+MEDIAPIPE_VERSION = "0.10.21"
+INSTALL = f"pip install --no-deps mediapipe=={MEDIAPIPE_VERSION} 'handover-cli[mediapipe]'"
+# BlazePose's landmark index of each COCO keypoint, in COCO's order.
+COCO_FROM_BLAZEPOSE = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
+# Per hand, left then right: wrist, pinky, index, thumb (BlazePose's 15/16, 17/18, 19/20, 21/22).
+HAND_POINTS = ((15, 17, 19, 21), (16, 18, 20, 22))
+VISIBILITY_FLOOR = 0.5
+LOGIT_CLIP = 1e-6
+HIDDEN = math.log(LOGIT_CLIP / (1 - LOGIT_CLIP))  # the score of a keypoint marked not visible
+# The person's score: the mean visibility of the shoulders, which a seated person at a table keeps in view.
+SCORE_POINTS = (11, 12)
+# The proxy's box: a square around the hand points' centre, this many times their extent on a side (a held
+# object reaches past the fingers), and at least a quarter of the shoulder width.
+HAND_BOX_SCALE = 2.0
+HAND_BOX_MIN_SHOULDERS = 0.25
+HAND_LABEL = "hand"
+
+
+def _logit(visibility: float) -> float:
+    p = min(max(visibility, LOGIT_CLIP), 1 - LOGIT_CLIP)
+    return math.log(p / (1 - p))
+
+
+def _score(visibility: float, x: float, y: float, width: int, height: int) -> float:
+    inside = 0 <= x < width and 0 <= y < height
+    return _logit(visibility) if inside and visibility >= VISIBILITY_FLOOR else HIDDEN
+
+
+def person_from_landmarks(landmarks, world, width: int, height: int) -> KeypointDetection:
+    """One BlazePose result (its normalised `landmarks` and metric `world` landmarks) as the store's person."""
+    points = [
+        [mark.x * width, mark.y * height, _score(mark.visibility, mark.x * width, mark.y * height, width, height)]
+        for mark in landmarks
+    ]
+    keypoints = [points[i] for i in COCO_FROM_BLAZEPOSE]
+    seen = [point for point in keypoints if point[2] > HIDDEN] or keypoints
+    xs = [min(max(point[0], 0.0), width) for point in seen]
+    ys = [min(max(point[1], 0.0), height) for point in seen]
+    score = float(np.mean([landmarks[i].visibility for i in SCORE_POINTS]))
+    return KeypointDetection(
+        pred_boxes=[[min(xs), min(ys), max(xs), max(ys)]],
+        scores=[score],
+        pred_keypoints=[keypoints],
+        world_keypoints=[[[world[i].x, world[i].y, world[i].z] for i in COCO_FROM_BLAZEPOSE]],
+        hand_points=[[points[i] for side in HAND_POINTS for i in side]],
+    )
+
+
+def import_pose():
+    """MediaPipe's pose solution, or one line saying how to install it (or which protobuf it needs)."""
+    try:
+        return importlib.import_module("mediapipe.python.solutions.pose")
+    except ImportError as err:
+        raise InputError(
+            f"--profile realtime needs the mediapipe package, which is not installed ({first_line(err)}); "
+            f"run `{INSTALL}` (see docs/perception.md)"
+        ) from err
+
+
+class BlazePoseDetector:
+    """BlazePose on each image: [] or the one person, kept when the shoulders' mean visibility >= `score`."""
+
+    role = "keypoints"
+
+    def __init__(self, score: float = 0.5):
+        self.score = float(score)
+        self.pose = None
+
+    def models(self) -> list[ModelInfo]:
+        return [ModelInfo(role="keypoints", name="blazepose-full", weights=f"mediapipe-{MEDIAPIPE_VERSION}")]
+
+    def missing_weights(self) -> list[str]:
+        if importlib.util.find_spec("mediapipe") is not None:
+            return []
+        return [f"mediapipe (BlazePose, its models inside the wheel) is not installed: run `{INSTALL}`"]
+
+    def load(self, device: torch.device, precision: str) -> None:
+        """MediaPipe runs on the CPU in float32 (TFLite with XNNPACK) whatever the device and precision."""
+        solution = import_pose()
+        try:
+            self.pose = solution.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=False)
+        except (AttributeError, RuntimeError) as err:
+            import google.protobuf  # noqa: PLC0415 - only to name the version in the error
+
+            raise InputError(
+                f"mediapipe {MEDIAPIPE_VERSION} cannot start its pose graph ({first_line(err)}); it needs protobuf "
+                f"4.25 to 5.29 (this has {google.protobuf.__version__}): run `pip install protobuf==5.29.5`"
+            ) from err
+
+    def __call__(self, images: list[np.ndarray]) -> list[KeypointDetection]:
+        if self.pose is None:
+            raise NotLoadedError("BlazePoseDetector.load() must be called first")
+        results = []
+        for image in images:
+            check_image(image)
+            found = self.pose.process(np.require(image, requirements=("C",)))
+            if found.pose_landmarks is None:
+                results.append(KeypointDetection())
+                continue
+            height, width = image.shape[:2]
+            person = person_from_landmarks(
+                found.pose_landmarks.landmark, found.pose_world_landmarks.landmark, width, height
+            )
+            results.append(person if person.scores[0] >= self.score else KeypointDetection())
+        return results
+
+
+def holding_side(points: Sequence[Sequence[float]], world: Sequence[Sequence[float]] | None) -> int | None:
+    """0 (the person's left hand) or 1 (right): the one whose wrist is visible and further from the shoulders'
+    midpoint, in metres where the store has world keypoints (depth counts), else in pixels; None when neither."""
+    shoulders, wrists = (5, 6), (9, 10)
+    frame = world if world else [point[:2] for point in points]
+    middle = np.mean([frame[i] for i in shoulders], axis=0)
+    reach = {
+        side: float(np.linalg.norm(np.subtract(frame[wrist], middle)))
+        for side, wrist in enumerate(wrists)
+        if points[wrist][2] > HIDDEN
+    }
+    return max(reach, key=lambda side: (reach[side], -side)) if reach else None
+
+
+def hand_box(hand: Sequence[Sequence[float]], shoulder_width: float) -> list[float]:
+    """The proxy's square around one hand's wrist, pinky, index and thumb points."""
+    xs, ys = [point[0] for point in hand], [point[1] for point in hand]
+    side = max(HAND_BOX_SCALE * max(max(xs) - min(xs), max(ys) - min(ys)), HAND_BOX_MIN_SHOULDERS * shoulder_width)
+    cx, cy = (min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2
+    return [cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2]
+
+
+class HandProxy:
+    """The held-object proxy: any object a person holds out is where their hand is, so the object is the region
+    around the hand that reaches further (`holding_side`), from the keypoint module's hand points (it costs
+    nothing beyond the pose). Its score is the wrist's visibility; `--object-classes` does not apply."""
+
+    role = "object"
+    reads_keypoints = True
+
+    def __init__(self, score: float = 0.5):
+        self.score = float(score)
+
+    def models(self) -> list[ModelInfo]:
+        return [ModelInfo(role="object", name="hand-proxy", weights="none")]
+
+    def missing_weights(self) -> list[str]:
+        return []
+
+    def load(self, device: torch.device, precision: str) -> None:
+        """Nothing to load: the box is geometry."""
+
+    def from_keypoints(self, people: list[KeypointDetection]) -> list[ObjectDetection]:
+        return [self._objects(detection) for detection in people]
+
+    def _objects(self, detection: KeypointDetection) -> ObjectDetection:
+        boxes, scores = [], []
+        for index, points in enumerate(detection.pred_keypoints):
+            if index >= len(detection.hand_points):
+                continue
+            world = detection.world_keypoints[index] if index < len(detection.world_keypoints) else None
+            side = holding_side(points, world)
+            if side is None:
+                continue
+            score = 1 / (1 + math.exp(-points[9 + side][2]))
+            if score >= self.score:
+                shoulders = math.dist(points[5][:2], points[6][:2])
+                boxes.append(hand_box(detection.hand_points[index][4 * side : 4 * side + 4], shoulders))
+                scores.append(score)
+        return ObjectDetection(pred_boxes=boxes, scores=scores, labels=[HAND_LABEL] * len(boxes))
+
+    def __call__(self, images: list[np.ndarray]) -> list[ObjectDetection]:
+        raise TypeError("HandProxy reads the keypoint module's results: call from_keypoints(people)")
