@@ -1,5 +1,5 @@
-"""The demo's offline path: it slices its generated clip, stops at `extract` with the missing-weight lines, then
-evaluates on kwan2020 where that file is at hand."""
+"""The demo's offline paths: the real CORSMAL handover through every stage, or (without it) the generated clip that
+stops at `extract` with the missing-weight lines, then evaluates on kwan2020 where that file is at hand."""
 
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ def test_generated_clip_has_the_promised_frames(tmp_path):
 
 
 def test_demo_without_weights_stops_at_extract_and_says_why(tmp_path, capfd):
-    assert run_demo(tmp_path / "demo", fetch=False, dataset_roots=(tmp_path / "datasets",)) == 0
+    assert (
+        run_demo(tmp_path / "demo", fetch=False, dataset_roots=(tmp_path / "datasets",), corsmal=tmp_path / "none") == 0
+    )
     out, err = capfd.readouterr()
     manifest = json.loads((tmp_path / "demo" / "frames" / "frames.json").read_text())
     assert len(manifest["videos"][0]["frames"]) == CLIP_FPS * CLIP_SECONDS // 2
@@ -45,7 +47,35 @@ def test_demo_without_weights_goes_on_to_eval_kwan2020_when_it_is_present(tmp_pa
     monkeypatch.setattr(demo, "run_step", fake_step)
     workdir = tmp_path / "demo"
 
-    assert run_demo(workdir, fetch=False, dataset_roots=(tmp_path / "datasets", tmp_path / "shared")) == 0
+    assert (
+        run_demo(workdir, fetch=False, dataset_roots=(tmp_path / "datasets", tmp_path / "shared"), corsmal=tmp_path)
+        == 0
+    )
     assert [args[0] for args in commands] == ["slice", "extract", "eval"]
     assert commands[-1] == ["eval", str(store), "--split-by", "video", "-o", str(workdir / "kwan2020-eval")]
     assert "demo finished: metrics of the classifier on unseen videos of kwan2020" in capsys.readouterr().out
+
+
+def test_demo_on_the_real_handover_runs_every_stage_and_prints_the_start(tmp_path, monkeypatch, capsys):
+    for view in ("c1", "c2"):
+        (tmp_path / f"s0_fi0_fu0_b0_l0_{view}.mp4").write_bytes(b"")
+    commands = []
+
+    def fake_step(args):
+        commands.append(args)
+        if args[0] == "predict":
+            event = {"event": "handover_start", "time": 1.9, "frame": 57, "video_name": "s0_fi0_fu0_b0_l0_c2"}
+            (tmp_path / "demo").mkdir()
+            (tmp_path / "demo" / "predictions.jsonl").write_text(json.dumps(event) + "\n")
+        return 0
+
+    monkeypatch.setattr(demo, "run_step", fake_step)
+    assert run_demo(tmp_path / "demo", fetch=False, corsmal=tmp_path) == 0
+    assert [args[0] for args in commands] == ["slice", "extract", "label"] * 2 + ["train", "predict"]
+    assert commands[1][-2:] == ["--profile", "realtime"]
+    assert commands[2][-3:] == ["s0_fi0_fu0_b0_l0_c1:0-55=0", "--ranges", "s0_fi0_fu0_b0_l0_c1:56-76=1"]
+    assert str(tmp_path / "demo" / "feats-c1.json") == commands[6][1]
+    assert capsys.readouterr().out.endswith(
+        "the model starts a handover in view c2 at 1.90 s; the authors annotate its start at frame 56, 1.87 s "
+        f"(outputs in {tmp_path / 'demo'}/).\n"
+    )

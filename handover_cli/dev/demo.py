@@ -1,13 +1,18 @@
-"""`make demo`: the whole job, slice -> extract -> label -> train -> eval -> predict, on a generated clip.
+"""`make demo`: the whole job, slice -> extract -> label -> train -> predict, on a real handover with real weights.
 
-Each step runs the real `handover` command in a subprocess and prints it first, so the demo doubles as
-a transcript a new user can copy. Without pretrained weights and without network, it stops at `extract`
-with one line per missing weight file (printed by `extract` itself) and says so; where the authors' released
-kwan2020 feature store is at hand, it then evaluates on it, so a newcomer still sees numbers from real recordings.
+Each step runs the real `handover` command in a subprocess and prints it first, so the demo doubles as a transcript
+a new user can copy. It takes the two views of the CORSMAL handover in `../shared/fixtures/corsmal/` (its README:
+the authors annotate the handover start at frame 56): both sliced, extracted with `--profile realtime` (MediaPipe,
+whose models are inside its wheel, so nothing is downloaded), labelled from frame 56 on, a model trained on one
+view and run on the other; it prints the predicted `handover_start` against the annotated one. Where the authors'
+released kwan2020 feature store is at hand and the clips are not, it evaluates on it, whole videos held out (about
+3 minutes on 2 cores: it would not fit beside the real clip). Without the clips it runs on a generated one, where
+`extract` stops for want of the accurate profile's weights and says so.
 """
 
 from __future__ import annotations
 
+import json
 import shlex
 import subprocess
 import sys
@@ -22,8 +27,13 @@ from handover_cli.errors import MissingWeightsError
 CLIP_FPS = 10
 CLIP_SECONDS = 6
 CLIP_SIZE = (320, 240)
+SHARED = Path(__file__).resolve().parents[2].parent / "shared"
 # Where the demo looks for kwan2020: where `handover datasets fetch` puts it, then the team's shared copy.
-DATASET_ROOTS = (DEFAULT_ROOT, Path(__file__).resolve().parents[2].parent / "shared" / "datasets")
+DATASET_ROOTS = (DEFAULT_ROOT, SHARED / "datasets")
+CORSMAL = SHARED / "fixtures" / "corsmal"
+# The recording and its annotated handover start (corsmal/handover_start.csv); 77 frames at 30 fps per view.
+RECORDING, START_FRAME, LAST_FRAME, VIDEO_FPS = "s0_fi0_fu0_b0_l0", 56, 76, 30.0
+TRAIN_VIEW, TEST_VIEW = "c1", "c2"
 
 
 def write_clip(path: Path) -> Path:
@@ -51,11 +61,52 @@ def run_step(args: list[str]) -> int:
     return subprocess.run([sys.executable, "-m", "handover_cli", *args], check=False).returncode
 
 
-def run_demo(workdir: Path, fetch: bool = True, dataset_roots: tuple[Path, ...] = DATASET_ROOTS) -> int:
+def run_demo(
+    workdir: Path, fetch: bool = True, dataset_roots: tuple[Path, ...] = DATASET_ROOTS, corsmal: Path = CORSMAL
+) -> int:
     """`fetch=False` never tries the network (tests)."""
+    if (corsmal / f"{RECORDING}_{TRAIN_VIEW}.mp4").is_file():
+        return _real_handover(workdir, corsmal)
+    return _generated_clip(workdir, fetch, dataset_roots)
+
+
+def _real_handover(workdir: Path, corsmal: Path) -> int:
+    """Both views sliced and extracted, labelled from the annotated start, trained on one, predicted on the other."""
+    stores = {}
+    for view in (TRAIN_VIEW, TEST_VIEW):
+        name = f"{RECORDING}_{view}"
+        frames, stores[view] = workdir / f"frames-{view}", workdir / f"feats-{view}.json"
+        steps = [
+            ["slice", str(corsmal / f"{name}.mp4"), "-o", str(frames)],
+            ["extract", str(frames), "-o", str(stores[view]), "--profile", "realtime"],
+            ["label", str(stores[view]), "--ranges", f"{name}:0-{START_FRAME - 1}=0",
+             "--ranges", f"{name}:{START_FRAME}-{LAST_FRAME}=1"],
+        ]  # fmt: skip
+        for step in steps:
+            if code := run_step(step):
+                return code
+    predictions = workdir / "predictions.jsonl"
+    steps = [
+        ["train", str(stores[TRAIN_VIEW]), "-o", str(workdir / "run"), "--method", "logreg"],
+        ["predict", str(stores[TEST_VIEW]), "--model", str(workdir / "run"), "-o", str(predictions), "--events"],
+    ]
+    for step in steps:
+        if code := run_step(step):
+            return code
+    lines = [json.loads(line) for line in predictions.read_text().splitlines() if line.strip()]
+    starts = [f"{line['time']:.2f}" for line in lines if line.get("event") == "handover_start"]
+    found = f"at {', '.join(starts)} s" if starts else "nowhere"
+    print(f"demo finished: trained on view {TRAIN_VIEW} (one video), the model starts a handover in view {TEST_VIEW} "
+          f"{found}; the authors annotate its start at frame {START_FRAME}, {START_FRAME / VIDEO_FPS:.2f} s "
+          f"(outputs in {workdir}/).", flush=True)  # fmt: skip
+    return 0
+
+
+def _generated_clip(workdir: Path, fetch: bool, dataset_roots: tuple[Path, ...]) -> int:
+    """Without the real clips: the generated one, through the accurate profile as far as its weights allow."""
     clip = write_clip(workdir / "clip.mp4")
     frames, feats, run = workdir / "frames", workdir / "feats.json", workdir / "run"
-    print(f"Generated {clip} ({CLIP_SECONDS} s at {CLIP_FPS} fps).", flush=True)
+    print(f"{CORSMAL} is not here: generated {clip} ({CLIP_SECONDS} s at {CLIP_FPS} fps) instead.", flush=True)
     if code := run_step(["slice", str(clip), "-o", str(frames), "--every", "2"]):
         return code
     extract = ["extract", str(frames), "-o", str(feats), "--object-classes", "any"]
@@ -74,13 +125,9 @@ def run_demo(workdir: Path, fetch: bool = True, dataset_roots: tuple[Path, ...] 
     half = CLIP_FPS * CLIP_SECONDS // 2
     steps = [
         ["label", str(feats), "--ranges", f"clip:0-{half - 1}=0", "--ranges", f"clip:{half}-{2 * half}=1"],
-        ["label", str(feats), "--summary"],
         ["train", str(feats), "-o", str(run), "--no-no-object-rule"],
-        ["eval", str(feats), "--splits", "5", "--split-by", "frame", "-o", str(workdir / "eval"),
-         "--no-no-object-rule"],
-        ["predict", str(clip), "--model", str(run), "--every", "2", "-o", str(workdir / "predictions.jsonl"),
-         "--annotate", str(workdir / "annotated")],
-    ]  # fmt: skip
+        ["predict", str(clip), "--model", str(run), "--every", "2", "-o", str(workdir / "predictions.jsonl")],
+    ]
     for step in steps:
         if code := run_step(step):
             return code
