@@ -1,4 +1,4 @@
-"""Every perception profile end to end, side by side, in one run: `accurate`, `fast` and `realtime`.
+"""Every perception profile end to end, side by side, in one run: `accurate`, `fast`, `realtime` and `yolo`.
 
 Per profile, on the same 640x480 clip (JPEG frames of one scene, the astronaut moving 4 px a frame), one frame at a
 time as `predict` and the live loop run them: seconds per frame by stage (JPEG decode, object, keypoints, head
@@ -6,8 +6,10 @@ pose, features + classifier), end-to-end frames per second, detections per frame
 (`predict --source clip --realtime`'s: the newest frame of a 30-fps source) for `--live-seconds`, its processed
 fps and latency p50 / p95. Stand-in weights (the exact architectures, real file names) are calibrated on the
 clip so that about 2 people and 2 apples pass per frame (tests/standin_weights.py; the counts seen are printed);
-MTCNN has its real weights and finds the astronaut's face; the classifier is a real `hgb` model trained on a
-synthetic store. A slow profile measures fewer frames (`--budget` seconds each, at least 2 frames).
+MTCNN has its real weights and finds the astronaut's face; realtime's MediaPipe BlazePose has its real weights (inside
+its wheel) and finds the astronaut; yolo runs where the optional ultralytics package is installed (its stand-ins are
+written only then). The classifier is a real `hgb` model trained on a synthetic store. A slow profile measures
+fewer frames (`--budget` seconds each, at least 2 frames).
 
     .venv/bin/python benchmarks/profiles.py [--frames 20] [--live-seconds 10] [--profile realtime ...]
     ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 .venv/bin/python benchmarks/profiles.py   # an AVX2-only CPU
@@ -204,7 +206,8 @@ def main() -> None:
         print(f"stand-ins written and calibrated in {time.perf_counter() - started:.1f} s", flush=True)
         run_dir = classifier(work)
         results = []
-        for profile in args.profile or list(PROFILES):
+        chosen = args.profile or [name for name in PROFILES if name != "yolo" or "yolo11n" in standins.files]
+        for profile in chosen:
             results.append(measure(profile, frames, run_dir, args))
             print(f"{profile}: {results[-1]['models']} (loaded in {results[-1]['load_s']:.1f} s)", flush=True)
         print(

@@ -6,7 +6,7 @@ Random weights decide speed only through how many detections pass the thresholds
 per kept person, NMS and the heads scale with the boxes kept), and random classification heads let either none or
 dozens through. `calibrate_standins` sets the heads so that a typical frame (`scene`) gives what a real one
 does: `people` people and `objects` objects of the class, and one face (MTCNN's real weights find the
-astronaut's; the realtime profile's face comes from the keypoints, all made visible). It runs each detector once
+astronaut's; the yolo profile's face comes from the keypoints, all made visible). It runs each detector once
 on the frame at a small size (the shorter side `CALIBRATION_SIDE`; YOLO at its own size, which is small) and
 moves one class logit's bias so that, after the threshold and non-maximum suppression, exactly that many
 detections are left: seconds on any CPU. At other sizes and on other frames the counts are near, not equal:
@@ -55,7 +55,7 @@ class StandinWeights:
 
 
 def yolo_available() -> bool:
-    """Whether the optional ultralytics package (--profile realtime) is installed."""
+    """Whether the optional ultralytics package (--profile yolo) is installed."""
     from handover_cli.errors import InputError
     from handover_cli.perception.yolo import import_ultralytics
 
@@ -308,11 +308,11 @@ def calibrate_standins(
     frame on average at the default thresholds (`threshold` for the torchvision models, `realtime_threshold`
     for YOLO), and `people_above_default` people at torchvision's default 0.05 (a naive loop's). The torchvision
     models are calibrated on the first and last image (a pass each costs a second or more), YOLO on them all."""
-    from handover_cli.perception.profiles import REALTIME_SIZE
+    from handover_cli.perception.profiles import YOLO_SIZE
     from handover_cli.perception.yolo import YOLO_CLASSES
 
     ends = images[:1] + images[-1:] if len(images) > 1 else images
-    imgsz = imgsz or REALTIME_SIZE
+    imgsz = imgsz or YOLO_SIZE
 
     with torch.random.fork_rng():
         torch.manual_seed(0)

@@ -27,7 +27,7 @@ FILES = {
     "keypointrcnn_resnet50_fpn": "keypointrcnn_resnet50_fpn_coco-fc266e95.pth",
     "hopenet": "hopenet_robust_alpha1.pkl",
 }
-# --profile realtime's, written where the optional ultralytics package is installed
+# --profile yolo's, written where the optional ultralytics package is installed
 YOLO_FILES = {"yolo11n": "yolo11n.pt", "yolo11n-pose": "yolo11n-pose.pt"}
 
 
