@@ -36,6 +36,8 @@ MAX_ITERATIONS = 10_000_000
 MAX_WINDOW = 1000
 # Adam's weight decay: past 1 it only shrinks the weights to 0, and past float32's range (3.4e38) the loss is NaN.
 MAX_WEIGHT_DECAY = 1000.0
+# A false-alarm budget above one a second is no budget.
+MAX_FALSE_ALARMS_PER_HOUR = 3600.0
 # A day: beyond it a wait overflows the platform's timeout (threading.TIMEOUT_MAX) and no source is that slow.
 MAX_STALL_S = 86_400.0
 # Windows, hysteresis's minimum duration and the EMA's time constant in seconds: at most 10 minutes, at least 1 ms
@@ -244,6 +246,14 @@ class TrainConfig(Strict):
         description='the decision rule `predict` and live apply unless told otherwise; "auto": chosen with the '
         "window on streams of training videos; None: per frame (the model's threshold); not given: "
         "`decision_defaults`",
+    )
+
+    false_alarms_per_hour: float | None = Field(
+        default=None,
+        ge=0,
+        le=MAX_FALSE_ALARMS_PER_HOUR,
+        description="the decision chosen is the fastest whose false alarms per hour on the inner streams stay within "
+        "this; None: the lowest event cost (`learning.decisions`)",
     )
 
     @model_validator(mode="before")

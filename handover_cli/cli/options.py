@@ -27,6 +27,7 @@ DECISION = "Decision rule"
 OUTPUT = "Output"
 LIVE = "Live"
 CLUSTER = "Shards and Ray"
+BUDGET_HELP = "The fastest decision within N false alarms an hour on training streams; default: the event cost."
 
 
 def given_options(ctx: typer.Context) -> set[str]:
@@ -325,6 +326,10 @@ def training(
             "for hgb and logreg; none, per frame, otherwise).",
             rich_help_panel=DECISION,
         ),
+    ] = None,
+    false_alarms_per_hour: Annotated[
+        float | None,
+        typer.Option("--false-alarms-per-hour", metavar="N", help=BUDGET_HELP, rich_help_panel=DECISION),
     ] = None,
 ) -> None:
     """The recipe of a fit and the decision its model carries."""

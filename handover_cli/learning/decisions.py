@@ -8,11 +8,14 @@ The choice (`--window auto`, and the rule with it unless one is given): whole tr
 `eval --split-by stream` splices test videos, and classified per frame by a model fitted on the other training
 videos. Every candidate window × rule is then applied to those probabilities by the functions `predict` applies
 (`window_means`, `Smoother`, `OnsetDetector`), the streams are judged (`learning.streams`), and the candidate of
-the lowest `event_cost` wins (the earlier in CANDIDATE order on a tie).
+the lowest `event_cost` wins (the earlier in CANDIDATE order on a tie). Under a false-alarm budget
+(`--false-alarms-per-hour`) the fastest candidate whose false alarms stay within it wins instead (`within_budget`),
+and every choice records what each of BUDGETS_PER_HOUR would choose, for `eval`'s operating points.
 """
 
 from __future__ import annotations
 
+import copy
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -28,7 +31,15 @@ from handover_cli.learning.splits import n_videos, video_splits
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
 from handover_cli.learning.temporal import Smoother
 from handover_cli.learning.windows import is_evidence, window_means, windowed
-from handover_cli.schemas import DecisionChoice, FrameRecord, Split, StreamOutcome, StreamSummary, TrainConfig
+from handover_cli.schemas import (
+    BudgetChoice,
+    DecisionChoice,
+    FrameRecord,
+    Split,
+    StreamOutcome,
+    StreamSummary,
+    TrainConfig,
+)
 
 INNER_FOLDS = 5
 # Mixed into the seed of the inner folds, so `train --seed S` on all videos never holds out the same folds as
@@ -64,6 +75,10 @@ MISS_UNIT = 1 / 12
 ONSET_TIE_BREAK = 0.05  # per second of median onset
 ALL_MISSED_S = 60.0  # the median onset of a candidate that follows no offer it was off for
 
+# The false-alarm budgets `eval --split-by stream` reports operating points for, per hour of video without an offer.
+# On kwan2020 (6.5 distinct minutes without an offer) 30 an hour is about 3 false alarms in all.
+BUDGETS_PER_HOUR = (15.0, 30.0, 60.0, 120.0, 240.0)
+
 MethodFit = Callable[[Sequence[FrameRecord], TrainConfig, Path, Reporter], object]
 
 
@@ -78,6 +93,59 @@ def event_cost(summary: StreamSummary) -> float:
     misses = summary.onset.misses / summary.onset.n if summary.onset.n else 0.0
     late = max(0.0, onset - LATENCY_BUDGET_S) / LATE_UNIT_S
     return false_alarms_per_minute(summary) + misses / MISS_UNIT + late + ONSET_TIE_BREAK * onset
+
+
+@dataclass
+class Candidate:
+    """A window and rule judged on the inner streams."""
+
+    window: int | str
+    rule: SmoothingConfig
+    summary: StreamSummary
+
+    @property
+    def per_hour(self) -> float:
+        return 60 * false_alarms_per_minute(self.summary)
+
+    def speed(self) -> tuple[float, float]:
+        """Lower is faster: the best event recall at the tolerance (a start soon enough inside the offer), then the
+        lowest median onset over the offers the decision was off for."""
+        onset = self.summary.onset.fresh_median_s
+        return (-self.summary.events.recall, ALL_MISSED_S if onset is None else onset)
+
+
+def within_budget(candidates: Sequence[Candidate], budget: float) -> tuple[Candidate, bool]:
+    """The fastest candidate whose false alarms per hour stay within `budget` (fewer false alarms, then the
+    earlier, on a tie), and True; when none does, the one of fewest false alarms (the faster on a tie), and False."""
+    kept = [c for c in candidates if c.per_hour <= budget]
+    if kept:
+        return min(kept, key=lambda c: (*c.speed(), c.per_hour)), True
+    return min(candidates, key=lambda c: (c.per_hour, *c.speed())), False
+
+
+def budget_choice(candidates: Sequence[Candidate], budget: float) -> BudgetChoice:
+    chosen, kept = within_budget(candidates, budget)
+    return BudgetChoice(
+        false_alarms_per_hour=budget,
+        window=chosen.window,
+        smoothing=chosen.rule,
+        within_budget=kept,
+        inner_false_alarms_per_hour=round(chosen.per_hour, 6),
+        inner_recall=chosen.summary.events.recall,
+        inner_fresh_onset_median_s=chosen.summary.onset.fresh_median_s,
+    )
+
+
+def over_budget_line(choice: DecisionChoice) -> str | None:
+    """The one line `train` adds when no candidate kept within its budget; None else."""
+    if choice.within_budget is not False:
+        return None
+    inner = choice.inner
+    fewest = 60 * false_alarms_per_minute(inner)
+    return (
+        f"decision: no candidate of {choice.candidates} kept within {choice.false_alarms_per_hour:g} false alarms "
+        f"per hour on the inner streams; chose the one of fewest ({fewest:.1f} per hour)"
+    )
 
 
 class NoInnerStreams(Exception):
@@ -171,12 +239,13 @@ def judge(stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bo
 def choose_decision(
     records: Sequence[FrameRecord], config: TrainConfig, fit: MethodFit, store_dir: Path
 ) -> DecisionChoice:
-    """The window (when "auto") and rule (when "auto") of the lowest event cost on inner streams; per frame when
-    no inner stream can be made, saying why."""
+    """The window (when "auto") and rule (when "auto") of the lowest event cost on inner streams, or under
+    `config.false_alarms_per_hour` the fastest within it; per frame when no inner stream can be made, saying why."""
     windows = WINDOWS if config.window == "auto" else (config.window,)
     given = config.smoothing if isinstance(config.smoothing, SmoothingConfig) else SmoothingConfig()
     rules = RULES if config.smoothing == "auto" else (given,)
     rules = tuple(rule.model_copy(update={"threshold": config.threshold}) for rule in rules)
+    budget = config.false_alarms_per_hour
     try:
         streams = inner_streams(records, config, fit, store_dir)
     except NoInnerStreams as err:
@@ -187,24 +256,30 @@ def choose_decision(
             candidates=0,
             cost=None,
             unchosen=str(err),
+            false_alarms_per_hour=budget,
         )
-    best: tuple[float, int | str, SmoothingConfig, StreamSummary] | None = None
+    candidates = []
     for window in windows:
         values = [window_means(s.records, window, s.probability, config.no_object_rule) for s in streams]
         for rule in rules:
             outcomes = [judge(s, v, rule, config.no_object_rule) for s, v in zip(streams, values, strict=True)]
-            summary = summarise_streams(outcomes)
-            cost = event_cost(summary)
-            if best is None or cost < best[0]:
-                best = (cost, window, rule, summary)
-    cost, window, rule, summary = best
+            # the outcomes dropped: hundreds of candidates are kept, the chosen one's summary recorded without them
+            candidates.append(Candidate(window, rule, summarise_streams(outcomes).model_copy(update={"streams": []})))
+    if budget is None:
+        chosen, kept = min(candidates, key=lambda c: event_cost(c.summary)), None
+    else:
+        chosen, kept = within_budget(candidates, budget)
+    budgets = sorted({*BUDGETS_PER_HOUR, *([budget] if budget is not None else [])})
     return DecisionChoice(
-        window=window,
-        smoothing=rule,
+        window=chosen.window,
+        smoothing=chosen.rule,
         latency_budget_s=LATENCY_BUDGET_S,
-        candidates=len(windows) * len(rules),
-        cost=round(cost, 6),
-        inner=summary.model_copy(update={"streams": []}),
+        candidates=len(candidates),
+        cost=round(event_cost(chosen.summary), 6),
+        inner=chosen.summary,
+        false_alarms_per_hour=budget,
+        within_budget=kept,
+        budgets=[budget_choice(candidates, b) for b in budgets],
     )
 
 
@@ -220,3 +295,10 @@ def fit_decided(
     predictor = windowed(fit(records, config, store_dir, reporter))
     predictor.decision = choice
     return predictor
+
+
+def with_decision(predictor, window: int | str, rule: SmoothingConfig):
+    """A copy of a fitted predictor deciding with `window` and `rule` instead (the classifier shared)."""
+    base = copy.copy(getattr(predictor, "base", predictor))
+    base.config = base.config.model_copy(update={"window": window, "smoothing": rule})
+    return windowed(base)

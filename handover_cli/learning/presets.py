@@ -18,7 +18,13 @@ def make_config(
     if preset is not None and preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     given = dict(preset=preset, representation=representation, method=method, **overrides)
-    return build(TrainConfig, **{name: value for name, value in given.items() if value is not None})
+    config = build(TrainConfig, **{name: value for name, value in given.items() if value is not None})
+    if config.false_alarms_per_hour is not None and "auto" not in (config.window, config.smoothing):
+        raise InputError(
+            f"--false-alarms-per-hour {config.false_alarms_per_hour:g}: a budget the decision is chosen within; "
+            "leave --window or --smoothing at auto (the default for hgb and logreg)"
+        )
+    return config
 
 
 def parse_hidden(text: str | None) -> list[int] | None:

@@ -131,3 +131,42 @@ def stream_traces(
         ax.set_axis_off()
     figure.suptitle(title)
     return _save(figure, path)
+
+
+def operating_points(
+    curves: Sequence[tuple[str, Sequence[tuple[float, float, Sequence[float], float, Sequence[float]]]]],
+    resolution_per_hour: float,
+    path: Path,
+    title: str,
+) -> Path:
+    """In the spirit of a DET curve: one curve per (name, points), each point (budget, false alarms per hour,
+    its interval, miss rate, its interval), miss rate against false alarms per hour on a log axis, with a line at
+    `resolution_per_hour` (one false alarm in the distinct minutes the figures rest on). A rate of 0 is drawn at a
+    tenth of it."""
+    figure = Figure(figsize=(7, 4.6), layout="constrained")
+    ax = figure.subplots()
+    for name, points in curves:
+        x, xerr = _with_bars([(p[1], p[2]) for p in points], resolution_per_hour / 10)
+        y, yerr = _with_bars([(p[3], p[4]) for p in points], 0.0)
+        ax.errorbar(x, y, xerr=xerr, yerr=yerr, marker="o", capsize=3, linewidth=1, label=name)
+        for budget, xi, yi in zip((p[0] for p in points), x, y, strict=True):
+            ax.annotate(f"{budget:g}/h", (xi, yi), textcoords="offset points", xytext=(4, 4), fontsize="x-small")
+    ax.axvline(resolution_per_hour, color="grey", linestyle=":", linewidth=1, label="one false alarm in the data")
+    ax.set_xscale("log")
+    ax.set_xlabel("false alarms per hour without an offer (outer streams; 95 % interval over recordings)")
+    ax.set_ylabel("miss rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize="x-small")
+    ax.set_title(title, fontsize="small")
+    return _save(figure, path)
+
+
+def _with_bars(values: Sequence[tuple[float, Sequence[float]]], floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """Values and their intervals (none: the value itself) as errorbar's distances below and above; 0 at `floor`."""
+    value, low, high = (
+        np.asarray(column, dtype=float)
+        for column in zip(*((v, i[0] if i else v, i[1] if i else v) for v, i in values), strict=True)
+    )
+    value, low, high = (np.where(column > 0, column, floor) for column in (value, low, high))
+    return value, np.vstack([np.clip(value - low, 0, None), np.clip(high - value, 0, None)])

@@ -35,6 +35,7 @@ from handover_cli.schemas.records import (
 )
 from handover_cli.schemas.results import (
     CHECKPOINT_FORMAT,
+    BudgetChoice,
     CheckpointHeader,
     DecisionChoice,
     DelayStats,
@@ -49,6 +50,7 @@ from handover_cli.schemas.results import (
     Metrics,
     MetricValues,
     OnsetEvent,
+    OperatingPoint,
     PredictionLine,
     RecordingTally,
     RunConfig,
@@ -69,6 +71,7 @@ __all__ = [
     "Artifact",
     "ArtifactMeta",
     "Box",
+    "BudgetChoice",
     "CheckpointHeader",
     "DecisionChoice",
     "DelayStats",
@@ -102,6 +105,7 @@ __all__ = [
     "ModelInfo",
     "ObjectDetection",
     "OnsetEvent",
+    "OperatingPoint",
     "PredictionLine",
     "RecordingTally",
     "RunConfig",

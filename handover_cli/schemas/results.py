@@ -228,6 +228,31 @@ class StreamSummary(Strict):
     streams: list[StreamOutcome] = []
 
 
+class BudgetChoice(Strict):
+    """The decision a false-alarm budget chose on the inner streams of one set of training videos."""
+
+    false_alarms_per_hour: float = Field(description="the budget")
+    window: int | str
+    smoothing: SmoothingConfig
+    within_budget: bool = Field(
+        description="False: no candidate kept within the budget on the inner streams; the one of fewest false alarms"
+    )
+    inner_false_alarms_per_hour: float
+    inner_recall: float = Field(description="event recall at the tolerance on the inner streams")
+    inner_fresh_onset_median_s: float | None
+
+
+class OperatingPoint(Strict):
+    """A false-alarm budget chosen inside each fold's training videos, judged on the fold's outer streams."""
+
+    false_alarms_per_hour: float = Field(description="the budget")
+    choices: list[BudgetChoice] = Field(description="each split's choice on its training videos, in split order")
+    realised_per_hour: float = Field(description="false alarms per hour on the outer streams")
+    realised_interval: list[float] = Field(description="its 95 % interval, by bootstrap over recordings; [] if none")
+    events: EventScores = Field(description="the outer streams' headline scores (miss rate, fresh onset, ...)")
+    streams: list[StreamOutcome] = []
+
+
 class MethodResult(Strict):
     representation: str
     method: str
@@ -242,6 +267,9 @@ class MethodResult(Strict):
     per_video: list[VideoResult] = Field(default=[], description="by video only")
     interval: Interval | None = Field(default=None, description="by video only")
     streams: StreamSummary | None = Field(default=None, description="by stream only")
+    operating_points: list[OperatingPoint] = Field(
+        default=[], description="by stream, with the decision chosen: one per false-alarm budget; [] in old files"
+    )
 
 
 class Metrics(Artifact):
@@ -263,6 +291,15 @@ class DecisionChoice(Strict):
     inner: StreamSummary | None = Field(default=None, description="the chosen candidate on the inner streams")
     unchosen: str | None = Field(
         default=None, description="why no candidate was judged (too few videos, an inner fold not fitted); None else"
+    )
+    false_alarms_per_hour: float | None = Field(
+        default=None, description="the budget chosen within (the fastest candidate within it); None: the event cost"
+    )
+    within_budget: bool | None = Field(
+        default=None, description="False: no candidate kept within the budget, the one of fewest false alarms chosen"
+    )
+    budgets: list[BudgetChoice] = Field(
+        default=[], description="what each budget of `decisions.BUDGETS_PER_HOUR` would choose on the inner streams"
     )
 
 

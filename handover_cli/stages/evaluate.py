@@ -41,6 +41,7 @@ from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate
 from handover_cli.render.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
+    BudgetChoice,
     FrameRecord,
     MethodResult,
     Metrics,
@@ -52,7 +53,16 @@ from handover_cli.schemas import (
     input_file,
 )
 from handover_cli.stages.evaluate_folds import BY_VIDEO, Plan, check_jobs, run_folds
-from handover_cli.stages.evaluate_streams import Trace, draw_streams, headline_table, real_changes_line, stream_table
+from handover_cli.stages.evaluate_streams import (
+    Trace,
+    draw_operating_points,
+    draw_streams,
+    headline_table,
+    operating_points,
+    operating_table,
+    real_changes_line,
+    stream_table,
+)
 from handover_cli.stages.train import check_run_folder, usable_frames
 
 PROTOCOLS = ("frame", "video")
@@ -71,6 +81,7 @@ class Job:
     fitted: list[TrainConfig] = field(default_factory=list)  # each split's model's config (its decision)
     streams: list[StreamOutcome] = field(default_factory=list)
     traces: list[Trace] = field(default_factory=list)
+    points: list[tuple[BudgetChoice, list[StreamOutcome]]] = field(default_factory=list)  # every split's, in order
 
     @property
     def name(self) -> str:
@@ -206,6 +217,8 @@ def _print_streams(metrics: Metrics, jobs: list[Job], folder: Path, reporter: Re
     carrying = [result for result in metrics.results if result.streams is not None]
     reporter.print(headline_table(carrying, folder))
     reporter.print(stream_table(carrying, folder))
+    if any(result.operating_points for result in carrying):
+        reporter.print(operating_table(carrying))
     for job, result in zip(jobs, carrying, strict=True):
         reporter.notice(f"{job.name}, decisions by split: {_decisions(job)}")
         line = real_changes_line(result)
@@ -240,6 +253,7 @@ def _run(jobs: list[Job], plan: Plan, n_jobs: int, reporter: Reporter) -> None:
             job.fitted.append(fold.fitted)
             job.streams += fold.streams
             job.traces += fold.traces
+            job.points += fold.points
 
 
 def _result(job: Job, scoring: str, by_video: bool, seed: int) -> MethodResult:
@@ -256,6 +270,8 @@ def _result(job: Job, scoring: str, by_video: bool, seed: int) -> MethodResult:
         }
     if job.streams and scoring == "stored":  # streams are judged on the stored labels
         extra["streams"] = summarise_streams(job.streams, RESAMPLES, seed)
+        parts = [(choice.false_alarms_per_hour, [choice], outcomes) for choice, outcomes in job.points]
+        extra["operating_points"] = operating_points(parts, seed)
     return MethodResult(
         representation=job.config.representation,
         method=job.config.method,
@@ -295,6 +311,8 @@ def _write(folder: Path, splits: SplitsFile, jobs: list[Job], meta: ArtifactMeta
     )
     if splits.split_by == "stream" and jobs[0].traces:
         draw_streams(jobs[0].traces, folder / "streams.png", f"{jobs[0].name}: streams of split 0, as predict decides")
+    if splits.split_by == "stream":
+        draw_operating_points(results, folder / "operating_points.png", f"operating points, {title}")
     return metrics
 
 

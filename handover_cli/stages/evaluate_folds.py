@@ -20,8 +20,8 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.learning.methods import IMAGE_METHODS
 from handover_cli.learning.windows import WindowedPredictor
-from handover_cli.schemas import FrameRecord, SplitsFile, StreamOutcome, TrainConfig
-from handover_cli.stages.evaluate_streams import Trace, fold_streams
+from handover_cli.schemas import BudgetChoice, FrameRecord, SplitsFile, StreamOutcome, TrainConfig
+from handover_cli.stages.evaluate_streams import Trace, budget_streams, fold_streams
 from handover_cli.stages.train import fit_method
 
 # Leaving whole videos out: these results also get a per-video table and a bootstrap interval over videos.
@@ -35,12 +35,13 @@ _PLAN = None  # a worker's Plan, inherited through the fork (`_start_worker`)
 @dataclass
 class Fold:
     """One fit's results: its test frames' probabilities, its decision, and by stream its streams judged (their
-    traces kept for the first split only, which `streams.png` draws)."""
+    traces kept for the first split only, which `streams.png` draws) and judged under each budget's choice."""
 
     probabilities: np.ndarray
     fitted: TrainConfig
     streams: list[StreamOutcome]
     traces: list[Trace]
+    points: list[tuple[BudgetChoice, list[StreamOutcome]]]
 
 
 @dataclass
@@ -109,14 +110,16 @@ def fit_fold(plan: Plan, job: int, index: int) -> Fold:
     except InputError as err:
         name = f"{base.representation} / {base.method}"
         raise InputError(f"{splits.split_by} split {split.index}, {name}: {err}") from err
-    streams, traces = [], []
+    streams, traces, points = [], [], []
     if splits.split_by == "stream":
         streams, traces = fold_streams(predictor, test, split.index, splits.seed)
+        points = budget_streams(predictor, test, split.index, splits.seed, streams)
     return Fold(
         probabilities=_test_probabilities(predictor, test, splits.split_by),
         fitted=predictor.config,
         streams=streams,
         traces=traces if index == 0 else [],
+        points=points,
     )
 
 

@@ -19,7 +19,13 @@ from handover_cli.learning.metrics import summarise
 from handover_cli.learning.stream_scores import RESAMPLES
 from handover_cli.learning.streams import summarise_streams
 from handover_cli.schemas import ArtifactMeta, MethodResult, Metrics, input_file
-from handover_cli.stages.evaluate_streams import headline_table, stream_table
+from handover_cli.stages.evaluate_streams import (
+    draw_operating_points,
+    headline_table,
+    operating_points,
+    operating_table,
+    stream_table,
+)
 
 MAX_SEEDS = 100
 POOLED = ("video", "stream")
@@ -46,6 +52,7 @@ def pooled_result(results: Sequence[MethodResult], seeds: Sequence[int]) -> Meth
     mean, std = summarise([r.pooled for r in results])
     streams = [outcome for r in results if r.streams is not None for outcome in r.streams.streams]
     pooled = summarise_streams(streams, RESAMPLES, seeds[0]) if streams else None
+    parts = [(p.false_alarms_per_hour, p.choices, p.streams) for r in results for p in r.operating_points]
     return MethodResult(
         representation=first.representation,
         method=first.method,
@@ -54,6 +61,7 @@ def pooled_result(results: Sequence[MethodResult], seeds: Sequence[int]) -> Meth
         std=std,
         splits=[split for r in results for split in r.splits],
         streams=pooled.model_copy(update={"seeds": list(seeds)}) if pooled else None,
+        operating_points=operating_points(parts, seeds[0]),
     )
 
 
@@ -76,6 +84,8 @@ def evaluate_seeds(
         split_by=split_by, n_splits=sum(run.n_splits for run in runs), seed=seeds[0], results=results, meta=meta
     )
     atomic_write_json(out_dir / "metrics.json", metrics)
+    title = f"{len(seeds)} fold seeds pooled"
+    draw_operating_points(metrics.results, out_dir / "operating_points.png", f"operating points, {title}")
     _print(metrics, runs, out_dir, reporter)
     return metrics
 
@@ -95,3 +105,5 @@ def _print(metrics: Metrics, runs: Sequence[Metrics], folder: Path, reporter: Re
     if carrying:
         reporter.print(headline_table(carrying, folder))
         reporter.print(stream_table(carrying, folder))
+        if any(result.operating_points for result in carrying):
+            reporter.print(operating_table(carrying))

@@ -1,6 +1,8 @@
 """`handover eval --split-by stream`: each by-video fold's test videos spliced into streams (`learning.streams`)
 and classified through `PredictSession`, exactly as `predict` classifies a video and live a camera (the model's
-window, its decision rule unless one is given, onset events); the streams' table and `streams.png`.
+window, its decision rule unless one is given, onset events); the streams' table and `streams.png`; and, where the
+decision is chosen, the operating points: the rule each false-alarm budget chose inside each fold's training
+videos, judged on its outer streams, their table and `operating_points.png`.
 """
 
 from __future__ import annotations
@@ -14,9 +16,20 @@ from pathlib import Path
 
 from rich.table import Table
 
+from handover_cli.learning.decisions import with_decision
+from handover_cli.learning.stream_scores import RESAMPLES, event_scores
 from handover_cli.learning.streams import plan_streams, seconds_text, splice, stream_outcome, video_kind
+from handover_cli.learning.temporal import describe
+from handover_cli.render.plots import operating_points as draw_points
 from handover_cli.render.plots import stream_traces
-from handover_cli.schemas import EventScores, FrameRecord, MethodResult, StreamOutcome
+from handover_cli.schemas import (
+    BudgetChoice,
+    EventScores,
+    FrameRecord,
+    MethodResult,
+    OperatingPoint,
+    StreamOutcome,
+)
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 # streams.png shows this many streams of the first split (each kind of splice, and a recording with a real change).
@@ -75,6 +88,117 @@ def fold_streams(
         )
         traces.append(trace)
     return outcomes, traces
+
+
+def budget_streams(
+    predictor, test: Sequence[FrameRecord], split: int, seed: int, streams: list[StreamOutcome]
+) -> list[tuple[BudgetChoice, list[StreamOutcome]]]:
+    """Each budget's choice on the fold's training videos, with the fold's streams judged under it (`streams`, the
+    model's own decision's; a rule chosen by several budgets judged once)."""
+    decision = getattr(predictor, "decision", None)
+    if decision is None:
+        return []
+
+    def key(window, rule) -> str:
+        return f"{window} {rule.model_dump_json()}"
+
+    judged = {key(predictor.config.window, predictor.config.smoothing): streams}
+    out = []
+    for choice in decision.budgets:
+        mine = key(choice.window, choice.smoothing)
+        if mine not in judged:
+            judged[mine] = fold_streams(with_decision(predictor, choice.window, choice.smoothing), test, split, seed)[0]
+        out.append((choice, judged[mine]))
+    return out
+
+
+def operating_points(
+    parts: Sequence[tuple[float, Sequence[BudgetChoice], Sequence[StreamOutcome]]], seed: int
+) -> list[OperatingPoint]:
+    """(budget, choices, outer streams) of every fold (or seed) pooled per budget: the realised false alarms per
+    hour, the miss rate and fresh onset, with intervals by bootstrap over recordings (`stream_scores`)."""
+    pooled: dict[float, tuple[list[BudgetChoice], list[StreamOutcome]]] = defaultdict(lambda: ([], []))
+    for budget, choices, outcomes in parts:
+        pooled[budget][0].extend(choices)
+        pooled[budget][1].extend(outcomes)
+    points = []
+    for budget in sorted(pooled):
+        choices, outcomes = pooled[budget]
+        events = event_scores(outcomes, resamples=RESAMPLES, seed=seed)
+        interval = events.intervals.get("false_alarms_per_minute", [])
+        points.append(
+            OperatingPoint(
+                false_alarms_per_hour=budget,
+                choices=choices,
+                realised_per_hour=round(60 * events.false_alarms_per_minute, 6),
+                realised_interval=[round(60 * value, 6) for value in interval],
+                events=events,
+                streams=outcomes,
+            )
+        )
+    return points
+
+
+def resolution_per_hour(results: Sequence[MethodResult]) -> float | None:
+    """One false alarm in the distinct minutes labelled 0 the operating points rest on, per hour."""
+    first = next((r.operating_points[0].events for r in results if r.operating_points), None)
+    return 60 / first.distinct_negative_minutes if first and first.distinct_negative_minutes else None
+
+
+def operating_table(results: Sequence[MethodResult]) -> Table:
+    """Per budget: how many splits kept within it inside, the rules chosen, and on the outer streams the realised
+    false alarms per hour, the miss rate and the fresh onset, each with its interval over recordings."""
+    resolution = resolution_per_hour(results)
+    rests = f"; one false alarm in the distinct minutes labelled 0 is {resolution:.1f} an hour" if resolution else ""
+    table = Table(
+        title=f"by stream, operating points (a false-alarm budget chosen inside each fold's training videos, judged "
+        f"on its outer streams{rests})",
+        title_justify="left",
+    )
+    columns = ["representation", "method", "budget / h", "kept inside", "rules chosen"]
+    columns += ["false alarms / h [95 %]", "missed [95 %]", "fresh onset median [95 %]", "event recall [95 %]"]
+    for column in columns:
+        table.add_column(column)
+    for result in results:
+        for point in result.operating_points:
+            rules = {f"{c.window} {describe(c.smoothing)}" for c in point.choices}
+            low, high = point.realised_interval or [point.realised_per_hour] * 2
+            table.add_row(
+                result.representation,
+                result.method,
+                f"{point.false_alarms_per_hour:g}",
+                f"{sum(c.within_budget for c in point.choices)} of {len(point.choices)}",
+                next(iter(rules)) if len(rules) == 1 else f"{len(rules)} rules",
+                f"{point.realised_per_hour:.0f} [{low:.0f}, {high:.0f}]",
+                _with_interval(point.events, "miss_rate", ".2f"),
+                _with_interval(point.events, "fresh_onset_median_s", ".1f"),
+                _with_interval(point.events, "recall", ".2f"),
+            )
+    return table
+
+
+def draw_operating_points(results: Sequence[MethodResult], path: Path, title: str) -> Path | None:
+    """operating_points.png: miss rate against false alarms per hour (log), a point per budget; None without."""
+    carrying = [r for r in results if r.operating_points]
+    if not carrying:
+        return None
+    curves = [
+        (
+            f"{r.representation} / {r.method}",
+            [
+                (
+                    p.false_alarms_per_hour,
+                    p.realised_per_hour,
+                    p.realised_interval,
+                    p.events.miss_rate,
+                    p.events.intervals.get("miss_rate", []),
+                )
+                for p in r.operating_points
+            ],
+        )  # fmt: skip
+        for r in carrying
+    ]
+    return draw_points(curves, resolution_per_hour(carrying) or 1.0, path, title)
 
 
 def figure_traces(traces: Sequence[Trace]) -> list[Trace]:

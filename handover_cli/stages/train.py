@@ -14,7 +14,7 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
-from handover_cli.learning.decisions import TOO_FEW_VIDEOS
+from handover_cli.learning.decisions import TOO_FEW_VIDEOS, over_budget_line
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import CHECKPOINT, METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
@@ -141,6 +141,9 @@ def train(
     reporter.print(_summary(metrics, out_dir))
     if metrics.decision is not None:
         reporter.notice(decision_line(metrics.decision))
+        over = over_budget_line(metrics.decision)
+        if over is not None:
+            reporter.notice(over)
     return metrics
 
 
@@ -154,9 +157,15 @@ def decision_line(choice: DecisionChoice) -> str:
     inner = choice.inner
     if inner is None:
         return f"{rule} ({choice.unchosen or TOO_FEW_VIDEOS})"  # an older metrics.json says no why
+    if choice.false_alarms_per_hour is None:
+        how = f"chosen of {choice.candidates} on {inner.n_streams} streams of training videos (latency budget "
+        how += f"{choice.latency_budget_s:g} s)"
+    else:
+        kept = "the fastest" if choice.within_budget else "the fewest false alarms"
+        how = f"{kept} of {choice.candidates} on {inner.n_streams} streams of training videos (budget "
+        how += f"{choice.false_alarms_per_hour:g} false alarms per hour)"
     return (
-        f"{rule}; chosen of {choice.candidates} on {inner.n_streams} streams of training videos (latency budget "
-        f"{choice.latency_budget_s:g} s): median onset {seconds_text(inner.onset.median_s)} "
+        f"{rule}; {how}: median onset {seconds_text(inner.onset.median_s)} "
         f"({seconds_text(inner.onset.fresh_median_s)} for offers it was off for), {inner.onset.misses} of "
         f"{inner.onset.n} offers missed, {inner.false_starts_per_minute:.2f} false starts per minute, off delay "
         f"{seconds_text(inner.offset.fresh_median_s)} for ends it was on for, {inner.offset.misses} of "
