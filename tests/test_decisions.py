@@ -21,16 +21,17 @@ from matplotlib.figure import Figure
 
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
+from handover_cli.errors import ConfigError
 from handover_cli.learning import decisions
 from handover_cli.learning.decisions import InnerStream, event_cost, judge
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.splits import make_splits
-from handover_cli.learning.streams import splice, summarise_streams
+from handover_cli.learning.streams import splice, stream_outcome, summarise_streams
 from handover_cli.learning.temporal import Smoother, SmoothingConfig, onset_events
 from handover_cli.learning.windows import window_means
-from handover_cli.schemas import DecisionChoice, DelayStats, FeatureStore, StreamSummary
+from handover_cli.schemas import DecisionChoice, DelayStats, FeatureStore, StreamSummary, TrainConfig
 from handover_cli.stages.evaluate_streams import classify_stream
 from handover_cli.stages.train import decision_line, train
 
@@ -335,3 +336,114 @@ def test_any_frame_times_give_finite_times_or_one_error_line(trained, command, t
             _times_hold(json.loads(line))
         if command != "predict":
             _times_hold(json.loads((out / "metrics.json").read_text()))
+
+
+def judged_candidate(name: str, decisions_: list[int]) -> decisions.Candidate:
+    """A candidate judged on one tiny stream at 1 fps: 10 s without an offer, then a 10-s offer."""
+    labels = [0] * 10 + [1] * 10
+    starts = [i for i, d in enumerate(decisions_) if d and not (i and decisions_[i - 1])]
+    outcome = stream_outcome("s", 0, ["n"] * 10 + ["p"] * 10, list(map(float, range(20))), labels, decisions_, starts)
+    return decisions.Candidate(name, SmoothingConfig(), summarise_streams([outcome]))
+
+
+def on(*runs: tuple[int, int]) -> list[int]:
+    """20 decisions, 1 over each [first, end) of `runs`."""
+    return [int(any(first <= i < end for first, end in runs)) for i in range(20)]
+
+
+FAST = judged_candidate("fast", on((2, 3), (10, 20)))  # a false start in 10 s (360 an hour), the offer at once
+STEADY = judged_candidate("steady", on((11, 20)))  # no false start, the offer after 1 s (a hit)
+LATE = judged_candidate("late", on((14, 20)))  # no false start, the offer after 4 s (no hit)
+TOGGLING = judged_candidate("toggling", on((1, 2), (4, 5), (10, 20)))
+
+
+def test_the_fastest_candidate_within_the_budget_wins():
+    assert [c.per_hour for c in (FAST, STEADY, LATE, TOGGLING)] == pytest.approx([360.0, 0.0, 0.0, 720.0], rel=1e-5)
+    everyone = [LATE, TOGGLING, STEADY, FAST]
+    assert decisions.within_budget(everyone, 360.0) == (FAST, True)  # within: the fastest, recall 1 and 0 s
+    assert decisions.within_budget(everyone, 359.9) == (STEADY, True)  # a hit beats the later start
+    assert decisions.within_budget([LATE, STEADY], 0.0) == (STEADY, True)
+    assert decisions.within_budget([LATE], 0.0) == (LATE, True)
+
+
+def test_no_candidate_within_the_budget_chooses_the_fewest_false_alarms_and_says_so():
+    assert decisions.within_budget([TOGGLING, FAST], 100.0) == (FAST, False)
+    choice = DecisionChoice(
+        window=1, smoothing=SmoothingConfig(), latency_budget_s=1.5, candidates=2, cost=1.0, inner=FAST.summary,
+        false_alarms_per_hour=100.0, within_budget=False,
+    )  # fmt: skip
+    assert decisions.over_budget_line(choice) == (
+        "decision: no candidate of 2 kept within 100 false alarms per hour on the inner streams; chose the one of "
+        "fewest (360.0 per hour)"
+    )
+    assert decisions.over_budget_line(choice.model_copy(update={"within_budget": True})) is None
+    assert decision_line(choice).startswith(
+        "decision: window 1, per frame; the fewest false alarms of 2 on 1 streams of training videos (budget 100 "
+        "false alarms per hour): median onset 0.0 s"
+    )
+    recorded = decisions.budget_choice([TOGGLING, FAST, STEADY], 100.0)
+    assert (recorded.window, recorded.within_budget, recorded.inner_false_alarms_per_hour) == ("steady", True, 0.0)
+    assert (recorded.inner_recall, recorded.inner_fresh_onset_median_s) == (1.0, 1.0)
+
+
+def test_train_within_a_budget_records_it_in_the_metrics_the_config_and_the_model(trained, cli, tmp_path):
+    run = tmp_path / "run"
+    result = cli("train", trained["store"], "-o", run, "--false-alarms-per-hour", "0")
+    assert result.exit_code == 0, result.stderr
+    choice = DecisionChoice.model_validate(json.loads((run / "metrics.json").read_text())["decision"])
+    assert choice.false_alarms_per_hour == 0.0 and choice.within_budget is not None
+    assert [b.false_alarms_per_hour for b in choice.budgets] == [0.0, *decisions.BUDGETS_PER_HOUR]
+    lines = [line for line in result.stderr.splitlines() if line.startswith("decision: ")]
+    fewest = 60 * decisions.false_alarms_per_minute(choice.inner)
+    assert ("(budget 0 false alarms per hour)" in lines[0]) and (fewest == 0.0) == choice.within_budget
+    if not choice.within_budget:
+        assert lines[1] == (
+            f"decision: no candidate of 288 kept within 0 false alarms per hour on the inner streams; chose the one "
+            f"of fewest ({fewest:.1f} per hour)"
+        )
+    assert json.loads((run / "config.json").read_text())["train"]["false_alarms_per_hour"] == 0.0
+    checkpoint = torch.load(run / "model.pt", weights_only=True)["config"]
+    assert (checkpoint["false_alarms_per_hour"], checkpoint["window"]) == (0.0, choice.window)
+    # the default stays the event cost, and says so
+    default = trained["metrics"].decision
+    assert (default.false_alarms_per_hour, default.within_budget, len(default.budgets)) == (None, None, 5)
+
+
+@pytest.mark.parametrize(
+    ("extra", "line"),
+    [
+        (("-1",), "--false-alarms-per-hour -1: must be in [0, 3600]"),
+        (("3601",), "--false-alarms-per-hour 3601: must be in [0, 3600]"),
+        (("nan",), "--false-alarms-per-hour nan: must be a finite number"),
+        (("1e400",), "--false-alarms-per-hour 1e400: must be a finite number"),
+        (("30", "--window", "1", "--smoothing", "none"), "--false-alarms-per-hour 30: a budget the decision is chosen "
+         "within; leave --window or --smoothing at auto (the default for hgb and logreg)"),
+        (("30", "--method", "mlp"), "--false-alarms-per-hour 30: a budget the decision is chosen within; leave "
+         "--window or --smoothing at auto (the default for hgb and logreg)"),
+    ],
+)  # fmt: skip
+@pytest.mark.parametrize("command", ["train", "eval"])
+def test_a_budget_out_of_bounds_or_with_nothing_to_choose_is_one_line(cli, trained, tmp_path, command, extra, line):
+    out = tmp_path / "out"
+    result = cli(command, trained["store"], "-o", out, "--false-alarms-per-hour", *extra)
+    assert (result.exit_code, result.stdout, result.stderr, out.exists()) == (1, "", f"error: {line}\n", False)
+
+
+@given(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-(10**6), 10**6)))
+def test_any_budget_is_kept_within_its_bounds_or_refused_in_one_line(value):
+    try:
+        config = make_config(false_alarms_per_hour=value)
+    except ConfigError as err:
+        assert str(err).startswith(f"false_alarms_per_hour {value!r}: must be ")
+        assert not (math.isfinite(value) and 0 <= value <= 3600)
+        return
+    assert config.false_alarms_per_hour == value and 0 <= value <= 3600
+
+
+def test_a_config_and_a_decision_from_before_budgets_still_load():
+    old = make_config().model_dump(mode="json")
+    del old["false_alarms_per_hour"]
+    assert TrainConfig.stored(old).false_alarms_per_hour is None
+    choice = {"window": 1, "smoothing": {"method": "none"}, "latency_budget_s": 1.5, "candidates": 0, "cost": None}
+    loaded = DecisionChoice.model_validate(choice)
+    assert (loaded.false_alarms_per_hour, loaded.within_budget, loaded.budgets) == (None, None, [])

@@ -13,11 +13,12 @@ from hypothesis import strategies as st
 
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.learning.decisions import BUDGETS_PER_HOUR
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.stream_scores import FIGURES, event_scores
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
-from handover_cli.schemas import FeatureStore, FrameRecord, StreamSummary
+from handover_cli.schemas import FeatureStore, FrameRecord, MethodResult, StreamSummary
 from handover_cli.stages.evaluate_streams import fold_streams
 from handover_cli.stages.train import train
 
@@ -272,3 +273,42 @@ def test_a_stream_summary_written_before_the_headline_still_loads():
     summary = StreamSummary.model_validate(old)
     assert summary.events is None and summary.seeds == [] and summary.streams[0].tallies == []
     assert summary.streams[0].transitions[0].start_s is None
+
+
+def test_eval_by_stream_reports_each_budgets_operating_point_chosen_inside_each_fold(tmp_path, cli):
+    path = pure_store(tmp_path)
+    args = ("eval", path, "-o", tmp_path / "eval", "--split-by", "stream", "--splits", "2", "--method", "logreg")
+    result = cli(*args, "--seeds", "0-1", "--false-alarms-per-hour", "45")
+    assert result.exit_code == 0, result.stderr
+    assert "by stream, operating points (a false-alarm budget chosen inside each fold's" in result.stderr
+    pooled = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    each = [json.loads((tmp_path / "eval" / f"seed-{s}" / "metrics.json").read_text()) for s in (0, 1)]
+    budgets = sorted([*BUDGETS_PER_HOUR, 45.0])
+    for run, splits in ((each[0], 2), (each[1], 2), (pooled, 4)):
+        rule, stored = (MethodResult.model_validate(result) for result in run["results"])
+        assert rule.operating_points == []  # streams are judged on the stored labels
+        assert [point.false_alarms_per_hour for point in stored.operating_points] == budgets
+        for point in stored.operating_points:
+            assert len(point.choices) == splits
+            assert {choice.false_alarms_per_hour for choice in point.choices} == {point.false_alarms_per_hour}
+            assert point.realised_per_hour == pytest.approx(60 * point.events.false_alarms_per_minute, abs=1e-5)
+            low, high = point.realised_interval
+            assert low <= point.realised_per_hour <= high
+            assert point.events.resamples == 1000 and "miss_rate" in point.events.intervals
+            # every point judges the same streams as the model's own decision, under its own rule
+            assert len(point.streams) == stored.streams.n_streams
+        assert (tmp_path / "eval" / ("" if splits == 4 else f"seed-{run['seed']}") / "operating_points.png").exists()
+    # each fold's model was chosen within 45 an hour, as each point of that budget chose inside the fold
+    at = budgets.index(45.0)
+    chosen = [choice for run in each for choice in run["results"][1]["operating_points"][at]["choices"]]
+    fitted = [split for run in each for split in run["results"][1]["splits"]]
+    assert [(c["window"], c["smoothing"]) for c in chosen] == [(s["window"], s["smoothing"]) for s in fitted]
+
+
+def test_operating_points_of_old_metrics_are_none_and_they_still_load():
+    old = {
+        "representation": "geometry", "method": "hgb", "scoring": "stored", "splits": [],
+        "mean": {"accuracy": 0.5, "precision": 0.5, "recall": 0.5, "f1": 0.5, "roc_auc": None},
+        "std": {"accuracy": 0.0, "precision": 0.0, "recall": 0.0, "f1": 0.0, "roc_auc": None},
+    }  # fmt: skip
+    assert MethodResult.model_validate(old).operating_points == []
