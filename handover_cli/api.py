@@ -266,13 +266,16 @@ def train(feats: PathLike, output: PathLike, *, progress: bool = True, **setting
 
 
 @_typed
-def evaluate(feats: PathLike, output: PathLike, *, progress: bool = True, **settings: Any) -> dict[str, Metrics]:
+def evaluate(
+    feats: PathLike, output: PathLike, *, seeds: str | None = None, progress: bool = True, **settings: Any
+) -> dict[str, Metrics]:
     """`handover eval`: representations × methods fitted and scored over saved splits, written to `output`;
     returns the `Metrics` per protocol ("frame", "video", "paper", "stream"). Settings: `representation` and
     `method` (a name, a list, "a,b" or "all"), `splits` (N or "loo"), `split_by`, `splits_file`,
-    `test_fraction`, `seed`, `preset`, `frame_rate`, `jobs` (processes fitting side by side; 0: one per CPU), and
-    any other `TrainConfig` field for every fit."""
+    `test_fraction`, `seed` (or `seeds`, "A-B" or "A,B,...": once per fold seed, pooled), `preset`, `frame_rate`,
+    `jobs` (processes fitting side by side; 0: one per CPU), and any other `TrainConfig` field for every fit."""
     from handover_cli.stages.evaluate import evaluate as run_evaluate
+    from handover_cli.stages.evaluate_seeds import evaluate_each
 
     names = [
         *EVAL_NAMES,
@@ -287,7 +290,9 @@ def evaluate(feats: PathLike, output: PathLike, *, progress: bool = True, **sett
         stage["splits_file"] = Path(stage["splits_file"])
     _check(stage, run_evaluate, {value: key for key, value in EVAL_NAMES.items()})
     _training(settings)
-    return run_evaluate(Path(feats), Path(output), overrides=settings, reporter=_reporter(progress), **stage)
+    return evaluate_each(
+        Path(feats), Path(output), seeds, run_evaluate, _reporter(progress), overrides=settings, **stage
+    )
 
 
 def _predict_config(model: PathLike, settings: dict[str, Any], **paths: PathLike | None):

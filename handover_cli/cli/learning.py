@@ -173,23 +173,20 @@ def eval_cmd(
     scored twice: rule (a frame without a detected object counts as label 0, the paper's) and stored (the
     stored label, end to end).
     """
-    from handover_cli.errors import InputError
     from handover_cli.stages.evaluate import evaluate
-    from handover_cli.stages.evaluate_seeds import evaluate_seeds, parse_seeds
+    from handover_cli.stages.evaluate_seeds import evaluate_each
 
-    overrides = _training(training, rule, options.given_options(ctx))
+    given = options.given_options(ctx)
+    overrides = _training(training, rule, given)
     preset = overrides.pop("preset")
     common = dict(
         representations=representation, methods=method, split_by=split_by, n_splits=splits,
         test_fraction=test_fraction, preset=preset, overrides=overrides, splits_file=splits_file,
         frame_rate=frame_rate, n_jobs=jobs,
     )  # fmt: skip
-    if seeds is None:
-        evaluate(feats, output, seed=seed, reporter=reporter(), **common)
-        return
-    if "seed" in options.given_options(ctx) or splits_file is not None:
-        raise InputError("--seeds draws each seed's folds: drop --seed and --splits-file")
-    evaluate_seeds(feats, output, parse_seeds(seeds), evaluate, reporter(), **common)
+    if "seed" in given:
+        common["seed"] = seed
+    evaluate_each(feats, output, seeds, evaluate, reporter(), **common)
 
 
 @command("predict")

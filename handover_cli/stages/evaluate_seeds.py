@@ -65,6 +65,18 @@ def pooled_result(results: Sequence[MethodResult], seeds: Sequence[int]) -> Meth
     )
 
 
+def evaluate_each(
+    store_path: Path, out_dir: Path, seeds: str | None, evaluate, reporter: Reporter = QUIET, **options
+) -> dict[str, Metrics]:
+    """`handover eval` with or without `--seeds` (the CLI's and the API's one way in): the metrics per protocol."""
+    if seeds is None:
+        return evaluate(store_path, out_dir, reporter=reporter, **options)
+    if "seed" in options or options.get("splits_file") is not None:
+        raise InputError("--seeds draws each seed's folds: drop --seed and --splits-file")
+    pooled = evaluate_seeds(store_path, out_dir, parse_seeds(seeds), evaluate, reporter, **options)
+    return {pooled.split_by: pooled}
+
+
 def evaluate_seeds(
     store_path: Path, out_dir: Path, seeds: Sequence[int], evaluate, reporter: Reporter = QUIET, **options
 ) -> Metrics:
