@@ -249,9 +249,12 @@ def label(target: PathLike, *, progress: bool = True, **settings: Any) -> LabelO
 
 
 @_typed
-def train(feats: PathLike, output: PathLike, *, progress: bool = True, **settings: Any) -> TrainMetrics:
-    """`handover train`: one classifier on a labelled feature store, written as the run folder `output`
-    (model.pt, config.json, metrics.json); returns its `TrainMetrics`. Settings: `TrainConfig`'s fields
+def train(
+    feats: PathLike | Sequence[PathLike], output: PathLike, *, progress: bool = True, **settings: Any
+) -> TrainMetrics:
+    """`handover train`: one classifier on a labelled feature store (or a base store and kept clips), written as
+    the run folder `output` (model.pt, config.json, metrics.json); returns its `TrainMetrics`. Settings:
+    `TrainConfig`'s fields
     (`representation`, `method`, `preset`, `window`, `smoothing`: "auto", a method name or a rule as for `predict`,
     ...), the rule's shape (`ema_tau`, `min_frames`, ...), `image_option` and `no_pretrained` (or `extra`) and
     `frame_rate`; the preset's and the method's defaults
@@ -262,7 +265,8 @@ def train(feats: PathLike, output: PathLike, *, progress: bool = True, **setting
     stage = _take(settings, ["frame_rate"])
     _check(stage, run_train)
     _training(settings)
-    return run_train(Path(feats), Path(output), make_config(**settings), _reporter(progress), **stage)
+    paths = [Path(feats)] if isinstance(feats, str | Path) else [Path(path) for path in feats]
+    return run_train(paths, Path(output), make_config(**settings), _reporter(progress), **stage)
 
 
 @_typed
@@ -315,12 +319,14 @@ def predict(
     *,
     output: PathLike | None = None,
     annotate: PathLike | None = None,
+    keep_events: PathLike | None = None,
     modules: dict | None = None,
     progress: bool = True,
     **settings: Any,
 ) -> list[PredictionLine | OnsetEvent]:
     """`handover predict`: every frame of `inputs` (images, folders, videos, feature stores) classified by the run
-    folder `model`; returns the lines it writes (to `output` when given), `PredictionLine`s and `OnsetEvent`s.
+    folder `model`; returns the lines it writes (to `output` when given), `PredictionLine`s and `OnsetEvent`s;
+    `keep_events`, a folder for each handover_start's clip (as `--keep-events`).
     Settings: `smoothing` (a `SmoothingConfig`, its fields as a dict, or "ema"/"hysteresis"; default: the
     model's rule) and its shape (`ema_alpha`, `ema_tau`, `on`, `off`, `min_frames`, `min_duration`), `events`,
     `features`, `frame_rate`, and for pixels the perception settings of `extract`."""
@@ -329,7 +335,7 @@ def predict(
     paths = [Path(inputs)] if isinstance(inputs, str | Path) else [Path(path) for path in inputs]
     with tempfile.TemporaryDirectory(prefix="handover-predict-") as scratch:
         written = Path(output) if output is not None else Path(scratch) / "predictions.jsonl"
-        config = _predict_config(model, settings, output=written, annotate=annotate)
+        config = _predict_config(model, settings, output=written, annotate=annotate, keep_events=keep_events)
         run_predict(paths, config, modules=modules, reporter=_reporter(progress))
         return [_line(text) for text in written.read_text(encoding="utf-8").splitlines() if text.strip()]
 
@@ -363,6 +369,7 @@ def live(
     camera: int | None = None,
     source: str | None = None,
     realtime: bool = False,
+    keep_events: PathLike | None = None,
     modules: dict | None = None,
     progress: bool = True,
     **settings: Any,
@@ -378,7 +385,7 @@ def live(
     live_settings = _take(settings, list(LiveOptions.model_fields))
     _check(live_settings, LiveOptions)
     options = build(LiveOptions, **live_settings)
-    config = _predict_config(model, settings)
+    config = _predict_config(model, settings, keep_events=keep_events)
     opener = source_opener(camera, source, realtime, [], None)
     lines = _Lines()
     reporter = _reporter(progress)

@@ -201,6 +201,12 @@ def train_defaults(given: Mapping[str, Any]) -> dict[str, Any]:
     return {name: value for name, value in found.items() if name not in given}
 
 
+# A false start the deployed model made, marked not an offer, counts as this many ordinary negative frames: enough
+# to move the boundary away from it, not so much that a few clips outweigh a store.
+HARD_NEGATIVE_WEIGHT = 2.0
+MAX_HARD_NEGATIVE_WEIGHT = 100.0
+
+
 class TrainConfig(Strict):
     """`handover train` and `eval`: `TrainConfig()` is what `handover train FEATS -o RUN` fits. The fields a
     preset, method or representation decide are filled by `train_defaults` where not given."""
@@ -233,6 +239,13 @@ class TrainConfig(Strict):
         default=[], description="perception modules whose feature columns are left out (ablation)"
     )
     augment: list[Literal["mirror"]] = Field(default=[], description="training copies: mirror = the other hand")
+    hard_negative_weight: float = Field(
+        default=HARD_NEGATIVE_WEIGHT,
+        ge=1,
+        le=MAX_HARD_NEGATIVE_WEIGHT,
+        description="the weight in the fit of each frame labelled 0 of a kept clip (`predict --keep-events`) "
+        "trained on beside the base store; every other frame weighs 1",
+    )
     window: int | str = Field(
         default="auto",
         description="a frame's probability is the mean over it and the frames before it in its video: a number of "

@@ -18,6 +18,7 @@ import urllib.request
 from pathlib import Path
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
 import pytest
 from helpers import write_video
@@ -25,7 +26,7 @@ from helpers import write_video
 from handover_cli import api
 from handover_cli.errors import InputError
 from handover_cli.perception import profiles
-from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine
+from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine, load_feature_store
 from handover_cli.stages import extract
 from handover_cli.stages.live import pipeline, sources
 from handover_cli.stages.live.pipeline import LiveOptions, run_live
@@ -190,6 +191,22 @@ def test_events_follow_their_frame_in_order_and_events_only_prints_just_them(tmp
     options = LiveOptions(events_only=True)
     _, only = run(tmp_path, SteppedSource(total=5), script=[1, 1, 1, 1], options=options, probabilities=probabilities)
     assert [(line["event"], line["frame"]) for line in only] == [("handover_start", 1), ("handover_end", 3)]
+
+
+def test_keep_events_keeps_a_live_start_with_its_frames_images_when_the_source_ends(tmp_path):
+    source, clock, out = SteppedSource(total=5), FakeClock(), io.StringIO()
+    config = PredictConfig(model=tmp_path, features=False, keep_events=tmp_path / "kept")
+    session = PredictSession(FakePredictor({1: 0.75, 2: 0.75, 3: 0.25}), config, out, None)
+    run_live(source, session, stepping(source, clock, [1, 1, 1, 1]), LiveOptions(), clock=clock)
+    (path,) = (tmp_path / "kept").glob("*.json")
+    assert path.name == "camera7_000001.json"
+    clip = load_feature_store(path)
+    assert (clip.meta.clip.source, clip.meta.clip.frame) == ("--camera 7", 1)
+    # 3 s before and the source ended before 2 s after: every frame, each with its own picture
+    assert [record.frame for record in clip.frames] == [0, 1, 2, 3, 4]
+    for record in clip.frames:
+        image = cv2.imread(str(tmp_path / "kept" / record.file))
+        assert abs(int(image[0, 0, 0]) - record.frame) <= 2  # JPEG's rounding
 
 
 def test_ctrl_c_ends_the_loop_with_a_summary(tmp_path):

@@ -13,13 +13,16 @@ from rich.console import Console
 from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
-from handover_cli.io.store import atomic_write_json
+from handover_cli.io.store import atomic_write_json, sha256_file
+from handover_cli.labels.api import frames_answer
+from handover_cli.labels.book import LabelBook
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.mlp import fit_mlp
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.temporal import SmoothingConfig, hysteresis, onset_events
 from handover_cli.render import drawing
-from handover_cli.schemas import FeatureStore, PredictionLine
+from handover_cli.schemas import ClipSource, FeatureStore, PredictionLine, load_feature_store
+from handover_cli.stages.keep_events import KEEP_AFTER_S, KEEP_BEFORE_S
 from handover_cli.stages.predict import PredictConfig, in_video_order, predict
 from handover_cli.stages.train import train
 
@@ -490,3 +493,58 @@ def test_any_matches_a_model_trained_on_every_class_but_person(trained, lookup, 
     predict([image], PredictConfig(model=run_dir, output=tmp_path / "p.jsonl", extract=options),
             modules=lookup["modules"](), reporter=loud())  # fmt: skip
     assert "warning: " not in capsys.readouterr().err
+
+
+# --- kept clips (--keep-events) -------------------------------------------------------------------
+
+
+def _store_with_images(trained, tmp_path: Path) -> Path:
+    """The trained store again, each frame with a small image of its own beside it."""
+    (tmp_path / "frames").mkdir()
+    records = []
+    for record in in_video_order(trained["store"].frames):
+        file = f"frames/{record.video_name}_{record.frame}.png"
+        cv2.imwrite(str(tmp_path / file), np.full((24, 32, 3), record.frame % 250, np.uint8))
+        records.append(record.model_copy(update={"file": file, "sha256": sha256_file(tmp_path / file)}))
+    path = tmp_path / "feats.json"
+    atomic_write_json(path, FeatureStore(meta=trained["store"].meta, frames=records))
+    return path
+
+
+def test_keep_events_keeps_each_start_as_a_labellable_clip_with_its_images(cli, trained, tmp_path):
+    path = _store_with_images(trained, tmp_path)
+    out, kept = tmp_path / "p.jsonl", tmp_path / "kept"
+    smoothing = SmoothingConfig(method="hysteresis", on=0.6, off=0.4, min_frames=2)
+    predict([path], PredictConfig(model=trained["run_dir"], output=out, smoothing=smoothing, keep_events=kept))
+    lines = read_lines(out)
+    starts = [line for line in lines if line.get("event") == "handover_start"]
+    assert len(starts) >= 2
+    assert sorted(p.name for p in kept.glob("*.json")) == sorted(
+        f"{s['video_name']}_{s['frame']:06d}.json" for s in starts
+    )
+    for start in starts:
+        clip_path = kept / f"{start['video_name']}_{start['frame']:06d}.json"
+        clip = load_feature_store(clip_path)
+        assert clip.meta.clip == ClipSource(
+            source=str(path), video_name=start["video_name"], frame=start["frame"], time_s=start["time"],
+            before_s=KEEP_BEFORE_S, after_s=KEEP_AFTER_S,
+        )  # fmt: skip
+        within = [
+            line["key"]
+            for line in frame_lines(lines)
+            if line["video_name"] == start["video_name"]
+            and start["time"] - KEEP_BEFORE_S - 1e-6 <= line["time_s"] <= start["time"] + KEEP_AFTER_S + 1e-6
+        ]
+        assert [record.key for record in clip.frames] == within  # the original keys, 3 s before to 2 s after
+        assert all(record.label is None for record in clip.frames)
+        assert clip.meta.models == trained["store"].meta.models
+        # the labeller shows each frame's own picture, kept beside the clip
+        answer = frames_answer(LabelBook.open(clip_path))
+        assert [frame["image"] for frame in answer["frames"]] == [f"/files/{record.file}" for record in clip.frames]
+        for record in clip.frames:
+            assert sha256_file(clip_path.parent / record.file) == record.sha256
+    first = kept / f"{starts[0]['video_name']}_{starts[0]['frame']:06d}.json"
+    assert cli("label", first, "--ranges", f"{starts[0]['video_name']}:0-100000=0").exit_code == 0
+    assert {record.label for record in load_feature_store(first).frames} == {0}
+    # a store from before clips loads as it did, and writes no clip field
+    assert "clip" not in (tmp_path / "feats.json").read_text()

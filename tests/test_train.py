@@ -6,8 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from handover_cli import __version__
+from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
@@ -16,8 +20,15 @@ from handover_cli.learning.methods import LOADERS, METHODS, load_predictor
 from handover_cli.learning.metrics import score
 from handover_cli.learning.mlp import fit_mlp, validation_part
 from handover_cli.learning.presets import make_config, parse_hidden
-from handover_cli.schemas import CHECKPOINT_FORMAT, FeatureStore, TrainConfig
-from handover_cli.stages.train import train
+from handover_cli.schemas import (
+    CHECKPOINT_FORMAT,
+    ClipSource,
+    FeatureStore,
+    StoreMeta,
+    TrainConfig,
+    load_feature_store,
+)
+from handover_cli.stages.train import train, training_frames
 
 FAST = ["--method", "mlp", "--epochs", "40", "--hidden", "32,16", "--val-fraction", "0.15", "--patience", "20"]
 
@@ -324,7 +335,7 @@ def test_a_model_fitted_from_python_loads_back_deciding_the_same(tmp_path):
     """docs/training.md's "From Python": a fit from the registry with the default config chooses its window as
     `train` does, so `load_predictor` reads back what it saved."""
     frames = [record for record in synthetic_store(n_videos=8, frames_per_video=40, seed=0).frames if record.ok]
-    predictor = METHODS["hgb"](frames, TrainConfig(), tmp_path, QUIET)
+    predictor = METHODS["logreg"](frames, TrainConfig(), tmp_path, QUIET)
     assert predictor.config.window != "auto" and predictor.config.smoothing != "auto"
     predictor.save(tmp_path / "run")
     loaded = load_predictor(tmp_path / "run")
@@ -334,7 +345,7 @@ def test_a_model_fitted_from_python_loads_back_deciding_the_same(tmp_path):
 
 def test_a_checkpoint_from_before_decisions_still_loads_per_frame(tmp_path):
     frames = [record for record in synthetic_store(n_videos=4, frames_per_video=20, seed=0).frames if record.ok]
-    predictor = METHODS["hgb"](frames, TrainConfig(window=1, smoothing=None), tmp_path, QUIET)
+    predictor = METHODS["logreg"](frames, TrainConfig(window=1, smoothing=None), tmp_path, QUIET)
     predictor.save(tmp_path / "run")
     checkpoint = torch.load(tmp_path / "run" / "model.pt", weights_only=True)
     del checkpoint["config"]["window"], checkpoint["config"]["smoothing"]
@@ -358,3 +369,95 @@ def test_train_refuses_an_output_folder_holding_eval_results(cli, store_path, tm
     # a run folder of train's own is trained again
     assert cli("train", store_path, "-o", tmp_path / "run", *quick).exit_code == 0
     assert cli("train", store_path, "-o", tmp_path / "run", *quick).exit_code == 0
+
+
+# --- a base store and kept clips ------------------------------------------------------------------
+
+QUICK = ["--method", "logreg", "--window", "1", "--smoothing", "none"]
+
+
+def clip_store(path: Path, records, label: int | None = 0) -> Path:
+    """A kept clip (`predict --keep-events`) of `records`, labelled `label` by a person."""
+    clip = ClipSource(source="cam.mp4", video_name=records[0].video_name, frame=records[0].frame, time_s=0.0,
+                      before_s=3.0, after_s=2.0)  # fmt: skip
+    frames = [record.model_copy(update={"label": label}) for record in records]
+    return write_store(FeatureStore(meta=StoreMeta(clip=clip), frames=frames), path)
+
+
+@pytest.fixture(scope="module")
+def kept(tmp_path_factory):
+    other = [record.model_copy(update={"video_name": "kept"}) for record in synthetic_store(1, 30, seed=5).frames]
+    return clip_store(tmp_path_factory.mktemp("kept") / "kept_000000.json", other)
+
+
+def test_train_on_a_base_store_and_kept_clips_weighs_the_clips_negatives(cli, store_path, kept, tmp_path):
+    result = cli("train", store_path, kept, "-o", tmp_path / "run", *QUICK)
+    assert result.exit_code == 0, result.stderr
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["meta"]["config"]["clip_stores"] == [str(kept)]
+    assert [item["path"] for item in config["meta"]["inputs"]] == [str(store_path), str(kept)]
+    base, clip = records_of(store_path), [r for r in records_of(kept) if r.label is not None]
+    assert config["meta"]["config"]["n_frames"] == len([r for r in base if r.label is not None]) + len(clip)
+    assert config["train"]["hard_negative_weight"] == HARD_NEGATIVE_WEIGHT
+    _, records, _ = training_frames([store_path, kept], QUIET, 30.0, 5.0)
+    weights = {record.key: record.weight for record in records}
+    assert {weights[record.key] for record in clip} == {5.0}
+    assert {weights[record.key] for record in base if record.label is not None} == {1.0}
+    # the weight moves the fit; weight 1 is the fit of the same frames in one store, bit for bit
+    fits = {}
+    for weight in (1.0, 5.0):
+        config = make_config(method="logreg", window=1, smoothing=None, hard_negative_weight=weight)
+        _, records, _ = training_frames([store_path, kept], QUIET, 30.0, weight)
+        fits[weight] = METHODS["logreg"](records, config, tmp_path, QUIET).predict_proba(base)
+    merged = write_store(FeatureStore(frames=[*records_of(store_path), *records_of(kept)]), tmp_path / "one.json")
+    _, one, _ = training_frames([merged], QUIET, 30.0, 5.0)
+    plain = METHODS["logreg"](one, make_config(method="logreg", window=1, smoothing=None), tmp_path, QUIET)
+    assert np.array_equal(fits[1.0], plain.predict_proba(base))
+    assert not np.array_equal(fits[1.0], fits[5.0])
+
+
+def test_a_frame_in_two_stores_is_taken_once_when_they_agree_and_refused_when_not(cli, store_path, tmp_path):
+    base = records_of(store_path)
+    video = [r for r in base if r.video_name == base[0].video_name]
+    same = clip_store(tmp_path / "same.json", video[:5], label=None)
+    agreeing = load_feature_store(same).model_copy(update={"frames": video[:5]})  # the base store's labels
+    write_store(agreeing, same)
+    _, records, _ = training_frames([store_path, same], QUIET, 30.0, 2.0)
+    assert (
+        len(records)
+        == len({record.key for record in records})
+        == len([r for r in records_of(store_path) if r.label is not None])
+    )
+    flipped = clip_store(tmp_path / "flipped.json", video[:1], label=1 - video[0].label)
+    result = cli("train", store_path, flipped, "-o", tmp_path / "run", *QUICK)
+    assert result.exit_code == 1
+    assert result.stderr.splitlines()[-1] == (
+        f"error: {flipped}: frame {video[0].key} is in {store_path} too, with label {video[0].label} there; train "
+        f"on one of them, or clear it in one (`handover label {flipped} --ranges "
+        f"{video[0].video_name}:{video[0].frame}-{video[0].frame}=u`)"
+    )
+
+
+@given(weight=st.floats(allow_nan=True, allow_infinity=True))
+def test_the_hard_negative_weight_is_from_1_to_100(weight):
+    if 1 <= weight <= MAX_HARD_NEGATIVE_WEIGHT:
+        assert TrainConfig(hard_negative_weight=weight).hard_negative_weight == weight
+    else:
+        with pytest.raises(ValidationError):
+            TrainConfig(hard_negative_weight=weight)
+
+
+def test_a_hard_negative_weight_out_of_bounds_is_one_line(cli, store_path, kept, tmp_path):
+    result = cli("train", store_path, kept, "-o", tmp_path / "run", *QUICK, "--hard-negative-weight", "0.5")
+    assert result.exit_code == 1
+    assert result.stderr == "error: --hard-negative-weight 0.5: must be in [1, 100]\n"
+
+
+def test_the_mlp_weighs_hard_negatives_too(store_path, kept, tmp_path):
+    config = make_config(method="mlp", hidden=[8], epochs=5, window=1, smoothing=None)
+    base = records_of(store_path)
+    fits = {}
+    for weight in (1.0, 5.0):
+        _, records, _ = training_frames([store_path, kept], QUIET, 30.0, weight)
+        fits[weight] = fit_mlp(records, config, tmp_path, QUIET).predict_proba(base)
+    assert not np.array_equal(fits[1.0], fits[5.0])

@@ -11,7 +11,7 @@ import typer
 
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
-from handover_cli.config import EvalConfig, TrainConfig
+from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT, EvalConfig, TrainConfig
 from handover_cli.learning import catalog
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 
@@ -62,7 +62,14 @@ def _training(training: dict, rule: dict, given: set[str]) -> dict:
 @options.groups(training=options.training, rule=options.rule)
 def train_cmd(
     ctx: typer.Context,
-    feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
+    feats: Annotated[
+        list[Path],
+        typer.Argument(
+            metavar="FEATS_JSON",
+            help="A labelled feature store (legacy layout too); after it, kept clips (`predict --keep-events`) "
+            "to learn from too.",
+        ),
+    ],
     output: Annotated[
         Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="model.pt, config.json, ... go here.")
     ],
@@ -88,11 +95,21 @@ def train_cmd(
             rich_help_panel=options.MODEL,
         ),
     ] = None,
+    hard_negative_weight: Annotated[
+        float | None,
+        typer.Option(
+            "--hard-negative-weight",
+            metavar="W",
+            help=f"Weight of a kept clip's frames labelled 0 (1 to {MAX_HARD_NEGATIVE_WEIGHT:g}; default "
+            f"{HARD_NEGATIVE_WEIGHT:g}).",
+            rich_help_panel=options.MODEL,
+        ),
+    ] = None,
     training: dict = None,
     rule: dict = None,
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
-    """Train the handover classifier on a labelled feature store.
+    """Train the handover classifier on a labelled feature store (and kept clips of its false starts).
 
     Writes RUN_DIR/model.pt, config.json, metrics.json (training and validation scores) and curves.png.
     """
@@ -102,7 +119,10 @@ def train_cmd(
 
     name = get_representation(representation).name
     values = _training(training, rule, options.given_options(ctx))
-    config = make_config(representation=name, method=method, seed=seed, val_split_by=val_split_by, **values)
+    config = make_config(
+        representation=name, method=method, seed=seed, val_split_by=val_split_by,
+        hard_negative_weight=hard_negative_weight, **values,
+    )  # fmt: skip
     train(feats, output, config, reporter(), frame_rate=frame_rate)
 
 
@@ -224,6 +244,16 @@ def predict_cmd(
             rich_help_panel=options.OUTPUT,
         ),
     ] = None,
+    keep_events: Annotated[
+        Path | None,
+        typer.Option(
+            "--keep-events",
+            metavar="DIR",
+            help="Around each handover_start, 3 s before to 2 s after, keep the frames, their detections and "
+            "images as a store DIR/<video>_<frame>.json, to label (`handover label`) and train on.",
+            rich_help_panel=options.OUTPUT,
+        ),
+    ] = None,
     events: Annotated[
         bool | None,
         typer.Option(
@@ -288,7 +318,7 @@ def predict_cmd(
         config = PredictConfig(
             model=model, output=output, annotate=annotate, smoothing=_smoothing(smoothing, rule, given, PREDICT_RULES),
             events=events, features=features, extract=extract_config(**profile_options(profile, chosen, given)),
-            frame_rate=frame_rate,
+            frame_rate=frame_rate, keep_events=keep_events,
         )  # fmt: skip
         if not is_live:
             predict(inputs or [], config, reporter=reporter())

@@ -157,6 +157,13 @@ def training_labels(records: Sequence[FrameRecord], no_object_rule: bool) -> np.
     return labels
 
 
+def training_weights(records: Sequence[FrameRecord]) -> np.ndarray | None:
+    """Each frame's weight in a fit: 1, or a kept clip's hard negative's `--hard-negative-weight` (set by `train`);
+    None when every frame weighs 1, so that a fit without clips is the same, bit for bit, as before weights."""
+    weights = np.asarray([record.weight for record in records], dtype=np.float32)
+    return weights if (weights != 1).any() else None
+
+
 def apply_no_object_rule(probabilities: np.ndarray, records: Sequence[FrameRecord], no_object_rule: bool) -> np.ndarray:
     """Probability 0 wherever no object was detected (the paper's rule), when the rule is on."""
     if not no_object_rule:

@@ -20,7 +20,7 @@ from handover_cli.console import Reporter
 from handover_cli.devices import free_memory, resolve_device
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes
-from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, training_labels
+from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, training_labels, training_weights
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
 from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
 
@@ -281,6 +281,15 @@ def _bytes(n: int) -> str:
     return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
 
 
+def _batch_loss(
+    logits: torch.Tensor, y: torch.Tensor, weights: torch.Tensor | None, batch: torch.Tensor, loss_fn: nn.Module
+) -> torch.Tensor:
+    """The batch's mean loss, each frame weighted by its `training_weights` where any is not 1."""
+    if weights is None:
+        return loss_fn(logits, y)
+    return nn.functional.binary_cross_entropy_with_logits(logits, y, weight=weights[batch])
+
+
 def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter) -> MLPPredictor:
     """Train on `records` (status ok, labelled). Same config and records -> the same weights, bit for bit."""
     del store_dir  # features live in the records; image methods need the folder
@@ -298,6 +307,7 @@ def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
     x_fit, names = classifier_inputs(fitted, config)
     x_val, _ = classifier_inputs([record for record, held in zip(records, val, strict=True) if held], config)
     y_fit, y_val = training_labels(fitted, config.no_object_rule), y[val]
+    weights = training_weights(fitted)
     standardiser = Standardiser.fit(x_fit) if config.standardize else None
     if standardiser is not None:
         x_fit, x_val = standardiser.transform(x_fit), standardiser.transform(x_val)
@@ -313,6 +323,7 @@ def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
         loss_fn = nn.BCEWithLogitsLoss()
         x_train, y_train = torch.from_numpy(x_fit).to(device), torch.from_numpy(y_fit).to(device)
         x_val, y_val = torch.from_numpy(x_val).to(device), torch.from_numpy(y_val).to(device)
+        w_train = None if weights is None else torch.from_numpy(weights).to(device)
         best_loss, best_state, stale = float("inf"), None, 0
         with reporter.progress(config.epochs, f"training {config.representation} MLP", unit="epochs") as advance:
             for epoch in range(config.epochs):
@@ -322,7 +333,7 @@ def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
                 for start in range(0, len(order), config.batch_size):
                     batch = order[start : start + config.batch_size]
                     optimiser.zero_grad()
-                    loss = loss_fn(model(x_train[batch]), y_train[batch])
+                    loss = _batch_loss(model(x_train[batch]), y_train[batch], w_train, batch, loss_fn)
                     loss.backward()
                     optimiser.step()
                     total += loss.item() * len(batch)

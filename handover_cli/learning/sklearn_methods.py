@@ -17,7 +17,7 @@ from threadpoolctl import threadpool_limits
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
-from handover_cli.learning.features import apply_no_object_rule, training_labels
+from handover_cli.learning.features import apply_no_object_rule, training_labels, training_weights
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
 from handover_cli.learning.mlp import Standardiser, feature_checkpoint, save_checkpoint
 from handover_cli.schemas import FrameRecord, TrainConfig
@@ -180,30 +180,34 @@ def one_thread():
     return threadpool_limits(limits=1)
 
 
-def _fit_data(records: Sequence[FrameRecord], config: TrainConfig) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def _fit_data(
+    records: Sequence[FrameRecord], config: TrainConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[str]]:
     fitted = training_records(records, config)
     x, names = classifier_inputs(fitted, config)
     y = training_labels(fitted, config.no_object_rule)
     if len(np.unique(y)) < 2:
         raise InputError("the training frames hold one class only (after the no-object rule); label both classes")
-    return x, y.astype(int), names
+    return x, y.astype(int), training_weights(fitted), names
 
 
 def fit_hgb(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter):
     del store_dir, reporter
-    x, y, names = _fit_data(records, config)
+    x, y, weights, names = _fit_data(records, config)
     model = HistGradientBoostingClassifier(**HGB_SETTINGS, early_stopping=False, random_state=config.seed)
     with one_thread():
-        model.fit(x, y)
+        model.fit(x, y, sample_weight=weights)
     return BoostedTreesPredictor(config, names, _tree_arrays(model))
 
 
 def fit_logreg(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter):
     del store_dir, reporter
-    x, y, names = _fit_data(records, config)
+    x, y, weights, names = _fit_data(records, config)
     standardiser = Standardiser.fit(x)
     with one_thread():
-        model = LogisticRegression(**LOGREG_SETTINGS, random_state=config.seed).fit(standardiser.transform(x), y)
+        model = LogisticRegression(**LOGREG_SETTINGS, random_state=config.seed).fit(
+            standardiser.transform(x), y, sample_weight=weights
+        )
     parameters = {
         "mean": standardiser.mean,
         "std": standardiser.std,

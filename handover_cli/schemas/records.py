@@ -190,6 +190,8 @@ class FrameRecord(Strict):
     head_pose_estimation: HeadPoseEstimation = Field(default_factory=HeadPoseEstimation)
     # The previous frame of the same video, for temporal context (`learning.inputs.link_videos`); not stored.
     _previous: FrameRecord | None = PrivateAttr(default=None)
+    # The frame's weight in a fit (a kept clip's hard negative weighs `--hard-negative-weight`); not stored.
+    _weight: float = PrivateAttr(default=1.0)
 
     @property
     def previous(self) -> FrameRecord | None:
@@ -200,6 +202,14 @@ class FrameRecord(Strict):
     @previous.setter
     def previous(self, record: FrameRecord | None) -> None:
         self._previous = record
+
+    @property
+    def weight(self) -> float:
+        return self.__pydantic_private__["_weight"]
+
+    @weight.setter
+    def weight(self, value: float) -> None:
+        self._weight = value
 
     @property
     def key(self) -> str:
@@ -223,6 +233,18 @@ class ModelInfo(Strict):
     weights_file: str | None = None
 
 
+class ClipSource(Strict):
+    """Where a kept clip (`predict --keep-events`) came from: the event it surrounds and the span kept."""
+
+    source: str = Field(description="the input (a file, or a live source) whose frames these are")
+    video_name: str
+    event: Literal["handover_start"] = "handover_start"
+    frame: int = Field(ge=0, description="the frame where the decision turned on")
+    time_s: float | None = Field(ge=0, le=MAX_TIME_S, description="that frame's time")
+    before_s: float = Field(ge=0, description="seconds kept before the event")
+    after_s: float = Field(ge=0, description="seconds kept after it")
+
+
 class StoreMeta(ArtifactMeta):
     models: list[ModelInfo] = []
     object_classes: list[str] = Field(default=[], description="COCO classes accepted as the object")
@@ -233,6 +255,11 @@ class StoreMeta(ArtifactMeta):
         default=None,
         description="the store's identity, which its label journal records too: given by its first labelled write, "
         "kept by `extract --overwrite`; None before (and in stores of earlier versions)",
+    )
+    clip: ClipSource | None = Field(
+        default=None,
+        description="a clip `predict --keep-events` kept around a handover_start; None in any other store",
+        exclude_if=lambda value: value is None,
     )
 
 

@@ -77,6 +77,7 @@ def in_video_order(records: Iterable[FrameRecord]) -> list[FrameRecord]:
 
 def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> None:
     store = open_store(path, notice=reporter.notice)
+    session.next_input(str(path), store.meta)
     check_object_classes(store.meta.object_classes, session.trained_classes, str(path), reporter)
     warn_other_profile(
         recorded_profile(store.meta.config, [m.name for m in store.meta.models]),
@@ -86,7 +87,7 @@ def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> N
     )
     records = in_video_order(store.frames)
     sources = [path.parent / record.file if record.file else None for record in records]
-    images = _store_images(records, sources, session.summary) if session.annotator is not None else None
+    images = _store_images(records, sources, session.summary) if session.wants_images else None
     session.run(records, images, [session.relative(source) for source in sources], from_video=False)
 
 
@@ -135,7 +136,7 @@ def _predict_media(
     from handover_cli.stages.extract import iter_extract
 
     extract = perception_config(config, session.trained_classes, reporter, session.trained_profile)
-    annotate = session.annotator is not None
+    annotate = session.wants_images
     frames = iter_extract(paths, extract, modules=modules, base_dir=session.base, reporter=reporter)
     for record, image in frames:
         from_video = record.file is not None and Path(record.file).suffix.lower() in VIDEO_SUFFIXES
@@ -159,6 +160,7 @@ def predict(
         model=Path(config.model),
         output=None if config.output is None else Path(config.output),
         annotate=None if config.annotate is None else Path(config.annotate),
+        keep_events=None if config.keep_events is None else Path(config.keep_events),
     )
     predictor = load_model(config.model)
     annotator = Annotator(config.annotate) if config.annotate is not None else None
@@ -169,16 +171,18 @@ def predict(
                 paths = [path for path, _kind in group]
                 if is_store:
                     for path in paths:
-                        session.next_input()
                         _predict_store(path, session, reporter)
                 else:
-                    session.next_input()  # one extraction run: its video names are unique (frames.plan_frames)
+                    # one extraction run: its video names are unique (frames.plan_frames)
+                    session.next_input(", ".join(str(path) for path in paths))
                     _predict_media(paths, session, config, reporter, modules)
         except ReaderGone:
             reporter.notice("stdout was closed by its reader; stopped")
         finally:
             if annotator is not None:
                 annotator.close()
+            if session.keeper is not None:
+                session.keeper.close()
     summary = session.summary
     if annotator is not None:
         summary.annotated = annotator.written
@@ -194,5 +198,6 @@ def predict(
         f"{summary.frames - summary.handover - summary.not_classified} not, {summary.not_classified} not classified"
         + (f"; {summary.events} onset events" if summary.events else "")
         + (f"; {summary.annotated} annotated in {config.annotate}" if annotator is not None else "")
+        + (f"; {len(session.keeper.written)} clips kept in {config.keep_events}" if session.keeper is not None else "")
     )
     return summary

@@ -30,7 +30,8 @@ from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingCon
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, fill_times
 from handover_cli.learning.windows import is_evidence, oldest_needed
 from handover_cli.perception.profiles import recorded_profile
-from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, TrainConfig
+from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, StoreMeta, TrainConfig
+from handover_cli.stages.keep_events import EventKeeper
 
 if TYPE_CHECKING:
     from handover_cli.stages.extract import ExtractConfig
@@ -47,7 +48,8 @@ class PredictConfig:
     """Everything `predict` needs besides its inputs. `smoothing` replaces the model's decision rule (None: the
     model's, per frame for a model without one); its threshold is replaced by the model's. `events=None` means: on
     for video inputs and whenever smoothing is given. Frames without a time get frame / `frame_rate`. `model` None: a
-    model fitted in this process (eval's folds), with no run folder to read its object classes and profile from."""
+    model fitted in this process (eval's folds), with no run folder to read its object classes and profile from.
+    `keep_events`: the folder each handover_start's clip is kept in (`keep_events.EventKeeper`)."""
 
     model: Path | None
     output: Path | None = None
@@ -57,6 +59,7 @@ class PredictConfig:
     features: bool = True
     extract: ExtractConfig | None = None
     frame_rate: float = DEFAULT_FRAME_RATE
+    keep_events: Path | None = None
 
 
 @dataclass
@@ -184,14 +187,23 @@ class PredictSession:
         self.events = config.events
         self.out = out
         self.annotator = annotator
+        self.keeper = EventKeeper(config.keep_events) if config.keep_events is not None else None
         self.base = (config.output.parent if config.output is not None else Path(".")).resolve()
         self.summary = PredictSummary()
         self._videos: OrderedDict[tuple[int, str], _VideoState] = OrderedDict()
         self._input = 0
 
-    def next_input(self) -> None:
-        """The records that follow come from another input: its videos start afresh, whatever their names."""
+    @property
+    def wants_images(self) -> bool:
+        """Whether each record's image is needed: to annotate, or to keep with a clip."""
+        return self.annotator is not None or self.keeper is not None
+
+    def next_input(self, source: str = "", meta: StoreMeta | None = None) -> None:
+        """The records that follow come from another input (`source`, its detections described by `meta`): its
+        videos start afresh, whatever their names."""
         self._input += 1
+        if self.keeper is not None:
+            self.keeper.next_input(source, meta)
 
     def emit_events(self, from_video: bool) -> bool:
         if self.events is not None:
@@ -217,7 +229,7 @@ class PredictSession:
         images = itertools.repeat(None, len(records)) if images is None else images
         for record, image, file in zip(records, images, files, strict=True):
             probability, features = (next(probabilities), next(values)) if record.ok else (None, {})
-            line, event = self.decide(record, file, probability, features, events)
+            line, event = self.decide(record, file, probability, features, events, image)
             self._write(line)
             decision = line.decision
             self._count(decision)
@@ -230,16 +242,18 @@ class PredictSession:
                 else:
                     self.annotator.image(record, image, probability, decision)
 
-    def classify_next(self, record: FrameRecord, events: bool) -> tuple[PredictionLine, OnsetEvent | None]:
-        """One frame of a stream, frames arriving in order."""
+    def classify_next(
+        self, record: FrameRecord, events: bool, image: np.ndarray | None = None
+    ) -> tuple[PredictionLine, OnsetEvent | None]:
+        """One frame of a stream, frames arriving in order (`image`, its RGB pixels, for a kept clip)."""
         if not record.ok:
-            return self.decide(record, None, None, {}, events)
+            return self.decide(record, None, None, {}, events, image)
         self.summary.untimed += fill_times([record], self.frame_rate)
         self._link([record])
         (probability,) = self._probabilities([record])
         (features,) = self._feature_rows([record])
         self._trim([record])
-        return self.decide(record, None, probability, features, events)
+        return self.decide(record, None, probability, features, events, image)
 
     def _video(self, record: FrameRecord) -> _VideoState:
         """The state of the record's video in the current input (made on its first frame), now the most recent."""
@@ -268,9 +282,16 @@ class PredictSession:
             oldest_needed(record, config).previous = None
 
     def decide(
-        self, record: FrameRecord, file: str | None, probability: float | None, features: dict[str, float], events: bool
+        self,
+        record: FrameRecord,
+        file: str | None,
+        probability: float | None,
+        features: dict[str, float],
+        events: bool,
+        image: np.ndarray | None = None,
     ) -> tuple[PredictionLine, OnsetEvent | None]:
-        """A classified record's line (smoothed in its video's state) and the onset event it causes, if any."""
+        """A classified record's line (smoothed in its video's state) and the onset event it causes, if any (None
+        without `events`; a kept clip's events are found either way, `image` kept with its frame)."""
         smoothed = decision = None
         if record.ok:
             evidence = is_evidence(record, getattr(self.predictor.config, "no_object_rule", True))
@@ -289,10 +310,12 @@ class PredictSession:
             features=features,
         )
         event = None
-        if decision is not None and events:
+        if decision is not None and (events or self.keeper is not None):
             found = self._video(record).detector.update(decision, record.frame, record.time_s)
             event = OnsetEvent(**found) if found is not None else None
-        return line, event
+        if self.keeper is not None:
+            self.keeper.add(record, image, event)
+        return line, event if events else None
 
     def _probabilities(self, records: Sequence[FrameRecord]) -> list[float]:
         scores = self.predictor.predict_proba(records) if records else np.zeros(0, dtype=np.float32)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rich.table import Table
 
-from handover_cli.console import Reporter
+from handover_cli.console import Reporter, plural
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
@@ -53,6 +53,14 @@ def usable_frames(
     """The store, its frames fit to learn from (status ok and labelled, each with a time: frame / `frame_rate`
     where the store has none), and how many were left out.
     Raises one clear line for an empty, failed, unlabelled or one-class store."""
+    store, usable, excluded = _labelled_frames(store_path, reporter, frame_rate)
+    _check_classes(usable, str(store_path))
+    return store, usable, excluded
+
+
+def _labelled_frames(
+    store_path: Path, reporter: Reporter, frame_rate: float
+) -> tuple[FeatureStore, list[FrameRecord], int]:
     check_frame_rate(frame_rate)
     store = open_store(store_path, notice=reporter.notice)
     frames = store.frames
@@ -67,13 +75,6 @@ def usable_frames(
     usable = [record for record in ok if record.label is not None]
     if not usable:
         raise InputError(f"{store_path}: no frame is labelled; label frames with `handover label {store_path}` first")
-    classes = {record.label for record in usable}
-    if len(classes) < 2:
-        (only,) = classes
-        raise InputError(
-            f"{store_path}: all {len(usable)} labelled frames have label {only}; "
-            "label frames of both classes (1 = handover, 0 = not)"
-        )
     filled = fill_times(ok, frame_rate)
     if filled:
         reporter.notice(times_notice(str(store_path), filled, len(ok), frame_rate))
@@ -86,6 +87,52 @@ def usable_frames(
     return store, usable, excluded
 
 
+def _check_classes(usable: Sequence[FrameRecord], where: str) -> None:
+    classes = {record.label for record in usable}
+    if len(classes) < 2:
+        (only,) = classes
+        raise InputError(
+            f"{where}: all {len(usable)} labelled frames have label {only}; "
+            "label frames of both classes (1 = handover, 0 = not)"
+        )
+
+
+def training_frames(
+    store_paths: Sequence[Path], reporter: Reporter, frame_rate: float, hard_negative_weight: float
+) -> tuple[FeatureStore, list[FrameRecord], int]:
+    """The first store and the frames to learn from of all of them: a base store and kept clips (`predict
+    --keep-events`), whose frames labelled 0 weigh `hard_negative_weight`. A frame key in two stores is taken
+    once, from the first, where its records agree (detections, time and label: overlapping clips); otherwise it
+    is refused, naming both stores."""
+    if len(store_paths) == 1:
+        return usable_frames(store_paths[0], reporter, frame_rate)
+    first, records, excluded = None, [], 0
+    taken: dict[str, tuple[FrameRecord, Path]] = {}
+    for path in store_paths:
+        store, usable, left = _labelled_frames(path, reporter, frame_rate)
+        first, excluded = first or store, excluded + left
+        for record in usable:
+            if record.key in taken:
+                _check_same(record, path, *taken[record.key])
+                continue
+            if store.meta.clip is not None and record.label == 0:
+                record.weight = hard_negative_weight
+            taken[record.key] = (record, path)
+            records.append(record)
+    _check_classes(records, f"{store_paths[0]} and {plural(len(store_paths) - 1, 'more store')}")
+    return first, records, excluded
+
+
+def _check_same(record: FrameRecord, path: Path, earlier: FrameRecord, earlier_path: Path) -> None:
+    mine, theirs = (r.model_dump(exclude={"file", "sha256"}) for r in (record, earlier))
+    if mine != theirs:
+        what = f"label {earlier.label} there" if record.label != earlier.label else "detections there"
+        raise InputError(
+            f"{path}: frame {record.key} is in {earlier_path} too, with {what}; train on one of them, or "
+            f"clear it in one (`handover label {path} --ranges {record.video_name}:{record.frame}-{record.frame}=u`)"
+        )
+
+
 def fit_method(records: Sequence[FrameRecord], config: TrainConfig, store_path: Path, reporter: Reporter) -> Predictor:
     if config.method not in METHODS:
         raise InputError(f"unknown method {config.method!r}; choose from {', '.join(METHODS)}")
@@ -93,15 +140,22 @@ def fit_method(records: Sequence[FrameRecord], config: TrainConfig, store_path: 
 
 
 def train(
-    store_path: Path, out_dir: Path, config: TrainConfig, reporter: Reporter, frame_rate: float = DEFAULT_FRAME_RATE
+    store_path: Path | Sequence[Path],
+    out_dir: Path,
+    config: TrainConfig,
+    reporter: Reporter,
+    frame_rate: float = DEFAULT_FRAME_RATE,
 ) -> TrainMetrics:
-    store_path, out_dir = Path(store_path), Path(out_dir)
+    """Fit on `store_path`, or on several stores (a base store and kept clips, `training_frames`)."""
+    paths = [Path(store_path)] if isinstance(store_path, str | Path) else [Path(path) for path in store_path]
+    store_path, out_dir = paths[0], Path(out_dir)
     check_run_folder(out_dir, "train")
-    store, records, excluded = usable_frames(store_path, reporter, frame_rate)
+    store, records, excluded = training_frames(paths, reporter, frame_rate, config.hard_negative_weight)
     ensure_dir(out_dir)
     predictor = fit_method(records, config, store_path, reporter)
     meta = {
         "store": str(store_path),
+        **({"clip_stores": [str(path) for path in paths[1:]]} if len(paths) > 1 else {}),
         "object_classes": list(store.meta.object_classes),
         # what made the detections it learnt from: predict warns when it meets another profile's
         "profile": recorded_profile(store.meta.config, [model.name for model in store.meta.models]),
@@ -116,7 +170,7 @@ def train(
     fitted = [record for record in records if record.key not in held]
     validation = [record for record in records if record.key in held]
     metrics = TrainMetrics(
-        meta=_meta(store_path, meta),
+        meta=_meta(paths, meta),
         representation=config.representation,
         method=config.method,
         n_excluded=excluded,
@@ -127,7 +181,7 @@ def train(
         decision=getattr(predictor, "decision", None),
     )
     predictor.save(out_dir)
-    atomic_write_json(out_dir / "config.json", RunConfig(train=config, meta=_meta(store_path, meta)))
+    atomic_write_json(out_dir / "config.json", RunConfig(train=config, meta=_meta(paths, meta)))
     atomic_write_json(out_dir / "metrics.json", metrics)
     if history is not None and history.train_loss:
         training_curves(
@@ -144,8 +198,8 @@ def train(
     return metrics
 
 
-def _meta(store_path: Path, config: dict) -> ArtifactMeta:
-    return ArtifactMeta(config=config, inputs=[input_file(store_path)])
+def _meta(store_paths: Sequence[Path], config: dict) -> ArtifactMeta:
+    return ArtifactMeta(config=config, inputs=[input_file(path) for path in store_paths])
 
 
 def decision_line(choice: DecisionChoice) -> str:

@@ -176,6 +176,7 @@ def run_live(
     reader = Reader(source, latest, clock).start()
     summary = LiveSummary()
     events = session.emit_events(from_video=True)
+    session.next_input(source.label)
     try:
         while True:
             try:
@@ -199,6 +200,8 @@ def run_live(
         # a read still blocked (a stalled stream) keeps its capture: releasing it under the read is unsafe
         if reader.stop():
             source.close()
+        if session.keeper is not None:
+            session.keeper.close()
         summary.dropped = latest.dropped
     return summary
 
@@ -221,7 +224,7 @@ def _step(
     )
     rgb = cv2.cvtColor(frame.image, cv2.COLOR_BGR2RGB)
     record = perceive(record, rgb)
-    line, event = session.classify_next(record, events)
+    line, event = session.classify_next(record, events, rgb)
     decided = clock()
     latency = max(0.0, decided - frame.mono)
     # decided_at from the monotonic latency: a wall-clock step (NTP) cannot make a latency negative
