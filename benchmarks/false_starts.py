@@ -2,6 +2,8 @@
 the authors' released store (kwan2020) as a deployment: the same rooms and people, frames the model has not seen.
 
     .venv/bin/python benchmarks/false_starts.py [--store PATH] [--seeds 0] [--splits 5] [--weight 2 ...]
+        [--folds 0 1 ...] [--save OUTCOMES.json]
+    .venv/bin/python benchmarks/false_starts.py --pool OUTCOMES.json ...    (runs of other folds, pooled)
 
 For each by-video outer fold (`learning.splits.video_splits`, as `eval --split-by video --seed N` deals them):
 1. `train` (the defaults) on the fold's training videos: the deployed model;
@@ -22,6 +24,7 @@ markdown table on stdout.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -112,32 +115,7 @@ def interval(scores: EventScores, name: str, form: str) -> str:
     return f"{value:{form}} [{low:{form}}, {high:{form}}]"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--store", type=Path, default=next((p for p in STORES if p.exists()), STORES[-1]))
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
-    parser.add_argument("--splits", type=int, default=5)
-    parser.add_argument("--weight", type=float, nargs="+", default=[2.0])
-    args = parser.parse_args()
-    if not args.store.exists():
-        sys.exit(f"{args.store}: not found; run `handover datasets fetch kwan2020`")
-    store = open_store(args.store)
-    records = [r for r in store.frames if r.ok and r.label is not None]
-    fill_times(records, DEFAULT_FRAME_RATE)
-    pooled: dict[str, list[StreamOutcome]] = defaultdict(list)
-    kept, start = 0, time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="false-starts-") as scratch:
-        for seed in args.seeds:
-            for split in video_splits(records, args.splits, seed):
-                folder = Path(scratch) / f"seed{seed}-fold{split.index}"
-                folder.mkdir()
-                outcomes, clips = fold(store, records, split, seed, args.weight, folder)
-                kept += clips
-                for name, found in outcomes.items():
-                    pooled[name] += found
-                print(f"seed {seed} fold {split.index}: {clips} clips kept", file=sys.stderr)
-    print(f"kwan2020, seeds {args.seeds}, {args.splits} folds: {kept} false-start clips kept and labelled 0; "
-          f"{time.perf_counter() - start:.0f} s; CPU {torch.backends.cpu.get_cpu_capability()}\n")  # fmt: skip
+def table(pooled: dict[str, list[StreamOutcome]]) -> None:
     print("| model | false alarms / min (second halves) | fresh onset s | misses | precision | recall | score |")
     print("|---|---|---|---|---|---|---|")
     for name, outcomes in pooled.items():
@@ -151,8 +129,60 @@ def main() -> None:
     scores = event_scores(pooled["before"])
     print(
         f"\n{scores.offers} offers of {scores.offer_recordings} positive videos; "
-        f"{scores.distinct_negative_minutes:.2f} distinct negative minutes; {scores.recordings} recordings"
+        f"{scores.distinct_negative_minutes:.2f} distinct negative minutes; {scores.recordings} recordings",
+        flush=True,
     )
+
+
+def run(args, pooled: dict[str, list[StreamOutcome]]) -> int:
+    store = open_store(args.store)
+    records = [r for r in store.frames if r.ok and r.label is not None]
+    fill_times(records, DEFAULT_FRAME_RATE)
+    kept = 0
+    with tempfile.TemporaryDirectory(prefix="false-starts-") as scratch:
+        for seed in args.seeds:
+            for split in video_splits(records, args.splits, seed):
+                if args.folds is not None and split.index not in args.folds:
+                    continue
+                folder = Path(scratch) / f"seed{seed}-fold{split.index}"
+                folder.mkdir()
+                outcomes, clips = fold(store, records, split, seed, args.weight, folder)
+                kept += clips
+                for name, found in outcomes.items():
+                    pooled[name] += found
+                print(f"seed {seed} fold {split.index}: {clips} clips kept", file=sys.stderr, flush=True)
+                if args.save is not None:
+                    plain = {name: [o.model_dump(mode="json") for o in found] for name, found in pooled.items()}
+                    args.save.write_text(json.dumps({"clips": kept, "outcomes": plain}), encoding="utf-8")
+    return kept
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", type=Path, default=next((p for p in STORES if p.exists()), STORES[-1]))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--splits", type=int, default=5)
+    parser.add_argument("--folds", type=int, nargs="+", default=None)
+    parser.add_argument("--weight", type=float, nargs="+", default=[2.0])
+    parser.add_argument("--save", type=Path, default=None)
+    parser.add_argument("--pool", type=Path, nargs="+", default=None)
+    args = parser.parse_args()
+    pooled: dict[str, list[StreamOutcome]] = defaultdict(list)
+    start = time.perf_counter()
+    if args.pool is not None:
+        kept = 0
+        for path in args.pool:
+            saved = json.loads(path.read_text(encoding="utf-8"))
+            kept += saved["clips"]
+            for name, found in saved["outcomes"].items():
+                pooled[name] += [StreamOutcome.model_validate(o) for o in found]
+    elif not args.store.exists():
+        sys.exit(f"{args.store}: not found; run `handover datasets fetch kwan2020`")
+    else:
+        kept = run(args, pooled)
+    print(f"kwan2020: {kept} false-start clips kept and labelled 0; {time.perf_counter() - start:.0f} s; "
+          f"CPU {torch.backends.cpu.get_cpu_capability()}\n")  # fmt: skip
+    table(pooled)
 
 
 if __name__ == "__main__":

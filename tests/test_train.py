@@ -335,7 +335,7 @@ def test_a_model_fitted_from_python_loads_back_deciding_the_same(tmp_path):
     """docs/training.md's "From Python": a fit from the registry with the default config chooses its window as
     `train` does, so `load_predictor` reads back what it saved."""
     frames = [record for record in synthetic_store(n_videos=8, frames_per_video=40, seed=0).frames if record.ok]
-    predictor = METHODS["logreg"](frames, TrainConfig(), tmp_path, QUIET)
+    predictor = METHODS["hgb"](frames, TrainConfig(), tmp_path, QUIET)
     assert predictor.config.window != "auto" and predictor.config.smoothing != "auto"
     predictor.save(tmp_path / "run")
     loaded = load_predictor(tmp_path / "run")
@@ -345,7 +345,7 @@ def test_a_model_fitted_from_python_loads_back_deciding_the_same(tmp_path):
 
 def test_a_checkpoint_from_before_decisions_still_loads_per_frame(tmp_path):
     frames = [record for record in synthetic_store(n_videos=4, frames_per_video=20, seed=0).frames if record.ok]
-    predictor = METHODS["logreg"](frames, TrainConfig(window=1, smoothing=None), tmp_path, QUIET)
+    predictor = METHODS["hgb"](frames, TrainConfig(window=1, smoothing=None), tmp_path, QUIET)
     predictor.save(tmp_path / "run")
     checkpoint = torch.load(tmp_path / "run" / "model.pt", weights_only=True)
     del checkpoint["config"]["window"], checkpoint["config"]["smoothing"]

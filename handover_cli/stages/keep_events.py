@@ -32,12 +32,12 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 @dataclass
 class _Clip:
     event: OnsetEvent
-    frames: list[tuple[FrameRecord, np.ndarray | None]]
+    frames: list[tuple[FrameRecord, bytes | None]]
 
 
 @dataclass
 class _Video:
-    recent: deque = field(default_factory=deque)  # (record, image) of the last KEEP_BEFORE_S seconds
+    recent: deque = field(default_factory=deque)  # (record, JPEG) of the last KEEP_BEFORE_S seconds
     open: list[_Clip] = field(default_factory=list)
 
 
@@ -64,11 +64,12 @@ class EventKeeper:
         if record.time_s is None:
             return
         now, video = record.time_s, self._videos.setdefault(record.video_name, _Video())
-        video.recent.append((record, image))
+        jpeg = _jpeg(image)  # a few seconds of raw 1080p frames would be hundreds of megabytes
+        video.recent.append((record, jpeg))
         while now - video.recent[0][0].time_s > self.before_s + _EPSILON_S:
             video.recent.popleft()
         for clip in video.open:
-            clip.frames.append((record, image))
+            clip.frames.append((record, jpeg))
         if event is not None and event.event == "handover_start":
             video.open.append(_Clip(event, list(video.recent)))
         for clip in [clip for clip in video.open if now >= (clip.event.time or 0.0) + self.after_s - _EPSILON_S]:
@@ -87,7 +88,7 @@ class EventKeeper:
         stem = f"{_UNSAFE.sub('_', event.video_name)}_{event.frame:06d}"
         path = self.folder / f"{stem}.json"
         ensure_dir(self.folder / stem)
-        frames = [self._frame(record, image, stem) for record, image in clip.frames]
+        frames = [self._frame(record, jpeg, stem) for record, jpeg in clip.frames]
         meta = self.meta.model_copy(
             update={
                 "clip": ClipSource(
@@ -108,12 +109,16 @@ class EventKeeper:
             atomic_write_json(path, FeatureStore(meta=meta, frames=frames))
         self.written.append(path)
 
-    def _frame(self, record: FrameRecord, image: np.ndarray | None, stem: str) -> FrameRecord:
-        file = sha = None
-        if image is not None:
-            ok, data = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
-            if ok:
-                file = f"{stem}/{record.frame:06d}.jpg"
-                atomic_write_bytes(self.folder / file, data.tobytes())
-                sha = sha256_bytes(data.tobytes())
+    def _frame(self, record: FrameRecord, jpeg: bytes | None, stem: str) -> FrameRecord:
+        file = f"{stem}/{record.frame:06d}.jpg" if jpeg is not None else None
+        if file is not None:
+            atomic_write_bytes(self.folder / file, jpeg)
+        sha = sha256_bytes(jpeg) if jpeg is not None else None
         return FrameRecord.model_validate({**record.model_dump(), "file": file, "sha256": sha, "label": None})
+
+
+def _jpeg(image: np.ndarray | None) -> bytes | None:
+    if image is None:
+        return None
+    ok, data = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    return data.tobytes() if ok else None
