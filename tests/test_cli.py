@@ -75,7 +75,7 @@ def test_predict_help_reads_in_panels(cli):
     panels = _panels(cli("predict", "--help").stdout)
     assert list(panels) == ["Arguments", "Options", "Output", "Decision rule", "Perception", "Video inputs", "Live"]
     assert panels["Options"] == ["--model", "--frame-rate", "--help"]
-    assert panels["Output"] == ["--output", "--annotate", "--events", "--features"]
+    assert panels["Output"] == ["--output", "--annotate", "--events", "--features", "--keep-events"]
     assert panels["Decision rule"][0] == "--smoothing" and "--min-duration" in panels["Decision rule"]
     assert {"--detector", "--object-classes", "--profile", "--device", "--precision"} <= set(panels["Perception"])
     assert panels["Video inputs"] == ["--every", "--fps", "--start", "--end"]

@@ -244,16 +244,6 @@ def predict_cmd(
             rich_help_panel=options.OUTPUT,
         ),
     ] = None,
-    keep_events: Annotated[
-        Path | None,
-        typer.Option(
-            "--keep-events",
-            metavar="DIR",
-            help="Around each handover_start, 3 s before to 2 s after, keep the frames, their detections and "
-            "images as a store DIR/<video>_<frame>.json, to label (`handover label`) and train on.",
-            rich_help_panel=options.OUTPUT,
-        ),
-    ] = None,
     events: Annotated[
         bool | None,
         typer.Option(
@@ -268,6 +258,16 @@ def predict_cmd(
             "--features/--no-features", help="Include each frame's feature values.", rich_help_panel=options.OUTPUT
         ),
     ] = True,
+    keep_events: Annotated[
+        Path | None,
+        typer.Option(
+            "--keep-events",
+            metavar="DIR",
+            help="Around each handover_start, 3 s before to 2 s after, keep the frames, their detections and "
+            "images as a store DIR/<video>_<frame>.json, to label (`handover label`) and train on.",
+            rich_help_panel=options.OUTPUT,
+        ),
+    ] = None,
     smoothing: Annotated[
         str | None,
         typer.Option(
