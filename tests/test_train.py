@@ -9,10 +9,11 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 from pydantic import ValidationError
+from rich.console import Console
 
 from handover_cli import __version__
 from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT
-from handover_cli.console import QUIET
+from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.learning.detections import has_object
@@ -461,3 +462,13 @@ def test_the_mlp_weighs_hard_negatives_too(store_path, kept, tmp_path):
         _, records, _ = training_frames([store_path, kept], QUIET, 30.0, weight)
         fits[weight] = fit_mlp(records, config, tmp_path, QUIET).predict_proba(base)
     assert not np.array_equal(fits[1.0], fits[5.0])
+
+
+def test_a_kept_clip_nobody_marked_is_left_out_with_a_notice(store_path, kept, tmp_path, capsys):
+    unmarked = clip_store(tmp_path / "unmarked.json", records_of(kept)[:3], label=None)
+    reporter = Reporter(console=Console(stderr=True, width=10_000, highlight=False))
+    _, records, _ = training_frames([store_path, unmarked], reporter, 30.0, 2.0)
+    assert len(records) == len([r for r in records_of(store_path) if r.label is not None])
+    assert f"{unmarked}: no frame is labelled, left out; mark it with `handover label {unmarked}`" in (
+        capsys.readouterr().err
+    )

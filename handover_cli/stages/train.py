@@ -59,8 +59,10 @@ def usable_frames(
 
 
 def _labelled_frames(
-    store_path: Path, reporter: Reporter, frame_rate: float
+    store_path: Path, reporter: Reporter, frame_rate: float, required: bool = True
 ) -> tuple[FeatureStore, list[FrameRecord], int]:
+    """`usable_frames` without the check of classes; a store with no label is left out with a notice where not
+    `required` (a kept clip nobody has marked yet)."""
     check_frame_rate(frame_rate)
     store = open_store(store_path, notice=reporter.notice)
     frames = store.frames
@@ -73,6 +75,9 @@ def _labelled_frames(
             f"{store_path}: none of its {len(frames)} frames has status ok; fix the frames, re-run `handover extract`"
         )
     usable = [record for record in ok if record.label is not None]
+    if not usable and not required:
+        reporter.notice(f"{store_path}: no frame is labelled, left out; mark it with `handover label {store_path}`")
+        return store, [], len(frames)
     if not usable:
         raise InputError(f"{store_path}: no frame is labelled; label frames with `handover label {store_path}` first")
     filled = fill_times(ok, frame_rate)
@@ -101,15 +106,16 @@ def training_frames(
     store_paths: Sequence[Path], reporter: Reporter, frame_rate: float, hard_negative_weight: float
 ) -> tuple[FeatureStore, list[FrameRecord], int]:
     """The first store and the frames to learn from of all of them: a base store and kept clips (`predict
-    --keep-events`), whose frames labelled 0 weigh `hard_negative_weight`. A frame key in two stores is taken
+    --keep-events`), whose frames labelled 0 weigh `hard_negative_weight`; a store after the first with no label is
+    left out with a notice. A frame key in two stores is taken
     once, from the first, where its records agree (detections, time and label: overlapping clips); otherwise it
     is refused, naming both stores."""
     if len(store_paths) == 1:
         return usable_frames(store_paths[0], reporter, frame_rate)
     first, records, excluded = None, [], 0
     taken: dict[str, tuple[FrameRecord, Path]] = {}
-    for path in store_paths:
-        store, usable, left = _labelled_frames(path, reporter, frame_rate)
+    for index, path in enumerate(store_paths):
+        store, usable, left = _labelled_frames(path, reporter, frame_rate, required=index == 0)
         first, excluded = first or store, excluded + left
         for record in usable:
             if record.key in taken:
