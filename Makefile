@@ -4,7 +4,7 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: install install-yolo test test-slow lint bench demo docs clean
+.PHONY: install install-yolo test test-slow test-yolo lint bench demo docs clean
 
 install: $(VENV)/.installed
 
@@ -28,6 +28,11 @@ test: install
 
 test-slow: install
 	$(PY) -m pytest -q -m slow
+
+# --profile yolo's tests, which `make test` skips while ultralytics is not installed (a weights file read as data
+# among them): with it installed
+test-yolo: install-yolo
+	$(PY) -m pytest -q tests/test_realtime.py
 
 lint: install
 	$(VENV)/bin/ruff check handover_cli tests benchmarks
