@@ -168,7 +168,7 @@ def _detection_model(other: Path):
 def test_a_release_file_that_names_a_class_outside_the_network_runs_nothing(cli, tmp_path, monkeypatch):
     hostile, marker = hostile_realtime_home(tmp_path, _autobackend)
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
-    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "realtime")
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "yolo")
     assert not marker.exists()
     assert (result.exit_code, result.stderr) == (
         1,
@@ -181,7 +181,7 @@ def test_a_release_file_that_names_a_class_outside_the_network_runs_nothing(cli,
 def test_the_networks_own_classes_are_never_called_with_a_files_arguments(cli, tmp_path, monkeypatch):
     hostile, marker = hostile_realtime_home(tmp_path, _detection_model)
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
-    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "realtime")
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "yolo")
     assert not marker.exists()
     assert (result.exit_code, result.stderr) == (
         1,
@@ -602,12 +602,14 @@ MTCNN_EYES_NOSE = [(246.8, 103.7), (205.0, 101.7), (224.7, 129.0)]  # left eye, 
 
 
 @needs_mediapipe
-def test_blazepose_finds_the_astronauts_face_where_mtcnn_does(cli, astronaut_path, tmp_path):
+def test_blazepose_finds_the_astronauts_face_where_mtcnn_does(cli, astronaut_path, tmp_path, capfd):
+    """... and -q means a silent stderr: MediaPipe's C++ logging, which writes to file descriptor 2, included."""
     frames = tmp_path / "frames" / "astronaut"
     frames.mkdir(parents=True)
     shutil.copy(astronaut_path, frames / "astronaut_000000.png")
+    capfd.readouterr()
     result = cli("-q", "extract", tmp_path / "frames", "-o", tmp_path / "rt.json", "--profile", "realtime")
-    assert result.exit_code == 0, result.stderr
+    assert (result.exit_code, result.stderr, capfd.readouterr().err) == (0, "", "")
     record = load_feature_store(tmp_path / "rt.json").frames[0]
     people = record.keypoint_detection
     assert len(people.pred_boxes) == 1 and record.head_pose_estimation.selected == 0

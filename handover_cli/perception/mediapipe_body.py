@@ -15,10 +15,13 @@ it, so shards, Ray blocks and resumed runs agree.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
 import math
-from collections.abc import Sequence
+import os
+import sys
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -75,10 +78,31 @@ def person_from_landmarks(landmarks, world, width: int, height: int) -> Keypoint
     )
 
 
-def import_pose():
-    """MediaPipe's pose solution, or one line saying how to install it (or which protobuf it needs)."""
+@contextlib.contextmanager
+def native_stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 pointed at /dev/null. MediaPipe's C++ logging (TFLite's `INFO: Created TensorFlow Lite
+    XNNPACK delegate`, absl's `W0000 ...` lines) writes there directly, not through Python, and neither
+    GLOG_minloglevel nor TF_CPP_MIN_LOG_LEVEL reaches it; it logs while a graph starts and on its first frames."""
+    sys.stderr.flush()
     try:
-        return importlib.import_module("mediapipe.python.solutions.pose")
+        saved = os.dup(2)
+    except OSError:  # no stderr to silence
+        yield
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
+def import_solution(name: str):
+    """One of MediaPipe's solutions (`pose`, `hands`), or one line saying how to install mediapipe."""
+    try:
+        return importlib.import_module(f"mediapipe.python.solutions.{name}")
     except ImportError as err:
         raise InputError(
             f"--profile realtime needs the mediapipe package, which is not installed ({first_line(err)}); "
@@ -87,13 +111,17 @@ def import_pose():
 
 
 class BlazePoseDetector:
-    """BlazePose on each image: [] or the one person, kept when the shoulders' mean visibility >= `score`."""
+    """BlazePose on each image: [] or the one person, kept when the shoulders' mean visibility >= `score`.
+
+    Its C++ logging is silenced while the graph starts and until the first person is found (the landmark model
+    logs on its first run); later frames run with stderr as it is, so nothing else written meanwhile is lost."""
 
     role = "keypoints"
 
     def __init__(self, score: float = 0.5):
         self.score = float(score)
         self.pose = None
+        self.warmed = False
 
     def models(self) -> list[ModelInfo]:
         return [ModelInfo(role="keypoints", name="blazepose-full", weights=f"mediapipe-{MEDIAPIPE_VERSION}")]
@@ -105,9 +133,12 @@ class BlazePoseDetector:
 
     def load(self, device: torch.device, precision: str) -> None:
         """MediaPipe runs on the CPU in float32 (TFLite with XNNPACK) whatever the device and precision."""
-        solution = import_pose()
+        solution = import_solution("pose")
         try:
-            self.pose = solution.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=False)
+            with native_stderr_silenced():
+                self.pose = solution.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=False)
+                # The graph opens its models in its own threads, logging as it does: a blank frame waits for them.
+                self.pose.process(np.zeros((64, 64, 3), np.uint8))
         except (AttributeError, RuntimeError) as err:
             import google.protobuf  # noqa: PLC0415 - only to name the version in the error
 
@@ -122,7 +153,9 @@ class BlazePoseDetector:
         results = []
         for image in images:
             check_image(image)
-            found = self.pose.process(np.require(image, requirements=("C",)))
+            with native_stderr_silenced() if not self.warmed else contextlib.nullcontext():
+                found = self.pose.process(np.require(image, requirements=("C",)))
+            self.warmed = self.warmed or found.pose_landmarks is not None
             if found.pose_landmarks is None:
                 results.append(KeypointDetection())
                 continue
