@@ -523,7 +523,7 @@ def reaching(right_wrist, left_wrist=(100.0, 120.0), world=True):
 
 
 @pytest.mark.parametrize("world", [True, False])
-def test_the_hand_proxy_is_around_the_hand_that_reaches_further(world):
+def test_the_hand_proxy_is_around_the_hand_held_highest_above_its_elbow(world):
     (objects,) = HandProxy(0.5).from_keypoints([reaching((10.0, 60.0), world=world)])
     assert objects.labels == ["hand"] and objects.scores == [pytest.approx(1 / (1 + math.exp(-5)))]
     assert objects.pred_boxes == [[5.0, 55.0, 25.0, 75.0]]  # a square twice the hand points' extent
@@ -532,12 +532,15 @@ def test_the_hand_proxy_is_around_the_hand_that_reaches_further(world):
     assert HandProxy(0.5).from_keypoints([hidden, KeypointDetection()])[0].pred_boxes == []
 
 
-def test_a_hidden_wrist_does_not_hold_and_a_depth_counts():
-    """In metres the wrist held towards the camera (-z) reaches further than one as far out in the picture."""
-    detection = reaching((60.0, 100.0), left_wrist=(140.0, 100.0))
-    detection.world_keypoints[0][10][2] = -0.5
-    assert holding_side(detection.pred_keypoints[0], detection.world_keypoints[0]) == 1
-    assert holding_side(detection.pred_keypoints[0], None) == 0  # in pixels a tie: the left
+def test_a_hidden_wrist_does_not_hold_and_a_hand_out_further_but_lower_does_not_either():
+    """The left wrist is far out to the side but below its elbow (resting); the right is raised: the right holds."""
+    detection = reaching((100.0, 90.0), left_wrist=(190.0, 110.0))
+    points, world = detection.pred_keypoints[0], detection.world_keypoints[0]
+    assert holding_side(points, world) == holding_side(points, None) == 1
+    points[10][2] = HIDDEN
+    assert holding_side(points, world) == 0
+    points[9][2] = HIDDEN
+    assert holding_side(points, world) is None
 
 
 def test_a_store_of_realtime_from_before_mediapipe_is_yolos():
@@ -650,8 +653,7 @@ def test_the_person_of_the_real_handover_is_found_in_its_frames(corsmal_stores, 
 @needs_mediapipe
 def test_the_right_wrist_moves_out_after_the_annotated_start(corsmal_stores):
     """The fixtures README: in c1 the right wrist, in shoulder widths from the shoulders' midpoint, stays near 0
-    over frames 40-56 and moves out (to about +0.3) by frame 76; the hand proxy is around a wrist (there, the left
-    resting on the table, which lies further out from the shoulders' midpoint than the offering right)."""
+    over frames 40-56 and moves out (to about +0.3) by frame 76."""
     out = {}
     for record in corsmal_stores["c1"].frames:
         points = record.keypoint_detection.pred_keypoints[record.keypoint_detection.selected]
@@ -659,8 +661,17 @@ def test_the_right_wrist_moves_out_after_the_annotated_start(corsmal_stores):
         out[record.frame] = (points[10][0] - (points[5][0] + points[6][0]) / 2) / shoulders
     assert max(abs(out[frame]) for frame in range(40, 57, 2)) < 0.1
     assert out[76] > 0.2 and out[76] - out[56] > 0.2
-    last = corsmal_stores["c1"].frames[-1]
-    box = last.object_detection.pred_boxes[last.object_detection.selected]
-    points = last.keypoint_detection.pred_keypoints[0]
-    wrist = points[9 + holding_side(points, last.keypoint_detection.world_keypoints[0])]
-    assert box[0] <= wrist[0] <= box[2] and box[1] <= wrist[1] <= box[3]
+
+
+@needs_mediapipe
+@pytest.mark.parametrize("view", ["c1", "c2"])
+def test_the_hand_proxy_is_the_offering_right_hand_from_the_annotated_start(corsmal_stores, view):
+    """The annotation (`corsmal/handover_start.csv`) names the right hand, holding the cup out; in c1 the left
+    rests on the table further from the shoulders. From frame 56 on, the proxy's box holds the right wrist."""
+    inside = []
+    for record in corsmal_stores[view].frames[28:]:  # frames 56, 58, ..., 76
+        objects, people = record.object_detection, record.keypoint_detection
+        x, y, _ = people.pred_keypoints[people.selected][10]
+        box = objects.pred_boxes[objects.selected]
+        inside.append(box[0] <= x <= box[2] and box[1] <= y <= box[3])
+    assert inside == [True] * 11

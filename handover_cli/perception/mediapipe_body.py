@@ -168,17 +168,19 @@ class BlazePoseDetector:
 
 
 def holding_side(points: Sequence[Sequence[float]], world: Sequence[Sequence[float]] | None) -> int | None:
-    """0 (the person's left hand) or 1 (right): the one whose wrist is visible and further from the shoulders'
-    midpoint, in metres where the store has world keypoints (depth counts), else in pixels; None when neither."""
-    shoulders, wrists = (5, 6), (9, 10)
-    frame = world if world else [point[:2] for point in points]
-    middle = np.mean([frame[i] for i in shoulders], axis=0)
-    reach = {
-        side: float(np.linalg.norm(np.subtract(frame[wrist], middle)))
-        for side, wrist in enumerate(wrists)
+    """0 (the person's left hand) or 1 (right): of the hands whose wrist is visible, the one held highest above its
+    elbow (the forearm raised most), in metres where the store has world keypoints, else in pixels; None when
+    neither is visible. A hand holding something up raises its forearm; one resting on a table or hanging does
+    not. (How far a wrist reaches from the shoulders, depth towards the camera included, picked the resting hand
+    on the CORSMAL clip: docs/perception.md.)"""
+    elbows, wrists = (7, 8), (9, 10)
+    frame = world if world else points
+    raised = {
+        side: frame[elbow][1] - frame[wrist][1]  # image and world y both point down
+        for side, (elbow, wrist) in enumerate(zip(elbows, wrists, strict=True))
         if points[wrist][2] > HIDDEN
     }
-    return max(reach, key=lambda side: (reach[side], -side)) if reach else None
+    return max(raised, key=lambda side: (raised[side], -side)) if raised else None
 
 
 def hand_box(hand: Sequence[Sequence[float]], shoulder_width: float) -> list[float]:
@@ -191,7 +193,7 @@ def hand_box(hand: Sequence[Sequence[float]], shoulder_width: float) -> list[flo
 
 class HandProxy:
     """The held-object proxy: any object a person holds out is where their hand is, so the object is the region
-    around the hand that reaches further (`holding_side`), from the keypoint module's hand points (it costs
+    around the hand that holds it (`holding_side`), from the keypoint module's hand points (it costs
     nothing beyond the pose). Its score is the wrist's visibility; `--object-classes` does not apply."""
 
     role = "object"

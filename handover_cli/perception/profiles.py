@@ -5,7 +5,7 @@ bring for the options not given on the command line.
   Hopenet.
 - `fast`: the same kinds of model, smaller: the MobileNet detector, both detectors at a shorter side of 320 px.
 - `realtime`: MediaPipe BlazePose (one person, 17 COCO keypoints with world coordinates), head pose read off its
-  face keypoints and the held-object proxy around the hand that reaches further (any object, not COCO's classes);
+  face keypoints and the held-object proxy around the hand that holds it (any object, not COCO's classes);
   Apache-2.0, its models inside the mediapipe wheel. Its scores are BlazePose's, so its thresholds differ.
 - `yolo`: ultralytics YOLO11n + YOLO11n-pose at 512 px (the longer side) and head pose read off the face
   keypoints; needs the optional ultralytics package (AGPL-3.0). Before MediaPipe this was `realtime`: a store or
