@@ -454,6 +454,9 @@ class ExtractConfig(Strict):
         default="accurate", description="which perception models run (perception/profiles.py)"
     )
     detector: Literal["resnet50", "mobilenet"] = "resnet50"
+    objects: Literal["hand", "resnet50", "mobilenet", "yolo11n"] | None = Field(
+        default=None, description="--profile realtime's objects: the hand proxy (default) or a detector"
+    )
     detector_weights: str | None = Field(default=None, description="fine-tuned detector checkpoint")
     object_classes: list[str] = Field(default=["apple"], min_length=1, description="COCO names, or 'any'")
     object_score: float = Field(default=0.85, ge=0, le=1)

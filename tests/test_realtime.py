@@ -19,6 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from helpers import Cli
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rich.console import Console
@@ -37,6 +38,7 @@ from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_stor
 from handover_cli.stages.extract import ExtractConfig
 from handover_cli.stages.predict import perception_config
 from handover_cli.stages.predict_session import PredictConfig
+from handover_cli.vocab import COCO_CATEGORIES
 
 needs_yolo = pytest.mark.skipif(not yolo_available(), reason="the optional ultralytics package is not installed")
 CPU = torch.device("cpu")
@@ -591,13 +593,65 @@ def test_without_mediapipe_realtime_says_how_to_install_it(cli, tmp_path, monkey
         ),
         (
             ("--detector", "mobilenet"),
-            "error: --detector mobilenet: not with --profile realtime (it runs the hand proxy)\n",
+            "error: --detector mobilenet: not with --profile realtime (it runs the hand proxy, or the detector "
+            "--objects names)\n",
+        ),
+        (
+            ("--objects", "yolo11n", "--min-size", "320"),
+            "error: --min-size: not with --profile realtime (BlazePose scales each frame itself; leave --min-size "
+            "out)\n",
+        ),
+        (
+            ("--objects", "ssd"),
+            "error: --objects 'ssd': must be 'hand', 'resnet50', 'mobilenet' or 'yolo11n'\n",
         ),
     ],
 )
 def test_options_realtime_does_not_take_are_one_line(cli, tmp_path, option, line):
     result = cli("extract", tmp_path, "-o", tmp_path / "rt.json", "--profile", "realtime", *option)
     assert (result.exit_code, result.stderr) == (1, line)
+
+
+def test_objects_is_realtimes_option():
+    result = Cli()("extract", ".", "-o", "x.json", "--objects", "mobilenet")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --objects mobilenet: only with --profile realtime (--profile accurate runs its own detector; choose "
+        "it with --detector or --profile)\n",
+    )
+
+
+@needs_mediapipe
+def test_realtime_takes_its_objects_from_a_torchvision_detector(cli, tmp_path, standin_torch_home):
+    """BlazePose's body with MobileNet Faster R-CNN's objects (stand-in weights), at the detector's own sizes."""
+    out = tmp_path / "rt.json"
+    options = ("--profile", "realtime", "--objects", "mobilenet", "--max-size", "512", "--object-score", "0")
+    options += ("--object-classes", "any")
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", out, *options)
+    assert result.exit_code == 0, result.stderr
+    store = load_feature_store(out)
+    assert (store.meta.config["objects"], store.meta.config["max_size"]) == ("mobilenet", 512)
+    assert [(m.role, m.name) for m in store.meta.models] == [
+        ("object", "fasterrcnn_mobilenet_v3_large_fpn"),
+        ("keypoints", "blazepose-full"),
+        ("headpose", "keypoint-geometry"),
+    ]
+    objects = store.frames[0].object_detection
+    assert objects.labels and set(objects.labels) <= set(COCO_CATEGORIES) - {"person"}
+    assert recorded_profile(store.meta.config, [m.name for m in store.meta.models]) == "realtime"
+
+
+@needs_mediapipe
+@needs_yolo
+def test_realtime_takes_its_objects_from_yolo(cli, tmp_path, yolo_home):
+    out = tmp_path / "rt.json"
+    options = ("--profile", "realtime", "--objects", "yolo11n")
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", out, *options)
+    assert result.exit_code == 0, result.stderr
+    store = load_feature_store(out)
+    assert [m.name for m in store.meta.models] == ["yolo11n", "blazepose-full", "keypoint-geometry"]
+    assert store.frames[0].object_detection.labels == ["apple", "apple"]  # the stand-in's calibration on scene()
+    assert recorded_profile(store.meta.config, [m.name for m in store.meta.models]) == "realtime"
 
 
 # Real BlazePose (its models are inside the mediapipe wheel): what a person can check on real people.
@@ -630,7 +684,6 @@ def corsmal_stores(corsmal_dir, tmp_path_factory):
     """Both views through `extract --profile realtime`, every second frame."""
     if importlib.util.find_spec("mediapipe") is None:
         pytest.skip("mediapipe is not installed (`make install` installs it)")
-    from helpers import Cli
 
     out = tmp_path_factory.mktemp("corsmal")
     stores = {}

@@ -84,6 +84,15 @@ def perception(
         str,
         typer.Option("--detector", metavar="resnet50|mobilenet", help="Object detector.", rich_help_panel=PERCEPTION),
     ] = default_of(ExtractConfig, "detector"),
+    objects: Annotated[
+        str | None,
+        typer.Option(
+            "--objects",
+            metavar="hand|resnet50|mobilenet|yolo11n",
+            help="--profile realtime's objects: the hand proxy (default) or that detector.",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = default_of(ExtractConfig, "objects"),
     detector_weights: Annotated[
         Path | None,
         typer.Option(

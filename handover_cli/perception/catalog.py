@@ -29,6 +29,7 @@ def build_modules(
     *,
     profile: str = "accurate",
     detector: str = "resnet50",
+    objects: str | None = None,
     detector_weights: Path | None = None,
     object_classes: Sequence[str] = ("apple",),
     object_score: float = 0.85,
@@ -39,21 +40,19 @@ def build_modules(
     max_size: int | None = None,
 ) -> dict[str, PerceptionModule]:
     """The profile's three modules, not loaded yet: the paper's (`None` sizes keep torchvision's defaults,
-    800 / 1333), realtime's BlazePose with the hand proxy, or yolo's pair at `max_size` (default 512); both of
-    these read head pose off the face keypoints."""
-    if profile == "realtime":
-        return {
-            "object": HandProxy(object_score),
-            "keypoints": BlazePoseDetector(person_score),
-            "headpose": KeypointHeadPose(face_prob),
-        }
-    if profile == "yolo":
+    800 / 1333), realtime's BlazePose with the hand proxy (or the detector `objects` names), or yolo's pair at
+    `max_size` (default 512); both of these read head pose off the face keypoints."""
+    if profile in ("realtime", "yolo"):
         imgsz = max_size or YOLO_SIZE
-        return {
-            "object": YoloObjectDetector(resolve_classes(object_classes, COCO_CATEGORIES), object_score, imgsz),
-            "keypoints": YoloPoseDetector(person_score, imgsz),
-            "headpose": KeypointHeadPose(face_prob),
-        }
+        keypoints = BlazePoseDetector(person_score) if profile == "realtime" else YoloPoseDetector(person_score, imgsz)
+        objects = objects or ("hand" if profile == "realtime" else "yolo11n")
+        if objects == "hand":
+            source = HandProxy(object_score)
+        elif objects == "yolo11n":
+            source = YoloObjectDetector(resolve_classes(object_classes, COCO_CATEGORIES), object_score, imgsz)
+        else:
+            source = ObjectDetector(objects, detector_weights, object_classes, object_score, min_size, max_size)
+        return {"object": source, "keypoints": keypoints, "headpose": KeypointHeadPose(face_prob)}
     return {
         "object": ObjectDetector(detector, detector_weights, object_classes, object_score, min_size, max_size),
         "keypoints": KeypointDetector(person_score, min_size, max_size),

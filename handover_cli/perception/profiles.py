@@ -48,9 +48,17 @@ NOT_TAKEN: dict[str, dict[str, str]] = {
         "min_size": "--profile yolo letterboxes each frame to --max-size (its longer side); leave --min-size out",
     },
 }
-DETECTOR_OF = {"realtime": "the hand proxy", "yolo": "yolo11n"}
-# The models a store made by `realtime` before MediaPipe records (then YOLO's): such a store is `yolo`'s.
+DETECTOR_OF = {"realtime": "the hand proxy, or the detector --objects names", "yolo": "yolo11n"}
+# What realtime takes beside its pose with `--objects DETECTOR`: that detector's options.
+TAKEN_WITH_OBJECTS = {
+    "resnet50": {"detector_weights", "min_size", "max_size"},
+    "mobilenet": {"detector_weights", "min_size", "max_size"},
+    "yolo11n": {"max_size"},
+}
+# The models a store made by `realtime` before MediaPipe records (then YOLO's): such a store is `yolo`'s; one of
+# realtime with MediaPipe records BlazePose (and with `--objects yolo11n`, yolo11n beside it).
 YOLO_MODELS = ("yolo11n", "yolo11n-pose")
+BLAZEPOSE = "blazepose-full"
 
 
 def check_profile(profile: str) -> str:
@@ -74,4 +82,5 @@ def recorded_profile(config: Mapping[str, Any], models: Sequence[str] = ()) -> s
     records (a run's `perception_models`): stores from before profiles are accurate, and `realtime` with YOLO's
     models (from before MediaPipe) is yolo."""
     profile = str(config.get("profile") or DEFAULT_PROFILE)
-    return "yolo" if profile == "realtime" and set(models) & set(YOLO_MODELS) else profile
+    old_realtime = set(models) & set(YOLO_MODELS) and BLAZEPOSE not in models
+    return "yolo" if profile == "realtime" and old_realtime else profile

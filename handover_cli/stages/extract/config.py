@@ -17,7 +17,7 @@ from handover_cli.config import ExtractConfig, option_error
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
-from handover_cli.perception.profiles import DETECTOR_OF, NOT_TAKEN
+from handover_cli.perception.profiles import DETECTOR_OF, NOT_TAKEN, TAKEN_WITH_OBJECTS
 from handover_cli.stages.extract.shards import parse_shard
 
 
@@ -34,6 +34,11 @@ def extract_config(**options: Any) -> ExtractConfig:
         parse_shard(config.shard)
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
         raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
+    if config.objects is not None and config.profile != "realtime":
+        raise InputError(
+            f"--objects {config.objects}: only with --profile realtime (--profile {config.profile} runs its own "
+            "detector; choose it with --detector or --profile)"
+        )
     if config.profile in NOT_TAKEN:
         _check_taken(config)
     return config
@@ -46,8 +51,9 @@ def slice_options(config: ExtractConfig) -> SliceOptions:
 
 def _check_taken(config: ExtractConfig) -> None:
     """One line for an option the profile's models do not take."""
+    taken = TAKEN_WITH_OBJECTS.get(config.objects or "hand", set())
     for name, why in NOT_TAKEN[config.profile].items():
-        if getattr(config, name) is not None:
+        if getattr(config, name) is not None and name not in taken:
             raise InputError(f"--{name.replace('_', '-')}: not with --profile {config.profile} ({why})")
     if config.detector != "resnet50":
         raise InputError(
