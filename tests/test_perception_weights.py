@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -307,7 +309,10 @@ def test_plain_state_dict_checkpoint_is_coco(standin_weights, tmp_path):
 # --- `handover models list` / `fetch` ----------------------------------------------------------------------
 
 
-def test_models_list_tsv_when_everything_is_missing(cli):
+def test_models_list_tsv_when_everything_is_missing(cli, monkeypatch):
+    from handover_cli.perception import mediapipe_body
+
+    monkeypatch.setattr(mediapipe_body.importlib.util, "find_spec", lambda name: None)  # mediapipe not installed
     result = cli("models", "list")
     assert result.exit_code == 0
     folder = empty_checkpoints()
@@ -324,14 +329,26 @@ def test_models_list_tsv_when_everything_is_missing(cli):
         f"yolo11n-pose\tkeypoints\tyolo11n-pose.pt\t\tmissing\t{folder}/yolo11n-pose.pt",
         f"alexnet\tbaseline\talexnet-owt-7be5be79.pth\t233.087\tmissing\t{folder}/alexnet-owt-7be5be79.pth",
         f"resnet50\tbaseline\tresnet50-0676ba61.pth\t97.781\tmissing\t{folder}/resnet50-0676ba61.pth",
+        "blazepose-full\tkeypoints\tpose_landmark_full.tflite\t\tmissing\tpip install --no-deps mediapipe==0.10.21 "
+        "'handover-cli[mediapipe]'",
     ]
     assert "missing" in result.stderr  # the table for humans
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mediapipe") is None, reason="mediapipe is not installed")
+def test_models_list_shows_blazepose_inside_the_mediapipe_wheel(cli):
+    rows = json.loads(cli("-q", "models", "list", "--json").stdout)
+    (row,) = [row for row in rows if row["name"] == "blazepose-full"]
+    wheel = Path(importlib.util.find_spec("mediapipe").submodule_search_locations[0])
+    path = wheel / "modules" / "pose_landmark" / "pose_landmark_full.tflite"
+    assert (row["present"], row["path"]) == (True, str(path))
+    assert row["size_mib"] == pytest.approx(6.142, abs=0.001)  # 6440512 bytes in mediapipe 0.10.21
 
 
 def test_models_list_json_with_standins_present(cli, standin_torch_home):
     result = cli("-q", "models", "list", "--json")
     assert result.exit_code == 0 and result.stderr == ""
-    rows = json.loads(result.stdout)
+    rows = json.loads(result.stdout)[:-1]  # the last, BlazePose, is inside the mediapipe wheel (the test above)
     assert [(row["name"], row["present"], row["path"]) for row in rows] == [
         *[(name, True, str(standin_torch_home.files[name])) for name in FILES],
         *[

@@ -18,7 +18,7 @@ from handover_cli.perception.base import PerceptionModule
 from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet, load_hopenet_state
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose
 from handover_cli.perception.keypoints import KeypointDetector
-from handover_cli.perception.mediapipe_body import BlazePoseDetector, HandProxy
+from handover_cli.perception.mediapipe_body import BlazePoseDetector, HandProxy, blazepose_status
 from handover_cli.perception.objects import ObjectDetector, resolve_classes
 from handover_cli.perception.profiles import YOLO_SIZE, check_profile
 from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, load_yolo
@@ -65,7 +65,7 @@ TSV_COLUMNS = ("name", "role", "file", "size_mib", "status", "path")
 
 def list_models(as_json: bool = False, hopenet_path: Path | None = None, reporter: Reporter = QUIET) -> str:
     """What `handover models list` prints on stdout: TSV with a header (or JSON); a table for humans on stderr."""
-    rows = weights.status(hopenet_path)
+    rows = [*weights.status(hopenet_path), blazepose_status()]
     table = Table(title="weights")
     table.add_column("model", no_wrap=True)
     table.add_column("status", no_wrap=True)

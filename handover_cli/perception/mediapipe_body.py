@@ -22,16 +22,19 @@ import math
 import os
 import sys
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from handover_cli.errors import InputError, first_line
 from handover_cli.perception.base import NotLoadedError, check_image
+from handover_cli.perception.weights import WeightStatus
 from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
 
 MEDIAPIPE_VERSION = "0.10.21"
 INSTALL = f"pip install --no-deps mediapipe=={MEDIAPIPE_VERSION} 'handover-cli[mediapipe]'"
+POSE_FILE = Path("modules") / "pose_landmark" / "pose_landmark_full.tflite"  # inside the mediapipe package
 # BlazePose's landmark index of each COCO keypoint, in COCO's order.
 COCO_FROM_BLAZEPOSE = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
 # Per hand, left then right: wrist, pinky, index, thumb (BlazePose's 15/16, 17/18, 19/20, 21/22).
@@ -108,6 +111,23 @@ def import_solution(name: str):
             f"--profile realtime needs the mediapipe package, which is not installed ({first_line(err)}); "
             f"run `{INSTALL}` (see docs/perception.md)"
         ) from err
+
+
+def blazepose_status() -> WeightStatus:
+    """`models list`'s BlazePose row: its model file inside the mediapipe wheel, or how to install that."""
+    spec = importlib.util.find_spec("mediapipe")
+    folders = (spec.submodule_search_locations or []) if spec is not None else []
+    path = Path(folders[0]) / POSE_FILE if folders else None
+    present = path is not None and path.is_file()
+    return WeightStatus(
+        name="blazepose-full",
+        role="keypoints",
+        summary="MediaPipe BlazePose full, inside the mediapipe wheel (--profile realtime)",
+        file=POSE_FILE.name,
+        path=str(path) if present else INSTALL,
+        present=present,
+        size_mib=round(path.stat().st_size / 2**20, 3) if present else None,
+    )
 
 
 class BlazePoseDetector:
