@@ -457,6 +457,7 @@ class ExtractConfig(Strict):
     objects: Literal["hand", "resnet50", "mobilenet", "yolo11n"] | None = Field(
         default=None, description="--profile realtime's objects: the hand proxy (default) or a detector"
     )
+    hands: bool = Field(default=False, description="--profile realtime: MediaPipe Hands' 21 landmarks per hand too")
     detector_weights: str | None = Field(default=None, description="fine-tuned detector checkpoint")
     object_classes: list[str] = Field(default=["apple"], min_length=1, description="COCO names, or 'any'")
     object_score: float = Field(default=0.85, ge=0, le=1)

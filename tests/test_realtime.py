@@ -33,6 +33,7 @@ from handover_cli.errors import InputError
 from handover_cli.perception import build_modules, weights
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose, head_angles
 from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_side, person_from_landmarks
+from handover_cli.perception.mediapipe_hands import hands_from_result
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_store
 from handover_cli.stages.extract import ExtractConfig
@@ -440,12 +441,13 @@ def test_models_fetch_picks_a_profiles_models(monkeypatch, tmp_path):
 
 
 def test_an_interrupted_run_from_before_profiles_resumes_as_accurate(tmp_path):
+    """... and one from before --objects and --hands as without them."""
     from handover_cli.console import QUIET
     from handover_cli.io.store import Sidecar
     from handover_cli.stages.extract.resume import SIDECAR_KIND, SIDECAR_VERSION, open_sidecar, sidecar_path
 
-    settings = {"object_score": 0.85, "profile": "accurate"}
-    old = {key: value for key, value in settings.items() if key != "profile"}
+    settings = ExtractConfig().model_dump(mode="json", exclude={"batch_size", "workers"})
+    old = {key: value for key, value in settings.items() if key not in ("profile", "objects", "hands")}
     record = {"video_name": "clip", "frame": 0, "width": 4, "height": 4, "sha256": "ab"}
     Sidecar(sidecar_path(tmp_path / "feats.json")).append(
         [{"kind": SIDECAR_KIND, "version": SIDECAR_VERSION, "settings": old}, {"record": record}]
@@ -568,7 +570,7 @@ def test_old_stores_still_read_and_new_ones_carry_their_version(tmp_path):
     old["schema_version"] = 1
     (tmp_path / "old.json").write_text(json.dumps(old))
     assert load_feature_store(tmp_path / "old.json").frames[0].keypoint_detection.world_keypoints == []
-    assert json.loads(store.model_dump_json())["schema_version"] == 2
+    assert json.loads(store.model_dump_json())["schema_version"] == 3
 
 
 def test_without_mediapipe_realtime_says_how_to_install_it(cli, tmp_path, monkeypatch):
@@ -728,3 +730,45 @@ def test_the_hand_proxy_is_the_offering_right_hand_from_the_annotated_start(cors
         box = objects.pred_boxes[objects.selected]
         inside.append(box[0] <= x <= box[2] and box[1] <= y <= box[3])
     assert inside == [True] * 11
+
+
+def test_mediapipes_mirrored_handedness_is_the_subjects_side_in_pixels():
+    marks = SimpleNamespace(landmark=[SimpleNamespace(x=0.5, y=0.25, z=-0.1)] * 21)
+    label = SimpleNamespace(classification=[SimpleNamespace(label="Left", score=0.9)])
+    found = SimpleNamespace(multi_hand_landmarks=[marks], multi_handedness=[label])
+    (hand,) = hands_from_result(found, 200, 100)
+    assert (hand.side, hand.score, hand.landmarks[0]) == ("right", 0.9, [100.0, 25.0, -20.0])
+    assert hands_from_result(SimpleNamespace(multi_hand_landmarks=None, multi_handedness=None), 200, 100) == []
+
+
+def test_hands_are_realtimes_option():
+    result = Cli()("extract", ".", "-o", "x.json", "--hands", "--profile", "fast")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --hands: only with --profile realtime (MediaPipe Hands; this is --profile fast)\n",
+    )
+
+
+@needs_mediapipe
+def test_the_hands_21_landmarks_find_the_offering_right_hand(corsmal_dir, tmp_path, capfd):
+    """CORSMAL c1 from the annotated start: one hand, the subject's right, its wrist landmark where BlazePose's
+    right wrist is (within 30 px of a 1280x720 frame; about 17 px apart at most there)."""
+    video, out = corsmal_dir / "s0_fi0_fu0_b0_l0_c1.mp4", tmp_path / "hands.json"
+    capfd.readouterr()
+    result = Cli()(
+        "-q", "extract", video, "-o", out, "--profile", "realtime", "--hands", "--every", "4", "--start", "1.85"
+    )
+    assert (result.exit_code, result.stderr, capfd.readouterr().err) == (0, "", "")
+    store = load_feature_store(out)
+    assert [m.name for m in store.meta.models] == [
+        "hand-proxy",
+        "blazepose-full",
+        "hand-landmark-lite",
+        "keypoint-geometry",
+    ]
+    assert [record.frame for record in store.frames] == list(range(56, 77, 4))
+    for record in store.frames:
+        people = record.keypoint_detection
+        (hand,) = people.hands
+        assert hand.side == "right" and hand.score > 0.9 and len(hand.landmarks) == 21
+        assert math.dist(hand.landmarks[0][:2], people.pred_keypoints[people.selected][10][:2]) < 30

@@ -147,7 +147,7 @@ def test_round_trip_through_an_atomic_file(tmp_path, kind):
     loaded = load_artifact(path, type(artifact))
     assert loaded == artifact
     data = json.loads(path.read_text())
-    assert (data["schema_version"], data["kind"]) == (2 if kind == "feature_store" else 1, kind)
+    assert (data["schema_version"], data["kind"]) == (3 if kind == "feature_store" else 1, kind)
     assert data["meta"]["toolkit_version"] == __version__
     assert data["meta"]["inputs"] == [{"path": "clip.mp4", "sha256": "ab" * 32}]
 
@@ -249,7 +249,7 @@ def test_feature_store_errors_name_the_file_and_the_field(tmp_path, change, mess
     assert str(caught.value) == f"{path}: {message}"
 
 
-@pytest.mark.parametrize("version", [3, 0, None])
+@pytest.mark.parametrize("version", [4, 0, None])
 def test_another_schema_version_is_refused(tmp_path, version):
     data = json.loads(examples()["feature_store"].model_dump_json())
     data["schema_version"] = version
@@ -258,7 +258,7 @@ def test_another_schema_version_is_refused(tmp_path, version):
     with pytest.raises(SchemaError) as caught:
         load_feature_store(path)
     assert str(caught.value) == (
-        f"{path}: schema_version {version!r} is not supported by handover {__version__} (expects 1 or 2); "
+        f"{path}: schema_version {version!r} is not supported by handover {__version__} (expects 1, 2 or 3); "
         "re-create the file with this version"
     )
 

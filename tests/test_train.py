@@ -192,7 +192,7 @@ def other_version(tmp_path):
         (
             other_version,
             [],
-            "error: {store}: schema_version 99 is not supported by handover 0.1.0 (expects 1 or 2); "
+            "error: {store}: schema_version 99 is not supported by handover 0.1.0 (expects 1, 2 or 3); "
             "re-create the file with this version",
         ),
         (

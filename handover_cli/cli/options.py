@@ -93,6 +93,14 @@ def perception(
             rich_help_panel=PERCEPTION,
         ),
     ] = default_of(ExtractConfig, "objects"),
+    hands: Annotated[
+        bool,
+        typer.Option(
+            "--hands",
+            help="--profile realtime: each hand's 21 landmarks too (MediaPipe Hands; 40-53 ms a frame more).",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = default_of(ExtractConfig, "hands"),
     detector_weights: Annotated[
         Path | None,
         typer.Option(

@@ -2,9 +2,10 @@
 what extraction sees, and the tensor helpers the modules share); `objects.py`, `keypoints.py` and `headpose.py`
 are Faster R-CNN, Keypoint R-CNN and MTCNN + Hopenet; `accel.py` prepares their models for inference (precision
 fixes, and the speed-ups `HANDOVER_NO_ACCEL=1` switches off); `profiles.py` holds the `--profile`s and the
-models each runs, `mediapipe_body.py` realtime's BlazePose and hand proxy, `yolo.py` yolo's YOLO11n modules and
-`keypoint_headpose.py` their head pose from face keypoints; `weights.py` is the weight registry and `catalog.py`
-builds, lists and fetches the models. The names below are importable from here."""
+models each runs, `mediapipe_body.py` realtime's BlazePose and hand proxy, `mediapipe_hands.py` its opt-in hands,
+`yolo.py` yolo's YOLO11n modules and `keypoint_headpose.py` their head pose from face keypoints; `weights.py` is
+the weight registry and `catalog.py` builds, lists and fetches the models. The names below are importable from
+here."""
 
 import importlib
 

@@ -30,6 +30,7 @@ def build_modules(
     profile: str = "accurate",
     detector: str = "resnet50",
     objects: str | None = None,
+    hands: bool = False,
     detector_weights: Path | None = None,
     object_classes: Sequence[str] = ("apple",),
     object_score: float = 0.85,
@@ -40,11 +41,13 @@ def build_modules(
     max_size: int | None = None,
 ) -> dict[str, PerceptionModule]:
     """The profile's three modules, not loaded yet: the paper's (`None` sizes keep torchvision's defaults,
-    800 / 1333), realtime's BlazePose with the hand proxy (or the detector `objects` names), or yolo's pair at
-    `max_size` (default 512); both of these read head pose off the face keypoints."""
+    800 / 1333), realtime's BlazePose (with MediaPipe Hands if `hands`) and the hand proxy (or the detector
+    `objects` names), or yolo's pair at `max_size` (default 512); both of these read head pose off the face
+    keypoints."""
     if profile in ("realtime", "yolo"):
         imgsz = max_size or YOLO_SIZE
-        keypoints = BlazePoseDetector(person_score) if profile == "realtime" else YoloPoseDetector(person_score, imgsz)
+        realtime = profile == "realtime"
+        keypoints = BlazePoseDetector(person_score, hands) if realtime else YoloPoseDetector(person_score, imgsz)
         objects = objects or ("hand" if profile == "realtime" else "yolo11n")
         if objects == "hand":
             source = HandProxy(object_score)

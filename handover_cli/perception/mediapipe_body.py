@@ -29,8 +29,9 @@ import torch
 
 from handover_cli.errors import InputError, first_line
 from handover_cli.perception.base import NotLoadedError, check_image
+from handover_cli.perception.mediapipe_hands import HandLandmarks
 from handover_cli.perception.weights import WeightStatus
-from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
+from handover_cli.schemas import Hand, KeypointDetection, ModelInfo, ObjectDetection
 
 MEDIAPIPE_VERSION = "0.10.21"
 INSTALL = f"pip install --no-deps mediapipe=={MEDIAPIPE_VERSION} 'handover-cli[mediapipe]'"
@@ -138,13 +139,15 @@ class BlazePoseDetector:
 
     role = "keypoints"
 
-    def __init__(self, score: float = 0.5):
+    def __init__(self, score: float = 0.5, hands: bool = False):
         self.score = float(score)
         self.pose = None
+        self.hand_model = HandLandmarks() if hands else None
         self.warmed = False
 
     def models(self) -> list[ModelInfo]:
-        return [ModelInfo(role="keypoints", name="blazepose-full", weights=f"mediapipe-{MEDIAPIPE_VERSION}")]
+        pose = ModelInfo(role="keypoints", name="blazepose-full", weights=f"mediapipe-{MEDIAPIPE_VERSION}")
+        return [pose] + ([HandLandmarks.model] if self.hand_model is not None else [])
 
     def missing_weights(self) -> list[str]:
         if importlib.util.find_spec("mediapipe") is not None:
@@ -159,6 +162,8 @@ class BlazePoseDetector:
                 self.pose = solution.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=False)
                 # The graph opens its models in its own threads, logging as it does: a blank frame waits for them.
                 self.pose.process(np.zeros((64, 64, 3), np.uint8))
+            if self.hand_model is not None:
+                self.hand_model.load(import_solution("hands"), native_stderr_silenced)
         except (AttributeError, RuntimeError) as err:
             import google.protobuf  # noqa: PLC0415 - only to name the version in the error
 
@@ -173,18 +178,26 @@ class BlazePoseDetector:
         results = []
         for image in images:
             check_image(image)
+            image = np.require(image, requirements=("C",))
             with native_stderr_silenced() if not self.warmed else contextlib.nullcontext():
-                found = self.pose.process(np.require(image, requirements=("C",)))
-            self.warmed = self.warmed or found.pose_landmarks is not None
-            if found.pose_landmarks is None:
-                results.append(KeypointDetection())
-                continue
-            height, width = image.shape[:2]
-            person = person_from_landmarks(
-                found.pose_landmarks.landmark, found.pose_world_landmarks.landmark, width, height
-            )
-            results.append(person if person.scores[0] >= self.score else KeypointDetection())
+                found = self.pose.process(image)
+                hands = self.hand_model(image) if self.hand_model is not None else []
+            self.warmed = self.warmed or (found.pose_landmarks is not None and (self.hand_model is None or bool(hands)))
+            results.append(self._person(found, image.shape, hands))
         return results
+
+    def _person(self, found, shape: tuple[int, ...], hands: list[Hand]) -> KeypointDetection:
+        if found.pose_landmarks is None:
+            return KeypointDetection(hands=hands)
+        height, width = shape[:2]
+        person = person_from_landmarks(
+            found.pose_landmarks.landmark, found.pose_world_landmarks.landmark, width, height
+        )
+        return (
+            person.model_copy(update={"hands": hands})
+            if person.scores[0] >= self.score
+            else KeypointDetection(hands=hands)
+        )
 
 
 def holding_side(points: Sequence[Sequence[float]], world: Sequence[Sequence[float]] | None) -> int | None:

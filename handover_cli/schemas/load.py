@@ -110,9 +110,11 @@ def _validate_store(path: Path, data: dict) -> FeatureStore:
 def check_schema_version(path: Path, data: dict, accepted: tuple[int, ...] = (SCHEMA_VERSION,)) -> None:
     version = data.get("schema_version")
     if version not in accepted:
+        *others, last = map(str, accepted)
+        expected = f"{', '.join(others)} or {last}" if others else last
         raise SchemaError(
             f"{path}: schema_version {version!r} is not supported by handover {__version__} "
-            f"(expects {' or '.join(map(str, accepted))}); re-create the file with this version"
+            f"(expects {expected}); re-create the file with this version"
         )
 
 

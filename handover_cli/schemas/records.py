@@ -22,10 +22,10 @@ from handover_cli.io.store import sha256_file
 from handover_cli.vocab import COCO_CATEGORIES, COCO_KEYPOINT_NAMES
 
 SCHEMA_VERSION = 1
-# A feature store's: 2 adds the optional `world_keypoints` and `hand_points` (MediaPipe's); a store of version 1
-# still reads, as a store without them.
-STORE_SCHEMA_VERSION = 2
-STORE_SCHEMA_VERSIONS = (1, STORE_SCHEMA_VERSION)
+# A feature store's: 2 adds the optional `world_keypoints` and `hand_points` (MediaPipe's), 3 the optional `hands`
+# (MediaPipe Hands'); a store of an older version still reads, as a store without them.
+STORE_SCHEMA_VERSION = 3
+STORE_SCHEMA_VERSIONS = (1, 2, STORE_SCHEMA_VERSION)
 
 Box = Annotated[list[float], Field(min_length=4, max_length=4, description="[x1, y1, x2, y2] in pixels")]
 Keypoint = Annotated[list[float], Field(min_length=3, max_length=3, description="[x, y, score]")]
@@ -117,6 +117,14 @@ def _empty(value: list) -> bool:
     return not value
 
 
+class Hand(Strict):
+    side: Literal["left", "right"] = Field(description="the subject's hand")
+    score: float = Field(ge=0, le=1, description="the handedness' confidence")
+    landmarks: list[Annotated[list[float], Field(min_length=3, max_length=3)]] = Field(
+        min_length=21, max_length=21, description="MediaPipe Hands' 21 landmarks as [x, y, z] in pixels"
+    )
+
+
 class KeypointDetection(Strict):
     pred_boxes: list[Box] = []
     scores: list[float] = []
@@ -132,6 +140,9 @@ class KeypointDetection(Strict):
         default=[],
         description="per person, wrist, pinky, index and thumb of the left then the right hand as [x, y, score]",
         exclude_if=_empty,
+    )
+    hands: list[Hand] = Field(
+        default=[], description="the image's hands (extract --hands), whoever's they are; [] if none", exclude_if=_empty
     )
     selected: int | None = Field(default=None, description="index of the selected person (largest box)")
 

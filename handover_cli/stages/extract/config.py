@@ -34,6 +34,8 @@ def extract_config(**options: Any) -> ExtractConfig:
         parse_shard(config.shard)
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
         raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
+    if config.hands and config.profile != "realtime":
+        raise InputError(f"--hands: only with --profile realtime (MediaPipe Hands; this is --profile {config.profile})")
     if config.objects is not None and config.profile != "realtime":
         raise InputError(
             f"--objects {config.objects}: only with --profile realtime (--profile {config.profile} runs its own "

@@ -65,6 +65,7 @@ def default_modules(config: ExtractConfig) -> dict:
         profile=config.profile,
         detector=config.detector,
         objects=config.objects,
+        hands=config.hands,
         detector_weights=Path(config.detector_weights) if config.detector_weights else None,
         object_classes=tuple(config.object_classes),
         object_score=config.object_score,

@@ -15,7 +15,6 @@ from pydantic import ValidationError
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import Sidecar
-from handover_cli.perception.profiles import DEFAULT_PROFILE
 from handover_cli.schemas import FrameRecord
 from handover_cli.stages.extract.config import ExtractConfig, Setup
 
@@ -23,6 +22,7 @@ SIDECAR_KIND = "extract_sidecar"
 SIDECAR_VERSION = 1
 # Settings that change speed, not results: a run may be resumed with other values.
 RESUME_IGNORES = frozenset({"batch_size", "workers"})
+_DEFAULTS = ExtractConfig().model_dump(mode="json", exclude=set(RESUME_IGNORES))
 
 
 def sidecar_path(output: Path) -> Path:
@@ -53,8 +53,8 @@ def open_sidecar(
     header = rows[0]
     if header.get("version") != SIDECAR_VERSION:
         raise foreign
-    # a sidecar from before profiles was written by the accurate profile's models
-    recorded = {"profile": DEFAULT_PROFILE, **(header.get("settings") or {})}
+    # a sidecar from before an option (--profile, --objects, --hands) was written with its default
+    recorded = {**_DEFAULTS, **(header.get("settings") or {})}
     if recorded != settings:
         changed = _changes(recorded, settings)
         raise InputError(
