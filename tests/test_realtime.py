@@ -19,6 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from helpers import Cli
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rich.console import Console
@@ -32,11 +33,13 @@ from handover_cli.errors import InputError
 from handover_cli.perception import build_modules, weights
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose, head_angles
 from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_side, person_from_landmarks
+from handover_cli.perception.mediapipe_hands import hands_from_result
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_store
 from handover_cli.stages.extract import ExtractConfig
 from handover_cli.stages.predict import perception_config
 from handover_cli.stages.predict_session import PredictConfig
+from handover_cli.vocab import COCO_CATEGORIES
 
 needs_yolo = pytest.mark.skipif(not yolo_available(), reason="the optional ultralytics package is not installed")
 CPU = torch.device("cpu")
@@ -168,7 +171,7 @@ def _detection_model(other: Path):
 def test_a_release_file_that_names_a_class_outside_the_network_runs_nothing(cli, tmp_path, monkeypatch):
     hostile, marker = hostile_realtime_home(tmp_path, _autobackend)
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
-    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "realtime")
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "yolo")
     assert not marker.exists()
     assert (result.exit_code, result.stderr) == (
         1,
@@ -181,7 +184,7 @@ def test_a_release_file_that_names_a_class_outside_the_network_runs_nothing(cli,
 def test_the_networks_own_classes_are_never_called_with_a_files_arguments(cli, tmp_path, monkeypatch):
     hostile, marker = hostile_realtime_home(tmp_path, _detection_model)
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
-    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "realtime")
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "yolo")
     assert not marker.exists()
     assert (result.exit_code, result.stderr) == (
         1,
@@ -438,12 +441,13 @@ def test_models_fetch_picks_a_profiles_models(monkeypatch, tmp_path):
 
 
 def test_an_interrupted_run_from_before_profiles_resumes_as_accurate(tmp_path):
+    """... and one from before --objects and --hands as without them."""
     from handover_cli.console import QUIET
     from handover_cli.io.store import Sidecar
     from handover_cli.stages.extract.resume import SIDECAR_KIND, SIDECAR_VERSION, open_sidecar, sidecar_path
 
-    settings = {"object_score": 0.85, "profile": "accurate"}
-    old = {key: value for key, value in settings.items() if key != "profile"}
+    settings = ExtractConfig().model_dump(mode="json", exclude={"batch_size", "workers"})
+    old = {key: value for key, value in settings.items() if key not in ("profile", "objects", "hands")}
     record = {"video_name": "clip", "frame": 0, "width": 4, "height": 4, "sha256": "ab"}
     Sidecar(sidecar_path(tmp_path / "feats.json")).append(
         [{"kind": SIDECAR_KIND, "version": SIDECAR_VERSION, "settings": old}, {"record": record}]
@@ -523,7 +527,7 @@ def reaching(right_wrist, left_wrist=(100.0, 120.0), world=True):
 
 
 @pytest.mark.parametrize("world", [True, False])
-def test_the_hand_proxy_is_around_the_hand_that_reaches_further(world):
+def test_the_hand_proxy_is_around_the_hand_held_highest_above_its_elbow(world):
     (objects,) = HandProxy(0.5).from_keypoints([reaching((10.0, 60.0), world=world)])
     assert objects.labels == ["hand"] and objects.scores == [pytest.approx(1 / (1 + math.exp(-5)))]
     assert objects.pred_boxes == [[5.0, 55.0, 25.0, 75.0]]  # a square twice the hand points' extent
@@ -532,12 +536,15 @@ def test_the_hand_proxy_is_around_the_hand_that_reaches_further(world):
     assert HandProxy(0.5).from_keypoints([hidden, KeypointDetection()])[0].pred_boxes == []
 
 
-def test_a_hidden_wrist_does_not_hold_and_a_depth_counts():
-    """In metres the wrist held towards the camera (-z) reaches further than one as far out in the picture."""
-    detection = reaching((60.0, 100.0), left_wrist=(140.0, 100.0))
-    detection.world_keypoints[0][10][2] = -0.5
-    assert holding_side(detection.pred_keypoints[0], detection.world_keypoints[0]) == 1
-    assert holding_side(detection.pred_keypoints[0], None) == 0  # in pixels a tie: the left
+def test_a_hidden_wrist_does_not_hold_and_a_hand_out_further_but_lower_does_not_either():
+    """The left wrist is far out to the side but below its elbow (resting); the right is raised: the right holds."""
+    detection = reaching((100.0, 90.0), left_wrist=(190.0, 110.0))
+    points, world = detection.pred_keypoints[0], detection.world_keypoints[0]
+    assert holding_side(points, world) == holding_side(points, None) == 1
+    points[10][2] = HIDDEN
+    assert holding_side(points, world) == 0
+    points[9][2] = HIDDEN
+    assert holding_side(points, world) is None
 
 
 def test_a_store_of_realtime_from_before_mediapipe_is_yolos():
@@ -563,7 +570,7 @@ def test_old_stores_still_read_and_new_ones_carry_their_version(tmp_path):
     old["schema_version"] = 1
     (tmp_path / "old.json").write_text(json.dumps(old))
     assert load_feature_store(tmp_path / "old.json").frames[0].keypoint_detection.world_keypoints == []
-    assert json.loads(store.model_dump_json())["schema_version"] == 2
+    assert json.loads(store.model_dump_json())["schema_version"] == 3
 
 
 def test_without_mediapipe_realtime_says_how_to_install_it(cli, tmp_path, monkeypatch):
@@ -588,7 +595,17 @@ def test_without_mediapipe_realtime_says_how_to_install_it(cli, tmp_path, monkey
         ),
         (
             ("--detector", "mobilenet"),
-            "error: --detector mobilenet: not with --profile realtime (it runs the hand proxy)\n",
+            "error: --detector mobilenet: not with --profile realtime (it runs the hand proxy, or the detector "
+            "--objects names)\n",
+        ),
+        (
+            ("--objects", "yolo11n", "--min-size", "320"),
+            "error: --min-size: not with --profile realtime (BlazePose scales each frame itself; leave --min-size "
+            "out)\n",
+        ),
+        (
+            ("--objects", "ssd"),
+            "error: --objects 'ssd': must be 'hand', 'resnet50', 'mobilenet' or 'yolo11n'\n",
         ),
     ],
 )
@@ -597,17 +614,61 @@ def test_options_realtime_does_not_take_are_one_line(cli, tmp_path, option, line
     assert (result.exit_code, result.stderr) == (1, line)
 
 
+def test_objects_is_realtimes_option():
+    result = Cli()("extract", ".", "-o", "x.json", "--objects", "mobilenet")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --objects mobilenet: only with --profile realtime (--profile accurate runs its own detector; choose "
+        "it with --detector or --profile)\n",
+    )
+
+
+@needs_mediapipe
+def test_realtime_takes_its_objects_from_a_torchvision_detector(cli, tmp_path, standin_torch_home):
+    """BlazePose's body with MobileNet Faster R-CNN's objects (stand-in weights), at the detector's own sizes."""
+    out = tmp_path / "rt.json"
+    options = ("--profile", "realtime", "--objects", "mobilenet", "--max-size", "512", "--object-score", "0")
+    options += ("--object-classes", "any")
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", out, *options)
+    assert result.exit_code == 0, result.stderr
+    store = load_feature_store(out)
+    assert (store.meta.config["objects"], store.meta.config["max_size"]) == ("mobilenet", 512)
+    assert [(m.role, m.name) for m in store.meta.models] == [
+        ("object", "fasterrcnn_mobilenet_v3_large_fpn"),
+        ("keypoints", "blazepose-full"),
+        ("headpose", "keypoint-geometry"),
+    ]
+    objects = store.frames[0].object_detection
+    assert objects.labels and set(objects.labels) <= set(COCO_CATEGORIES) - {"person"}
+    assert recorded_profile(store.meta.config, [m.name for m in store.meta.models]) == "realtime"
+
+
+@needs_mediapipe
+@needs_yolo
+def test_realtime_takes_its_objects_from_yolo(cli, tmp_path, yolo_home):
+    out = tmp_path / "rt.json"
+    options = ("--profile", "realtime", "--objects", "yolo11n")
+    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", out, *options)
+    assert result.exit_code == 0, result.stderr
+    store = load_feature_store(out)
+    assert [m.name for m in store.meta.models] == ["yolo11n", "blazepose-full", "keypoint-geometry"]
+    assert store.frames[0].object_detection.labels == ["apple", "apple"]  # the stand-in's calibration on scene()
+    assert recorded_profile(store.meta.config, [m.name for m in store.meta.models]) == "realtime"
+
+
 # Real BlazePose (its models are inside the mediapipe wheel): what a person can check on real people.
 MTCNN_EYES_NOSE = [(246.8, 103.7), (205.0, 101.7), (224.7, 129.0)]  # left eye, right eye, nose (fixtures README)
 
 
 @needs_mediapipe
-def test_blazepose_finds_the_astronauts_face_where_mtcnn_does(cli, astronaut_path, tmp_path):
+def test_blazepose_finds_the_astronauts_face_where_mtcnn_does(cli, astronaut_path, tmp_path, capfd):
+    """... and -q means a silent stderr: MediaPipe's C++ logging, which writes to file descriptor 2, included."""
     frames = tmp_path / "frames" / "astronaut"
     frames.mkdir(parents=True)
     shutil.copy(astronaut_path, frames / "astronaut_000000.png")
+    capfd.readouterr()
     result = cli("-q", "extract", tmp_path / "frames", "-o", tmp_path / "rt.json", "--profile", "realtime")
-    assert result.exit_code == 0, result.stderr
+    assert (result.exit_code, result.stderr, capfd.readouterr().err) == (0, "", "")
     record = load_feature_store(tmp_path / "rt.json").frames[0]
     people = record.keypoint_detection
     assert len(people.pred_boxes) == 1 and record.head_pose_estimation.selected == 0
@@ -625,7 +686,6 @@ def corsmal_stores(corsmal_dir, tmp_path_factory):
     """Both views through `extract --profile realtime`, every second frame."""
     if importlib.util.find_spec("mediapipe") is None:
         pytest.skip("mediapipe is not installed (`make install` installs it)")
-    from helpers import Cli
 
     out = tmp_path_factory.mktemp("corsmal")
     stores = {}
@@ -648,8 +708,7 @@ def test_the_person_of_the_real_handover_is_found_in_its_frames(corsmal_stores, 
 @needs_mediapipe
 def test_the_right_wrist_moves_out_after_the_annotated_start(corsmal_stores):
     """The fixtures README: in c1 the right wrist, in shoulder widths from the shoulders' midpoint, stays near 0
-    over frames 40-56 and moves out (to about +0.3) by frame 76; the hand proxy is around a wrist (there, the left
-    resting on the table, which lies further out from the shoulders' midpoint than the offering right)."""
+    over frames 40-56 and moves out (to about +0.3) by frame 76."""
     out = {}
     for record in corsmal_stores["c1"].frames:
         points = record.keypoint_detection.pred_keypoints[record.keypoint_detection.selected]
@@ -657,8 +716,59 @@ def test_the_right_wrist_moves_out_after_the_annotated_start(corsmal_stores):
         out[record.frame] = (points[10][0] - (points[5][0] + points[6][0]) / 2) / shoulders
     assert max(abs(out[frame]) for frame in range(40, 57, 2)) < 0.1
     assert out[76] > 0.2 and out[76] - out[56] > 0.2
-    last = corsmal_stores["c1"].frames[-1]
-    box = last.object_detection.pred_boxes[last.object_detection.selected]
-    points = last.keypoint_detection.pred_keypoints[0]
-    wrist = points[9 + holding_side(points, last.keypoint_detection.world_keypoints[0])]
-    assert box[0] <= wrist[0] <= box[2] and box[1] <= wrist[1] <= box[3]
+
+
+@needs_mediapipe
+@pytest.mark.parametrize("view", ["c1", "c2"])
+def test_the_hand_proxy_is_the_offering_right_hand_from_the_annotated_start(corsmal_stores, view):
+    """The annotation (`corsmal/handover_start.csv`) names the right hand, holding the cup out; in c1 the left
+    rests on the table further from the shoulders. From frame 56 on, the proxy's box holds the right wrist."""
+    inside = []
+    for record in corsmal_stores[view].frames[28:]:  # frames 56, 58, ..., 76
+        objects, people = record.object_detection, record.keypoint_detection
+        x, y, _ = people.pred_keypoints[people.selected][10]
+        box = objects.pred_boxes[objects.selected]
+        inside.append(box[0] <= x <= box[2] and box[1] <= y <= box[3])
+    assert inside == [True] * 11
+
+
+def test_mediapipes_mirrored_handedness_is_the_subjects_side_in_pixels():
+    marks = SimpleNamespace(landmark=[SimpleNamespace(x=0.5, y=0.25, z=-0.1)] * 21)
+    label = SimpleNamespace(classification=[SimpleNamespace(label="Left", score=0.9)])
+    found = SimpleNamespace(multi_hand_landmarks=[marks], multi_handedness=[label])
+    (hand,) = hands_from_result(found, 200, 100)
+    assert (hand.side, hand.score, hand.landmarks[0]) == ("right", 0.9, [100.0, 25.0, -20.0])
+    assert hands_from_result(SimpleNamespace(multi_hand_landmarks=None, multi_handedness=None), 200, 100) == []
+
+
+def test_hands_are_realtimes_option():
+    result = Cli()("extract", ".", "-o", "x.json", "--hands", "--profile", "fast")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --hands: only with --profile realtime (MediaPipe Hands; this is --profile fast)\n",
+    )
+
+
+@needs_mediapipe
+def test_the_hands_21_landmarks_find_the_offering_right_hand(corsmal_dir, tmp_path, capfd):
+    """CORSMAL c1 from the annotated start: one hand, the subject's right, its wrist landmark where BlazePose's
+    right wrist is (within 30 px of a 1280x720 frame; about 17 px apart at most there)."""
+    video, out = corsmal_dir / "s0_fi0_fu0_b0_l0_c1.mp4", tmp_path / "hands.json"
+    capfd.readouterr()
+    result = Cli()(
+        "-q", "extract", video, "-o", out, "--profile", "realtime", "--hands", "--every", "4", "--start", "1.85"
+    )
+    assert (result.exit_code, result.stderr, capfd.readouterr().err) == (0, "", "")
+    store = load_feature_store(out)
+    assert [m.name for m in store.meta.models] == [
+        "hand-proxy",
+        "blazepose-full",
+        "hand-landmark-lite",
+        "keypoint-geometry",
+    ]
+    assert [record.frame for record in store.frames] == list(range(56, 77, 4))
+    for record in store.frames:
+        people = record.keypoint_detection
+        (hand,) = people.hands
+        assert hand.side == "right" and hand.score > 0.9 and len(hand.landmarks) == 21
+        assert math.dist(hand.landmarks[0][:2], people.pred_keypoints[people.selected][10][:2]) < 30

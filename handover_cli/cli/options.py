@@ -85,6 +85,23 @@ def perception(
         str,
         typer.Option("--detector", metavar="resnet50|mobilenet", help="Object detector.", rich_help_panel=PERCEPTION),
     ] = default_of(ExtractConfig, "detector"),
+    objects: Annotated[
+        str | None,
+        typer.Option(
+            "--objects",
+            metavar="hand|resnet50|mobilenet|yolo11n",
+            help="--profile realtime's objects: the hand proxy (default) or that detector.",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = default_of(ExtractConfig, "objects"),
+    hands: Annotated[
+        bool,
+        typer.Option(
+            "--hands",
+            help="--profile realtime: each hand's 21 landmarks too (MediaPipe Hands; 40-53 ms a frame more).",
+            rich_help_panel=PERCEPTION,
+        ),
+    ] = default_of(ExtractConfig, "hands"),
     detector_weights: Annotated[
         Path | None,
         typer.Option(

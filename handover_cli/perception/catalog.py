@@ -18,7 +18,7 @@ from handover_cli.perception.base import PerceptionModule
 from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet, load_hopenet_state
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose
 from handover_cli.perception.keypoints import KeypointDetector
-from handover_cli.perception.mediapipe_body import BlazePoseDetector, HandProxy
+from handover_cli.perception.mediapipe_body import BlazePoseDetector, HandProxy, blazepose_status
 from handover_cli.perception.objects import ObjectDetector, resolve_classes
 from handover_cli.perception.profiles import YOLO_SIZE, check_profile
 from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, load_yolo
@@ -29,6 +29,8 @@ def build_modules(
     *,
     profile: str = "accurate",
     detector: str = "resnet50",
+    objects: str | None = None,
+    hands: bool = False,
     detector_weights: Path | None = None,
     object_classes: Sequence[str] = ("apple",),
     object_score: float = 0.85,
@@ -39,21 +41,21 @@ def build_modules(
     max_size: int | None = None,
 ) -> dict[str, PerceptionModule]:
     """The profile's three modules, not loaded yet: the paper's (`None` sizes keep torchvision's defaults,
-    800 / 1333), realtime's BlazePose with the hand proxy, or yolo's pair at `max_size` (default 512); both of
-    these read head pose off the face keypoints."""
-    if profile == "realtime":
-        return {
-            "object": HandProxy(object_score),
-            "keypoints": BlazePoseDetector(person_score),
-            "headpose": KeypointHeadPose(face_prob),
-        }
-    if profile == "yolo":
+    800 / 1333), realtime's BlazePose (with MediaPipe Hands if `hands`) and the hand proxy (or the detector
+    `objects` names), or yolo's pair at `max_size` (default 512); both of these read head pose off the face
+    keypoints."""
+    if profile in ("realtime", "yolo"):
         imgsz = max_size or YOLO_SIZE
-        return {
-            "object": YoloObjectDetector(resolve_classes(object_classes, COCO_CATEGORIES), object_score, imgsz),
-            "keypoints": YoloPoseDetector(person_score, imgsz),
-            "headpose": KeypointHeadPose(face_prob),
-        }
+        realtime = profile == "realtime"
+        keypoints = BlazePoseDetector(person_score, hands) if realtime else YoloPoseDetector(person_score, imgsz)
+        objects = objects or ("hand" if profile == "realtime" else "yolo11n")
+        if objects == "hand":
+            source = HandProxy(object_score)
+        elif objects == "yolo11n":
+            source = YoloObjectDetector(resolve_classes(object_classes, COCO_CATEGORIES), object_score, imgsz)
+        else:
+            source = ObjectDetector(objects, detector_weights, object_classes, object_score, min_size, max_size)
+        return {"object": source, "keypoints": keypoints, "headpose": KeypointHeadPose(face_prob)}
     return {
         "object": ObjectDetector(detector, detector_weights, object_classes, object_score, min_size, max_size),
         "keypoints": KeypointDetector(person_score, min_size, max_size),
@@ -66,7 +68,7 @@ TSV_COLUMNS = ("name", "role", "file", "size_mib", "status", "path")
 
 def list_models(as_json: bool = False, hopenet_path: Path | None = None, reporter: Reporter = QUIET) -> str:
     """What `handover models list` prints on stdout: TSV with a header (or JSON); a table for humans on stderr."""
-    rows = weights.status(hopenet_path)
+    rows = [*weights.status(hopenet_path), blazepose_status()]
     table = Table(title="weights")
     table.add_column("model", no_wrap=True)
     table.add_column("status", no_wrap=True)

@@ -15,20 +15,27 @@ it, so shards, Ray blocks and resumed runs agree.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
 import math
-from collections.abc import Sequence
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from handover_cli.errors import InputError, first_line
 from handover_cli.perception.base import NotLoadedError, check_image
-from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
+from handover_cli.perception.mediapipe_hands import HandLandmarks
+from handover_cli.perception.weights import WeightStatus
+from handover_cli.schemas import Hand, KeypointDetection, ModelInfo, ObjectDetection
 
 MEDIAPIPE_VERSION = "0.10.21"
 INSTALL = f"pip install --no-deps mediapipe=={MEDIAPIPE_VERSION} 'handover-cli[mediapipe]'"
+POSE_FILE = Path("modules") / "pose_landmark" / "pose_landmark_full.tflite"  # inside the mediapipe package
 # BlazePose's landmark index of each COCO keypoint, in COCO's order.
 COCO_FROM_BLAZEPOSE = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
 # Per hand, left then right: wrist, pinky, index, thumb (BlazePose's 15/16, 17/18, 19/20, 21/22).
@@ -75,10 +82,31 @@ def person_from_landmarks(landmarks, world, width: int, height: int) -> Keypoint
     )
 
 
-def import_pose():
-    """MediaPipe's pose solution, or one line saying how to install it (or which protobuf it needs)."""
+@contextlib.contextmanager
+def native_stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 pointed at /dev/null. MediaPipe's C++ logging (TFLite's `INFO: Created TensorFlow Lite
+    XNNPACK delegate`, absl's `W0000 ...` lines) writes there directly, not through Python, and neither
+    GLOG_minloglevel nor TF_CPP_MIN_LOG_LEVEL reaches it; it logs while a graph starts and on its first frames."""
+    sys.stderr.flush()
     try:
-        return importlib.import_module("mediapipe.python.solutions.pose")
+        saved = os.dup(2)
+    except OSError:  # no stderr to silence
+        yield
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
+def import_solution(name: str):
+    """One of MediaPipe's solutions (`pose`, `hands`), or one line saying how to install mediapipe."""
+    try:
+        return importlib.import_module(f"mediapipe.python.solutions.{name}")
     except ImportError as err:
         raise InputError(
             f"--profile realtime needs the mediapipe package, which is not installed ({first_line(err)}); "
@@ -86,17 +114,40 @@ def import_pose():
         ) from err
 
 
+def blazepose_status() -> WeightStatus:
+    """`models list`'s BlazePose row: its model file inside the mediapipe wheel, or how to install that."""
+    spec = importlib.util.find_spec("mediapipe")
+    folders = (spec.submodule_search_locations or []) if spec is not None else []
+    path = Path(folders[0]) / POSE_FILE if folders else None
+    present = path is not None and path.is_file()
+    return WeightStatus(
+        name="blazepose-full",
+        role="keypoints",
+        summary="MediaPipe BlazePose full, inside the mediapipe wheel (--profile realtime)",
+        file=POSE_FILE.name,
+        path=str(path) if present else INSTALL,
+        present=present,
+        size_mib=round(path.stat().st_size / 2**20, 3) if present else None,
+    )
+
+
 class BlazePoseDetector:
-    """BlazePose on each image: [] or the one person, kept when the shoulders' mean visibility >= `score`."""
+    """BlazePose on each image: [] or the one person, kept when the shoulders' mean visibility >= `score`.
+
+    Its C++ logging is silenced while the graph starts and until the first person is found (the landmark model
+    logs on its first run); later frames run with stderr as it is, so nothing else written meanwhile is lost."""
 
     role = "keypoints"
 
-    def __init__(self, score: float = 0.5):
+    def __init__(self, score: float = 0.5, hands: bool = False):
         self.score = float(score)
         self.pose = None
+        self.hand_model = HandLandmarks() if hands else None
+        self.warmed = False
 
     def models(self) -> list[ModelInfo]:
-        return [ModelInfo(role="keypoints", name="blazepose-full", weights=f"mediapipe-{MEDIAPIPE_VERSION}")]
+        pose = ModelInfo(role="keypoints", name="blazepose-full", weights=f"mediapipe-{MEDIAPIPE_VERSION}")
+        return [pose] + ([HandLandmarks.model] if self.hand_model is not None else [])
 
     def missing_weights(self) -> list[str]:
         if importlib.util.find_spec("mediapipe") is not None:
@@ -105,9 +156,14 @@ class BlazePoseDetector:
 
     def load(self, device: torch.device, precision: str) -> None:
         """MediaPipe runs on the CPU in float32 (TFLite with XNNPACK) whatever the device and precision."""
-        solution = import_pose()
+        solution = import_solution("pose")
         try:
-            self.pose = solution.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=False)
+            with native_stderr_silenced():
+                self.pose = solution.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=False)
+                # The graph opens its models in its own threads, logging as it does: a blank frame waits for them.
+                self.pose.process(np.zeros((64, 64, 3), np.uint8))
+            if self.hand_model is not None:
+                self.hand_model.load(import_solution("hands"), native_stderr_silenced)
         except (AttributeError, RuntimeError) as err:
             import google.protobuf  # noqa: PLC0415 - only to name the version in the error
 
@@ -122,30 +178,42 @@ class BlazePoseDetector:
         results = []
         for image in images:
             check_image(image)
-            found = self.pose.process(np.require(image, requirements=("C",)))
-            if found.pose_landmarks is None:
-                results.append(KeypointDetection())
-                continue
-            height, width = image.shape[:2]
-            person = person_from_landmarks(
-                found.pose_landmarks.landmark, found.pose_world_landmarks.landmark, width, height
-            )
-            results.append(person if person.scores[0] >= self.score else KeypointDetection())
+            image = np.require(image, requirements=("C",))
+            with native_stderr_silenced() if not self.warmed else contextlib.nullcontext():
+                found = self.pose.process(image)
+                hands = self.hand_model(image) if self.hand_model is not None else []
+            self.warmed = self.warmed or (found.pose_landmarks is not None and (self.hand_model is None or bool(hands)))
+            results.append(self._person(found, image.shape, hands))
         return results
+
+    def _person(self, found, shape: tuple[int, ...], hands: list[Hand]) -> KeypointDetection:
+        if found.pose_landmarks is None:
+            return KeypointDetection(hands=hands)
+        height, width = shape[:2]
+        person = person_from_landmarks(
+            found.pose_landmarks.landmark, found.pose_world_landmarks.landmark, width, height
+        )
+        return (
+            person.model_copy(update={"hands": hands})
+            if person.scores[0] >= self.score
+            else KeypointDetection(hands=hands)
+        )
 
 
 def holding_side(points: Sequence[Sequence[float]], world: Sequence[Sequence[float]] | None) -> int | None:
-    """0 (the person's left hand) or 1 (right): the one whose wrist is visible and further from the shoulders'
-    midpoint, in metres where the store has world keypoints (depth counts), else in pixels; None when neither."""
-    shoulders, wrists = (5, 6), (9, 10)
-    frame = world if world else [point[:2] for point in points]
-    middle = np.mean([frame[i] for i in shoulders], axis=0)
-    reach = {
-        side: float(np.linalg.norm(np.subtract(frame[wrist], middle)))
-        for side, wrist in enumerate(wrists)
+    """0 (the person's left hand) or 1 (right): of the hands whose wrist is visible, the one held highest above its
+    elbow (the forearm raised most), in metres where the store has world keypoints, else in pixels; None when
+    neither is visible. A hand holding something up raises its forearm; one resting on a table or hanging does
+    not. (How far a wrist reaches from the shoulders, depth towards the camera included, picked the resting hand
+    on the CORSMAL clip: docs/perception.md.)"""
+    elbows, wrists = (7, 8), (9, 10)
+    frame = world if world else points
+    raised = {
+        side: frame[elbow][1] - frame[wrist][1]  # image and world y both point down
+        for side, (elbow, wrist) in enumerate(zip(elbows, wrists, strict=True))
         if points[wrist][2] > HIDDEN
     }
-    return max(reach, key=lambda side: (reach[side], -side)) if reach else None
+    return max(raised, key=lambda side: (raised[side], -side)) if raised else None
 
 
 def hand_box(hand: Sequence[Sequence[float]], shoulder_width: float) -> list[float]:
@@ -158,7 +226,7 @@ def hand_box(hand: Sequence[Sequence[float]], shoulder_width: float) -> list[flo
 
 class HandProxy:
     """The held-object proxy: any object a person holds out is where their hand is, so the object is the region
-    around the hand that reaches further (`holding_side`), from the keypoint module's hand points (it costs
+    around the hand that holds it (`holding_side`), from the keypoint module's hand points (it costs
     nothing beyond the pose). Its score is the wrist's visibility; `--object-classes` does not apply."""
 
     role = "object"

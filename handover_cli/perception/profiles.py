@@ -5,7 +5,7 @@ bring for the options not given on the command line.
   Hopenet.
 - `fast`: the same kinds of model, smaller: the MobileNet detector, both detectors at a shorter side of 320 px.
 - `realtime`: MediaPipe BlazePose (one person, 17 COCO keypoints with world coordinates), head pose read off its
-  face keypoints and the held-object proxy around the hand that reaches further (any object, not COCO's classes);
+  face keypoints and the held-object proxy around the hand that holds it (any object, not COCO's classes);
   Apache-2.0, its models inside the mediapipe wheel. Its scores are BlazePose's, so its thresholds differ.
 - `yolo`: ultralytics YOLO11n + YOLO11n-pose at 512 px (the longer side) and head pose read off the face
   keypoints; needs the optional ultralytics package (AGPL-3.0). Before MediaPipe this was `realtime`: a store or
@@ -48,9 +48,17 @@ NOT_TAKEN: dict[str, dict[str, str]] = {
         "min_size": "--profile yolo letterboxes each frame to --max-size (its longer side); leave --min-size out",
     },
 }
-DETECTOR_OF = {"realtime": "the hand proxy", "yolo": "yolo11n"}
-# The models a store made by `realtime` before MediaPipe records (then YOLO's): such a store is `yolo`'s.
+DETECTOR_OF = {"realtime": "the hand proxy, or the detector --objects names", "yolo": "yolo11n"}
+# What realtime takes beside its pose with `--objects DETECTOR`: that detector's options.
+TAKEN_WITH_OBJECTS = {
+    "resnet50": {"detector_weights", "min_size", "max_size"},
+    "mobilenet": {"detector_weights", "min_size", "max_size"},
+    "yolo11n": {"max_size"},
+}
+# The models a store made by `realtime` before MediaPipe records (then YOLO's): such a store is `yolo`'s; one of
+# realtime with MediaPipe records BlazePose (and with `--objects yolo11n`, yolo11n beside it).
 YOLO_MODELS = ("yolo11n", "yolo11n-pose")
+BLAZEPOSE = "blazepose-full"
 
 
 def check_profile(profile: str) -> str:
@@ -74,4 +82,5 @@ def recorded_profile(config: Mapping[str, Any], models: Sequence[str] = ()) -> s
     records (a run's `perception_models`): stores from before profiles are accurate, and `realtime` with YOLO's
     models (from before MediaPipe) is yolo."""
     profile = str(config.get("profile") or DEFAULT_PROFILE)
-    return "yolo" if profile == "realtime" and set(models) & set(YOLO_MODELS) else profile
+    old_realtime = set(models) & set(YOLO_MODELS) and BLAZEPOSE not in models
+    return "yolo" if profile == "realtime" and old_realtime else profile
