@@ -152,10 +152,10 @@ def test_settings_are_checked_by_the_commands_models(workspace, tmp_path):
 
 # The API's arguments no command has: progress (the CLI's --quiet), perception modules (fakes), and the TrainConfig
 # fields the command line leaves at their defaults or sets by other options (extra: --image-option); per command, the
-# config fields its command does not offer (eval sets val_split_by by protocol; predict's perception is
-# ExtractConfig, whose shard only extract offers).
+# config fields its command does not offer (eval sets val_split_by by protocol, and reads one store, so no kept clips
+# to weigh; predict's perception is ExtractConfig, whose shard only extract offers).
 API_ONLY = {"progress", "modules", "standardize", "threshold", "extra"}
-UNOFFERED = {"eval": {"val_split_by"}, "predict": {"shard"}}
+UNOFFERED = {"eval": {"val_split_by", "hard_negative_weight"}, "predict": {"shard"}}
 FUNCTIONS = {
     "extract": [(api.extract, [ExtractConfig])],
     "label": [(api.label, [])],
