@@ -95,9 +95,13 @@ def _real_handover(workdir: Path, corsmal: Path) -> int:
             return code
     lines = [json.loads(line) for line in predictions.read_text().splitlines() if line.strip()]
     starts = [f"{line['time']:.2f}" for line in lines if line.get("event") == "handover_start"]
-    found = f"at {', '.join(starts)} s" if starts else "nowhere"
-    print(f"demo finished: trained on view {TRAIN_VIEW} (one video), the model starts a handover in view {TEST_VIEW} "
-          f"{found}; the authors annotate its start at frame {START_FRAME}, {START_FRAME / VIDEO_FPS:.2f} s "
+    found = (
+        f"starts a handover in view {TEST_VIEW} at {', '.join(starts)} s"
+        if starts
+        else f"starts no handover in view {TEST_VIEW} (one view of one person is too little to learn from)"
+    )
+    print(f"demo finished: trained on view {TRAIN_VIEW} (one video), the model {found}; "
+          f"the authors annotate its start at frame {START_FRAME}, {START_FRAME / VIDEO_FPS:.2f} s "
           f"(outputs in {workdir}/).", flush=True)  # fmt: skip
     return 0
 
