@@ -593,9 +593,9 @@ def test_hgb_fits_on_one_thread(monkeypatch, tmp_path):
     threads = []
 
     class Spy(sklearn_methods.HistGradientBoostingClassifier):
-        def fit(self, x, y):
+        def fit(self, x, y, sample_weight=None):
             threads.append(_openmp_effective_n_threads())
-            return super().fit(x, y)
+            return super().fit(x, y, sample_weight=sample_weight)
 
     monkeypatch.setattr(sklearn_methods, "HistGradientBoostingClassifier", Spy)
     sklearn_methods.fit_hgb(usable(synthetic_store(2, 20, seed=0)), make_config(), tmp_path, QUIET)
