@@ -40,21 +40,22 @@ def no_downloads(monkeypatch, tmp_path_factory):
     monkeypatch.setenv("TORCH_HOME", str(tmp_path_factory.getbasetemp() / "empty_torch_home"))
 
 
-@pytest.fixture(scope="session")
-def astronaut_path() -> Path:
-    path = SHARED_FIXTURES / "astronaut.png"
+def _shared_fixture(name: str) -> Path:
+    path = SHARED_FIXTURES / name
     if not path.exists():
         pytest.skip(f"{path} is not present (shared fixtures missing)")
     return path
 
 
 @pytest.fixture(scope="session")
+def astronaut_path() -> Path:
+    return _shared_fixture("astronaut.png")
+
+
+@pytest.fixture(scope="session")
 def corsmal_dir() -> Path:
     """The two views of a real handover (README: 77 frames, the handover annotated from frame 56)."""
-    path = SHARED_FIXTURES / "corsmal"
-    if not path.is_dir():
-        pytest.skip(f"{path} is not present (shared fixtures missing)")
-    return path
+    return _shared_fixture("corsmal")
 
 
 @pytest.fixture

@@ -167,12 +167,18 @@ def _detection_model(other: Path):
     return {**YOLO_RELEASE_KEYS, "model": _Calls(DetectionModel, config)}
 
 
-@needs_yolo
-def test_a_release_file_that_names_a_class_outside_the_network_runs_nothing(cli, tmp_path, monkeypatch):
-    hostile, marker = hostile_realtime_home(tmp_path, _autobackend)
+def _extract_runs_nothing(cli, tmp_path, monkeypatch, payload):
+    """`extract --profile yolo` over a hostile yolo11n.pt: the marker its payload would write is never written."""
+    hostile, marker = hostile_realtime_home(tmp_path, payload)
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
     result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "yolo")
     assert not marker.exists()
+    return hostile, result
+
+
+@needs_yolo
+def test_a_release_file_that_names_a_class_outside_the_network_runs_nothing(cli, tmp_path, monkeypatch):
+    hostile, result = _extract_runs_nothing(cli, tmp_path, monkeypatch, _autobackend)
     assert (result.exit_code, result.stderr) == (
         1,
         f"error: {hostile}: not loaded: it names ultralytics.nn.autobackend.AutoBackend, which is not a class of "
@@ -182,10 +188,7 @@ def test_a_release_file_that_names_a_class_outside_the_network_runs_nothing(cli,
 
 @needs_yolo
 def test_the_networks_own_classes_are_never_called_with_a_files_arguments(cli, tmp_path, monkeypatch):
-    hostile, marker = hostile_realtime_home(tmp_path, _detection_model)
-    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
-    result = cli("-q", "extract", frames_folder(tmp_path, 1), "-o", tmp_path / "o.json", "--profile", "yolo")
-    assert not marker.exists()
+    hostile, result = _extract_runs_nothing(cli, tmp_path, monkeypatch, _detection_model)
     assert (result.exit_code, result.stderr) == (
         1,
         f"error: {hostile}: not yolo11n weights (expected an ultralytics checkpoint with a model); fetch it again "
