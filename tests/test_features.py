@@ -1,21 +1,29 @@
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
 import pytest
 from helpers import ANGLES, BOX, KEYPOINTS, frame
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from handover_cli.dev.synthetic import synthetic_store
 from handover_cli.errors import InputError
 from handover_cli.learning.detections import has_object
+from handover_cli.learning.extra_features import HANDS_NAMES, REACH_NAMES
 from handover_cli.learning.features import (
     REPRESENTATIONS,
     apply_no_object_rule,
     feature_matrix,
+    feature_module,
+    get_representation,
     training_labels,
 )
+from handover_cli.learning.inputs import mirror_record
 from handover_cli.learning.mlp import Standardiser
-from handover_cli.schemas import FrameRecord
+from handover_cli.schemas import FrameRecord, Hand
 
 
 def row(record: FrameRecord, representation: str) -> np.ndarray:
@@ -175,3 +183,149 @@ def test_standardiser_turns_sentinels_into_a_flag_and_a_neutral_value():
     out = standardiser.transform(np.asarray([[3.0, -999.0], [5.0, 30.0], [-999.0, 20.0]], dtype=np.float32))
     # column 0 was never missing in training: no flag, but a sentinel still becomes the neutral 0
     np.testing.assert_allclose(out, [[0.0, 0.0, 1.0], [2 / math.sqrt(8 / 3), 1.0, 0.0], [0.0, 0.0, 0.0]], rtol=1e-6)
+
+
+# --- the extras of --profile realtime stores: +reach, +hands ----------------------------------------------
+
+
+def test_todays_representations_of_an_old_store_are_byte_for_byte_those_before_the_extras():
+    """sha256 of every registered representation's matrix and names on a synthetic store (no MediaPipe field), as
+    the base commit (2fcefdb) computed it."""
+    digest = hashlib.sha256()
+    records = synthetic_store(2, 10, seed=3).frames
+    for name in REPRESENTATIONS:
+        matrix, names = feature_matrix(records, name)
+        digest.update(matrix.tobytes())
+        digest.update(",".join(names).encode())
+    assert digest.hexdigest() == "ed02846e04216ed0fc8e56326fe2bb74a5eef34a33b716cbd1fc73dcd22d5b71"
+
+
+# World keypoints (metres): the left arm straight out towards the camera (-z), the right one hanging, a little back.
+WORLD = [[0.0, 0.0, 0.0] for _ in range(17)]
+WORLD[5], WORLD[7], WORLD[9] = [0.2, -0.5, 0.0], [0.2, -0.5, -0.3], [0.2, -0.5, -0.55]
+WORLD[6], WORLD[8], WORLD[10] = [-0.2, -0.5, 0.0], [-0.2, -0.2, 0.0], [-0.2, 0.05, 0.05]
+# BlazePose's hand points, left hand then right: wrist, pinky, index, thumb (pixels); the elbows and wrists of
+# `PIXELS`: forearms 20 px long.
+PIXELS = [[10.0 + i, 20.0, 4.0] for i in range(17)]
+PIXELS[7], PIXELS[9], PIXELS[8], PIXELS[10] = (
+    [100.0, 80.0, 4.0],
+    [100.0, 100.0, 4.0],
+    [50.0, 80.0, 4.0],
+    [50.0, 100.0, 4.0],
+)
+HAND_POINTS = [[100.0, 100.0, 4.0], [100.0, 110.0, 4.0], [110.0, 100.0, 4.0], [100.0, 90.0, 4.0]] + [
+    [50.0, 100.0, 4.0], [50.0, 100.0, 4.0], [50.0, 100.0, 4.0], [50.0, 100.0, 4.0]
+]  # fmt: skip
+
+
+def landmarks(tip: float) -> list[list[float]]:
+    """21 hand landmarks: the wrist at the origin, the middle knuckle 10 px up, the five fingertips `tip` px away."""
+    points = [[0.0, -5.0, 0.0] for _ in range(21)]
+    points[0], points[9] = [0.0, 0.0, 0.0], [0.0, -10.0, 0.0]
+    for index in (4, 8, 12, 16, 20):
+        points[index] = [0.0, -tip, 0.0]
+    return points
+
+
+def realtime_frame(hands=(("right", 0.9, 20.0), ("right", 0.5, 5.0), ("left", 0.8, 8.0))) -> FrameRecord:
+    record = frame(people=(PIXELS,))
+    people = record.keypoint_detection.model_copy(
+        update={
+            "world_keypoints": [WORLD],
+            "hand_points": [HAND_POINTS],
+            "hands": [Hand(side=side, score=score, landmarks=landmarks(tip)) for side, score, tip in hands],
+        }
+    )
+    return record.model_copy(update={"keypoint_detection": people})
+
+
+def extra_columns(record: FrameRecord, representation: str) -> dict[str, float]:
+    matrix, names = feature_matrix([record], representation)
+    base = len(REPRESENTATIONS[representation.split("+")[0]].names)
+    return dict(zip(names[base:], matrix[0, base:].tolist(), strict=True))
+
+
+def test_reach_is_each_wrists_depth_in_front_of_its_shoulder():
+    right_arm = 0.3 + math.hypot(0.25, 0.05)
+    expected = [1.0, 0.55, -0.05, 1.0, -0.05 / right_arm, 1.0]
+    assert extra_columns(realtime_frame(), "relative+reach") == dict(
+        zip(REACH_NAMES, exactly(expected).tolist(), strict=True)
+    )
+
+
+def test_hands_are_the_openness_of_each_sides_best_hand_and_blazeposes_spread():
+    # left: the 8 px fingertips over a 10 px palm; right: the more confident of two (20 px, not 5 px); BlazePose's
+    # left hand points 10 px from the wrist over a 20 px forearm, the right ones all on the wrist
+    expected = [1.0, 0.5, 0.0, 1.0, 1.0, 0.8, 2.0]
+    assert extra_columns(realtime_frame(), "relative+hands") == dict(
+        zip(HANDS_NAMES, exactly(expected).tolist(), strict=True)
+    )
+    none = extra_columns(realtime_frame(hands=()), "relative+hands")
+    assert none == dict(zip(HANDS_NAMES, [1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0], strict=True))
+
+
+def test_extras_are_zero_with_their_flags_off_where_the_record_has_no_field():
+    old = frame()
+    assert set(extra_columns(old, "geometry+reach+hands").values()) == {0.0}
+    assert set(extra_columns(frame(people=()), "relative+reach").values()) == {0.0}
+
+
+def test_extras_follow_the_base_in_the_catalogs_order_whatever_order_they_are_named_in():
+    rep = get_representation("relative+hands+reach")
+    assert rep.name == "relative+reach+hands" and get_representation(rep.name) is rep
+    assert rep.names == REPRESENTATIONS["relative"].names + list(REACH_NAMES) + list(HANDS_NAMES)
+    assert rep.fields == ("world_keypoints", "hand_points")
+    assert {feature_module(name) for name in REACH_NAMES + HANDS_NAMES} == {"keypoints"}
+    assert get_representation("relative") is REPRESENTATIONS["relative"]
+
+
+@pytest.mark.parametrize(
+    "name,line",
+    [
+        ("relative+depth", "representation 'relative+depth': unknown extra 'depth'; add extras to a representation "
+         "as NAME+reach+hands"),
+        ("relative+reach+reach", "representation 'relative+reach+reach': an extra named twice; add extras to a "
+         "representation as NAME+reach+hands"),
+        ("pixels+reach", "unknown representation 'pixels+reach'; choose from geometry, invariant, relative, "
+         "absolute, relative-kwan2020, absolute-kwan2020, normalised, all"),
+    ],
+)  # fmt: skip
+def test_a_wrong_extra_is_one_clear_line(name, line):
+    with pytest.raises(InputError) as err:
+        get_representation(name)
+    assert str(err.value) == line
+
+
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
+point3 = st.lists(finite, min_size=3, max_size=3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    world=st.lists(point3, min_size=17, max_size=17),
+    hand=st.lists(point3, min_size=21, max_size=21),
+    points=st.lists(point3, min_size=8, max_size=8),
+)
+def test_extras_are_finite_and_within_their_bounds_for_any_finite_detections(world, hand, points):
+    record = realtime_frame(hands=())
+    people = record.keypoint_detection.model_copy(
+        update={
+            "world_keypoints": [world],
+            "hand_points": [points],
+            "hands": [Hand(side="left", score=1.0, landmarks=hand)],
+        }
+    )
+    values = extra_columns(record.model_copy(update={"keypoint_detection": people}), "relative+reach+hands")
+    assert all(math.isfinite(value) for value in values.values())
+    bounds = {"forward": 1.5, "ratio": 1.0, "spread": 2.0, "openness": 4.0}
+    for name, value in values.items():
+        limit = next((bound for part, bound in bounds.items() if part in name), 1.0)
+        assert -limit <= value <= limit and (value >= 0 or "forward" in name), (name, value)
+
+
+def test_a_mirrored_realtime_record_swaps_the_extras_sides():
+    record = realtime_frame()
+    mirrored, original = (extra_columns(r, "relative+reach+hands") for r in (mirror_record(record), record))
+    for name, value in original.items():
+        other = name.replace("left", "@").replace("right", "left").replace("@", "right")
+        assert mirrored[other] == pytest.approx(value), name

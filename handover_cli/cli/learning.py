@@ -15,7 +15,13 @@ from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT, 
 from handover_cli.learning import catalog
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 
-_REPRESENTATION_HELP = "Feature representation: " + catalog.listing(catalog.REPRESENTATIONS) + "."
+_REPRESENTATION_HELP = (
+    "Feature representation: "
+    + catalog.listing(catalog.REPRESENTATIONS)
+    + "; each takes extras of --profile realtime stores: NAME+"
+    + "+".join(catalog.EXTRAS)
+    + "."
+)
 _METHOD_HELP = "Classifier: " + catalog.listing(catalog.METHODS) + "."
 PREDICT_RULES = ("none", "ema", "hysteresis")
 TRAIN_RULES = ("auto", *PREDICT_RULES)

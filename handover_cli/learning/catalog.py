@@ -13,6 +13,12 @@ REPRESENTATIONS = {
     "absolute-kwan2020": "the authors' code: box as x1 y1 x2 y2",
     "normalised": "scale-free, but left and right as filmed (the earlier default)",
 }
+# What a representation takes after a `+` (`-r relative+reach`, `-r geometry+reach+hands`): columns from the
+# fields only --profile realtime stores hold (learning/extra_features.py).
+EXTRAS = {
+    "reach": "how far each wrist is in front of its shoulder, in metres and in arm lengths (world_keypoints)",
+    "hands": "how open each hand is (extract --hands) and how far BlazePose's hand points spread (hand_points)",
+}
 METHODS = {
     "hgb": "histogram gradient boosting, scikit-learn (default)",
     "mlp": "the paper's classifier, a multi-layer perceptron (torch); --preset paper is the authors' recipe",

@@ -1,6 +1,6 @@
 """Feature vectors from feature-store records: the registry of representations (the paper's two, the authors'
-code variants, and ours from `body_features`), the feature matrix, the no-object rule and which perception module
-each column comes from.
+code variants, and ours from `body_features`), each of which takes the extras of `extra_features` (`BASE+EXTRA`),
+the feature matrix, the no-object rule and which perception module each column comes from.
 
 Features come from the store's raw detections and its `selected` indices (object, person, face), so a new
 representation never needs a re-extraction.
@@ -24,6 +24,7 @@ from handover_cli.learning.body_features import (
     normalised,
 )
 from handover_cli.learning.detections import KEYPOINTS, has_object, head_angles, object_box, upper_body_points
+from handover_cli.learning.extra_features import EXTRAS
 from handover_cli.schemas import FrameRecord
 from handover_cli.vocab import UPPER_BODY
 
@@ -87,6 +88,7 @@ class Representation:
     names: list[str]
     compute: Callable[[FrameRecord], list[float]]
     camera_invariant: bool = False
+    fields: tuple[str, ...] = ()  # the keypoint_detection fields its extras read
 
 
 def _paper_representation(name: str, relative: bool, corner: bool) -> Representation:
@@ -108,9 +110,46 @@ REPRESENTATIONS: dict[str, Representation] = {
 
 
 def get_representation(name: str) -> Representation:
-    if name not in REPRESENTATIONS:
+    """A registered representation, or one with extras: `BASE+EXTRA[+EXTRA]`, its columns the base's then each
+    extra's (in `EXTRAS`' order, whatever order they are named in)."""
+    base, *extras = name.split("+")
+    if base not in REPRESENTATIONS:
         raise InputError(f"unknown representation {name!r}; choose from {', '.join(REPRESENTATIONS)}, all")
-    return REPRESENTATIONS[name]
+    unknown = [extra for extra in extras if extra not in EXTRAS]
+    if unknown or len(set(extras)) != len(extras):
+        problem = f"unknown extra {unknown[0]!r}" if unknown else "an extra named twice"
+        raise InputError(
+            f"representation {name!r}: {problem}; add extras to a representation as NAME+{'+'.join(EXTRAS)}"
+        )
+    if not extras:
+        return REPRESENTATIONS[base]
+    chosen = [extra for extra in EXTRAS.values() if extra.name in extras]
+    key = "+".join([base, *(extra.name for extra in chosen)])
+    if key not in _COMPOSED:
+        rep = REPRESENTATIONS[base]
+        _COMPOSED[key] = Representation(
+            key,
+            rep.names + [column for extra in chosen for column in extra.names],
+            lambda record: rep.compute(record) + [value for extra in chosen for value in extra.compute(record)],
+            fields=tuple(extra.field for extra in chosen),
+        )
+    return _COMPOSED[key]
+
+
+_COMPOSED: dict[str, Representation] = {}
+
+
+def check_fields(representation: str, records: Sequence[FrameRecord], source: str) -> None:
+    """The store fields a representation's extras read are in `records` (those of `source`, a store): else one
+    line naming the store, the field and how to get it. A store of an older profile has none of them."""
+    rep = get_representation(representation)
+    for field in rep.fields:
+        if not any(getattr(record.keypoint_detection, field) for record in records):
+            extra = next(extra.name for extra in EXTRAS.values() if extra.field == field)
+            raise InputError(
+                f"{source}: representation {rep.name} reads keypoint_detection.{field}, which none of its frames "
+                f"holds; re-extract it with `handover extract --profile realtime`, or leave out +{extra}"
+            )
 
 
 # Feature rows kept by the detections they were computed from (a representation reads nothing else; a stream's

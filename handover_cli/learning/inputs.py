@@ -12,8 +12,9 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from handover_cli.errors import InputError
 from handover_cli.learning.detections import MIRRORED_KEYPOINTS
-from handover_cli.learning.features import ANGLE_SENTINEL, REPRESENTATIONS, feature_matrix, feature_module
+from handover_cli.learning.features import ANGLE_SENTINEL, feature_matrix, feature_module, get_representation
 from handover_cli.schemas import FrameRecord, TrainConfig
 
 
@@ -46,9 +47,11 @@ def input_names(config: TrainConfig, names: Sequence[str]) -> list[str]:
 
 def check_input_names(config: TrainConfig, names: Sequence[str]) -> list[str]:
     """`names` (a checkpoint's) are the inputs `config` makes; else ValueError (a damaged checkpoint)."""
-    if config.representation not in REPRESENTATIONS:
-        raise ValueError(f"config.representation {config.representation!r} is not one of {', '.join(REPRESENTATIONS)}")
-    expected = input_names(config, REPRESENTATIONS[config.representation].names)
+    try:
+        representation = get_representation(config.representation)
+    except InputError as err:
+        raise ValueError(f"config.representation: {err}") from err
+    expected = input_names(config, representation.names)
     if list(names) != expected:
         raise ValueError(
             f"feature_names are not the {len(expected)} features of representation {config.representation!r}"
@@ -109,6 +112,9 @@ def mirror_record(record: FrameRecord, memo: dict[int, FrameRecord] | None = Non
     def box(b: list[float]) -> list[float]:
         return [width - b[2], b[1], width - b[0], b[3]]
 
+    def hand_points(person: list[list[float]]) -> list[list[float]]:
+        return [[width - x, y, score] for x, y, score in person[4:] + person[:4]]  # the other hand's first
+
     objects, people, heads = record.object_detection, record.keypoint_detection, record.head_pose_estimation
     copy = record.model_copy(
         update={
@@ -119,6 +125,20 @@ def mirror_record(record: FrameRecord, memo: dict[int, FrameRecord] | None = Non
                     "pred_keypoints": [
                         [[width - person[i][0], person[i][1], person[i][2]] for i in MIRRORED_KEYPOINTS]
                         for person in people.pred_keypoints
+                    ],
+                    "world_keypoints": [  # hip-centred: the mirror is x -> -x
+                        [[-person[i][0], person[i][1], person[i][2]] for i in MIRRORED_KEYPOINTS]
+                        for person in people.world_keypoints
+                    ],
+                    "hand_points": [hand_points(person) for person in people.hand_points],
+                    "hands": [
+                        hand.model_copy(
+                            update={
+                                "side": "left" if hand.side == "right" else "right",
+                                "landmarks": [[width - x, y, z] for x, y, z in hand.landmarks],
+                            }
+                        )
+                        for hand in people.hands
                     ],
                 }
             ),

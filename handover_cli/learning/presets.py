@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from handover_cli.config import PRESETS, SECONDS, TrainConfig, ascii_digits, build
@@ -52,8 +52,11 @@ def parse_window(text: str | None) -> int | str | None:
     raise InputError(f"--window {text!r}: give a number of frames (1 = per frame), seconds such as 1.5s, or auto")
 
 
-def expand_choices(values: Iterable[str], choices: Sequence[str], what: str) -> list[str]:
-    """Repeatable, comma-separated option values with `all`, checked against `choices`, in order, once each."""
+def expand_choices(
+    values: Iterable[str], choices: Sequence[str], what: str, resolve: Callable[[str], str] | None = None
+) -> list[str]:
+    """Repeatable, comma-separated option values with `all` (every one of `choices`), in order, once each; each
+    checked against `choices`, or given to `resolve` (its canonical name, or InputError) where there is one."""
     chosen: list[str] = []
     for value in values:
         for name in (part.strip() for part in value.split(",")):
@@ -61,7 +64,9 @@ def expand_choices(values: Iterable[str], choices: Sequence[str], what: str) -> 
                 continue
             names = list(choices) if name == "all" else [name]
             for item in names:
-                if item not in choices:
+                if resolve is not None:
+                    item = resolve(item)
+                elif item not in choices:
                     raise InputError(f"unknown {what} {item!r}; choose from {', '.join(choices)}, all")
                 if item not in chosen:
                     chosen.append(item)

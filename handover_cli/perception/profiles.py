@@ -77,6 +77,12 @@ def profile_options(profile: str, options: dict, given: set[str]) -> dict:
     }
 
 
+def realtime_setup(config: Mapping[str, Any]) -> dict[str, Any]:
+    """`--profile realtime`'s object source and `--hands` as `config` (a store's meta.config, an extract config's
+    values) has them: `predict` warns when a model meets detections made with others than it was trained on."""
+    return {"objects": config.get("objects") or "hand", "hands": bool(config.get("hands"))}
+
+
 def recorded_profile(config: Mapping[str, Any], models: Sequence[str] = ()) -> str:
     """The profile a store's `meta.config` (or a run's record of it) names, given the names of the models it
     records (a run's `perception_models`): stores from before profiles are accurate, and `realtime` with YOLO's

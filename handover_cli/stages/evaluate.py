@@ -20,7 +20,7 @@ from handover_cli.config import EvalConfig, ascii_digits, default_method
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
-from handover_cli.learning.features import REPRESENTATIONS
+from handover_cli.learning.features import REPRESENTATIONS, check_fields, get_representation
 from handover_cli.learning.methods import IMAGE_METHODS, METHODS
 from handover_cli.learning.metrics import (
     SCORINGS,
@@ -146,7 +146,9 @@ def evaluate(
     `train` would); frames without a time get frame / `frame_rate`; `n_jobs` processes fit side by side (0: one per
     CPU), with the same numbers as one."""
     store_path, out_dir = Path(store_path), Path(out_dir)
-    representations = expand_choices(representations, list(REPRESENTATIONS), "representation")
+    representations = expand_choices(
+        representations, list(REPRESENTATIONS), "representation", lambda name: get_representation(name).name
+    )
     methods = expand_choices(methods or [default_method(preset)], list(METHODS), "method")
     n_splits = parse_splits(n_splits)
     if split_by is not None and split_by not in SPLIT_BY:
@@ -161,6 +163,8 @@ def evaluate(
     check_jobs(n_jobs)
     check_run_folder(out_dir, "eval")
     _, records, excluded = usable_frames(store_path, reporter, frame_rate)
+    for name in representations:
+        check_fields(name, records, str(store_path))
     by_key = {record.key: record for record in records}
 
     inputs = [input_file(store_path)]

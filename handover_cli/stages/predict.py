@@ -24,9 +24,10 @@ from handover_cli.io.images import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
 from handover_cli.io.store import sha256_bytes
 from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.labels.book import open_store
+from handover_cli.learning.features import check_fields
 from handover_cli.learning.timeline import check_frame_rate, times_notice
 from handover_cli.perception.objects import resolve_classes
-from handover_cli.perception.profiles import recorded_profile
+from handover_cli.perception.profiles import realtime_setup, recorded_profile
 from handover_cli.schemas import FrameRecord
 from handover_cli.stages.predict_output import Annotator, ReaderGone, output_stream
 from handover_cli.stages.predict_session import (
@@ -35,7 +36,9 @@ from handover_cli.stages.predict_session import (
     PredictSummary,
     check_object_classes,
     load_model,
+    trained_setup,
     warn_other_profile,
+    warn_other_setup,
 )
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -79,12 +82,11 @@ def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> N
     store = open_store(path, notice=reporter.notice)
     session.next_input(str(path), store.meta)
     check_object_classes(store.meta.object_classes, session.trained_classes, str(path), reporter)
-    warn_other_profile(
-        recorded_profile(store.meta.config, [m.name for m in store.meta.models]),
-        session.trained_profile,
-        path,
-        reporter,
-    )
+    profile = recorded_profile(store.meta.config, [m.name for m in store.meta.models])
+    warn_other_profile(profile, session.trained_profile, path, reporter)
+    if profile == "realtime":
+        warn_other_setup(realtime_setup(store.meta.config), session.trained_setup, path, reporter)
+    check_fields(session.predictor.config.representation, store.frames, str(path))
     records = in_video_order(store.frames)
     sources = [path.parent / record.file if record.file else None for record in records]
     images = _store_images(records, sources, session.summary) if session.wants_images else None
@@ -125,6 +127,8 @@ def perception_config(
     requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
     check_object_classes(requested, trained, "--object-classes", reporter)
     warn_other_profile(extract.profile, trained_profile, None, reporter)
+    if extract.profile == "realtime" and config.model is not None:
+        warn_other_setup(realtime_setup(extract.model_dump()), trained_setup(config.model), None, reporter)
     return extract
 
 

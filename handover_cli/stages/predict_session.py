@@ -134,6 +134,14 @@ def trained_profile(run_dir: Path) -> str | None:
     return None if run is None else recorded_profile(run.meta.config, run.meta.config.get("perception_models", []))
 
 
+def trained_setup(run_dir: Path) -> dict:
+    """`--objects` and `--hands` of the realtime store a model was trained on (`profiles.realtime_setup`); {} for
+    another profile's, a run from before they were recorded, or a folder without config.json."""
+    run = run_config(run_dir)
+    recorded = {} if run is None else run.meta.config
+    return {name: recorded[name] for name in ("objects", "hands") if name in recorded}
+
+
 _RESTORE = "restore the config.json `handover train` wrote beside this model.pt, or train again"
 
 
@@ -163,6 +171,24 @@ def warn_other_profile(profile: str, trained: str | None, store: Path | None, re
         )
 
 
+def warn_other_setup(setup: dict, trained: dict, store: Path | None, reporter: Reporter) -> None:
+    """One line per realtime setting (`--objects`, `--hands`) the detections were made with (`setup`: those `store`
+    holds, or (None) those this run extracts) that is not the one the model was trained on: the columns are the
+    same, their values not (another object's box, hands never found), so it warns rather than refuses."""
+    holds = f"{store} holds ones made" if store is not None else "this run extracts"
+    for name, value in setup.items():
+        if name in trained and trained[name] != value:
+            was, now = (_setting(name, v) for v in (trained[name], value))
+            reporter.notice(
+                f"warning: the model was trained on detections made {was} and {holds} {now}; predictions may be "
+                f"unreliable (extract {was}, or train on a store extracted {now})"
+            )
+
+
+def _setting(name: str, value) -> str:
+    return f"with --objects {value}" if name == "objects" else ("with" if value else "without") + " --hands"
+
+
 def check_object_classes(classes: Sequence[str], trained: Sequence[str], where: str, reporter: Reporter) -> None:
     if trained and classes and sorted(trained) != sorted(classes):
         reporter.notice(
@@ -183,6 +209,7 @@ class PredictSession:
         self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})
         self.frame_rate = config.frame_rate
         self.trained_profile = trained_profile(run) if run is not None else None
+        self.trained_setup = trained_setup(run) if run is not None else {}
         self.features = config.features
         self.events = config.events
         self.out = out

@@ -15,13 +15,14 @@ from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
 from handover_cli.learning.decisions import TOO_FEW_VIDEOS, over_budget_line
+from handover_cli.learning.features import check_fields
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import CHECKPOINT, METHODS, Predictor
 from handover_cli.learning.metrics import score, split_metrics
 from handover_cli.learning.streams import seconds_text
 from handover_cli.learning.temporal import describe
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate, fill_times, times_notice
-from handover_cli.perception.profiles import recorded_profile
+from handover_cli.perception.profiles import realtime_setup, recorded_profile
 from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -157,14 +158,17 @@ def train(
     store_path, out_dir = paths[0], Path(out_dir)
     check_run_folder(out_dir, "train")
     store, records, excluded = training_frames(paths, reporter, frame_rate, config.hard_negative_weight)
+    check_fields(config.representation, records, str(store_path))
     ensure_dir(out_dir)
     predictor = fit_method(records, config, store_path, reporter)
+    profile = recorded_profile(store.meta.config, [model.name for model in store.meta.models])
     meta = {
         "store": str(store_path),
         **({"clip_stores": [str(path) for path in paths[1:]]} if len(paths) > 1 else {}),
         "object_classes": list(store.meta.object_classes),
         # what made the detections it learnt from: predict warns when it meets another profile's
-        "profile": recorded_profile(store.meta.config, [model.name for model in store.meta.models]),
+        "profile": profile,
+        **(realtime_setup(store.meta.config) if profile == "realtime" else {}),
         "perception_models": [model.name for model in store.meta.models],
         "n_frames": len(records),
         "n_excluded": excluded,
