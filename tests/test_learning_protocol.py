@@ -25,6 +25,7 @@ from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.io.store import atomic_write_json
 from handover_cli.learning import catalog, features, sklearn_methods
 from handover_cli.learning.body_features import INVARIANT_NAMES
+from handover_cli.learning.extra_features import EXTRAS
 from handover_cli.learning.features import ANGLE_SENTINEL, feature_matrix, training_labels
 from handover_cli.learning.inputs import classifier_inputs, input_names, link_videos, mirror_record, mirrored
 from handover_cli.learning.methods import BARE_FITS, METHODS, decided, load_predictor
@@ -544,12 +545,16 @@ def test_an_unknown_module_is_one_line(cli, store_path, tmp_path, command):
 def test_help_lists_every_representation_and_method(cli, monkeypatch, command):
     monkeypatch.setenv("COLUMNS", "300")
     text = " ".join(cli(command, "--help").stdout.split())
-    assert f"Feature representation: {', '.join(catalog.REPRESENTATIONS)}." in text
+    assert (
+        f"Feature representation: {', '.join(catalog.REPRESENTATIONS)}; each takes extras of --profile realtime "
+        "stores: NAME+reach+hands." in text
+    )
     assert f"Classifier: {', '.join(catalog.METHODS)}." in text
 
 
 def test_the_catalog_names_the_registries():
     assert set(catalog.REPRESENTATIONS) == set(features.REPRESENTATIONS)
+    assert list(catalog.EXTRAS) == list(EXTRAS)
     assert set(catalog.METHODS) == set(METHODS)
     assert TrainConfig().representation in features.REPRESENTATIONS and TrainConfig().method in METHODS
     modules = {features.feature_module(name) for rep in features.REPRESENTATIONS.values() for name in rep.names}

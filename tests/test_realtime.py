@@ -30,6 +30,8 @@ from handover_cli.console import Reporter
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.devices import CpuCapability
 from handover_cli.errors import InputError
+from handover_cli.learning.extra_features import REACH_NAMES
+from handover_cli.learning.features import feature_matrix
 from handover_cli.perception import build_modules, weights
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose, head_angles
 from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_side, person_from_landmarks
@@ -775,3 +777,89 @@ def test_the_hands_21_landmarks_find_the_offering_right_hand(corsmal_dir, tmp_pa
         (hand,) = people.hands
         assert hand.side == "right" and hand.score > 0.9 and len(hand.landmarks) == 21
         assert math.dist(hand.landmarks[0][:2], people.pred_keypoints[people.selected][10][:2]) < 30
+
+
+# --- realtime stores' extras and settings in train, eval and predict ----------------------------------------
+
+
+def realtime_store(path, seed=0, objects=None, hands=False):
+    """A synthetic store as --profile realtime records one: its settings, BlazePose, and world keypoints and
+    hand points for every person (the arms' depth and the hands from the 2-D keypoints)."""
+    store = synthetic_store(4, 12, seed=seed)
+    store.meta.config.update(profile="realtime", objects=objects, hands=hands)
+    store.meta.models = [ModelInfo(role="keypoints", name="blazepose-full", weights="mediapipe-0.10.21")]
+    for index, record in enumerate(store.frames):
+        people = record.keypoint_detection
+        world = [[[x / 500, y / 500, -x / 1000] for x, y, _ in person] for person in people.pred_keypoints]
+        hands = [[person[i] for i in (9, 9, 9, 9, 10, 10, 10, 10)] for person in people.pred_keypoints]
+        update = {"world_keypoints": world, "hand_points": hands}
+        store.frames[index] = record.model_copy(update={"keypoint_detection": people.model_copy(update=update)})
+    return write_store(store, path)
+
+
+def refusal(store, representation: str, field: str, extra: str) -> str:
+    return (
+        f"error: {store}: representation {representation} reads keypoint_detection.{field}, which none of its "
+        f"frames holds; re-extract it with `handover extract --profile realtime`, or leave out +{extra}\n"
+    )
+
+
+@pytest.mark.parametrize("command", ["train", "eval"])
+def test_a_representation_with_extras_refuses_a_store_without_their_field(cli, tmp_path, command):
+    old = profiled_store(tmp_path / "old.json", None)
+    result = cli(command, old, "-o", tmp_path / "run", "-r", "relative+hands", "--method", "logreg")
+    assert (result.exit_code, result.stderr) == (1, refusal(old, "relative+hands", "hand_points", "hands"))
+    assert not (tmp_path / "run" / "model.pt").exists()
+
+
+def test_a_model_with_extras_trains_on_a_realtime_store_and_refuses_an_old_one_in_predict(cli, tmp_path):
+    store = realtime_store(tmp_path / "rt.json")
+    result = cli("-q", "train", store, "-o", tmp_path / "run", "-r", "relative+reach", "--method", "logreg")
+    assert result.exit_code == 0, result.stderr
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())["meta"]["config"]
+    assert (recorded["objects"], recorded["hands"]) == ("hand", False)
+    assert cli("predict", store, "--model", tmp_path / "run", "-o", tmp_path / "p.jsonl").exit_code == 0
+    old = profiled_store(tmp_path / "old.json", "realtime", seed=1)
+    result = cli("predict", old, "--model", tmp_path / "run", "-o", tmp_path / "q.jsonl")
+    assert result.exit_code == 1
+    assert result.stderr.splitlines()[-1] + "\n" == refusal(old, "relative+reach", "world_keypoints", "reach")
+
+
+def test_predict_warns_once_per_realtime_setting_the_model_was_not_trained_with(cli, tmp_path):
+    trained = realtime_store(tmp_path / "hand.json", hands=True)
+    assert cli("-q", "train", trained, "-o", tmp_path / "run", "--method", "logreg").exit_code == 0
+    other = realtime_store(tmp_path / "detector.json", seed=1, objects="mobilenet")
+    result = cli("predict", other, "--model", tmp_path / "run", "-o", tmp_path / "p.jsonl")
+    assert result.exit_code == 0
+    assert [line for line in result.stderr.splitlines() if line.startswith("warning:")] == [
+        f"warning: the model was trained on detections made with --objects hand and {other} holds ones made with "
+        "--objects mobilenet; predictions may be unreliable (extract with --objects hand, or train on a store "
+        "extracted with --objects mobilenet)",
+        f"warning: the model was trained on detections made with --hands and {other} holds ones made without "
+        "--hands; predictions may be unreliable (extract with --hands, or train on a store extracted without "
+        "--hands)",
+    ]
+    same = cli("predict", trained, "--model", tmp_path / "run", "-o", tmp_path / "q.jsonl")
+    assert "warning:" not in same.stderr
+    said = io.StringIO()
+    config = PredictConfig(model=tmp_path / "run", extract=ExtractConfig(profile="realtime"))
+    perception_config(config, [], Reporter(console=Console(file=said, width=500)), trained_profile="realtime")
+    assert said.getvalue() == (
+        "warning: the model was trained on detections made with --hands and this run extracts without --hands; "
+        "predictions may be unreliable (extract with --hands, or train on a store extracted without --hands)\n"
+    )
+
+
+@needs_mediapipe
+def test_the_reach_of_the_real_handover_grows_towards_the_camera_after_the_annotated_start(corsmal_stores):
+    """c1 through real BlazePose: its world keypoints give every frame a reach, within its bounds; after the
+    annotated start (frame 56) the subject's left wrist comes forward: under 0.1 m in front of its shoulder at
+    frames 60-64, over 0.15 m (up to 0.31) at 72-76, as BlazePose estimates depth from one camera."""
+    records = corsmal_stores["c1"].frames
+    matrix, names = feature_matrix(records, "relative+reach")
+    column = {name: matrix[:, names.index(name)] for name in REACH_NAMES}
+    assert (column["world_present"] == 1).all() and np.isfinite(matrix).all()
+    assert (np.abs(column["wrist_forward_ratio_max"]) <= 1).all()
+    forward = dict(zip((record.frame for record in records), column["left_wrist_forward"].tolist(), strict=True))
+    assert max(forward[60], forward[62], forward[64]) < 0.1
+    assert min(forward[72], forward[74], forward[76]) > 0.15
