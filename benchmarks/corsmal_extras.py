@@ -17,6 +17,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 from standins import cpu_line
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,10 +25,13 @@ sys.path.insert(0, str(ROOT))
 
 from handover_cli import api  # noqa: E402
 from handover_cli.dev.demo import LAST_FRAME, RECORDING, START_FRAME, run_step  # noqa: E402
+from handover_cli.learning.metrics import rank_auc  # noqa: E402
 
 CORSMAL = ROOT.parent / "shared" / "fixtures" / "corsmal"
 VIEWS = ("c1", "c2")
-REPRESENTATIONS = ("relative", "relative+reach", "relative+hands", "relative+reach+hands", "geometry+reach+hands")
+REPRESENTATIONS = (
+    "relative", "relative+reach", "relative+hands", "relative+reach+hands", "geometry", "geometry+reach+hands",
+)  # fmt: skip
 METHODS = ("logreg", "hgb")
 
 
@@ -52,7 +56,7 @@ def stores(workdir: Path) -> dict[str, Path]:
 
 def measure(train: Path, test: Path, representation: str, method: str, run: Path) -> tuple:
     """On `test`: the first handover_start's time (None: none), the accuracy of the model's decisions (its window
-    and rule) and of P >= 0.5 frame by frame, and the first frame with P >= 0.5 (None: none)."""
+    and rule) and of P >= 0.5 frame by frame, the first frame with P >= 0.5 (None: none) and the ROC-AUC of P."""
     api.train(train, run, representation=representation, method=method, progress=False)
     lines = api.predict(test, run, events=True, progress=False)
     starts = [line.time for line in lines if getattr(line, "event", None) == "handover_start"]
@@ -62,7 +66,8 @@ def measure(train: Path, test: Path, representation: str, method: str, run: Path
     above = [int(line.probability >= 0.5) for line in frames]
     per_frame = sum(a == label for a, label in zip(above, truth, strict=True)) / len(frames)
     first = next((line.frame for line, a in zip(frames, above, strict=True) if a), None)
-    return (starts[0] if starts else None), decided, per_frame, first
+    auc = rank_auc(np.asarray(truth), np.asarray([line.probability for line in frames]))
+    return (starts[0] if starts else None), decided, per_frame, first, auc
 
 
 def main() -> None:
@@ -77,19 +82,19 @@ def main() -> None:
     print(f"annotated handover_start: frame {START_FRAME}, {annotated:.2f} s")
     print(
         "| representation | method | train → test | handover_start (s) | − annotated (s) | accuracy, decisions "
-        "| accuracy, P ≥ 0.5 | first frame P ≥ 0.5 |"
+        "| accuracy, P ≥ 0.5 | first frame P ≥ 0.5 | ROC-AUC |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for representation in args.representation or REPRESENTATIONS:
         for method in METHODS:
             for train, test in (VIEWS, VIEWS[::-1]):
                 run = workdir / f"run-{representation}-{method}-{train}"
-                start, decided, per_frame, first = measure(paths[train], paths[test], representation, method, run)
+                start, decided, per_frame, first, auc = measure(paths[train], paths[test], representation, method, run)
                 late = "none" if start is None else f"{start - annotated:+.2f}"
                 shown = "none" if start is None else f"{start:.2f}"
                 print(
                     f"| {representation} | {method} | {train} → {test} | {shown} | {late} | {decided:.3f} "
-                    f"| {per_frame:.3f} | {'none' if first is None else first} |"
+                    f"| {per_frame:.3f} | {'none' if first is None else first} | {auc:.3f} |"
                 )
 
 

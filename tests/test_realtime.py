@@ -854,7 +854,8 @@ def test_predict_warns_once_per_realtime_setting_the_model_was_not_trained_with(
 def test_the_reach_of_the_real_handover_grows_towards_the_camera_after_the_annotated_start(corsmal_stores):
     """c1 through real BlazePose: its world keypoints give every frame a reach, within its bounds; after the
     annotated start (frame 56) the subject's left wrist comes forward: under 0.1 m in front of its shoulder at
-    frames 60-64, over 0.15 m (up to 0.31) at 72-76, as BlazePose estimates depth from one camera."""
+    frames 60-64, over 0.15 m (up to 0.31) at 72-76, as BlazePose estimates depth from one camera (the offering
+    right wrist it keeps 0.06-0.13 m in front all along)."""
     records = corsmal_stores["c1"].frames
     matrix, names = feature_matrix(records, "relative+reach")
     column = {name: matrix[:, names.index(name)] for name in REACH_NAMES}

@@ -1,6 +1,6 @@
 """From feature-store records to a trained, scored classifier: `catalog` (the names `train` and `eval` accept, light
-enough for `--help`), `features` (the representation registry) with `body_features` (ours) and `detections` (what
-they read from a record), `inputs` (ablations, temporal context, mirroring), `windows` (decision windows over a
+enough for `--help`), `features` (the representation registry) with `body_features` (ours), `extra_features` (the extras of realtime
+stores) and `detections` (what they read from a record), `inputs` (ablations, temporal context, mirroring), `windows` (decision windows over a
 frame and those before it, `--window`), `methods` (the registry of fits, each deciding its window as `train` does:
 `mlp`, `sklearn_methods`, `image_methods` over `image_settings`, `image_nets` and `image_pixels`) and
 `load_predictor`, `presets` (option values into one TrainConfig; the recipes and defaults are `config`'s), `splits`
