@@ -10,6 +10,7 @@ seconds. Commands that must see the terminal run in a subprocess driver (`run_cl
 from __future__ import annotations
 
 import functools
+import importlib.util
 import io
 import json
 import logging
@@ -26,6 +27,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 from fake_perception import CONFIG, FakeModule, fake_modules, fake_objects, frames_of, make_frames
 from helpers import assert_same_records
@@ -196,6 +199,32 @@ def test_ray_store_equals_the_local_store_on_standin_weights(tmp_path, standin_t
     fields = ("frames", "ok", "failed", "no_person", "no_object", "no_face", "device", "precision")
     assert [getattr(on_ray, f) for f in fields] == [getattr(local, f) for f in fields]
     assert not sidecar_path(tmp_path / "ray.json").exists()
+
+
+@pytest.mark.slow  # about 35 s on 2 cores: MediaPipe's graphs start in the actor and in this process
+@pytest.mark.skipif(importlib.util.find_spec("mediapipe") is None, reason="mediapipe is not installed")
+def test_realtime_with_hands_on_ray_is_the_local_store(tmp_path, ray_cluster, corsmal_dir):
+    """MediaPipe (pose and --hands, protobuf as pinned) in Ray's workers beside Ray: two frames of the real
+    handover, after its start, give the local run's store: the same hands, world keypoints and hand points."""
+    frames_dir = tmp_path / "frames" / "clip"
+    frames_dir.mkdir(parents=True)
+    video = cv2.VideoCapture(str(corsmal_dir / "s0_fi0_fu0_b0_l0_c1.mp4"))
+    for index in range(77):
+        ok, image = video.read()
+        if ok and index in (60, 70):
+            cv2.imwrite(str(frames_dir / f"clip_{index:06d}.png"), image)
+    video.release()
+    config = ExtractConfig(device="cpu", profile="realtime", hands=True, object_score=0.5, person_score=0.5)
+    extract([frames_dir.parent], tmp_path / "local.json", config)
+    extract_on_ray([frames_dir.parent], tmp_path / "ray.json", config, RayOptions(workers=1, block_size=1))
+    local, on_ray = (load_feature_store(tmp_path / f"{name}.json").frames for name in ("local", "ray"))
+    assert [record.key for record in on_ray] == [record.key for record in local] == ["clip/60", "clip/70"]
+    for mine, theirs in zip(on_ray, local, strict=True):
+        people, expected = mine.keypoint_detection, theirs.keypoint_detection
+        assert [hand.side for hand in people.hands] == [hand.side for hand in expected.hands] == ["right"]
+        np.testing.assert_allclose(people.hands[0].landmarks, expected.hands[0].landmarks, atol=1e-3)
+        np.testing.assert_allclose(people.world_keypoints, expected.world_keypoints, atol=1e-5)
+        np.testing.assert_allclose(people.hand_points, expected.hand_points, atol=1e-3)
 
 
 def test_a_worker_that_dies_has_its_frames_redone(tmp_path, ray_cluster):
