@@ -16,6 +16,7 @@ from handover_cli.learning.extra_features import HANDS_NAMES, REACH_NAMES
 from handover_cli.learning.features import (
     REPRESENTATIONS,
     apply_no_object_rule,
+    check_fields,
     feature_matrix,
     feature_module,
     get_representation,
@@ -268,6 +269,18 @@ def test_extras_are_zero_with_their_flags_off_where_the_record_has_no_field():
     old = frame()
     assert set(extra_columns(old, "geometry+reach+hands").values()) == {0.0}
     assert set(extra_columns(frame(people=()), "relative+reach").values()) == {0.0}
+
+
+def test_only_a_store_whose_people_lack_an_extras_field_is_refused():
+    check_fields("relative+reach+hands", [realtime_frame(), frame()], "rt.json")
+    check_fields("relative+reach", [frame(people=())], "nobody.json")  # nobody found: the flags say so
+    check_fields("relative", [frame()], "old.json")
+    with pytest.raises(InputError) as err:
+        check_fields("geometry+hands", [frame(), frame(people=())], "old.json")
+    assert str(err.value) == (
+        "old.json: representation geometry+hands reads keypoint_detection.hand_points, which none of its frames "
+        "holds; re-extract it with `handover extract --profile realtime`, or leave out +hands"
+    )
 
 
 def test_extras_follow_the_base_in_the_catalogs_order_whatever_order_they_are_named_in():

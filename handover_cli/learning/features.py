@@ -140,11 +140,13 @@ _COMPOSED: dict[str, Representation] = {}
 
 
 def check_fields(representation: str, records: Sequence[FrameRecord], source: str) -> None:
-    """The store fields a representation's extras read are in `records` (those of `source`, a store): else one
-    line naming the store, the field and how to get it. A store of an older profile has none of them."""
+    """The store fields a representation's extras read are in `records` (those of `source`, a store) where they
+    hold a person: else one line naming the store, the field and how to get it. A store of an older profile has
+    none of them; one where nobody was found gives each extra its presence flag 0, as it should."""
     rep = get_representation(representation)
+    people = [record.keypoint_detection for record in records if record.keypoint_detection.pred_keypoints]
     for field in rep.fields:
-        if not any(getattr(record.keypoint_detection, field) for record in records):
+        if people and not any(getattr(detection, field) for detection in people):
             extra = next(extra.name for extra in EXTRAS.values() if extra.field == field)
             raise InputError(
                 f"{source}: representation {rep.name} reads keypoint_detection.{field}, which none of its frames "
