@@ -8,6 +8,8 @@ exclude_docs: |
   hooks.py
 hooks:
   - docs/hooks.py
+extra_css:
+  - stylesheets/extra.css
 validation:
   omitted_files: warn
   absolute_links: warn
@@ -47,7 +49,7 @@ nav:
       - Python API: api.md
   - Reliability: reliability.md
   - Benchmarks: benchmarks.md
-  - Design: design.md
+  - Architecture: architecture.md
   - Reference:
       - CLI reference: reference/cli.md
       - Artifact reference: reference/artifacts.md

@@ -32,7 +32,7 @@ def test_version(cli):
 
 def test_the_walk_finds_the_commands_and_aliases_the_pipeline_needs():
     assert {"slice", "extract", "label", "train", "eval", "predict", "models", "datasets"} <= {p[0] for p in COMMANDS}
-    assert ALIASES == {"slice-video": "slice", "extract-features": "extract", "train-mlp": "train", "evaluate": "eval"}
+    assert ALIASES == {"slice-video": "slice", "evaluate": "eval"}
 
 
 def test_top_level_help_lists_every_command_and_alias(cli):
@@ -105,16 +105,33 @@ def test_alias_help_names_its_command(cli, alias, name):
     assert f"Alias of {name}." in " ".join(result.stdout.split())
 
 
-@pytest.mark.parametrize(
-    "alias,name",
-    [("slice-video", "slice"), ("extract-features", "extract"), ("train-mlp", "train"), ("evaluate", "eval")],
-)
+@pytest.mark.parametrize("alias,name", [("slice-video", "slice"), ("evaluate", "eval")])
 def test_each_alias_runs_its_command(cli, tmp_path, alias, name):
     args = (tmp_path / "missing.json", "-o", tmp_path / "out")
     ran, alias_ran = cli(name, *args), cli(alias, *args)
     assert alias_ran.exit_code == ran.exit_code != 0
     assert alias_ran.stderr == ran.stderr
     assert alias_ran.stderr.startswith("error: ")
+
+
+def test_extract_features_still_runs_extract_after_a_notice_naming_it(cli, tmp_path):
+    """The store keeps detections, never features: the old name is hidden, and says which to use."""
+    args = (tmp_path / "missing", "-o", tmp_path / "feats.json")
+    ran, old_ran = cli("extract", *args), cli("extract-features", *args)
+    assert old_ran.exit_code == ran.exit_code == 1
+    assert old_ran.stderr == "note: `handover extract-features` is deprecated; use `handover extract`\n" + ran.stderr
+    assert "extract-features" not in cli("--help").stdout
+
+
+@pytest.mark.parametrize("args", [(), ("feats.json", "-o", "run", "--epochs", "3"), ("--help",)], ids=str)
+def test_train_mlp_is_gone_in_one_line_naming_the_mlp(cli, args):
+    """It trained hgb, the default method, whatever its name said; an old script stops rather than fit another."""
+    result = cli("train-mlp", *args)
+    assert (result.exit_code, result.stdout) == (1, "")
+    assert result.stderr == (
+        "error: `handover train-mlp` is gone; it trained the default method, not an MLP: "
+        "run `handover train --method mlp`\n"
+    )
 
 
 def _parametrized(function: ast.FunctionDef) -> dict[str, list[str]]:

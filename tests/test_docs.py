@@ -53,10 +53,10 @@ def test_every_command_and_every_option_is_in_the_cli_reference():
     assert {" ".join(path) for path in commands} >= {"slice", "eval", "models list", "datasets fetch", ""}
     alias_of = aliases(commands)
     for path, command in commands.items():
+        if path in alias_of:
+            continue  # named under its command (the next test)
         heading = f"{'##' if len(path) <= 1 else '###'} `{' '.join(['handover', *path])}`"
         section = _section(page, heading)
-        if path in alias_of:
-            continue  # one line pointing at its command (the next test)
         for param in visible_params(command):
             if param.param_type_name == "option":
                 names = [*param.opts, *param.secondary_opts]
@@ -64,24 +64,37 @@ def test_every_command_and_every_option_is_in_the_cli_reference():
                 names = [param.metavar or param.name]
             for name in names:
                 assert name in section, f"{heading}: {name}"
-        for name in getattr(command, "commands", {}):
-            assert f"`{name}`" in section, f"{heading}: sub-command {name}"
+        for name, sub in getattr(command, "commands", {}).items():
+            if not sub.hidden and (*path, name) not in alias_of:
+                assert f"`{name}`" in section, f"{heading}: sub-command {name}"
 
 
-def test_an_alias_is_one_line_pointing_at_its_command():
+def test_an_alias_is_named_under_its_command_with_no_section_of_its_own():
     page = cli_markdown()
-    assert aliases(dict(walk(root_command()))) == {
-        ("slice-video",): ("slice",),
-        ("extract-features",): ("extract",),
-        ("train-mlp",): ("train",),
-        ("evaluate",): ("eval",),
-    }
-    assert _section(page, "## `handover train-mlp`").strip().splitlines() == [
-        "## `handover train-mlp`",
-        "",
-        "Alias of [`handover train`](#handover-train): the same arguments and options.",
-    ]
-    assert "Also [`handover train-mlp`](#handover-train-mlp)." in _section(page, "## `handover train`")
+    assert aliases(dict(walk(root_command()))) == {("slice-video",): ("slice",), ("evaluate",): ("eval",)}
+    assert "## `handover evaluate`" not in page
+    assert "Also run as `handover evaluate`." in _section(page, "## `handover eval`")
+
+
+def test_a_deprecated_or_retired_name_is_not_in_the_reference():
+    page = cli_markdown()
+    assert "extract-features" not in page
+    assert "train-mlp" not in page
+
+
+def test_the_options_are_tabled_by_help_panel_as_help_prints_them():
+    section = _section(cli_markdown(), "## `handover train`")
+    assert re.findall(r"^\*\*(.+)\*\*$", section, re.MULTILINE) == ["Arguments", "Options", "Model", "Decision rule"]
+    decision = section[section.index("**Decision rule**") :]
+    assert "| `--window N|Ss|auto` |" in decision
+    assert "`--seed N`" not in decision
+
+
+def test_a_flags_default_is_the_flag_a_user_types():
+    page = cli_markdown()
+    assert not re.search(r"`(True|False)`", page)
+    assert "| `--features / --no-features` | Include each frame's feature values. | `--features` |" in page
+    assert "| `--debug` | Show tracebacks for errors. | — |" in page
 
 
 def test_every_argument_and_option_that_takes_a_value_has_a_metavar():

@@ -13,7 +13,7 @@ import pytest
 import typer
 from helpers import NEEDS_BROWSER, NEEDS_MKDOCS, build_docs
 
-from handover_cli.dev.reference import aliases, default_text, help_text, root_command, visible_params, walk
+from handover_cli.dev.reference import aliases, default_text, help_text, panels, root_command, walk
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "runs" / "test-artifacts"
@@ -51,18 +51,20 @@ for (const cell of article.querySelectorAll('td, th')) {
 return problems;
 """
 
-# Each h2/h3 of the page: its text (permalink sign dropped), the links of the paragraphs under it, and the rows of
-# the first table under it as cell texts, whitespace collapsed.
+# Each h2/h3 of the page: its text (permalink sign dropped), the links of the paragraphs under it, and its tables as
+# [caption, rows]: the bold paragraph before each, its rows as cell texts, whitespace collapsed.
 SECTIONS = """
 const text = el => el.textContent.replace(/\\s+/g, ' ').trim();
 const sections = [];
 for (const heading of document.querySelectorAll('article h2, article h3')) {
-  const section = {title: text(heading).replace(/¶$/, '').trim(), id: heading.id, links: [], rows: null};
+  const section = {title: text(heading).replace(/¶$/, '').trim(), id: heading.id, links: [], tables: []};
+  let caption = null;
   for (let el = heading.nextElementSibling; el && !/^H[23]$/.test(el.tagName); el = el.nextElementSibling) {
     if (el.tagName === 'P') for (const a of el.querySelectorAll('a')) section.links.push(a.getAttribute('href'));
+    if (el.tagName === 'P' && el.children.length === 1 && el.firstElementChild.tagName === 'STRONG') caption = text(el);
     const table = el.tagName === 'TABLE' ? el : el.querySelector('table');  // Material wraps tables in divs
-    if (section.rows === null && table) {
-      section.rows = [...table.querySelectorAll('tbody tr')].map(tr => [...tr.children].map(text));
+    if (table) {
+      section.tables.push([caption, [...table.querySelectorAll('tbody tr')].map(tr => [...tr.children].map(text))]);
     }
   }
   sections.push(section);
@@ -109,20 +111,26 @@ def test_no_page_shows_stray_elements_paragraph_lists_or_empty_cells(browser, si
     assert not found, "\n".join(found)
 
 
-def _expected_rows(command, title: str) -> list[list[str]]:
-    """The CLI reference's table of `command` as a reader should read it: an argument's metavar (`...` when it
-    takes several), an option as `--help` names it, the help text and the default, code spans shown without their
-    backticks."""
+def _expected_tables(command, title: str) -> list[list]:
+    """The CLI reference's tables of `command` as a reader should read them, one per help panel under its title:
+    an argument's metavar (`...` when it takes several), an option as `--help` names it, the help text and the
+    default, code spans shown without their backticks."""
     context = typer.Context(command, info_name=title)
     return [
         [
-            param.get_help_record(context)[0]
-            if param.param_type_name == "option"
-            else f"{param.metavar}{'...' if param.nargs != 1 else ''}",
-            help_text(param).replace("`", ""),
-            default_text(param).replace("`", ""),
+            panel,
+            [
+                [
+                    param.get_help_record(context)[0]
+                    if param.param_type_name == "option"
+                    else f"{param.metavar}{'...' if param.nargs != 1 else ''}",
+                    help_text(param).replace("`", ""),
+                    default_text(param).replace("`", ""),
+                ]
+                for param in params
+            ],
         ]
-        for param in visible_params(command)
+        for panel, params in panels(command)
     ]
 
 
@@ -130,14 +138,37 @@ def test_the_cli_reference_reads_as_the_apps_help(browser, site):
     open_page(browser, site / "reference" / "cli.html")
     sections = {section["title"]: section for section in browser.execute_script(SECTIONS)}
     commands = dict(walk(root_command()))
-    assert set(sections) == {" ".join(["handover", *path]) for path in commands}
     alias_of = aliases(commands)
-    assert len(alias_of) >= 4
-    for path, command in commands.items():
-        section = sections[" ".join(["handover", *path])]
-        if path in alias_of:
-            target = sections[" ".join(["handover", *alias_of[path]])]
-            assert (section["rows"], section["links"]) == (None, [f"#{target['id']}"]), path
-        else:
-            assert (section["rows"] or []) == _expected_rows(command, section["title"]), path
+    assert len(alias_of) >= 2
+    assert set(sections) == {" ".join(["handover", *path]) for path in commands if path not in alias_of}
+    for path, section in sections.items():
+        command = commands[tuple(path.split()[1:])]
+        assert section["tables"] == _expected_tables(command, path), path
     screenshot(browser, "docs-cli-reference.png", "handover-slice")
+
+
+# The `code` elements of the article's tables' first column that a line break splits (a flag broken at its hyphen,
+# a file name mid-word), and its code blocks wider than the text column they are shown in.
+BROKEN = """
+const article = document.querySelector('article');
+const split = [...article.querySelectorAll('td:first-child code')]
+  .filter(code => code.getClientRects().length > 1).map(code => code.textContent);
+const wide = [...article.querySelectorAll('pre > code')]
+  .filter(code => code.scrollWidth > code.clientWidth).map(code => code.textContent.split('\\n')[0]);
+return [split, wide];
+"""
+
+
+@pytest.mark.parametrize("page", ["architecture.html", "reference/cli.html"])
+def test_no_flag_or_file_name_is_broken_and_every_diagram_fits_its_column(browser, site, page):
+    open_page(browser, site / page)
+    assert browser.execute_script("return document.querySelectorAll('article td:first-child code').length") > 20
+    assert browser.execute_script(BROKEN) == [[], []]
+    if page == "architecture.html":
+        assert browser.execute_script("return document.querySelector('article h1').firstChild.textContent") == (
+            "Architecture"
+        )
+        assert "Architecture" in browser.execute_script(
+            "return document.querySelector('.md-nav__link--active').textContent"
+        )
+        screenshot(browser, "docs-architecture.png", "data-flow")

@@ -55,7 +55,7 @@ def slice_cmd(
     typer.echo(output / MANIFEST_NAME)
 
 
-@command("extract", aliases=("extract-features",))
+@command("extract", deprecated=("extract-features",))
 @options.groups(perception=options.perception)
 def extract_cmd(
     ctx: typer.Context,

@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli import options
-from handover_cli.cli.main import command, reporter
+from handover_cli.cli.main import command, reporter, retired
 from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT, EvalConfig, TrainConfig
 from handover_cli.learning import catalog
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
@@ -58,7 +58,7 @@ def _training(training: dict, rule: dict, given: set[str]) -> dict:
     }
 
 
-@command("train", aliases=("train-mlp",))
+@command("train")
 @options.groups(training=options.training, rule=options.rule)
 def train_cmd(
     ctx: typer.Context,
@@ -124,6 +124,9 @@ def train_cmd(
         hard_negative_weight=hard_negative_weight, **values,
     )  # fmt: skip
     train(feats, output, config, reporter(), frame_rate=frame_rate)
+
+
+retired("train-mlp", "it trained the default method, not an MLP: run `handover train --method mlp`")
 
 
 @command("eval", aliases=("evaluate",))

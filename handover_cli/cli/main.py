@@ -1,5 +1,6 @@
 """The typer app and what every command shares: global options (`--version`, `--quiet`, `--debug`), `command()`
-registration under a short name and long aliases, and the one error guard.
+registration under a short name, long aliases and deprecated names (`retired()`: a name that is gone), and
+the one error guard.
 
 A user-caused error (HandoverError, or an OSError on a path) becomes one line on stderr and a non-zero
 exit code; `--debug` shows the traceback instead.
@@ -7,6 +8,7 @@ exit code; `--debug` shows the traceback instead.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Annotated
 
@@ -110,17 +112,43 @@ def flag_of(field: str) -> str:
     return "--" + field.replace("_", "-")
 
 
-def command(name: str, *, aliases: tuple[str, ...] = (), target: typer.Typer = app) -> Callable:
-    """Register one implementation under its short name and each long alias (help shows the alias)."""
+def command(
+    name: str, *, aliases: tuple[str, ...] = (), deprecated: tuple[str, ...] = (), target: typer.Typer = app
+) -> Callable:
+    """Register one implementation under its short name, each long alias (help shows the alias) and each
+    deprecated name (hidden: it runs the command after a one-line notice naming the command to use)."""
 
     def register(func: Callable) -> Callable:
         summary = (func.__doc__ or "").strip().splitlines()[0] if func.__doc__ else ""
         target.command(name, help=func.__doc__, cls=Command)(func)
         for alias in aliases:
             target.command(alias, help=f"Alias of [bold]{name}[/bold]. {summary}", cls=Command)(func)
+        for old in deprecated:
+            help_text = f"Deprecated name of [bold]{name}[/bold]. {summary}"
+            target.command(old, help=help_text, hidden=True, cls=Command)(_renamed(func, old, name))
         return func
 
     return register
+
+
+def _renamed(func: Callable, old: str, name: str) -> Callable:
+    @functools.wraps(func)
+    def run(*args, **kwargs):
+        typer.echo(f"note: `handover {old}` is deprecated; use `handover {name}`", err=True)
+        return func(*args, **kwargs)
+
+    return run
+
+
+def retired(name: str, instead: str, target: typer.Typer = app) -> None:
+    """A command name that is gone: hidden, and any use of it (whatever follows) fails in one line saying what to
+    run instead, so an old script stops rather than doing something else."""
+
+    def gone() -> None:
+        fail(f"`handover {name}` is gone; {instead}")
+
+    settings = {"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []}
+    target.command(name, hidden=True, cls=Command, context_settings=settings)(gone)
 
 
 def _version(value: bool) -> None:

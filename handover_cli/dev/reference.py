@@ -96,10 +96,12 @@ def plain(help_text: str | None) -> str:
 
 
 def walk(command, path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], Any]]:
-    """(name path, click command) for `command` and every command below it, depth first, in registration order."""
+    """(name path, click command) for `command` and every command below it, depth first, in registration order;
+    a hidden one (a deprecated or retired name, `cli.main.command`) is not shown to users, nor here."""
     yield path, command
     for name, sub in getattr(command, "commands", {}).items():
-        yield from walk(sub, (*path, name))
+        if not sub.hidden:
+            yield from walk(sub, (*path, name))
 
 
 def root_command():
@@ -108,6 +110,18 @@ def root_command():
 
 def visible_params(command) -> list:
     return [param for param in command.params if not getattr(param, "hidden", False)]
+
+
+def panels(command) -> list[tuple[str, list]]:
+    """The command's visible arguments and options by help panel, in the order `--help` prints them (typer's
+    rich help): Arguments, the other arguments' panels, Options, the other options' panels."""
+    found: dict[tuple[bool, str], list] = {}
+    for param in visible_params(command):
+        option = param.param_type_name == "option"
+        title = getattr(param, "rich_help_panel", None) or ("Options" if option else "Arguments")
+        found.setdefault((option, title), []).append(param)
+    order = sorted(found, key=lambda key: (key[0], key[1] != ("Options" if key[0] else "Arguments")))
+    return [(title, found[option, title]) for option, title in order]
 
 
 def aliases(commands: dict[tuple[str, ...], Any]) -> dict[tuple[str, ...], tuple[str, ...]]:
@@ -124,11 +138,6 @@ def aliases(commands: dict[tuple[str, ...], Any]) -> dict[tuple[str, ...], tuple
     return found
 
 
-def anchor(path: tuple[str, ...]) -> str:
-    """The id MkDocs gives the heading of command `path` (the strict build checks every link to one)."""
-    return "-".join(["handover", *path])
-
-
 def help_text(param) -> str:
     """An argument's or option's help as the terminal shows it, "(repeatable)" added where it does not say so."""
     text = plain(getattr(param, "help", None))
@@ -138,9 +147,14 @@ def help_text(param) -> str:
 
 
 def default_text(param) -> str:
+    """The default as a user would type it: a flag pair's default is the flag it stands for (`--features`), a
+    lone flag's nothing (off) or its name; a list its values."""
     if param.required:
         return "required"
     default = param.default
+    if getattr(param, "is_flag", False) and isinstance(default, bool):
+        chosen = param.opts if default else param.secondary_opts
+        return f"`{max(chosen, key=len)}`" if chosen else NO_VALUE
     if default is None or default == [] or default == ():
         return NO_VALUE
     if isinstance(default, list | tuple):
@@ -179,32 +193,33 @@ def _heading(path: tuple[str, ...]) -> str:
     return f"{'##' if len(path) <= 1 else '###'} `{_title(path)}`"
 
 
-def _link(path: tuple[str, ...]) -> str:
-    return f"[`{_title(path)}`](#{anchor(path)})"
-
-
-def _command_section(path: tuple[str, ...], command, its_aliases: list[tuple[str, ...]]) -> list[str]:
+def _command_section(path: tuple[str, ...], command, alias_of: dict[tuple[str, ...], tuple[str, ...]]) -> list[str]:
+    its_aliases = [alias for alias, target in alias_of.items() if target == path]
     lines = [_heading(path), "", escape(plain(command.help)), ""]
     if its_aliases:
-        lines += ["Also " + ", ".join(_link(alias) for alias in its_aliases) + ".", ""]
+        lines += ["Also run as " + ", ".join(f"`{_title(alias)}`" for alias in its_aliases) + ".", ""]
     lines += ["```text", _usage(path, command), "```", ""]
-    params = visible_params(command)
     context = typer.Context(command, info_name=_title(path))
-    if params:
-        lines += ["| argument / option | help | default |", "| --- | --- | --- |"]
+    for title, params in panels(command):
+        lines += [f"**{escape(title)}**", "", "| name | help | default |", "| --- | --- | --- |"]
         for param in params:
             row = (_name(param, context), escape(help_text(param)), default_text(param))
             lines.append("| " + " | ".join(cell(value) for value in row) + " |")
         lines.append("")
-    subcommands = getattr(command, "commands", {})
+    subcommands = [
+        name
+        for name, sub in getattr(command, "commands", {}).items()
+        if not sub.hidden and (*path, name) not in alias_of
+    ]
     if subcommands:
         lines += ["Commands: " + ", ".join(f"`{name}`" for name in subcommands) + ".", ""]
     return lines
 
 
 def cli_markdown() -> str:
-    """The CLI reference page: every command and sub-command with its usage, arguments and options; an alias is
-    one line pointing at its command."""
+    """The CLI reference page: every command and sub-command with its usage, and its arguments and options in a
+    table per help panel, as `--help` groups them; an alias is named under its command, with no section of its
+    own."""
     lines = [
         "# CLI reference",
         "",
@@ -216,13 +231,11 @@ def cli_markdown() -> str:
     commands = dict(walk(root_command()))
     alias_of = aliases(commands)
     for path, command in commands.items():
+        if path in alias_of:
+            continue
         if path:
             lines.append("")
-        if path in alias_of:
-            lines += [_heading(path), "", f"Alias of {_link(alias_of[path])}: the same arguments and options.", ""]
-            continue
-        its_aliases = [alias for alias, target in alias_of.items() if target == path]
-        lines += _command_section(path, command, its_aliases)
+        lines += _command_section(path, command, alias_of)
     return "\n".join(lines).rstrip() + "\n"
 
 
