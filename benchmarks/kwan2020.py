@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from handover_cli.console import QUIET
-from handover_cli.learning.catalog import MODULES
+from handover_cli.learning.choices import MODULES
 from handover_cli.learning.features import REPRESENTATIONS
 from handover_cli.stages.evaluate import evaluate
 

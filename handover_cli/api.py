@@ -259,7 +259,7 @@ def train(
     ...), the rule's shape (`ema_tau`, `min_frames`, ...), `image_option` and `no_pretrained` (or `extra`) and
     `frame_rate`; the preset's and the method's defaults
     fill the rest, as on the command line."""
-    from handover_cli.learning.presets import make_config
+    from handover_cli.learning.option_values import make_config
     from handover_cli.stages.train import train as run_train
 
     stage = _take(settings, ["frame_rate"])

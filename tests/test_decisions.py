@@ -26,7 +26,7 @@ from handover_cli.learning import decisions
 from handover_cli.learning.decisions import InnerStream, event_cost, judge
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import load_predictor
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.learning.splits import make_splits
 from handover_cli.learning.streams import splice, stream_outcome, summarise_streams
 from handover_cli.learning.temporal import Smoother, SmoothingConfig, onset_events

@@ -230,7 +230,7 @@ NEVER_WRITTEN = {
     "handover_cli.config.SmoothingConfig": "predict's --smoothing settings, used and not recorded",
     "handover_cli.config.LiveOptions": "predict --camera/--source's settings, used and not recorded",
     "handover_cli.config.EvalConfig": "eval's protocol defaults; metrics.json and splits.json record the protocol",
-    "handover_cli.labels.api.LabelRequest": "the labeller's POST /api/labels body, read and not written",
+    "handover_cli.labels.payloads.LabelRequest": "the labeller's POST /api/labels body, read and not written",
 }
 
 

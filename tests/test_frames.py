@@ -12,8 +12,8 @@ import pytest
 from PIL import Image
 
 from handover_cli.errors import InputError
-from handover_cli.io import frames, images, video
-from handover_cli.io.frames import (
+from handover_cli.io import frame_sources, images, video
+from handover_cli.io.frame_sources import (
     ImageTask,
     SliceOptions,
     iter_frames,
@@ -353,7 +353,7 @@ def test_an_error_while_planning_ahead_reaches_the_consumer(tmp_path, monkeypatc
         raise InputError("boom")
         yield  # pragma: no cover
 
-    monkeypatch.setattr(frames, "_jobs", broken_jobs)
+    monkeypatch.setattr(frame_sources, "_jobs", broken_jobs)
     with pytest.raises(InputError, match="boom"):
         list(iter_frames(plan, tmp_path, workers=2))
 
@@ -377,7 +377,7 @@ def _fake_video(tmp_path: Path, decodable: int, frame_count: int) -> SimpleNames
 
 def test_video_frames_and_a_truncated_tail(tmp_path, monkeypatch):
     (tmp_path / "clip.mp4").write_bytes(b"stand-in")
-    monkeypatch.setattr(frames, "_video_module", lambda: _fake_video(tmp_path, decodable=5, frame_count=8))
+    monkeypatch.setattr(frame_sources, "_video_module", lambda: _fake_video(tmp_path, decodable=5, frame_count=8))
     plan = plan_frames([tmp_path / "clip.mp4"], SliceOptions(every=2))
     assert keys(plan) == ["clip/0", "clip/2", "clip/4", "clip/6"]
     out = list(iter_frames(plan, tmp_path, workers=1))
@@ -388,7 +388,7 @@ def test_video_frames_and_a_truncated_tail(tmp_path, monkeypatch):
         ("clip/6", None, "error: video truncated: only its first 5 frames decode"),
     ]
     assert out[1].record.file == "clip.mp4"
-    assert out[1].record.sha256 == frames.sha256_bytes(np.full((2, 4, 3), 2, dtype=np.uint8).tobytes())
+    assert out[1].record.sha256 == frame_sources.sha256_bytes(np.full((2, 4, 3), 2, dtype=np.uint8).tobytes())
     assert (out[1].record.width, out[1].record.height) == (4, 2)
 
 

@@ -19,7 +19,7 @@ from PIL import Image
 
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io import store
-from handover_cli.io.frames import plan_frames
+from handover_cli.io.frame_sources import plan_frames
 from handover_cli.io.store import Sidecar, atomic_open, atomic_write_json, remove_stale_temps, sha256_file
 from handover_cli.labels.book import LabelBook
 from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet

@@ -27,10 +27,10 @@ from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import OutputError
 from handover_cli.io.store import atomic_write_json, lock_path
 from handover_cli.labels import book as label_book
+from handover_cli.labels.assignments import ranges_layer
 from handover_cli.labels.book import Assignment, LabelBook, journal_path, open_store
 from handover_cli.labels.journal import replay
-from handover_cli.labels.sources import ranges_layer
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.schemas import FeatureStore, LabelEvent, LabelsAudit, load_feature_store
 from handover_cli.stages.extract import extract, merge_stores
 from handover_cli.stages.label import run_label

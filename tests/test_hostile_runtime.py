@@ -28,7 +28,7 @@ from handover_cli.errors import InputError
 from handover_cli.learning import mlp
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import load_predictor
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.learning.sklearn_methods import fit_hgb
 from handover_cli.loopback import foreign_host, foreign_origin
 from handover_cli.schemas import FrameRecord

@@ -22,7 +22,7 @@ from handover_cli.io.store import atomic_write_json
 from handover_cli.learning.features import feature_matrix
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.mlp import fit_mlp
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.schemas import TrainConfig, load_feature_store
 from handover_cli.stages import predict as predict_stage
 from handover_cli.stages import train as train_stage

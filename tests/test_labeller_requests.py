@@ -1,4 +1,4 @@
-"""The labeller's POST body, read by `labels.api.label_request` straight from bytes: every body is either one
+"""The labeller's POST body, read by `labels.payloads.label_request` straight from bytes: every body is either one
 request (keys once each, label 0, 1 or None) or a 400 whose line is one of a few, the same for any order of
 problems the pydantic model finds."""
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from handover_cli.labels.api import ApiError, LabelRequest, label_request
+from handover_cli.labels.payloads import ApiError, LabelRequest, label_request
 
 NOT_AN_OBJECT = 'body must be an object {"keys": [...], "label": 0|1|null}'
 BOTH = 'give both "keys" and "label" (null clears)'

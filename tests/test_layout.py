@@ -84,6 +84,15 @@ def private_uses(name: str, path: Path, known: dict[str, Path]) -> list[str]:
     return found
 
 
+def test_no_two_modules_share_a_basename():
+    """`config.py` beside `stages/extract/config.py` made a reader ask which one a traceback or an import meant."""
+    by_name: dict[str, list[str]] = {}
+    for name, path in modules().items():
+        if path.name != "__init__.py":
+            by_name.setdefault(path.name, []).append(name)
+    assert {base: names for base, names in by_name.items() if len(names) > 1} == {}
+
+
 def test_no_module_uses_another_modules_private_names():
     known = modules()
     found = [use for name, path in sorted(known.items()) for use in private_uses(name, path, known)]
@@ -97,15 +106,15 @@ def test_the_private_name_finder_reads_every_form(tmp_path):
     module.write_text(
         "from handover_cli.io.store import _x, __version__, atomic_write_json\n"
         "from handover_cli.io import store as io_store\n"
-        "import handover_cli.io.frames as frames\n"
+        "import handover_cli.io.frame_sources as frames\n"
         "def f():\n    return io_store._y, frames._z, frames.__doc__\n"
     )
-    known = {"handover_cli.io": ROOT / "io", "handover_cli.io.store": ROOT, "handover_cli.io.frames": ROOT}
+    known = {"handover_cli.io": ROOT / "io", "handover_cli.io.store": ROOT, "handover_cli.io.frame_sources": ROOT}
     uses = [use.split(" ", 1)[1] for use in private_uses("m", module, known)]
     assert uses == [
         "imports _x from handover_cli.io.store",
         "uses handover_cli.io.store._y",
-        "uses handover_cli.io.frames._z",
+        "uses handover_cli.io.frame_sources._z",
     ]
 
 

@@ -23,14 +23,14 @@ from handover_cli.config import SmoothingConfig, TrainConfig
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.io.store import atomic_write_json
-from handover_cli.learning import catalog, features, sklearn_methods
+from handover_cli.learning import choices, features, sklearn_methods
 from handover_cli.learning.body_features import INVARIANT_NAMES
 from handover_cli.learning.features import ANGLE_SENTINEL, feature_matrix, training_labels
 from handover_cli.learning.inputs import classifier_inputs, input_names, link_videos, mirror_record, mirrored
 from handover_cli.learning.methods import BARE_FITS, METHODS, decided, load_predictor
 from handover_cli.learning.metrics import rank_auc, record_labels, score
 from handover_cli.learning.mlp import Standardiser, fit_mlp
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
@@ -515,10 +515,10 @@ MODULE_COLUMNS = {
 
 def test_the_modules_share_the_invariant_columns_out():
     assert sorted(name for names in MODULE_COLUMNS.values() for name in names) == sorted(INVARIANT_NAMES)
-    assert set(MODULE_COLUMNS) == set(catalog.MODULES)
+    assert set(MODULE_COLUMNS) == set(choices.MODULES)
 
 
-@pytest.mark.parametrize("module", catalog.MODULES)
+@pytest.mark.parametrize("module", choices.MODULES)
 def test_without_removes_exactly_its_modules_columns(unseen, module):
     config = make_config(representation="invariant", without=[module])
     kept = [name for name in INVARIANT_NAMES if name not in MODULE_COLUMNS[module]]
@@ -544,16 +544,16 @@ def test_an_unknown_module_is_one_line(cli, store_path, tmp_path, command):
 def test_help_lists_every_representation_and_method(cli, monkeypatch, command):
     monkeypatch.setenv("COLUMNS", "300")
     text = " ".join(cli(command, "--help").stdout.split())
-    assert f"Feature representation: {', '.join(catalog.REPRESENTATIONS)}." in text
-    assert f"Classifier: {', '.join(catalog.METHODS)}." in text
+    assert f"Feature representation: {', '.join(choices.REPRESENTATIONS)}." in text
+    assert f"Classifier: {', '.join(choices.METHODS)}." in text
 
 
-def test_the_catalog_names_the_registries():
-    assert set(catalog.REPRESENTATIONS) == set(features.REPRESENTATIONS)
-    assert set(catalog.METHODS) == set(METHODS)
+def test_the_choices_name_the_registries():
+    assert set(choices.REPRESENTATIONS) == set(features.REPRESENTATIONS)
+    assert set(choices.METHODS) == set(METHODS)
     assert TrainConfig().representation in features.REPRESENTATIONS and TrainConfig().method in METHODS
     modules = {features.feature_module(name) for rep in features.REPRESENTATIONS.values() for name in rep.names}
-    assert modules == set(catalog.MODULES)
+    assert modules == set(choices.MODULES)
 
 
 # --- old artifacts keep loading ----------------------------------------------------------------------------

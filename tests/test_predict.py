@@ -14,11 +14,11 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, sha256_file
-from handover_cli.labels.api import frames_answer
 from handover_cli.labels.book import LabelBook
+from handover_cli.labels.payloads import frames_answer
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.mlp import fit_mlp
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.learning.temporal import SmoothingConfig, hysteresis, onset_events
 from handover_cli.render import drawing
 from handover_cli.schemas import ClipSource, FeatureStore, PredictionLine, load_feature_store

@@ -15,7 +15,7 @@ from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.learning.decisions import BUDGETS_PER_HOUR
 from handover_cli.learning.methods import load_predictor
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.learning.stream_scores import FIGURES, event_scores
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
 from handover_cli.schemas import FeatureStore, FrameRecord, MethodResult, StreamSummary

@@ -20,7 +20,7 @@ from handover_cli.learning.detections import has_object
 from handover_cli.learning.methods import LOADERS, METHODS, load_predictor
 from handover_cli.learning.metrics import score
 from handover_cli.learning.mlp import fit_mlp, validation_part
-from handover_cli.learning.presets import make_config, parse_hidden
+from handover_cli.learning.option_values import make_config, parse_hidden
 from handover_cli.schemas import (
     CHECKPOINT_FORMAT,
     ClipSource,

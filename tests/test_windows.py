@@ -19,7 +19,7 @@ from handover_cli.learning import decisions
 from handover_cli.learning.decisions import choose_decision
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import BARE_FITS, load_predictor
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.learning.windows import WindowedPredictor, in_window, window_means
 from handover_cli.schemas import FeatureStore, FrameRecord, TrainConfig
 from handover_cli.stages.evaluate import evaluate

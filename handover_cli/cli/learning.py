@@ -12,11 +12,11 @@ import typer
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter, retired
 from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT, EvalConfig, TrainConfig
-from handover_cli.learning import catalog
+from handover_cli.learning import choices
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 
-_REPRESENTATION_HELP = "Feature representation: " + catalog.listing(catalog.REPRESENTATIONS) + "."
-_METHOD_HELP = "Classifier: " + catalog.listing(catalog.METHODS) + "."
+_REPRESENTATION_HELP = "Feature representation: " + choices.listing(choices.REPRESENTATIONS) + "."
+_METHOD_HELP = "Classifier: " + choices.listing(choices.METHODS) + "."
 PREDICT_RULES = ("none", "ema", "hysteresis")
 TRAIN_RULES = ("auto", *PREDICT_RULES)
 
@@ -43,7 +43,7 @@ def _smoothing(smoothing: str | None, rule: dict, given: set[str], choices: tupl
 def _training(training: dict, rule: dict, given: set[str]) -> dict:
     """The training group's values as TrainConfig fields (None: not given)."""
     from handover_cli.learning.image_settings import image_extra
-    from handover_cli.learning.presets import parse_hidden, parse_window
+    from handover_cli.learning.option_values import parse_hidden, parse_window
 
     values = dict(training)
     extra = image_extra(values.pop("image_option"), values.pop("no_pretrained"))
@@ -114,7 +114,7 @@ def train_cmd(
     Writes RUN_DIR/model.pt, config.json, metrics.json (training and validation scores) and curves.png.
     """
     from handover_cli.learning.features import get_representation
-    from handover_cli.learning.presets import make_config
+    from handover_cli.learning.option_values import make_config
     from handover_cli.stages.train import train
 
     name = get_representation(representation).name

@@ -17,7 +17,7 @@ import typer
 
 from handover_cli.config import ExtractConfig, LiveOptions, SmoothingConfig
 from handover_cli.devices import PRECISION_NAMES
-from handover_cli.learning import catalog
+from handover_cli.learning import choices
 
 # The help panels of the commands with many options (`predict --help` reads in them); the rest stay in "Options".
 PERCEPTION = "Perception"
@@ -308,7 +308,7 @@ def training(
         list[str],
         typer.Option(
             "--without",
-            metavar="|".join(catalog.MODULES),
+            metavar="|".join(choices.MODULES),
             help="Leave out one module's feature columns (repeatable).",
             rich_help_panel=MODEL,
         ),

@@ -41,7 +41,7 @@ from handover_cli.labels.report import summarise
 from handover_cli.schemas import FeatureStore, FrameRecord, Label, LabelEvent, LabelsAudit, load_feature_store, now_iso
 
 if TYPE_CHECKING:
-    from handover_cli.io.frames import ImageTask
+    from handover_cli.io.frame_sources import ImageTask
 
 
 def current_user() -> str:
@@ -408,7 +408,7 @@ def _open_store(path: Path, output: Path | None, frames: Path | None, notice) ->
 
 def _folder_images(folder: Path, notice) -> dict[str, ImageTask]:
     """Frame key -> the image inside `folder`, keyed exactly as `handover extract` keys the folder."""
-    from handover_cli.io.frames import ImageTask, plan_frames
+    from handover_cli.io.frame_sources import ImageTask, plan_frames
 
     plan = plan_frames([folder])
     if plan.skipped:

@@ -7,7 +7,7 @@ frames only, inside its folder, typed by their content, types browsers cannot sh
 site's page).
 
 Every answer the server gives on its own is JSON (`{"error": "..."}` for 4xx; the bodies and answers are
-`labels.api`); no request can crash it. On a loopback address only a loopback `Host` is answered, and a label
+`labels.payloads`); no request can crash it. On a loopback address only a loopback `Host` is answered, and a label
 change with a foreign `Origin` is refused (`handover_cli.loopback`, shared with the live preview).
 """
 
@@ -24,8 +24,8 @@ from urllib.parse import parse_qs, unquote
 
 from handover_cli.errors import HandoverError, OutputError
 from handover_cli.io.images import DecodeError, browser_image
-from handover_cli.labels.api import ApiError, LabelRequest, frame_answer, frames_answer, label_request
 from handover_cli.labels.book import Assignment, LabelBook, current_user
+from handover_cli.labels.payloads import ApiError, LabelRequest, frame_answer, frames_answer, label_request
 from handover_cli.loopback import foreign_host, foreign_origin, is_loopback
 
 STATIC_DIR = Path(__file__).parent / "static"

@@ -68,7 +68,7 @@ def _paper_names(relative: bool, corner: bool) -> list[str]:
     return head + [f"{name}_{axis}" for name in KEYPOINTS for axis in suffix] + list(ANGLES)
 
 
-# What `--without MODULE` (catalog.MODULES) removes: the columns computed from that module's output. A column
+# What `--without MODULE` (choices.MODULES) removes: the columns computed from that module's output. A column
 # that combines two modules (keypoints relative to the object) goes with the object; the no-object rule is a
 # switch of its own.
 def feature_module(name: str) -> str:

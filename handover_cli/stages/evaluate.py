@@ -32,7 +32,7 @@ from handover_cli.learning.metrics import (
     summarise,
     video_bootstrap,
 )
-from handover_cli.learning.presets import expand_choices, make_config
+from handover_cli.learning.option_values import expand_choices, make_config
 from handover_cli.learning.splits import MAX_SPLITS, check_split_options, check_splits, make_splits, n_videos
 from handover_cli.learning.stream_scores import RESAMPLES
 from handover_cli.learning.streams import summarise_streams

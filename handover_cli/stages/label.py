@@ -11,10 +11,10 @@ from pathlib import Path
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
+from handover_cli.labels.assignments import plan_labels
 from handover_cli.labels.book import LabelBook
 from handover_cli.labels.report import Problem, count, problem_lines, summary_table
 from handover_cli.labels.server import make_server
-from handover_cli.labels.sources import plan_labels
 from handover_cli.schemas import LabelEvent
 
 

@@ -20,7 +20,7 @@ from pydantic import Field
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
-from handover_cli.io.frames import relative_file
+from handover_cli.io.frame_sources import relative_file
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
 from handover_cli.perception.profiles import recorded_profile

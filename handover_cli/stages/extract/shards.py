@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import replace
 
 from handover_cli.errors import InputError
-from handover_cli.io.frames import FramePlan, ImageTask, VideoTask
+from handover_cli.io.frame_sources import FramePlan, ImageTask, VideoTask
 from handover_cli.io.store import sha256_bytes
 from handover_cli.schemas import FrameRecord, frame_key
 

@@ -15,9 +15,9 @@ from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
 from handover_cli.labels.journal import store_id_of
 from handover_cli.schemas import FeatureStore, FrameRecord
-from handover_cli.stages.extract.config import ExtractConfig
 from handover_cli.stages.extract.loop import Runner, load_models, prepare, process
 from handover_cli.stages.extract.resume import open_sidecar, resume_settings
+from handover_cli.stages.extract.settings import ExtractConfig
 from handover_cli.stages.extract.summary import ExtractSummary, store_meta, summarise, summary_table
 
 

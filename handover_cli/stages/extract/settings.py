@@ -15,7 +15,7 @@ from pydantic import ValidationError
 
 from handover_cli.config import ExtractConfig, option_error
 from handover_cli.errors import InputError
-from handover_cli.io.frames import FramePlan, SliceOptions
+from handover_cli.io.frame_sources import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
 from handover_cli.perception.profiles import DETECTOR_OF, NOT_TAKEN, TAKEN_WITH_OBJECTS
 from handover_cli.stages.extract.shards import parse_shard
