@@ -49,6 +49,8 @@ MIN_FRAME_RATE, MAX_FRAME_RATE = 0.001, 10_000.0
 # A frame's time_s, about 31 years: a float still resolves a microsecond there, and times added end to end (the
 # stream protocol splices videos) stay finite.
 MAX_TIME_S = 1e9
+# Slicing's defaults (`slice`; `EVERY` is also extract's for video inputs): every frame, as JPEG of quality 95.
+EVERY, SLICE_FORMAT, SLICE_QUALITY = 1, "jpg", 95
 SECONDS = re.compile(r"([0-9]+(?:\.[0-9]+)?)s", re.ASCII)
 
 M = TypeVar("M", bound=BaseModel)
@@ -497,7 +499,7 @@ class ExtractConfig(Strict):
     max_size: int | None = Field(
         default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's longer side cap (1333)"
     )
-    every: int = Field(default=1, ge=1, description="video inputs: every Nth frame")
+    every: int = Field(default=EVERY, ge=1, description="video inputs: every Nth frame")
     fps: float | None = Field(default=None, gt=0, description="video inputs: resample to this rate")
     start: float | None = Field(default=None, ge=0, description="video inputs: from this time (s)")
     end: float | None = Field(default=None, gt=0, description="video inputs: up to this time (s)")

@@ -1,4 +1,5 @@
-"""Which requests a web server of the toolkit on this machine (the labeller, the live preview) answers.
+"""Which requests a web server of the toolkit on this machine (the labeller, the live preview) answers, and where
+they listen by default (`HOST`, `LABELLER_PORT`).
 
 A page on another site can point its own name at 127.0.0.1 (DNS rebinding) and then read what a local server
 answers as if it were its own. Its requests still name that site: in `Host`, and in `Origin` where the browser
@@ -11,6 +12,11 @@ from __future__ import annotations
 import ipaddress
 from email.message import Message
 from urllib.parse import urlsplit
+
+# Where the labeller and the live preview listen unless told otherwise: this machine only.
+HOST = "127.0.0.1"
+# The labeller's port unless `--port` gives one (0 picks a free one).
+LABELLER_PORT = 8000
 
 
 def is_loopback(host: str) -> bool:

@@ -9,7 +9,7 @@ import typer
 
 from handover_cli.cli import options
 from handover_cli.cli.main import command, reporter
-from handover_cli.config import ExtractConfig
+from handover_cli.config import EVERY, SLICE_FORMAT, SLICE_QUALITY, ExtractConfig
 
 
 @command("slice", aliases=("slice-video",))
@@ -23,15 +23,17 @@ def slice_cmd(
     ],
     every: Annotated[
         int, typer.Option("--every", metavar="N", help="Keep frames 0, N, 2N, ... (the paper kept every 10th).")
-    ] = 1,
+    ] = EVERY,
     fps: Annotated[
         float | None,
         typer.Option("--fps", metavar="F", help="Instead keep F frames per second of video time (not with --every)."),
     ] = None,
     start: Annotated[float | None, typer.Option("--start", metavar="S", help="Skip frames before S seconds.")] = None,
     end: Annotated[float | None, typer.Option("--end", metavar="S", help="Stop before S seconds.")] = None,
-    fmt: Annotated[str, typer.Option("--format", metavar="jpg|png", help="Image format of the frames.")] = "jpg",
-    quality: Annotated[int, typer.Option("--quality", metavar="Q", help="JPEG quality, 1-100 (png is lossless).")] = 95,
+    fmt: Annotated[str, typer.Option("--format", metavar="jpg|png", help="Image format of the frames.")] = SLICE_FORMAT,
+    quality: Annotated[
+        int, typer.Option("--quality", metavar="Q", help="JPEG quality, 1-100 (png is lossless).")
+    ] = SLICE_QUALITY,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Rewrite frames that are already there.")] = False,
 ) -> None:
     """Cut videos into frames (every Nth, or resampled by time) with a manifest.

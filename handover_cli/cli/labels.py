@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli.main import command, reporter
+from handover_cli.loopback import HOST, LABELLER_PORT
 
 
 @command("label")
@@ -59,10 +60,10 @@ def label_cmd(
     serve: Annotated[
         bool, typer.Option("--serve", help="Label in the browser: prints the page's URL on stdout.")
     ] = False,
-    host: Annotated[
-        str, typer.Option("--host", metavar="ADDRESS", help="Address the labeller listens on.")
-    ] = "127.0.0.1",
-    port: Annotated[int, typer.Option("--port", metavar="P", help="Port of the labeller (0 picks a free one).")] = 8000,
+    host: Annotated[str, typer.Option("--host", metavar="ADDRESS", help="Address the labeller listens on.")] = HOST,
+    port: Annotated[
+        int, typer.Option("--port", metavar="P", help="Port of the labeller (0 picks a free one).")
+    ] = LABELLER_PORT,
 ) -> None:
     """Set handover labels on a feature store: from a CSV, by video or range, or in a browser.
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handover_cli.config import EVERY
 from handover_cli.errors import InputError
 from handover_cli.io.ahead import run_ahead
 from handover_cli.io.images import IMAGE_EXTENSIONS, DecodeError, decode_image
@@ -34,7 +35,7 @@ _TRAILING_NUMBER = re.compile(r"(\d+)$")
 class SliceOptions:
     """Which frames of a video input to use (the same options as `handover slice`)."""
 
-    every: int = 1
+    every: int = EVERY
     fps: float | None = None
     start: float | None = None
     end: float | None = None

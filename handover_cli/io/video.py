@@ -25,7 +25,7 @@ os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover_cli.config import MIN_FRAME_RATE  # noqa: E402
+from handover_cli.config import EVERY, MIN_FRAME_RATE  # noqa: E402
 from handover_cli.errors import InputError  # noqa: E402
 
 VIDEO_EXTENSIONS = frozenset(
@@ -127,7 +127,7 @@ def probe_video(path: Path) -> VideoInfo:
     return VideoInfo(path=path, fps=float(fps), frame_count=frame_count, width=width, height=height)
 
 
-def check_selection(every: int = 1, fps: float | None = None, start: float | None = None, end: float | None = None):
+def check_selection(every: int = EVERY, fps: float | None = None, start: float | None = None, end: float | None = None):
     """Reject option values and combinations that select nothing sensible, naming the option. The bounds keep
     the frame arithmetic finite: a huge --fps makes endless ticks per frame, a tiny one or an infinite time
     overflows."""
@@ -173,7 +173,7 @@ def _index_stream(
 
 
 def select_indices(
-    info: VideoInfo, every: int = 1, fps: float | None = None, start: float | None = None, end: float | None = None
+    info: VideoInfo, every: int = EVERY, fps: float | None = None, start: float | None = None, end: float | None = None
 ) -> list[int]:
     """The indices `iter_video_frames` will yield for this video, given its declared frame count."""
     check_selection(every, fps, start, end)
@@ -230,7 +230,7 @@ class VideoFrames:
 
 def iter_video_frames(
     path: Path,
-    every: int = 1,
+    every: int = EVERY,
     fps: float | None = None,
     start: float | None = None,
     end: float | None = None,

@@ -26,7 +26,7 @@ from handover_cli.errors import HandoverError, OutputError
 from handover_cli.io.images import DecodeError, browser_image
 from handover_cli.labels.book import Assignment, LabelBook, current_user
 from handover_cli.labels.payloads import ApiError, LabelRequest, frame_answer, frames_answer, label_request
-from handover_cli.loopback import foreign_host, foreign_origin, is_loopback
+from handover_cli.loopback import HOST, LABELLER_PORT, foreign_host, foreign_origin, is_loopback
 
 STATIC_DIR = Path(__file__).parent / "static"
 STATIC_TYPES = {
@@ -78,8 +78,8 @@ class LabellerServer(ThreadingHTTPServer):
 
 def make_server(
     book: LabelBook,
-    host: str = "127.0.0.1",
-    port: int = 8000,
+    host: str = HOST,
+    port: int = LABELLER_PORT,
     user: str | None = None,
     notice: Callable[[str], None] | None = None,
 ) -> LabellerServer:

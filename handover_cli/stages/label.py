@@ -15,6 +15,7 @@ from handover_cli.labels.assignments import plan_labels
 from handover_cli.labels.book import LabelBook
 from handover_cli.labels.report import Problem, count, problem_lines, summary_table
 from handover_cli.labels.server import make_server
+from handover_cli.loopback import HOST, LABELLER_PORT
 from handover_cli.schemas import LabelEvent
 
 
@@ -88,8 +89,8 @@ def run_label(
 def serve_labeller(
     target: Path,
     *,
-    host: str = "127.0.0.1",
-    port: int = 8000,
+    host: str = HOST,
+    port: int = LABELLER_PORT,
     output: Path | None = None,
     frames: Path | None = None,
     user: str | None = None,
@@ -132,8 +133,8 @@ def label(
     frames: Path | None = None,
     user: str | None = None,
     serve: bool = False,
-    host: str = "127.0.0.1",
-    port: int = 8000,
+    host: str = HOST,
+    port: int = LABELLER_PORT,
     announce: Callable[[str], None] = print,
     reporter: Reporter = QUIET,
 ) -> LabelOutcome | None:

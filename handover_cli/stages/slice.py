@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from handover_cli.config import EVERY, SLICE_FORMAT, SLICE_QUALITY
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_bytes, atomic_write_json, ensure_dir, sha256_bytes, sha256_file
@@ -188,12 +189,12 @@ def slice_videos(
     inputs: list[Path],
     out_dir: Path,
     *,
-    every: int = 1,
+    every: int = EVERY,
     fps: float | None = None,
     start: float | None = None,
     end: float | None = None,
-    fmt: str = "jpg",
-    quality: int = 95,
+    fmt: str = SLICE_FORMAT,
+    quality: int = SLICE_QUALITY,
     overwrite: bool = False,
     reporter: Reporter = QUIET,
 ) -> FramesManifest:

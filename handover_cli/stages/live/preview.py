@@ -13,9 +13,8 @@ import cv2
 import numpy as np
 
 from handover_cli.errors import OutputError
-from handover_cli.loopback import foreign_host, foreign_origin
+from handover_cli.loopback import HOST, foreign_host, foreign_origin
 
-HOST = "127.0.0.1"
 BOUNDARY = "handover-frame"
 PAGE = """<!doctype html>
 <html><head><meta charset="utf-8"><title>handover live</title>
