@@ -75,7 +75,7 @@ class Stages:
         self.seconds = dict.fromkeys(STAGES, 0.0)
         self.counts: list[tuple[int, int, int]] = []
 
-    def _timed(self, stage: str, func, *args):
+    def timed(self, stage: str, func, *args):
         started = time.perf_counter()
         result = func(*args)
         self.seconds[stage] += time.perf_counter() - started
@@ -96,10 +96,10 @@ class Stages:
         return record
 
     def frame(self, index: int, data: bytes) -> None:
-        rgb = self._timed("decode", decode, data)
+        rgb = self.timed("decode", decode, data)
         record = FrameRecord(video_name="bench", frame=index, width=rgb.shape[1], height=rgb.shape[0])
         record = self.perceive(record, rgb)
-        self._timed("classify", self.session.classify_next, record, True)
+        self.timed("classify", self.session.classify_next, record, True)
 
     def reset(self) -> None:
         self.seconds = dict.fromkeys(STAGES, 0.0)
@@ -114,10 +114,10 @@ class _Timed:
         self.reads_keypoints = getattr(module, "reads_keypoints", False)
 
     def __call__(self, images):
-        return self.stages._timed(self.role, self.module, images)
+        return self.stages.timed(self.role, self.module, images)
 
     def from_keypoints(self, people):
-        return self.stages._timed(self.role, self.module.from_keypoints, people)
+        return self.stages.timed(self.role, self.module.from_keypoints, people)
 
 
 def classifier(work: Path) -> Path:

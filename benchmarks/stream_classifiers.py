@@ -52,11 +52,16 @@ def hgb(seed: int, **settings) -> HistGradientBoostingClassifier:
     )
 
 
+def _part(weights, rows):
+    """The sample weights of `rows` (None: every frame weighs 1)."""
+    return None if weights is None else weights[rows]
+
+
 def fit_bagged(records, config, store_dir, reporter):
     """hgb fitted BAGS times, each on BAG_FRACTION of the training videos, as one predictor whose logit is the
     mean of theirs (the trees concatenated, their leaf values divided by the number of fits)."""
     del store_dir, reporter
-    x, y, names = sklearn_methods._fit_data(records, config)
+    x, y, weights, names = sklearn_methods.fit_data(records, config)
     rng = np.random.default_rng(config.seed)
     videos = np.asarray([record.video_name for record in sklearn_methods.training_records(records, config)])
     distinct = sorted(set(videos))
@@ -66,8 +71,8 @@ def fit_bagged(records, config, store_dir, reporter):
         if len(np.unique(y[rows])) < 2:
             continue
         with sklearn_methods.one_thread():
-            model = hgb(config.seed + bag, **SMALL_TREES).fit(x[rows], y[rows])
-        fitted.append(sklearn_methods._tree_arrays(model))
+            model = hgb(config.seed + bag, **SMALL_TREES).fit(x[rows], y[rows], sample_weight=_part(weights, rows))
+        fitted.append(sklearn_methods.tree_arrays(model))
     offsets = np.cumsum([0] + [len(arrays["leaf"]) for arrays in fitted[:-1]])
     merged = {
         name: np.concatenate([arrays[name] + offset for arrays, offset in zip(fitted, offsets, strict=True)])
@@ -86,7 +91,7 @@ def fit_cleaned(records, config, store_dir, reporter):
     the least offer-like (1 - CLEAN_KEEP) of them are dropped before the final fit, negatives all kept."""
     del store_dir, reporter
     fitted = sklearn_methods.training_records(records, config)
-    x, y, names = sklearn_methods._fit_data(records, config)
+    x, y, weights, names = sklearn_methods.fit_data(records, config)
     videos = np.asarray([record.video_name for record in fitted])
     out_of_fold = np.full(len(y), np.nan)
     with sklearn_methods.one_thread():
@@ -99,8 +104,8 @@ def fit_cleaned(records, config, store_dir, reporter):
         if len(rows) >= 4:
             keep[rows[out_of_fold[rows] < np.quantile(out_of_fold[rows], 1 - CLEAN_KEEP)]] = False
     with sklearn_methods.one_thread():
-        model = hgb(config.seed).fit(x[keep], y[keep])
-    return sklearn_methods.BoostedTreesPredictor(config, names, sklearn_methods._tree_arrays(model))
+        model = hgb(config.seed).fit(x[keep], y[keep], sample_weight=_part(weights, keep))
+    return sklearn_methods.BoostedTreesPredictor(config, names, sklearn_methods.tree_arrays(model))
 
 
 def stillness(record) -> list[float]:

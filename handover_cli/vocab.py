@@ -120,7 +120,8 @@ COCO_KEYPOINT_NAMES: list[str] = [
 
 # Indices 0-10 (nose, eyes, ears, shoulders, elbows, wrists) feed the classifier.
 UPPER_BODY = list(range(11))
-OBJECT_CLASSES = sorted({name for name in COCO_CATEGORIES if name not in ("__background__", "N/A", "person")})
+# The entries of COCO_CATEGORIES that name no class: the background and the unused ids.
+PLACEHOLDERS = ("__background__", "N/A")
 # Limbs as pairs of COCO keypoint indices, for drawing skeletons.
 COCO_SKELETON = [
     (0, 1), (0, 2), (1, 3), (2, 4), (5, 6), (5, 7), (7, 9), (6, 8), (8, 10),

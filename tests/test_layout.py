@@ -14,6 +14,7 @@ from pathlib import Path
 import handover_cli
 
 ROOT = Path(handover_cli.__file__).parent
+BENCHMARKS = ROOT.parent / "benchmarks"
 
 
 def modules() -> dict[str, Path]:
@@ -101,6 +102,12 @@ def test_no_module_uses_another_modules_private_names():
     )
 
 
+def test_no_benchmark_uses_the_packages_private_names():
+    known = modules()
+    found = [use for path in sorted(BENCHMARKS.glob("*.py")) for use in private_uses(path.stem, path, known)]
+    assert not found, "\n".join(f"{use}: make it public in its module, or use the public API" for use in found)
+
+
 def test_the_private_name_finder_reads_every_form(tmp_path):
     module = tmp_path / "m.py"
     module.write_text(
@@ -132,6 +139,55 @@ def test_each_shared_list_is_written_once():
                 strings = {item.value for item in node.elts if isinstance(item, ast.Constant)}
                 written.update({what: [*written[what], name] for what, (names, _) in ONCE.items() if names <= strings})
     assert written == {what: [home] for what, (_, home) in ONCE.items()}
+
+
+# A default several modules take -> the one module that writes it; the others import its name.
+DEFAULTS = {
+    "the local servers' address": ("127.0.0.1", "handover_cli.loopback"),
+    "the labeller's port": (8000, "handover_cli.loopback"),
+}
+# Parameters whose default is slicing's (`config.EVERY`, `SLICE_FORMAT`, `SLICE_QUALITY`), by name, and the modules
+# that take them (the live preview's JPEG quality is another setting).
+SLICE_DEFAULTS = {"every", "fmt", "quality"}
+SLICERS = {
+    "handover_cli.cli.frames",
+    "handover_cli.stages.slice",
+    "handover_cli.io.frame_sources",
+    "handover_cli.io.video",
+}
+
+
+def _defaults(tree: ast.AST):
+    """(parameter name, default node) of every function's parameters and every dataclass field in `tree`."""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef):
+            args = node.args
+            yield from zip(
+                [a.arg for a in args.args[len(args.args) - len(args.defaults) :]], args.defaults, strict=True
+            )
+            yield from ((a.arg, d) for a, d in zip(args.kwonlyargs, args.kw_defaults, strict=True) if d is not None)
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and node.value is not None:
+            yield node.target.id, node.value
+
+
+def test_each_shared_default_is_written_once():
+    written: dict[str, list[str]] = {what: [] for what in DEFAULTS}
+    literal: list[str] = []
+    for name, path in sorted(modules().items()):
+        tree = ast.parse(path.read_text())
+        for what, (value, _) in DEFAULTS.items():
+            if any(
+                isinstance(n, ast.Constant) and type(n.value) is type(value) and n.value == value
+                for n in ast.walk(tree)
+            ):
+                written[what].append(name)
+        literal += [
+            f"{name}: {param}"
+            for param, default in _defaults(tree)
+            if name in SLICERS and param in SLICE_DEFAULTS and isinstance(default, ast.Constant)
+        ]
+    assert written == {what: [home] for what, (_, home) in DEFAULTS.items()}
+    assert literal == []
 
 
 PICKLERS = {"pickle", "dill", "cloudpickle", "joblib", "shelve", "marshal"}

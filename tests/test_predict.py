@@ -481,12 +481,13 @@ def test_a_closed_stdout_stops_quietly(trained, monkeypatch, capsys):
 
 
 def test_any_matches_a_model_trained_on_every_class_but_person(trained, lookup, tmp_path, capsys):
-    from handover_cli.vocab import OBJECT_CLASSES
+    from handover_cli.perception.objects import resolve_classes
+    from handover_cli.vocab import COCO_CATEGORIES
 
     run_dir = tmp_path / "run"
     shutil.copytree(trained["run_dir"], run_dir)
     run = json.loads((run_dir / "config.json").read_text())
-    run["meta"]["config"]["object_classes"] = list(OBJECT_CLASSES)
+    run["meta"]["config"]["object_classes"] = resolve_classes(["any"], COCO_CATEGORIES)
     (run_dir / "config.json").write_text(json.dumps(run))
     image = write_image(tmp_path / "one.png", 255)
     options = extraction().model_copy(update={"object_classes": ["any"]})

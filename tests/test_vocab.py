@@ -8,8 +8,5 @@ def test_embedded_vocabularies_match_torchvision_weight_metadata():
     assert vocab.COCO_KEYPOINT_NAMES == KeypointRCNN_ResNet50_FPN_Weights.COCO_V1.meta["keypoint_names"]
 
 
-def test_object_classes_exclude_person_and_placeholders():
-    assert "person" not in vocab.OBJECT_CLASSES
-    assert "N/A" not in vocab.OBJECT_CLASSES
-    assert "apple" in vocab.OBJECT_CLASSES
-    assert len(vocab.OBJECT_CLASSES) == 79
+def test_the_placeholders_leave_cocos_80_classes():
+    assert len([name for name in vocab.COCO_CATEGORIES if name not in vocab.PLACEHOLDERS]) == 80

@@ -317,7 +317,7 @@ def training(
         list[str],
         typer.Option(
             "--augment",
-            metavar="mirror",
+            metavar="|".join(choices.AUGMENTATIONS),
             help="Train on mirrored copies too (the other hand, the mirrored room).",
             rich_help_panel=MODEL,
         ),

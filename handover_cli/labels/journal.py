@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Protocol
 
 from handover_cli.errors import InputError, OutputError
-from handover_cli.io.store import read_json, validate
+from handover_cli.io.store import load_artifact, read_json
 from handover_cli.schemas import Label, LabelEvent, LabelsAudit
 
 AUDIT_NAME = "labels.json"  # a frames folder's journal; every store's, in its folder, before per-store journals
@@ -57,7 +57,7 @@ def find_journal(own: Path, old: Path | None, owner: str) -> tuple[Path, LabelsA
     problem)."""
     for path in (own, old):
         if path is not None and path.exists():
-            audit = validate(path, LabelsAudit, read_json(path, "labels journal"))
+            audit = load_artifact(path, LabelsAudit, "labels journal")
             if path == own or audit.store == owner:
                 return path, audit
     return None

@@ -1,8 +1,13 @@
 """The names `train` and `eval` accept, with one line each, importable without numpy or torch so that the
 command line's help can list them. The registries (`features.REPRESENTATIONS`, `methods.METHODS`) are checked
-against these names by the tests."""
+against these names by the tests; the modules `--without` and the augmentations `--augment` take are read from
+`TrainConfig`'s types."""
 
 from __future__ import annotations
+
+from typing import get_args
+
+from handover_cli.config import TrainConfig
 
 REPRESENTATIONS = {
     "geometry": "ours (default): every distance between the upper-body keypoints and the object, in shoulder widths",
@@ -21,8 +26,16 @@ METHODS = {
     "e2e-resnet50": "image baseline: ResNet-50 on the frames (torchvision)",
     "skeleton-resnet50": "image baseline: ResNet-50 on rendered skeleton images",
 }
-MODULES = ("object", "keypoints", "head-pose", "confidences")
-AUGMENTATIONS = ("mirror",)
+
+
+def _literals(field: str) -> tuple[str, ...]:
+    """The values a `TrainConfig` list field takes, as its `Literal` item type spells them (written once, there)."""
+    (item,) = get_args(TrainConfig.model_fields[field].annotation)
+    return get_args(item)
+
+
+MODULES = _literals("without")
+AUGMENTATIONS = _literals("augment")
 
 
 def listing(names: dict[str, str]) -> str:

@@ -154,7 +154,8 @@ TREE_ARRAYS = {
 KIND_WORDS = {"iu": "integers", "b": "true/false flags", "f": "numbers"}
 
 
-def _tree_arrays(model: HistGradientBoostingClassifier) -> dict[str, np.ndarray]:
+def tree_arrays(model: HistGradientBoostingClassifier) -> dict[str, np.ndarray]:
+    """A fitted hgb's trees as the plain arrays `BoostedTreesPredictor` keeps and a checkpoint holds."""
     trees = [predictors[0].nodes for predictors in model._predictors]
     offsets = np.cumsum([0] + [len(nodes) for nodes in trees[:-1]])
     nodes = np.concatenate(trees)
@@ -180,9 +181,10 @@ def one_thread():
     return threadpool_limits(limits=1)
 
 
-def _fit_data(
+def fit_data(
     records: Sequence[FrameRecord], config: TrainConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[str]]:
+    """What a fit sees: the inputs, the labels (0/1), the sample weights (None: all 1) and the column names."""
     fitted = training_records(records, config)
     x, names = classifier_inputs(fitted, config)
     y = training_labels(fitted, config.no_object_rule)
@@ -193,16 +195,16 @@ def _fit_data(
 
 def fit_hgb(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter):
     del store_dir, reporter
-    x, y, weights, names = _fit_data(records, config)
+    x, y, weights, names = fit_data(records, config)
     model = HistGradientBoostingClassifier(**HGB_SETTINGS, early_stopping=False, random_state=config.seed)
     with one_thread():
         model.fit(x, y, sample_weight=weights)
-    return BoostedTreesPredictor(config, names, _tree_arrays(model))
+    return BoostedTreesPredictor(config, names, tree_arrays(model))
 
 
 def fit_logreg(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter):
     del store_dir, reporter
-    x, y, weights, names = _fit_data(records, config)
+    x, y, weights, names = fit_data(records, config)
     standardiser = Standardiser.fit(x)
     with one_thread():
         model = LogisticRegression(**LOGREG_SETTINGS, random_state=config.seed).fit(

@@ -31,7 +31,6 @@ from handover_cli.schemas import (
     StreamTransition,
 )
 
-KINDS = ("negative", "positive", "mixed")
 # At most this many spliced streams per fold (a seeded sample when a fold allows more), so a store of many
 # videos stays quick to evaluate.
 MAX_STREAMS_PER_FOLD = 200

@@ -15,21 +15,19 @@ from handover_cli.perception import weights
 from handover_cli.perception.accel import prepare
 from handover_cli.perception.base import NotLoadedError, floats, image_tensors, inference, require_weights, score_floor
 from handover_cli.schemas import ModelInfo, ObjectDetection
-from handover_cli.vocab import COCO_CATEGORIES
+from handover_cli.vocab import COCO_CATEGORIES, PLACEHOLDERS
 
 ARCHS = {"resnet50": "fasterrcnn_resnet50_fpn_v2", "mobilenet": "fasterrcnn_mobilenet_v3_large_fpn"}
 ANY = "any"
-# Label ids that are no object: the background and COCO's unused ids; "any" also leaves out people.
-NOT_OBJECTS = ("__background__", "N/A")
 
 
 def resolve_classes(classes: Sequence[str], categories: Sequence[str]) -> list[str]:
     """Requested class names -> the names to keep, checked against the model's categories."""
     if not classes:
         raise InputError("no object class given; name at least one class, or `any`")
-    if ANY in classes:
-        return [name for name in categories if name not in (*NOT_OBJECTS, "person")]
-    valid = [name for name in categories if name not in NOT_OBJECTS]
+    if ANY in classes:  # every class but people
+        return [name for name in categories if name not in (*PLACEHOLDERS, "person")]
+    valid = [name for name in categories if name not in PLACEHOLDERS]
     for name in classes:
         if name not in valid:
             close = difflib.get_close_matches(name, valid, n=3, cutoff=0.6)

@@ -39,13 +39,13 @@ from handover_cli.perception.base import (
 )
 from handover_cli.perception.profiles import YOLO_SIZE
 from handover_cli.schemas import KeypointDetection, ModelInfo, ObjectDetection
-from handover_cli.vocab import COCO_CATEGORIES
+from handover_cli.vocab import COCO_CATEGORIES, PLACEHOLDERS
 
 ULTRALYTICS_VERSION = "8.4.190"
 INSTALL = f"pip install --no-deps ultralytics=={ULTRALYTICS_VERSION} pyyaml"
 YAML = {"yolo11n": "yolo11n.yaml", "yolo11n-pose": "yolo11n-pose.yaml"}
 # COCO's 80 detection classes in YOLO's order: torchvision's 91 ids without the background and the unused ids.
-YOLO_CLASSES = [name for name in COCO_CATEGORIES if name not in ("__background__", "N/A")]
+YOLO_CLASSES = [name for name in COCO_CATEGORIES if name not in PLACEHOLDERS]
 NUM_CLASSES = {"yolo11n": len(YOLO_CLASSES), "yolo11n-pose": 1}  # the release files'; the pose model's is a person
 STRIDE = 32
 PAD_VALUE = 114  # ultralytics' letterbox grey

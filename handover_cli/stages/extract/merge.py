@@ -76,10 +76,6 @@ def _models(store: FeatureStore) -> str:
     return ", ".join(f"{m.name} ({m.weights_file or m.weights})" for m in store.meta.models)
 
 
-def _classes(store: FeatureStore) -> str:
-    return ", ".join(store.meta.object_classes)
-
-
 def _inputs_of(store: FeatureStore) -> str:
     return ", ".join(i.path for i in store.meta.inputs)
 
