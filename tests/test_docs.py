@@ -84,8 +84,9 @@ def test_a_deprecated_or_retired_name_is_not_in_the_reference():
 
 def test_the_options_are_tabled_by_help_panel_as_help_prints_them():
     section = _section(cli_markdown(), "## `handover train`")
-    assert re.findall(r"^\*\*(.+)\*\*$", section, re.MULTILINE) == ["Arguments", "Options", "Model", "Decision rule"]
-    decision = section[section.index("**Decision rule**") :]
+    titles = re.findall(r"^\| (.+) \| help \| default \|$", section, re.MULTILINE)
+    assert titles == ["Arguments", "Options", "Model", "Decision rule"]
+    decision = section[section.index("| Decision rule |") :]
     assert "| `--window N|Ss|auto` |" in decision
     assert "`--seed N`" not in decision
 

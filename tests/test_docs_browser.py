@@ -52,19 +52,18 @@ return problems;
 """
 
 # Each h2/h3 of the page: its text (permalink sign dropped), the links of the paragraphs under it, and its tables as
-# [caption, rows]: the bold paragraph before each, its rows as cell texts, whitespace collapsed.
+# [title, rows]: the first header cell, the body rows as cell texts, whitespace collapsed.
 SECTIONS = """
 const text = el => el.textContent.replace(/\\s+/g, ' ').trim();
 const sections = [];
 for (const heading of document.querySelectorAll('article h2, article h3')) {
   const section = {title: text(heading).replace(/¶$/, '').trim(), id: heading.id, links: [], tables: []};
-  let caption = null;
   for (let el = heading.nextElementSibling; el && !/^H[23]$/.test(el.tagName); el = el.nextElementSibling) {
     if (el.tagName === 'P') for (const a of el.querySelectorAll('a')) section.links.push(a.getAttribute('href'));
-    if (el.tagName === 'P' && el.children.length === 1 && el.firstElementChild.tagName === 'STRONG') caption = text(el);
     const table = el.tagName === 'TABLE' ? el : el.querySelector('table');  // Material wraps tables in divs
     if (table) {
-      section.tables.push([caption, [...table.querySelectorAll('tbody tr')].map(tr => [...tr.children].map(text))]);
+      const rows = [...table.querySelectorAll('tbody tr')].map(tr => [...tr.children].map(text));
+      section.tables.push([text(table.querySelector('thead th')), rows]);
     }
   }
   sections.push(section);

@@ -201,7 +201,7 @@ def _command_section(path: tuple[str, ...], command, alias_of: dict[tuple[str, .
     lines += ["```text", _usage(path, command), "```", ""]
     context = typer.Context(command, info_name=_title(path))
     for title, params in panels(command):
-        lines += [f"**{escape(title)}**", "", "| name | help | default |", "| --- | --- | --- |"]
+        lines += [f"| {cell(escape(title))} | help | default |", "| --- | --- | --- |"]
         for param in params:
             row = (_name(param, context), escape(help_text(param)), default_text(param))
             lines.append("| " + " | ".join(cell(value) for value in row) + " |")
@@ -218,8 +218,8 @@ def _command_section(path: tuple[str, ...], command, alias_of: dict[tuple[str, .
 
 def cli_markdown() -> str:
     """The CLI reference page: every command and sub-command with its usage, and its arguments and options in a
-    table per help panel, as `--help` groups them; an alias is named under its command, with no section of its
-    own."""
+    table per help panel (the panel's title heading its first column), as `--help` groups them; an alias is named
+    under its command, with no section of its own."""
     lines = [
         "# CLI reference",
         "",
