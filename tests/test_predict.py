@@ -14,11 +14,11 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, sha256_file
-from handover_cli.labels.api import frames_answer
 from handover_cli.labels.book import LabelBook
+from handover_cli.labels.payloads import frames_answer
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.mlp import fit_mlp
-from handover_cli.learning.presets import make_config
+from handover_cli.learning.option_values import make_config
 from handover_cli.learning.temporal import SmoothingConfig, hysteresis, onset_events
 from handover_cli.render import drawing
 from handover_cli.schemas import ClipSource, FeatureStore, PredictionLine, load_feature_store
@@ -481,12 +481,13 @@ def test_a_closed_stdout_stops_quietly(trained, monkeypatch, capsys):
 
 
 def test_any_matches_a_model_trained_on_every_class_but_person(trained, lookup, tmp_path, capsys):
-    from handover_cli.vocab import OBJECT_CLASSES
+    from handover_cli.perception.objects import resolve_classes
+    from handover_cli.vocab import COCO_CATEGORIES
 
     run_dir = tmp_path / "run"
     shutil.copytree(trained["run_dir"], run_dir)
     run = json.loads((run_dir / "config.json").read_text())
-    run["meta"]["config"]["object_classes"] = list(OBJECT_CLASSES)
+    run["meta"]["config"]["object_classes"] = resolve_classes(["any"], COCO_CATEGORIES)
     (run_dir / "config.json").write_text(json.dumps(run))
     image = write_image(tmp_path / "one.png", 255)
     options = extraction().model_copy(update={"object_classes": ["any"]})

@@ -10,19 +10,19 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli import options
-from handover_cli.cli.main import command, reporter
+from handover_cli.cli.main import command, reporter, retired
 from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT, EvalConfig, TrainConfig
-from handover_cli.learning import catalog
+from handover_cli.learning import choices
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 
 _REPRESENTATION_HELP = (
     "Feature representation: "
-    + catalog.listing(catalog.REPRESENTATIONS)
+    + choices.listing(choices.REPRESENTATIONS)
     + "; each takes extras of --profile realtime stores: NAME+"
-    + "+".join(catalog.EXTRAS)
+    + "+".join(choices.EXTRAS)
     + "."
 )
-_METHOD_HELP = "Classifier: " + catalog.listing(catalog.METHODS) + "."
+_METHOD_HELP = "Classifier: " + choices.listing(choices.METHODS) + "."
 PREDICT_RULES = ("none", "ema", "hysteresis")
 TRAIN_RULES = ("auto", *PREDICT_RULES)
 
@@ -49,7 +49,7 @@ def _smoothing(smoothing: str | None, rule: dict, given: set[str], choices: tupl
 def _training(training: dict, rule: dict, given: set[str]) -> dict:
     """The training group's values as TrainConfig fields (None: not given)."""
     from handover_cli.learning.image_settings import image_extra
-    from handover_cli.learning.presets import parse_hidden, parse_window
+    from handover_cli.learning.option_values import parse_hidden, parse_window
 
     values = dict(training)
     extra = image_extra(values.pop("image_option"), values.pop("no_pretrained"))
@@ -64,7 +64,7 @@ def _training(training: dict, rule: dict, given: set[str]) -> dict:
     }
 
 
-@command("train", aliases=("train-mlp",))
+@command("train")
 @options.groups(training=options.training, rule=options.rule)
 def train_cmd(
     ctx: typer.Context,
@@ -120,7 +120,7 @@ def train_cmd(
     Writes RUN_DIR/model.pt, config.json, metrics.json (training and validation scores) and curves.png.
     """
     from handover_cli.learning.features import get_representation
-    from handover_cli.learning.presets import make_config
+    from handover_cli.learning.option_values import make_config
     from handover_cli.stages.train import train
 
     name = get_representation(representation).name
@@ -130,6 +130,9 @@ def train_cmd(
         hard_negative_weight=hard_negative_weight, **values,
     )  # fmt: skip
     train(feats, output, config, reporter(), frame_rate=frame_rate)
+
+
+retired("train-mlp", "it trained the default method, not an MLP: run `handover train --method mlp`")
 
 
 @command("eval", aliases=("evaluate",))
