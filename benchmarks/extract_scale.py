@@ -64,13 +64,12 @@ def main() -> None:
 
     import ray
 
-    from handover_cli.perception.profiles import profile_options
     from handover_cli.schemas import load_feature_store
-    from handover_cli.stages.extract import RayOptions, extract, extract_config, extract_on_ray
+    from handover_cli.stages.extract import RayOptions, extract, extract_on_ray, profile_config
 
     cores = os.cpu_count() or 1
     chosen = {"device": "cpu", "precision": args.precision, "batch_size": args.batch_size}
-    config = extract_config(**profile_options(args.profile, chosen, set(chosen)))
+    config = profile_config({**chosen, "profile": args.profile}, chosen)
     print(f"{args.frames} frames {width}x{height}, profile {args.profile}, {cores} cores, ray {ray.__version__}")
     print(cpu_line())
     started = time.perf_counter()

@@ -32,8 +32,8 @@ import numpy as np
 import torch
 from standins import Camera, cpu_line, detection_counts, load_standin_helper
 
-from handover_cli.perception.profiles import PROFILES, profile_options
-from handover_cli.stages.extract import detect_frame, extract_config, load_modules
+from handover_cli.perception.profiles import PROFILES
+from handover_cli.stages.extract import detect_frame, load_modules, profile_config
 from handover_cli.stages.live.pipeline import LiveOptions, run_live
 from handover_cli.stages.predict import PredictConfig, PredictSession
 
@@ -46,7 +46,7 @@ class ConstantModel:
 
 
 def measure(profile: str, seconds: float, device: str, rgb: np.ndarray) -> str:
-    config = extract_config(**profile_options(profile, {"device": device, "precision": "auto"}, set()))
+    config = profile_config({"profile": profile, "device": device, "precision": "auto"}, ())
     modules = load_modules(config)
     image = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     computed: list[float] = []

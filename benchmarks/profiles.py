@@ -43,9 +43,9 @@ from handover_cli.config import LiveOptions, TrainConfig  # noqa: E402
 from handover_cli.console import QUIET  # noqa: E402
 from handover_cli.dev.synthetic import synthetic_store, write_store  # noqa: E402
 from handover_cli.devices import resolve_precision  # noqa: E402
-from handover_cli.perception.profiles import PROFILES, profile_options  # noqa: E402
+from handover_cli.perception.profiles import PROFILES  # noqa: E402
 from handover_cli.schemas import FrameRecord  # noqa: E402
-from handover_cli.stages.extract import extract_config, load_modules  # noqa: E402
+from handover_cli.stages.extract import load_modules, profile_config  # noqa: E402
 from handover_cli.stages.live.pipeline import run_live  # noqa: E402
 from handover_cli.stages.predict_session import PredictConfig, PredictSession, load_model  # noqa: E402
 from handover_cli.stages.train import train  # noqa: E402
@@ -128,7 +128,7 @@ def classifier(work: Path) -> Path:
 
 
 def measure(profile: str, frames: list[bytes], run_dir: Path, args: argparse.Namespace) -> dict:
-    config = extract_config(**profile_options(profile, {"device": "cpu", "precision": "auto"}, set()))
+    config = profile_config({"profile": profile, "device": "cpu", "precision": "auto"}, ())
     loaded = time.perf_counter()
     modules = load_modules(config)
     loaded = time.perf_counter() - loaded

@@ -20,10 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import inspect
-import io
-import json
 import queue
-import tempfile
 import threading
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -37,7 +34,9 @@ from handover_cli.config import (
     LiveOptions,
     SmoothingConfig,
     TrainConfig,
+    UnshapedRule,
     build,
+    decision_rule,
     option_error,
 )
 from handover_cli.console import QUIET, Reporter
@@ -132,37 +131,28 @@ def _refuse_unknown(command: str, settings: Mapping[str, Any], known: Sequence[s
 def _perception(settings: dict[str, Any]):
     """The `ExtractConfig` of perception settings, as `extract` and `predict` build it: the profile's values for
     the settings not given."""
-    from handover_cli.perception.profiles import DEFAULT_PROFILE, profile_options
-    from handover_cli.stages.extract import extract_config
+    from handover_cli.stages.extract import profile_config
 
     # a weights file may be a Path, as on the command line (`extract_config` turns it into the field's text)
     _check({name: str(value) if isinstance(value, Path) else value for name, value in settings.items()}, ExtractConfig)
-    profile = settings.pop("profile", DEFAULT_PROFILE)
-    return extract_config(**profile_options(profile, settings, set(settings)))
+    return profile_config(settings, settings)
 
 
 def _rule(
     smoothing: SmoothingConfig | Mapping[str, Any] | str | None, settings: dict[str, Any], auto: bool
 ) -> SmoothingConfig | str | None:
     """The decision rule `smoothing` (a `SmoothingConfig`, its fields as a dict, or a method name: "hysteresis")
-    shaped by the `RULE` settings, which it takes out of `settings`; with `auto` (train and eval), "auto" stays:
-    chosen on training videos."""
+    shaped by the `RULE` settings, which it takes out of `settings` (`config.decision_rule`); with `auto` (train
+    and eval), "auto" stays: chosen on training videos."""
     _check({"smoothing": smoothing}, _rule)
     shape = _take(settings, RULE)
-    if not shape and (smoothing is None or (auto and smoothing == "auto") or isinstance(smoothing, SmoothingConfig)):
-        return smoothing
-    if smoothing is None or (auto and smoothing == "auto"):
-        name = next(iter(shape))
-        raise ConfigError(name, "shapes a rule; give smoothing='ema' or 'hysteresis' with it", shape[name])
-    if isinstance(smoothing, str):
-        fields = {"method": smoothing}
-    elif isinstance(smoothing, SmoothingConfig):
-        fields = smoothing.model_dump(exclude_unset=True)
-    else:
-        fields = dict(smoothing)
-    fields.update(shape)
-    _check(fields, SmoothingConfig)
-    return build(SmoothingConfig, **fields)
+    if isinstance(smoothing, Mapping):
+        _check(smoothing, SmoothingConfig)
+    _check(shape, SmoothingConfig)
+    try:
+        return decision_rule(smoothing, shape, auto)
+    except UnshapedRule as err:
+        raise ConfigError(err.field, "shapes a rule; give smoothing='ema' or 'hysteresis' with it", err.value) from None
 
 
 def _rule_setting(settings: dict[str, Any], auto: bool) -> None:
@@ -309,14 +299,6 @@ def _predict_config(model: PathLike, settings: dict[str, Any], **paths: PathLike
     return PredictConfig(model=Path(model), extract=_perception(settings), **paths, **given)
 
 
-def _line(text: str) -> BaseModel:
-    data = json.loads(text)
-    live = "latency_s" in data
-    if "event" in data:
-        return (LiveOnsetEvent if live else OnsetEvent).model_validate(data)
-    return (LivePredictionLine if live else PredictionLine).model_validate(data)
-
-
 @_typed
 def predict(
     inputs: PathLike | Sequence[PathLike],
@@ -338,30 +320,26 @@ def predict(
     from handover_cli.stages.predict import predict as run_predict
 
     paths = [Path(inputs)] if isinstance(inputs, str | Path) else [Path(path) for path in inputs]
-    with tempfile.TemporaryDirectory(prefix="handover-predict-") as scratch:
-        written = Path(output) if output is not None else Path(scratch) / "predictions.jsonl"
-        config = _predict_config(model, settings, output=written, annotate=annotate, keep_events=keep_events)
-        run_predict(paths, config, modules=modules, reporter=_reporter(progress))
-        return [_line(text) for text in written.read_text(encoding="utf-8").splitlines() if text.strip()]
+    config = _predict_config(model, settings, output=output, annotate=annotate, keep_events=keep_events)
+    lines: list[PredictionLine | OnsetEvent] = []
+    run_predict(paths, config, modules=modules, reporter=_reporter(progress), emit=lines.append)
+    return lines
 
 
-class _Lines(io.TextIOBase):
-    """Where the live loop writes its JSON lines: each parsed onto a queue; once the iterator is closed, a write
-    ends the loop (as a closed stdout does)."""
+class _Lines:
+    """Where the live loop hands its lines: each put on a queue; once the iterator is closed, a line ends the loop
+    (as a closed stdout does)."""
 
     def __init__(self):
         self.lines: queue.Queue = queue.Queue()
         self.stopped = threading.Event()
 
-    def write(self, text: str) -> int:
+    def __call__(self, line: BaseModel) -> None:
         from handover_cli.stages.predict_output import ReaderGone
 
         if self.stopped.is_set():
             raise ReaderGone
-        for line in text.splitlines():
-            if line.strip():
-                self.lines.put(_line(line))
-        return len(text)
+        self.lines.put(line)
 
 
 _END = object()
@@ -397,7 +375,7 @@ def live(
 
     def run() -> None:
         try:
-            live_predict(opener, config, options, modules=modules, reporter=reporter, out=lines)
+            live_predict(opener, config, options, modules=modules, reporter=reporter, emit=lines)
         except BaseException as err:  # handed to the iterator, which raises it in the caller's thread
             lines.lines.put(err)
         finally:

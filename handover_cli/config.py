@@ -435,6 +435,32 @@ def ignored_options(rule: Mapping[str, Any]) -> dict[str, str]:
     return ignored
 
 
+class UnshapedRule(ConfigError):
+    """A rule's shape (`ema_tau`, `min_frames`, ...) given without a rule to shape; each front door words how to
+    name one (`--smoothing ema`, `smoothing='ema'`)."""
+
+
+def decision_rule(
+    smoothing: SmoothingConfig | Mapping[str, Any] | str | None, shape: Mapping[str, Any], auto: bool
+) -> SmoothingConfig | str | None:
+    """The decision rule `smoothing` names (a SmoothingConfig, its fields, or a method name: "hysteresis") shaped
+    by `shape`, the rule's fields given on their own (`--ema-tau`); None (the model's rule, or the default) and,
+    with `auto` (train and eval), "auto" (chosen in the fit) stay as they are, and a shape beside them is refused.
+    The one way the command line and the Python API build a rule."""
+    if smoothing is None or (auto and smoothing == "auto"):
+        if shape:
+            name = next(iter(shape))
+            raise UnshapedRule(name, "shapes a rule; give a rule (ema or hysteresis) with it", shape[name])
+        return smoothing
+    if isinstance(smoothing, SmoothingConfig):
+        if not shape:
+            return smoothing
+        fields = smoothing.model_dump(exclude_unset=True)
+    else:
+        fields = {"method": smoothing} if isinstance(smoothing, str) else dict(smoothing)
+    return build(SmoothingConfig, **{**fields, **shape})
+
+
 class LiveOptions(Strict):
     """`predict --camera/--source`: how stale a frame may be, how long a silent source is waited for, the output,
     the preview's port (`preview`; the older name `preview_port` is read too)."""

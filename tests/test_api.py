@@ -3,7 +3,6 @@ and the same settings as the command when none is given."""
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import typing
 from pathlib import Path
@@ -257,9 +256,8 @@ def test_no_settings_are_the_commands_defaults(cli, monkeypatch, workspace, tmp_
         by_cli, by_api = calls
         if module is evaluate:
             by_cli, by_api = _same_eval(by_cli), _same_eval(by_api)
-        if module in (predict, pipeline):  # the API reads the lines back from a file of its own, or an iterator
-            by_api["config"] = dataclasses.replace(by_api["config"], output=None)
-            by_api.pop("out", None), by_cli.pop("out", None)
+        if module in (predict, pipeline):  # the API is handed the lines' models where the command prints them
+            assert by_cli.pop("emit") is None and by_api.pop("emit") is not None
         assert by_cli == by_api, name
 
 

@@ -120,12 +120,10 @@ def extract_cmd(
     Resumable: re-running the same command after an interruption continues where it stopped.
     Prints a one-line JSON summary on stdout.
     """
-    from handover_cli.perception.profiles import profile_options
-    from handover_cli.stages.extract import extract, extract_config, extract_on_ray, ray_options
+    from handover_cli.stages.extract import extract, extract_on_ray, profile_config, ray_options
 
-    profile = perception.pop("profile")
     chosen = {**perception, "object_classes": object_classes, "shard": shard}
-    config = extract_config(**profile_options(profile, chosen, options.given_options(ctx)))
+    config = profile_config(chosen, options.given_options(ctx))
     on_ray = ray_options(ray, ray_workers, ray_gpus_per_worker)
     if on_ray is None:
         summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())

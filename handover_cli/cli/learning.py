@@ -22,22 +22,19 @@ TRAIN_RULES = ("auto", *PREDICT_RULES)
 
 
 def _smoothing(smoothing: str | None, rule: dict, given: set[str], choices: tuple[str, ...]):
-    """The decision rule the flags give: None without --smoothing (the model's, or the default), "auto" (train and
-    eval choose it), or a SmoothingConfig of --smoothing and the rule's flags given."""
-    from handover_cli.config import SmoothingConfig, build
-    from handover_cli.errors import InputError
+    """The decision rule the flags give (`config.decision_rule`): None without --smoothing (the model's, or the
+    default), "auto" (train and eval choose it), or a SmoothingConfig of --smoothing and the rule's flags given."""
+    from handover_cli.config import UnshapedRule, decision_rule
+    from handover_cli.errors import ConfigError, InputError
 
     if smoothing is not None and smoothing not in choices:
         names = [repr(choice) for choice in choices]
         raise InputError(f"--smoothing {smoothing!r}: must be {', '.join(names[:-1])} or {names[-1]}")
     shaping = {name: value for name, value in rule.items() if name in given}
-    if smoothing in (None, "auto"):
-        if shaping:
-            raise InputError(
-                f"--{next(iter(shaping)).replace('_', '-')}: shapes a rule; give --smoothing ema or hysteresis"
-            )
-        return smoothing
-    return build(SmoothingConfig, method=smoothing, **shaping)
+    try:
+        return decision_rule(smoothing, shaping, auto="auto" in choices)
+    except UnshapedRule as err:
+        raise ConfigError(err.field, "shapes a rule; give --smoothing ema or hysteresis") from None
 
 
 def _training(training: dict, rule: dict, given: set[str]) -> dict:
@@ -303,19 +300,17 @@ def predict_cmd(
     # run ends with its summary as it starts.
     with sigterm_stops() if live["camera"] is not None or live["source"] is not None else contextlib.nullcontext():
         from handover_cli.config import LiveOptions, build
-        from handover_cli.perception.profiles import profile_options
-        from handover_cli.stages.extract import extract_config
+        from handover_cli.stages.extract import profile_config
         from handover_cli.stages.live.pipeline import check_live_options
         from handover_cli.stages.predict import PredictConfig, predict
 
         given = options.given_options(ctx)
         is_live = check_live_options(given)
-        profile = perception.pop("profile")
         chosen = {**perception, **({"object_classes": object_classes} if object_classes else {})}
         config = PredictConfig(
             model=model, output=output, annotate=annotate, smoothing=_smoothing(smoothing, rule, given, PREDICT_RULES),
-            events=events, features=features, extract=extract_config(**profile_options(profile, chosen, given)),
-            frame_rate=frame_rate, keep_events=keep_events,
+            events=events, features=features, extract=profile_config(chosen, given), frame_rate=frame_rate,
+            keep_events=keep_events,
         )  # fmt: skip
         if not is_live:
             predict(inputs or [], config, reporter=reporter())

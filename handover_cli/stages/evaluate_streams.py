@@ -7,8 +7,6 @@ videos, judged on its outer streams, their table and `operating_points.png`.
 
 from __future__ import annotations
 
-import io
-import json
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -27,7 +25,9 @@ from handover_cli.schemas import (
     EventScores,
     FrameRecord,
     MethodResult,
+    OnsetEvent,
     OperatingPoint,
+    PredictionLine,
     StreamOutcome,
 )
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
@@ -52,19 +52,18 @@ class Trace:
 
 def classify_stream(predictor, records: Sequence[FrameRecord], sources: Sequence[str]) -> Trace:
     """`records` (one stream, in order) through a fresh `PredictSession` with the model's own window and rule;
-    the lines it writes read back."""
-    out = io.StringIO()
+    the lines it emits, as `predict` writes them."""
+    lines: list[PredictionLine | OnsetEvent] = []
     config = PredictConfig(model=None, events=True, features=False)
-    session = PredictSession(predictor, config, out, None)
+    session = PredictSession(predictor, config, None, None, lines.append)
     session.run(records, None, [None] * len(records), from_video=True)
     trace = Trace(records[0].video_name, list(sources), [r.time_s for r in records], [int(r.label) for r in records])
-    for text in out.getvalue().splitlines():
-        line = json.loads(text)
-        if "event" in line:
-            (trace.starts if line["event"] == "handover_start" else trace.ends).append(len(trace.decisions) - 1)
+    for line in lines:
+        if isinstance(line, OnsetEvent):
+            (trace.starts if line.event == "handover_start" else trace.ends).append(len(trace.decisions) - 1)
         else:
-            trace.probabilities.append(line["probability"])
-            trace.decisions.append(line["decision"])
+            trace.probabilities.append(line.probability)
+            trace.decisions.append(line.decision)
     return trace
 
 

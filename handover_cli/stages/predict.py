@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import cv2
 import numpy as np
+from pydantic import BaseModel
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
@@ -149,8 +150,10 @@ def predict(
     *,
     modules: dict | None = None,
     reporter: Reporter = QUIET,
+    emit: Callable[[BaseModel], None] | None = None,
 ) -> PredictSummary:
-    """Classify every frame of `inputs` (images, folders, videos, feature stores) in the order given."""
+    """Classify every frame of `inputs` (images, folders, videos, feature stores) in the order given. `emit`: handed
+    each line's model, in place of stdout (the Python API; -o FILE is written either way)."""
     if not inputs:
         raise InputError("no INPUT given; give images, folders, videos or feature stores")
     check_frame_rate(config.frame_rate)
@@ -164,8 +167,8 @@ def predict(
     )
     predictor = load_model(config.model)
     annotator = Annotator(config.annotate) if config.annotate is not None else None
-    with output_stream(config.output) as out:
-        session = PredictSession(predictor, config, out, annotator)
+    with output_stream(config.output, stdout=emit is None) as out:
+        session = PredictSession(predictor, config, out, annotator, emit)
         try:
             for is_store, group in itertools.groupby(kinds, key=lambda item: item[1] == "store"):
                 paths = [path for path, _kind in group]

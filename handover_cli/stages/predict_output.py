@@ -26,11 +26,12 @@ FALLBACK_FPS = 10.0
 
 
 @contextmanager
-def output_stream(path: Path | None) -> Iterator[TextIO]:
-    """stdout (each line flushed, for a consumer reading live), or FILE written to a temporary file in the
-    same folder and renamed on success: FILE is never left half-written."""
+def output_stream(path: Path | None, stdout: bool = True) -> Iterator[TextIO | None]:
+    """stdout (each line flushed, for a consumer reading live; None with `stdout=False`: the lines go elsewhere,
+    the Python API's), or FILE written to a temporary file in the same folder and renamed on success: FILE is
+    never left half-written."""
     if path is None:
-        yield _Flushing(sys.stdout)
+        yield _Flushing(sys.stdout) if stdout else None
         return
     if Path(path).is_dir():
         raise OutputError(f"{path}: is a folder; give a file path for -o")

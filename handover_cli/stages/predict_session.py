@@ -13,12 +13,13 @@ from __future__ import annotations
 import itertools
 import os
 from collections import OrderedDict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
+from pydantic import BaseModel
 
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
@@ -174,7 +175,15 @@ def check_object_classes(classes: Sequence[str], trained: Sequence[str], where: 
 class PredictSession:
     """Classifies records, smooths per video, writes lines and events, and annotates."""
 
-    def __init__(self, predictor: Predictor, config: PredictConfig, out: TextIO, annotator: Annotator | None):
+    def __init__(
+        self,
+        predictor: Predictor,
+        config: PredictConfig,
+        out: TextIO | None,
+        annotator: Annotator | None,
+        emit: Callable[[BaseModel], None] | None = None,
+    ):
+        """Lines go to `out` as JSON text (stdout, -o FILE) and, as their models, to `emit` where given."""
         self.predictor = predictor
         run = config.model
         self.trained_classes = trained_object_classes(run) if run is not None else []
@@ -185,7 +194,7 @@ class PredictSession:
         self.trained_profile = trained_profile(run) if run is not None else None
         self.features = config.features
         self.events = config.events
-        self.out = out
+        self.out, self.emit = out, emit
         self.annotator = annotator
         self.keeper = EventKeeper(config.keep_events) if config.keep_events is not None else None
         self.base = (config.output.parent if config.output is not None else Path(".")).resolve()
@@ -230,11 +239,11 @@ class PredictSession:
         for record, image, file in zip(records, images, files, strict=True):
             probability, features = (next(probabilities), next(values)) if record.ok else (None, {})
             line, event = self.decide(record, file, probability, features, events, image)
-            self._write(line)
+            self.write(line)
             decision = line.decision
             self._count(decision)
             if event is not None:
-                self._write(event)
+                self.write(event)
                 self.summary.events += 1
             if self.annotator is not None and image is not None:
                 if from_video:
@@ -338,8 +347,12 @@ class PredictSession:
         else:
             self.summary.handover += decision
 
-    def _write(self, line: PredictionLine | OnsetEvent) -> None:
-        self.out.write(dump_json(line, indent=None))
+    def write(self, line: BaseModel) -> None:
+        """One line out: a `PredictionLine` or `OnsetEvent` (live's with their timing)."""
+        if self.out is not None:
+            self.out.write(dump_json(line, indent=None))
+        if self.emit is not None:
+            self.emit(line)
 
     def relative(self, path: Path | None) -> str | None:
         return None if path is None else os.path.relpath(Path(path).resolve(), self.base)

@@ -1,4 +1,5 @@
 """The options of `handover extract`: `extract_config`, which turns command-line values into an `ExtractConfig`
+(`profile_config`: the profile's values for those not given, as extract, predict and the Python API build it)
 (defined with every other setting in `handover_cli.config`; recorded in the store's `meta.config`) and checks them
 before any model loads, and `Setup`, what the options resolve to for one run (modules, frame plan, device,
 precision). The precisions live beside the device resolver, in `handover_cli.devices`.
@@ -6,6 +7,7 @@ precision). The precisions live beside the device resolver, in `handover_cli.dev
 
 from __future__ import annotations
 
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +19,13 @@ from handover_cli.config import ExtractConfig, option_error
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
-from handover_cli.perception.profiles import DETECTOR_OF, NOT_TAKEN, TAKEN_WITH_OBJECTS
+from handover_cli.perception.profiles import (
+    DEFAULT_PROFILE,
+    DETECTOR_OF,
+    NOT_TAKEN,
+    TAKEN_WITH_OBJECTS,
+    profile_options,
+)
 from handover_cli.stages.extract.shards import parse_shard
 
 
@@ -44,6 +52,14 @@ def extract_config(**options: Any) -> ExtractConfig:
     if config.profile in NOT_TAKEN:
         _check_taken(config)
     return config
+
+
+def profile_config(values: Mapping[str, Any], given: Collection[str]) -> ExtractConfig:
+    """The ExtractConfig of perception `values` and their `profile` (default: accurate), the profile's value in
+    place of every option not in `given`: the one way extract, predict and the Python API build it."""
+    options = dict(values)
+    profile = options.pop("profile", DEFAULT_PROFILE)
+    return extract_config(**profile_options(profile, options, set(given)))
 
 
 def slice_options(config: ExtractConfig) -> SliceOptions:

@@ -11,21 +11,19 @@ with a one-line summary.
 from __future__ import annotations
 
 import collections
-import contextlib
 import functools
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
 
 import cv2
 import numpy as np
+from pydantic import BaseModel
 
 from handover_cli.config import LiveOptions
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, first_line
-from handover_cli.io.store import dump_json
 from handover_cli.render.drawing import annotate_frame, draw_status
 from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
 from handover_cli.stages.live.preview import Preview
@@ -171,7 +169,7 @@ def run_live(
     clock: Callable[[], float] = time.monotonic,
 ) -> LiveSummary:
     """Process `source` until it ends (a file: the normal end), fails (SourceFault) or Ctrl-C; lines go to
-    `session.out`. `clock`: the monotonic clock that stamps frames and measures latencies."""
+    `session.write`. `clock`: the monotonic clock that stamps frames and measures latencies."""
     latest = Latest(lossless=not source.paced)
     reader = Reader(source, latest, clock).start()
     summary = LiveSummary()
@@ -234,9 +232,9 @@ def _step(
         "latency_s": round(latency, 6),
     }
     if not options.events_only:
-        session.out.write(dump_json(LivePredictionLine(**line.model_dump(), **timing), indent=None))
+        session.write(LivePredictionLine(**line.model_dump(), **timing))
     if event is not None:
-        session.out.write(dump_json(LiveOnsetEvent(**event.model_dump(), **timing), indent=None))
+        session.write(LiveOnsetEvent(**event.model_dump(), **timing))
         summary.events += 1
     summary.add(latency, decided)
     if preview is not None:
@@ -252,13 +250,13 @@ def live_predict(
     *,
     modules: dict | None = None,
     reporter: Reporter = QUIET,
-    out: TextIO | None = None,
+    emit: Callable[[BaseModel], None] | None = None,
 ) -> LiveSummary:
     """Load the model and the perception modules, open the source, and run until it ends, fails, Ctrl-C or SIGTERM.
-    A fault (SourceFault) is raised after `-o` FILE is written complete up to the last frame. `out`: where the lines
-    go instead of `-o` FILE or stdout (the Python API's iterator)."""
+    A fault (SourceFault) is raised after `-o` FILE is written complete up to the last frame. `emit`: handed each
+    line's model, in place of stdout (the Python API's iterator)."""
     with sigterm_stops() as stops:
-        return _live_predict(open_source, config, options, modules, reporter, stops, out)
+        return _live_predict(open_source, config, options, modules, reporter, stops, emit)
 
 
 def _live_predict(
@@ -268,7 +266,7 @@ def _live_predict(
     modules: dict | None,
     reporter: Reporter,
     stops: SigtermStops,
-    out: TextIO | None,
+    emit: Callable[[BaseModel], None] | None,
 ) -> LiveSummary:
     try:  # loading takes seconds: a stop meanwhile ends the run as one during it would
         stops.arm()
@@ -287,8 +285,8 @@ def _live_predict(
         reporter.notice(f"preview: {preview.url}")
     fault: SourceFault | None = None
     try:
-        with contextlib.nullcontext(out) if out is not None else output_stream(config.output) as lines:
-            session = PredictSession(predictor, config, lines, None)
+        with output_stream(config.output, stdout=emit is None) as lines:
+            session = PredictSession(predictor, config, lines, None, emit)
             source = open_source()  # a missing camera leaves no -o file: the error leaves the block
             try:
                 perceive = functools.partial(detect_frame, modules=modules)
