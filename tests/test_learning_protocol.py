@@ -612,3 +612,14 @@ def test_the_bootstrap_auc_is_roc_auc_score(pairs):
     if len(set(labels.tolist())) < 2:
         return
     assert rank_auc(labels, scores) == pytest.approx(roc_auc_score(labels, scores), abs=1e-12)
+
+
+@pytest.mark.parametrize("method", ["hgb", "logreg", "mlp"])
+def test_every_fitted_and_loaded_predictor_carries_its_history_and_decision(method, store_records, tmp_path):
+    config = TrainConfig(method=method, epochs=2, window=3, smoothing=None)
+    fitted = METHODS[method](store_records, config, tmp_path, QUIET)
+    assert fitted.decision is None  # nothing was chosen: window and rule were given
+    assert len(fitted.history.train_loss) == (2 if method == "mlp" else 0)
+    fitted.save(tmp_path)
+    loaded = load_predictor(tmp_path)
+    assert loaded.decision is None and loaded.history.val_keys == []

@@ -29,12 +29,14 @@ from handover_cli.learning.image_nets import ImageClassifier, load_imagenet_back
 from handover_cli.learning.image_pixels import PREDICT_BATCH, PixelSource, augmentation, backbone_features
 from handover_cli.learning.image_settings import SPECS, ImageMethod, ImageSettings, settings_of
 from handover_cli.learning.mlp import History, save_checkpoint
-from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
+from handover_cli.schemas import DecisionChoice, FrameRecord, TrainConfig, checkpoint_stamp
 
 
 class ImagePredictor:
     """A fitted image baseline. `image_root` is the folder the records' `file` paths are relative to: the training
     store's at fit time; set it (or pass `image_root=`) to predict on another store's frames."""
+
+    decision: DecisionChoice | None = None
 
     def __init__(
         self,

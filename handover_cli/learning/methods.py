@@ -23,14 +23,18 @@ from handover_cli.errors import InputError, first_line
 from handover_cli.io.store import first_problem
 from handover_cli.learning.decisions import fit_decided
 from handover_cli.learning.image_settings import SPECS as IMAGE_SPECS
-from handover_cli.learning.mlp import CHECKPOINT, MLPPredictor, fit_mlp
+from handover_cli.learning.mlp import CHECKPOINT, History, MLPPredictor, fit_mlp
 from handover_cli.learning.sklearn_methods import SKLEARN_FITS, SKLEARN_LOADERS
 from handover_cli.learning.windows import windowed
-from handover_cli.schemas import CHECKPOINT_FORMAT, CheckpointHeader, FrameRecord, TrainConfig
+from handover_cli.schemas import CHECKPOINT_FORMAT, CheckpointHeader, DecisionChoice, FrameRecord, TrainConfig
 
 
 class Predictor(Protocol):
     config: TrainConfig
+    # What `train` reports and plots: the epochs' losses (none for a method without epochs), the frames held out.
+    history: History
+    # The window and rule chosen in the fit (`decisions.fit_decided`); None where none was chosen, or once loaded.
+    decision: DecisionChoice | None
 
     def predict_proba(self, records: Sequence[FrameRecord]) -> np.ndarray:
         """P(handover) per record, float32 [n]; 0 where no object was detected when config.no_object_rule."""

@@ -22,7 +22,7 @@ from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes
 from handover_cli.learning.features import ANGLE_SENTINEL, apply_no_object_rule, training_labels, training_weights
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
-from handover_cli.schemas import FrameRecord, TrainConfig, checkpoint_stamp
+from handover_cli.schemas import DecisionChoice, FrameRecord, TrainConfig, checkpoint_stamp
 
 CHECKPOINT = "model.pt"
 PREDICT_BATCH = 4096
@@ -173,6 +173,7 @@ class MLPPredictor:
     """A fitted MLP with everything needed to use it: representation, standardisation, threshold, label rule."""
 
     method = "mlp"
+    decision: DecisionChoice | None = None
 
     def __init__(
         self,

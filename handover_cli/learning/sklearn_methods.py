@@ -19,8 +19,8 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.learning.features import apply_no_object_rule, training_labels, training_weights
 from handover_cli.learning.inputs import check_input_names, classifier_inputs, training_records
-from handover_cli.learning.mlp import Standardiser, feature_checkpoint, save_checkpoint
-from handover_cli.schemas import FrameRecord, TrainConfig
+from handover_cli.learning.mlp import History, Standardiser, feature_checkpoint, save_checkpoint
+from handover_cli.schemas import DecisionChoice, FrameRecord, TrainConfig
 
 # scikit-learn's defaults, written out so a newer scikit-learn cannot change a recorded run; no internal early
 # stopping, so nothing is chosen from a validation part the caller did not make.
@@ -37,11 +37,13 @@ class SklearnPredictor(ABC):
 
     method: str
     parameter_names: tuple[str, ...]
+    decision: DecisionChoice | None = None
 
     def __init__(self, config: TrainConfig, feature_names: list[str], parameters: dict[str, np.ndarray]):
         self.config = config
         self.feature_names = feature_names
         self.parameters = parameters
+        self.history = History()  # no epochs, nothing held out
 
     @abstractmethod
     def logits(self, x: np.ndarray) -> np.ndarray:

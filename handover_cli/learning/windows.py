@@ -72,6 +72,7 @@ class WindowedPredictor:
 
     def __init__(self, base):
         self.base = base
+        self.history, self.decision = base.history, base.decision
         self._cache: dict[int, tuple[FrameRecord, float]] = {}
 
     def __getattr__(self, name: str):

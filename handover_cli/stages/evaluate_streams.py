@@ -15,6 +15,7 @@ from pathlib import Path
 from rich.table import Table
 
 from handover_cli.learning.decisions import with_decision
+from handover_cli.learning.methods import Predictor
 from handover_cli.learning.stream_scores import RESAMPLES, event_scores
 from handover_cli.learning.streams import plan_streams, seconds_text, splice, stream_outcome, video_kind
 from handover_cli.learning.temporal import describe
@@ -90,11 +91,11 @@ def fold_streams(
 
 
 def budget_streams(
-    predictor, test: Sequence[FrameRecord], split: int, seed: int, streams: list[StreamOutcome]
+    predictor: Predictor, test: Sequence[FrameRecord], split: int, seed: int, streams: list[StreamOutcome]
 ) -> list[tuple[BudgetChoice, list[StreamOutcome]]]:
     """Each budget's choice on the fold's training videos, with the fold's streams judged under it (`streams`, the
     model's own decision's; a rule chosen by several budgets judged once)."""
-    decision = getattr(predictor, "decision", None)
+    decision = predictor.decision
     if decision is None:
         return []
 

@@ -171,8 +171,8 @@ def train(
         "frame_rate": frame_rate,
     }
     # Scored before anything is written: a run that fails leaves no model.pt behind to be used.
-    history = getattr(predictor, "history", None)
-    held = set(getattr(history, "val_keys", []))
+    history = predictor.history
+    held = set(history.val_keys)
     fitted = [record for record in records if record.key not in held]
     validation = [record for record in records if record.key in held]
     metrics = TrainMetrics(
@@ -180,16 +180,16 @@ def train(
         representation=config.representation,
         method=config.method,
         n_excluded=excluded,
-        epochs_run=len(getattr(history, "train_loss", [])),
-        best_epoch=getattr(history, "best_epoch", None),
+        epochs_run=len(history.train_loss),
+        best_epoch=history.best_epoch,
         training=split_metrics(score(predictor, fitted), len(fitted), predictor.config),
         validation=split_metrics(score(predictor, validation), len(fitted), predictor.config) if validation else None,
-        decision=getattr(predictor, "decision", None),
+        decision=predictor.decision,
     )
     predictor.save(out_dir)
     atomic_write_json(out_dir / "config.json", RunConfig(train=config, meta=_meta(paths, meta)))
     atomic_write_json(out_dir / "metrics.json", metrics)
-    if history is not None and history.train_loss:
+    if history.train_loss:
         training_curves(
             history.train_loss,
             history.val_loss,
