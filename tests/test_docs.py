@@ -214,9 +214,9 @@ def test_no_prose_reads_as_an_html_tag(name):
 # The package's pydantic models that are never written to disk or stdout, each with the reason; any other model
 # must be in the artifact reference (listed in `ARTIFACTS`, or nested in one that is).
 NEVER_WRITTEN = {
-    "handover_cli.config.SmoothingConfig": "predict's --smoothing settings, used and not recorded",
-    "handover_cli.config.LiveOptions": "predict --camera/--source's settings, used and not recorded",
-    "handover_cli.config.EvalConfig": "eval's protocol defaults; metrics.json and splits.json record the protocol",
+    "handover_cli.config.decision.SmoothingConfig": "predict's --smoothing settings, used and not recorded",
+    "handover_cli.config.perception.LiveOptions": "predict --camera/--source's settings, used and not recorded",
+    "handover_cli.config.training.EvalConfig": "eval's protocol defaults; metrics.json and splits.json record it",
     "handover_cli.labels.api.LabelRequest": "the labeller's POST /api/labels body, read and not written",
 }
 

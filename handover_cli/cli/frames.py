@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from handover_cli.cli import options
+from handover_cli.cli import options, signatures
 from handover_cli.cli.main import command, reporter
 from handover_cli.config import ExtractConfig
 
@@ -56,7 +56,7 @@ def slice_cmd(
 
 
 @command("extract", aliases=("extract-features",))
-@options.groups(perception=options.perception)
+@signatures.groups(perception=options.perception)
 def extract_cmd(
     ctx: typer.Context,
     inputs: Annotated[
@@ -123,7 +123,7 @@ def extract_cmd(
     from handover_cli.stages.extract import extract, extract_on_ray, profile_config, ray_options
 
     chosen = {**perception, "object_classes": object_classes, "shard": shard}
-    config = profile_config(chosen, options.given_options(ctx))
+    config = profile_config(chosen, signatures.given_options(ctx))
     on_ray = ray_options(ray, ray_workers, ray_gpus_per_worker)
     if on_ray is None:
         summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from handover_cli.cli import options
+from handover_cli.cli import options, signatures
 from handover_cli.cli.main import command, reporter
 from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT, EvalConfig, TrainConfig
 from handover_cli.learning import catalog
@@ -56,7 +56,7 @@ def _training(training: dict, rule: dict, given: set[str]) -> dict:
 
 
 @command("train", aliases=("train-mlp",))
-@options.groups(training=options.training, rule=options.rule)
+@signatures.groups(training=options.training, rule=options.rule)
 def train_cmd(
     ctx: typer.Context,
     feats: Annotated[
@@ -115,7 +115,7 @@ def train_cmd(
     from handover_cli.stages.train import train
 
     name = get_representation(representation).name
-    values = _training(training, rule, options.given_options(ctx))
+    values = _training(training, rule, signatures.given_options(ctx))
     config = make_config(
         representation=name, method=method, seed=seed, val_split_by=val_split_by,
         hard_negative_weight=hard_negative_weight, **values,
@@ -124,7 +124,7 @@ def train_cmd(
 
 
 @command("eval", aliases=("evaluate",))
-@options.groups(training=options.training, rule=options.rule)
+@signatures.groups(training=options.training, rule=options.rule)
 def eval_cmd(
     ctx: typer.Context,
     feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
@@ -193,7 +193,7 @@ def eval_cmd(
     from handover_cli.stages.evaluate import evaluate
     from handover_cli.stages.evaluate_seeds import evaluate_each
 
-    given = options.given_options(ctx)
+    given = signatures.given_options(ctx)
     overrides = _training(training, rule, given)
     preset = overrides.pop("preset")
     common = dict(
@@ -207,7 +207,7 @@ def eval_cmd(
 
 
 @command("predict")
-@options.groups(rule=options.rule, perception=options.perception, live=options.live)
+@signatures.groups(rule=options.rule, perception=options.perception, live=options.live)
 def predict_cmd(
     ctx: typer.Context,
     inputs: Annotated[
@@ -304,7 +304,7 @@ def predict_cmd(
         from handover_cli.stages.live.pipeline import check_live_options
         from handover_cli.stages.predict import PredictConfig, predict
 
-        given = options.given_options(ctx)
+        given = signatures.given_options(ctx)
         is_live = check_live_options(given)
         chosen = {**perception, **({"object_classes": object_classes} if object_classes else {})}
         config = PredictConfig(

@@ -1,9 +1,9 @@
 """The options of `handover extract`: `extract_config`, which turns command-line values into an `ExtractConfig`
-(`profile_config`: the profile's values for those not given, as extract, predict and the Python API build it)
-(defined with every other setting in `handover_cli.config`; recorded in the store's `meta.config`) and checks them
-before any model loads, and `Setup`, what the options resolve to for one run (modules, frame plan, device,
-precision). The precisions live beside the device resolver, in `handover_cli.devices`.
-"""
+(defined with every other setting in `handover_cli.config`, in `config/perception.py`; recorded in the store's
+`meta.config`) and checks them before any model loads, `profile_config` (the profile's values for those not
+given, as extract, predict and the Python API build it), and `Setup`, what the options resolve to for one run
+(modules, frame plan, device, precision). The precisions live beside the device resolver, in
+`handover_cli.devices`."""
 
 from __future__ import annotations
 
