@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from handover_cli.cli import options
+from handover_cli.cli import options, signatures
 from handover_cli.cli.main import Group, app, command, reporter
 from handover_cli.config import FinetuneConfig
 
@@ -130,23 +130,7 @@ def render_skeleton_cmd(
     render_skeleton_images(feats, output, size, parse_source_size(source_size), reporter())
 
 
-@command("finetune-detector")
-def finetune_detector_cmd(
-    coco: Annotated[
-        Path,
-        typer.Option("--coco", metavar="FILE", help="COCO-format annotation file (e.g. instances_train2017.json)."),
-    ],
-    images: Annotated[Path, typer.Option("--images", metavar="DIR", help="Folder holding its images.")],
-    categories: Annotated[
-        list[str],
-        typer.Option(
-            "--categories", "--category", metavar="NAME", help="COCO category name to detect; repeat for several."
-        ),
-    ],
-    output: Annotated[
-        Path,
-        typer.Option("--output", "-o", metavar="RUN_DIR", help="Run folder: detector.pt, config.json, metrics.json."),
-    ],
+def finetune_settings(
     arch: Annotated[
         str,
         typer.Option(
@@ -184,23 +168,32 @@ def finetune_detector_cmd(
         int, typer.Option("--seed", metavar="N", help="Seed of the held-out split, shuffling and flips.")
     ] = options.default_of(FinetuneConfig, "seed"),
 ) -> None:
+    """`FinetuneConfig`'s settings, each named and defaulted as its field."""
+
+
+@command("finetune-detector")
+@signatures.groups(settings=finetune_settings)
+def finetune_detector_cmd(
+    coco: Annotated[
+        Path,
+        typer.Option("--coco", metavar="FILE", help="COCO-format annotation file (e.g. instances_train2017.json)."),
+    ],
+    images: Annotated[Path, typer.Option("--images", metavar="DIR", help="Folder holding its images.")],
+    categories: Annotated[
+        list[str],
+        typer.Option(
+            "--categories", "--category", metavar="NAME", help="COCO category name to detect; repeat for several."
+        ),
+    ],
+    output: Annotated[
+        Path,
+        typer.Option("--output", "-o", metavar="RUN_DIR", help="Run folder: detector.pt, config.json, metrics.json."),
+    ],
+    settings: dict = None,
+) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""
     from handover_cli.stages.finetune_detector import finetune_config, finetune_detector, parse_arch
 
-    config = finetune_config(
-        coco=str(coco),
-        images=str(images),
-        categories=categories,
-        arch=parse_arch(arch),
-        iterations=iterations,
-        batch_size=batch_size,
-        lr=lr,
-        val_fraction=val_fraction,
-        min_size=min_size,
-        max_size=max_size,
-        rois_per_image=rois_per_image,
-        from_scratch=from_scratch,
-        device=device,
-        seed=seed,
-    )
+    chosen = {**settings, "arch": parse_arch(settings["arch"])}
+    config = finetune_config(coco=coco, images=images, categories=categories, **chosen)
     finetune_detector(config, output, reporter())
