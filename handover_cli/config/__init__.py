@@ -27,10 +27,16 @@ from handover_cli.config.decision import (
     window_seconds,
 )
 from handover_cli.config.perception import (
+    DEFAULT_DETECTOR,
+    DEFAULT_PROFILE,
+    FACE_PROB,
     MAX_DETECTOR_SIDE,
     MAX_ITERATIONS,
     MAX_STALL_S,
     MIN_DETECTOR_SIDE,
+    OBJECT_CLASSES,
+    OBJECT_SCORE,
+    PERSON_SCORE,
     ExtractConfig,
     FinetuneConfig,
     LiveOptions,
@@ -69,6 +75,12 @@ from handover_cli.config.training import (
 )
 
 __all__ = [
+    "DEFAULT_DETECTOR",
+    "DEFAULT_PROFILE",
+    "FACE_PROB",
+    "OBJECT_CLASSES",
+    "OBJECT_SCORE",
+    "PERSON_SCORE",
     "BEFORE_DECISIONS",
     "CHOOSING_METHODS",
     "EvalConfig",

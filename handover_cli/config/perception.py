@@ -15,24 +15,32 @@ MIN_DETECTOR_SIDE, MAX_DETECTOR_SIDE = 32, 8192
 MAX_ITERATIONS = 10_000_000
 # A day: beyond it a wait overflows the platform's timeout (threading.TIMEOUT_MAX) and no source is that slow.
 MAX_STALL_S = 86_400.0
+# The paper's perception (the accurate profile's): the defaults of extract's options, and of each module built
+# without them (perception/catalog.py, objects.py, keypoints.py, headpose.py).
+DEFAULT_PROFILE = "accurate"
+DEFAULT_DETECTOR = "resnet50"
+OBJECT_CLASSES = ("apple",)
+OBJECT_SCORE = 0.85
+PERSON_SCORE = 0.85
+FACE_PROB = 0.95
 
 
 class ExtractConfig(Strict):
     """Every option of `handover extract`; recorded in the store's `meta.config`."""
 
     profile: Literal["accurate", "fast", "realtime", "yolo"] = Field(
-        default="accurate", description="which perception models run (perception/profiles.py)"
+        default=DEFAULT_PROFILE, description="which perception models run (perception/profiles.py)"
     )
-    detector: Literal["resnet50", "mobilenet"] = "resnet50"
+    detector: Literal["resnet50", "mobilenet"] = DEFAULT_DETECTOR
     objects: Literal["hand", "resnet50", "mobilenet", "yolo11n"] | None = Field(
         default=None, description="--profile realtime's objects: the hand proxy (default) or a detector"
     )
     hands: bool = Field(default=False, description="--profile realtime: MediaPipe Hands' 21 landmarks per hand too")
     detector_weights: str | None = Field(default=None, description="fine-tuned detector checkpoint")
-    object_classes: list[str] = Field(default=["apple"], min_length=1, description="COCO names, or 'any'")
-    object_score: float = Field(default=0.85, ge=0, le=1)
-    person_score: float = Field(default=0.85, ge=0, le=1)
-    face_prob: float = Field(default=0.95, ge=0, le=1)
+    object_classes: list[str] = Field(default=list(OBJECT_CLASSES), min_length=1, description="COCO names, or 'any'")
+    object_score: float = Field(default=OBJECT_SCORE, ge=0, le=1)
+    person_score: float = Field(default=PERSON_SCORE, ge=0, le=1)
+    face_prob: float = Field(default=FACE_PROB, ge=0, le=1)
     headpose_weights: str | None = None
     device: DeviceName = "auto"
     precision: PrecisionName = "auto"

@@ -11,6 +11,14 @@ from pathlib import Path
 
 from rich.table import Table
 
+from handover_cli.config import (
+    DEFAULT_DETECTOR,
+    DEFAULT_PROFILE,
+    FACE_PROB,
+    OBJECT_CLASSES,
+    OBJECT_SCORE,
+    PERSON_SCORE,
+)
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import HandoverError, InputError
 from handover_cli.perception import weights
@@ -27,15 +35,15 @@ from handover_cli.vocab import COCO_CATEGORIES
 
 def build_modules(
     *,
-    profile: str = "accurate",
-    detector: str = "resnet50",
+    profile: str = DEFAULT_PROFILE,
+    detector: str = DEFAULT_DETECTOR,
     objects: str | None = None,
     hands: bool = False,
     detector_weights: Path | None = None,
-    object_classes: Sequence[str] = ("apple",),
-    object_score: float = 0.85,
-    person_score: float = 0.85,
-    face_prob: float = 0.95,
+    object_classes: Sequence[str] = OBJECT_CLASSES,
+    object_score: float = OBJECT_SCORE,
+    person_score: float = PERSON_SCORE,
+    face_prob: float = FACE_PROB,
     headpose_weights: Path | None = None,
     min_size: int | None = None,
     max_size: int | None = None,

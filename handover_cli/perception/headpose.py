@@ -12,6 +12,7 @@ import torchvision.transforms.v2.functional as TF
 from torch import nn
 from torchvision.models.resnet import Bottleneck, ResNet
 
+from handover_cli.config import FACE_PROB
 from handover_cli.perception import weights
 from handover_cli.perception.accel import channels_last, prepare
 from handover_cli.perception.base import NotLoadedError, check_image, floats, inference, require_weights
@@ -94,7 +95,7 @@ class HeadPoseEstimator:
 
     role = "headpose"
 
-    def __init__(self, weights_path: Path | None = None, face_prob: float = 0.95):
+    def __init__(self, weights_path: Path | None = None, face_prob: float = FACE_PROB):
         self.weights_path = Path(weights_path) if weights_path is not None else None
         self.face_prob = float(face_prob)
         self.mtcnn = None

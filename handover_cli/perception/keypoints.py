@@ -6,6 +6,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from handover_cli.config import PERSON_SCORE
 from handover_cli.perception import weights
 from handover_cli.perception.accel import prepare
 from handover_cli.perception.base import NotLoadedError, floats, image_tensors, inference, require_weights, score_floor
@@ -19,7 +20,7 @@ class KeypointDetector:
 
     role = "keypoints"
 
-    def __init__(self, score: float = 0.85, min_size: int | None = None, max_size: int | None = None):
+    def __init__(self, score: float = PERSON_SCORE, min_size: int | None = None, max_size: int | None = None):
         self.spec = weights.SPECS["keypointrcnn_resnet50_fpn"]
         self.score = float(score)
         self.sizes = {k: v for k, v in (("min_size", min_size), ("max_size", max_size)) if v is not None}

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from handover_cli.config import DEFAULT_DETECTOR, OBJECT_CLASSES, OBJECT_SCORE
 from handover_cli.errors import InputError
 from handover_cli.perception import weights
 from handover_cli.perception.accel import prepare
@@ -63,10 +64,10 @@ class ObjectDetector:
 
     def __init__(
         self,
-        arch: str = "resnet50",
+        arch: str = DEFAULT_DETECTOR,
         weights_path: Path | None = None,
-        classes: Sequence[str] = ("apple",),
-        score: float = 0.85,
+        classes: Sequence[str] = OBJECT_CLASSES,
+        score: float = OBJECT_SCORE,
         min_size: int | None = None,
         max_size: int | None = None,
     ):

@@ -21,9 +21,9 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from handover_cli.config import DEFAULT_PROFILE
 from handover_cli.errors import InputError
 
-DEFAULT_PROFILE = "accurate"
 # yolo's input, the longer side: a 640x480 frame runs at 512x384, a third cheaper than unscaled, which is what
 # kept 5 frames/s on an AVX2 core shared with other work (docs/benchmarks.md); --max-size 640 for small objects.
 YOLO_SIZE = 512

@@ -15,12 +15,11 @@ from typing import Any
 import torch
 from pydantic import ValidationError
 
-from handover_cli.config import ExtractConfig, option_error
+from handover_cli.config import DEFAULT_PROFILE, ExtractConfig, option_error
 from handover_cli.errors import InputError
 from handover_cli.io.frames import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
 from handover_cli.perception.profiles import (
-    DEFAULT_PROFILE,
     DETECTOR_OF,
     NOT_TAKEN,
     TAKEN_WITH_OBJECTS,
