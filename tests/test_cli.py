@@ -211,6 +211,17 @@ def test_every_command_taking_an_option_group_shows_its_one_declaration(group, p
     assert all(len(declarations) == 1 for declarations in shown.values()), shown
 
 
+@pytest.mark.parametrize("name", ["hidden", "lr", "epochs", "batch_size", "weight_decay", "patience"])
+def test_a_training_option_s_help_states_the_default_its_config_field_holds(name):
+    from handover_cli.cli.signatures import shown
+    from handover_cli.config import TrainConfig
+
+    default = shown(TrainConfig.model_fields[name].default)
+    for path in GROUPS_TAKEN["training"]:
+        (param,) = [param for param in TREE[path].params if param.name == name]
+        assert f"(default {default}" in param.help, (path, param.help)
+
+
 def test_an_option_is_named_as_the_field_it_sets_and_keeps_its_old_spelling(cli):
     renamed = [
         (("extract",), "object_classes", "--object-classes", "--object-class"),

@@ -73,7 +73,7 @@ def extract_cmd(
             help="Object class, COCO name (repeatable; `any`: all but person).",
             rich_help_panel=options.PERCEPTION,
         ),
-    ] = tuple(options.default_of(ExtractConfig, "object_classes")),
+    ] = tuple(signatures.default_of(ExtractConfig, "object_classes")),
     perception: dict = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace the store and discard an interrupted run.")

@@ -134,7 +134,7 @@ def eval_cmd(
     splits: Annotated[
         str,
         typer.Option("--splits", metavar="N|loo", help="Number of splits (folds by video); loo: leave one video out."),
-    ] = str(options.default_of(EvalConfig, "splits")),
+    ] = str(signatures.default_of(EvalConfig, "splits")),
     split_by: Annotated[
         str | None,
         typer.Option(
@@ -144,7 +144,7 @@ def eval_cmd(
             "split (each class of video 80/20); both: frame and video; stream: by video, then each fold's test "
             "videos spliced into streams and judged by onset delay and false starts, as predict decides.",
         ),
-    ] = options.default_of(EvalConfig, "split_by"),
+    ] = signatures.default_of(EvalConfig, "split_by"),
     representation: Annotated[
         list[str], typer.Option("--representation", "-r", metavar="NAME[,NAME]|all", help=_REPRESENTATION_HELP)
     ] = (TrainConfig.model_fields["representation"].default,),
@@ -169,7 +169,7 @@ def eval_cmd(
     ] = None,
     test_fraction: Annotated[
         float, typer.Option("--test-fraction", metavar="F", help="By frame: the test share.")
-    ] = options.default_of(EvalConfig, "test_fraction"),
+    ] = signatures.default_of(EvalConfig, "test_fraction"),
     jobs: Annotated[
         int,
         typer.Option(
@@ -178,7 +178,7 @@ def eval_cmd(
             metavar="N",
             help="Fit the splits side by side in N processes (0: one per CPU); the numbers are the same for any N.",
         ),
-    ] = options.default_of(EvalConfig, "jobs"),
+    ] = signatures.default_of(EvalConfig, "jobs"),
     training: dict = None,
     rule: dict = None,
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,

@@ -136,37 +136,37 @@ def finetune_settings(
         typer.Option(
             "--arch", metavar="resnet50|mobilenet", help="resnet50 (fasterrcnn_resnet50_fpn_v2) or mobilenet."
         ),
-    ] = options.default_of(FinetuneConfig, "arch"),
+    ] = signatures.default_of(FinetuneConfig, "arch"),
     iterations: Annotated[
         int, typer.Option("--iterations", metavar="N", help="Training iterations (the paper: 6000).")
-    ] = options.default_of(FinetuneConfig, "iterations"),
+    ] = signatures.default_of(FinetuneConfig, "iterations"),
     batch_size: Annotated[
         int, typer.Option("--batch-size", metavar="N", help="Images per iteration (the paper: 2).")
-    ] = options.default_of(FinetuneConfig, "batch_size"),
+    ] = signatures.default_of(FinetuneConfig, "batch_size"),
     lr: Annotated[
         float, typer.Option("--lr", metavar="LR", help="SGD learning rate (the paper: 1e-4).")
-    ] = options.default_of(FinetuneConfig, "lr"),
+    ] = signatures.default_of(FinetuneConfig, "lr"),
     val_fraction: Annotated[
         float, typer.Option("--val-fraction", metavar="F", help="Images held out for the box AP.")
-    ] = options.default_of(FinetuneConfig, "val_fraction"),
+    ] = signatures.default_of(FinetuneConfig, "val_fraction"),
     min_size: Annotated[
         int, typer.Option("--min-size", metavar="PX", help="Shorter side the detector resizes images to.")
-    ] = options.default_of(FinetuneConfig, "min_size"),
+    ] = signatures.default_of(FinetuneConfig, "min_size"),
     max_size: Annotated[
         int, typer.Option("--max-size", metavar="PX", help="Longest side the detector resizes images to.")
-    ] = options.default_of(FinetuneConfig, "max_size"),
+    ] = signatures.default_of(FinetuneConfig, "max_size"),
     rois_per_image: Annotated[
         int, typer.Option("--rois-per-image", metavar="N", help="Proposals per image in the box head's loss.")
-    ] = options.default_of(FinetuneConfig, "rois_per_image"),
+    ] = signatures.default_of(FinetuneConfig, "rois_per_image"),
     from_scratch: Annotated[
         bool, typer.Option("--from-scratch", help="Random initialisation, no COCO weights.")
-    ] = options.default_of(FinetuneConfig, "from_scratch"),
+    ] = signatures.default_of(FinetuneConfig, "from_scratch"),
     device: Annotated[
         str, typer.Option("--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, mps, cpu.")
-    ] = options.default_of(FinetuneConfig, "device"),
+    ] = signatures.default_of(FinetuneConfig, "device"),
     seed: Annotated[
         int, typer.Option("--seed", metavar="N", help="Seed of the held-out split, shuffling and flips.")
-    ] = options.default_of(FinetuneConfig, "seed"),
+    ] = signatures.default_of(FinetuneConfig, "seed"),
 ) -> None:
     """`FinetuneConfig`'s settings, each named and defaulted as its field."""
 

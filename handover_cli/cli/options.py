@@ -12,7 +12,8 @@ from typing import Annotated
 
 import typer
 
-from handover_cli.config import ExtractConfig, LiveOptions, SmoothingConfig
+from handover_cli.cli.signatures import default_of, fit_help
+from handover_cli.config import PAPER, PAPER_EPOCHS, ExtractConfig, LiveOptions, SmoothingConfig
 from handover_cli.devices import PRECISION_NAMES
 from handover_cli.learning import catalog
 
@@ -25,11 +26,6 @@ OUTPUT = "Output"
 LIVE = "Live"
 CLUSTER = "Shards and Ray"
 BUDGET_HELP = "The fastest decision within N false alarms an hour on training streams; default: the event cost."
-
-
-def default_of(model, name: str):
-    """A config model's default for a field: the one place it is written."""
-    return model.model_fields[name].default
 
 
 # --- perception: `extract` and `predict` (ExtractConfig's fields and defaults) ------------------------------------
@@ -177,14 +173,17 @@ def training(
         typer.Option(
             "--hidden",
             metavar="N,N,...",
-            help="MLP hidden sizes (default 256,128; paper 512-...).",
+            help=fit_help("MLP hidden sizes (default {}; paper {}-...).", "hidden", PAPER["hidden"][0]),
             rich_help_panel=MODEL,
         ),
     ] = None,
     lr: Annotated[
         float | None,
         typer.Option(
-            "--lr", metavar="LR", help="MLP Adam learning rate (default 2e-3; paper 1e-6).", rich_help_panel=MODEL
+            "--lr",
+            metavar="LR",
+            help=fit_help("MLP Adam learning rate (default {}; paper {}).", "lr", PAPER["lr"]),
+            rich_help_panel=MODEL,
         ),
     ] = None,
     epochs: Annotated[
@@ -192,37 +191,56 @@ def training(
         typer.Option(
             "--epochs",
             metavar="N",
-            help="MLP epochs (default 120; paper 500 relative, 100 abs.).",
+            help=fit_help(
+                "MLP epochs (default {}; paper {} relative, {} abs.).",
+                "epochs",
+                PAPER_EPOCHS["relative"],
+                PAPER_EPOCHS["absolute"],
+            ),
             rich_help_panel=MODEL,
         ),
     ] = None,
     batch_size: Annotated[
         int | None,
         typer.Option(
-            "--batch-size", metavar="N", help="MLP frames per step (default 128; paper 64).", rich_help_panel=MODEL
+            "--batch-size",
+            metavar="N",
+            help=fit_help("MLP frames per step (default {}; paper {}).", "batch_size", PAPER["batch_size"]),
+            rich_help_panel=MODEL,
         ),
     ] = None,
     weight_decay: Annotated[
         float | None,
-        typer.Option("--weight-decay", metavar="W", help="MLP Adam weight decay (default 0).", rich_help_panel=MODEL),
+        typer.Option(
+            "--weight-decay",
+            metavar="W",
+            help=fit_help("MLP Adam weight decay (default {}).", "weight_decay"),
+            rich_help_panel=MODEL,
+        ),
     ] = None,
     patience: Annotated[
         int | None,
         typer.Option(
-            "--patience", metavar="N", help="MLP early-stopping patience (default 0: none).", rich_help_panel=MODEL
+            "--patience",
+            metavar="N",
+            help=fit_help("MLP early-stopping patience (default {}: none).", "patience"),
+            rich_help_panel=MODEL,
         ),
     ] = None,
     val_fraction: Annotated[
         float | None,
         typer.Option(
-            "--val-fraction", metavar="F", help="Training part held out for early stopping (0).", rich_help_panel=MODEL
+            "--val-fraction",
+            metavar="F",
+            help=fit_help("Training part held out for early stopping ({}).", "val_fraction"),
+            rich_help_panel=MODEL,
         ),
     ] = None,
     no_object_rule: Annotated[
         bool | None,
         typer.Option(
             "--no-object-rule/--no-no-object-rule",
-            help="No detected object => not a handover (default: on).",
+            help=fit_help("No detected object => not a handover (default: {}).", "no_object_rule"),
             rich_help_panel=MODEL,
         ),
     ] = None,
@@ -231,7 +249,7 @@ def training(
         typer.Option(
             "--device",
             metavar="auto|cpu|cuda[:N]|mps",
-            help="Where it trains (MLP: cpu; image baselines: auto).",
+            help=fit_help("Where it trains (MLP: {}; image baselines: auto).", "device"),
             rich_help_panel=MODEL,
         ),
     ] = None,

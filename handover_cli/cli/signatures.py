@@ -1,6 +1,8 @@
 """How the option groups of `options` become commands' parameters: `groups` puts a fragment's parameters into each
 command that takes it and hands the command the group's values as one dict; `given_options`, the options given
-on the command line (the others keep their defaults, or a profile's value)."""
+on the command line (the others keep their defaults, or a profile's value); `default_of`, a config field's
+default, the one place it is written; `shown`, a value in help as a user types it, and `fit_help`, a help text
+stating a training default."""
 
 from __future__ import annotations
 
@@ -53,3 +55,26 @@ def _parameters(func: Callable) -> list[inspect.Parameter]:
         parameter.replace(annotation=hints.get(parameter.name, parameter.annotation), kind=parameter.KEYWORD_ONLY)
         for parameter in inspect.signature(func).parameters.values()
     ]
+
+
+def default_of(model, name: str):
+    """A config model's default for a field: the one place it is written."""
+    return model.model_fields[name].default
+
+
+def shown(value) -> str:
+    """A value as a user types it: `2e-3`, `0`, `256,128`, `on`."""
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, list):
+        return ",".join(map(str, value))
+    if isinstance(value, float) and 0 < abs(value) < 0.01:
+        return f"{value:.0e}".replace("e-0", "e-")
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def fit_help(text: str, name: str, *paper) -> str:
+    """`text` with, for its `{}`s, TrainConfig's default for `name` and then the paper preset's values."""
+    from handover_cli.config import TrainConfig
+
+    return text.format(shown(default_of(TrainConfig, name)), *map(shown, paper))
