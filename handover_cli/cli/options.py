@@ -14,6 +14,7 @@ import typer
 
 from handover_cli.cli.signatures import default_of, fit_help
 from handover_cli.config import PAPER, PAPER_EPOCHS, ExtractConfig, LiveOptions, SmoothingConfig
+from handover_cli.config.perception import DETECTOR_MAX_SIZE, DETECTOR_MIN_SIZE
 from handover_cli.devices import PRECISION_NAMES
 from handover_cli.learning import catalog
 
@@ -117,13 +118,19 @@ def perception(
     min_size: Annotated[
         int | None,
         typer.Option(
-            "--min-size", metavar="PX", help="Detector input's shorter side (800).", rich_help_panel=PERCEPTION
+            "--min-size",
+            metavar="PX",
+            help=f"Detector input's shorter side ({DETECTOR_MIN_SIZE}).",
+            rich_help_panel=PERCEPTION,
         ),
     ] = default_of(ExtractConfig, "min_size"),
     max_size: Annotated[
         int | None,
         typer.Option(
-            "--max-size", metavar="PX", help="Detector input's longest side (1333).", rich_help_panel=PERCEPTION
+            "--max-size",
+            metavar="PX",
+            help=f"Detector input's longest side ({DETECTOR_MAX_SIZE}).",
+            rich_help_panel=PERCEPTION,
         ),
     ] = default_of(ExtractConfig, "max_size"),
     every: Annotated[

@@ -29,6 +29,8 @@ from handover_cli.config.decision import (
 from handover_cli.config.perception import (
     DEFAULT_DETECTOR,
     DEFAULT_PROFILE,
+    DETECTOR_MAX_SIZE,
+    DETECTOR_MIN_SIZE,
     FACE_PROB,
     MAX_DETECTOR_SIDE,
     MAX_ITERATIONS,
@@ -75,6 +77,8 @@ from handover_cli.config.training import (
 )
 
 __all__ = [
+    "DETECTOR_MAX_SIZE",
+    "DETECTOR_MIN_SIZE",
     "DEFAULT_DETECTOR",
     "DEFAULT_PROFILE",
     "FACE_PROB",

@@ -12,6 +12,8 @@ from handover_cli.devices import DeviceName, PrecisionName
 
 # The detector's input sides (--min-size / --max-size): a smaller input breaks the detector's feature pyramid.
 MIN_DETECTOR_SIDE, MAX_DETECTOR_SIDE = 32, 8192
+# torchvision's detector input sides, which extract keeps unless told (--min-size / --max-size) and fine-tuning uses.
+DETECTOR_MIN_SIZE, DETECTOR_MAX_SIZE = 800, 1333
 MAX_ITERATIONS = 10_000_000
 # A day: beyond it a wait overflows the platform's timeout (threading.TIMEOUT_MAX) and no source is that slow.
 MAX_STALL_S = 86_400.0
@@ -47,10 +49,16 @@ class ExtractConfig(Strict):
     batch_size: int = Field(default=4, ge=1, le=1024)
     workers: int = Field(default=2, ge=0, le=64, description="threads decoding frames ahead of the models; 0 = inline")
     min_size: int | None = Field(
-        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's shorter side (800)"
+        default=None,
+        ge=MIN_DETECTOR_SIDE,
+        le=MAX_DETECTOR_SIDE,
+        description=f"detector input's shorter side ({DETECTOR_MIN_SIZE})",
     )
     max_size: int | None = Field(
-        default=None, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE, description="detector input's longer side cap (1333)"
+        default=None,
+        ge=MIN_DETECTOR_SIDE,
+        le=MAX_DETECTOR_SIDE,
+        description=f"detector input's longer side cap ({DETECTOR_MAX_SIZE})",
     )
     every: int = Field(default=1, ge=1, description="video inputs: every Nth frame")
     fps: float | None = Field(default=None, gt=0, description="video inputs: resample to this rate")
@@ -92,12 +100,12 @@ class FinetuneConfig(Strict):
     warmup_iterations: int = Field(default=100, description="linear learning-rate warm-up")
     val_fraction: float = Field(default=0.2, ge=0, lt=1, description="part of the subset's images held out for box AP")
     min_size: int = Field(
-        default=800,
+        default=DETECTOR_MIN_SIZE,
         ge=MIN_DETECTOR_SIDE,
         le=MAX_DETECTOR_SIDE,
         description="shorter image side the detector resizes to",
     )
-    max_size: int = Field(default=1333, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE)
+    max_size: int = Field(default=DETECTOR_MAX_SIZE, ge=MIN_DETECTOR_SIDE, le=MAX_DETECTOR_SIDE)
     rois_per_image: int = Field(default=512, ge=1, description="proposals sampled per image for the box head's loss")
     from_scratch: bool = Field(default=False, description="random initialisation instead of the COCO weights")
     seed: int = Field(default=0, ge=0, le=MAX_SEED)
