@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from handover_cli.cli import options
+from handover_cli.cli import options, signatures
 from handover_cli.cli.main import command, reporter
 from handover_cli.config import EVERY, SLICE_FORMAT, SLICE_QUALITY, ExtractConfig
 
@@ -58,7 +58,7 @@ def slice_cmd(
 
 
 @command("extract", deprecated=("extract-features",))
-@options.groups(perception=options.perception)
+@signatures.groups(perception=options.perception)
 def extract_cmd(
     ctx: typer.Context,
     inputs: Annotated[
@@ -75,7 +75,7 @@ def extract_cmd(
             help="Object class, COCO name (repeatable; `any`: all but person).",
             rich_help_panel=options.PERCEPTION,
         ),
-    ] = tuple(options.default_of(ExtractConfig, "object_classes")),
+    ] = tuple(signatures.default_of(ExtractConfig, "object_classes")),
     perception: dict = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace the store and discard an interrupted run.")
@@ -122,12 +122,10 @@ def extract_cmd(
     Resumable: re-running the same command after an interruption continues where it stopped.
     Prints a one-line JSON summary on stdout.
     """
-    from handover_cli.perception.profiles import profile_options
-    from handover_cli.stages.extract import extract, extract_config, extract_on_ray, ray_options
+    from handover_cli.stages.extract import extract, extract_on_ray, profile_config, ray_options
 
-    profile = perception.pop("profile")
     chosen = {**perception, "object_classes": object_classes, "shard": shard}
-    config = extract_config(**profile_options(profile, chosen, options.given_options(ctx)))
+    config = profile_config(chosen, signatures.given_options(ctx))
     on_ray = ray_options(ray, ray_workers, ray_gpus_per_worker)
     if on_ray is None:
         summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())

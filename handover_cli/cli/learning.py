@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from handover_cli.cli import options
+from handover_cli.cli import options, signatures
 from handover_cli.cli.main import command, reporter, retired
 from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT, EvalConfig, TrainConfig
 from handover_cli.learning import choices
@@ -28,22 +28,19 @@ TRAIN_RULES = ("auto", *PREDICT_RULES)
 
 
 def _smoothing(smoothing: str | None, rule: dict, given: set[str], choices: tuple[str, ...]):
-    """The decision rule the flags give: None without --smoothing (the model's, or the default), "auto" (train and
-    eval choose it), or a SmoothingConfig of --smoothing and the rule's flags given."""
-    from handover_cli.config import SmoothingConfig, build
-    from handover_cli.errors import InputError
+    """The decision rule the flags give (`config.decision_rule`): None without --smoothing (the model's, or the
+    default), "auto" (train and eval choose it), or a SmoothingConfig of --smoothing and the rule's flags given."""
+    from handover_cli.config import UnshapedRule, decision_rule
+    from handover_cli.errors import ConfigError, InputError
 
     if smoothing is not None and smoothing not in choices:
         names = [repr(choice) for choice in choices]
         raise InputError(f"--smoothing {smoothing!r}: must be {', '.join(names[:-1])} or {names[-1]}")
     shaping = {name: value for name, value in rule.items() if name in given}
-    if smoothing in (None, "auto"):
-        if shaping:
-            raise InputError(
-                f"--{next(iter(shaping)).replace('_', '-')}: shapes a rule; give --smoothing ema or hysteresis"
-            )
-        return smoothing
-    return build(SmoothingConfig, method=smoothing, **shaping)
+    try:
+        return decision_rule(smoothing, shaping, auto="auto" in choices)
+    except UnshapedRule as err:
+        raise ConfigError(err.field, "shapes a rule; give --smoothing ema or hysteresis") from None
 
 
 def _training(training: dict, rule: dict, given: set[str]) -> dict:
@@ -65,7 +62,7 @@ def _training(training: dict, rule: dict, given: set[str]) -> dict:
 
 
 @command("train")
-@options.groups(training=options.training, rule=options.rule)
+@signatures.groups(training=options.training, rule=options.rule)
 def train_cmd(
     ctx: typer.Context,
     feats: Annotated[
@@ -124,7 +121,7 @@ def train_cmd(
     from handover_cli.stages.train import train
 
     name = get_representation(representation).name
-    values = _training(training, rule, options.given_options(ctx))
+    values = _training(training, rule, signatures.given_options(ctx))
     config = make_config(
         representation=name, method=method, seed=seed, val_split_by=val_split_by,
         hard_negative_weight=hard_negative_weight, **values,
@@ -136,7 +133,7 @@ retired("train-mlp", "it trained the default method, not an MLP: run `handover t
 
 
 @command("eval", aliases=("evaluate",))
-@options.groups(training=options.training, rule=options.rule)
+@signatures.groups(training=options.training, rule=options.rule)
 def eval_cmd(
     ctx: typer.Context,
     feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
@@ -146,7 +143,7 @@ def eval_cmd(
     splits: Annotated[
         str,
         typer.Option("--splits", metavar="N|loo", help="Number of splits (folds by video); loo: leave one video out."),
-    ] = str(options.default_of(EvalConfig, "splits")),
+    ] = str(signatures.default_of(EvalConfig, "splits")),
     split_by: Annotated[
         str | None,
         typer.Option(
@@ -156,7 +153,7 @@ def eval_cmd(
             "split (each class of video 80/20); both: frame and video; stream: by video, then each fold's test "
             "videos spliced into streams and judged by onset delay and false starts, as predict decides.",
         ),
-    ] = options.default_of(EvalConfig, "split_by"),
+    ] = signatures.default_of(EvalConfig, "split_by"),
     representation: Annotated[
         list[str], typer.Option("--representation", "-r", metavar="NAME[,NAME]|all", help=_REPRESENTATION_HELP)
     ] = (TrainConfig.model_fields["representation"].default,),
@@ -181,7 +178,7 @@ def eval_cmd(
     ] = None,
     test_fraction: Annotated[
         float, typer.Option("--test-fraction", metavar="F", help="By frame: the test share.")
-    ] = options.default_of(EvalConfig, "test_fraction"),
+    ] = signatures.default_of(EvalConfig, "test_fraction"),
     jobs: Annotated[
         int,
         typer.Option(
@@ -190,7 +187,7 @@ def eval_cmd(
             metavar="N",
             help="Fit the splits side by side in N processes (0: one per CPU); the numbers are the same for any N.",
         ),
-    ] = options.default_of(EvalConfig, "jobs"),
+    ] = signatures.default_of(EvalConfig, "jobs"),
     training: dict = None,
     rule: dict = None,
     frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
@@ -205,7 +202,7 @@ def eval_cmd(
     from handover_cli.stages.evaluate import evaluate
     from handover_cli.stages.evaluate_seeds import evaluate_each
 
-    given = options.given_options(ctx)
+    given = signatures.given_options(ctx)
     overrides = _training(training, rule, given)
     preset = overrides.pop("preset")
     common = dict(
@@ -219,7 +216,7 @@ def eval_cmd(
 
 
 @command("predict")
-@options.groups(rule=options.rule, perception=options.perception, live=options.live)
+@signatures.groups(rule=options.rule, perception=options.perception, live=options.live)
 def predict_cmd(
     ctx: typer.Context,
     inputs: Annotated[
@@ -312,19 +309,17 @@ def predict_cmd(
     # run ends with its summary as it starts.
     with sigterm_stops() if live["camera"] is not None or live["source"] is not None else contextlib.nullcontext():
         from handover_cli.config import LiveOptions, build
-        from handover_cli.perception.profiles import profile_options
-        from handover_cli.stages.extract import extract_config
+        from handover_cli.stages.extract import profile_config
         from handover_cli.stages.live.pipeline import check_live_options
         from handover_cli.stages.predict import PredictConfig, predict
 
-        given = options.given_options(ctx)
+        given = signatures.given_options(ctx)
         is_live = check_live_options(given)
-        profile = perception.pop("profile")
         chosen = {**perception, **({"object_classes": object_classes} if object_classes else {})}
         config = PredictConfig(
             model=model, output=output, annotate=annotate, smoothing=_smoothing(smoothing, rule, given, PREDICT_RULES),
-            events=events, features=features, extract=extract_config(**profile_options(profile, chosen, given)),
-            frame_rate=frame_rate, keep_events=keep_events,
+            events=events, features=features, extract=profile_config(chosen, given), frame_rate=frame_rate,
+            keep_events=keep_events,
         )  # fmt: skip
         if not is_live:
             predict(inputs or [], config, reporter=reporter())

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from handover_cli.cli import options
+from handover_cli.cli import options, signatures
 from handover_cli.cli.main import Group, app, command, reporter
 from handover_cli.config import FinetuneConfig
 
@@ -130,7 +130,49 @@ def render_skeleton_cmd(
     render_skeleton_images(feats, output, size, parse_source_size(source_size), reporter())
 
 
+def finetune_settings(
+    arch: Annotated[
+        str,
+        typer.Option(
+            "--arch", metavar="resnet50|mobilenet", help="resnet50 (fasterrcnn_resnet50_fpn_v2) or mobilenet."
+        ),
+    ] = signatures.default_of(FinetuneConfig, "arch"),
+    iterations: Annotated[
+        int, typer.Option("--iterations", metavar="N", help="Training iterations (the paper: 6000).")
+    ] = signatures.default_of(FinetuneConfig, "iterations"),
+    batch_size: Annotated[
+        int, typer.Option("--batch-size", metavar="N", help="Images per iteration (the paper: 2).")
+    ] = signatures.default_of(FinetuneConfig, "batch_size"),
+    lr: Annotated[
+        float, typer.Option("--lr", metavar="LR", help="SGD learning rate (the paper: 1e-4).")
+    ] = signatures.default_of(FinetuneConfig, "lr"),
+    val_fraction: Annotated[
+        float, typer.Option("--val-fraction", metavar="F", help="Images held out for the box AP.")
+    ] = signatures.default_of(FinetuneConfig, "val_fraction"),
+    min_size: Annotated[
+        int, typer.Option("--min-size", metavar="PX", help="Shorter side the detector resizes images to.")
+    ] = signatures.default_of(FinetuneConfig, "min_size"),
+    max_size: Annotated[
+        int, typer.Option("--max-size", metavar="PX", help="Longest side the detector resizes images to.")
+    ] = signatures.default_of(FinetuneConfig, "max_size"),
+    rois_per_image: Annotated[
+        int, typer.Option("--rois-per-image", metavar="N", help="Proposals per image in the box head's loss.")
+    ] = signatures.default_of(FinetuneConfig, "rois_per_image"),
+    from_scratch: Annotated[
+        bool, typer.Option("--from-scratch", help="Random initialisation, no COCO weights.")
+    ] = signatures.default_of(FinetuneConfig, "from_scratch"),
+    device: Annotated[
+        str, typer.Option("--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, mps, cpu.")
+    ] = signatures.default_of(FinetuneConfig, "device"),
+    seed: Annotated[
+        int, typer.Option("--seed", metavar="N", help="Seed of the held-out split, shuffling and flips.")
+    ] = signatures.default_of(FinetuneConfig, "seed"),
+) -> None:
+    """`FinetuneConfig`'s settings, each named and defaulted as its field."""
+
+
 @command("finetune-detector")
+@signatures.groups(settings=finetune_settings)
 def finetune_detector_cmd(
     coco: Annotated[
         Path,
@@ -147,60 +189,11 @@ def finetune_detector_cmd(
         Path,
         typer.Option("--output", "-o", metavar="RUN_DIR", help="Run folder: detector.pt, config.json, metrics.json."),
     ],
-    arch: Annotated[
-        str,
-        typer.Option(
-            "--arch", metavar="resnet50|mobilenet", help="resnet50 (fasterrcnn_resnet50_fpn_v2) or mobilenet."
-        ),
-    ] = options.default_of(FinetuneConfig, "arch"),
-    iterations: Annotated[
-        int, typer.Option("--iterations", metavar="N", help="Training iterations (the paper: 6000).")
-    ] = options.default_of(FinetuneConfig, "iterations"),
-    batch_size: Annotated[
-        int, typer.Option("--batch-size", metavar="N", help="Images per iteration (the paper: 2).")
-    ] = options.default_of(FinetuneConfig, "batch_size"),
-    lr: Annotated[
-        float, typer.Option("--lr", metavar="LR", help="SGD learning rate (the paper: 1e-4).")
-    ] = options.default_of(FinetuneConfig, "lr"),
-    val_fraction: Annotated[
-        float, typer.Option("--val-fraction", metavar="F", help="Images held out for the box AP.")
-    ] = options.default_of(FinetuneConfig, "val_fraction"),
-    min_size: Annotated[
-        int, typer.Option("--min-size", metavar="PX", help="Shorter side the detector resizes images to.")
-    ] = options.default_of(FinetuneConfig, "min_size"),
-    max_size: Annotated[
-        int, typer.Option("--max-size", metavar="PX", help="Longest side the detector resizes images to.")
-    ] = options.default_of(FinetuneConfig, "max_size"),
-    rois_per_image: Annotated[
-        int, typer.Option("--rois-per-image", metavar="N", help="Proposals per image in the box head's loss.")
-    ] = options.default_of(FinetuneConfig, "rois_per_image"),
-    from_scratch: Annotated[
-        bool, typer.Option("--from-scratch", help="Random initialisation, no COCO weights.")
-    ] = options.default_of(FinetuneConfig, "from_scratch"),
-    device: Annotated[
-        str, typer.Option("--device", metavar="auto|cpu|cuda[:N]|mps", help="auto: cuda, mps, cpu.")
-    ] = options.default_of(FinetuneConfig, "device"),
-    seed: Annotated[
-        int, typer.Option("--seed", metavar="N", help="Seed of the held-out split, shuffling and flips.")
-    ] = options.default_of(FinetuneConfig, "seed"),
+    settings: dict = None,
 ) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""
     from handover_cli.stages.finetune_detector import finetune_config, finetune_detector, parse_arch
 
-    config = finetune_config(
-        coco=str(coco),
-        images=str(images),
-        categories=categories,
-        arch=parse_arch(arch),
-        iterations=iterations,
-        batch_size=batch_size,
-        lr=lr,
-        val_fraction=val_fraction,
-        min_size=min_size,
-        max_size=max_size,
-        rois_per_image=rois_per_image,
-        from_scratch=from_scratch,
-        device=device,
-        seed=seed,
-    )
+    chosen = {**settings, "arch": parse_arch(settings["arch"])}
+    config = finetune_config(coco=coco, images=images, categories=categories, **chosen)
     finetune_detector(config, output, reporter())

@@ -1,21 +1,20 @@
 """The option groups several commands take, each declared once as a signature fragment (a function whose parameters
-are typer options in the `Annotated` style: flag, metavar, help, help panel, default), and `groups`, which puts a
-fragment's parameters into each command that takes it. A parameter is named as the config field it sets, and its flag
-is that name (`object_classes` -> `--object-classes`), so an error about a field names its flag; an older spelling
-stays as a second flag (`--object-class`). Defaults that a config model holds are read from it."""
+are typer options in the `Annotated` style: flag, metavar, help, help panel, default; `signatures.groups` puts a
+fragment's parameters into each command that takes it), and the help panels. A parameter is named as the config
+field it sets, and its flag is that name (`object_classes` -> `--object-classes`), so an error about a field names
+its flag; an older spelling stays as a second flag (`--object-class`). Defaults that a config model holds are read
+from it."""
 
 from __future__ import annotations
 
-import functools
-import inspect
-import typing
-from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
-from handover_cli.config import ExtractConfig, LiveOptions, SmoothingConfig
+from handover_cli.cli.signatures import default_of, fit_help
+from handover_cli.config import PAPER, PAPER_EPOCHS, ExtractConfig, LiveOptions, SmoothingConfig
+from handover_cli.config.perception import DETECTOR_MAX_SIZE, DETECTOR_MIN_SIZE
 from handover_cli.devices import PRECISION_NAMES
 from handover_cli.learning import choices
 
@@ -28,53 +27,6 @@ OUTPUT = "Output"
 LIVE = "Live"
 CLUSTER = "Shards and Ray"
 BUDGET_HELP = "The fastest decision within N false alarms an hour on training streams; default: the event cost."
-
-
-def given_options(ctx: typer.Context) -> set[str]:
-    """The parameters given on the command line (the others keep their defaults, or a profile's value)."""
-    # typer vendors its own click: compare the source's name, not the enum
-    return {name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
-
-
-def groups(**fragments: Callable) -> Callable:
-    """Put each fragment's parameters in place of the command's parameter of the same name, for typer to read (it
-    reads `inspect.signature`); the command gets that group's values as one dict under the name."""
-
-    def decorate(func: Callable) -> Callable:
-        parameters, members = [], {}
-        for parameter in _parameters(func):
-            if parameter.name in fragments:
-                group = _parameters(fragments[parameter.name])
-                members[parameter.name] = [member.name for member in group]
-                parameters += group
-            else:
-                parameters.append(parameter)
-
-        @functools.wraps(func)
-        def command(**values: Any):
-            for name, names in members.items():
-                values[name] = {member: values.pop(member) for member in names}
-            return func(**values)
-
-        command.__signature__ = inspect.Signature(parameters)
-        command.__annotations__ = {parameter.name: parameter.annotation for parameter in parameters}
-        return command
-
-    return decorate
-
-
-def _parameters(func: Callable) -> list[inspect.Parameter]:
-    """`func`'s parameters with their annotations evaluated, keyword-only (typer passes every value by name)."""
-    hints = typing.get_type_hints(func, include_extras=True)
-    return [
-        parameter.replace(annotation=hints.get(parameter.name, parameter.annotation), kind=parameter.KEYWORD_ONLY)
-        for parameter in inspect.signature(func).parameters.values()
-    ]
-
-
-def default_of(model, name: str):
-    """A config model's default for a field: the one place it is written."""
-    return model.model_fields[name].default
 
 
 # --- perception: `extract` and `predict` (ExtractConfig's fields and defaults) ------------------------------------
@@ -166,13 +118,19 @@ def perception(
     min_size: Annotated[
         int | None,
         typer.Option(
-            "--min-size", metavar="PX", help="Detector input's shorter side (800).", rich_help_panel=PERCEPTION
+            "--min-size",
+            metavar="PX",
+            help=f"Detector input's shorter side ({DETECTOR_MIN_SIZE}).",
+            rich_help_panel=PERCEPTION,
         ),
     ] = default_of(ExtractConfig, "min_size"),
     max_size: Annotated[
         int | None,
         typer.Option(
-            "--max-size", metavar="PX", help="Detector input's longest side (1333).", rich_help_panel=PERCEPTION
+            "--max-size",
+            metavar="PX",
+            help=f"Detector input's longest side ({DETECTOR_MAX_SIZE}).",
+            rich_help_panel=PERCEPTION,
         ),
     ] = default_of(ExtractConfig, "max_size"),
     every: Annotated[
@@ -222,14 +180,17 @@ def training(
         typer.Option(
             "--hidden",
             metavar="N,N,...",
-            help="MLP hidden sizes (default 256,128; paper 512-...).",
+            help=fit_help("MLP hidden sizes (default {}; paper {}-...).", "hidden", PAPER["hidden"][0]),
             rich_help_panel=MODEL,
         ),
     ] = None,
     lr: Annotated[
         float | None,
         typer.Option(
-            "--lr", metavar="LR", help="MLP Adam learning rate (default 2e-3; paper 1e-6).", rich_help_panel=MODEL
+            "--lr",
+            metavar="LR",
+            help=fit_help("MLP Adam learning rate (default {}; paper {}).", "lr", PAPER["lr"]),
+            rich_help_panel=MODEL,
         ),
     ] = None,
     epochs: Annotated[
@@ -237,37 +198,56 @@ def training(
         typer.Option(
             "--epochs",
             metavar="N",
-            help="MLP epochs (default 120; paper 500 relative, 100 abs.).",
+            help=fit_help(
+                "MLP epochs (default {}; paper {} relative, {} abs.).",
+                "epochs",
+                PAPER_EPOCHS["relative"],
+                PAPER_EPOCHS["absolute"],
+            ),
             rich_help_panel=MODEL,
         ),
     ] = None,
     batch_size: Annotated[
         int | None,
         typer.Option(
-            "--batch-size", metavar="N", help="MLP frames per step (default 128; paper 64).", rich_help_panel=MODEL
+            "--batch-size",
+            metavar="N",
+            help=fit_help("MLP frames per step (default {}; paper {}).", "batch_size", PAPER["batch_size"]),
+            rich_help_panel=MODEL,
         ),
     ] = None,
     weight_decay: Annotated[
         float | None,
-        typer.Option("--weight-decay", metavar="W", help="MLP Adam weight decay (default 0).", rich_help_panel=MODEL),
+        typer.Option(
+            "--weight-decay",
+            metavar="W",
+            help=fit_help("MLP Adam weight decay (default {}).", "weight_decay"),
+            rich_help_panel=MODEL,
+        ),
     ] = None,
     patience: Annotated[
         int | None,
         typer.Option(
-            "--patience", metavar="N", help="MLP early-stopping patience (default 0: none).", rich_help_panel=MODEL
+            "--patience",
+            metavar="N",
+            help=fit_help("MLP early-stopping patience (default {}: none).", "patience"),
+            rich_help_panel=MODEL,
         ),
     ] = None,
     val_fraction: Annotated[
         float | None,
         typer.Option(
-            "--val-fraction", metavar="F", help="Training part held out for early stopping (0).", rich_help_panel=MODEL
+            "--val-fraction",
+            metavar="F",
+            help=fit_help("Training part held out for early stopping ({}).", "val_fraction"),
+            rich_help_panel=MODEL,
         ),
     ] = None,
     no_object_rule: Annotated[
         bool | None,
         typer.Option(
             "--no-object-rule/--no-no-object-rule",
-            help="No detected object => not a handover (default: on).",
+            help=fit_help("No detected object => not a handover (default: {}).", "no_object_rule"),
             rich_help_panel=MODEL,
         ),
     ] = None,
@@ -276,7 +256,7 @@ def training(
         typer.Option(
             "--device",
             metavar="auto|cpu|cuda[:N]|mps",
-            help="Where it trains (MLP: cpu; image baselines: auto).",
+            help=fit_help("Where it trains (MLP: {}; image baselines: auto).", "device"),
             rich_help_panel=MODEL,
         ),
     ] = None,

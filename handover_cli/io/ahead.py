@@ -1,5 +1,5 @@
 """Bounded read-ahead: zero-argument jobs run in a thread pool, a few ahead of their consumer, their results
-handed over in order. `io.frames` decodes frames this way, so decoding overlaps the models while memory stays
+handed over in order. `io.frame_sources` decodes frames this way, so decoding overlaps the models while memory stays
 bounded by the look-ahead, and the consumer stopping early leaves no thread working on.
 """
 

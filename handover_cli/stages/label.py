@@ -1,5 +1,5 @@
 """The `handover label` stage: labels from files and options (`run_label`: the sources planned by
-`labels.sources`, applied all or nothing through `labels.book`, summarised by `labels.report`), or in the browser
+`labels.assignments`, applied all or nothing through `labels.book`, summarised by `labels.report`), or in the browser
 (`serve_labeller`, over `labels.server`) until interrupted."""
 
 from __future__ import annotations
