@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import socket
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -119,3 +120,10 @@ def file_server(monkeypatch) -> FileServer:
     served = FileServer()
     yield served
     served.close()
+
+
+@pytest.fixture
+def closed_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]

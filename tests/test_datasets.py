@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import socket
 import threading
 import time
@@ -21,13 +22,6 @@ from handover_cli.errors import HandoverError, InputError
 SHARED_DATASETS = Path(__file__).resolve().parents[2] / "shared" / "datasets"
 PAYLOAD = b'[{"video_name": "video_1_ml.json", "frame": 0}]\n'
 WRONG = PAYLOAD.replace(b"0}", b"1}")
-
-
-@pytest.fixture
-def closed_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def test_fetch_writes_the_verified_file_then_finds_it_present_without_a_request(file_server, pin_kwan2020, tmp_path):
@@ -352,4 +346,85 @@ def test_the_deadline_cuts_off_a_tls_handshake(pin_kwan2020, tmp_path, tls_trick
     assert str(raised.value) == (
         f"cannot download kwan2020 from {url} (no answer within the 0.5 s --deadline); check the network, "
         f"or download it elsewhere and copy it to {tmp_path / 'kwan2020' / 'post_processing.json'}"
+    )
+
+
+# --- an empty URL, a trickling server, a progress bar, deadlines out of bounds, a redirect loop -----------------------
+
+
+def test_an_empty_url_is_refused_not_replaced_by_the_pinned_one(cli, pin_kwan2020, tmp_path, file_server):
+    pin_kwan2020(PAYLOAD, file_server.serve("/post_processing.json", PAYLOAD))
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--url", "")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --url '': empty; give a mirror's URL, or leave --url out for the pinned one\n",
+    )
+    assert file_server.requests == []
+
+
+def _drip(handler) -> None:
+    """A byte every 0.05 s: never slow enough for a read timeout, never done in a test's time."""
+    handler.send_response(200)
+    handler.send_header("Content-Length", str(len(PAYLOAD)))
+    handler.end_headers()
+    try:
+        for byte in PAYLOAD:
+            handler.wfile.write(bytes([byte]))
+            handler.wfile.flush()
+            time.sleep(0.05)
+    except (BrokenPipeError, ConnectionResetError):
+        pass  # the download gave up, as it should
+
+
+def test_a_trickling_server_is_cut_off_at_the_deadline_and_nothing_is_kept(cli, pin_kwan2020, tmp_path, file_server):
+    url = file_server.answer("/post_processing.json", _drip)
+    pin_kwan2020(PAYLOAD, url)
+    path = tmp_path / "kwan2020" / "post_processing.json"
+    started = time.monotonic()
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--deadline", "0.5")
+    assert time.monotonic() - started < 2
+    assert result.exit_code == 1
+    last = result.stderr.splitlines()[-1]
+    assert re.fullmatch(
+        rf"error: cannot download kwan2020 from {re.escape(url)} \([0-9]+ of {len(PAYLOAD)} bytes after the 0\.5 s "
+        rf"--deadline\); check the network, or download it elsewhere and copy it to {re.escape(str(path))}",
+        last,
+    ), last
+    assert list(path.parent.iterdir()) == []
+
+
+def test_a_download_shows_a_progress_bar_on_stderr(cli, pin_kwan2020, tmp_path, file_server):
+    pin_kwan2020(PAYLOAD, file_server.serve("/post_processing.json", PAYLOAD))
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path)
+    assert result.exit_code == 0, result.stderr
+    bars = [line for line in result.stderr.splitlines() if line.startswith("kwan2020 ━")]
+    assert bars and f"{len(PAYLOAD)}/{len(PAYLOAD)}" in bars[-1], result.stderr
+
+
+@pytest.mark.parametrize("deadline", ["0", "-1", "1e308", "nan"])
+def test_a_deadline_out_of_bounds_is_one_line(cli, pin_kwan2020, tmp_path, deadline):
+    pin_kwan2020(PAYLOAD)
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path, "--deadline", deadline)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: --deadline {deadline}: must be more than 0 and at most 1000000 seconds\n",
+    )
+
+
+def _loop(handler) -> None:
+    handler.send_response(302)
+    handler.send_header("Location", handler.path)
+    handler.send_header("Content-Length", "0")
+    handler.end_headers()
+
+
+def test_a_redirect_loop_is_one_line(cli, pin_kwan2020, tmp_path, file_server):
+    url = file_server.answer("/loop", _loop)
+    pin_kwan2020(PAYLOAD, url)
+    result = cli("datasets", "fetch", "kwan2020", "--root", tmp_path)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: cannot download kwan2020 from {url} (HTTP 302 The HTTP server returned a redirect error that "
+        "would lead to an infinite loop.); check the network, or download it elsewhere and copy it to "
+        f"{tmp_path / 'kwan2020' / 'post_processing.json'}\n",
     )

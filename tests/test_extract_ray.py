@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.schemas import load_feature_store
 from handover_cli.stages.extract import ExtractConfig, RayOptions, extract, extract_on_ray
+from handover_cli.stages.extract.ray_runner import fit_pool, fit_workers
 from handover_cli.stages.extract.resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -380,3 +382,103 @@ def connect_only(address: str, timeout: float) -> None:
             pass
     except InputError as err:
         print(err, file=sys.stderr)
+
+
+# --- a pool the cluster cannot hold, and addresses where nothing answers (no cluster started) -------------------------
+
+
+def test_the_pool_is_fitted_to_the_nodes_so_every_worker_is_placed():
+    # 3 workers on one 2-CPU node asked for 2 // 3 -> 1 CPU each: the third never started, and extract hung.
+    assert fit_workers([2.0], [None], 3) == 0.6666
+    assert fit_workers([2.0], [None], 1) == 2.0
+    # 1 + 3 CPUs, 2 workers: 2 each would fit the second node only once; 1.5 puts both there.
+    assert fit_workers([1.0, 3.0], [None, None], 2) == 1.5
+    # GPU workers: two nodes of one GPU hold two, never three; a node's CPUs are shared among its GPU workers.
+    assert fit_workers([8.0, 8.0], [1, 1], 2) == 8.0
+    assert fit_workers([8.0, 8.0], [1, 1], 3) is None
+    assert fit_workers([8.0], [2], 2) == 4.0
+    assert fit_workers([0.0], [None], 1) is None
+
+
+@pytest.mark.parametrize(
+    "nodes, gpus, count, line",
+    [
+        (
+            [{"CPU": 8.0, "GPU": 1.0}, {"CPU": 8.0, "GPU": 1.0}],
+            1.0,
+            3,
+            "--ray-workers 3: the cluster has room for 2 workers of 1 GPU each; pass --ray-workers 2, or a smaller "
+            "--ray-gpus-per-worker",
+        ),
+        (
+            [{"CPU": 8.0, "GPU": 1.0}, {"CPU": 8.0, "GPU": 1.0}],
+            2.0,
+            1,
+            "--ray-gpus-per-worker 2: no node has that many GPUs (the most on one node: 1); pass a smaller value, "
+            "or 0 for CPU workers",
+        ),
+        ([{"CPU": 0.0}], 0.0, 1, "--ray-workers 1: the cluster's 0 CPUs cannot hold 1 worker"),
+    ],
+    ids=["gpu-room", "gpus-per-node", "no-cpus"],
+)
+def test_a_pool_the_nodes_cannot_hold_is_refused_in_one_line(nodes, gpus, count, line):
+    # Two 1-GPU nodes: 2 GPUs in all passed the old check, yet no actor of 2 GPUs could ever be placed.
+    with pytest.raises(InputError) as err:
+        fit_pool(nodes, gpus, count)
+    assert str(err.value) == line
+
+
+@pytest.mark.parametrize("flag, value", [("--ray-workers", "3"), ("--ray-gpus-per-worker", "1")])
+def test_a_ray_option_without_ray_is_refused(cli, tmp_path, flag, value):
+    frames_dir = make_frames(tmp_path, shades=(10,))
+    result = cli("extract", frames_dir, "-o", tmp_path / "f.json", flag, value)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {flag}: only with --ray; add --ray local (or auto, or the cluster's address)\n",
+    )
+    assert not (tmp_path / "f.json").exists()
+
+
+def test_an_address_where_nothing_listens_is_one_line_at_once(tmp_path, closed_port):
+    pytest.importorskip("ray")
+    frames_dir = make_frames(tmp_path, shades=(10,))
+    address = f"127.0.0.1:{closed_port}"
+    command = [sys.executable, "-m", "handover_cli", "extract", str(frames_dir), "-o", str(tmp_path / "f.json")]
+    started = time.monotonic()
+    # A subprocess: before, Ray retried 20 times for 40 s each, a GCS warning every few seconds.
+    done = subprocess.run([*command, "--ray", address], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert time.monotonic() - started < 30
+    assert (done.returncode, done.stdout) == (1, "")
+    assert done.stderr == (
+        f"error: --ray {address}: nothing answers at {address} (Connection refused); start the cluster "
+        "(`ray start --head`) or check the address\n"
+    )
+
+
+def test_a_ray_client_address_where_nothing_listens_is_one_line(cli, tmp_path, closed_port):
+    pytest.importorskip("ray")
+    frames_dir = make_frames(tmp_path, shades=(10,))
+    address = f"ray://127.0.0.1:{closed_port}"
+    result = cli("extract", frames_dir, "-o", tmp_path / "f.json", "--ray", address)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: --ray {address}: nothing answers at 127.0.0.1:{closed_port} (Connection refused); start the "
+        "cluster (`ray start --head`) or check the address\n",
+    )
+
+
+def test_an_address_with_a_port_that_is_no_number_is_one_line(cli, tmp_path):
+    pytest.importorskip("ray")
+    frames_dir = make_frames(tmp_path, shades=(10,))
+    result = cli("extract", frames_dir, "-o", tmp_path / "f.json", "--ray", "10.0.0.5:63a9")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --ray 10.0.0.5:63a9: give HOST:PORT, e.g. 10.0.0.5:6379, or ray://HOST:10001\n",
+    )
+
+
+def test_the_ray_extra_brings_ray_client_for_ray_addresses():
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert extras["ray"] == ["ray[client]==2.60.0"]  # plain `ray` lacks grpcio: ray:// said "requires ray[client]"
+    pytest.importorskip("ray")
+    pytest.importorskip("grpc", reason="Ray is installed without its [client] extra")

@@ -11,11 +11,13 @@ from helpers import write_video
 from hypothesis import given
 from hypothesis import strategies as st
 
+from handover_cli import __version__
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.frames import plan_frames
 from handover_cli.schemas import load_feature_store
 from handover_cli.stages.extract import extract, extract_config, merge_stores
 from handover_cli.stages.extract.config import slice_options
+from handover_cli.stages.extract.merge import TOLERANCE
 from handover_cli.stages.extract.shards import parse_shard, shard_of_key, shard_plan
 
 SHADES = tuple(range(10, 130, 10))  # 12 frames
@@ -193,3 +195,56 @@ def test_merge_compares_all_but_the_models_floats_exactly(tmp_path, cli, field, 
         "other detections of it: merge stores whose frames do not overlap, e.g. the --shard K/N parts of one run\n"
     )
     assert result.exit_code == 1
+
+
+# --- shards of another version, and frames two runs hold with float noise ---------------------------------------------
+
+
+def _shard_and_whole(tmp_path: Path) -> tuple[Path, Path, dict]:
+    frames_dir = make_frames(tmp_path, shades=(10, 20, 30, 40))
+    whole, shard = tmp_path / "whole.json", tmp_path / "shard.json"
+    extract([frames_dir], whole, CONFIG, modules=fake_modules())
+    extract([frames_dir], shard, CONFIG.model_copy(update={"shard": "1/3"}), modules=fake_modules())  # clip/0, /3
+    return whole, shard, json.loads(shard.read_text())
+
+
+def test_merge_refuses_a_shard_of_another_toolkit_version(tmp_path, cli):
+    whole, shard, data = _shard_and_whole(tmp_path)
+    data["meta"]["toolkit_version"] = "0.0.9"
+    shard.write_text(json.dumps(data))
+    result = cli("merge", whole, shard, "-o", tmp_path / "all.json")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {shard}: made with another toolkit version (handover 0.0.9 vs {__version__}) than {whole}; "
+        "merge only the parts of one run\n",
+    )
+
+
+def test_merge_takes_a_frame_two_runs_hold_with_float_noise_as_one(tmp_path, cli):
+    # Head-pose yaw differed by about 2e-5 between a shard and the whole run (another batch make-up), and merge
+    # refused it with "relabel one of them".
+    whole, shard, data = _shard_and_whole(tmp_path)
+    data["frames"][0]["head_pose_estimation"]["predictions"][1]["yaw"] += 2e-5
+    data["frames"][0]["keypoint_detection"]["pred_keypoints"][0][0][0] += 4e-4
+    shard.write_text(json.dumps(data))
+    result = cli("merge", whole, shard, "-o", tmp_path / "all.json")
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["duplicates"] == len(data["frames"])
+    merged = json.loads((tmp_path / "all.json").read_text())["frames"]
+    assert merged == json.loads(whole.read_text())["frames"]  # the first store's record is kept
+
+
+def test_merge_refuses_a_frame_beyond_float_noise_and_says_why(tmp_path, cli):
+    whole, shard, data = _shard_and_whole(tmp_path)
+    yaw = data["frames"][0]["head_pose_estimation"]["predictions"][1]["yaw"]
+    data["frames"][0]["head_pose_estimation"]["predictions"][1]["yaw"] = yaw + 1.5
+    shard.write_text(json.dumps(data))
+    key = f"{data['frames'][0]['video_name']}/{data['frames'][0]['frame']}"
+    result = cli("merge", whole, shard, "-o", tmp_path / "all.json")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: frame {key}: {whole} and {shard} disagree on its head_pose_estimation.predictions[1].yaw "
+        f"({yaw!r} vs {yaw + 1.5!r}), beyond float noise (±{TOLERANCE['abs_tol']:g} or "
+        f"{TOLERANCE['rel_tol']:g} relative); they hold other detections of it: merge stores whose frames do not "
+        "overlap, e.g. the --shard K/N parts of one run\n",
+    )
