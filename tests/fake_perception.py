@@ -1,5 +1,6 @@
 """Fake perception modules whose detections follow from the image (so each frame's expected record is known),
-and small frames folders: shared by the extract, Ray and shard tests."""
+flat ones that answer every image alike, and small frames folders: shared by the extract, Ray, shard, frames,
+label and store tests."""
 
 from __future__ import annotations
 
@@ -10,7 +11,13 @@ import numpy as np
 import torch
 from PIL import Image
 
-from handover_cli.schemas import HeadPose, KeypointDetection, ModelInfo, ObjectDetection, load_feature_store
+from handover_cli.schemas import (
+    HeadPose,
+    KeypointDetection,
+    ModelInfo,
+    ObjectDetection,
+    load_feature_store,
+)
 from handover_cli.stages.extract import ExtractConfig, extract
 
 
@@ -101,3 +108,49 @@ def frames_of(path: Path) -> list[dict]:
 def run_until_killed(frames_dir: str, output: str, stop_after: int) -> None:
     """Entry point of the kill -9 subprocess: dies inside the model call after `stop_after` frames."""
     extract([Path(frames_dir)], Path(output), CONFIG, modules=fake_modules(stop_after=stop_after, how="kill"))
+
+
+# --- flat fakes: every image answered alike, for the tests of frame keys, resume files and failing models -------------
+
+
+SERIAL = ExtractConfig(device="cpu", precision="fp32", batch_size=4, workers=0)
+
+
+def write_png(path: Path, size=(80, 60), shade: int = 40) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.new("RGB", size, (shade, 0, 0)).save(path)
+    return path
+
+
+class FlatModule:
+    """A perception module answering every image alike; `fail_below` makes it raise on small images."""
+
+    def __init__(self, role: str, answer, fail_below: int = 0):
+        self.role, self.answer, self.fail_below = role, answer, fail_below
+        self.batches: list[int] = []
+
+    def models(self) -> list[ModelInfo]:
+        return [ModelInfo(role=self.role, name=f"fake-{self.role}", weights="none")]
+
+    def missing_weights(self) -> list[str]:
+        return []
+
+    def load(self, device, precision) -> None:
+        pass
+
+    def __call__(self, images: list[np.ndarray]) -> list:
+        self.batches.append(len(images))
+        if any(min(image.shape[:2]) < self.fail_below for image in images):
+            raise ValueError("torch.cat(): expected a non-empty list of Tensors")
+        return [self.answer() for _ in images]
+
+
+def flat_modules(**headpose) -> dict:
+    person = KeypointDetection(pred_boxes=[[0.0, 0.0, 9.0, 9.0]], scores=[0.9], pred_keypoints=[[[1.0, 1.0, 1.0]] * 17])
+    return {
+        "object": FlatModule("object", ObjectDetection),
+        "keypoints": FlatModule("keypoints", lambda: person),
+        "headpose": FlatModule(
+            "headpose", lambda: [HeadPose(yaw=1.0, pitch=2.0, roll=3.0, box=[1.0, 1.0, 5.0, 5.0])], **headpose
+        ),
+    }

@@ -5,6 +5,7 @@ label and labeller tests, a labeller served on a free port, the browser checks, 
 
 from __future__ import annotations
 
+import errno
 import functools
 import http.client
 import importlib.util
@@ -28,7 +29,12 @@ from handover_cli.cli import app
 from handover_cli.io.store import atomic_write_json
 from handover_cli.labels.book import AUDIT_NAME, LabelBook, journal_path
 from handover_cli.labels.server import make_server
-from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
+from handover_cli.schemas import (
+    FeatureStore,
+    FrameRecord,
+    LabelsAudit,
+    frame_key,
+)
 
 # --- the command line -------------------------------------------------------------------------------------
 
@@ -388,3 +394,13 @@ class FileServer:
         self.httpd.shutdown()
         self.httpd.server_close()
         self.thread.join()
+
+
+# --- a full disk ------------------------------------------------------------------------------------------------------
+
+
+ENOSPC_LINE = "cannot write (No space left on device); free some space or choose another location"
+
+
+def enospc(*args):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

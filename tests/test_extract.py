@@ -5,20 +5,29 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
-from fake_perception import CONFIG, fake_modules, frames_of, make_frames
+from fake_perception import CONFIG, SERIAL, FlatModule, fake_modules, flat_modules, frames_of, make_frames, write_png
+from helpers import ENOSPC_LINE, enospc
 from PIL import Image
 
 from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, MissingWeightsError, OutputError
-from handover_cli.io import images
-from handover_cli.schemas import load_feature_store
+from handover_cli.io import images, store
+from handover_cli.io.store import Sidecar
+from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet
+from handover_cli.schemas import (
+    ModelInfo,
+    ObjectDetection,
+    load_feature_store,
+)
 from handover_cli.stages.extract import ExtractConfig, extract, iter_extract
 from handover_cli.stages.extract import loop as extract_loop
 from handover_cli.stages.extract.resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]
+CPU = torch.device("cpu")
 
 
 # --- what goes into the store ---------------------------------------------------------------------
@@ -291,3 +300,132 @@ def test_real_modules_on_standin_weights(tmp_path, standin_torch_home):
     store = load_feature_store(tmp_path / "feats.json")
     assert (summary.frames, summary.ok) == (2, 2)
     assert {m.role for m in store.meta.models} == {"object", "keypoints", "face", "headpose"}
+
+
+# --- images too small for a model, and resume files that are not whole ------------------------------------------------
+
+
+class LoadedModule:
+    """An already loaded module as extraction takes it (nothing to look up or load)."""
+
+    def __init__(self, module):
+        self.module, self.role = module, module.role
+
+    def models(self) -> list[ModelInfo]:
+        return self.module.models()
+
+    def missing_weights(self) -> list[str]:
+        return []
+
+    def load(self, device, precision) -> None:
+        pass
+
+    def __call__(self, images):
+        return self.module(images)
+
+
+@pytest.fixture(scope="module")
+def real_face_detector() -> HeadPoseEstimator:
+    """The real MTCNN (facenet-pytorch ships its weights) with an untrained Hopenet: no face is found in the
+    flat test images, so Hopenet's weights never matter."""
+    from facenet_pytorch import MTCNN
+
+    estimator = HeadPoseEstimator()
+    estimator.attach(MTCNN(keep_all=True, device=CPU), Hopenet(), CPU, "fp32")
+    return estimator
+
+
+def test_the_face_detector_finds_no_face_in_images_smaller_than_its_smallest_face(real_face_detector):
+    images = [np.zeros((h, w, 3), np.uint8) for h, w in ((1, 1), (16, 16), (19, 300), (60, 80))]
+    assert real_face_detector(images) == [[], [], [], []]
+
+
+def test_extract_and_the_stream_predict_runs_go_on_past_tiny_images(tmp_path, real_face_detector):
+    folder = tmp_path / "frames" / "cam"
+    for index, size in enumerate([(80, 60), (16, 16), (1, 1), (80, 60)]):
+        write_png(folder / f"cam_{index:06d}.png", size=size)
+    modules = {**flat_modules(), "headpose": LoadedModule(real_face_detector)}
+    summary = extract([tmp_path / "frames"], tmp_path / "feats.json", SERIAL, modules=modules)
+    assert (summary.frames, summary.ok, summary.failed, summary.no_face) == (4, 4, 0, 4)
+    streamed = [record.status for record, _ in iter_extract([folder], SERIAL, modules=modules, base_dir=tmp_path)]
+    assert streamed == ["ok"] * 4  # what predict runs
+
+
+def test_a_model_failing_on_one_image_fails_that_frame_only(tmp_path):
+    folder = tmp_path / "frames" / "cam"
+    for index, size in enumerate([(80, 60), (16, 16), (80, 60)]):
+        write_png(folder / f"cam_{index:06d}.png", size=size)
+    modules = flat_modules(fail_below=20)
+    summary = extract([tmp_path / "frames"], tmp_path / "feats.json", SERIAL, modules=modules)
+    assert (summary.frames, summary.ok, summary.failed) == (3, 2, 1)
+    assert [r.status for r in load_feature_store(tmp_path / "feats.json").frames] == [
+        "ok",
+        "error: headpose failed (ValueError: torch.cat(): expected a non-empty list of Tensors)",
+        "ok",
+    ]
+    assert modules["headpose"].batches == [3, 1, 1, 1]  # the batch, then each image alone
+
+
+class StopsAfterOneBatch(FlatModule):
+    def __call__(self, images):
+        if self.batches:
+            raise KeyboardInterrupt
+        return super().__call__(images)
+
+
+def interrupted(tmp_path: Path) -> tuple[Path, Path]:
+    """Frames and the sidecar of a run stopped (Ctrl-C) after its first batch of two."""
+    for index in range(4):
+        write_png(tmp_path / "frames" / "cam" / f"cam_{index:06d}.png", shade=index)
+    output = tmp_path / "feats.json"
+    modules = {**flat_modules(), "object": StopsAfterOneBatch("object", ObjectDetection)}
+    with pytest.raises(KeyboardInterrupt):
+        extract([tmp_path / "frames"], output, SERIAL.model_copy(update={"batch_size": 2}), modules=modules)
+    return output, sidecar_path(output)
+
+
+@pytest.mark.parametrize("tail", [b"[1, 2]\n", b'"str"\n', b"\xff\xfe{}\n", b"null\n", b'{"record": 1'])
+def test_a_bad_sidecar_tail_is_dropped_and_redone(tmp_path, tail):
+    output, partial = interrupted(tmp_path)
+    whole = partial.read_bytes()
+    assert whole.count(b"\n") == 3  # header + two records
+    partial.write_bytes(whole + tail + b'{"record": "after the bad line"}\n')
+    assert len(Sidecar(partial).read()) == 3
+    modules = flat_modules()
+    summary = extract([tmp_path / "frames"], output, SERIAL, modules=modules)
+    assert (summary.frames, summary.ok, summary.resumed) == (4, 4, 2)
+    assert modules["object"].batches == [2]
+    assert not partial.exists()
+
+
+@pytest.mark.parametrize("first", [b"[]\n", b'"str"\n', b"\xff\n", b"not json\n"])
+def test_a_sidecar_whose_first_line_is_not_an_object_is_foreign(tmp_path, first):
+    write_png(tmp_path / "frames" / "cam" / "cam_000000.png")
+    partial = sidecar_path(tmp_path / "feats.json")
+    partial.write_bytes(first + b'{"record": {}}\n')
+    with pytest.raises(OutputError) as caught:
+        extract([tmp_path / "frames"], tmp_path / "feats.json", SERIAL, modules=flat_modules())
+    assert str(caught.value) == (
+        f"{partial}: line 1 is not a JSON object, so this is not a resume file; remove it or pass --overwrite"
+    )
+    assert partial.read_bytes() == first + b'{"record": {}}\n'  # left as it was
+    summary = extract([tmp_path / "frames"], tmp_path / "feats.json", SERIAL, overwrite=True, modules=flat_modules())
+    assert summary.ok == 1
+
+
+def test_a_cut_first_line_is_a_torn_header_and_the_run_starts_afresh(tmp_path):
+    write_png(tmp_path / "frames" / "cam" / "cam_000000.png")
+    partial = sidecar_path(tmp_path / "feats.json")
+    partial.write_bytes(b'{"kind": "extract_sid')
+    summary = extract([tmp_path / "frames"], tmp_path / "feats.json", SERIAL, modules=flat_modules())
+    assert (summary.ok, summary.resumed) == (1, 0)
+
+
+def test_a_full_disk_during_extract_is_one_line_naming_the_file(tmp_path, cli, monkeypatch):
+    write_png(tmp_path / "frames" / "cam" / "cam_000000.png")
+    monkeypatch.setattr(extract_loop, "default_modules", lambda config: flat_modules())
+    monkeypatch.setattr(store.os, "fsync", enospc)
+    output = tmp_path / "feats.json"
+    result = cli("extract", tmp_path / "frames", "-o", output, "--device", "cpu", "--precision", "fp32")
+    assert result.exit_code == 1
+    assert result.stderr == f"error: {sidecar_path(output)}: {ENOSPC_LINE}\n"

@@ -23,7 +23,11 @@ from handover_cli.io.frames import (
 )
 from handover_cli.io.images import decode_image
 from handover_cli.io.store import atomic_write_json, sha256_file
-from handover_cli.schemas import FramesManifest, ManifestFrame, ManifestVideo
+from handover_cli.schemas import (
+    FramesManifest,
+    ManifestFrame,
+    ManifestVideo,
+)
 
 
 def png_bytes(image: Image.Image, **params) -> bytes:
@@ -440,3 +444,28 @@ def test_a_manifest_out_of_index_order_is_planned_in_index_order(tmp_path):
     _manifest_of(tmp_path, [(10, 0.4, "clip/b.png"), (0, 0.0, "clip/a.png"), (20, 0.8, "clip/c.png")])
     plan = plan_frames([tmp_path])
     assert [(task.key, task.time_s) for task in plan.tasks] == [("clip/0", 0.0), ("clip/10", 0.4), ("clip/20", 0.8)]
+
+
+# --- a plain folder's frames are keyed by file name, never by position ------------------------------------------------
+
+
+def test_adding_a_file_to_a_plain_folder_moves_no_other_frame_key(tmp_path):
+    write_png(tmp_path / "cam" / "a.png")
+    write_png(tmp_path / "cam" / "b.png")
+    assert keys(plan_frames([tmp_path / "cam"])) == ["cam/a.png", "cam/b.png"]
+    write_png(tmp_path / "cam" / "aa.png")
+    write_png(tmp_path / "cam" / "b.jpg")  # same stem, other file: its own key
+    assert keys(plan_frames([tmp_path / "cam"])) == ["cam/a.png", "cam/aa.png", "cam/b.jpg", "cam/b.png"]
+
+
+def test_a_numbered_folder_keeps_its_index_keys_when_an_unnumbered_or_repeated_number_file_is_added(tmp_path):
+    """Such a file is keyed by its name; the numbered files keep their numbers as keys."""
+    for index in (0, 10, 20):
+        write_png(tmp_path / "cam" / f"cam_{index:06d}.png")
+    assert keys(plan_frames([tmp_path / "cam"])) == ["cam/0", "cam/10", "cam/20"]
+    write_png(tmp_path / "cam" / "cover.png")
+    write_png(tmp_path / "cam" / "copy_000010.png")  # repeats 10: cam_000010.png is named like the folder
+    write_png(tmp_path / "cam" / "cam_000010.jpg")  # so is this one, but not in its suffix
+    assert keys(plan_frames([tmp_path / "cam"])) == [
+        "cam/0", "cam/10", "cam/20", "cam/cam_000010.jpg", "cam/copy_000010.png", "cam/cover.png",
+    ]  # fmt: skip

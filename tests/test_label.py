@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+from fake_perception import SERIAL, flat_modules, write_png
 from helpers import VIDEOS, audit_of, make_dataset, stored_labels, unlabelled, write_csv
 from hypothesis import given
 from hypothesis import strategies as st
@@ -14,11 +15,18 @@ from PIL import Image
 
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError
-from handover_cli.io.store import atomic_write_json
+from handover_cli.io.store import atomic_write_json, sha256_file
 from handover_cli.labels import book as label_book
 from handover_cli.labels.book import FrameEntry, LabelBook, journal_path, open_store
 from handover_cli.labels.journal import reconcile
-from handover_cli.schemas import FeatureStore, FrameRecord, LabelEvent, LabelsAudit
+from handover_cli.schemas import (
+    FeatureStore,
+    FrameRecord,
+    LabelEvent,
+    LabelsAudit,
+    load_feature_store,
+)
+from handover_cli.stages.extract import extract
 from handover_cli.stages.label import run_label
 
 
@@ -543,3 +551,114 @@ def test_a_journal_fills_only_what_the_store_lacks_or_holds_as_before_its_last_c
         else:
             assert found.differ[entry.key] == (entry.label, event.label) and entry.key not in found.fill
     assert found.unmatched == (["v/4"] if last.get("v/4") and last["v/4"].label is not None else [])
+
+
+# --- a folder's labels and a store's keys as image files are added ----------------------------------------------------
+
+
+def test_labels_of_a_numbered_folder_stay_on_their_images_when_files_are_added(tmp_path, cli):
+    """The folder's journal, and a store's through a re-extraction: no label detached, no notice of one."""
+    folder = tmp_path / "frames"
+    for index in (1, 2, 3):
+        write_png(folder / "cam" / f"cam_{index:06d}.png", shade=index)
+    assert cli("label", folder, "--video", "cam=1").exit_code == 0
+    store = tmp_path / "feats.json"
+    extract([folder], store, SERIAL, modules=flat_modules())
+    assert cli("label", store, "--ranges", "cam:1-2=0").exit_code == 0
+    write_png(folder / "cam" / "notes.png", shade=9)
+    write_png(folder / "cam" / "take2_000002.png", shade=8)
+    notices = []
+    book = LabelBook.open(folder, notice=notices.append)
+    assert {entry.image: entry.label for entry in book.entries} == {
+        "cam/cam_000001.png": 1, "cam/cam_000002.png": 1, "cam/cam_000003.png": 1, "cam/notes.png": None,
+        "cam/take2_000002.png": None,
+    }  # fmt: skip
+    assert not [notice for notice in notices if "labels are for frames not in" in notice]
+    extract([folder], store, SERIAL, overwrite=True, modules=flat_modules())
+    labels = {Path(r.file).name: r.label for r in load_feature_store(store).frames}
+    assert labels == {
+        "cam_000001.png": 0, "cam_000002.png": 0, "cam_000003.png": None, "notes.png": None,
+        "take2_000002.png": None,
+    }  # fmt: skip
+
+
+def test_a_folder_label_stays_on_its_image_when_a_file_is_added(tmp_path, cli):
+    folder = tmp_path / "frames"
+    write_png(folder / "cam" / "a.png")
+    write_png(folder / "cam" / "b.png")
+    (tmp_path / "labels.csv").write_text("frame,label\nb.png,1\n")
+    assert cli("label", folder, "--csv", tmp_path / "labels.csv").exit_code == 0
+    write_png(folder / "cam" / "aa.png")
+    book = LabelBook.open(folder)
+    assert {entry.image: entry.label for entry in book.entries} == {
+        "cam/a.png": None,
+        "cam/aa.png": None,
+        "cam/b.png": 1,
+    }
+
+
+def test_a_positional_key_of_an_old_folder_journal_lands_on_no_unnumbered_image(tmp_path):
+    """Versions before named keys keyed a group that was not all uniquely numbered by position (cam/1 = b.png
+    here). Unnumbered files never get a number as their key, so such a label lands on none of them."""
+    folder = tmp_path / "frames"
+    for name in ("a.png", "b.png", "c.png"):  # old keys: cam/0 = a.png, cam/1 = b.png, cam/2 = c.png
+        write_png(folder / "cam" / name)
+    event = LabelEvent(key="cam/1", label=1, previous=None, source="csv:x:2", user="u")
+    atomic_write_json(folder / "labels.json", LabelsAudit(store=".", events=[event]))
+    notices = []
+    book = LabelBook.open(folder, notice=notices.append)
+    assert {entry.key: entry.label for entry in book.entries} == {
+        "cam/a.png": None,
+        "cam/b.png": None,
+        "cam/c.png": None,
+    }
+    assert notices[-1] == (
+        f"{folder / 'labels.json'}: 1 of its labels are for frames not in frames (e.g. cam/1); they stay in the journal"
+    )
+
+
+def test_a_named_key_of_a_file_now_keyed_by_its_number_is_read_as_that_frame(tmp_path):
+    """Journals written while one unnumbered file made the whole folder named (cam/cam_000002.png)."""
+    folder = tmp_path / "frames"
+    for index in (1, 2):
+        write_png(folder / "cam" / f"cam_{index:06d}.png")
+    write_png(folder / "cam" / "cover.png")
+    events = [
+        LabelEvent(key=key, label=label, previous=None, source="video", user="u")
+        for key, label in (("cam/cam_000002.png", 1), ("cam/cover.png", 0))
+    ]
+    atomic_write_json(folder / "labels.json", LabelsAudit(store=".", events=events))
+    book = LabelBook.open(folder)
+    assert book.labels == {"cam/1": None, "cam/2": 1, "cam/cover.png": 0}
+
+
+def old_store(tmp_path: Path, file: str | None, sha256: str) -> Path:
+    """A store as versions before named keys wrote it: no `name`, the key is the index."""
+    record = FrameRecord(video_name="cam", frame=1, file=file, sha256=sha256, width=80, height=60, label=1)
+    data = json.loads(FeatureStore(frames=[record]).model_dump_json())
+    del data["frames"][0]["name"]
+    path = tmp_path / "store" / "feats.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_an_old_store_keeps_its_positional_keys_and_labels(tmp_path):
+    image = write_png(tmp_path / "frames" / "cam" / "b.png")
+    path = old_store(tmp_path, "../frames/cam/b.png", sha256_file(image))
+    write_png(tmp_path / "frames" / "cam" / "a.png")  # would have shifted b.png to cam/1 -> cam/2 before
+    assert [(r.key, r.label) for r in load_feature_store(path).frames] == [("cam/1", 1)]
+    book = LabelBook.open(path, frames=tmp_path / "frames")
+    assert [(e.key, e.image, e.label) for e in book.entries] == [("cam/1", "cam/b.png", 1)]
+
+
+def test_a_store_key_whose_folder_image_has_another_hash_is_refused(tmp_path):
+    for index in (0, 1):
+        write_png(tmp_path / "frames" / "cam" / f"cam_{index:06d}.png", shade=index)
+    path = old_store(tmp_path, None, "0" * 64)  # no file: the image is found by key, cam/1
+    with pytest.raises(InputError) as caught:
+        LabelBook.open(path, frames=tmp_path / "frames")
+    assert str(caught.value) == (
+        f"{tmp_path / 'frames' / 'cam' / 'cam_000001.png'}: is not the image of frame cam/1 in the store "
+        "(its sha256 differs); give the frames folder the store was extracted from, or re-extract it"
+    )

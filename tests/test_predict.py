@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from fake_perception import write_png
 from rich.console import Console
 
 from handover_cli.console import QUIET, Reporter
@@ -21,9 +22,16 @@ from handover_cli.learning.mlp import fit_mlp
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.temporal import SmoothingConfig, hysteresis, onset_events
 from handover_cli.render import drawing
-from handover_cli.schemas import ClipSource, FeatureStore, PredictionLine, load_feature_store
+from handover_cli.schemas import (
+    ClipSource,
+    FeatureStore,
+    FrameRecord,
+    PredictionLine,
+    load_feature_store,
+)
 from handover_cli.stages.keep_events import KEEP_AFTER_S, KEEP_BEFORE_S
-from handover_cli.stages.predict import PredictConfig, in_video_order, predict
+from handover_cli.stages.predict import PredictConfig, _store_images, in_video_order, predict
+from handover_cli.stages.predict_session import PredictSummary
 from handover_cli.stages.train import train
 
 
@@ -548,3 +556,14 @@ def test_keep_events_keeps_each_start_as_a_labellable_clip_with_its_images(cli, 
     assert {record.label for record in load_feature_store(first).frames} == {0}
     # a store from before clips loads as it did, and writes no clip field
     assert "clip" not in (tmp_path / "feats.json").read_text()
+
+
+def test_predict_refuses_to_draw_a_store_frame_on_an_image_with_another_hash(tmp_path):
+    image = write_png(tmp_path / "cam" / "b.png")
+    record = FrameRecord(video_name="cam", frame=0, name="b.png", file="cam/b.png", sha256="0" * 64)
+    with pytest.raises(InputError) as caught:
+        list(_store_images([record], [image], PredictSummary()))
+    assert str(caught.value) == (
+        f"{image}: is not the image of frame cam/b.png in the store (its sha256 differs); "
+        "restore the frames the store was extracted from, or re-extract it"
+    )

@@ -2,15 +2,33 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+from helpers import ENOSPC_LINE, enospc
 
 from handover_cli.errors import InputError, OutputError, SchemaError
 from handover_cli.io import store
-from handover_cli.io.store import Sidecar, atomic_write_bytes, atomic_write_json, ensure_dir, load_artifact, read_json
-from handover_cli.schemas import InputFile
+from handover_cli.io.store import (
+    Sidecar,
+    atomic_open,
+    atomic_write_bytes,
+    atomic_write_json,
+    ensure_dir,
+    load_artifact,
+    read_json,
+    remove_stale_temps,
+)
+from handover_cli.schemas import (
+    InputFile,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def leftovers(folder) -> list[str]:
@@ -152,3 +170,69 @@ def test_sidecar_rows_are_fsynced(tmp_path, monkeypatch):
     monkeypatch.setattr(store.os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
     Sidecar(tmp_path / "s.partial").append([{"key": "a/0"}])
     assert len(synced) == 1
+
+
+# --- temporaries of killed writes, and full disks ---------------------------------------------------------------------
+
+
+def dead_pid() -> int:
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
+def test_kill_9_during_an_atomic_write_leaves_a_temp_the_next_write_removes(tmp_path):
+    target = tmp_path / "feats.json"
+    code = (
+        "import os, sys; from pathlib import Path; from handover_cli.io.store import atomic_open\n"
+        "with atomic_open(Path(sys.argv[1])) as handle:\n"
+        "    handle.write(b'half'); handle.flush(); os._exit(137)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    assert subprocess.run([sys.executable, "-c", code, str(target)], env=env).returncode == 137
+    (left,) = [p.name for p in tmp_path.iterdir()]
+    assert left.startswith(".feats.json.") and left.endswith(".tmp")
+    atomic_write_json(target, {"whole": True})
+    assert [p.name for p in tmp_path.iterdir()] == ["feats.json"]
+
+
+def test_only_abandoned_temps_of_the_same_target_are_removed(tmp_path):
+    dead, live = dead_pid(), os.getpid()
+    names = {
+        "dead": f".feats.json.{dead}-abcd1234.tmp",
+        "live": f".feats.json.{live}-abcd1234.tmp",
+        "old_unnamed": ".feats.json.abcd1234.tmp",
+        "new_unnamed": ".feats.json.efgh5678.tmp",
+        "other_target": f".feats.json.partial.jsonl.{dead}-abcd1234.tmp",
+        "not_a_temp": f".feats.json.{dead}-abcd1234.tmp.keep",
+    }
+    for name in names.values():
+        (tmp_path / name).write_text("x")
+    hours_ago = (tmp_path / names["old_unnamed"]).stat().st_mtime - 2 * store.STALE_UNNAMED_TEMP_S
+    os.utime(tmp_path / names["old_unnamed"], (hours_ago, hours_ago))
+    removed = remove_stale_temps(tmp_path / "feats.json")
+    assert sorted(p.name for p in removed) == sorted([names["dead"], names["old_unnamed"]])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        names[k] for k in ("live", "new_unnamed", "other_target", "not_a_temp")
+    )
+
+
+class FullFile(io.FileIO):
+    """A temp file on a full disk: every write fails as the kernel says, naming no file."""
+
+    def write(self, data):
+        enospc()
+
+
+@pytest.mark.parametrize("mode", ["wb", "w"])
+def test_a_write_into_a_full_disk_names_the_target_and_leaves_no_temp(tmp_path, monkeypatch, mode):
+    def full(fd, mode, **options):
+        raw = FullFile(fd, "w")
+        return raw if "b" in mode else io.TextIOWrapper(io.BufferedWriter(raw), **options)
+
+    monkeypatch.setattr(store.os, "fdopen", full)
+    target = tmp_path / "p.jsonl"
+    with pytest.raises(OutputError) as caught, atomic_open(target, mode) as handle:
+        handle.write(("x" if mode == "w" else b"x") * 100_000)
+    assert str(caught.value) == f"{target}: {ENOSPC_LINE}"
+    assert list(tmp_path.iterdir()) == []
