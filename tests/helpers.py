@@ -10,6 +10,7 @@ import functools
 import http.client
 import importlib.util
 import json
+import math
 import os
 import subprocess
 import sys
@@ -23,6 +24,7 @@ import numpy as np
 import pytest
 import typer.main
 from click.testing import CliRunner
+from hypothesis import strategies as st
 from PIL import Image
 
 from handover_cli.cli import app
@@ -404,3 +406,9 @@ ENOSPC_LINE = "cannot write (No space left on device); free some space or choose
 
 def enospc(*args):
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+# --- odd numbers ------------------------------------------------------------------------------------------------------
+
+
+NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])

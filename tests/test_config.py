@@ -3,9 +3,11 @@ field's declared bounds (the library's line), and the flag in the field's place 
 
 from __future__ import annotations
 
+import math
+
 import pytest
-from helpers import Cli
-from hypothesis import given
+from helpers import NON_FINITE, Cli
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handover_cli.config import EvalConfig, FinetuneConfig, LiveOptions, SmoothingConfig, TrainConfig, build
@@ -346,3 +348,171 @@ def test_a_stored_rule_with_options_it_ignored_still_loads_as_it_decided():
     run = RunConfig.model_validate({"train": stored})
     assert run.train.smoothing == SmoothingConfig(method="hysteresis", min_duration=1.0)
     assert TrainConfig.stored(stored).smoothing == run.train.smoothing
+
+
+# --- every numeric option is bounded up front, in one line ------------------------------------------------------------
+
+
+def _one_error_line(result) -> str:
+    assert result.exit_code == 1, result.output
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    return lines[0]
+
+
+outside_fps = st.one_of(
+    NON_FINITE, st.floats(max_value=1e-4, exclude_max=True), st.floats(min_value=1000, exclude_min=True)
+)
+
+
+outside_time = st.one_of(
+    NON_FINITE, st.floats(max_value=0, exclude_max=True), st.floats(min_value=1e7, exclude_min=True)
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(outside_fps)
+def test_slice_refuses_any_fps_out_of_range_in_one_line(tmp_path_factory, fps):
+    line = _one_error_line(Cli()("slice", "clip.mp4", "-o", tmp_path_factory.mktemp("frames"), "--fps", repr(fps)))
+    if math.isnan(fps) or fps <= 0 or math.isinf(fps):
+        assert line == f"error: --fps must be a positive number (got {fps})"
+    else:
+        assert line == f"error: --fps must be between 0.0001 and 1000 frames per second (got {fps})"
+
+
+@settings(max_examples=40, deadline=None)
+@given(outside_time)
+def test_slice_refuses_any_start_out_of_range_in_one_line(tmp_path_factory, start):
+    line = _one_error_line(Cli()("slice", "clip.mp4", "-o", tmp_path_factory.mktemp("frames"), "--start", repr(start)))
+    if math.isnan(start) or start < 0:
+        assert line == f"error: --start must be at least 0 seconds (got {start})"
+    else:
+        assert line == f"error: --start must be at most 1e+07 seconds (got {start})"
+
+
+outside_seed = st.one_of(st.integers(max_value=-1), st.integers(min_value=2**32))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from(["train", "eval"]), outside_seed)
+def test_train_and_eval_refuse_any_seed_out_of_range_before_reading_the_store(tmp_path_factory, command, seed):
+    folder = tmp_path_factory.mktemp("run")
+    line = _one_error_line(Cli()(command, folder / "missing.json", "-o", folder / "out", "--seed", str(seed)))
+    assert line == f"error: --seed {seed}: must be 0 to 4294967295"
+
+
+outside_side = st.one_of(st.integers(max_value=31), st.integers(min_value=8193, max_value=10**30))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from(["--min-size", "--max-size"]), outside_side)
+def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tmp_path_factory, option, size):
+    folder = tmp_path_factory.mktemp("extract")
+    line = _one_error_line(Cli()("extract", folder, "-o", folder / "feats.json", option, str(size)))
+    assert line == f"error: {option} {size}: must be 32 to 8192"
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (
+            ["slice", "clip.mp4", "-o", "{tmp}", "--fps", "1e308"],
+            "--fps must be between 0.0001 and 1000 frames per second (got 1e+308)",
+        ),
+        (
+            ["slice", "clip.mp4", "-o", "{tmp}", "--fps", "1e-308"],
+            "--fps must be between 0.0001 and 1000 frames per second (got 1e-308)",
+        ),
+        (["slice", "clip.mp4", "-o", "{tmp}", "--start", "inf"], "--start must be at most 1e+07 seconds (got inf)"),
+        (["slice", "clip.mp4", "-o", "{tmp}", "--end", "inf"], "--end must be at most 1e+07 seconds (got inf)"),
+        (["slice", "clip.mp4", "-o", "{tmp}", "--every", "10000001"], "--every must be at most 1000000 (got 10000001)"),
+        (
+            ["extract", "{tmp}", "-o", "{tmp}/f.json", "--max-size", "1"],
+            "--max-size 1: must be 32 to 8192",
+        ),
+        (
+            ["extract", "{tmp}", "-o", "{tmp}/f.json", "--min-size", "100", "--max-size", "50"],
+            "--min-size 100: must not exceed --max-size 50",
+        ),
+        (
+            ["extract", "{tmp}", "-o", "{tmp}/f.json", "--fps", "inf"],
+            "--fps inf: must be a finite number",
+        ),
+        (["predict", "{tmp}", "-m", "{tmp}", "--start", "1e300"], "--start must be at most 1e+07 seconds (got 1e+300)"),
+        (
+            ["extract", "{tmp}", "-o", "{tmp}/f.json", "--batch-size", "100000"],
+            "--batch-size 100000: must be 1 to 1024",
+        ),
+        (["train", "{tmp}/f.json", "-o", "{tmp}", "--lr", "inf"], "--lr inf: must be a finite number"),
+        (["train", "{tmp}/f.json", "-o", "{tmp}", "--epochs", "10000000"], "--epochs 10000000: must be 1 to 1000000"),
+        (
+            ["train", "{tmp}/f.json", "-o", "{tmp}", "--hidden", "100000"],
+            "--hidden 100000: layer sizes are at most 65536",
+        ),
+        (["eval", "{tmp}/f.json", "-o", "{tmp}", "--splits", "100000"], "--splits 100000: must be at most 1000"),
+        (
+            ["eval", "{tmp}/f.json", "-o", "{tmp}", "--test-fraction", "nan"],
+            "--test-fraction nan: must be between 0 and 1",
+        ),
+        (["eval", "{tmp}/f.json", "-o", "{tmp}", "--lr", "-1"], "--lr -1: must be positive"),
+        (
+            ["label", "{tmp}/f.json", "--serve", "--port", "70000"],
+            "--port 70000: must be 0 to 65535 (0 picks a free one)",
+        ),
+        (
+            ["render-skeleton", "{tmp}/f.json", "-o", "{tmp}", "--size", "100000"],
+            "--size 100000: too large; use at most 4096 pixels",
+        ),
+        (
+            [
+                "finetune-detector",
+                "--coco",
+                "{tmp}/c.json",
+                "--images",
+                "{tmp}",
+                "--category",
+                "apple",
+                "-o",
+                "{tmp}",
+                "--seed",
+                "-1",
+            ],
+            "--seed -1: must be 0 to 4294967295",
+        ),
+        (
+            [
+                "finetune-detector",
+                "--coco",
+                "{tmp}/c.json",
+                "--images",
+                "{tmp}",
+                "--category",
+                "apple",
+                "-o",
+                "{tmp}",
+                "--lr",
+                "inf",
+            ],
+            "--lr inf: must be a finite number",
+        ),
+        (
+            [
+                "finetune-detector",
+                "--coco",
+                "{tmp}/c.json",
+                "--images",
+                "{tmp}",
+                "--category",
+                "apple",
+                "-o",
+                "{tmp}",
+                "--max-size",
+                "100000",
+            ],
+            "--max-size 100000: must be 32 to 8192",
+        ),
+    ],
+)
+def test_every_numeric_option_is_bounded_up_front_in_one_line(tmp_path, args, message):
+    result = Cli()(*(arg.format(tmp=tmp_path) for arg in args))
+    assert _one_error_line(result) == f"error: {message}"

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +24,7 @@ from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
 from handover_cli.config import SmoothingConfig, TrainConfig
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json
 from handover_cli.learning import catalog, features, sklearn_methods
 from handover_cli.learning.body_features import INVARIANT_NAMES
@@ -612,3 +615,103 @@ def test_the_bootstrap_auc_is_roc_auc_score(pairs):
     if len(set(labels.tolist())) < 2:
         return
     assert rank_auc(labels, scores) == pytest.approx(roc_auc_score(labels, scores), abs=1e-12)
+
+
+# --- checkpoints that disagree with themselves ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def checkpoint() -> dict:
+    records = [record for record in synthetic_store(2, 10, seed=0).frames if record.ok]
+    config = make_config(representation="relative", epochs=2, hidden=[8], method="mlp")
+    return fit_mlp(records, config, Path("."), QUIET).checkpoint()
+
+
+def _set_absolute(checkpoint: dict) -> None:
+    checkpoint["representation"] = checkpoint["config"]["representation"] = "absolute"
+
+
+def _set_absolute_names(checkpoint: dict) -> None:
+    from handover_cli.learning.features import REPRESENTATIONS
+
+    _set_absolute(checkpoint)
+    checkpoint["feature_names"] = list(REPRESENTATIONS["absolute"].names)
+
+
+@pytest.mark.parametrize(
+    "change,problem",
+    [
+        (
+            lambda c: c["config"].update(representation="absolute"),
+            "field '<top level>': Value error, representation 'relative' disagrees with config.representation "
+            "'absolute'",
+        ),
+        (
+            lambda c: c.update(threshold=0.3),
+            "field '<top level>': Value error, threshold 0.3 disagrees with config.threshold 0.5",
+        ),
+        (lambda c: c.update(threshold=math.nan), "field 'threshold': Input should be a finite number"),
+        (lambda c: c.update(threshold=1.5), "field 'threshold': Input should be less than or equal to 1"),
+        (
+            lambda c: (c.update(threshold=-0.1), c["config"].update(threshold=-0.1)),
+            # config.threshold is refused too, since TrainConfig bounds it
+            "field 'threshold': Input should be greater than or equal to 0 (+1 more)",
+        ),
+        (
+            _set_absolute,
+            "ValueError: feature_names are not the 29 features of representation 'absolute'",
+        ),
+        (
+            _set_absolute_names,
+            "ValueError: normalisation mean and std must hold 29 values, one per feature",
+        ),
+        (
+            lambda c: c["model_args"].update(n_inputs=99),
+            "ValueError: model_args.n_inputs is 99 but representation 'relative' gives {inputs} inputs",
+        ),
+        (
+            lambda c: c["state_dict"]["layers.0.weight"].__setitem__((0, 0), math.nan),
+            "ValueError: checkpoint.state_dict.layers.0.weight holds NaN or infinite values",
+        ),
+        (
+            lambda c: c["normalisation"]["std"].__setitem__(0, math.inf),
+            "ValueError: checkpoint.normalisation.std holds NaN or infinite values",
+        ),
+    ],
+)
+def test_a_checkpoint_that_disagrees_with_itself_is_the_damaged_line(tmp_path, checkpoint, change, problem):
+    changed = {
+        **checkpoint,
+        "config": dict(checkpoint["config"]),
+        "model_args": dict(checkpoint["model_args"]),
+        "normalisation": {k: v.clone() if torch.is_tensor(v) else v for k, v in checkpoint["normalisation"].items()},
+        "state_dict": {k: v.clone() for k, v in checkpoint["state_dict"].items()},
+    }
+    change(changed)
+    torch.save(changed, tmp_path / "model.pt")
+    with pytest.raises(InputError) as caught:
+        load_predictor(tmp_path)
+    inputs = checkpoint["model_args"]["n_inputs"]
+    assert (
+        str(caught.value)
+        == f"{tmp_path / 'model.pt'}: damaged mlp checkpoint ({problem.format(inputs=inputs)}); train it again"
+    )
+
+
+def test_the_unchanged_checkpoint_loads(tmp_path, checkpoint):
+    torch.save(checkpoint, tmp_path / "model.pt")
+    assert load_predictor(tmp_path).config.threshold == 0.5
+
+
+def test_image_method_checkpoints_go_through_the_same_header_check(tmp_path):
+    from handover_cli.learning.image_methods import IMAGE_LOADERS
+
+    method = next(iter(IMAGE_LOADERS))
+    config = TrainConfig(method=method, threshold=0.5).model_dump()
+    torch.save({"format": 1, "method": method, "threshold": math.inf, "config": config}, tmp_path / "model.pt")
+    with pytest.raises(InputError) as caught:
+        load_predictor(tmp_path)
+    assert str(caught.value) == (
+        f"{tmp_path / 'model.pt'}: damaged {method} checkpoint (field 'threshold': Input should be a finite number); "
+        "train it again"
+    )

@@ -27,8 +27,10 @@ from handover_cli.schemas import (
     FeatureStore,
     FrameRecord,
     PredictionLine,
+    TrainConfig,
     load_feature_store,
 )
+from handover_cli.stages import predict as predict_stage
 from handover_cli.stages.keep_events import KEEP_AFTER_S, KEEP_BEFORE_S
 from handover_cli.stages.predict import PredictConfig, _store_images, in_video_order, predict
 from handover_cli.stages.predict_session import PredictSummary
@@ -567,3 +569,21 @@ def test_predict_refuses_to_draw_a_store_frame_on_an_image_with_another_hash(tmp
         f"{image}: is not the image of frame cam/b.png in the store (its sha256 differs); "
         "restore the frames the store was extracted from, or re-extract it"
     )
+
+
+class _NanPredictor:
+    config = TrainConfig()
+
+    def predict_proba(self, records):
+        return np.full(len(records), np.nan, dtype=np.float32)
+
+
+def test_predict_never_writes_a_nan_probability(tmp_path, monkeypatch):
+    feats = write_store(synthetic_store(1, 6, seed=0), tmp_path / "feats.json")
+    monkeypatch.setattr(predict_stage, "load_model", lambda run_dir: _NanPredictor())
+    out = tmp_path / "predictions.jsonl"
+    with pytest.raises(InputError) as caught:
+        predict_stage.predict([feats], predict_stage.PredictConfig(model=tmp_path, output=out))
+    first = next(record for record in load_feature_store(feats).frames if record.ok)
+    assert str(caught.value) == f"frame {first.key}: the model's probability is not finite; train the model again"
+    assert not out.exists()

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
+from helpers import NON_FINITE, Cli
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from handover_cli import __version__
+from handover_cli.dev.synthetic import legacy_items, synthetic_store
 from handover_cli.errors import SchemaError
 from handover_cli.io.store import atomic_write_json, load_artifact
 from handover_cli.schemas import (
@@ -528,3 +534,92 @@ def test_a_manifest_whose_times_do_not_increase_or_whose_fps_is_out_of_bounds_is
     with pytest.raises(SchemaError) as caught:
         load_frames_manifest(path)
     assert str(caught.value) == f"{path}: {message}"
+
+
+# --- NaN and infinities in stores and legacy files --------------------------------------------------------------------
+
+
+DETECTIONS = ("object_detection", "keypoint_detection", "head_pose_estimation")
+
+
+@pytest.fixture(scope="module")
+def store_data() -> dict:
+    return synthetic_store(1, 6, seed=0).model_dump(mode="json")
+
+
+def _float_paths(value, path: tuple = ()) -> list[tuple]:
+    """The path of every float leaf (the store's numbers: boxes, scores, keypoints, angles, times)."""
+    if isinstance(value, dict):
+        return [p for key, item in value.items() for p in _float_paths(item, (*path, key))]
+    if isinstance(value, list):
+        return [p for index, item in enumerate(value) for p in _float_paths(item, (*path, index))]
+    return [path] if isinstance(value, float) else []
+
+
+def _set(data, path: tuple, value) -> None:
+    for step in path[:-1]:
+        data = data[step]
+    data[path[-1]] = value
+
+
+def _loads_with(data: dict, path: tuple, value: float) -> str:
+    changed = json.loads(json.dumps(data))
+    _set(changed, path, value)
+    with tempfile.TemporaryDirectory() as folder:
+        feats = Path(folder) / "feats.json"
+        feats.write_text(json.dumps(changed))  # json writes NaN / Infinity literals, as a hostile file would
+        with pytest.raises(SchemaError) as caught:
+            load_feature_store(feats)
+        return str(caught.value).replace(str(feats), "FEATS")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data(), NON_FINITE)
+def test_any_non_finite_store_number_is_refused_naming_the_frame_and_field(store_data, data, value):
+    paths = [("frames", *path) for i, frame in enumerate(store_data["frames"]) for path in _float_paths(frame, (i,))]
+    path = data.draw(st.sampled_from(paths))
+    record = store_data["frames"][path[1]]
+    where = ".".join(map(str, path))
+    assert _loads_with(store_data, path, value) == (
+        f"FEATS: frame {record['video_name']}/{record['frame']}: field '{where}': Input should be a finite number"
+    )
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.data(), NON_FINITE)
+def test_any_non_finite_number_of_a_legacy_file_is_refused_naming_the_frame(data, value):
+    items = legacy_items(synthetic_store(1, 6, seed=0))
+    paths = [
+        (i, *p) for i, item in enumerate(items) for field in DETECTIONS for p in _float_paths(item[field], (field,))
+    ]
+    path = data.draw(st.sampled_from(paths))
+    _set(items, path, value)
+    with tempfile.TemporaryDirectory() as folder:
+        legacy = Path(folder) / "legacy.json"
+        legacy.write_text(json.dumps(items))
+        with pytest.raises(SchemaError) as caught:
+            load_feature_store(legacy)
+    item = items[path[0]]
+    message = str(caught.value)
+    # The legacy layout is normalised first, so the field is the normalised one; a face box's x or y is in two
+    # corners (x, x + w), so it counts twice.
+    assert message.startswith(f"{legacy}: frame {item['video_name']}/{item['frame']}: field 'frames.{path[0]}.")
+    assert message.split("': ", 1)[1] in (
+        "Input should be a finite number",
+        "Input should be a finite number (+1 more)",
+    )
+
+
+def test_train_on_a_store_with_one_nan_keypoint_is_one_line_and_writes_no_model(tmp_path, store_data):
+    changed = json.loads(json.dumps(store_data))
+    changed["frames"][2]["keypoint_detection"]["pred_keypoints"][0][9][0] = math.nan
+    feats = tmp_path / "feats.json"
+    feats.write_text(json.dumps(changed))
+    result = Cli()("train", feats, "-o", tmp_path / "run", "--epochs", "2")
+    assert result.exit_code == 1
+    key = f"{changed['frames'][2]['video_name']}/{changed['frames'][2]['frame']}"
+    assert result.stderr == (
+        f"error: {feats}: frame {key}: field 'frames.2.keypoint_detection.pred_keypoints.0.9.0': "
+        "Input should be a finite number\n"
+    )
+    assert not (tmp_path / "run" / "model.pt").exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import subprocess
 import sys
@@ -235,4 +236,15 @@ def test_a_write_into_a_full_disk_names_the_target_and_leaves_no_temp(tmp_path, 
     with pytest.raises(OutputError) as caught, atomic_open(target, mode) as handle:
         handle.write(("x" if mode == "w" else b"x") * 100_000)
     assert str(caught.value) == f"{target}: {ENOSPC_LINE}"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_json_artifacts_never_hold_non_finite_numbers(tmp_path, value):
+    path = tmp_path / "metrics.json"
+    with pytest.raises(OutputError) as caught:
+        atomic_write_json(path, {"f1": value})
+    assert str(caught.value) == (
+        f"{path}: not written: a value is NaN or infinite, which JSON cannot hold; please report this bug"
+    )
     assert list(tmp_path.iterdir()) == []

@@ -17,6 +17,7 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.learning.detections import has_object
+from handover_cli.learning.features import feature_matrix
 from handover_cli.learning.methods import LOADERS, METHODS, load_predictor
 from handover_cli.learning.metrics import score
 from handover_cli.learning.mlp import fit_mlp, validation_part
@@ -29,6 +30,7 @@ from handover_cli.schemas import (
     TrainConfig,
     load_feature_store,
 )
+from handover_cli.stages import train as train_stage
 from handover_cli.stages.train import train, training_frames
 
 FAST = ["--method", "mlp", "--epochs", "40", "--hidden", "32,16", "--val-fraction", "0.15", "--patience", "20"]
@@ -471,4 +473,39 @@ def test_a_kept_clip_nobody_marked_is_left_out_with_a_notice(store_path, kept, t
     assert len(records) == len([r for r in records_of(store_path) if r.label is not None])
     assert f"{unmarked}: no frame is labelled, left out; mark it with `handover label {unmarked}`" in (
         capsys.readouterr().err
+    )
+
+
+# --- fits that fail or diverge, and numbers too large for the features ------------------------------------------------
+
+
+def test_a_training_run_that_fails_after_the_fit_leaves_no_model(tmp_path, monkeypatch):
+    feats = write_store(synthetic_store(2, 10, seed=0), tmp_path / "feats.json")
+
+    def failing_score(predictor, records):
+        raise InputError("scoring failed")
+
+    monkeypatch.setattr(train_stage, "score", failing_score)
+    with pytest.raises(InputError, match="^scoring failed$"):
+        train_stage.train(feats, tmp_path / "run", make_config(epochs=2, hidden=[8], method="mlp"), QUIET)
+    assert list((tmp_path / "run").iterdir()) == []
+
+
+def test_a_diverging_fit_is_one_line_not_a_nan_model():
+    records = [record for record in synthetic_store(2, 10, seed=0).frames if record.ok]
+    config = make_config(representation="relative", epochs=50, hidden=[8], lr=1e30, standardize=False, method="mlp")
+    with pytest.raises(InputError) as caught:
+        fit_mlp(records, config, Path("."), QUIET)
+    assert str(caught.value) == "training diverged at epoch 2 (the loss is not finite); lower --lr"
+
+
+def test_finite_numbers_too_large_for_the_features_never_reach_a_fit():
+    store = synthetic_store(1, 6, seed=0)
+    record = next(record for record in store.frames if record.ok and record.keypoint_detection.selected is not None)
+    record.keypoint_detection.pred_keypoints[record.keypoint_detection.selected][5][0] = 1e300
+    with pytest.raises(InputError) as caught:
+        feature_matrix(store.frames, "relative")
+    assert str(caught.value) == (
+        f"frame {record.key}: feature left_shoulder_dx is not finite; its detections hold numbers too large to "
+        "compute with, re-run `handover extract` on it"
     )
