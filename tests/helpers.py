@@ -412,3 +412,13 @@ def enospc(*args):
 
 
 NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
+
+
+# --- error lines ------------------------------------------------------------------------------------------------------
+
+
+def one_error_line(result, code: int = 1) -> str:
+    assert result.exit_code == code, result.output
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    return lines[0]

@@ -4,13 +4,15 @@ field's declared bounds (the library's line), and the flag in the field's place 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
-from helpers import NON_FINITE, Cli
+from helpers import NON_FINITE, Cli, one_error_line
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handover_cli.config import EvalConfig, FinetuneConfig, LiveOptions, SmoothingConfig, TrainConfig, build
+from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import ConfigError
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 from handover_cli.schemas import RunConfig
@@ -353,13 +355,6 @@ def test_a_stored_rule_with_options_it_ignored_still_loads_as_it_decided():
 # --- every numeric option is bounded up front, in one line ------------------------------------------------------------
 
 
-def _one_error_line(result) -> str:
-    assert result.exit_code == 1, result.output
-    lines = result.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
-    return lines[0]
-
-
 outside_fps = st.one_of(
     NON_FINITE, st.floats(max_value=1e-4, exclude_max=True), st.floats(min_value=1000, exclude_min=True)
 )
@@ -373,7 +368,7 @@ outside_time = st.one_of(
 @settings(max_examples=40, deadline=None)
 @given(outside_fps)
 def test_slice_refuses_any_fps_out_of_range_in_one_line(tmp_path_factory, fps):
-    line = _one_error_line(Cli()("slice", "clip.mp4", "-o", tmp_path_factory.mktemp("frames"), "--fps", repr(fps)))
+    line = one_error_line(Cli()("slice", "clip.mp4", "-o", tmp_path_factory.mktemp("frames"), "--fps", repr(fps)))
     if math.isnan(fps) or fps <= 0 or math.isinf(fps):
         assert line == f"error: --fps must be a positive number (got {fps})"
     else:
@@ -383,7 +378,7 @@ def test_slice_refuses_any_fps_out_of_range_in_one_line(tmp_path_factory, fps):
 @settings(max_examples=40, deadline=None)
 @given(outside_time)
 def test_slice_refuses_any_start_out_of_range_in_one_line(tmp_path_factory, start):
-    line = _one_error_line(Cli()("slice", "clip.mp4", "-o", tmp_path_factory.mktemp("frames"), "--start", repr(start)))
+    line = one_error_line(Cli()("slice", "clip.mp4", "-o", tmp_path_factory.mktemp("frames"), "--start", repr(start)))
     if math.isnan(start) or start < 0:
         assert line == f"error: --start must be at least 0 seconds (got {start})"
     else:
@@ -397,7 +392,7 @@ outside_seed = st.one_of(st.integers(max_value=-1), st.integers(min_value=2**32)
 @given(st.sampled_from(["train", "eval"]), outside_seed)
 def test_train_and_eval_refuse_any_seed_out_of_range_before_reading_the_store(tmp_path_factory, command, seed):
     folder = tmp_path_factory.mktemp("run")
-    line = _one_error_line(Cli()(command, folder / "missing.json", "-o", folder / "out", "--seed", str(seed)))
+    line = one_error_line(Cli()(command, folder / "missing.json", "-o", folder / "out", "--seed", str(seed)))
     assert line == f"error: --seed {seed}: must be 0 to 4294967295"
 
 
@@ -408,7 +403,7 @@ outside_side = st.one_of(st.integers(max_value=31), st.integers(min_value=8193, 
 @given(st.sampled_from(["--min-size", "--max-size"]), outside_side)
 def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tmp_path_factory, option, size):
     folder = tmp_path_factory.mktemp("extract")
-    line = _one_error_line(Cli()("extract", folder, "-o", folder / "feats.json", option, str(size)))
+    line = one_error_line(Cli()("extract", folder, "-o", folder / "feats.json", option, str(size)))
     assert line == f"error: {option} {size}: must be 32 to 8192"
 
 
@@ -515,4 +510,43 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
 )
 def test_every_numeric_option_is_bounded_up_front_in_one_line(tmp_path, args, message):
     result = Cli()(*(arg.format(tmp=tmp_path) for arg in args))
-    assert _one_error_line(result) == f"error: {message}"
+    assert one_error_line(result) == f"error: {message}"
+
+
+# --- option values no number parser takes -----------------------------------------------------------------------------
+
+
+DIGITS = "9" * 5000  # more than int() converts
+
+
+@pytest.fixture(scope="module")
+def synthetic_feats(tmp_path_factory) -> Path:
+    """A store for commands refused at their options (the store is never read)."""
+    return write_store(synthetic_store(3, 20, seed=0), tmp_path_factory.mktemp("store") / "feats.json")
+
+
+@pytest.mark.parametrize(
+    "args,line",
+    [
+        (("train", "{feats}", "-o", "{tmp}", "--window", "²"), "--window '²': give a number of frames"),
+        (("train", "{feats}", "-o", "{tmp}", "--hidden", "64,²"), "--hidden '64,²': give layer sizes"),
+        (("train", "{feats}", "-o", "{tmp}", "--window", DIGITS), f"--window '{DIGITS}': give a number of frames"),
+        (("train", "{feats}", "-o", "{tmp}", "--hidden", DIGITS), f"--hidden '{DIGITS}': give layer sizes"),
+        (("eval", "{feats}", "-o", "{tmp}", "--splits", "²"), "--splits '²': give a number of splits, or loo"),
+        (
+            ("eval", "{feats}", "-o", "{tmp}", "--splits", "999999999999999"),
+            "--splits 999999999999999: must be at most 1000",
+        ),
+        (
+            ("eval", "{feats}", "-o", "{tmp}", "--splits", "-99999999999999"),
+            "--splits -99999999999999: must be at least 1",
+        ),
+        (("train", "{feats}", "-o", "{tmp}", "--weight-decay", "1e308"), "--weight-decay 1e308: must be in [0, 1000]"),
+    ],
+    ids="window hidden window-5000-digits hidden-5000-digits splits splits-huge splits-negative weight-decay".split(),
+)
+def test_odd_option_values_are_one_line(cli, synthetic_feats, tmp_path, args, line):
+    feats = synthetic_feats
+    result = cli(*(arg.format(feats=feats, tmp=tmp_path / "out") for arg in args))
+    assert one_error_line(result).startswith(f"error: {line}")
+    assert not (tmp_path / "out").exists()

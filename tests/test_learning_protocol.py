@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import threading
 from collections import Counter
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import roc_auc_score
 from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
 
+from handover_cli import __version__
 from handover_cli.config import SmoothingConfig, TrainConfig
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
@@ -34,6 +36,7 @@ from handover_cli.learning.methods import BARE_FITS, METHODS, decided, load_pred
 from handover_cli.learning.metrics import rank_auc, record_labels, score
 from handover_cli.learning.mlp import Standardiser, fit_mlp
 from handover_cli.learning.presets import make_config
+from handover_cli.learning.sklearn_methods import fit_hgb
 from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
@@ -714,4 +717,102 @@ def test_image_method_checkpoints_go_through_the_same_header_check(tmp_path):
     assert str(caught.value) == (
         f"{tmp_path / 'model.pt'}: damaged {method} checkpoint (field 'threshold': Input should be a finite number); "
         "train it again"
+    )
+
+
+# --- damaged hgb trees and checkpoint formats -------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def hgb_checkpoint() -> dict:
+    records = [record for record in synthetic_store(3, 20, seed=0).frames if record.ok]
+    return fit_hgb(records, make_config(method="hgb", window=1), Path("."), QUIET).checkpoint()
+
+
+def _inner_root(parameters: dict) -> int:
+    return next(int(root) for root in parameters["roots"] if not parameters["leaf"][root])
+
+
+def _set(name: str, value):
+    def change(parameters: dict) -> None:
+        parameters[name][_inner_root(parameters)] = value
+
+    return change
+
+
+def _cycle(parameters: dict) -> None:
+    root = _inner_root(parameters)
+    parameters["left"][root] = parameters["right"][root] = root
+
+
+def _replace(name: str, make):
+    def change(parameters: dict) -> None:
+        parameters[name] = make(parameters[name])
+
+    return change
+
+
+def _load_within(path: Path, seconds: float = 20) -> BaseException | None:
+    """What loading `path` raised (None: it loaded); fails the test if loading does not end (today's cycle)."""
+    outcome: list[BaseException | None] = []
+
+    def load() -> None:
+        try:
+            load_predictor(path)
+            outcome.append(None)
+        except BaseException as err:  # noqa: BLE001 - handed to the test
+            outcome.append(err)
+
+    worker = threading.Thread(target=load, daemon=True)
+    worker.start()
+    worker.join(seconds)
+    assert outcome, f"loading {path} did not end within {seconds} s"
+    return outcome[0]
+
+
+@pytest.mark.parametrize(
+    "change,problem",
+    [
+        (_cycle, "a split's left child is not a later node of 0..{last}"),
+        (_set("right", 10**9), "a split's right child is not a later node of 0..{last}"),
+        (_set("left", -1), "a split's left child is not a later node of 0..{last}"),
+        (_set("feature", 5000), "a split's feature is not one of the {inputs} inputs 0..{top}"),
+        (_set("feature", -1), "a split's feature is not one of the {inputs} inputs 0..{top}"),
+        (_replace("value", lambda value: value[:-1]), "value is not {nodes} numbers"),
+        (_replace("left", lambda left: left.double()), "left is not {nodes} integers"),
+        (_replace("roots", lambda roots: roots[:0]), "roots are not one or more nodes of 0..{last}"),
+        (_replace("roots", lambda roots: roots - 1), "roots are not one or more nodes of 0..{last}"),
+        (_replace("baseline", lambda baseline: baseline[:0]), "baseline is not 1 numbers"),
+    ],
+    ids=(
+        "cycle child-1e9 child-negative feature-5000 feature-negative value-short left-float roots-empty "
+        "root-negative baseline-empty"
+    ).split(),
+)
+def test_a_damaged_tree_is_the_damaged_checkpoint_line(tmp_path, hgb_checkpoint, change, problem):
+    parameters = {name: value.clone() for name, value in hgb_checkpoint["parameters"].items()}
+    nodes, inputs = len(parameters["leaf"]), len(hgb_checkpoint["feature_names"])
+    change(parameters)
+    torch.save({**hgb_checkpoint, "parameters": parameters}, tmp_path / "model.pt")
+    error = _load_within(tmp_path)
+    assert isinstance(error, InputError), error
+    words = problem.format(last=nodes - 1, nodes=nodes, inputs=inputs, top=inputs - 1)
+    assert (
+        str(error)
+        == f"{tmp_path / 'model.pt'}: damaged hgb checkpoint (ValueError: hgb trees: {words}); train it again"
+    )
+
+
+def test_the_unchanged_trees_load(tmp_path, hgb_checkpoint):
+    torch.save(hgb_checkpoint, tmp_path / "model.pt")
+    assert _load_within(tmp_path) is None
+
+
+def test_a_format_that_is_not_a_number_is_damage_not_another_version(tmp_path, hgb_checkpoint):
+    torch.save({**hgb_checkpoint, "format": "1"}, tmp_path / "model.pt")
+    with pytest.raises(InputError) as caught:
+        load_predictor(tmp_path)
+    assert str(caught.value) == (
+        f"{tmp_path / 'model.pt'}: damaged checkpoint (format '1' is not the format number 1 that handover "
+        f"{__version__} writes); train the model again"
     )

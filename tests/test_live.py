@@ -4,6 +4,7 @@ takes next, and every latency, is fixed by the test rather than by the machine's
 
 from __future__ import annotations
 
+import http.client
 import io
 import json
 import os
@@ -15,16 +16,18 @@ import sys
 import threading
 import time
 import urllib.request
+from email.message import Message
 from pathlib import Path
 from types import SimpleNamespace
 
 import cv2
 import numpy as np
 import pytest
-from helpers import write_video
+from helpers import one_error_line, write_video
 
 from handover_cli import api
 from handover_cli.errors import InputError
+from handover_cli.loopback import foreign_host, foreign_origin
 from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine, load_feature_store
 from handover_cli.stages import extract
@@ -475,3 +478,180 @@ def test_sigterm_while_the_models_load_ends_with_the_stopped_line(tmp_path):
         run.kill()
     assert (run.returncode, out, err) == (0, "", STOPPED_AT_START)
     assert not (tmp_path / "out.jsonl").exists()
+
+
+# --- the preview answers only this machine's pages --------------------------------------------------------------------
+
+
+def _headers(**fields: str) -> Message:
+    message = Message()
+    for name, value in fields.items():
+        message[name.replace("_", "-")] = value
+    return message
+
+
+@pytest.mark.parametrize(
+    "host,foreign",
+    [
+        ("127.0.0.1:8090", False),
+        ("localhost:8090", False),
+        ("[::1]:8090", False),
+        ("127.5.6.7", False),
+        ("evil.example:8090", True),
+        ("evil.example", True),
+        ("127.0.0.1.evil.example", True),
+        ("", True),
+    ],
+)
+def test_a_server_on_loopback_answers_only_a_loopback_host(host, foreign):
+    assert foreign_host(_headers(Host=host), "127.0.0.1") == (host if foreign else None)
+    assert foreign_host(_headers(Host=host), "0.0.0.0") is None  # not on loopback: every name reaches it
+
+
+@pytest.mark.parametrize(
+    "origin,foreign",
+    [
+        (None, False),
+        ("http://127.0.0.1:8090", False),
+        ("http://evil.example", True),
+        ("http://127.0.0.1:9999", True),
+        ("null", True),
+        ("http://[::1", True),
+    ],
+)
+def test_an_origin_other_than_the_host_is_foreign(origin, foreign):
+    headers = _headers(Host="127.0.0.1:8090", **({"Origin": origin} if origin is not None else {}))
+    assert foreign_origin(headers) == (origin if foreign else None)
+
+
+@pytest.fixture
+def preview():
+    shown = Preview(0).start()
+    shown.show(np.full((20, 30, 3), 200, np.uint8))
+    yield shown
+    shown.close()
+
+
+def _get(preview: Preview, path: str, headers: dict[str, str]) -> tuple[int, str, bytes]:
+    connection = http.client.HTTPConnection("127.0.0.1", preview.server.server_address[1], timeout=5)
+    try:
+        connection.putrequest("GET", path, skip_host=True)
+        for name, value in headers.items():
+            connection.putheader(name, value)
+        connection.endheaders()
+        response = connection.getresponse()
+        body = response.read() if response.status != 200 or path != "/stream.mjpg" else response.read(2)
+        return response.status, response.getheader("Content-Type"), body
+    finally:
+        connection.close()
+
+
+@pytest.mark.parametrize("path", ["/", "/frame.jpg", "/stream.mjpg"])
+@pytest.mark.parametrize(
+    "headers,why",
+    [
+        ({"Host": "evil.example:8090"}, "Host 'evil.example:8090' is not this preview"),
+        ({"Host": "127.0.0.1", "Origin": "http://evil.example"}, "requests from http://evil.example are not answered"),
+        ({"Host": "127.0.0.1", "Sec-Fetch-Site": "cross-site"}, "the camera is not shown to other sites"),
+    ],
+    ids=["rebound-host", "foreign-origin", "cross-site"],
+)
+def test_the_preview_refuses_another_sites_page(preview, path, headers, why):
+    status, kind, body = _get(preview, path, headers)
+    assert (status, kind, body.decode()) == (403, "text/plain", f"{why}; open {preview.url}\n")
+
+
+def test_the_preview_still_answers_its_own_page(preview):
+    port = preview.server.server_address[1]
+    assert _get(preview, "/frame.jpg", {"Host": f"127.0.0.1:{port}"})[:2] == (200, "image/jpeg")
+    same_site = {"Host": f"localhost:{port}", "Sec-Fetch-Site": "same-origin", "Origin": f"http://localhost:{port}"}
+    assert _get(preview, "/stream.mjpg", same_site)[::2] == (200, b"--")
+
+
+# --- SIGTERM, truncated sources and bounds ----------------------------------------------------------------------------
+
+
+def _write_avi(path: Path, frames: int) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (64, 48))
+    for index in range(frames):
+        writer.write(np.random.default_rng(index).integers(0, 256, (48, 64, 3), dtype=np.uint8))
+    writer.release()
+    return path
+
+
+@pytest.fixture
+def live_source(cli, monkeypatch, tmp_path):
+    """`live_source(video, stop_at=None)`: `predict --source VIDEO -o out.jsonl` with a fake model and perception,
+    which sends this process SIGTERM while it works on frame `stop_at`."""
+
+    def perceive(record, rgb, modules=None):
+        if record.frame == stop:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return record
+
+    def invoke(video: Path, stop_at: int | None = None):
+        nonlocal stop
+        stop = stop_at
+        monkeypatch.setattr(pipeline, "load_model", lambda path: FakePredictor())
+        monkeypatch.setattr(extract, "load_modules", lambda config, modules=None, reporter=None: {})
+        monkeypatch.setattr(extract, "detect_frame", perceive)
+        out = tmp_path / "out.jsonl"
+        result = cli("predict", "--source", video, "--model", tmp_path, "-o", out, "--no-features")
+        lines = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else None
+        return result, lines
+
+    stop = None
+    return invoke
+
+
+def test_sigterm_ends_a_live_run_like_ctrl_c_with_the_file_complete(live_source, tmp_path):
+    video = _write_avi(tmp_path / "clip.avi", 8)
+    before = signal.signal(signal.SIGTERM, _unhandled)  # today's default would end the test run itself
+    try:
+        result, lines = live_source(video, stop_at=3)
+        assert signal.getsignal(signal.SIGTERM) is _unhandled  # the run put the handler back
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    assert result.exit_code == 0, result.output
+    assert re.fullmatch(
+        r"stopped \(SIGTERM\): 3 frames processed, \d dropped, 0 skipped .*, 0 events; .*\n", result.stderr
+    )
+    assert [line["frame"] for line in lines] == [0, 1, 2]
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["clip.avi", "out.jsonl"]  # no temp left
+
+
+def test_a_truncated_video_source_is_reported_with_the_frames_that_decode(live_source, tmp_path):
+    data = _write_avi(tmp_path / "full.avi", 30).read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(data[: len(data) * 7 // 10])
+    result, lines = live_source(cut)
+    decoded = len(lines)
+    assert 0 < decoded < 30
+    assert one_error_line(result, code=4) == (
+        f"error: --source {cut}: video is truncated or corrupt: only {decoded} of its 30 frames decode; "
+        "the lines of those frames are kept; re-encode it"
+    )
+    assert [line["frame"] for line in lines] == list(range(decoded))
+
+
+def test_a_whole_video_source_still_ends_normally(live_source, tmp_path):
+    result, lines = live_source(_write_avi(tmp_path / "clip.avi", 6))
+    assert result.exit_code == 0 and result.stderr.startswith("source ended: 6 frames processed")
+    assert len(lines) == 6
+
+
+@pytest.mark.parametrize(
+    "options,line",
+    [
+        (("--camera", "0", "--stall-timeout", "1e308"), "error: --stall-timeout 1e308: must be in (0, 86400]"),
+        (
+            ("--camera", "99999999999999999999"),
+            "error: --camera 99999999999999999999: must be a camera index, 0 to 2147483647",
+        ),
+        (("--camera", "-1"), "error: --camera -1: must be a camera index, 0 to 2147483647"),
+    ],
+)
+def test_live_bounds_are_one_line_before_anything_opens(cli, tmp_path, monkeypatch, options, line):
+    monkeypatch.setattr(sources.cv2, "VideoCapture", None)  # nothing may try to open a camera
+    result = cli("predict", "--model", tmp_path, *options)
+    assert one_error_line(result) == line

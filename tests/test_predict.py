@@ -4,11 +4,13 @@ import json
 import shutil
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
 import pytest
 from fake_perception import write_png
+from helpers import Cli, one_error_line
 from rich.console import Console
 
 from handover_cli.console import QUIET, Reporter
@@ -31,9 +33,10 @@ from handover_cli.schemas import (
     load_feature_store,
 )
 from handover_cli.stages import predict as predict_stage
+from handover_cli.stages import predict_session as session_module
 from handover_cli.stages.keep_events import KEEP_AFTER_S, KEEP_BEFORE_S
-from handover_cli.stages.predict import PredictConfig, _store_images, in_video_order, predict
-from handover_cli.stages.predict_session import PredictSummary
+from handover_cli.stages.predict import _store_images, in_video_order, predict
+from handover_cli.stages.predict_session import PredictConfig, PredictSession, PredictSummary
 from handover_cli.stages.train import train
 
 
@@ -587,3 +590,140 @@ def test_predict_never_writes_a_nan_probability(tmp_path, monkeypatch):
     first = next(record for record in load_feature_store(feats).frames if record.ok)
     assert str(caught.value) == f"frame {first.key}: the model's probability is not finite; train the model again"
     assert not out.exists()
+
+
+# --- an hgb run that looks back: inputs kept apart, a frame's cost, its config.json -----------------------------------
+
+
+@pytest.fixture(scope="module")
+def trained_hgb(tmp_path_factory) -> tuple[Path, Path]:
+    """A store and an hgb run on it that looks back: a window of 10 frames over a context of 2."""
+    folder = tmp_path_factory.mktemp("run")
+    feats = write_store(synthetic_store(3, 20, seed=0), folder / "feats.json")
+    result = Cli()("-q", "train", feats, "-o", folder / "run", "--method", "hgb", "--window", "10", "--context", "2")
+    assert result.exit_code == 0, result.output
+    return feats, folder / "run"
+
+
+def _lines(result) -> list[dict]:
+    assert result.exit_code == 0, result.output
+    return [json.loads(line) for line in result.stdout.splitlines()]
+
+
+def test_the_same_store_twice_gives_the_same_lines_twice(cli, trained_hgb):
+    feats, run = trained_hgb
+    once = _lines(cli("-q", "predict", feats, "-m", run, "--smooth", "hysteresis", "--no-features"))
+    twice = _lines(cli("-q", "predict", feats, feats, "-m", run, "--smooth", "hysteresis", "--no-features"))
+    assert any("event" in line for line in once)
+    assert twice == once + once
+
+
+def _walks(monkeypatch) -> list[int]:
+    """Counts every read and write of a record's link to its previous frame."""
+    count = [0]
+    link = FrameRecord.previous
+
+    def read(record):
+        count[0] += 1
+        return link.fget(record)
+
+    def write(record, value):
+        count[0] += 1
+        link.fset(record, value)
+
+    monkeypatch.setattr(FrameRecord, "previous", property(read, write))
+    return count
+
+
+def _record(video: int, frame: int) -> FrameRecord:
+    return FrameRecord(video_name=f"v{video}", frame=frame, time_s=frame / 10)
+
+
+def test_a_frame_costs_the_same_after_thousands_of_videos_and_state_is_bounded(monkeypatch, tmp_path):
+    session = PredictSession(_FakePredictor(window=3), PredictConfig(model=tmp_path, features=False), None, None)
+    walks = _walks(monkeypatch)
+
+    def cost(video: int) -> int:
+        before = walks[0]
+        for frame in range(4):
+            session.classify_next(_record(video, frame), events=True)
+        return walks[0] - before
+
+    first = cost(0)
+    for video in range(1, 3000):
+        session.classify_next(_record(video, 0), events=True)
+    assert cost(3000) == first
+    assert len(session._videos) == session_module.MAX_VIDEOS
+
+
+def _with_config(trained_hgb, tmp_path: Path, change) -> Path:
+    _, run = trained_hgb
+    copy = tmp_path / "run"
+    copy.mkdir()
+    (copy / "model.pt").write_bytes((run / "model.pt").read_bytes())
+    config = json.loads((run / "config.json").read_text())
+    text = change(config)
+    (copy / "config.json").write_text(text if isinstance(text, str) else json.dumps(config))
+    return copy
+
+
+def _recorded(where: str, value):
+    def change(config: dict) -> None:
+        *path, last = where.split(".")
+        node = config
+        for step in path:
+            node = node[step]
+        node[last] = value
+
+    return change
+
+
+RESTORE = "restore the config.json `handover train` wrote beside this model.pt, or train again"
+
+
+@pytest.mark.parametrize(
+    "change,problem",
+    [
+        (
+            lambda config: "{not json",
+            "not valid JSON (line 1, column 2: Expecting property name enclosed in double quotes)",
+        ),
+        (lambda config: "[1, 2]", "not a run config"),
+        (_recorded("kind", "splits"), "not a run config"),
+        (
+            _recorded("train.representation", "absolute"),
+            "train.representation is 'absolute' but model.pt was trained with 'geometry'",
+        ),
+        (_recorded("train.no_object_rule", False), "train.no_object_rule is False but model.pt was trained with True"),
+        (_recorded("train.window", 5), "train.window is 5 but model.pt was trained with 10"),
+        (_recorded("meta.config.object_classes", 7), "meta.config.object_classes is not a list of class names"),
+        (_recorded("meta.config.object_classes", [""]), "meta.config.object_classes is not a list of class names"),
+        (
+            _recorded("train.threshold", "high"),
+            "field 'train.threshold': Input should be a valid number, unable to parse string as a number",
+        ),
+    ],
+    ids="not-json not-object other-kind representation no-object-rule window classes empty-class threshold".split(),
+)
+def test_a_config_json_that_is_damaged_or_disagrees_is_one_line(cli, trained_hgb, tmp_path, change, problem):
+    feats, _ = trained_hgb
+    run = _with_config(trained_hgb, tmp_path, change)
+    result = cli("predict", feats, "-m", run)
+    assert one_error_line(result) == f"error: {run / 'config.json'}: {problem}; {RESTORE}"
+    assert result.stdout == ""
+
+
+def test_a_run_without_config_json_and_an_auto_window_still_predict(cli, trained_hgb, tmp_path):
+    feats, run = trained_hgb
+    auto = _with_config(trained_hgb, tmp_path, _recorded("train.window", "auto"))
+    assert cli("-q", "predict", feats, "-m", auto).exit_code == 0
+    (auto / "config.json").unlink()
+    assert _lines(cli("-q", "predict", feats, "-m", auto)) == _lines(cli("-q", "predict", feats, "-m", run))
+
+
+class _FakePredictor:
+    def __init__(self, window: int = 1):
+        self.config = SimpleNamespace(threshold=0.5, method="mlp", context=0, window=window)
+
+    def predict_proba(self, records) -> np.ndarray:
+        return np.full(len(records), 0.25, dtype=np.float32)

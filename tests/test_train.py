@@ -16,8 +16,10 @@ from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT
 from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
+from handover_cli.learning import mlp
 from handover_cli.learning.detections import has_object
 from handover_cli.learning.features import feature_matrix
+from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import LOADERS, METHODS, load_predictor
 from handover_cli.learning.metrics import score
 from handover_cli.learning.mlp import fit_mlp, validation_part
@@ -508,4 +510,44 @@ def test_finite_numbers_too_large_for_the_features_never_reach_a_fit():
     assert str(caught.value) == (
         f"frame {record.key}: feature left_shoulder_dx is not finite; its detections hold numbers too large to "
         "compute with, re-run `handover extract` on it"
+    )
+
+
+# --- an MLP too large for the machine ---------------------------------------------------------------------------------
+
+
+def test_an_mlp_larger_than_the_free_memory_is_refused_before_it_is_built(monkeypatch):
+    records = [record for record in synthetic_store(2, 10, seed=0).frames if record.ok]
+    config = make_config(method="mlp", hidden=[256, 128], epochs=1)
+    monkeypatch.setattr(mlp, "free_memory", lambda device: 16 * 2**20)
+    monkeypatch.setattr(mlp, "MLP", None)  # never built
+    with pytest.raises(InputError) as caught:
+        mlp.fit_mlp(records, config, Path("."), QUIET)
+    x, _ = classifier_inputs(records, config)
+    need = mlp.training_bytes(mlp.Standardiser.fit(x).transform(x).shape[1], [256, 128], 128)
+    assert 8 * 2**20 < need < 16 * 2**20
+    assert str(caught.value) == (
+        f"--hidden 256,128: training this MLP needs about {need / 2**20:.0f} MiB of memory, more than half of the "
+        "16 MiB cpu has free; give smaller layers"
+    )
+
+
+def test_the_memory_estimate_counts_the_weights_adam_and_a_batch():
+    widths = [26, 65536, 65536, 1]
+    weights = 26 * 65536 + 65536 + 65536 * 65536 + 65536 + 65536 + 1
+    assert mlp.training_bytes(26, [65536, 65536], 128) == 4 * (5 * weights + 2 * 4096 * sum(widths))
+    assert mlp.training_bytes(26, [65536, 65536], 128) > 80 * 2**30  # what `--hidden 65536,65536` asked for
+
+
+def test_an_mlp_checkpoint_naming_huge_layers_is_refused_before_they_are_built(tmp_path, monkeypatch):
+    records = [record for record in synthetic_store(2, 10, seed=0).frames if record.ok]
+    checkpoint = mlp.fit_mlp(records, make_config(method="mlp", hidden=[8], epochs=1), Path("."), QUIET).checkpoint()
+    inputs = checkpoint["model_args"]["n_inputs"]
+    torch.save({**checkpoint, "model_args": {"n_inputs": inputs, "hidden": [65536, 65536]}}, tmp_path / "model.pt")
+    monkeypatch.setattr(mlp, "MLP", None)  # never built
+    with pytest.raises(InputError) as caught:
+        load_predictor(tmp_path)
+    assert str(caught.value) == (
+        f"{tmp_path / 'model.pt'}: damaged mlp checkpoint (ValueError: state_dict.layers.0.weight is not the "
+        f"65536 x {inputs} weights model_args.hidden names); train it again"
     )
