@@ -15,7 +15,7 @@ os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="handover-tests
 
 import pytest
 import torch.hub
-from helpers import CHROMEDRIVER, CHROMIUM, Cli, FileServer
+from helpers import CHROMEDRIVER, CHROMIUM, Cli, FileServer, make_dataset
 from standin_weights import StandinWeights, write_standin_weights
 
 from handover_cli import datasets
@@ -127,3 +127,8 @@ def closed_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+@pytest.fixture
+def feats(tmp_path) -> Path:
+    return make_dataset(tmp_path)

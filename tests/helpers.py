@@ -422,3 +422,6 @@ def one_error_line(result, code: int = 1) -> str:
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
     return lines[0]
+
+
+DIGITS = "9" * 5000  # more than int() converts

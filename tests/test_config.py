@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
-from helpers import NON_FINITE, Cli, one_error_line
+from helpers import DIGITS, NON_FINITE, Cli, one_error_line
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -514,9 +514,6 @@ def test_every_numeric_option_is_bounded_up_front_in_one_line(tmp_path, args, me
 
 
 # --- option values no number parser takes -----------------------------------------------------------------------------
-
-
-DIGITS = "9" * 5000  # more than int() converts
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,7 @@
 """The labeller's HTTP API against a real server on a free port: every bad request gets a 4xx JSON answer,
-files outside the dataset folder are never served, and concurrent changes all land on disk."""
+files outside the dataset folder are never served, and concurrent changes all land on disk; and its POST body,
+read straight from bytes: every body is one request (keys once each, label 0, 1 or None) or a 400 whose line is
+one of a few, the same for any order of problems the pydantic model finds."""
 
 from __future__ import annotations
 
@@ -11,13 +13,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import Served, audit_of, make_dataset, stored_labels, unlabelled
+from helpers import DIGITS, Served, audit_of, make_dataset, stored_labels, unlabelled
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image
 
 from handover_cli.errors import OutputError
 from handover_cli.io.images import BROWSER_FORMATS, IMAGE_EXTENSIONS, decode_image
 from handover_cli.labels import server as server_module
-from handover_cli.labels.book import LabelBook
+from handover_cli.labels.api import ApiError, LabelRequest, label_request
+from handover_cli.labels.book import LabelBook, journal_path
 from handover_cli.labels.server import is_loopback, make_server
 from handover_cli.stages.label import run_label
 
@@ -320,3 +325,166 @@ def test_a_legacy_store_finds_its_images_with_frames_and_saves_to_the_new_store(
         served.close()
     assert stored_labels(out) == {"cam1/10": 1, "cam2/0": 0}
     assert json.loads(legacy.read_text())[1] == {"video_name": "cam2", "frame": 0}
+
+
+# --- hostile request bodies, and served files checked by their target and never to another site -----------------------
+
+
+HOSTILE_BODIES = [
+    ("[" * 100_000 + "]" * 100_000, "body is nested too deeply"),
+    ('{"keys": ["cam1/0"], "label": ' + "[" * 100_000 + "]" * 100_000 + "}", "body is nested too deeply"),
+    ('{"keys": ["cam1/0"], "label": ' + DIGITS + "}", "body is not valid JSON (a number has too many digits)"),
+    ('{"keys": [' + DIGITS + '], "label": 1}', "body is not valid JSON (a number has too many digits)"),
+]
+
+
+@pytest.mark.parametrize("body,message", HOSTILE_BODIES, ids=["deep", "deep-label", "long-label", "long-key"])
+def test_a_hostile_post_body_gets_a_400_and_changes_nothing(feats, body, message):
+    before = feats.read_bytes()
+    served = Served(feats)
+    try:
+        status, _, answer = served.post(body)
+        assert (status, answer) == (400, {"error": message})
+        assert served.request("GET", "/api/frames")[0] == 200
+    finally:
+        served.close()
+    assert feats.read_bytes() == before
+
+
+@pytest.fixture
+def with_images(tmp_path) -> Path:
+    feats = make_dataset(tmp_path, images=True)
+    os.symlink(feats, tmp_path / "frames" / "store.jpg")
+    return feats
+
+
+IMAGE = "/files/frames/cam1/cam1_000000.jpg"
+
+
+def test_a_link_named_like_an_image_to_a_file_that_is_not_one_is_refused(with_images):
+    served = Served(with_images)
+    try:
+        status, _, answer = served.request("GET", "/files/frames/store.jpg")
+        assert (status, answer) == (404, {"error": "no such image (only the dataset's frames are served)"})
+    finally:
+        served.close()
+
+
+def test_a_hard_link_named_like_an_image_to_the_journal_is_not_served(with_images):
+    """A hard link is the file itself (no symlink to resolve): only the dataset's frames are served."""
+    run_label(with_images, videos=["cam1=1"])
+    journal_file = journal_path(with_images)
+    os.link(journal_file, with_images.parent / "frames" / "x.jpg")
+    served = Served(with_images)
+    try:
+        status, _, answer = served.request("GET", "/files/frames/x.jpg")
+    finally:
+        served.close()
+    assert (status, answer) == (404, {"error": "no such image (only the dataset's frames are served)"})
+
+
+def test_a_frame_file_replaced_by_a_hard_link_to_the_journal_is_not_served(tmp_path):
+    """In the plan, named like the frame it replaced: served only if its content is an image."""
+    folder = tmp_path / "frames"
+    (folder / "cam").mkdir(parents=True)
+    for index in (0, 1):
+        Image.new("RGB", (8, 6), (index * 90, 0, 0)).save(folder / "cam" / f"cam_{index:06d}.jpg")
+    run_label(folder, videos=["cam=1"])
+    served = Served(folder)
+    try:
+        (folder / "cam" / "cam_000001.jpg").unlink()
+        os.link(folder / "labels.json", folder / "cam" / "cam_000001.jpg")
+        status, _, answer = served.request("GET", "/files/cam/cam_000001.jpg")
+        assert served.request("GET", "/files/cam/cam_000000.jpg")[0] == 200
+    finally:
+        served.close()
+    assert (status, answer) == (404, {"error": "no such image (the file is not an image)"})
+
+
+def test_files_are_same_origin_only_and_refused_to_another_site(with_images):
+    served = Served(with_images)
+    try:
+        status, response, _ = served.request("GET", IMAGE, headers={"Sec-Fetch-Site": "same-origin"})
+        assert status == 200 and response.getheader("Cross-Origin-Resource-Policy") == "same-origin"
+        etag = response.getheader("ETag")
+        status, response, _ = served.request("GET", IMAGE, headers={"If-None-Match": etag})
+        assert status == 304 and response.getheader("Cross-Origin-Resource-Policy") == "same-origin"
+        for path in (IMAGE, "/files/frames/cam1/missing.jpg"):  # the same answer whether the image exists or not
+            status, _, answer = served.request("GET", path, headers={"Sec-Fetch-Site": "cross-site"})
+            assert (status, answer) == (403, {"error": "files are not served to other sites"})
+        assert served.request("GET", IMAGE, headers={"Sec-Fetch-Site": "none"})[0] == 200
+    finally:
+        served.close()
+
+
+# --- the POST body, read by labels.api.label_request straight from bytes: one request or one of a few 400 lines -------
+
+
+NOT_AN_OBJECT = 'body must be an object {"keys": [...], "label": 0|1|null}'
+
+
+BOTH = 'give both "keys" and "label" (null clears)'
+
+
+KEYS = '"keys" must be a non-empty list of frame keys (strings)'
+
+
+def problem(body: str) -> tuple[int, str]:
+    with pytest.raises(ApiError) as err:
+        label_request(body.encode())
+    return err.value.status, err.value.message
+
+
+@pytest.mark.parametrize(
+    "body,message",
+    [
+        ("[1, 2]", NOT_AN_OBJECT),
+        ("null", NOT_AN_OBJECT),
+        ('{"keys": ["a"], "label": 1, "x": 2}', "unknown field: x"),
+        ('{"zz": 1, "keys": 3, "aa": 2}', "unknown fields: aa, zz"),  # before the missing label and the bad keys
+        ('{"keys": ["a"]}', BOTH),
+        ('{"label": 1}', BOTH),
+        ("{}", BOTH),
+        ('{"keys": "a", "label": 7}', KEYS),  # keys before label
+        ('{"keys": [], "label": 1}', KEYS),
+        ('{"keys": ["a", 3], "label": 1}', KEYS),
+        ('{"keys": ["a"], "label": 7}', '"label" must be 0, 1 or null, got 7'),
+        ('{"keys": ["a"], "label": true}', '"label" must be 0, 1 or null, got true'),
+        ('{"keys": ["a"], "label": false}', '"label" must be 0, 1 or null, got false'),
+        ('{"keys": ["a"], "label": "1"}', '"label" must be 0, 1 or null, got "1"'),
+        ('{"keys": ["a"], "label": [1]}', '"label" must be 0, 1 or null, got [1]'),
+        ('{"keys": ["a"], "label": NaN}', '"label" must be 0, 1 or null, got NaN'),
+    ],
+)
+def test_a_bad_body_is_a_400_with_one_exact_line(body, message):
+    assert problem(body) == (400, message)
+
+
+def test_a_request_names_each_frame_once_in_order_and_takes_a_whole_float_label():
+    assert label_request(b'{"keys": ["b", "a", "b"], "label": null}') == LabelRequest(keys=["b", "a"], label=None)
+    assert label_request(b'{"label": 1.0, "keys": ["a"]}').label == 1
+
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+    max_leaves=8,
+)
+
+
+BODIES = JSON_VALUES | st.fixed_dictionaries({"keys": JSON_VALUES, "label": JSON_VALUES}, optional={"x": JSON_VALUES})
+
+
+@settings(max_examples=300, deadline=None)
+@given(BODIES)
+def test_any_json_body_is_a_request_or_one_known_line(body):
+    try:
+        request = label_request(json.dumps(body).encode())
+    except ApiError as err:
+        assert err.status == 400
+        assert err.message in (NOT_AN_OBJECT, BOTH, KEYS) or err.message.startswith(
+            ("unknown field: ", "unknown fields: ", '"label" must be 0, 1 or null, got ')
+        )
+    else:
+        assert request.label in (0, 1, None) and type(request.label) is not bool
+        assert request.keys == list(dict.fromkeys(body["keys"])) and set(body) == {"keys", "label"}
