@@ -246,7 +246,7 @@ def test_inner_streams_hold_whole_training_videos_only(trained):
 
 
 def test_train_holds_out_other_folds_than_eval_with_the_same_seed(tmp_path):
-    # issue 28 item 7: else train's decision line on all videos is in-sample on `eval --seed S`'s streams
+    # else train's decision line on all videos is in-sample on `eval --seed S`'s streams
     frames = [r for r in FeatureStore.model_validate_json(pure_store(tmp_path, 10).read_text()).frames]
     for seed in (0, 1, 2):
         outer = {frozenset(split.test) for split in make_splits(frames, "video", 5, seed).splits}
@@ -270,7 +270,7 @@ def test_judged_starts_are_the_onset_detectors_edges_the_first_frame_included(tm
     assert judged.false_starts == sum(1 for frame in starts if frame < len(parts[0]))
 
 
-# --- frame times, any order, gaps, repeats, mixed (issue 26) -------------------------------------------------------
+# --- frame times, any order, gaps, repeats, mixed ----------------------------------------------------------------
 
 N_FRAMES = 8
 ANY_TIME = st.one_of(

@@ -295,7 +295,7 @@ def test_a_shell_block_runs(block, workspace, cli):
 
 
 PYTHON_PAGES = sorted({block.page for block in CODE if block.lang in PYTHON and block.marker is None})
-# load_predictor refuses the checkpoint the "From Python" example saves (issue 19, item 1).
+# Pages whose Python examples are known to fail, with why: each is a strict xfail, so a fix shows. None now.
 BROKEN: dict[str, str] = {}
 
 

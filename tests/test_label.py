@@ -1,5 +1,5 @@
 """`handover label` from files and options: matching by key, exact problem lines, all-or-nothing writes, the
-audit trail and its crash ordering, and which journal is a store's (issue 26, rows 2 and 12)."""
+audit trail and its crash ordering, and which journal is a store's."""
 
 from __future__ import annotations
 
@@ -439,11 +439,11 @@ def test_a_missing_csv_is_one_line(cli, tmp_path, feats):
         run_label(feats, csv_path=write_csv(tmp_path, "\n\n", "empty.csv"))
 
 
-# --- issue 26, rows 2 and 12: a journal is bound to its store by the store id both record -------------------------
+# --- a journal is bound to its store by the store id both record ---------------------------------------------------
 
 
 def test_a_journal_left_beside_a_new_store_of_its_name_is_not_its_own_and_train_writes_nothing(cli, tmp_path):
-    """Row 2: `train`, a reading command, rewrote the new store's labels from the old store's journal."""
+    """`train` only reads the store: it never rewrites the new store's labels from the old store's journal."""
     feats = write_store(synthetic_store(4, 20, seed=1, labelled=False), tmp_path / "feats.json")
     assert cli("label", feats, "--ranges", "video00:0-95=1").exit_code == 0
     feats.rename(tmp_path / "old.json")
@@ -469,7 +469,7 @@ def test_a_journal_left_beside_a_new_store_of_its_name_is_not_its_own_and_train_
 
 
 def test_a_store_renamed_with_its_journal_is_labelled_with_its_audit_trail(cli, tmp_path, feats):
-    """Row 12: renaming a store with its journal locked labelling, and the only way out dropped the trail."""
+    """A store renamed with its journal is labelled on, and keeps its audit trail."""
     assert cli("label", feats, "--video", "cam1=1").exit_code == 0
     renamed = tmp_path / "c.json"
     feats.rename(renamed)
@@ -488,7 +488,7 @@ def test_a_store_renamed_with_its_journal_is_labelled_with_its_audit_trail(cli, 
 
 
 def test_a_label_set_outside_handover_label_is_kept_and_named_never_rewritten(cli, tmp_path, feats):
-    """Row 2: where the store holds a label its journal does not say it has, the store's stands: readers say which
+    """Where the store holds a label its journal does not say it has, the store's stands: readers say which
     frames and write nothing; the next labelling write records them in the journal."""
     run_label(feats, videos=["cam1=1"])
     store = FeatureStore.model_validate_json(feats.read_text())
@@ -771,7 +771,7 @@ def test_browser_and_command_line_writers_at_once_keep_every_acknowledged_label(
 
 
 def test_two_stores_in_one_folder_are_served_and_labelled_at_once_each_under_its_own_lock(tmp_path):
-    """Issue 20: one journal and one lock per store, so neither waits for nor writes over the other."""
+    """One journal and one lock per store, so neither waits for nor writes over the other."""
     videos = {"web": list(range(8)), "cli": [0, 1, 2]}
     first = make_dataset(tmp_path, videos=videos)
     second = tmp_path / "second.json"

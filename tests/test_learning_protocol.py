@@ -1,4 +1,4 @@
-"""Issue 9's protocol, on tiny hand-made or synthetic stores: scoring both ways with exact numbers, no fold
+"""The learning protocol, on tiny hand-made or synthetic stores: scoring both ways with exact numbers, no fold
 leak, the split kinds, camera invariance, the scikit-learn methods' tensor checkpoints, temporal context,
 module ablation, the help's names and old artifacts."""
 

@@ -1,4 +1,4 @@
-"""Issue 9's targets on the real recordings: the paper authors' released feature store (kwan2020), read from
+"""The protocol's targets on the real recordings: the paper authors' released feature store (kwan2020), read from
 `../shared/datasets/kwan2020/` beside the repository and never copied into it; skipped where it is absent."""
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def test_the_default_eval_by_stream_reports_events_every_video_and_an_interval(k
         ("geometry", "hgb", "stored"),
     ]
     rule = metrics["results"][0]
-    # Issue 17's by-video target for the defaults (pooled over the 5 folds, rule scoring).
+    # The by-video target for the defaults (pooled over the 5 folds, rule scoring).
     assert rule["pooled"]["accuracy"] >= 0.70 and rule["pooled"]["roc_auc"] >= 0.78
     # each fold chose its window and rule on its own training videos
     assert all(split["window"] in decisions.WINDOWS for split in rule["splits"])
@@ -67,7 +67,7 @@ def test_the_default_eval_by_stream_reports_events_every_video_and_an_interval(k
     streams = metrics["results"][1]["streams"]
     # every negative/positive pair of each fold, both ways: 12 x 12 videos over 5 folds
     assert streams["n_streams"] == 55 and streams["onset"]["n"] == 27 and streams["offset"]["n"] == 28
-    # Issue 17's onset targets (median within 1.5 s, at most 1 offer in 12 missed), also over the offers the
+    # The onset targets (median within 1.5 s, at most 1 offer in 12 missed), also over the offers the
     # decision was off for; its false-start target (1.0 per minute) is not reached: this bounds what the defaults
     # reach (1.6 per minute, 2.3 before the event cost counted false alarms; see docs/training.md)
     assert streams["onset"]["median_s"] <= 1.5 and streams["onset"]["misses"] <= streams["onset"]["n"] / 12
@@ -84,7 +84,7 @@ def test_the_default_eval_by_stream_reports_events_every_video_and_an_interval(k
     assert [(t["video"], t["kind"]) for t in streams["real"]] == [("video_13_ml.json", "offset")]
     assert streams["real"][0]["delay_s"] is not None
     assert (tmp_path / "streams.png").is_file()
-    # issue 28's headline: always on, never on and toggling, on the same streams, score below the defaults
+    # the trivial baselines: always on, never on and toggling, on the same streams, score below the defaults
     events = streams["events"]
     low, high = events["intervals"]["score"]
     assert low <= events["score"] <= high and events["recordings"] == 25

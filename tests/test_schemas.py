@@ -443,7 +443,7 @@ def test_legacy_sample_reads_from_any_folder(tmp_path):
     assert len(load_feature_store(copied).frames) == 4
 
 
-# --- time within a video (issue 26) -------------------------------------------------------------------------------
+# --- time within a video ------------------------------------------------------------------------------------------
 
 
 def _store_with(tmp_path, change) -> Path:

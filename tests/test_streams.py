@@ -62,7 +62,7 @@ def test_an_offer_never_decided_is_a_miss_and_a_change_inside_one_recording_is_r
 
 
 def test_one_frame_per_video_puts_each_offer_and_end_in_one_category():
-    # issue 26 row 6: on before the offer, off on its only frame: a miss, not also "on before"; likewise an end
+    # on before the offer, off on its only frame: a miss, not also "on before"; likewise an end
     onset = stream_outcome("s", 0, ["n", "p"], [0.0, 0.5], [0, 1], [1, 0], [0]).transitions[0]
     offset = stream_outcome("s", 0, ["p", "n"], [0.0, 0.5], [1, 0], [0, 1], [1]).transitions[0]
     assert (onset.delay_s, onset.already) == (None, False)

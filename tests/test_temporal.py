@@ -123,7 +123,7 @@ def test_an_object_gone_longer_than_a_detectors_miss_is_evidence_again():
     steps = [(0.9, True)] + [(0.0, False)] * 5
     # no object from 1/3 s: missing evidence for 1 s, then its probability (0) counts and turns the decision off
     assert [smoother.update(p, t, e)[1] for (p, e), t in zip(steps, times, strict=True)] == [1, 1, 1, 1, 0, 0]
-    # missing_s 0: every frame without an object counts (the rule before issue 17)
+    # missing_s 0: every frame without an object counts at once
     at_once = Smoother(rule.model_copy(update={"missing_s": 0.0}))
     assert [at_once.update(p, t, e)[1] for (p, e), t in zip(steps, times, strict=True)] == [1, 0, 0, 0, 0, 0]
 
