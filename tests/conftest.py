@@ -15,7 +15,7 @@ os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="handover-tests
 
 import pytest
 import torch.hub
-from helpers import CHROMEDRIVER, CHROMIUM, Cli, FileServer, make_dataset
+from helpers import CHROMEDRIVER, CHROMIUM, Cli, FileServer, build_docs, make_dataset
 from standin_weights import StandinWeights, write_standin_weights
 
 from handover_cli import datasets
@@ -132,3 +132,9 @@ def closed_port() -> int:
 @pytest.fixture
 def feats(tmp_path) -> Path:
     return make_dataset(tmp_path)
+
+
+@pytest.fixture(scope="session")
+def docs_site(tmp_path_factory) -> Path:
+    """The site `mkdocs build --strict` makes of the docs, built once for the tests that read it."""
+    return build_docs(tmp_path_factory.mktemp("docs") / "site")

@@ -10,7 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from helpers import NEEDS_MKDOCS, build_docs
+from helpers import NEEDS_MKDOCS
 from pydantic import BaseModel
 
 import handover_cli
@@ -282,8 +282,8 @@ def test_ci_runs_the_readmes_set_up_and_test_commands():
 
 
 @NEEDS_MKDOCS
-def test_the_site_builds_strictly(tmp_path):
-    site = build_docs(tmp_path / "site")
+def test_the_site_builds_strictly(docs_site):
+    site = docs_site
     cli_page = (site / "reference" / "cli.html").read_text(encoding="utf-8")
     assert "handover finetune-detector" in cli_page
     assert "FeatureStore" in (site / "reference" / "artifacts.html").read_text(encoding="utf-8")

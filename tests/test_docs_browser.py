@@ -9,9 +9,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import pytest
 import typer
-from helpers import NEEDS_BROWSER, NEEDS_MKDOCS, build_docs
+from helpers import NEEDS_BROWSER, NEEDS_MKDOCS
 
 from handover_cli.dev.reference import aliases, default_text, help_text, root_command, visible_params, walk
 
@@ -71,11 +70,6 @@ return sections;
 """
 
 
-@pytest.fixture(scope="module")
-def site(tmp_path_factory) -> Path:
-    return build_docs(tmp_path_factory.mktemp("docs") / "site")
-
-
 def open_page(browser, page: Path) -> None:
     """`page`, once its article is there: on a loaded 2-core machine Chromium may run the check before the
     document is parsed (CI saw "no <article> element" once on a page that has one)."""
@@ -97,14 +91,15 @@ def screenshot(browser, name: str, element_id: str | None = None) -> None:
     browser.save_screenshot(str(ARTIFACTS / name))
 
 
-def test_no_page_shows_stray_elements_paragraph_lists_or_empty_cells(browser, site):
-    pages = sorted(site.rglob("*.html"))
-    assert {"index.html", "perception.html", "reference/cli.html"} <= {p.relative_to(site).as_posix() for p in pages}
+def test_no_page_shows_stray_elements_paragraph_lists_or_empty_cells(browser, docs_site):
+    pages = sorted(docs_site.rglob("*.html"))
+    expected = {"index.html", "perception.html", "reference/cli.html"}
+    assert expected <= {p.relative_to(docs_site).as_posix() for p in pages}
     found = []
     for page in pages:
         open_page(browser, page)
-        found += [f"{page.relative_to(site)}: {problem}" for problem in browser.execute_script(DEFECTS, ELEMENTS)]
-    open_page(browser, site / "perception.html")
+        found += [f"{page.relative_to(docs_site)}: {problem}" for problem in browser.execute_script(DEFECTS, ELEMENTS)]
+    open_page(browser, docs_site / "perception.html")
     screenshot(browser, "docs-guide.png", "handover-extract-frames-to-the-feature-store")
     assert not found, "\n".join(found)
 
@@ -126,8 +121,8 @@ def _expected_rows(command, title: str) -> list[list[str]]:
     ]
 
 
-def test_the_cli_reference_reads_as_the_apps_help(browser, site):
-    open_page(browser, site / "reference" / "cli.html")
+def test_the_cli_reference_reads_as_the_apps_help(browser, docs_site):
+    open_page(browser, docs_site / "reference" / "cli.html")
     sections = {section["title"]: section for section in browser.execute_script(SECTIONS)}
     commands = dict(walk(root_command()))
     assert set(sections) == {" ".join(["handover", *path]) for path in commands}
