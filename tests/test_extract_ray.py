@@ -388,7 +388,7 @@ def connect_only(address: str, timeout: float) -> None:
 
 
 def test_the_pool_is_fitted_to_the_nodes_so_every_worker_is_placed():
-    # 3 workers on one 2-CPU node asked for 2 // 3 -> 1 CPU each: the third never started, and extract hung.
+    # 3 workers on one 2-CPU node: 2 // 3 -> 1 CPU each would leave the third unplaced, and extract waiting on it.
     assert fit_workers([2.0], [None], 3) == 0.6666
     assert fit_workers([2.0], [None], 1) == 2.0
     # 1 + 3 CPUs, 2 workers: 2 each would fit the second node only once; 1.5 puts both there.
@@ -422,7 +422,7 @@ def test_the_pool_is_fitted_to_the_nodes_so_every_worker_is_placed():
     ids=["gpu-room", "gpus-per-node", "no-cpus"],
 )
 def test_a_pool_the_nodes_cannot_hold_is_refused_in_one_line(nodes, gpus, count, line):
-    # Two 1-GPU nodes: 2 GPUs in all passed the old check, yet no actor of 2 GPUs could ever be placed.
+    # Two 1-GPU nodes hold 2 GPUs in all, yet no actor of 2 GPUs can be placed: the check is per node.
     with pytest.raises(InputError) as err:
         fit_pool(nodes, gpus, count)
     assert str(err.value) == line
@@ -445,7 +445,7 @@ def test_an_address_where_nothing_listens_is_one_line_at_once(tmp_path, closed_p
     address = f"127.0.0.1:{closed_port}"
     command = [sys.executable, "-m", "handover_cli", "extract", str(frames_dir), "-o", str(tmp_path / "f.json")]
     started = time.monotonic()
-    # A subprocess: before, Ray retried 20 times for 40 s each, a GCS warning every few seconds.
+    # A subprocess, timed: left to itself, Ray retries 20 times for 40 s each, a GCS warning every few seconds.
     done = subprocess.run([*command, "--ray", address], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert time.monotonic() - started < 30
     assert (done.returncode, done.stdout) == (1, "")

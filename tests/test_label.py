@@ -654,7 +654,7 @@ def old_store(tmp_path: Path, file: str | None, sha256: str) -> Path:
 def test_an_old_store_keeps_its_positional_keys_and_labels(tmp_path):
     image = write_png(tmp_path / "frames" / "cam" / "b.png")
     path = old_store(tmp_path, "../frames/cam/b.png", sha256_file(image))
-    write_png(tmp_path / "frames" / "cam" / "a.png")  # would have shifted b.png to cam/1 -> cam/2 before
+    write_png(tmp_path / "frames" / "cam" / "a.png")  # positional keys would shift b.png from cam/1 to cam/2
     assert [(r.key, r.label) for r in load_feature_store(path).frames] == [("cam/1", 1)]
     book = LabelBook.open(path, frames=tmp_path / "frames")
     assert [(e.key, e.image, e.label) for e in book.entries] == [("cam/1", "cam/b.png", 1)]

@@ -221,8 +221,7 @@ def test_merge_refuses_a_shard_of_another_toolkit_version(tmp_path, cli):
 
 
 def test_merge_takes_a_frame_two_runs_hold_with_float_noise_as_one(tmp_path, cli):
-    # Head-pose yaw differed by about 2e-5 between a shard and the whole run (another batch make-up), and merge
-    # refused it with "relabel one of them".
+    # Head-pose yaw differs by about 2e-5 between a shard and the whole run (another batch make-up): the same frame.
     whole, shard, data = _shard_and_whole(tmp_path)
     data["frames"][0]["head_pose_estimation"]["predictions"][1]["yaw"] += 2e-5
     data["frames"][0]["keypoint_detection"]["pred_keypoints"][0][0][0] += 4e-4
