@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import socket
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -14,7 +15,7 @@ os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="handover-tests
 
 import pytest
 import torch.hub
-from helpers import CHROMEDRIVER, CHROMIUM, Cli, FileServer
+from helpers import CHROMEDRIVER, CHROMIUM, Cli, FileServer, build_docs, make_dataset
 from standin_weights import StandinWeights, write_standin_weights
 
 from handover_cli import datasets
@@ -119,3 +120,21 @@ def file_server(monkeypatch) -> FileServer:
     served = FileServer()
     yield served
     served.close()
+
+
+@pytest.fixture
+def closed_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture
+def feats(tmp_path) -> Path:
+    return make_dataset(tmp_path)
+
+
+@pytest.fixture(scope="session")
+def docs_site(tmp_path_factory) -> Path:
+    """The site `mkdocs build --strict` makes of the docs, built once for the tests that read it."""
+    return build_docs(tmp_path_factory.mktemp("docs") / "site")

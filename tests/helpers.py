@@ -5,10 +5,12 @@ label and labeller tests, a labeller served on a free port, the browser checks, 
 
 from __future__ import annotations
 
+import errno
 import functools
 import http.client
 import importlib.util
 import json
+import math
 import os
 import subprocess
 import sys
@@ -22,13 +24,19 @@ import numpy as np
 import pytest
 import typer.main
 from click.testing import CliRunner
+from hypothesis import strategies as st
 from PIL import Image
 
 from handover_cli.cli import app
 from handover_cli.io.store import atomic_write_json
 from handover_cli.labels.book import AUDIT_NAME, LabelBook, journal_path
 from handover_cli.labels.server import make_server
-from handover_cli.schemas import FeatureStore, FrameRecord, LabelsAudit, frame_key
+from handover_cli.schemas import (
+    FeatureStore,
+    FrameRecord,
+    LabelsAudit,
+    frame_key,
+)
 
 # --- the command line -------------------------------------------------------------------------------------
 
@@ -388,3 +396,32 @@ class FileServer:
         self.httpd.shutdown()
         self.httpd.server_close()
         self.thread.join()
+
+
+# --- a full disk ------------------------------------------------------------------------------------------------------
+
+
+ENOSPC_LINE = "cannot write (No space left on device); free some space or choose another location"
+
+
+def enospc(*args):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+# --- odd numbers ------------------------------------------------------------------------------------------------------
+
+
+NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
+
+
+# --- error lines ------------------------------------------------------------------------------------------------------
+
+
+def one_error_line(result, code: int = 1) -> str:
+    assert result.exit_code == code, result.output
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    return lines[0]
+
+
+DIGITS = "9" * 5000  # more than int() converts

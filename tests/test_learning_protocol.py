@@ -1,4 +1,4 @@
-"""Issue 9's protocol, on tiny hand-made or synthetic stores: scoring both ways with exact numbers, no fold
+"""The learning protocol, on tiny hand-made or synthetic stores: scoring both ways with exact numbers, no fold
 leak, the split kinds, camera invariance, the scikit-learn methods' tensor checkpoints, temporal context,
 module ablation, the help's names and old artifacts."""
 
@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import io
 import json
+import math
+import threading
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,9 +22,11 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.metrics import roc_auc_score
 from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
 
+from handover_cli import __version__
 from handover_cli.config import SmoothingConfig, TrainConfig
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json
 from handover_cli.learning import choices, features, sklearn_methods
 from handover_cli.learning.body_features import INVARIANT_NAMES
@@ -32,6 +37,7 @@ from handover_cli.learning.methods import BARE_FITS, METHODS, decided, load_pred
 from handover_cli.learning.metrics import rank_auc, record_labels, score
 from handover_cli.learning.mlp import Standardiser, fit_mlp
 from handover_cli.learning.option_values import make_config
+from handover_cli.learning.sklearn_methods import fit_hgb
 from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
@@ -628,3 +634,201 @@ def test_every_fitted_and_loaded_predictor_carries_its_history_and_decision(meth
     fitted.save(tmp_path)
     loaded = load_predictor(tmp_path)
     assert loaded.decision is None and loaded.history.val_keys == []
+
+
+# --- checkpoints that disagree with themselves ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def checkpoint() -> dict:
+    records = [record for record in synthetic_store(2, 10, seed=0).frames if record.ok]
+    config = make_config(representation="relative", epochs=2, hidden=[8], method="mlp")
+    return fit_mlp(records, config, Path("."), QUIET).checkpoint()
+
+
+def _set_absolute(checkpoint: dict) -> None:
+    checkpoint["representation"] = checkpoint["config"]["representation"] = "absolute"
+
+
+def _set_absolute_names(checkpoint: dict) -> None:
+    from handover_cli.learning.features import REPRESENTATIONS
+
+    _set_absolute(checkpoint)
+    checkpoint["feature_names"] = list(REPRESENTATIONS["absolute"].names)
+
+
+@pytest.mark.parametrize(
+    "change,problem",
+    [
+        (
+            lambda c: c["config"].update(representation="absolute"),
+            "field '<top level>': Value error, representation 'relative' disagrees with config.representation "
+            "'absolute'",
+        ),
+        (
+            lambda c: c.update(threshold=0.3),
+            "field '<top level>': Value error, threshold 0.3 disagrees with config.threshold 0.5",
+        ),
+        (lambda c: c.update(threshold=math.nan), "field 'threshold': Input should be a finite number"),
+        (lambda c: c.update(threshold=1.5), "field 'threshold': Input should be less than or equal to 1"),
+        (
+            lambda c: (c.update(threshold=-0.1), c["config"].update(threshold=-0.1)),
+            # config.threshold is refused too, since TrainConfig bounds it
+            "field 'threshold': Input should be greater than or equal to 0 (+1 more)",
+        ),
+        (
+            _set_absolute,
+            "ValueError: feature_names are not the 29 features of representation 'absolute'",
+        ),
+        (
+            _set_absolute_names,
+            "ValueError: normalisation mean and std must hold 29 values, one per feature",
+        ),
+        (
+            lambda c: c["model_args"].update(n_inputs=99),
+            "ValueError: model_args.n_inputs is 99 but representation 'relative' gives {inputs} inputs",
+        ),
+        (
+            lambda c: c["state_dict"]["layers.0.weight"].__setitem__((0, 0), math.nan),
+            "ValueError: checkpoint.state_dict.layers.0.weight holds NaN or infinite values",
+        ),
+        (
+            lambda c: c["normalisation"]["std"].__setitem__(0, math.inf),
+            "ValueError: checkpoint.normalisation.std holds NaN or infinite values",
+        ),
+    ],
+)
+def test_a_checkpoint_that_disagrees_with_itself_is_the_damaged_line(tmp_path, checkpoint, change, problem):
+    changed = {
+        **checkpoint,
+        "config": dict(checkpoint["config"]),
+        "model_args": dict(checkpoint["model_args"]),
+        "normalisation": {k: v.clone() if torch.is_tensor(v) else v for k, v in checkpoint["normalisation"].items()},
+        "state_dict": {k: v.clone() for k, v in checkpoint["state_dict"].items()},
+    }
+    change(changed)
+    torch.save(changed, tmp_path / "model.pt")
+    with pytest.raises(InputError) as caught:
+        load_predictor(tmp_path)
+    inputs = checkpoint["model_args"]["n_inputs"]
+    assert (
+        str(caught.value)
+        == f"{tmp_path / 'model.pt'}: damaged mlp checkpoint ({problem.format(inputs=inputs)}); train it again"
+    )
+
+
+def test_the_unchanged_checkpoint_loads(tmp_path, checkpoint):
+    torch.save(checkpoint, tmp_path / "model.pt")
+    assert load_predictor(tmp_path).config.threshold == 0.5
+
+
+def test_image_method_checkpoints_go_through_the_same_header_check(tmp_path):
+    from handover_cli.learning.image_methods import IMAGE_LOADERS
+
+    method = next(iter(IMAGE_LOADERS))
+    config = TrainConfig(method=method, threshold=0.5).model_dump()
+    torch.save({"format": 1, "method": method, "threshold": math.inf, "config": config}, tmp_path / "model.pt")
+    with pytest.raises(InputError) as caught:
+        load_predictor(tmp_path)
+    assert str(caught.value) == (
+        f"{tmp_path / 'model.pt'}: damaged {method} checkpoint (field 'threshold': Input should be a finite number); "
+        "train it again"
+    )
+
+
+# --- damaged hgb trees and checkpoint formats -------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def hgb_checkpoint() -> dict:
+    records = [record for record in synthetic_store(3, 20, seed=0).frames if record.ok]
+    return fit_hgb(records, make_config(method="hgb", window=1), Path("."), QUIET).checkpoint()
+
+
+def _inner_root(parameters: dict) -> int:
+    return next(int(root) for root in parameters["roots"] if not parameters["leaf"][root])
+
+
+def _set(name: str, value):
+    def change(parameters: dict) -> None:
+        parameters[name][_inner_root(parameters)] = value
+
+    return change
+
+
+def _cycle(parameters: dict) -> None:
+    root = _inner_root(parameters)
+    parameters["left"][root] = parameters["right"][root] = root
+
+
+def _replace(name: str, make):
+    def change(parameters: dict) -> None:
+        parameters[name] = make(parameters[name])
+
+    return change
+
+
+def _load_within(path: Path, seconds: float = 20) -> BaseException | None:
+    """What loading `path` raised (None: it loaded); fails the test if loading does not end (today's cycle)."""
+    outcome: list[BaseException | None] = []
+
+    def load() -> None:
+        try:
+            load_predictor(path)
+            outcome.append(None)
+        except BaseException as err:  # noqa: BLE001 - handed to the test
+            outcome.append(err)
+
+    worker = threading.Thread(target=load, daemon=True)
+    worker.start()
+    worker.join(seconds)
+    assert outcome, f"loading {path} did not end within {seconds} s"
+    return outcome[0]
+
+
+@pytest.mark.parametrize(
+    "change,problem",
+    [
+        (_cycle, "a split's left child is not a later node of 0..{last}"),
+        (_set("right", 10**9), "a split's right child is not a later node of 0..{last}"),
+        (_set("left", -1), "a split's left child is not a later node of 0..{last}"),
+        (_set("feature", 5000), "a split's feature is not one of the {inputs} inputs 0..{top}"),
+        (_set("feature", -1), "a split's feature is not one of the {inputs} inputs 0..{top}"),
+        (_replace("value", lambda value: value[:-1]), "value is not {nodes} numbers"),
+        (_replace("left", lambda left: left.double()), "left is not {nodes} integers"),
+        (_replace("roots", lambda roots: roots[:0]), "roots are not one or more nodes of 0..{last}"),
+        (_replace("roots", lambda roots: roots - 1), "roots are not one or more nodes of 0..{last}"),
+        (_replace("baseline", lambda baseline: baseline[:0]), "baseline is not 1 numbers"),
+    ],
+    ids=(
+        "cycle child-1e9 child-negative feature-5000 feature-negative value-short left-float roots-empty "
+        "root-negative baseline-empty"
+    ).split(),
+)
+def test_a_damaged_tree_is_the_damaged_checkpoint_line(tmp_path, hgb_checkpoint, change, problem):
+    parameters = {name: value.clone() for name, value in hgb_checkpoint["parameters"].items()}
+    nodes, inputs = len(parameters["leaf"]), len(hgb_checkpoint["feature_names"])
+    change(parameters)
+    torch.save({**hgb_checkpoint, "parameters": parameters}, tmp_path / "model.pt")
+    error = _load_within(tmp_path)
+    assert isinstance(error, InputError), error
+    words = problem.format(last=nodes - 1, nodes=nodes, inputs=inputs, top=inputs - 1)
+    assert (
+        str(error)
+        == f"{tmp_path / 'model.pt'}: damaged hgb checkpoint (ValueError: hgb trees: {words}); train it again"
+    )
+
+
+def test_the_unchanged_trees_load(tmp_path, hgb_checkpoint):
+    torch.save(hgb_checkpoint, tmp_path / "model.pt")
+    assert _load_within(tmp_path) is None
+
+
+def test_a_format_that_is_not_a_number_is_damage_not_another_version(tmp_path, hgb_checkpoint):
+    torch.save({**hgb_checkpoint, "format": "1"}, tmp_path / "model.pt")
+    with pytest.raises(InputError) as caught:
+        load_predictor(tmp_path)
+    assert str(caught.value) == (
+        f"{tmp_path / 'model.pt'}: damaged checkpoint (format '1' is not the format number 1 that handover "
+        f"{__version__} writes); train the model again"
+    )
