@@ -17,8 +17,10 @@ For each by-video outer fold (`learning.splits.video_splits`, as `eval --split-b
 
 Figures are pooled over folds and seeds with 95 % intervals by bootstrap over recordings (`event_scores`): false
 alarms per minute of the second halves, fresh onset (offers the decision was off for) and misses on the positives.
-Video 13 (an offer, then none: the only mixed video) is left out of the deployment and of the streams. Prints a
-markdown table on stdout.
+Each retrained model's change from the deployed one is stated paired (`paired_changes`: every draw of recordings
+judges both): the ratio of false alarms (after / before) and the difference of fresh onset (after - before).
+Video 13 (an offer, then none: the only mixed video) is left out of the deployment and of the streams. Prints
+markdown tables on stdout.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from handover_cli.io.store import atomic_write_json
 from handover_cli.labels.book import open_store
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.splits import video_splits
-from handover_cli.learning.stream_scores import RESAMPLES, event_scores
+from handover_cli.learning.stream_scores import RESAMPLES, Change, event_scores, paired_changes
 from handover_cli.learning.streams import splice, stream_outcome, video_kind
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, fill_times
 from handover_cli.schemas import EventScores, FeatureStore, FrameRecord, StreamOutcome
@@ -115,6 +117,15 @@ def interval(scores: EventScores, name: str, form: str) -> str:
     return f"{value:{form}} [{low:{form}}, {high:{form}}]"
 
 
+def change(found: Change) -> str:
+    """A paired change with its interval and the draws it rests on (those in which it was defined)."""
+    if found.value is None:
+        return "-"
+    low, high = found.interval or [found.value, found.value]
+    form = "+.2f" if found.kind == "difference" else ".2f"
+    return f"{found.value:{form}} [{low:{form}}, {high:{form}}] ({found.resamples} draws)"
+
+
 def table(pooled: dict[str, list[StreamOutcome]]) -> None:
     print("| model | false alarms / min (second halves) | fresh onset s | misses | precision | recall | score |")
     print("|---|---|---|---|---|---|---|")
@@ -129,9 +140,15 @@ def table(pooled: dict[str, list[StreamOutcome]]) -> None:
     scores = event_scores(pooled["before"])
     print(
         f"\n{scores.offers} offers of {scores.offer_recordings} positive videos; "
-        f"{scores.distinct_negative_minutes:.2f} distinct negative minutes; {scores.recordings} recordings",
-        flush=True,
+        f"{scores.distinct_negative_minutes:.2f} distinct negative minutes; {scores.recordings} recordings\n"
     )
+    print("| change from before (paired) | false alarms, after / before | fresh onset, after - before (s) |")
+    print("|---|---|---|")
+    for name, outcomes in pooled.items():
+        if name != "before":
+            changes = paired_changes(pooled["before"], outcomes, resamples=RESAMPLES)
+            fresh = changes["fresh_onset_median_s"]
+            print(f"| {name} | {change(changes['false_alarms_per_minute'])} | {change(fresh)} |", flush=True)
 
 
 def run(args, pooled: dict[str, list[StreamOutcome]]) -> int:

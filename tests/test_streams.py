@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 from helpers import BOX, frame
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handover_cli.console import QUIET
@@ -16,7 +16,7 @@ from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.learning.decisions import BUDGETS_PER_HOUR
 from handover_cli.learning.methods import load_predictor
 from handover_cli.learning.presets import make_config
-from handover_cli.learning.stream_scores import FIGURES, event_scores
+from handover_cli.learning.stream_scores import FIGURES, Change, event_scores, paired_changes
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
 from handover_cli.schemas import FeatureStore, FrameRecord, MethodResult, StreamSummary
 from handover_cli.stages.evaluate_streams import fold_streams
@@ -312,3 +312,50 @@ def test_operating_points_of_old_metrics_are_none_and_they_still_load():
         "std": {"accuracy": 0.0, "precision": 0.0, "recall": 0.0, "f1": 0.0, "roc_auc": None},
     }  # fmt: skip
     assert MethodResult.model_validate(old).operating_points == []
+
+
+def scaled(outcomes: list, false_starts: int = 1, later_s: float = 0.0) -> list:
+    """`outcomes` with every recording's false starts times `false_starts` and each fresh onset `later_s` later."""
+
+    def onset(t):
+        fresh = t.kind == "onset" and t.delay_s is not None and not t.already
+        return t.model_copy(update={"delay_s": t.delay_s + later_s}) if fresh else t
+
+    return [
+        o.model_copy(
+            update={
+                "tallies": [t.model_copy(update={"false_starts": t.false_starts * false_starts}) for t in o.tallies],
+                "transitions": [onset(t) for t in o.transitions],
+            }
+        )
+        for o in outcomes
+    ]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.lists(st.integers(0, 1), min_size=24, max_size=24), min_size=6, max_size=6))
+def test_a_model_compared_with_itself_changes_by_nothing_in_every_draw(decisions):
+    pairs = [("n1", "p1"), ("n1", "p2"), ("n2", "p1"), ("n2", "p2"), ("p1", "n1"), ("p2", "n2")]
+    outcomes = [
+        judged(f"{a}-{b}", [(video, int(video[0] == "p"), 12) for video in (a, b)], decided)
+        for (a, b), decided in zip(pairs, decisions, strict=True)
+    ]
+    changes = paired_changes(outcomes, outcomes, resamples=20, seed=3)
+    ratio, difference = changes["false_alarms_per_minute"], changes["fresh_onset_median_s"]
+    assert (ratio.kind, difference.kind) == ("ratio", "difference")
+    assert ratio.value in (1.0, None) and difference.value in (0.0, None)
+    assert ratio.interval == ([1.0, 1.0] if ratio.resamples else [])
+    assert difference.interval == ([0.0, 0.0] if difference.resamples else [])
+
+
+def test_a_known_change_is_recovered_in_every_draw_of_recordings():
+    outcomes = rule_outcomes(useful)
+    changes = paired_changes(scaled(outcomes, false_starts=3), scaled(outcomes, later_s=0.5), resamples=200, seed=1)
+    ratio, difference = changes["false_alarms_per_minute"], changes["fresh_onset_median_s"]
+    assert ratio.value == pytest.approx(1 / 3) and ratio.interval == pytest.approx([1 / 3, 1 / 3])
+    assert difference.value == pytest.approx(0.5) and difference.interval == pytest.approx([0.5, 0.5])
+    # the false start is n1's alone, so a draw without n1 has no ratio; one without p1 or p2, no onset
+    assert 0 < ratio.resamples < difference.resamples < 200
+    assert paired_changes(outcomes, outcomes)["false_alarms_per_minute"] == Change(
+        "false_alarms_per_minute", "ratio", 1.0, [], 0
+    )

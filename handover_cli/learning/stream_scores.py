@@ -12,12 +12,15 @@ their 95 % intervals by bootstrap over source recordings.
 
 Replicated streams share their recordings, so a figure rests on the distinct recordings: each is drawn with
 replacement with everything it holds in every stream (its offers, its label-0 seconds, the starts on its frames).
+Two models judged on the same streams are compared paired (`paired_changes`): each draw of recordings judges both,
+so the change gets an interval of its own, narrower than the two figures' intervals side by side where the
+recordings, not the models, make most of the spread.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +40,8 @@ FIGURES = (
     "miss_rate",
     "fresh_onset_median_s",
 )
+# How a paired comparison states each figure's change: a rate as after / before, a time as after - before.
+CHANGES = {"false_alarms_per_minute": "ratio", "fresh_onset_median_s": "difference"}
 
 
 @dataclass
@@ -53,6 +58,17 @@ class Recording:
     negative_s: float = 0.0
     negative_on_s: float = 0.0
     replicas: int = 0
+
+
+@dataclass(frozen=True)
+class Change:
+    """One figure's change from a model to another on the same streams, with its paired 95 % interval."""
+
+    figure: str
+    kind: str  # ratio (after / before) or difference (after - before)
+    value: float | None  # None where undefined: no fresh onset, or a ratio over 0
+    interval: list[float]  # [low, high]; [] when not drawn
+    resamples: int  # the draws in which it was defined
 
 
 def recordings(outcomes: Sequence[StreamOutcome], tolerance_s: float) -> dict[str, Recording]:
@@ -101,6 +117,17 @@ def _figures(parts: Sequence[Recording], weights: np.ndarray) -> dict[str, float
     }
 
 
+def _draws(n: int, resamples: int, seed: int) -> Iterator[np.ndarray]:
+    """`resamples` draws of `n` recordings with replacement, each as how often each recording was drawn."""
+    rng = np.random.default_rng([seed, 28])
+    for _ in range(resamples if n else 0):
+        yield np.bincount(rng.integers(0, n, n), minlength=n)
+
+
+def _percentiles(values: Sequence[float]) -> list[float]:
+    return [round(float(v), 6) for v in np.percentile(values, [2.5, 97.5])]
+
+
 def event_scores(
     outcomes: Sequence[StreamOutcome], tolerance_s: float = EVENT_TOLERANCE_S, resamples: int = 0, seed: int = 0
 ) -> EventScores:
@@ -108,16 +135,12 @@ def event_scores(
     by_video = recordings(outcomes, tolerance_s)
     parts = [by_video[name] for name in sorted(by_video)]
     figures = _figures(parts, np.ones(len(parts)))
-    intervals: dict[str, list[float]] = {}
-    if resamples and parts:
-        rng = np.random.default_rng([seed, 28])
-        drawn: dict[str, list[float]] = defaultdict(list)
-        for _ in range(resamples):
-            weights = np.bincount(rng.integers(0, len(parts), len(parts)), minlength=len(parts))
-            for name, value in _figures(parts, weights).items():
-                if value is not None:
-                    drawn[name].append(value)
-        intervals = {name: [round(float(v), 6) for v in np.percentile(drawn[name], [2.5, 97.5])] for name in drawn}
+    drawn: dict[str, list[float]] = defaultdict(list)
+    for weights in _draws(len(parts), resamples, seed):
+        for name, value in _figures(parts, weights).items():
+            if value is not None:
+                drawn[name].append(value)
+    intervals = {name: _percentiles(values) for name, values in drawn.items()}
     rounded = {name: None if value is None else round(value, 6) for name, value in figures.items()}
     return EventScores(
         tolerance_s=tolerance_s,
@@ -131,3 +154,48 @@ def event_scores(
         resamples=resamples if intervals else 0,
         **rounded,
     )
+
+
+def _change(kind: str, before: float | None, after: float | None) -> float | None:
+    if before is None or after is None:
+        return None
+    if kind == "ratio":
+        return after / before if before else None
+    return after - before
+
+
+def paired_changes(
+    before: Sequence[StreamOutcome],
+    after: Sequence[StreamOutcome],
+    changes: Mapping[str, str] = CHANGES,
+    tolerance_s: float = EVENT_TOLERANCE_S,
+    resamples: int = 0,
+    seed: int = 0,
+) -> dict[str, Change]:
+    """Each figure of `changes` (name -> ratio or difference) from `before` to `after`, the same streams decided
+    by two models; with `resamples`, intervals from draws of recordings each judging both models. A draw where the
+    change is undefined (no fresh onset, or a ratio over 0) is left out: `resamples` counts those kept."""
+    first, second = recordings(before, tolerance_s), recordings(after, tolerance_s)
+    names = sorted(first.keys() | second.keys())
+    pair = [[first.get(name, Recording()) for name in names], [second.get(name, Recording()) for name in names]]
+
+    def measure(weights: np.ndarray) -> dict[str, float | None]:
+        old, new = _figures(pair[0], weights), _figures(pair[1], weights)
+        return {figure: _change(kind, old[figure], new[figure]) for figure, kind in changes.items()}
+
+    drawn: dict[str, list[float]] = defaultdict(list)
+    for weights in _draws(len(names), resamples, seed):
+        for figure, value in measure(weights).items():
+            if value is not None:
+                drawn[figure].append(value)
+    values = measure(np.ones(len(names)))
+    return {
+        figure: Change(
+            figure,
+            kind,
+            None if values[figure] is None else round(values[figure], 6),
+            _percentiles(drawn[figure]) if drawn[figure] else [],
+            len(drawn[figure]),
+        )
+        for figure, kind in changes.items()
+    }
