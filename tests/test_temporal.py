@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from handover_cli.config import build
@@ -84,9 +85,50 @@ def test_hysteresis_in_seconds_holds_as_long_at_any_frame_rate():
         smoother = Smoother(rule)
         times = [i / fps for i in range(int(3 * fps))]
         decisions = [smoother.update(0.9 if t >= 1.0 else 0.1, t)[1] for t in times]
-        # above `on` from 1.0 s: on once it has held for 1 s, at 2.0 s
+        # above `on` from 1.0 s: on once it has held for 1 s, at the frame whose span reaches 2.0 s
         first_on = times[decisions.index(1)]
-        assert first_on == pytest.approx(2.0, abs=1e-6)
+        assert first_on + 1 / fps == pytest.approx(2.0, abs=1e-6)
+
+
+def copies(values: list[float], repeat: int) -> tuple[list[float], list[float]]:
+    """3-fps values and the times of their copies, each frame repeated `repeat` times at 3 * repeat fps."""
+    return [values[i // repeat] for i in range(len(values) * repeat)], [
+        i / (3 * repeat) for i in range(len(values) * repeat)
+    ]
+
+
+def switches(rule: SmoothingConfig, values: list[float], times: list[float], ramps: bool = False) -> list[tuple]:
+    smoother = Smoother(rule, ramps)
+    decisions = [smoother.update(value, time)[1] for value, time in zip(values, times, strict=True)]
+    return [(d, t) for d, t, before in zip(decisions, times, [0, *decisions], strict=False) if d != before]
+
+
+@pytest.mark.parametrize("repeat", [1, 3, 10])
+def test_a_hold_in_seconds_counts_each_frames_own_span(repeat):
+    rule = SmoothingConfig(method="hysteresis", on=0.8, off=0.3, min_duration=0.5)
+    # above `on` for two frames at 3 fps (2/3 s, more than the hold) switches on; for one (1/3 s) it does not
+    signal = [0.1, 0.9, 0.9, 0.1, 0.1, 0.1, 0.1, 0.9, 0.1, 0.1, 0.1]
+    values, times = copies(signal, repeat)
+    events = switches(rule, values, times)
+    assert [d for d, _ in events] == [1, 0]
+    # on within the second original frame above `on` (2/3 to 1 s), off within the second below `off` (4/3 to 5/3 s)
+    (_, on), (_, off) = events
+    assert 2 / 3 - 1e-6 <= on < 1.0 and 4 / 3 - 1e-6 <= off < 5 / 3
+
+
+@pytest.mark.parametrize("repeat", [3, 10])
+def test_window_means_switch_within_one_original_frame_at_any_copy_rate(repeat):
+    # a ramp of window means (as `window_means` gives in seconds) crossing `on` inside a frame's span: every rate
+    # switches at the moment the hold is met, each at its first frame whose span reaches it
+    rule = SmoothingConfig(method="hysteresis", on=0.8, off=0.3, min_duration=0.5)
+    slow = [0.0, 0.5, 0.9, 0.9, 0.9, 0.9, 0.5, 0.1, 0.1, 0.1, 0.1]
+    expected = switches(rule, slow, [i / 3 for i in range(len(slow))], ramps=True)
+    # the same means at each original frame's end, moving linearly in between
+    values = np.interp(np.arange(len(slow) * repeat) + 1, np.arange(len(slow)) * repeat + repeat, slow).tolist()
+    times = [i / (3 * repeat) for i in range(len(slow) * repeat)]
+    found = switches(rule, values, times, ramps=True)
+    assert [d for d, _ in found] == [d for d, _ in expected] == [1, 0]
+    assert all(abs(a - b) < 1 / 3 for (_, a), (_, b) in zip(found, expected, strict=True))
 
 
 def test_ema_with_a_time_constant_decays_by_the_time_passed():
@@ -121,8 +163,9 @@ def test_an_object_gone_longer_than_a_detectors_miss_is_evidence_again():
     smoother = Smoother(rule)
     times = [i / 3 for i in range(6)]
     steps = [(0.9, True)] + [(0.0, False)] * 5
-    # no object from 1/3 s: missing evidence for 1 s, then its probability (0) counts and turns the decision off
-    assert [smoother.update(p, t, e)[1] for (p, e), t in zip(steps, times, strict=True)] == [1, 1, 1, 1, 0, 0]
+    # no object from 1/3 s: missing evidence for 1 s (the frames at 1/3, 2/3 and 1 s cover it, each its own third
+    # of a second), then its probability (0) counts and turns the decision off
+    assert [smoother.update(p, t, e)[1] for (p, e), t in zip(steps, times, strict=True)] == [1, 1, 1, 0, 0, 0]
     # missing_s 0: every frame without an object counts (the rule before issue 17)
     at_once = Smoother(rule.model_copy(update={"missing_s": 0.0}))
     assert [at_once.update(p, t, e)[1] for (p, e), t in zip(steps, times, strict=True)] == [1, 0, 0, 0, 0, 0]

@@ -91,7 +91,10 @@ def test_a_window_in_seconds_spans_the_same_time_at_any_frame_rate(fps):
     assert all(last.time_s - r.time_s < 1.0 for r in in_window(last, "1s"))
     given = {id(r): float(i % 2) for i, r in enumerate(records)}
     means = window_means(records, "2s", given, no_object_rule=True)
-    assert means[-1] == pytest.approx(np.mean([given[id(r)] for r in in_window(last, "2s")]))
+    # the time-weighted mean over the last 2 s of the last frame's span, each frame standing until the next
+    end = len(records) / fps
+    covered = [max(0.0, min((i + 1) / fps, end) - max(i / fps, end - 2.0)) for i in range(len(records))]
+    assert means[-1] == pytest.approx(sum(w * (i % 2) for i, w in enumerate(covered)) / 2.0, abs=1e-6)
 
 
 def test_a_windowed_predictor_reaches_back_to_frames_it_was_not_given():
@@ -277,3 +280,20 @@ def test_by_frame_a_test_frames_window_holds_test_frames_only(monkeypatch, tmp_p
         )
         for result in metrics[protocol].results:
             assert all(split.roc_auc == 0.5 for split in result.splits), (protocol, result.scoring)
+
+
+@pytest.mark.parametrize("repeat", [3, 10])
+def test_a_window_in_seconds_is_the_same_when_each_frame_is_repeated(repeat):
+    probabilities = [0.1, 0.9, 0.9, 0.2, 0.7, 1.0, 0.0, 0.4, 0.8, 0.8]
+    slow = linked([record("a", i, 1) for i in range(len(probabilities))])
+    fast = linked([record("a", i, 1, fps=3.0 * repeat) for i in range(len(probabilities) * repeat)])
+    slow_means = window_means(slow, "1s", dict(zip(map(id, slow), probabilities, strict=True)), True)
+    fast_given = {id(r): probabilities[i // repeat] for i, r in enumerate(fast)}
+    fast_means = window_means(fast, "1s", fast_given, True)
+    # each original frame's last copy ends where the original frame's span ends: the same last second, the same mean
+    assert fast_means[repeat - 1 :: repeat].tolist() == pytest.approx(slow_means.tolist(), abs=1e-6)
+    # the copies in between move from one original frame's mean to the next
+    for row in range(1, len(probabilities)):
+        inside = fast_means[row * repeat : (row + 1) * repeat]
+        low, high = sorted(slow_means[row - 1 : row + 1])
+        assert np.all((inside >= low - 1e-6) & (inside <= high + 1e-6))

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from handover_cli.config import SmoothingConfig
+from handover_cli.config import SmoothingConfig, window_seconds
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.learning.inputs import link_videos
@@ -219,10 +219,12 @@ def inner_streams(
     return streams
 
 
-def judge(stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bool) -> StreamOutcome:
-    """One stream decided as `PredictSession` decides it, from its windowed probabilities `values`."""
+def judge(
+    stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bool, window: int | str = 1
+) -> StreamOutcome:
+    """One stream decided as `PredictSession` decides it, from its probabilities `values` in `window`."""
     times, labels, evidence = stream.frames(no_object_rule)
-    update = Smoother(rule).update
+    update = Smoother(rule, ramps=window_seconds(window) is not None).update
     decisions = [
         update(value, time, seen)[1]
         for value, time, seen in zip(np.asarray(values, float).tolist(), times, evidence, strict=True)
@@ -262,7 +264,7 @@ def choose_decision(
     for window in windows:
         values = [window_means(s.records, window, s.probability, config.no_object_rule) for s in streams]
         for rule in rules:
-            outcomes = [judge(s, v, rule, config.no_object_rule) for s, v in zip(streams, values, strict=True)]
+            outcomes = [judge(s, v, rule, config.no_object_rule, window) for s, v in zip(streams, values, strict=True)]
             # the outcomes dropped: hundreds of candidates are kept, the chosen one's summary recorded without them
             candidates.append(Candidate(window, rule, summarise_streams(outcomes).model_copy(update={"streams": []})))
     if budget is None:

@@ -17,25 +17,35 @@ class Smoother:
     """One video's smoothing state. Feed probabilities in frame order, each with its frame's time and whether the
     frame holds evidence (a detected object, under the no-object rule); frames without are missing evidence for
     `missing_s` seconds, then evidence again (their probability, 0 by the rule: the object is gone).
+    Holds and `missing_s` measure the time a run covers, each frame standing for its own step since the frame
+    before it (as in `windows.own_step`): a signal at 3 fps and the same signal with each frame repeated at 30 fps
+    switch within one original frame of each other, and a frame at 1 fps covers its second.
     `update` returns (smoothed probability or None when the method does not smooth values, decision 0/1)."""
 
-    def __init__(self, config: SmoothingConfig):
+    def __init__(self, config: SmoothingConfig, ramps: bool = False):
         self.config = config
+        # the values move continuously between frames (window means in seconds): a hold begins where the value
+        # crossed its threshold inside a frame's span; else each value is a step held over its frame's span
+        self.ramps = ramps
         self._ema: float | None = None
         self._time: float | None = None  # of the last frame with evidence
         self._state = 0
         self._run = 0
         self._run_start: float | None = None
         self._absent_since: float | None = None  # the first frame of the current run without evidence
+        self._last: float | None = None  # the time of the frame before, evidence or not
+        self._before: float | None = None  # the value of the last frame with evidence: a gap holds it
 
     def update(
         self, probability: float, time_s: float | None = None, evidence: bool = True
     ) -> tuple[float | None, int]:
         config = self.config
+        step = 0.0 if time_s is None or self._last is None else max(0.0, time_s - self._last)
+        self._last = time_s
         if evidence:
             self._absent_since = None
         else:
-            evidence = self._gone(time_s)
+            evidence = self._gone(time_s, step)
         if config.method == "ema":
             if evidence:
                 alpha = self._alpha(time_s)
@@ -43,17 +53,21 @@ class Smoother:
                 self._time = time_s
             return self._ema, int(self._ema is not None and self._ema >= config.threshold)
         if config.method == "hysteresis":
+            if evidence and config.min_duration is None:
+                self._counted(probability)
+            elif evidence:
+                self._timed(probability, time_s, time_s + step)
             if evidence:
-                self._hysteresis(probability, time_s)
+                self._before = probability
             return None, self._state
         return None, int(probability >= config.threshold)
 
-    def _gone(self, time_s: float | None) -> bool:
-        """Whether the object has been missing for `missing_s` seconds or more (since the first frame of this
-        absence): too long for a detector's miss, so its absence is evidence."""
+    def _gone(self, time_s: float | None, step: float) -> bool:
+        """Whether the object has been missing for `missing_s` seconds or more (from the first frame of this
+        absence to the end of this frame's step): too long for a detector's miss, so its absence is evidence."""
         if self._absent_since is None:
             self._absent_since = time_s
-        return time_s is not None and time_s - self._absent_since >= self.config.missing_s - TIME_SLACK
+        return time_s is not None and time_s + step - self._absent_since >= self.config.missing_s - TIME_SLACK
 
     def _alpha(self, time_s: float | None) -> float:
         tau = self.config.ema_tau
@@ -61,20 +75,50 @@ class Smoother:
             return self.config.ema_alpha
         return 1.0 - math.exp(-max(0.0, time_s - self._time) / tau)
 
-    def _hysteresis(self, probability: float, time_s: float | None) -> None:
-        config = self.config
-        switching = probability < config.off if self._state else probability >= config.on
-        if not switching:
-            self._run, self._run_start = 0, None
+    def _counted(self, probability: float) -> None:
+        """Hysteresis over frames: `min_frames` in a row switch."""
+        if not self._holds(probability):
+            self._run = 0
             return
         self._run += 1
-        self._run_start = time_s if self._run_start is None else self._run_start
-        if config.min_duration is None:
-            held = self._run >= config.min_frames
-        else:
-            held = time_s - self._run_start >= config.min_duration - TIME_SLACK
-        if held:
-            self._state, self._run, self._run_start = 1 - self._state, 0, None
+        if self._run >= self.config.min_frames:
+            self._switch()
+
+    def _timed(self, value: float, start: float, end: float) -> None:
+        """Hysteresis over time: the value moves linearly over this frame's span, from the last evidence's at `start`
+        to this one's at `end`; a run holds from the moment its condition began, so
+        every frame rate of the same signal switches at the same moment, each at the first frame whose span
+        reaches it."""
+        hold = self.config.min_duration - TIME_SLACK
+        before = self._before if self.ramps else None
+        if self._holds(value):
+            if self._run_start is None:
+                began = before is None or self._holds(before)
+                self._run_start = start if began else self._crossing(before, value, start, end)
+            if end - self._run_start >= hold:
+                self._switch()
+            return
+        ended = self._run_start is not None and before is not None and self._holds(before)
+        if ended and self._crossing(before, value, start, end) - self._run_start >= hold:
+            # it held long enough before it stopped inside this span: switch, and the other condition may begin
+            self._switch()
+            if self._holds(value):
+                self._run_start = self._crossing(before, value, start, end)
+            return
+        self._run_start = None
+
+    def _holds(self, value: float) -> bool:
+        """Whether `value` is on the way to switching: below `off` while on, at or above `on` while off."""
+        return value < self.config.off if self._state else value >= self.config.on
+
+    def _crossing(self, before: float, value: float, start: float, end: float) -> float:
+        """When the value, moving linearly from `before` at `start` to `value` at `end`, crossed the threshold."""
+        threshold = self.config.off if self._state else self.config.on
+        part = (threshold - before) / (value - before) if value != before else 1.0
+        return start + min(1.0, max(0.0, part)) * (end - start)
+
+    def _switch(self) -> None:
+        self._state, self._run, self._run_start = 1 - self._state, 0, None
 
 
 def model_rule(config) -> SmoothingConfig:

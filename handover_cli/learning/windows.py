@@ -1,8 +1,11 @@
 """Decision windows (`--window W`): a frame's probability is the mean of the model's over that frame and the frames
-before it in its video: W frames, or with W in seconds ("1.5s") the frames less than W seconds older, so one model
-spans the same time at 3 fps and at 30 fps, live included. Under the no-object rule only frames with a detected
-object count (a frame with none stays 0: the paper's per-frame answer, and missing evidence for the decision rule).
-Windows look back only, so a video, a store and a live camera give the same numbers.
+before it in its video: W frames, or with W in seconds ("1.5s") the time-weighted mean over the last W seconds.
+There each frame stands for the time until the next frame (the newest, whose next is not known yet, for its own
+step since the frame before it: `own_step`), so a signal sampled at 3 fps and the same signal with each frame
+repeated at 30 fps give the same mean at the end of each original frame, live included. Under the no-object rule
+only frames with a detected object count (a frame with none stays 0: the paper's per-frame answer, and missing
+evidence for the decision rule). Windows look back only, so a video, a store and a live camera give the same
+numbers.
 
 `--window auto` is chosen with the decision rule on streams of training videos (`learning/decisions.py`).
 """
@@ -20,15 +23,36 @@ from handover_cli.learning.timeline import TIME_SLACK
 from handover_cli.schemas import FrameRecord, TrainConfig
 
 
+def own_step(record: FrameRecord) -> float:
+    """The time since the frame before `record` in its video (0 for its first): the span a frame whose next frame
+    is not known yet stands for."""
+    return 0.0 if record.previous is None else max(0.0, record.time_s - record.previous.time_s)
+
+
 def in_window(record: FrameRecord, window: int | str) -> list[FrameRecord]:
-    """`record` and the frames before it in its window (following `link_videos`), nearest first."""
+    """`record` and the frames before it in its window (following `link_videos`), nearest first: in seconds, each
+    frame whose span (until the next frame) reaches into the last W seconds of `record`'s own span."""
     seconds = window_seconds(window)
     if seconds is None:
         return lookback(record, window)
+    start = record.time_s + own_step(record) - seconds
     chain = [record]
-    while (earlier := chain[-1].previous) is not None and record.time_s - earlier.time_s < seconds - TIME_SLACK:
+    while (earlier := chain[-1].previous) is not None and chain[-1].time_s - start > TIME_SLACK:
         chain.append(earlier)
     return chain
+
+
+def window_weights(record: FrameRecord, window: int | str) -> list[tuple[FrameRecord, float]]:
+    """Each frame of `record`'s window with its weight: 1 each in frames; in seconds the part of its span inside
+    the last W seconds (`record`'s own: its step, at most W)."""
+    chain = in_window(record, window)
+    seconds = window_seconds(window)
+    if seconds is None:
+        return [(r, 1.0) for r in chain]
+    step = own_step(record)
+    start = record.time_s + step - seconds
+    later = zip(chain, chain[1:], strict=False)
+    return [(record, min(step, seconds))] + [(r, nxt.time_s - max(r.time_s, start)) for nxt, r in later]
 
 
 def is_evidence(record: FrameRecord, no_object_rule: bool) -> bool:
@@ -44,20 +68,25 @@ def oldest_needed(record: FrameRecord, config: TrainConfig) -> FrameRecord:
 
 
 def window_means(
-    records: Sequence[FrameRecord], window: int, probability: dict[int, float], no_object_rule: bool
+    records: Sequence[FrameRecord], window: int | str, probability: dict[int, float], no_object_rule: bool
 ) -> np.ndarray:
-    """float32 [n]: each record's windowed probability from `probability` (id(record) -> p); frames missing from
-    it (not predicted) are left out of the windows."""
+    """float32 [n]: each record's windowed probability from `probability` (id(record) -> p), weighted by
+    `window_weights`; frames missing from it (not predicted) are left out of the windows. A window of no time (a
+    video's first frame) is its frames' plain mean."""
     out = np.zeros(len(records), dtype=np.float32)
     for row, record in enumerate(records):
         if no_object_rule and not has_object(record):
             continue
-        values = [
-            probability[id(r)]
-            for r in in_window(record, window)
+        kept = [
+            (probability[id(r)], weight)
+            for r, weight in window_weights(record, window)
             if id(r) in probability and (has_object(r) or not no_object_rule)
         ]
-        out[row] = np.mean(values) if values else 0.0
+        if not kept:
+            continue
+        values, weights = np.asarray(kept, dtype=np.float64).T
+        total = weights.sum()
+        out[row] = values @ weights / total if total > 0 else values.mean()
     return out
 
 

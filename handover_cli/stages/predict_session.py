@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
+from handover_cli.config import window_seconds
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import dump_json, read_json, validate
@@ -181,6 +182,7 @@ class PredictSession:
         self.given_smoothing = config.smoothing is not None
         rule = config.smoothing if config.smoothing is not None else model_rule(predictor.config)
         self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})
+        self.ramps = window_seconds(getattr(predictor.config, "window", 1)) is not None
         self.frame_rate = config.frame_rate
         self.trained_profile = trained_profile(run) if run is not None else None
         self.features = config.features
@@ -260,7 +262,8 @@ class PredictSession:
         key = (self._input, record.video_name)
         state = self._videos.get(key)
         if state is None:
-            state = self._videos[key] = _VideoState(Smoother(self.smoothing), OnsetDetector(record.video_name))
+            smoother = Smoother(self.smoothing, self.ramps)
+            state = self._videos[key] = _VideoState(smoother, OnsetDetector(record.video_name))
             while len(self._videos) > MAX_VIDEOS:
                 self._videos.popitem(last=False)
         else:
