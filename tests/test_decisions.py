@@ -70,7 +70,7 @@ def test_a_candidate_is_judged_as_predict_decides(tmp_path):
     inner = InnerStream("s", 0, stream, sources, dict(zip(map(id, stream), map(float, base), strict=True)))
     values = window_means(stream, "0.5s", inner.probability, True)
     np.testing.assert_allclose(values, session.probabilities, rtol=1e-6)
-    judged = judge(inner, values, rule.model_copy(update={"threshold": 0.5}), True)
+    judged = judge(inner, values, rule.model_copy(update={"threshold": 0.5}), True, "0.5s")
     assert judged.start_events == len(session.starts) and judged.start_events > 0
     assert judged.frame_accuracy == pytest.approx(np.mean(np.asarray(session.decisions) == session.labels))
 
@@ -242,7 +242,7 @@ def test_inner_streams_hold_whole_training_videos_only(trained):
     for stream in streams:
         held = set(stream.sources)
         assert not held & seen[stream.split]  # no video of a stream was fitted on by its model
-    assert summarise_streams([judge(s, [0.5] * len(s.records), SmoothingConfig(), True) for s in streams]).n_streams
+    assert summarise_streams([judge(s, [0.5] * len(s.records), SmoothingConfig(), True, 1) for s in streams]).n_streams
 
 
 def test_train_holds_out_other_folds_than_eval_with_the_same_seed(tmp_path):
@@ -262,7 +262,7 @@ def test_judged_starts_are_the_onset_detectors_edges_the_first_frame_included(tm
     on = [1, 1, 0, 1] * (len(stream) // 4)
     on += [1] * (len(stream) - len(on))
     sources = [r.video_name for part in parts for r in part]
-    judged = judge(InnerStream("s", 0, stream, sources, {}), np.asarray(on, np.float32), SmoothingConfig(), False)
+    judged = judge(InnerStream("s", 0, stream, sources, {}), np.asarray(on, np.float32), SmoothingConfig(), False, 1)
     events = onset_events(on, [r.frame for r in stream], [r.time_s for r in stream], "s")
     starts = [event["frame"] for event in events if event["event"] == "handover_start"]
     assert starts[:3] == [0, 3, 7]

@@ -219,9 +219,7 @@ def inner_streams(
     return streams
 
 
-def judge(
-    stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bool, window: int | str = 1
-) -> StreamOutcome:
+def judge(stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bool, window: int | str) -> StreamOutcome:
     """One stream decided as `PredictSession` decides it, from its probabilities `values` in `window`."""
     times, labels, evidence = stream.frames(no_object_rule)
     update = Smoother(rule, ramps=window_seconds(window) is not None).update
