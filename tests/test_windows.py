@@ -12,7 +12,7 @@ from helpers import BOX, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from handover_cli.config import decision_defaults
+from handover_cli.config import SmoothingConfig, decision_defaults
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.learning import decisions
@@ -21,10 +21,10 @@ from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import BARE_FITS, load_predictor
 from handover_cli.learning.presets import make_config
 from handover_cli.learning.windows import WindowedPredictor, in_window, window_means
-from handover_cli.schemas import FeatureStore, FrameRecord, TrainConfig
+from handover_cli.schemas import Decided, FeatureStore, FrameRecord, RunConfig, TrainConfig
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
-from handover_cli.stages.train import fit_method
+from handover_cli.stages.train import fit_method, train
 
 
 def record(video: str, index: int, label: int, with_object: bool = True, fps: float = 3.0) -> FrameRecord:
@@ -297,3 +297,19 @@ def test_a_window_in_seconds_is_the_same_when_each_frame_is_repeated(repeat):
         inside = fast_means[row * repeat : (row + 1) * repeat]
         low, high = sorted(slow_means[row - 1 : row + 1])
         assert np.all((inside >= low - 1e-6) & (inside <= high + 1e-6))
+
+
+def test_config_json_records_the_window_and_rule_as_asked_and_as_chosen(tmp_path):
+    store = write_store(synthetic_store(6, 12, seed=1), tmp_path / "feats.json")
+    metrics = train(store, tmp_path / "run", make_config(), QUIET)
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert (saved["train"]["window"], saved["train"]["smoothing"]) == ("auto", "auto")
+    chosen = metrics.decision
+    assert saved["decided"] == {"window": chosen.window, "smoothing": chosen.smoothing.model_dump()}
+    # given, the rule is recorded as given and as used; a config.json from before `decided` still loads
+    rule = SmoothingConfig(method="hysteresis", on=0.7, off=0.3, min_duration=0.5)
+    train(store, tmp_path / "given", make_config(window="1s", smoothing=rule), QUIET)
+    given = RunConfig.model_validate_json((tmp_path / "given" / "config.json").read_text())
+    assert given.decided == Decided(window="1s", smoothing=rule) and given.train.smoothing == rule
+    del saved["decided"]
+    assert RunConfig.model_validate(saved).decided is None

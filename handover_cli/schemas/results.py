@@ -52,9 +52,19 @@ class CheckpointHeader(BaseModel):
         return self
 
 
+class Decided(Strict):
+    """The window and rule a model decides by, as resolved (its run's `train` holds them as asked: `auto` too)."""
+
+    window: int | str
+    smoothing: SmoothingConfig | None = Field(description="None: per frame, at the model's threshold")
+
+
 class RunConfig(Artifact):
     kind: Literal["run_config"] = "run_config"
-    train: TrainConfig
+    train: TrainConfig = Field(description="the settings as asked (`window` and `smoothing` may be `auto`)")
+    decided: Decided | None = Field(
+        default=None, description="the window and rule chosen for what `train` asks; None: a run from before it"
+    )
 
     @field_validator("train", mode="before")
     @classmethod

@@ -25,6 +25,7 @@ from handover_cli.perception.profiles import recorded_profile
 from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
     ArtifactMeta,
+    Decided,
     DecisionChoice,
     FeatureStore,
     FrameRecord,
@@ -187,7 +188,8 @@ def train(
         decision=getattr(predictor, "decision", None),
     )
     predictor.save(out_dir)
-    atomic_write_json(out_dir / "config.json", RunConfig(train=config, meta=_meta(paths, meta)))
+    decided = Decided(window=predictor.config.window, smoothing=predictor.config.smoothing)
+    atomic_write_json(out_dir / "config.json", RunConfig(train=config, decided=decided, meta=_meta(paths, meta)))
     atomic_write_json(out_dir / "metrics.json", metrics)
     if history is not None and history.train_loss:
         training_curves(
