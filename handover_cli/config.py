@@ -354,8 +354,8 @@ class SmoothingConfig(Strict):
     EMA_t = alpha * p_t + (1 - alpha) * EMA_(t-1) and EMA_0 = p_0; with `ema_tau` (seconds), alpha = 1 - exp(-dt /
     tau) for the dt since the previous frame, so the same rule spans the same time at any frame rate.
     `hysteresis`: the decision turns on once p >= on has held for `min_frames` consecutive frames (or, with
-    `min_duration`, for that many seconds: from the first such frame to the current one) and off likewise with
-    p < off. ema and hysteresis take a frame without a detected object (under the no-object rule) as missing
+    `min_duration`, for that many seconds: the time the run covers, the current frame counting for its own step
+    since the frame before) and off likewise with p < off. ema and hysteresis take a frame without a detected object (under the no-object rule) as missing
     evidence, up to `missing_s` seconds after the last frame with one: it neither moves the EMA nor starts,
     extends or breaks a run; `none` decides it per frame (0)."""
 
