@@ -355,9 +355,10 @@ class SmoothingConfig(Strict):
     tau) for the dt since the previous frame, so the same rule spans the same time at any frame rate.
     `hysteresis`: the decision turns on once p >= on has held for `min_frames` consecutive frames (or, with
     `min_duration`, for that many seconds: the time the run covers, the current frame counting for its own step
-    since the frame before) and off likewise with p < off. ema and hysteresis take a frame without a detected object (under the no-object rule) as missing
-    evidence, up to `missing_s` seconds after the last frame with one: it neither moves the EMA nor starts,
-    extends or breaks a run; `none` decides it per frame (0)."""
+    since the frame before) and off likewise with p < off. ema and hysteresis take a frame without a detected
+    object (under the no-object rule) as missing evidence, up to `missing_s` seconds after the last frame with one
+    (the time covered, counted likewise): it neither moves the EMA nor starts, extends or breaks a run; `none`
+    decides it per frame (0)."""
 
     model_config = ConfigDict(frozen=True)
 
