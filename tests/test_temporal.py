@@ -22,7 +22,7 @@ from handover_cli.learning.temporal import (
     hysteresis,
     onset_events,
 )
-from handover_cli.learning.windows import is_evidence, window_means
+from handover_cli.learning.windows import evidence_weight, is_evidence, window_means
 from handover_cli.stages.train import usable_frames
 
 
@@ -139,6 +139,18 @@ def test_window_means_switch_within_one_original_frame_at_any_copy_rate(repeat):
     assert all(abs(a - b) < 1 / 3 for (_, a), (_, b) in zip(found, expected, strict=True))
 
 
+@pytest.mark.parametrize("repeat", [1, 3, 10])
+def test_an_object_gone_counts_from_the_moment_missing_s_is_up_at_any_copy_rate(repeat):
+    rule = SmoothingConfig(method="hysteresis", on=0.8, off=0.3, min_duration=0.5, missing_s=1.0)
+    # on for 2 s, no object from 2 s: gone (probability 0) from 3 s, so off 0.5 s later, at the frame of 10/3 s
+    steps = [(1.0, True)] * 6 + [(0.0, False)] * 6
+    smoother = Smoother(rule)
+    times = [i / (3 * repeat) for i in range(len(steps) * repeat)]
+    decided = [smoother.update(steps[i // repeat][0], time, steps[i // repeat][1])[1] for i, time in enumerate(times)]
+    off = next(t for t, d, before in zip(times, decided, [0, *decided], strict=False) if before and not d)
+    assert 10 / 3 - 1e-6 <= off < 11 / 3 - 1e-6
+
+
 def test_ema_with_a_time_constant_decays_by_the_time_passed():
     smoother = Smoother(SmoothingConfig(method="ema", ema_tau=1.0))
     assert smoother.update(1.0, 0.0) == (1.0, 1)
@@ -202,7 +214,11 @@ def decided(frames: list, probability: dict, fps: float) -> list[tuple[float, in
     means = window_means(copies, "1s", given, no_object_rule=True)
     smoother = Smoother(SmoothingConfig(method="hysteresis", on=0.8, off=0.3, min_duration=0.5), ramps=True)
     return [
-        (c.time_s, smoother.update(float(m), c.time_s, is_evidence(c, True))[1], c.label)
+        (
+            c.time_s,
+            smoother.update(float(m), c.time_s, is_evidence(c, True), evidence_weight(c, "1s", True))[1],
+            c.label,
+        )
         for c, m in zip(copies, means, strict=True)
     ]
 
@@ -246,7 +262,8 @@ def test_kwan2020_streams_decide_alike_at_3_10_and_30_fps_and_onsets_hold_at_1_f
         on_time += [
             a is not None and b is not None and abs(a - b) <= 1.0 for a, b in zip(onsets(base), dropped, strict=True)
         ]
-    # measured: 11 of 13 streams give the same events at 10 and at 30 fps, 113 of 122 of their events within one
-    # original frame; at 1 fps 11 of 13 onsets within 1 s (the targets, every stream and 9 in 10, are not met)
-    assert min(same.values()) >= 11 and close >= 0.9 * matched
-    assert sum(on_time) >= 11 and len(on_time) == 13
+    # measured: 13 of 13 streams give the same events at 30 fps and 12 of 13 at 10 fps (whose copies stand for
+    # 0.3 or 0.4 s of a third of a second: one run near the hold), 284 of 286 of their events within one original
+    # frame; at 1 fps 12 of 13 onsets within 1 s
+    assert same[30.0] == 13 and same[10.0] >= 12 and close >= 0.99 * matched
+    assert sum(on_time) >= 12 and len(on_time) == 13

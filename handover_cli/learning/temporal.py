@@ -16,10 +16,11 @@ from handover_cli.learning.timeline import TIME_SLACK
 class Smoother:
     """One video's smoothing state. Feed probabilities in frame order, each with its frame's time and whether the
     frame holds evidence (a detected object, under the no-object rule); frames without are missing evidence for
-    `missing_s` seconds, then evidence again (their probability, 0 by the rule: the object is gone).
-    Holds and `missing_s` measure the time a run covers, each frame standing for its own step since the frame
-    before it (as in `windows.own_step`): a signal at 3 fps and the same signal with each frame repeated at 30 fps
-    switch within one original frame of each other, and a frame at 1 fps covers its second.
+    `missing_s` seconds, then evidence again (probability 0 by the rule, the object gone, from the moment the
+    `missing_s` are up).
+    Holds and `missing_s` measure time, each frame standing for its own step since the frame before it (known when
+    it arrives, as in `windows.own_step`): a run of frames covers the sum of their steps, so a signal at 3 fps and
+    the same signal with each frame repeated at 30 fps switch within one original frame of each other.
     `update` returns (smoothed probability or None when the method does not smooth values, decision 0/1)."""
 
     def __init__(self, config: SmoothingConfig, ramps: bool = False):
@@ -30,22 +31,27 @@ class Smoother:
         self._ema: float | None = None
         self._time: float | None = None  # of the last frame with evidence
         self._state = 0
-        self._run = 0
+        self._run = 0  # frames in the current run (over frames)
         self._run_start: float | None = None
         self._absent_since: float | None = None  # the first frame of the current run without evidence
         self._last: float | None = None  # the time of the frame before, evidence or not
         self._before: float | None = None  # the value of the last frame with evidence: a gap holds it
+        self._before_weight = 1.0  # and the time its window's evidence stood for
 
     def update(
-        self, probability: float, time_s: float | None = None, evidence: bool = True
+        self, probability: float, time_s: float | None = None, evidence: bool = True, weight: float = 1.0
     ) -> tuple[float | None, int]:
+        """`weight`: with ramps, the time the evidence in this frame's window stands for (`windows.evidence_weight`),
+        so the mean's path between frames is followed as its numerator and denominator move, each linearly."""
         config = self.config
         step = 0.0 if time_s is None or self._last is None else max(0.0, time_s - self._last)
         self._last = time_s
+        start, before = time_s, self._before if self.ramps else None
         if evidence:
             self._absent_since = None
-        else:
-            evidence = self._gone(time_s, step)
+        elif evidence := self._gone(time_s, step):
+            # the object counts as gone from the moment `missing_s` is up, a step to 0 (no ramp to it)
+            start, before = max(time_s, self._absent_since + config.missing_s), None
         if config.method == "ema":
             if evidence:
                 alpha = self._alpha(time_s)
@@ -56,9 +62,9 @@ class Smoother:
             if evidence and config.min_duration is None:
                 self._counted(probability)
             elif evidence:
-                self._timed(probability, time_s, time_s + step)
+                self._timed(probability, before, (start, time_s + step), (self._before_weight, weight))
             if evidence:
-                self._before = probability
+                self._before, self._before_weight = probability, weight
             return None, self._state
         return None, int(probability >= config.threshold)
 
@@ -84,38 +90,47 @@ class Smoother:
         if self._run >= self.config.min_frames:
             self._switch()
 
-    def _timed(self, value: float, start: float, end: float) -> None:
-        """Hysteresis over time: the value moves linearly over this frame's span, from the last evidence's at `start`
-        to this one's at `end`; a run holds from the moment its condition began, so
+    def _timed(
+        self, value: float, before: float | None, span: tuple[float, float], weights: tuple[float, float]
+    ) -> None:
+        """Hysteresis over time, over this frame's span (start, end): the value held there, or with `before`
+        (ramps) moving from it to `value` (a mean whose numerator and denominator, `weights` times it, move
+        linearly). A run holds from the moment its condition began, so
         every frame rate of the same signal switches at the same moment, each at the first frame whose span
         reaches it."""
-        hold = self.config.min_duration - TIME_SLACK
-        before = self._before if self.ramps else None
+        start, end = span
         if self._holds(value):
             if self._run_start is None:
                 began = before is None or self._holds(before)
-                self._run_start = start if began else self._crossing(before, value, start, end)
-            if end - self._run_start >= hold:
+                self._run_start = start if began else self._crossing(before, value, span, weights)
+            if self._held(end):
                 self._switch()
             return
-        ended = self._run_start is not None and before is not None and self._holds(before)
-        if ended and self._crossing(before, value, start, end) - self._run_start >= hold:
-            # it held long enough before it stopped inside this span: switch, and the other condition may begin
-            self._switch()
-            if self._holds(value):
-                self._run_start = self._crossing(before, value, start, end)
-            return
+        if self._run_start is not None and before is not None and self._holds(before):
+            ended = self._crossing(before, value, span, weights)
+            if self._held(ended):
+                # it held long enough before it stopped inside this span: switch, and the other condition may begin
+                self._switch()
+                if self._holds(value):
+                    self._run_start = self._crossing(before, value, span, weights)
+                return
         self._run_start = None
+
+    def _held(self, until: float) -> bool:
+        """Whether the current run, lasting until `until`, meets the hold."""
+        return until - self._run_start >= self.config.min_duration - TIME_SLACK
 
     def _holds(self, value: float) -> bool:
         """Whether `value` is on the way to switching: below `off` while on, at or above `on` while off."""
         return value < self.config.off if self._state else value >= self.config.on
 
-    def _crossing(self, before: float, value: float, start: float, end: float) -> float:
-        """When the value, moving linearly from `before` at `start` to `value` at `end`, crossed the threshold."""
+    def _crossing(self, before: float, value: float, span: tuple[float, float], weights: tuple[float, float]) -> float:
+        """When the mean, from `before` at the span's start to `value` at its end, crossed the threshold: where
+        weight x (mean - threshold), linear over the span, is 0."""
         threshold = self.config.off if self._state else self.config.on
-        part = (threshold - before) / (value - before) if value != before else 1.0
-        return start + min(1.0, max(0.0, part)) * (end - start)
+        gap_before, gap = weights[0] * (before - threshold), weights[1] * (value - threshold)
+        part = gap_before / (gap_before - gap) if gap != gap_before else 1.0
+        return span[0] + min(1.0, max(0.0, part)) * (span[1] - span[0])
 
     def _switch(self) -> None:
         self._state, self._run, self._run_start = 1 - self._state, 0, None
