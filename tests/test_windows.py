@@ -20,7 +20,8 @@ from handover_cli.learning.decisions import choose_decision
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import BARE_FITS, load_predictor
 from handover_cli.learning.presets import make_config
-from handover_cli.learning.windows import WindowedPredictor, in_window, window_means
+from handover_cli.learning.temporal import Smoother
+from handover_cli.learning.windows import WindowedPredictor, evidence_weight, in_window, is_evidence, window_means
 from handover_cli.schemas import Decided, FeatureStore, FrameRecord, RunConfig, TrainConfig
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
@@ -297,6 +298,29 @@ def test_a_window_in_seconds_is_the_same_when_each_frame_is_repeated(repeat):
         inside = fast_means[row * repeat : (row + 1) * repeat]
         low, high = sorted(slow_means[row - 1 : row + 1])
         assert np.all((inside >= low - 1e-6) & (inside <= high + 1e-6))
+
+
+@pytest.mark.parametrize("repeat", [3, 10])
+def test_frames_without_an_object_in_a_window_decide_alike_at_any_copy_rate(repeat):
+    # on, then p 0, no object for 1 s, p 0 and 1 again: the mean's path between frames bends as the frames with no
+    # object leave the window; a straight line between frames' means at 3 fps turned off there, the copies did not
+    rule = SmoothingConfig(method="hysteresis", on=0.8, off=0.3, min_duration=0.5)
+    signal = [1, 1, 1, 1, 1, 1, 0, None, None, None, 0, 1, 1, 1, 1, 1]
+
+    def switches(repeat: int) -> list[tuple[int, float]]:
+        at = [signal[i // repeat] for i in range(len(signal) * repeat)]
+        rows = linked([record("a", i, 1, with_object=p is not None, fps=3.0 * repeat) for i, p in enumerate(at)])
+        means = window_means(rows, "1s", {id(r): float(p or 0) for r, p in zip(rows, at, strict=True)}, True)
+        smoother = Smoother(rule, ramps=True)
+        decided = [
+            (smoother.update(float(m), r.time_s, is_evidence(r, True), evidence_weight(r, "1s", True))[1], r.time_s)
+            for r, m in zip(rows, means, strict=True)
+        ]
+        return [(d, t) for (d, t), (before, _) in zip(decided, [(0, 0.0), *decided], strict=False) if d != before]
+
+    expected = switches(1)
+    assert [d for d, _ in expected] == [d for d, _ in switches(repeat)] == [1]
+    assert abs(expected[0][1] - switches(repeat)[0][1]) < 1 / 3
 
 
 def test_config_json_records_the_window_and_rule_as_asked_and_as_chosen(tmp_path):

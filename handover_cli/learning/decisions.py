@@ -30,7 +30,7 @@ from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.splits import n_videos, video_splits
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
 from handover_cli.learning.temporal import Smoother
-from handover_cli.learning.windows import is_evidence, window_means, windowed
+from handover_cli.learning.windows import evidence_weight, is_evidence, window_means, windowed
 from handover_cli.schemas import (
     BudgetChoice,
     DecisionChoice,
@@ -164,6 +164,7 @@ class InnerStream:
     probability: dict[int, float]
     # what every candidate reads of the records, read once (hundreds of candidates judge each stream)
     _frames: dict[bool, tuple[list[float], list[int], list[bool]]] = field(default_factory=dict, repr=False)
+    _weights: dict[tuple[int | str, bool], list[float]] = field(default_factory=dict, repr=False)
 
     def frames(self, no_object_rule: bool) -> tuple[list[float], list[int], list[bool]]:
         """Each frame's time, label and whether it is evidence."""
@@ -175,6 +176,13 @@ class InnerStream:
                 [is_evidence(record, no_object_rule) for record in records],
             )
         return self._frames[no_object_rule]
+
+    def weights(self, window: int | str, no_object_rule: bool) -> list[float]:
+        """Each frame's `evidence_weight` in `window`."""
+        key = (window, no_object_rule)
+        if key not in self._weights:
+            self._weights[key] = [evidence_weight(record, window, no_object_rule) for record in self.records]
+        return self._weights[key]
 
 
 def inner_splits(records: Sequence[FrameRecord], seed: int) -> list[Split]:
@@ -223,10 +231,10 @@ def judge(stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bo
     """One stream decided as `PredictSession` decides it, from its probabilities `values` in `window`."""
     times, labels, evidence = stream.frames(no_object_rule)
     update = Smoother(rule, ramps=window_seconds(window) is not None).update
-    decisions = [
-        update(value, time, seen)[1]
-        for value, time, seen in zip(np.asarray(values, float).tolist(), times, evidence, strict=True)
-    ]
+    frames = zip(
+        np.asarray(values, float).tolist(), times, evidence, stream.weights(window, no_object_rule), strict=True
+    )
+    decisions = [update(value, time, seen, weight)[1] for value, time, seen, weight in frames]
     # OnsetDetector's starts: each 0 -> 1 edge of the decisions, the state before the first frame 0
     starts = [
         position

@@ -55,6 +55,14 @@ def window_weights(record: FrameRecord, window: int | str) -> list[tuple[FrameRe
     return [(record, min(step, seconds))] + [(r, nxt.time_s - max(r.time_s, start)) for nxt, r in later]
 
 
+def evidence_weight(record: FrameRecord, window: int | str, no_object_rule: bool) -> float:
+    """The time the frames that count in `record`'s window stand for (its mean's denominator; 1 over frames): with
+    the mean it gives the mean's path between frames exactly where frames without evidence leave the window."""
+    if window_seconds(window) is None:
+        return 1.0
+    return sum(weight for r, weight in window_weights(record, window) if is_evidence(r, no_object_rule))
+
+
 def is_evidence(record: FrameRecord, no_object_rule: bool) -> bool:
     """Whether a frame tells the decision rule anything: under the no-object rule a frame without a detected
     object is missing evidence (its probability is 0 by the rule, not by what the person does)."""

@@ -29,7 +29,7 @@ from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
 from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig, model_rule
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, fill_times
-from handover_cli.learning.windows import is_evidence, oldest_needed
+from handover_cli.learning.windows import evidence_weight, is_evidence, oldest_needed
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, StoreMeta, TrainConfig
 from handover_cli.stages.keep_events import EventKeeper
@@ -182,7 +182,8 @@ class PredictSession:
         self.given_smoothing = config.smoothing is not None
         rule = config.smoothing if config.smoothing is not None else model_rule(predictor.config)
         self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})
-        self.ramps = window_seconds(getattr(predictor.config, "window", 1)) is not None
+        self.window = getattr(predictor.config, "window", 1)
+        self.ramps = window_seconds(self.window) is not None
         self.frame_rate = config.frame_rate
         self.trained_profile = trained_profile(run) if run is not None else None
         self.features = config.features
@@ -297,8 +298,10 @@ class PredictSession:
         without `events`; a kept clip's events are found either way, `image` kept with its frame)."""
         smoothed = decision = None
         if record.ok:
-            evidence = is_evidence(record, getattr(self.predictor.config, "no_object_rule", True))
-            smoothed, decision = self._video(record).smoother.update(probability, record.time_s, evidence)
+            no_object_rule = getattr(self.predictor.config, "no_object_rule", True)
+            evidence = is_evidence(record, no_object_rule)
+            weight = evidence_weight(record, self.window, no_object_rule)
+            smoothed, decision = self._video(record).smoother.update(probability, record.time_s, evidence, weight)
         line = PredictionLine(
             key=record.key,
             video_name=record.video_name,
