@@ -151,6 +151,19 @@ def test_an_object_gone_counts_from_the_moment_missing_s_is_up_at_any_copy_rate(
     assert 10 / 3 - 1e-6 <= off < 11 / 3 - 1e-6
 
 
+@pytest.mark.parametrize("repeat", [1, 10])
+def test_a_hold_in_seconds_is_met_while_the_detector_misses_the_object(repeat):
+    rule = SmoothingConfig(method="hysteresis", on=0.8, off=0.3, min_duration=0.5)
+    # above `on` from 1/3 s, the object missed from 2/3 s: its value held, the hold is met inside the missed span
+    # (at 5/6 s), so the decision is on at that frame, not at the next one with an object
+    steps = [(0.1, True), (0.9, True), (0.0, False), (0.0, False)]
+    smoother = Smoother(rule)
+    times = [i / (3 * repeat) for i in range(len(steps) * repeat)]
+    decided = [smoother.update(steps[i // repeat][0], t, steps[i // repeat][1])[1] for i, t in enumerate(times)]
+    on = next(t for t, d in zip(times, decided, strict=True) if d)
+    assert 2 / 3 - 1e-6 <= on < 1.0 and all(decided[times.index(on) :])
+
+
 def test_ema_with_a_time_constant_decays_by_the_time_passed():
     smoother = Smoother(SmoothingConfig(method="ema", ema_tau=1.0))
     assert smoother.update(1.0, 0.0) == (1.0, 1)

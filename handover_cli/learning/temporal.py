@@ -47,11 +47,15 @@ class Smoother:
         step = 0.0 if time_s is None or self._last is None else max(0.0, time_s - self._last)
         self._last = time_s
         start, before = time_s, self._before if self.ramps else None
+        held_until = None  # without evidence, the last value holds over the span, up to here
         if evidence:
             self._absent_since = None
         elif evidence := self._gone(time_s, step):
             # the object counts as gone from the moment `missing_s` is up, a step to 0 (no ramp to it)
             start, before = max(time_s, self._absent_since + config.missing_s), None
+            held_until = start
+        elif time_s is not None:
+            held_until = time_s + step
         if config.method == "ema":
             if evidence:
                 alpha = self._alpha(time_s)
@@ -61,7 +65,11 @@ class Smoother:
         if config.method == "hysteresis":
             if evidence and config.min_duration is None:
                 self._counted(probability)
-            elif evidence:
+            elif config.min_duration is not None and held_until is not None and self._run_start is not None:
+                # a run met its hold while the detector missed the object: the last value held
+                if self._held(held_until):
+                    self._switch()
+            if evidence and config.min_duration is not None:
                 self._timed(probability, before, (start, time_s + step), (self._before_weight, weight))
             if evidence:
                 self._before, self._before_weight = probability, weight
