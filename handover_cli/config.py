@@ -357,8 +357,8 @@ class SmoothingConfig(Strict):
     `min_duration`, for that many seconds: the time the run covers, the current frame counting for its own step
     since the frame before) and off likewise with p < off. ema and hysteresis take a frame without a detected
     object (under the no-object rule) as missing evidence, up to `missing_s` seconds after the last frame with one
-    (the time covered, counted likewise): it neither moves the EMA nor starts, extends or breaks a run; `none`
-    decides it per frame (0)."""
+    (the time covered, counted likewise): it neither moves the EMA nor starts or breaks a run, and a run in seconds
+    holds its last value over it; `none` decides it per frame (0)."""
 
     model_config = ConfigDict(frozen=True)
 
