@@ -12,7 +12,7 @@ from helpers import BOX, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from handover_cli.config import decision_defaults
+from handover_cli.config import SmoothingConfig, decision_defaults
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.learning import decisions
@@ -20,11 +20,12 @@ from handover_cli.learning.decisions import choose_decision
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import BARE_FITS, load_predictor
 from handover_cli.learning.option_values import make_config
-from handover_cli.learning.windows import WindowedPredictor, in_window, window_means
-from handover_cli.schemas import FeatureStore, FrameRecord, TrainConfig
+from handover_cli.learning.temporal import Smoother
+from handover_cli.learning.windows import WindowedPredictor, evidence_weight, in_window, is_evidence, window_means
+from handover_cli.schemas import Decided, FeatureStore, FrameRecord, RunConfig, TrainConfig
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
-from handover_cli.stages.train import fit_method
+from handover_cli.stages.train import fit_method, train
 
 
 def record(video: str, index: int, label: int, with_object: bool = True, fps: float = 3.0) -> FrameRecord:
@@ -91,7 +92,10 @@ def test_a_window_in_seconds_spans_the_same_time_at_any_frame_rate(fps):
     assert all(last.time_s - r.time_s < 1.0 for r in in_window(last, "1s"))
     given = {id(r): float(i % 2) for i, r in enumerate(records)}
     means = window_means(records, "2s", given, no_object_rule=True)
-    assert means[-1] == pytest.approx(np.mean([given[id(r)] for r in in_window(last, "2s")]))
+    # the time-weighted mean over the last 2 s of the last frame's span, each frame standing until the next
+    end = len(records) / fps
+    covered = [max(0.0, min((i + 1) / fps, end) - max(i / fps, end - 2.0)) for i in range(len(records))]
+    assert means[-1] == pytest.approx(sum(w * (i % 2) for i, w in enumerate(covered)) / 2.0, abs=1e-6)
 
 
 def test_a_windowed_predictor_reaches_back_to_frames_it_was_not_given():
@@ -277,3 +281,59 @@ def test_by_frame_a_test_frames_window_holds_test_frames_only(monkeypatch, tmp_p
         )
         for result in metrics[protocol].results:
             assert all(split.roc_auc == 0.5 for split in result.splits), (protocol, result.scoring)
+
+
+@pytest.mark.parametrize("repeat", [3, 10])
+def test_a_window_in_seconds_is_the_same_when_each_frame_is_repeated(repeat):
+    probabilities = [0.1, 0.9, 0.9, 0.2, 0.7, 1.0, 0.0, 0.4, 0.8, 0.8]
+    slow = linked([record("a", i, 1) for i in range(len(probabilities))])
+    fast = linked([record("a", i, 1, fps=3.0 * repeat) for i in range(len(probabilities) * repeat)])
+    slow_means = window_means(slow, "1s", dict(zip(map(id, slow), probabilities, strict=True)), True)
+    fast_given = {id(r): probabilities[i // repeat] for i, r in enumerate(fast)}
+    fast_means = window_means(fast, "1s", fast_given, True)
+    # each original frame's last copy ends where the original frame's span ends: the same last second, the same mean
+    assert fast_means[repeat - 1 :: repeat].tolist() == pytest.approx(slow_means.tolist(), abs=1e-6)
+    # the copies in between move from one original frame's mean to the next
+    for row in range(1, len(probabilities)):
+        inside = fast_means[row * repeat : (row + 1) * repeat]
+        low, high = sorted(slow_means[row - 1 : row + 1])
+        assert np.all((inside >= low - 1e-6) & (inside <= high + 1e-6))
+
+
+@pytest.mark.parametrize("repeat", [3, 10])
+def test_frames_without_an_object_in_a_window_decide_alike_at_any_copy_rate(repeat):
+    # on, then p 0, no object for 1 s, p 0 and 1 again: the mean's path between frames bends as the frames with no
+    # object leave the window; a straight line between frames' means at 3 fps turned off there, the copies did not
+    rule = SmoothingConfig(method="hysteresis", on=0.8, off=0.3, min_duration=0.5)
+    signal = [1, 1, 1, 1, 1, 1, 0, None, None, None, 0, 1, 1, 1, 1, 1]
+
+    def switches(repeat: int) -> list[tuple[int, float]]:
+        at = [signal[i // repeat] for i in range(len(signal) * repeat)]
+        rows = linked([record("a", i, 1, with_object=p is not None, fps=3.0 * repeat) for i, p in enumerate(at)])
+        means = window_means(rows, "1s", {id(r): float(p or 0) for r, p in zip(rows, at, strict=True)}, True)
+        smoother = Smoother(rule, ramps=True)
+        decided = [
+            (smoother.update(float(m), r.time_s, is_evidence(r, True), evidence_weight(r, "1s", True))[1], r.time_s)
+            for r, m in zip(rows, means, strict=True)
+        ]
+        return [(d, t) for (d, t), (before, _) in zip(decided, [(0, 0.0), *decided], strict=False) if d != before]
+
+    expected = switches(1)
+    assert [d for d, _ in expected] == [d for d, _ in switches(repeat)] == [1]
+    assert abs(expected[0][1] - switches(repeat)[0][1]) < 1 / 3
+
+
+def test_config_json_records_the_window_and_rule_as_asked_and_as_chosen(tmp_path):
+    store = write_store(synthetic_store(6, 12, seed=1), tmp_path / "feats.json")
+    metrics = train(store, tmp_path / "run", make_config(), QUIET)
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert (saved["train"]["window"], saved["train"]["smoothing"]) == ("auto", "auto")
+    chosen = metrics.decision
+    assert saved["decided"] == {"window": chosen.window, "smoothing": chosen.smoothing.model_dump()}
+    # given, the rule is recorded as given and as used; a config.json from before `decided` still loads
+    rule = SmoothingConfig(method="hysteresis", on=0.7, off=0.3, min_duration=0.5)
+    train(store, tmp_path / "given", make_config(window="1s", smoothing=rule), QUIET)
+    given = RunConfig.model_validate_json((tmp_path / "given" / "config.json").read_text())
+    assert given.decided == Decided(window="1s", smoothing=rule) and given.train.smoothing == rule
+    del saved["decided"]
+    assert RunConfig.model_validate(saved).decided is None
