@@ -19,6 +19,7 @@ from handover_cli.learning import decisions
 from handover_cli.learning.decisions import choose_decision
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import BARE_FITS, load_predictor
+from handover_cli.learning.mlp import History
 from handover_cli.learning.option_values import make_config
 from handover_cli.learning.temporal import Smoother
 from handover_cli.learning.windows import WindowedPredictor, evidence_weight, in_window, is_evidence, window_means
@@ -37,7 +38,7 @@ class Given:
     """A fake fitted model: each frame's probability is given by key."""
 
     def __init__(self, config: TrainConfig, probabilities: dict[str, float]):
-        self.config = config
+        self.config, self.history, self.decision = config, History(), None
         self.probabilities = probabilities
 
     def predict_proba(self, records):
@@ -118,7 +119,7 @@ def noisy_fit(noise: float):
 
         class Noisy:
             def __init__(self):
-                self.config = config
+                self.config, self.history, self.decision = config, History(), None
 
             def predict_proba(self, test):
                 rng = np.random.default_rng([r.frame for r in test][:1] or [0])
@@ -269,7 +270,7 @@ def test_by_frame_a_test_frames_window_holds_test_frames_only(monkeypatch, tmp_p
     class Given(dict):
         def __init__(self, config, seen):
             super().__init__(seen)
-            self.config = config
+            self.config, self.history, self.decision = config, History(), None
 
         def predict_proba(self, records):
             return np.asarray([self.get(r.key, 0.5) for r in records], dtype=np.float32)
