@@ -87,6 +87,29 @@ def test_a_worker_that_dies_is_one_line_not_a_hang(tmp_path, cli, monkeypatch):
     assert not (tmp_path / "run" / "metrics.json").exists()
 
 
+@needs_fork
+def test_a_worker_deaf_to_sigterm_is_killed_when_another_fit_breaks(tmp_path, monkeypatch):
+    store = write_store(synthetic_store(6, 10, seed=1), tmp_path / "feats.json")
+    deaf, finished = tmp_path / "deaf", tmp_path / "finished"
+
+    def deaf_or_broken(records, config, store_dir, reporter):
+        if config.seed == 0:  # a fit stuck where SIGTERM is not heard (native code, an inherited handler)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            deaf.touch()
+            time.sleep(30)
+            finished.touch()
+        for _ in range(200):
+            if deaf.exists():
+                break
+            time.sleep(0.05)
+        raise RuntimeError("a bug in a fit")
+
+    monkeypatch.setitem(BARE_FITS, "logreg", deaf_or_broken)
+    with pytest.raises(RuntimeError, match="a bug in a fit"):
+        evaluate(store, tmp_path / "run", methods=["logreg"], overrides={"window": 1}, n_jobs=2)
+    assert deaf.exists() and not finished.exists()  # stopped, not waited for
+
+
 def test_negative_jobs_is_one_line(tmp_path, cli):
     store = write_store(synthetic_store(4, 5), tmp_path / "feats.json")
     result = cli("eval", store, "-o", tmp_path / "run", "--jobs", "-1")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -28,6 +29,8 @@ from handover_cli.stages.train import fit_method
 BY_VIDEO = ("video", "stream")
 # Workers are forked, so they share the loaded store instead of each reading and pickling it; where the platform
 # cannot fork (Windows; macOS, where forking is unsafe), the fits run one after another.
+# How long stopped workers get to end on SIGTERM before they are killed.
+STOP_GRACE_S = 2.0
 FORK = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
 _PLAN = None  # a worker's Plan, inherited through the fork (`_start_worker`)
 
@@ -146,10 +149,17 @@ def _forked_result(future) -> Fold:
 
 def _stop(pool: ProcessPoolExecutor, finished: bool) -> None:
     """After an error or Ctrl-C the running fits are stopped, not waited for (Python 3.14's `terminate_workers`;
-    before it, by hand)."""
+    before it, by hand). A worker that outlives SIGTERM for `STOP_GRACE_S` (it inherited a handler, as from a
+    process where Ray or a service set one) is killed: the pool's shutdown would otherwise wait for it forever."""
     if not finished:
-        for process in list(pool._processes.values()):
+        processes = list(pool._processes.values())
+        for process in processes:
             process.terminate()
+        deadline = time.monotonic() + STOP_GRACE_S
+        for process in processes:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
     pool.shutdown(wait=True, cancel_futures=True)
 
 
