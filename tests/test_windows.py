@@ -12,9 +12,10 @@ from helpers import BOX, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from handover_cli.config import SmoothingConfig, decision_defaults
+from handover_cli.config import SmoothingConfig, check_window, decision_defaults, parse_window
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
+from handover_cli.errors import ConfigError
 from handover_cli.learning import decisions
 from handover_cli.learning.decisions import choose_decision
 from handover_cli.learning.inputs import link_videos
@@ -254,6 +255,34 @@ def test_a_bad_window_is_one_line(cli, tmp_path, command, value, message):
     assert result.exit_code == 1
     assert result.stderr == message + "\n"
     assert not (tmp_path / "run").exists()
+
+
+@given(st.text(alphabet="0123456789.s auto²,", max_size=8))
+@settings(max_examples=300, deadline=None)
+def test_a_window_typed_is_read_as_the_config_reads_it(text):
+    # One reading of a window's spelling: what --window takes is what a config holds, bounded by the config alone.
+    try:
+        window = parse_window(text)
+    except ConfigError as err:
+        assert (err.field, err.problem, err.value) == ("window", SPELLING, text)
+        return
+    if isinstance(window, str):
+        assert window == text.strip()
+    try:
+        held = check_window(window)
+    except ValueError as err:
+        assert str(err) == SPANS
+        return
+    assert held == window or (isinstance(window, str) and float(held[:-1]) == float(window[:-1]))
+    assert parse_window(str(held)) == held
+
+
+def test_a_config_takes_no_window_as_text_it_would_not_hold():
+    # config.json and the API hold frames as a number: "10" as text, or blanks around a window, are refused there.
+    for window in ("10", " 1.5s", "1.5s ", "soon"):
+        with pytest.raises(ValueError, match=f"^{SPANS}$"):
+            check_window(window)
+    assert (check_window("1.50s"), check_window(10), check_window("auto")) == ("1.5s", 10, "auto")
 
 
 def test_by_frame_a_test_frames_window_holds_test_frames_only(monkeypatch, tmp_path):

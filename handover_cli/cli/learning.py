@@ -45,8 +45,9 @@ def _smoothing(smoothing: str | None, rule: dict, given: set[str], choices: tupl
 
 def _training(training: dict, rule: dict, given: set[str]) -> dict:
     """The training group's values as TrainConfig fields (None: not given)."""
+    from handover_cli.config import parse_window
     from handover_cli.learning.image_settings import image_extra
-    from handover_cli.learning.option_values import parse_hidden, parse_window
+    from handover_cli.learning.option_values import parse_hidden
 
     values = dict(training)
     extra = image_extra(values.pop("image_option"), values.pop("no_pretrained"))
@@ -56,7 +57,7 @@ def _training(training: dict, rule: dict, given: set[str]) -> dict:
         "extra": extra or None,
         "without": values["without"] or None,
         "augment": values["augment"] or None,
-        "window": parse_window(values["window"]),
+        "window": None if values["window"] is None else parse_window(values["window"]),
         "smoothing": _smoothing(values["smoothing"], rule, given, TRAIN_RULES),
     }
 

@@ -1,4 +1,5 @@
-"""The decision a model carries and `predict` applies: its window (`check_window`, `window_seconds`) and its rule
+"""The decision a model carries and `predict` applies: its window (`parse_window`, `check_window`, `window_seconds`)
+and its rule
 (`SmoothingConfig`, the options a rule ignores, `decision_rule`: the one way the command line and the Python API
 build a rule from its method and shape)."""
 
@@ -11,7 +12,7 @@ from typing import Any, Literal
 from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
-from handover_cli.config.strict import Strict, build
+from handover_cli.config.strict import Strict, ascii_digits, build
 from handover_cli.errors import ConfigError
 
 # Windows and hysteresis's run in frames.
@@ -20,20 +21,44 @@ MAX_WINDOW = 1000
 # (their resolution: "1.5s" keeps three decimals).
 MIN_SPAN_S, MAX_SPAN_S = 0.001, 600.0
 SECONDS = re.compile(r"([0-9]+(?:\.[0-9]+)?)s", re.ASCII)
+WINDOW_SPANS = (
+    f"must be auto, a number of frames from 1 to {MAX_WINDOW}, or seconds from {MIN_SPAN_S:g}s to {MAX_SPAN_S:g}s"
+)
+WINDOW_SPELLING = "give a number of frames (1 = per frame), seconds such as 1.5s, or auto"
+
+
+def spelled_window(text: str) -> int | float | str | None:
+    """The one reading of a window's spelling: "auto", a number of frames ("10" -> 10), seconds ("1.5s" -> 1.5),
+    or None for text that spells none of them. ASCII digits only: "²" is not a number of frames."""
+    if text == "auto":
+        return text
+    if ascii_digits(text):
+        return int(text)
+    found = SECONDS.fullmatch(text)
+    return float(found[1]) if found is not None else None
+
+
+def parse_window(text: str) -> int | str:
+    """A window as typed (`--window`, blanks around it ignored) as a config takes it: "auto", 10 (frames) or
+    "1.5s"; its range is the config's to check (`check_window`), so a window out of range reads the same from
+    every front door."""
+    value = text.strip()
+    window = spelled_window(value)
+    if window is None:
+        raise ConfigError("window", WINDOW_SPELLING, text)
+    return value if isinstance(window, float) else window
 
 
 def check_window(window: Any) -> int | str:
     """A window as a config holds it: "auto", a number of frames, or seconds in the canonical spelling ("1.5s")."""
     if isinstance(window, int) and not isinstance(window, bool) and 1 <= window <= MAX_WINDOW:
         return window
-    if window == "auto":
-        return window
-    found = SECONDS.fullmatch(window) if isinstance(window, str) else None
-    if found is not None and MIN_SPAN_S <= float(found[1]) <= MAX_SPAN_S:
-        return f"{float(found[1]):.3f}".rstrip("0").rstrip(".") + "s"
-    raise ValueError(
-        f"must be auto, a number of frames from 1 to {MAX_WINDOW}, or seconds from {MIN_SPAN_S:g}s to {MAX_SPAN_S:g}s"
-    )
+    spelled = spelled_window(window) if isinstance(window, str) else None
+    if spelled == "auto":
+        return spelled
+    if isinstance(spelled, float) and MIN_SPAN_S <= spelled <= MAX_SPAN_S:
+        return f"{spelled:.3f}".rstrip("0").rstrip(".") + "s"
+    raise ValueError(WINDOW_SPANS)
 
 
 def window_seconds(window: int | str) -> float | None:

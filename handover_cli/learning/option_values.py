@@ -1,12 +1,12 @@
 """The option values of `train` and `eval` into one validated TrainConfig (the recipes and every default are in
-`handover_cli.config`), and the parsers of the options that are text."""
+`handover_cli.config`), and the parser of `--hidden` (`--window`'s is `config.parse_window`)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
-from handover_cli.config import PRESETS, SECONDS, TrainConfig, ascii_digits, build
+from handover_cli.config import PRESETS, TrainConfig, ascii_digits, build
 from handover_cli.errors import InputError
 
 
@@ -35,21 +35,6 @@ def parse_hidden(text: str | None) -> list[int] | None:
     if not all(ascii_digits(part) and int(part) > 0 for part in parts):
         raise InputError(f"--hidden {text!r}: give layer sizes as comma-separated positive integers, e.g. 128,64")
     return [int(part) for part in parts]
-
-
-def parse_window(text: str | None) -> int | str | None:
-    """ "auto" stays; "10" -> 10 frames; "1.5s" -> "1.5s" (seconds); None stays None (the preset's). ASCII digits
-    only: "²" is not a number of frames."""
-    if text is None:
-        return None
-    value = text.strip()
-    if value == "auto":
-        return "auto"
-    if ascii_digits(value):
-        return int(value)
-    if SECONDS.fullmatch(value):
-        return value
-    raise InputError(f"--window {text!r}: give a number of frames (1 = per frame), seconds such as 1.5s, or auto")
 
 
 def expand_choices(
