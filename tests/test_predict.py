@@ -697,6 +697,7 @@ RESTORE = "restore the config.json `handover train` wrote beside this model.pt, 
         ),
         (_recorded("train.no_object_rule", False), "train.no_object_rule is False but model.pt was trained with True"),
         (_recorded("train.window", 5), "train.window is 5 but model.pt was trained with 10"),
+        (_recorded("decided.window", 5), "decided.window is 5 but model.pt was trained with 10"),
         (_recorded("meta.config.object_classes", 7), "meta.config.object_classes is not a list of class names"),
         (_recorded("meta.config.object_classes", [""]), "meta.config.object_classes is not a list of class names"),
         (
@@ -704,7 +705,10 @@ RESTORE = "restore the config.json `handover train` wrote beside this model.pt, 
             "field 'train.threshold': Input should be a valid number, unable to parse string as a number",
         ),
     ],
-    ids="not-json not-object other-kind representation no-object-rule window classes empty-class threshold".split(),
+    ids=(
+        "not-json not-object other-kind representation no-object-rule window decided-window classes empty-class "
+        "threshold"
+    ).split(),
 )
 def test_a_config_json_that_is_damaged_or_disagrees_is_one_line(cli, trained_hgb, tmp_path, change, problem):
     feats, _ = trained_hgb
@@ -720,6 +724,18 @@ def test_a_run_without_config_json_and_an_auto_window_still_predict(cli, trained
     assert cli("-q", "predict", feats, "-m", auto).exit_code == 0
     (auto / "config.json").unlink()
     assert _lines(cli("-q", "predict", feats, "-m", auto)) == _lines(cli("-q", "predict", feats, "-m", run))
+
+
+def test_a_config_json_from_before_decided_predicts_the_same(cli, trained_hgb, tmp_path):
+    # it records only what was asked: an `auto` there is model.pt's choice, held against nothing else
+    feats, run = trained_hgb
+
+    def before(config: dict) -> None:
+        del config["decided"]
+        config["train"].update(window="auto", smoothing="auto")
+
+    old = _with_config(trained_hgb, tmp_path, before)
+    assert _lines(cli("-q", "predict", feats, "-m", old)) == _lines(cli("-q", "predict", feats, "-m", run))
 
 
 class _FakePredictor:

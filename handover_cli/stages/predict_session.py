@@ -125,7 +125,7 @@ def trained_object_classes(run_dir: Path, checkpoint: TrainConfig | None = None)
     if not isinstance(classes, list) or not all(isinstance(name, str) and name for name in classes):
         raise InputError(f"{path}: meta.config.object_classes is not a list of class names; {_RESTORE}")
     if checkpoint is not None:
-        _check_agrees(path, run.train, checkpoint)
+        _check_agrees(path, run, checkpoint)
     return list(classes)
 
 
@@ -147,18 +147,18 @@ def trained_setup(run_dir: Path) -> dict:
 _RESTORE = "restore the config.json `handover train` wrote beside this model.pt, or train again"
 
 
-def _check_agrees(path: Path, recorded: TrainConfig, checkpoint: TrainConfig) -> None:
-    """config.json's training settings are the checkpoint's (its window and decision rule may be `auto`: the
-    checkpoint holds the ones chosen)."""
-    mine, theirs = recorded.model_dump(), checkpoint.model_dump()
-    for chosen in ("window", "smoothing"):
-        if mine[chosen] == "auto":
-            mine[chosen] = theirs[chosen]
-    for name, value in mine.items():
-        if value != theirs[name]:
-            raise InputError(
-                f"{path}: train.{name} is {value!r} but model.pt was trained with {theirs[name]!r}; {_RESTORE}"
-            )
+def _check_agrees(path: Path, run: RunConfig, checkpoint: TrainConfig) -> None:
+    """config.json's settings are the checkpoint's: those asked (`train`, but `auto`, asked to be chosen) and the
+    window and rule chosen (`decided`; a run from before it recorded them has only model.pt's)."""
+    trained = checkpoint.model_dump()
+    asked = {name: value for name, value in run.train.model_dump().items() if value != "auto"}
+    chosen = {} if run.decided is None else run.decided.model_dump()
+    for section, values in (("train", asked), ("decided", chosen)):
+        for name, value in values.items():
+            if value != trained[name]:
+                raise InputError(
+                    f"{path}: {section}.{name} is {value!r} but model.pt was trained with {trained[name]!r}; {_RESTORE}"
+                )
 
 
 def warn_other_profile(profile: str, trained: str | None, store: Path | None, reporter: Reporter) -> None:
