@@ -60,7 +60,7 @@ def models_fetch_cmd(
         str | None,
         typer.Option(
             "--profile",
-            metavar="accurate|fast|realtime|yolo",
+            metavar=options.PROFILE_METAVAR,
             help="Without NAME: that profile's models (default: accurate and fast).",
         ),
     ] = None,

@@ -13,7 +13,7 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli.signatures import default_of, fit_help
-from handover_cli.config import PAPER, PAPER_EPOCHS, ExtractConfig, LiveOptions, SmoothingConfig
+from handover_cli.config import PAPER, PAPER_EPOCHS, PROFILE_NAMES, ExtractConfig, LiveOptions, SmoothingConfig
 from handover_cli.config.perception import DETECTOR_MAX_SIZE, DETECTOR_MIN_SIZE
 from handover_cli.devices import PRECISION_NAMES
 from handover_cli.learning import choices
@@ -27,7 +27,7 @@ OUTPUT = "Output"
 LIVE = "Live"
 CLUSTER = "Shards and Ray"
 BUDGET_HELP = "The fastest decision within N false alarms an hour on training streams; default: the event cost."
-
+PROFILE_METAVAR = "|".join(PROFILE_NAMES)
 
 # --- perception: `extract` and `predict` (ExtractConfig's fields and defaults) ------------------------------------
 
@@ -152,7 +152,7 @@ def perception(
         str,
         typer.Option(
             "--profile",
-            metavar="accurate|fast|realtime|yolo",
+            metavar=PROFILE_METAVAR,
             help="Perception models: the paper's, smaller, MediaPipe for live use, or YOLO (AGPL, optional); "
             "options given still win.",
             rich_help_panel=PERCEPTION,

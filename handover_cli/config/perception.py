@@ -3,12 +3,13 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import AliasChoices, ConfigDict, Field, field_validator
 
 from handover_cli.config.strict import MAX_SEED, Strict
 from handover_cli.devices import DeviceName, PrecisionName
+from handover_cli.errors import InputError
 
 # The detector's input sides (--min-size / --max-size): a smaller input breaks the detector's feature pyramid.
 MIN_DETECTOR_SIDE, MAX_DETECTOR_SIDE = 32, 8192
@@ -22,6 +23,9 @@ MAX_STALL_S = 86_400.0
 # The paper's perception (the accurate profile's): the defaults of extract's options, and of each module built
 # without them (perception/catalog.py, objects.py, keypoints.py, headpose.py).
 DEFAULT_PROFILE = "accurate"
+# The perception profiles (`--profile`; what each brings is `perception.profiles`'): the one list of their names.
+ProfileName = Literal["accurate", "fast", "realtime", "yolo"]
+PROFILE_NAMES: tuple[str, ...] = get_args(ProfileName)
 DEFAULT_DETECTOR = "resnet50"
 OBJECT_CLASSES = ("apple",)
 OBJECT_SCORE = 0.85
@@ -29,10 +33,18 @@ PERSON_SCORE = 0.85
 FACE_PROB = 0.95
 
 
+def check_profile(profile: str) -> str:
+    """`profile`, if it names a profile: the one check of a profile's name and its words, before the profile's
+    values fill the options (`perception.profiles.profile_options`) or its models are fetched."""
+    if profile not in PROFILE_NAMES:
+        raise InputError(f"--profile {profile}: unknown profile; choose one of {', '.join(PROFILE_NAMES)}")
+    return profile
+
+
 class ExtractConfig(Strict):
     """Every option of `handover extract`; recorded in the store's `meta.config`."""
 
-    profile: Literal["accurate", "fast", "realtime", "yolo"] = Field(
+    profile: ProfileName = Field(
         default=DEFAULT_PROFILE, description="which perception models run (perception/profiles.py)"
     )
     detector: Literal["resnet50", "mobilenet"] = DEFAULT_DETECTOR

@@ -18,6 +18,7 @@ from handover_cli.config import (
     OBJECT_CLASSES,
     OBJECT_SCORE,
     PERSON_SCORE,
+    check_profile,
 )
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import HandoverError, InputError
@@ -28,7 +29,7 @@ from handover_cli.perception.keypoint_headpose import KeypointHeadPose
 from handover_cli.perception.keypoints import KeypointDetector
 from handover_cli.perception.mediapipe_body import BlazePoseDetector, HandProxy, blazepose_status
 from handover_cli.perception.objects import ObjectDetector, resolve_classes
-from handover_cli.perception.profiles import YOLO_SIZE, check_profile
+from handover_cli.perception.profiles import YOLO_SIZE
 from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, load_yolo
 from handover_cli.vocab import COCO_CATEGORIES
 

@@ -21,12 +21,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from handover_cli.config import DEFAULT_PROFILE
-from handover_cli.errors import InputError
+from handover_cli.config import DEFAULT_PROFILE, check_profile
 
 # yolo's input, the longer side: a 640x480 frame runs at 512x384, a third cheaper than unscaled, which is what
 # kept 5 frames/s on an AVX2 core shared with other work (docs/benchmarks.md); --max-size 640 for small objects.
 YOLO_SIZE = 512
+# Each profile's option values, one entry per name of `config.PROFILE_NAMES`.
 PROFILES: dict[str, dict[str, Any]] = {
     "accurate": {},
     "fast": {"detector": "mobilenet", "min_size": 320, "max_size": 512},
@@ -59,12 +59,6 @@ TAKEN_WITH_OBJECTS = {
 # realtime with MediaPipe records BlazePose (and with `--objects yolo11n`, yolo11n beside it).
 YOLO_MODELS = ("yolo11n", "yolo11n-pose")
 BLAZEPOSE = "blazepose-full"
-
-
-def check_profile(profile: str) -> str:
-    if profile not in PROFILES:
-        raise InputError(f"--profile {profile}: unknown profile; choose one of {', '.join(PROFILES)}")
-    return profile
 
 
 def profile_options(profile: str, options: dict, given: set[str]) -> dict:
