@@ -7,10 +7,11 @@ The choice (`--window auto`, and the rule with it unless one is given): whole tr
 (INNER_FOLDS folds, stratified by video label); each held-out part's videos are spliced into streams as
 `eval --split-by stream` splices test videos, and classified per frame by a model fitted on the other training
 videos. Every candidate window × rule is then applied to those probabilities by the functions `predict` applies
-(`window_means`, `Smoother`, `OnsetDetector`), the streams are judged (`learning.streams`), and the candidate of
-the lowest `event_cost` wins (the earlier in CANDIDATE order on a tie). Under a false-alarm budget
-(`--false-alarms-per-hour`) the fastest candidate whose false alarms stay within it wins instead (`within_budget`),
-and every choice records what each of BUDGETS_PER_HOUR would choose, for `eval`'s operating points.
+(`window_means`, `Smoother`, `OnsetDetector` through `onset_events`), the streams are judged (`learning.streams`),
+and the candidate of the lowest `event_cost` wins (the earlier in CANDIDATE order on a tie). Under a false-alarm
+budget (`--false-alarms-per-hour`) the fastest candidate whose false alarms stay within it wins instead
+(`within_budget`), and every choice records what each of BUDGETS_PER_HOUR would choose, for `eval`'s operating
+points.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from handover_cli.errors import InputError
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.splits import n_videos, video_splits
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, summarise_streams, video_kind
-from handover_cli.learning.temporal import Smoother
+from handover_cli.learning.temporal import Smoother, onset_events
 from handover_cli.learning.windows import evidence_weight, is_evidence, window_means, windowed
 from handover_cli.schemas import (
     BudgetChoice,
@@ -235,12 +236,8 @@ def judge(stream: InnerStream, values, rule: SmoothingConfig, no_object_rule: bo
         np.asarray(values, float).tolist(), times, evidence, stream.weights(window, no_object_rule), strict=True
     )
     decisions = [update(value, time, seen, weight)[1] for value, time, seen, weight in frames]
-    # OnsetDetector's starts: each 0 -> 1 edge of the decisions, the state before the first frame 0
-    starts = [
-        position
-        for position, decision in enumerate(decisions)
-        if decision and not (position and decisions[position - 1])
-    ]
+    events = onset_events(decisions, range(len(decisions)), times, stream.name)
+    starts = [event["frame"] for event in events if event["event"] == "handover_start"]
     return stream_outcome(stream.name, stream.split, stream.sources, times, labels, decisions, starts)
 
 
