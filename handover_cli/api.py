@@ -2,11 +2,11 @@
 
 Each function takes the command's inputs and outputs as arguments and its settings as keyword arguments named as
 the command's options are (`--object-score` -> `object_score`), validated by the config model the command builds
-(`ExtractConfig`, `TrainConfig`, `SmoothingConfig`, `LiveOptions`), so a setting left out has the command's
-default; then it calls the stage function the command calls and returns the artifact's model. Every argument is
-first checked, strictly, against the type declared where it goes (this module's signatures, the config models, the
-stage functions): "2" is no number, 2.0 no whole number, "no" no bool. `progress=False` silences the progress bars
-and notices the command prints on stderr. Errors are the command's one-line `HandoverError`s
+(`ExtractConfig`, `LabelOptions`, `TrainConfig`, `SmoothingConfig`, `LiveOptions`), so a setting left out has the
+command's default; then it calls the stage function the command calls and returns the artifact's model. Every
+argument is first checked, strictly, against the type declared where it goes (this module's signatures, the config
+models, the stage functions): "2" is no number, 2.0 no whole number, "no" no bool. `progress=False` silences the
+progress bars and notices the command prints on stderr. Errors are the command's one-line `HandoverError`s
 (`ConfigError` naming the setting).
 
     store = api.read_store("feats.json")
@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, create_model
 from handover_cli.config import (
     EvalConfig,
     ExtractConfig,
+    LabelOptions,
     LiveOptions,
     SmoothingConfig,
     TrainConfig,
@@ -57,10 +58,9 @@ if TYPE_CHECKING:  # the stages load torch: imported when called
 
 PathLike = str | Path
 # The options whose stage parameter is spelt otherwise: option name -> the stage function's parameter.
-LABEL_NAMES = {"video": "videos"}
 EVAL_NAMES = {"representation": "representations", "method": "methods", "splits": "n_splits", "jobs": "n_jobs"}
 # The stage functions' parameters that are no setting.
-STAGE_ONLY = ("target", "store_path", "out_dir", "overrides", "reporter", "announce")
+STAGE_ONLY = ("store_path", "out_dir", "overrides", "reporter")
 # predict's and live's settings that are `PredictConfig` fields (the rest are perception's, `ExtractConfig`).
 PREDICT_FIELDS = ("smoothing", "events", "features", "frame_rate")
 # The rule's shape, given flat as on the command line (`ema_tau=2.0` for `--ema-tau 2`) or inside `smoothing`.
@@ -224,18 +224,16 @@ def label(target: PathLike, *, progress: bool = True, **settings: Any) -> LabelO
     serving."""
     from handover_cli.stages.label import label as run_label
 
-    known = [name for name in inspect.signature(run_label).parameters if name not in STAGE_ONLY]
-    known = [{value: key for key, value in LABEL_NAMES.items()}.get(name, name) for name in known]
-    given = _take(settings, known, LABEL_NAMES)
-    _refuse_unknown("label", settings, known)
+    known = list(LabelOptions.model_fields)
+    _refuse_unknown("label", {name: value for name, value in settings.items() if name not in known}, known)
     for name in ("csv_path", "source", "output", "frames"):
-        if isinstance(given.get(name), str):
-            given[name] = Path(given[name])
-    for name in ("videos", "ranges"):
-        if isinstance(given.get(name), str | Iterable):  # one or many, read once (a generator too)
-            given[name] = [given[name]] if isinstance(given[name], str) else list(given[name])
-    _check(given, run_label, {value: key for key, value in LABEL_NAMES.items()})
-    return run_label(Path(target), reporter=_reporter(progress), **given)
+        if isinstance(settings.get(name), str):
+            settings[name] = Path(settings[name])
+    for name in ("video", "ranges"):
+        if isinstance(settings.get(name), str | Iterable):  # one or many, read once (a generator too)
+            settings[name] = [settings[name]] if isinstance(settings[name], str) else list(settings[name])
+    _check(settings, LabelOptions)
+    return run_label(Path(target), build(LabelOptions, **settings), reporter=_reporter(progress))
 
 
 @_typed

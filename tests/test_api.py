@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import typer
 from fake_perception import fake_modules, make_frames
 from helpers import app_command, write_csv
 from hypothesis import HealthCheck, given, settings
@@ -17,7 +18,7 @@ from hypothesis import strategies as st
 
 from handover_cli import api
 from handover_cli.cli.main import app
-from handover_cli.config import LiveOptions, SmoothingConfig, TrainConfig
+from handover_cli.config import LabelOptions, LiveOptions, SmoothingConfig, TrainConfig
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import ConfigError, InputError
 from handover_cli.schemas import (
@@ -157,7 +158,7 @@ API_ONLY = {"progress", "modules", "standardize", "threshold", "extra"}
 UNOFFERED = {"eval": {"val_split_by", "hard_negative_weight"}, "predict": {"shard"}}
 FUNCTIONS = {
     "extract": [(api.extract, [ExtractConfig])],
-    "label": [(api.label, [])],
+    "label": [(api.label, [LabelOptions])],
     "train": [(api.train, [TrainConfig])],
     "eval": [(api.evaluate, [TrainConfig])],
     "predict": [(api.predict, [ExtractConfig]), (api.live, [ExtractConfig, LiveOptions])],
@@ -172,14 +173,14 @@ def _api_names(function, models) -> set[str]:
     """What a function takes: its named parameters, and the settings its `**settings` hands to the stage or to the
     commands' config models."""
     import handover_cli.stages.evaluate as evaluate
-    import handover_cli.stages.label as label
 
     names = {name for name, param in inspect.signature(function).parameters.items() if param.kind != param.VAR_KEYWORD}
     names |= {name for model in models for name in model.model_fields}
-    stage = {api.label: label.label, api.evaluate: evaluate.evaluate}.get(function)
-    if stage is not None:
-        renamed = {value: key for key, value in {**api.LABEL_NAMES, **api.EVAL_NAMES}.items()}
-        names |= {renamed.get(name, name) for name in inspect.signature(stage).parameters} - set(api.STAGE_ONLY)
+    if function is api.evaluate:
+        renamed = {value: key for key, value in api.EVAL_NAMES.items()}
+        names |= {renamed.get(name, name) for name in inspect.signature(evaluate.evaluate).parameters} - set(
+            api.STAGE_ONLY
+        )
     if function in (api.train, api.evaluate):
         names |= {"frame_rate", *api.IMAGE}
     if function in (api.predict, api.live):
@@ -259,6 +260,29 @@ def test_no_settings_are_the_commands_defaults(cli, monkeypatch, workspace, tmp_
         if module in (predict, pipeline):  # the API is handed the lines' models where the command prints them
             assert by_cli.pop("emit") is None and by_api.pop("emit") is not None
         assert by_cli == by_api, name
+
+
+def test_label_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, workspace, tmp_path):
+    import handover_cli.stages.label as label
+
+    store, csv, other = workspace["store"], tmp_path / "l.csv", tmp_path / "o.json"
+    calls = _stopping(monkeypatch, label, "label")
+    flags = ["--csv", csv, "--video", "a=1", "--video", "b=0", "--ranges", "c:0-4=u", "--from", other, "--clear"]
+    flags += ["--partial", "--summary", "-o", other, "--frames", tmp_path, "--user", "me", "--host", "::1"]
+    flags += ["--port", "0"]
+    options = {"source": other, "clear": True, "partial": True, "summary": True, "output": other, "frames": tmp_path}
+    options |= {"user": "me", "host": "::1", "port": 0}
+    for call in (
+        lambda: cli("label", store),
+        lambda: api.label(store),
+        lambda: cli("label", store, *flags),
+        lambda: api.label(store, csv_path=str(csv), video=iter(["a=1", "b=0"]), ranges="c:0-4=u", **options),
+    ):
+        with pytest.raises(Stop):
+            call()
+    assert [call.pop("announce") for call in calls] == [typer.echo, print, typer.echo, print]
+    given = LabelOptions(csv_path=csv, video=["a=1", "b=0"], ranges=["c:0-4=u"], **options)
+    assert calls == [{"target": store, "options": LabelOptions()}] * 2 + [{"target": store, "options": given}] * 2
 
 
 def test_the_rule_and_image_options_are_taken_flat_as_on_the_command_line(cli, monkeypatch, workspace, tmp_path):

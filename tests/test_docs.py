@@ -229,6 +229,7 @@ def test_no_prose_reads_as_an_html_tag(name):
 # must be in the artifact reference (listed in `ARTIFACTS`, or nested in one that is).
 NEVER_WRITTEN = {
     "handover_cli.config.decision.SmoothingConfig": "predict's --smoothing settings, used and not recorded",
+    "handover_cli.config.labelling.LabelOptions": "label's settings, used and not recorded (the journal holds events)",
     "handover_cli.config.perception.LiveOptions": "predict --camera/--source's settings, used and not recorded",
     "handover_cli.config.training.EvalConfig": "eval's protocol defaults; metrics.json and splits.json record it",
     "handover_cli.labels.payloads.LabelRequest": "the labeller's POST /api/labels body, read and not written",

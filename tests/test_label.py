@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from PIL import Image
 from rich.console import Console
 
+from handover_cli.config import LabelOptions
 from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError, OutputError
@@ -333,7 +334,7 @@ def test_an_old_labels_json_of_the_store_is_read_rolled_forward_and_moved_by_the
         "(an interrupted write, or a re-created store)"
     ]
     assert not old.exists() and audit_of(feats).store == "feats.json"  # that write moved it
-    run_label(feats, videos=["cam2=1"])
+    run_label(feats, LabelOptions(video=["cam2=1"]))
     assert [(e.key, e.label) for e in audit_of(feats).events][:2] == [("cam1/0", 1), ("cam2/0", 0)]
     assert stored_labels(feats) == unlabelled(cam1_0=1, **{f"cam2_{f}": 1 for f in VIDEOS["cam2"]})
 
@@ -341,7 +342,7 @@ def test_an_old_labels_json_of_the_store_is_read_rolled_forward_and_moved_by_the
 def test_an_old_labels_json_is_only_read_until_the_store_has_its_own_journal(tmp_path):
     feats, other = two_stores(tmp_path)
     old = old_journal(tmp_path, "other.json", {"cam1/0": 1})  # another store's: not feats.json's business
-    run_label(feats, videos=["cam2=0"])
+    run_label(feats, LabelOptions(video=["cam2=0"]))
     assert old.exists() and stored_labels(feats) == unlabelled(**{f"cam2_{f}": 0 for f in VIDEOS["cam2"]})
     assert stored_labels(other) == unlabelled()
     assert LabelBook.open(other).labels == unlabelled(cam1_0=1)  # still other.json's journal, read in place
@@ -392,10 +393,10 @@ def crash_on_write(monkeypatch, target_name: str):
 
 
 def test_a_crash_after_the_journal_write_is_rolled_forward_on_the_next_open(monkeypatch, feats):
-    run_label(feats, ranges=["cam2:0-10=0"])  # the store has its id and journal; then a crash relabels
+    run_label(feats, LabelOptions(ranges=["cam2:0-10=0"]))  # the store has its id and journal; then a crash relabels
     crash_on_write(monkeypatch, "feats.json")
     with pytest.raises(Crash):
-        run_label(feats, videos=["cam2=1"])
+        run_label(feats, LabelOptions(video=["cam2=1"]))
     monkeypatch.undo()
     assert stored_labels(feats) == unlabelled(cam2_0=0, cam2_10=0)  # the store write never happened
     assert len(audit_of(feats).events) == 6  # but the journal has it
@@ -409,11 +410,11 @@ def test_a_crash_after_the_journal_write_is_rolled_forward_on_the_next_open(monk
 
 
 def test_a_crash_during_the_journal_write_changes_nothing(monkeypatch, feats):
-    run_label(feats, ranges=["cam1:0-0=1"])
+    run_label(feats, LabelOptions(ranges=["cam1:0-0=1"]))
     before, journal = feats.read_bytes(), journal_path(feats).read_bytes()
     crash_on_write(monkeypatch, "feats.json.labels.json")
     with pytest.raises(Crash):
-        run_label(feats, videos=["cam2=1"])
+        run_label(feats, LabelOptions(video=["cam2=1"]))
     assert (feats.read_bytes(), journal_path(feats).read_bytes()) == (before, journal)
     assert [p.name for p in feats.parent.iterdir() if p.name.endswith(".tmp")] == []
 
@@ -423,11 +424,11 @@ def test_a_crash_in_a_stores_first_labelled_write_loses_nothing_and_changes_no_l
     id and no journal, which the next write starts."""
     crash_on_write(monkeypatch, "feats.json.labels.json")
     with pytest.raises(Crash):
-        run_label(feats, videos=["cam2=1"])
+        run_label(feats, LabelOptions(video=["cam2=1"]))
     monkeypatch.undo()
     assert not journal_path(feats).exists() and stored_labels(feats) == unlabelled()
     store_id = FeatureStore.model_validate_json(feats.read_text()).meta.store_id
-    run_label(feats, videos=["cam2=1"])
+    run_label(feats, LabelOptions(video=["cam2=1"]))
     assert audit_of(feats).store_id == store_id is not None
     assert stored_labels(feats) == unlabelled(cam2_0=1, cam2_10=1, cam2_20=1, cam2_30=1)
 
@@ -436,7 +437,7 @@ def test_a_missing_csv_is_one_line(cli, tmp_path, feats):
     result = cli("label", feats, "--csv", tmp_path / "none.csv")
     assert result.stderr == f"error: {tmp_path / 'none.csv'}: cannot read labels CSV (No such file or directory)\n"
     with pytest.raises(InputError):
-        run_label(feats, csv_path=write_csv(tmp_path, "\n\n", "empty.csv"))
+        run_label(feats, LabelOptions(csv_path=write_csv(tmp_path, "\n\n", "empty.csv")))
 
 
 # --- a journal is bound to its store by the store id both record ---------------------------------------------------
@@ -490,7 +491,7 @@ def test_a_store_renamed_with_its_journal_is_labelled_with_its_audit_trail(cli, 
 def test_a_label_set_outside_handover_label_is_kept_and_named_never_rewritten(cli, tmp_path, feats):
     """Where the store holds a label its journal does not say it has, the store's stands: readers say which
     frames and write nothing; the next labelling write records them in the journal."""
-    run_label(feats, videos=["cam1=1"])
+    run_label(feats, LabelOptions(video=["cam1=1"]))
     store = FeatureStore.model_validate_json(feats.read_text())
     store.by_key()["cam1/0"].label = 0  # edited outside handover label
     store.by_key()["cam1/10"].label = None  # lost (a store re-written without its labels)
@@ -530,7 +531,7 @@ def test_a_journal_and_store_from_before_store_ids_are_bound_by_name_and_given_o
         f"{feats}: restored 1 labels recorded in feats.json.labels.json that the store lacked "
         "(an interrupted write, or a re-created store)"
     ]
-    run_label(feats, videos=["cam2=0"])  # the next labelled write gives both the store's id
+    run_label(feats, LabelOptions(video=["cam2=0"]))  # the next labelled write gives both the store's id
     store_id = FeatureStore.model_validate_json(feats.read_text()).meta.store_id
     assert store_id is not None and audit_of(feats).store_id == store_id
     assert [e.key for e in audit_of(feats).events] == ["cam1/0", *(f"cam2/{f}" for f in VIDEOS["cam2"])]
@@ -684,7 +685,7 @@ def journal(feats: Path) -> dict:
 
 def test_a_book_opened_before_another_write_applies_onto_the_files_as_they_are_now(feats):
     browser = LabelBook.open(feats)  # the labeller's copy, read at start-up
-    run_label(feats, videos=["cam2=0"])  # meanwhile, from the command line
+    run_label(feats, LabelOptions(video=["cam2=0"]))  # meanwhile, from the command line
     events = browser.apply([Assignment("cam1/0", 1, "browser")], user="tester")
     assert [(e.key, e.label, e.previous) for e in events] == [("cam1/0", 1, None)]
     expected = unlabelled(cam1_0=1, cam2_0=0, cam2_10=0, cam2_20=0, cam2_30=0)
@@ -960,7 +961,7 @@ def _render(path, tmp_path, model_dir):
 
 def _label_from(path, tmp_path, model_dir):
     target = write_store(synthetic_store(3, 10, seed=4, p_bad=0.0, labelled=False), tmp_path / "other" / "feats.json")
-    return len(run_label(target, source=path).events)
+    return len(run_label(target, LabelOptions(source=path)).events)
 
 
 @pytest.mark.parametrize("command", [_train, _merge, _predict, _render, _label_from])
@@ -984,7 +985,7 @@ def test_extract_overwrite_keeps_the_labels_of_the_store_it_replaces(tmp_path):
     frames = make_frames(tmp_path)
     output = tmp_path / "feats.json"
     extract([frames], output, CONFIG, modules=fake_modules())
-    run_label(output, ranges=["clip:0-1=1", "clip:2-4=0"])
+    run_label(output, LabelOptions(ranges=["clip:0-1=1", "clip:2-4=0"]))
     notices = []
     reporter = Reporter(console=Console(stderr=True, width=10_000, highlight=False))
     with pytest.MonkeyPatch.context() as patch:
@@ -1035,7 +1036,7 @@ def test_a_write_between_reading_the_store_and_its_journal_restores_nothing(monk
         store = real(path, notice=notice)
         if not meanwhile:
             meanwhile.append(path)
-            run_label(feats, videos=["cam2=1"])
+            run_label(feats, LabelOptions(video=["cam2=1"]))
         return store
 
     monkeypatch.setattr(label_book, "load_feature_store", load_then_another_writer)

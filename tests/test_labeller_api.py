@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
+from handover_cli.config import LabelOptions
 from handover_cli.errors import OutputError
 from handover_cli.io.images import BROWSER_FORMATS, IMAGE_EXTENSIONS, decode_image
 from handover_cli.labels import server as server_module
@@ -256,7 +257,7 @@ def test_concurrent_changes_all_land_and_stay_consistent(served, dataset):
 
 def test_changes_made_meanwhile_from_the_command_line_are_picked_up(served, dataset):
     assert served.post({"keys": ["cam1/0"], "label": 1})[0] == 200
-    run_label(dataset, videos=["cam2=0"])
+    run_label(dataset, LabelOptions(video=["cam2=0"]))
     frames = {f["key"]: f["label"] for f in served.request("GET", "/api/frames")[2]["frames"]}
     assert frames == unlabelled(cam1_0=1, cam2_0=0, cam2_10=0, cam2_20=0, cam2_30=0)
     assert served.post({"keys": ["cam1/50"], "label": 1})[0] == 200
@@ -372,7 +373,7 @@ def test_a_link_named_like_an_image_to_a_file_that_is_not_one_is_refused(with_im
 
 def test_a_hard_link_named_like_an_image_to_the_journal_is_not_served(with_images):
     """A hard link is the file itself (no symlink to resolve): only the dataset's frames are served."""
-    run_label(with_images, videos=["cam1=1"])
+    run_label(with_images, LabelOptions(video=["cam1=1"]))
     journal_file = journal_path(with_images)
     os.link(journal_file, with_images.parent / "frames" / "x.jpg")
     served = Served(with_images)
@@ -389,7 +390,7 @@ def test_a_frame_file_replaced_by_a_hard_link_to_the_journal_is_not_served(tmp_p
     (folder / "cam").mkdir(parents=True)
     for index in (0, 1):
         Image.new("RGB", (8, 6), (index * 90, 0, 0)).save(folder / "cam" / f"cam_{index:06d}.jpg")
-    run_label(folder, videos=["cam=1"])
+    run_label(folder, LabelOptions(video=["cam=1"]))
     served = Served(folder)
     try:
         (folder / "cam" / "cam_000001.jpg").unlink()

@@ -8,8 +8,8 @@ command registers another flag for the field. The defaults here are the command 
 theirs from these models. Importable without torch, so `--help` stays fast.
 
 One module per concern, each name importable from here: `strict` (the base model, the bounds several configs share,
-the error translation), `decision` (a model's window and rule), `training` (train and eval) and `perception`
-(extract, live, finetune-detector).
+the error translation), `decision` (a model's window and rule), `training` (train and eval), `perception`
+(extract, live, finetune-detector) and `labelling` (label).
 """
 
 from handover_cli.config.decision import (
@@ -26,6 +26,7 @@ from handover_cli.config.decision import (
     ignored_options,
     window_seconds,
 )
+from handover_cli.config.labelling import LabelOptions
 from handover_cli.config.perception import (
     DEFAULT_DETECTOR,
     DEFAULT_PROFILE,
@@ -98,6 +99,7 @@ __all__ = [
     "FinetuneConfig",
     "HARD_NEGATIVE_WEIGHT",
     "ImageSettings",
+    "LabelOptions",
     "LiveOptions",
     "MAX_BATCH",
     "MAX_DETECTOR_SIDE",

@@ -5,17 +5,17 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from handover_cli.config import LabelOptions
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.labels.assignments import plan_labels
 from handover_cli.labels.book import LabelBook
 from handover_cli.labels.report import Problem, count, problem_lines, summary_table
 from handover_cli.labels.server import make_server
-from handover_cli.loopback import HOST, LABELLER_PORT
 from handover_cli.schemas import LabelEvent
 
 
@@ -32,35 +32,28 @@ class LabelOutcome:
         return json.dumps(self.summary) if self.summary is not None else None
 
 
-def run_label(
-    target: Path,
-    *,
-    csv_path: Path | None = None,
-    videos: Iterable[str] = (),
-    ranges: Iterable[str] = (),
-    clear: bool = False,
-    source: Path | None = None,
-    partial: bool = False,
-    summary: bool = False,
-    output: Path | None = None,
-    frames: Path | None = None,
-    user: str | None = None,
-    reporter: Reporter = QUIET,
-) -> LabelOutcome:
-    """Apply the given label sources to `target` (all or nothing unless `partial`) and/or summarise it."""
-    videos, ranges = list(videos), list(ranges)
-    changing = bool(csv_path or videos or ranges or clear or source or output)
-    if not changing and not summary:
+def run_label(target: Path, options: LabelOptions, *, reporter: Reporter = QUIET) -> LabelOutcome:
+    """Apply the label sources of `options` to `target` (all or nothing unless `partial`) and/or summarise it."""
+    changing = bool(
+        options.csv_path or options.video or options.ranges or options.clear or options.source or options.output
+    )
+    if not changing and not options.summary:
         raise InputError("nothing to do: give --csv, --video, --ranges, --from, --clear, --summary or --serve")
-    book = LabelBook.open(target, output=output, frames=frames, notice=reporter.notice)
+    book = LabelBook.open(target, output=options.output, frames=options.frames, notice=reporter.notice)
     events: list[LabelEvent] = []
     skipped: list[Problem] = []
     if changing:
         book.check_writable()
         assignments, problems = plan_labels(
-            book, csv_path=csv_path, videos=videos, ranges=ranges, clear=clear, source=source, notice=reporter.notice
+            book,
+            csv_path=options.csv_path,
+            videos=options.video,
+            ranges=options.ranges,
+            clear=options.clear,
+            source=options.source,
+            notice=reporter.notice,
         )
-        if problems and not partial:
+        if problems and not options.partial:
             raise InputError(
                 "\n".join(
                     [
@@ -73,38 +66,30 @@ def run_label(
         for line in problem_lines(problems):
             reporter.console.print(f"skipped: {line}", markup=False, highlight=False, soft_wrap=True)
         skipped = problems
-        events = book.apply(assignments, user=user)
+        events = book.apply(assignments, user=options.user)
         written = book.store_path or book.audit_path
         reporter.notice(
             f"{written}: {len(events)} labels changed, {len(assignments) - len(events)} already so"
             + (f", {len(problems)} skipped" if problems else "")
             + f"; audit trail {book.audit_path} ({len(book.audit.events)} events)"
         )
-    result = book.summary() if summary else None
+    result = book.summary() if options.summary else None
     if result is not None:
         reporter.print(summary_table(result))
     return LabelOutcome(events=events, skipped=skipped, summary=result)
 
 
 def serve_labeller(
-    target: Path,
-    *,
-    host: str = HOST,
-    port: int = LABELLER_PORT,
-    output: Path | None = None,
-    frames: Path | None = None,
-    user: str | None = None,
-    announce: Callable[[str], None] = print,
-    reporter: Reporter = QUIET,
+    target: Path, options: LabelOptions, *, announce: Callable[[str], None] = print, reporter: Reporter = QUIET
 ) -> None:
     """Serve the browser labeller until interrupted; `announce` gets the page's URL once it listens."""
-    if not 0 <= port <= 65535:
-        raise InputError(f"--port {port}: must be 0 to 65535 (0 picks a free one)")
-    book = LabelBook.open(target, output=output, frames=frames, notice=reporter.notice)
+    if not 0 <= options.port <= 65535:
+        raise InputError(f"--port {options.port}: must be 0 to 65535 (0 picks a free one)")
+    book = LabelBook.open(target, output=options.output, frames=options.frames, notice=reporter.notice)
     book.check_writable()
-    server = make_server(book, host=host, port=port, user=user, notice=reporter.notice)
+    server = make_server(book, host=options.host, port=options.port, user=options.user, notice=reporter.notice)
     if not server.loopback:
-        reporter.notice(f"listening on {host}: anyone who can reach this machine can change these labels")
+        reporter.notice(f"listening on {options.host}: anyone who can reach this machine can change these labels")
     summary = book.summary()
     reporter.notice(
         f"{target}: {summary['frames']} frames, {summary['unlabelled']} unlabelled; labels are saved to "
@@ -120,36 +105,22 @@ def serve_labeller(
 
 
 def label(
-    target: Path,
-    *,
-    csv_path: Path | None = None,
-    videos: Iterable[str] = (),
-    ranges: Iterable[str] = (),
-    clear: bool = False,
-    source: Path | None = None,
-    partial: bool = False,
-    summary: bool = False,
-    output: Path | None = None,
-    frames: Path | None = None,
-    user: str | None = None,
-    serve: bool = False,
-    host: str = HOST,
-    port: int = LABELLER_PORT,
-    announce: Callable[[str], None] = print,
-    reporter: Reporter = QUIET,
+    target: Path, options: LabelOptions, *, announce: Callable[[str], None] = print, reporter: Reporter = QUIET
 ) -> LabelOutcome | None:
     """The `handover label` command: label from files and options, or (`serve`) in the browser."""
-    videos, ranges = list(videos), list(ranges)
-    if serve:
-        options = {"--csv": csv_path, "--video": videos, "--ranges": ranges, "--clear": clear, "--from": source}
-        given = [name for name, value in {**options, "--summary": summary, "--partial": partial}.items() if value]
+    if options.serve:
+        conflicting = {
+            "--csv": options.csv_path,
+            "--video": options.video,
+            "--ranges": options.ranges,
+            "--clear": options.clear,
+            "--from": options.source,
+            "--summary": options.summary,
+            "--partial": options.partial,
+        }
+        given = [name for name, value in conflicting.items() if value]
         if given:
             raise InputError(f"--serve labels in the browser; run {', '.join(given)} without --serve")
-        serve_labeller(
-            target, host=host, port=port, output=output, frames=frames, user=user, announce=announce, reporter=reporter
-        )
+        serve_labeller(target, options, announce=announce, reporter=reporter)
         return None
-    return run_label(
-        target, csv_path=csv_path, videos=videos, ranges=ranges, clear=clear, source=source, partial=partial,
-        summary=summary, output=output, frames=frames, user=user, reporter=reporter,
-    )  # fmt: skip
+    return run_label(target, options, reporter=reporter)
