@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 from streams import cpu_seconds
 
+from handover_cli.config import EvalOptions
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.stages.evaluate import evaluate
@@ -44,11 +45,13 @@ def main() -> None:
             metrics = evaluate(
                 store_path,
                 Path(folder) / f"run-{jobs}",
-                representations=[args.representation],
-                split_by=args.split_by,
-                n_splits=args.splits,
-                preset=args.preset,
-                n_jobs=jobs,
+                EvalOptions(
+                    representation=[args.representation],
+                    split_by=args.split_by,
+                    splits=args.splits,
+                    preset=args.preset,
+                    jobs=jobs,
+                ),
                 reporter=QUIET,
             )[args.split_by]
             wall, cpu = time.perf_counter() - wall, cpu_seconds() - cpu

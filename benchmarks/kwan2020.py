@@ -21,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from handover_cli.config import EvalOptions
 from handover_cli.console import QUIET
 from handover_cli.learning.choices import MODULES
 from handover_cli.learning.features import REPRESENTATIONS
@@ -30,10 +31,13 @@ STORES = [Path("datasets/kwan2020/post_processing.json"), Path("../shared/datase
 METHODS = ["mlp", "logreg", "hgb"]
 
 
-def cell(store: Path, folder: Path, protocol: str, splits: int, seed: int, **options) -> tuple[dict, float]:
+def cell(
+    store: Path, folder: Path, protocol: str, splits: int, seed: int, overrides: dict, **options
+) -> tuple[dict, float]:
     """{scoring: (accuracy, roc_auc)} for one eval, and its wall time."""
     start = time.perf_counter()
-    metrics = evaluate(store, folder, split_by=protocol, n_splits=splits, seed=seed, reporter=QUIET, **options)
+    options = EvalOptions(split_by=protocol, splits=splits, seed=seed, **options)
+    metrics = evaluate(store, folder, options, overrides=overrides, reporter=QUIET)
     wall = time.perf_counter() - start
     values = {}
     for result in metrics[protocol].results:
@@ -68,7 +72,7 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for name in REPRESENTATIONS:
         for method, preset in jobs:
-            options = {"representations": [name], "methods": [method], "preset": preset, "overrides": {"window": 1}}
+            options = {"representation": [name], "method": [method], "preset": preset, "overrides": {"window": 1}}
             frame, t_frame = cell(args.store, folder / "f", "frame", args.splits, args.seed, **options)
             video, t_video = cell(args.store, folder / "v", "video", args.splits, args.seed, **options)
             label = method if preset == "default" else f"{method} ({preset} preset)"
@@ -90,7 +94,7 @@ def decision_windows(args, folder: Path) -> None:
     for name in (n for n, rep in REPRESENTATIONS.items() if rep.camera_invariant):
         for method in ("hgb", "logreg"):
             for window in ("auto", 1, 10, 40):
-                options = {"representations": [name], "methods": [method], "overrides": {"window": window}}
+                options = {"representation": [name], "method": [method], "overrides": {"window": window}}
                 video, wall = cell(args.store, folder / "w", "video", args.splits, args.seed, **options)
                 print(
                     f"| {name} | {method} | {window} | {fmt(video, 'rule')} | {fmt(video, 'stored')} | {wall:.1f} |",
@@ -108,7 +112,7 @@ def levers(args, folder: Path) -> None:
     for name in ("geometry", "invariant", "relative", "absolute", "normalised"):
         for method in ("hgb", "mlp"):
             for lever, overrides in variants.items():
-                options = {"representations": [name], "methods": [method], "overrides": {"window": 1, **overrides}}
+                options = {"representation": [name], "method": [method], "overrides": {"window": 1, **overrides}}
                 video, _ = cell(args.store, folder / "l", "video", args.splits, args.seed, **options)
                 print(f"| {name} | {method} | {lever} | {fmt(video, 'rule')} | {fmt(video, 'stored')} |", flush=True)
     print("\n| default (geometry / hgb / --window auto) | by frame, rule | by video (pooled), rule |")

@@ -4,7 +4,7 @@ variants: the defaults, per frame, each rule, windows in frames and in seconds; 
     .venv/bin/python benchmarks/streams.py [--store PATH] [--splits 5] [--seed 0] [--only LABEL ...]
 
 --store defaults to datasets/kwan2020/post_processing.json, else ../shared/datasets/kwan2020/post_processing.json
-(`handover datasets fetch kwan2020` downloads it). Each cell is one `evaluate(..., split_by="stream")`: 5 by-video
+(`handover datasets fetch kwan2020` downloads it). Each cell is one `evaluate` by stream: 5 by-video
 folds, each fold's test videos spliced into every negative → positive and positive → negative pair and classified
 through `PredictSession`, as `predict` and live do. A variant's options are `eval`'s (`--window`, `--smoothing` and the
 rule's flags: the decision each fold's model carries). The by-video column is the same fits' frame scores (pooled,
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from handover_cli.config import SmoothingConfig
+from handover_cli.config import EvalOptions, SmoothingConfig
 from handover_cli.console import QUIET
 from handover_cli.learning.temporal import describe
 from handover_cli.stages.evaluate import evaluate
@@ -59,7 +59,7 @@ def cell(store: Path, folder: Path, splits: int, seed: int, overrides: dict) -> 
         overrides = {**overrides, "smoothing": SmoothingConfig(**overrides["smoothing"])}
     start, cpu = time.perf_counter(), cpu_seconds()
     metrics = evaluate(
-        store, folder, split_by="stream", n_splits=splits, seed=seed, overrides=overrides, reporter=QUIET
+        store, folder, EvalOptions(split_by="stream", splits=splits, seed=seed), overrides=overrides, reporter=QUIET
     )["stream"]
     wall, cpu = time.perf_counter() - start, cpu_seconds() - cpu
     rule_result = next(r for r in metrics.results if r.scoring == "rule")

@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, create_model
 
 from handover_cli.config import (
     EvalConfig,
+    EvalOptions,
     ExtractConfig,
     LabelOptions,
     LiveOptions,
@@ -57,10 +58,6 @@ if TYPE_CHECKING:  # the stages load torch: imported when called
     from handover_cli.stages.label import LabelOutcome
 
 PathLike = str | Path
-# The options whose stage parameter is spelt otherwise: option name -> the stage function's parameter.
-EVAL_NAMES = {"representation": "representations", "method": "methods", "splits": "n_splits", "jobs": "n_jobs"}
-# The stage functions' parameters that are no setting.
-STAGE_ONLY = ("store_path", "out_dir", "overrides", "reporter")
 # predict's and live's settings that are `PredictConfig` fields (the rest are perception's, `ExtractConfig`).
 PREDICT_FIELDS = ("smoothing", "events", "features", "frame_rate")
 # The rule's shape, given flat as on the command line (`ema_tau=2.0` for `--ema-tau 2`) or inside `smoothing`.
@@ -86,9 +83,9 @@ def _declared(declaration: Any, names: frozenset[str]) -> type[BaseModel]:
     return create_model(declaration.__name__, __config__=STRICTLY, __module__=declaration.__module__, **fields)
 
 
-def _check(values: Mapping[str, Any], declaration: Any, renamed: Mapping[str, str] | None = None) -> None:
+def _check(values: Mapping[str, Any], declaration: Any) -> None:
     """The `values` that `declaration` declares checked against their declared types, strictly; a wrong type is the
-    `ConfigError` naming the setting (the API's name for it where `renamed` maps the declaration's to it)."""
+    `ConfigError` naming the setting."""
     annotations = inspect.get_annotations(declaration)
     names = [name for name in values if name in annotations and name != "return"]
     model = _declared(declaration, frozenset(names))
@@ -99,7 +96,7 @@ def _check(values: Mapping[str, Any], declaration: Any, renamed: Mapping[str, st
                 list(value)
         except ValidationError as err:
             error = option_error(err)
-            raise ConfigError((renamed or {}).get(name, name), error.problem, error.value) from None
+            raise ConfigError(name, error.problem, error.value) from None
 
 
 def _typed(function):
@@ -116,10 +113,9 @@ def _typed(function):
     return checked
 
 
-def _take(settings: dict[str, Any], names: Sequence[str], renamed: Mapping[str, str] | None = None) -> dict:
-    """The settings among `names`, removed from `settings` (under the stage's spelling where `renamed` has one)."""
-    renamed = renamed or {}
-    return {renamed.get(name, name): settings.pop(name) for name in list(settings) if name in names}
+def _take(settings: dict[str, Any], names: Sequence[str]) -> dict:
+    """The settings among `names`, removed from `settings`."""
+    return {name: settings.pop(name) for name in list(settings) if name in names}
 
 
 def _refuse_unknown(command: str, settings: Mapping[str, Any], known: Sequence[str]) -> None:
@@ -269,22 +265,17 @@ def evaluate(
     from handover_cli.stages.evaluate import evaluate as run_evaluate
     from handover_cli.stages.evaluate_seeds import evaluate_each
 
-    names = [
-        *EVAL_NAMES,
-        *(name for name in inspect.signature(run_evaluate).parameters if name not in EVAL_NAMES.values()),
-    ]
     _check(settings, EvalConfig)
-    stage = _take(settings, [name for name in names if name not in STAGE_ONLY], EVAL_NAMES)
-    for name in ("representations", "methods"):
-        if isinstance(stage.get(name), str):
-            stage[name] = [stage[name]]
-    if isinstance(stage.get("splits_file"), str):
-        stage["splits_file"] = Path(stage["splits_file"])
-    _check(stage, run_evaluate, {value: key for key, value in EVAL_NAMES.items()})
+    given = _take(settings, [field.name for field in dataclasses.fields(EvalOptions)])
+    for name in ("representation", "method"):
+        if isinstance(given.get(name), str):
+            given[name] = [given[name]]
+    if isinstance(given.get("splits_file"), str):
+        given["splits_file"] = Path(given["splits_file"])
+    _check(given, EvalOptions)
     _training(settings)
-    return evaluate_each(
-        Path(feats), Path(output), seeds, run_evaluate, _reporter(progress), overrides=settings, **stage
-    )
+    options = EvalOptions(**given)
+    return evaluate_each(Path(feats), Path(output), seeds, run_evaluate, options, settings, _reporter(progress))
 
 
 def _predict_config(model: PathLike, settings: dict[str, Any], **paths: PathLike | None):

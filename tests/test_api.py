@@ -3,6 +3,7 @@ and the same settings as the command when none is given."""
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import typing
 from pathlib import Path
@@ -18,7 +19,7 @@ from hypothesis import strategies as st
 
 from handover_cli import api
 from handover_cli.cli.main import app
-from handover_cli.config import LabelOptions, LiveOptions, SmoothingConfig, TrainConfig
+from handover_cli.config import EvalOptions, LabelOptions, LiveOptions, SmoothingConfig, TrainConfig
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import ConfigError, InputError
 from handover_cli.schemas import (
@@ -172,15 +173,10 @@ def _cli_names(command: str) -> set[str]:
 def _api_names(function, models) -> set[str]:
     """What a function takes: its named parameters, and the settings its `**settings` hands to the stage or to the
     commands' config models."""
-    import handover_cli.stages.evaluate as evaluate
-
     names = {name for name, param in inspect.signature(function).parameters.items() if param.kind != param.VAR_KEYWORD}
     names |= {name for model in models for name in model.model_fields}
     if function is api.evaluate:
-        renamed = {value: key for key, value in api.EVAL_NAMES.items()}
-        names |= {renamed.get(name, name) for name in inspect.signature(evaluate.evaluate).parameters} - set(
-            api.STAGE_ONLY
-        )
+        names |= {field.name for field in dataclasses.fields(EvalOptions)}
     if function in (api.train, api.evaluate):
         names |= {"frame_rate", *api.IMAGE}
     if function in (api.predict, api.live):
@@ -223,12 +219,16 @@ def _same_eval(call: dict) -> dict:
     """evaluate's arguments as it reads them: None overrides ignored, lists as lists, `--splits` parsed."""
     from handover_cli.stages.evaluate import parse_splits
 
+    options = call["options"]
     return {
         **call,
         "overrides": {key: value for key, value in call["overrides"].items() if value is not None},
-        "representations": list(call["representations"]),
-        "methods": list(call["methods"]),
-        "n_splits": parse_splits(call["n_splits"]),
+        "options": dataclasses.replace(
+            options,
+            representation=list(options.representation),
+            method=list(options.method),
+            splits=parse_splits(options.splits),
+        ),
     }
 
 
@@ -283,6 +283,28 @@ def test_label_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, 
     assert [call.pop("announce") for call in calls] == [typer.echo, print, typer.echo, print]
     given = LabelOptions(csv_path=csv, video=["a=1", "b=0"], ranges=["c:0-4=u"], **options)
     assert calls == [{"target": store, "options": LabelOptions()}] * 2 + [{"target": store, "options": given}] * 2
+
+
+def test_eval_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, workspace, tmp_path):
+    import handover_cli.stages.evaluate as evaluate
+
+    store, splits = workspace["store"], tmp_path / "splits.json"
+    calls = _stopping(monkeypatch, evaluate, "evaluate")
+    flags = ["-r", "geometry", "-r", "relative", "--method", "logreg", "--splits", "3", "--split-by", "video"]
+    flags += ["--seed", "4", "--test-fraction", "0.3", "--splits-file", splits, "--frame-rate", "10", "--jobs", "1"]
+    options = {"split_by": "video", "seed": 4, "test_fraction": 0.3, "frame_rate": 10.0, "jobs": 1}
+    with pytest.raises(Stop):
+        cli("eval", store, "-o", tmp_path / "e", *flags)
+    with pytest.raises(Stop):
+        api.evaluate(
+            store, tmp_path / "e", representation=["geometry", "relative"], method="logreg", splits=3,
+            splits_file=str(splits), **options,
+        )  # fmt: skip
+    by_cli, by_api = (_same_eval(call)["options"] for call in calls)
+    given = EvalOptions(
+        representation=["geometry", "relative"], method=["logreg"], splits=3, splits_file=splits, **options
+    )
+    assert by_cli == by_api == given
 
 
 def test_the_rule_and_image_options_are_taken_flat_as_on_the_command_line(cli, monkeypatch, workspace, tmp_path):

@@ -11,7 +11,15 @@ from helpers import DIGITS, NON_FINITE, Cli, one_error_line
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from handover_cli.config import EvalConfig, FinetuneConfig, LiveOptions, SmoothingConfig, TrainConfig, build
+from handover_cli.config import (
+    EvalConfig,
+    EvalOptions,
+    FinetuneConfig,
+    LiveOptions,
+    SmoothingConfig,
+    TrainConfig,
+    build,
+)
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import ConfigError
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
@@ -169,27 +177,26 @@ def test_eval_with_no_options_fits_the_default_train_config(monkeypatch, tmp_pat
 
 
 def test_eval_with_no_options_runs_the_default_protocol(monkeypatch, tmp_path):
-    import inspect
-
-    from handover_cli.stages.evaluate import evaluate
-
     seen: dict = {}
     _capture(monkeypatch, "handover_cli.stages.evaluate.evaluate", "eval", seen)
     with pytest.raises(_Stop):
         Cli()("eval", tmp_path / "feats.json", "-o", tmp_path / "run")
-    protocol = EvalConfig()
+    protocol, options = EvalConfig(), seen["args"][2]
     # the command passes --splits as typed ("5"); the stage parses it
-    assert (seen["n_splits"], seen["split_by"], seen["test_fraction"]) == (
+    assert (options.splits, options.split_by, options.test_fraction, options.jobs) == (
         str(protocol.splits),
         protocol.split_by,
         protocol.test_fraction,
+        protocol.jobs,
     )
-    stage = inspect.signature(evaluate).parameters  # called from Python, the stage has the same defaults
-    assert (stage["n_splits"].default, stage["split_by"].default, stage["test_fraction"].default) == (
+    stage = EvalOptions()  # called from Python, the stage's options have the same defaults
+    assert (stage.splits, stage.split_by, stage.test_fraction, stage.jobs) == (
         protocol.splits,
         protocol.split_by,
         protocol.test_fraction,
+        protocol.jobs,
     )
+    assert options.frame_rate == stage.frame_rate == DEFAULT_FRAME_RATE
 
 
 def test_finetune_with_no_options_uses_the_default_finetune_config(monkeypatch, tmp_path):

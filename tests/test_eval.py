@@ -8,6 +8,7 @@ from helpers import Cli
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from handover_cli.config import EvalOptions
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
@@ -132,7 +133,7 @@ def test_splits_file_naming_frames_the_store_lacks(store_path, tmp_path):
     path = tmp_path / "splits.json"
     path.write_text(splits.model_dump_json())
     with pytest.raises(InputError) as err:
-        evaluate(store_path, tmp_path / "run", splits_file=path)
+        evaluate(store_path, tmp_path / "run", EvalOptions(splits_file=path))
     assert str(err.value) == (
         f"{path}: split 0 names frame 'elsewhere/{splits.splits[0].train[0].split('/')[1]}', which {store_path} "
         "does not hold as a usable (status ok, labelled) frame; make new splits by leaving out --splits-file"
@@ -140,9 +141,9 @@ def test_splits_file_naming_frames_the_store_lacks(store_path, tmp_path):
 
 
 def test_same_seed_same_metrics(store_path, tmp_path):
-    kwargs = dict(split_by="video", n_splits=2, overrides={"epochs": 5, "hidden": [8]}, seed=7)
-    first = evaluate(store_path, tmp_path / "a", **kwargs)["video"]
-    second = evaluate(store_path, tmp_path / "b", **kwargs)["video"]
+    options, overrides = EvalOptions(split_by="video", splits=2, seed=7), {"epochs": 5, "hidden": [8]}
+    first = evaluate(store_path, tmp_path / "a", options, overrides=overrides)["video"]
+    second = evaluate(store_path, tmp_path / "b", options, overrides=overrides)["video"]
     assert first.results == second.results
 
 
@@ -262,10 +263,9 @@ def test_metric_values_and_summary():
 def test_method_all_covers_every_registered_feature_method(store_path, tmp_path):
     from handover_cli.learning.methods import IMAGE_METHODS, METHODS
 
-    results = evaluate(
-        store_path, tmp_path / "run", methods=["mlp"], representations=["all"], split_by="frame", n_splits=1,
-        overrides={"epochs": 2, "hidden": [4]}, reporter=QUIET,
-    )["frame"].results  # fmt: skip
+    options = EvalOptions(method=["mlp"], representation=["all"], split_by="frame", splits=1)
+    overrides = {"epochs": 2, "hidden": [4]}
+    results = evaluate(store_path, tmp_path / "run", options, overrides=overrides, reporter=QUIET)["frame"].results
     assert [r.representation for r in results if r.scoring == "rule"] == [
         "geometry",
         "invariant",

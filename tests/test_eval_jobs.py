@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from handover_cli.config import EvalOptions
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError
 from handover_cli.learning.methods import BARE_FITS
@@ -34,10 +35,8 @@ def results(path: Path) -> list[dict]:
 def test_any_number_of_jobs_gives_the_same_metrics(tmp_path, split_by, methods, overrides):
     store = write_store(synthetic_store(8, 15, seed=3), tmp_path / "feats.json")
     for jobs in (1, 2, 3):
-        evaluate(
-            store, tmp_path / f"j{jobs}", split_by=split_by, n_splits=3, methods=methods, overrides=overrides,
-            n_jobs=jobs,
-        )  # fmt: skip
+        options = EvalOptions(split_by=split_by, splits=3, method=methods, jobs=jobs)
+        evaluate(store, tmp_path / f"j{jobs}", options, overrides=overrides)
     one = results(tmp_path / "j1" / "metrics.json")
     assert one and all(results(tmp_path / f"j{jobs}" / "metrics.json") == one for jobs in (2, 3))
     if split_by == "stream":

@@ -23,7 +23,7 @@ from sklearn.metrics import roc_auc_score
 from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
 
 from handover_cli import __version__
-from handover_cli.config import SmoothingConfig, TrainConfig
+from handover_cli.config import EvalOptions, SmoothingConfig, TrainConfig
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError
@@ -137,7 +137,7 @@ def test_eval_gives_rule_and_stored_results_with_the_exact_numbers(monkeypatch, 
         ),
     )
     fits = register_fixed(monkeypatch, TINY_PROBABILITIES)
-    results = evaluate(store, tmp_path / "run", methods=["fixed"], splits_file=splits)["video"].results
+    results = evaluate(store, tmp_path / "run", EvalOptions(method=["fixed"], splits_file=splits))["video"].results
     assert [(r.representation, r.method, r.scoring) for r in results] == [
         ("geometry", "fixed", "rule"),
         ("geometry", "fixed", "stored"),
@@ -174,7 +174,9 @@ def test_a_fit_never_sees_a_test_frame_and_the_threshold_is_the_configs(
     probabilities = {record.key: float(rng.random()) for record in store_records}
     fits = register_fixed(monkeypatch, probabilities)
     # one process: the spy's list is this process's
-    evaluated = evaluate(store_path, tmp_path, methods=["fixed"], split_by=split_by, n_splits=n_splits, n_jobs=1)
+    evaluated = evaluate(
+        store_path, tmp_path, EvalOptions(method=["fixed"], split_by=split_by, splits=n_splits, jobs=1)
+    )
     metrics = evaluated[split_by]
     splits = SplitsFile.model_validate_json((tmp_path / "splits.json").read_text())
     assert len(fits) == len(splits.splits) == (6 if n_splits == "loo" else 3)
@@ -204,7 +206,9 @@ def test_mlp_early_stopping_validates_on_training_frames_only(monkeypatch, tmp_p
 
     monkeypatch.setitem(METHODS, "mlp", spy)
     overrides = {"epochs": 3, "hidden": [8], "patience": 2, "val_fraction": 0.2}
-    evaluate(store, tmp_path / "run", methods=["mlp"], split_by=split_by, n_splits=2, overrides=overrides, n_jobs=1)
+    evaluate(
+        store, tmp_path / "run", EvalOptions(method=["mlp"], split_by=split_by, splits=2, jobs=1), overrides=overrides
+    )
     splits = SplitsFile.model_validate_json((tmp_path / "run" / "splits.json").read_text())
     for (fitted, val_keys, val_split_by), split in zip(seen, splits.splits, strict=True):
         assert val_keys and set(val_keys) < fitted == set(split.train)
@@ -217,7 +221,7 @@ def test_mlp_early_stopping_validates_on_training_frames_only(monkeypatch, tmp_p
 
 def test_loo_is_one_split_per_video_each_testing_one_whole_video(monkeypatch, tmp_path, store_path, store_records):
     register_fixed(monkeypatch)
-    metrics = evaluate(store_path, tmp_path, methods=["fixed"], n_splits="loo")["video"]
+    metrics = evaluate(store_path, tmp_path, EvalOptions(method=["fixed"], splits="loo"))["video"]
     splits = SplitsFile.model_validate_json((tmp_path / "splits.json").read_text())
     frames = {}
     for record in store_records:
@@ -479,7 +483,7 @@ def test_predict_gives_evals_probabilities_for_a_context_model(cli, monkeypatch,
     monkeypatch.setitem(METHODS, "hgb", spy)
     # window and rule given: no inner fits to choose them, so the first fit seen is split 0's
     given = {"context": 2, "window": 1, "smoothing": SmoothingConfig()}
-    evaluate(store_path, tmp_path / "eval", split_by="video", n_splits=2, overrides=given, n_jobs=1)
+    evaluate(store_path, tmp_path / "eval", EvalOptions(split_by="video", splits=2, jobs=1), overrides=given)
     predictor, keys, probabilities = seen[0]
     assert predictor.config.context == 2 and len(keys) > 20
     predictor.save(tmp_path / "model")
@@ -572,7 +576,7 @@ def test_the_choices_name_the_registries():
 
 def test_metrics_without_scoring_load_as_stored(monkeypatch, store_path, tmp_path):
     register_fixed(monkeypatch)
-    evaluate(store_path, tmp_path, methods=["fixed"], n_splits=1)
+    evaluate(store_path, tmp_path, EvalOptions(method=["fixed"], splits=1))
     data = json.loads((tmp_path / "metrics.json").read_text())
     data["results"] = [
         {name: value for name, value in result.items() if name not in ("scoring", "pooled", "per_video", "interval")}

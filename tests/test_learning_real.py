@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from handover_cli.config import SmoothingConfig
+from handover_cli.config import EvalOptions, SmoothingConfig
 from handover_cli.console import QUIET
 from handover_cli.learning import decisions
 from handover_cli.learning.stream_scores import event_scores
@@ -33,7 +33,9 @@ def kwan2020() -> Path:
 def test_the_default_mlp_beats_the_paper_by_frame(kwan2020, tmp_path):
     # The target: 5 splits, seed 0, rule scoring. Split 0 alone gives 0.932 / 0.958, below the
     # absolute target: the target is a mean over splits, as the paper's is.
-    results = evaluate(kwan2020, tmp_path, representations=["relative", "absolute"], methods=["mlp"])["frame"].results
+    results = evaluate(kwan2020, tmp_path, EvalOptions(representation=["relative", "absolute"], method=["mlp"]))[
+        "frame"
+    ].results
     accuracy = {r.representation: r.mean.accuracy for r in results if r.scoring == "rule"}
     assert accuracy["relative"] >= 0.92
     assert accuracy["absolute"] >= 0.96

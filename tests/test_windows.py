@@ -12,7 +12,7 @@ from helpers import BOX, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from handover_cli.config import SmoothingConfig, decision_defaults
+from handover_cli.config import EvalOptions, SmoothingConfig, decision_defaults
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.learning import decisions
@@ -160,7 +160,7 @@ def test_eval_chooses_each_window_from_that_splits_training_videos_only(monkeypa
         return original(records, config, store_dir, reporter)
 
     monkeypatch.setitem(BARE_FITS, "hgb", spy)
-    metrics = evaluate(store, tmp_path / "eval", split_by="video", n_splits=2, n_jobs=1)["video"]
+    metrics = evaluate(store, tmp_path / "eval", EvalOptions(split_by="video", splits=2, jobs=1))["video"]
     splits = json.loads((tmp_path / "eval" / "splits.json").read_text())["splits"]
     # per split: one fit per inner fold (window 1), then the final fit with the chosen window
     assert len(fits) == 2 * (decisions.INNER_FOLDS + 1)
@@ -277,7 +277,10 @@ def test_by_frame_a_test_frames_window_holds_test_frames_only(monkeypatch, tmp_p
     monkeypatch.setitem(BARE_FITS, "hgb", memorise)
     for protocol in ("frame", "paper"):
         metrics = evaluate(
-            store, tmp_path / protocol, split_by=protocol, n_splits=2, overrides={"window": 5, "no_object_rule": False}
+            store,
+            tmp_path / protocol,
+            EvalOptions(split_by=protocol, splits=2),
+            overrides={"window": 5, "no_object_rule": False},
         )
         for result in metrics[protocol].results:
             assert all(split.roc_auc == 0.5 for split in result.splits), (protocol, result.scoring)

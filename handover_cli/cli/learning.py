@@ -11,7 +11,13 @@ import typer
 
 from handover_cli.cli import options, signatures
 from handover_cli.cli.main import command, reporter, retired
-from handover_cli.config import HARD_NEGATIVE_WEIGHT, MAX_HARD_NEGATIVE_WEIGHT, EvalConfig, TrainConfig
+from handover_cli.config import (
+    HARD_NEGATIVE_WEIGHT,
+    MAX_HARD_NEGATIVE_WEIGHT,
+    EvalConfig,
+    EvalOptions,
+    TrainConfig,
+)
 from handover_cli.learning import choices
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
 
@@ -204,15 +210,12 @@ def eval_cmd(
 
     given = signatures.given_options(ctx)
     overrides = _training(training, rule, given)
-    preset = overrides.pop("preset")
-    common = dict(
-        representations=representation, methods=method, split_by=split_by, n_splits=splits,
-        test_fraction=test_fraction, preset=preset, overrides=overrides, splits_file=splits_file,
-        frame_rate=frame_rate, n_jobs=jobs,
+    protocol = EvalOptions(
+        representation=representation, method=method, split_by=split_by, splits=splits,
+        seed=seed if "seed" in given else None, test_fraction=test_fraction, preset=overrides.pop("preset"),
+        splits_file=splits_file, frame_rate=frame_rate, jobs=jobs,
     )  # fmt: skip
-    if "seed" in given:
-        common["seed"] = seed
-    evaluate_each(feats, output, seeds, evaluate, reporter(), **common)
+    evaluate_each(feats, output, seeds, evaluate, protocol, overrides, reporter())
 
 
 @command("predict")

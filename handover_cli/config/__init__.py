@@ -48,6 +48,7 @@ from handover_cli.config.perception import (
     LiveOptions,
 )
 from handover_cli.config.strict import (
+    DEFAULT_FRAME_RATE,
     MAX_FRAME_RATE,
     MAX_SEED,
     MAX_TIME_S,
@@ -71,6 +72,7 @@ from handover_cli.config.training import (
     PAPER_EPOCHS,
     PRESETS,
     EvalConfig,
+    EvalOptions,
     ImageSettings,
     TrainConfig,
     decision_defaults,
@@ -84,6 +86,7 @@ __all__ = [
     "DETECTOR_MAX_SIZE",
     "DETECTOR_MIN_SIZE",
     "DEFAULT_DETECTOR",
+    "DEFAULT_FRAME_RATE",
     "DEFAULT_PROFILE",
     "EVERY",
     "SLICE_FORMAT",
@@ -95,6 +98,7 @@ __all__ = [
     "BEFORE_DECISIONS",
     "CHOOSING_METHODS",
     "EvalConfig",
+    "EvalOptions",
     "ExtractConfig",
     "FinetuneConfig",
     "HARD_NEGATIVE_WEIGHT",

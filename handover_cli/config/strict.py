@@ -19,6 +19,8 @@ MAX_SEED = 2**32 - 1
 # Frame rates (--frame-rate, a frames manifest's fps, a video's): one frame in 1000 s to beyond any camera; below,
 # a frame's time (frame number / rate) overflows to infinity.
 MIN_FRAME_RATE, MAX_FRAME_RATE = 0.001, 10_000.0
+# The legacy kwan2020 store numbers frames of 30-fps videos (0, 10, 20, ...: every tenth frame).
+DEFAULT_FRAME_RATE = 30.0
 # A frame's time_s, about 31 years: a float still resolves a microsecond there, and times added end to end (the
 # stream protocol splices videos) stay finite.
 MAX_TIME_S = 1e9

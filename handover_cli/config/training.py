@@ -4,13 +4,15 @@ recipes (`PRESETS`) and `train_defaults`, the one rule of the defaults that depe
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
 from handover_cli.config.decision import SmoothingConfig, check_window, ignored_options
-from handover_cli.config.strict import MAX_SEED, Strict
+from handover_cli.config.strict import DEFAULT_FRAME_RATE, MAX_SEED, Strict
 from handover_cli.devices import DeviceName
 
 # Upper bounds of the numeric options, far beyond any useful value: past them a run never ends or cannot allocate.
@@ -215,3 +217,25 @@ class EvalConfig(Strict):
     )
     test_fraction: float = Field(default=0.2, gt=0, lt=1, description="by frame: the test share")
     jobs: int = Field(default=0, ge=0, description="processes fitting side by side; 0: one per CPU")
+    seed: int = Field(
+        default=TrainConfig.model_fields["seed"].default, ge=0, le=MAX_SEED, description="the splits' and every fit's"
+    )
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """`handover eval`'s protocol options, named as the command's and held as given: the CLI and the API build
+    it, `stages.evaluate` takes it and checks each value before the store is read, its lines naming the option
+    (so no bounds here; `EvalConfig` declares the defaults and types). `seed` None: not given, `EvalConfig`'s
+    (`--seeds` refuses a seed given)."""
+
+    representation: Sequence[str] = (TrainConfig.model_fields["representation"].default,)
+    method: Sequence[str] = ()
+    split_by: str | None = EvalConfig.model_fields["split_by"].default
+    splits: int | str = EvalConfig.model_fields["splits"].default
+    seed: int | None = None
+    test_fraction: float = EvalConfig.model_fields["test_fraction"].default
+    preset: str = "default"
+    splits_file: Path | None = None
+    frame_rate: float = DEFAULT_FRAME_RATE
+    jobs: int = EvalConfig.model_fields["jobs"].default

@@ -10,15 +10,13 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-from handover_cli.config import MAX_FRAME_RATE, MAX_TIME_S, MIN_FRAME_RATE
+from handover_cli.config import DEFAULT_FRAME_RATE, MAX_FRAME_RATE, MAX_TIME_S, MIN_FRAME_RATE
 from handover_cli.errors import InputError
 from handover_cli.schemas import FrameRecord
 
 # Float slack when comparing times: a frame exactly W seconds older is outside a W-second window, and a run that
 # has held exactly a minimum duration switches.
 TIME_SLACK = 1e-6
-# The legacy kwan2020 store numbers frames of 30-fps videos (0, 10, 20, ...: every tenth frame).
-DEFAULT_FRAME_RATE = 30.0
 
 
 def check_frame_rate(frame_rate: float) -> None:

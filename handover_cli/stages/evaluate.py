@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from handover_cli.config import EvalConfig, ascii_digits, default_method
+from handover_cli.config import EvalConfig, EvalOptions, ascii_digits, default_method
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
@@ -37,7 +37,7 @@ from handover_cli.learning.splits import MAX_SPLITS, check_split_options, check_
 from handover_cli.learning.stream_scores import RESAMPLES
 from handover_cli.learning.streams import summarise_streams
 from handover_cli.learning.temporal import describe, model_rule
-from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate
+from handover_cli.learning.timeline import check_frame_rate
 from handover_cli.render.plots import confusion_matrices, roc_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -126,48 +126,41 @@ def load_splits(path: Path) -> SplitsFile:
 def evaluate(
     store_path: Path,
     out_dir: Path,
+    options: EvalOptions,
     *,
-    representations: Sequence[str] = (TrainConfig.model_fields["representation"].default,),
-    methods: Sequence[str] = (),
-    split_by: str | None = EvalConfig.model_fields["split_by"].default,
-    n_splits: int | str = EvalConfig.model_fields["splits"].default,
-    seed: int = TrainConfig.model_fields["seed"].default,
-    test_fraction: float = EvalConfig.model_fields["test_fraction"].default,
-    preset: str = "default",
     overrides: dict[str, Any] | None = None,
-    splits_file: Path | None = None,
-    frame_rate: float = DEFAULT_FRAME_RATE,
-    n_jobs: int = EvalConfig.model_fields["jobs"].default,
     reporter: Reporter = QUIET,
 ) -> dict[str, Metrics]:
-    """Metrics per protocol ("frame", "video", "paper", "stream"). `representations`/`methods` accept comma lists
-    and "all"; no method means the preset's default; `n_splits` "loo" holds out one video per split. By stream,
-    each fold's model decides with its own window and rule (`overrides` "window" and "smoothing" set them, as
-    `train` would); frames without a time get frame / `frame_rate`; `n_jobs` processes fit side by side (0: one per
-    CPU), with the same numbers as one."""
-    store_path, out_dir = Path(store_path), Path(out_dir)
+    """Metrics per protocol ("frame", "video", "paper", "stream"). `options.representation`/`method` accept comma
+    lists and "all"; no method means the preset's default; `splits` "loo" holds out one video per split. By
+    stream, each fold's model decides with its own window and rule (`overrides` "window" and "smoothing" set them,
+    as `train` would); frames without a time get frame / `frame_rate`; `jobs` processes fit side by side (0: one
+    per CPU), with the same numbers as one."""
+    store_path, out_dir, split_by = Path(store_path), Path(out_dir), options.split_by
+    seed = EvalConfig.model_fields["seed"].default if options.seed is None else options.seed
     representations = expand_choices(
-        representations, list(REPRESENTATIONS), "representation", lambda name: get_representation(name).name
+        options.representation, list(REPRESENTATIONS), "representation", lambda name: get_representation(name).name
     )
-    methods = expand_choices(methods or [default_method(preset)], list(METHODS), "method")
-    n_splits = parse_splits(n_splits)
+    methods = expand_choices(list(options.method) or [default_method(options.preset)], list(METHODS), "method")
+    n_splits = parse_splits(options.splits)
     if split_by is not None and split_by not in SPLIT_BY:
         raise InputError(f"--split-by {split_by!r}: choose from {', '.join(SPLIT_BY)}")
     if n_splits == "loo" and split_by not in (None, "video"):
         raise InputError(f"--splits loo holds out one video per split: use it with --split-by video, not {split_by}")
     overrides = {name: value for name, value in (overrides or {}).items() if value is not None}
     # Every option is checked before the store is read.
-    configs = _configs(representations, methods, preset, overrides, seed)
-    check_split_options(1 if n_splits == "loo" else n_splits, test_fraction)
-    check_frame_rate(frame_rate)
-    check_jobs(n_jobs)
+    configs = _configs(representations, methods, options.preset, overrides, seed)
+    check_split_options(1 if n_splits == "loo" else n_splits, options.test_fraction)
+    check_frame_rate(options.frame_rate)
+    check_jobs(options.jobs)
     check_run_folder(out_dir, "eval")
-    _, records, excluded = usable_frames(store_path, reporter, frame_rate)
+    _, records, excluded = usable_frames(store_path, reporter, options.frame_rate)
     for name in representations:
         check_fields(name, records, str(store_path))
     by_key = {record.key: record for record in records}
 
     inputs = [input_file(store_path)]
+    splits_file = options.splits_file
     if splits_file is not None:
         saved = load_splits(splits_file)
         check_splits(saved, by_key, splits_file, store_path)
@@ -181,22 +174,24 @@ def evaluate(
         if n_splits == "loo":
             split_by, n_splits = "video", n_videos(records)
         protocols = PROTOCOLS if split_by == "both" else (split_by or "frame",)
-        plan = {protocol: _make_splits(records, protocol, n_splits, seed, test_fraction) for protocol in protocols}
+        plan = {
+            protocol: _make_splits(records, protocol, n_splits, seed, options.test_fraction) for protocol in protocols
+        }
 
     settings = {
         "store": str(store_path),
         "n_frames": len(records),
         "n_excluded": excluded,
-        "preset": preset,
+        "preset": options.preset,
         "overrides": overrides,
         "fit_seed": seed,
-        "frame_rate": frame_rate,
+        "frame_rate": options.frame_rate,
     }
     results: dict[str, Metrics] = {}
     for protocol, splits in plan.items():
         jobs = [Job(config) for config in configs]
         folder = ensure_dir(out_dir / protocol if len(plan) > 1 else out_dir)
-        _run(jobs, Plan(configs, splits, by_key, store_path), n_jobs, reporter)
+        _run(jobs, Plan(configs, splits, by_key, store_path), options.jobs, reporter)
         meta = ArtifactMeta(config={**settings, "split_by": protocol}, inputs=list(inputs))
         metrics = _write(folder, splits, jobs, meta)
         reporter.print(_table(metrics, jobs, folder))

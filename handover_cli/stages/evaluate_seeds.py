@@ -6,12 +6,14 @@ never recordings), and each seed's by-video scores with their mean and spread.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from handover_cli.config import ascii_digits
+from handover_cli.config import EvalOptions, ascii_digits
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
@@ -66,22 +68,35 @@ def pooled_result(results: Sequence[MethodResult], seeds: Sequence[int]) -> Meth
 
 
 def evaluate_each(
-    store_path: Path, out_dir: Path, seeds: str | None, evaluate, reporter: Reporter = QUIET, **options
+    store_path: Path,
+    out_dir: Path,
+    seeds: str | None,
+    evaluate,
+    options: EvalOptions,
+    overrides: dict[str, Any] | None = None,
+    reporter: Reporter = QUIET,
 ) -> dict[str, Metrics]:
     """`handover eval` with or without `--seeds` (the CLI's and the API's one way in): the metrics per protocol."""
     if seeds is None:
-        return evaluate(store_path, out_dir, reporter=reporter, **options)
-    if "seed" in options or options.get("splits_file") is not None:
+        return evaluate(store_path, out_dir, options, overrides=overrides, reporter=reporter)
+    if options.seed is not None or options.splits_file is not None:
         raise InputError("--seeds draws each seed's folds: drop --seed and --splits-file")
-    pooled = evaluate_seeds(store_path, out_dir, parse_seeds(seeds), evaluate, reporter, **options)
+    pooled = evaluate_seeds(store_path, out_dir, parse_seeds(seeds), evaluate, options, overrides, reporter)
     return {pooled.split_by: pooled}
 
 
 def evaluate_seeds(
-    store_path: Path, out_dir: Path, seeds: Sequence[int], evaluate, reporter: Reporter = QUIET, **options
+    store_path: Path,
+    out_dir: Path,
+    seeds: Sequence[int],
+    evaluate,
+    options: EvalOptions,
+    overrides: dict[str, Any] | None = None,
+    reporter: Reporter = QUIET,
 ) -> Metrics:
-    """`evaluate` (the stage, with `options`) once per seed in out_dir/seed-N, pooled in out_dir/metrics.json."""
-    split_by = options.get("split_by")
+    """`evaluate` (the stage, with `options` and `overrides`) once per seed in out_dir/seed-N, pooled in
+    out_dir/metrics.json."""
+    split_by = options.split_by
     if split_by not in POOLED:
         given = split_by or "frame"
         raise InputError(f"--seeds pools by-video folds: use it with --split-by video or stream, not {given}")
@@ -89,7 +104,8 @@ def evaluate_seeds(
     runs = []
     for seed in seeds:
         reporter.notice(f"seed {seed} of {', '.join(map(str, seeds))} -> {out_dir / f'seed-{seed}'}")
-        runs.append(evaluate(store_path, out_dir / f"seed-{seed}", seed=seed, reporter=QUIET, **options)[split_by])
+        each = dataclasses.replace(options, seed=seed)
+        runs.append(evaluate(store_path, out_dir / f"seed-{seed}", each, overrides=overrides, reporter=QUIET)[split_by])
     results = [pooled_result([run.results[index] for run in runs], seeds) for index in range(len(runs[0].results))]
     meta = ArtifactMeta(config={"seeds": list(seeds), "split_by": split_by}, inputs=[input_file(Path(store_path))])
     metrics = Metrics(
