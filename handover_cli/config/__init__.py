@@ -8,8 +8,8 @@ command registers another flag for the field. The defaults here are the command 
 theirs from these models. Importable without torch, so `--help` stays fast.
 
 One module per concern, each name importable from here: `strict` (the base model, the bounds several configs share,
-the error translation), `decision` (a model's window and rule), `training` (train and eval) and `perception`
-(extract, live, finetune-detector).
+the error translation), `decision` (a model's window and rule), `training` (train and eval), `perception`
+(extract, live, finetune-detector) and `labelling` (label).
 """
 
 from handover_cli.config.decision import (
@@ -26,6 +26,7 @@ from handover_cli.config.decision import (
     parse_window,
     window_seconds,
 )
+from handover_cli.config.labelling import LabelOptions
 from handover_cli.config.perception import (
     DEFAULT_DETECTOR,
     DEFAULT_PROFILE,
@@ -50,6 +51,7 @@ from handover_cli.config.perception import (
     check_profile,
 )
 from handover_cli.config.strict import (
+    DEFAULT_FRAME_RATE,
     MAX_FRAME_RATE,
     MAX_SEED,
     MAX_TIME_S,
@@ -73,6 +75,7 @@ from handover_cli.config.training import (
     PAPER_EPOCHS,
     PRESETS,
     EvalConfig,
+    EvalOptions,
     ImageSettings,
     TrainConfig,
     decision_defaults,
@@ -86,6 +89,7 @@ __all__ = [
     "DETECTOR_MAX_SIZE",
     "DETECTOR_MIN_SIZE",
     "DEFAULT_DETECTOR",
+    "DEFAULT_FRAME_RATE",
     "DEFAULT_PROFILE",
     "EVERY",
     "SLICE_FORMAT",
@@ -97,10 +101,12 @@ __all__ = [
     "BEFORE_DECISIONS",
     "CHOOSING_METHODS",
     "EvalConfig",
+    "EvalOptions",
     "ExtractConfig",
     "FinetuneConfig",
     "HARD_NEGATIVE_WEIGHT",
     "ImageSettings",
+    "LabelOptions",
     "LiveOptions",
     "MAX_BATCH",
     "MAX_DETECTOR_SIDE",
