@@ -176,6 +176,29 @@ def _wait_for_blocks(driver: subprocess.Popen, sidecar: Path, blocks: int) -> No
     )
 
 
+# Before the first test that starts the module's cluster, whose ray.init stays in this process until the end.
+def test_a_ray_client_address_where_nothing_listens_is_one_line(cli, tmp_path, closed_port):
+    pytest.importorskip("ray")
+    frames_dir = make_frames(tmp_path, shades=(10,))
+    address = f"ray://127.0.0.1:{closed_port}"
+    result = cli("extract", frames_dir, "-o", tmp_path / "f.json", "--ray", address)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: --ray {address}: nothing answers at 127.0.0.1:{closed_port} (Connection refused); start the "
+        "cluster (`ray start --head`) or check the address\n",
+    )
+
+
+def test_an_address_with_a_port_that_is_no_number_is_one_line(cli, tmp_path):
+    pytest.importorskip("ray")
+    frames_dir = make_frames(tmp_path, shades=(10,))
+    result = cli("extract", frames_dir, "-o", tmp_path / "f.json", "--ray", "10.0.0.5:63a9")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: --ray 10.0.0.5:63a9: give HOST:PORT, e.g. 10.0.0.5:6379, or ray://HOST:10001\n",
+    )
+
+
 def test_ray_store_equals_the_local_store_on_standin_weights(tmp_path, standin_torch_home, ray_cluster, astronaut_path):
     """Textured frames (crops of the astronaut), so that the stand-ins' detections are not near-ties; compared as
     sets within float32's tolerance, since a Ray worker's threads need not sum in the local run's order."""
@@ -481,28 +504,6 @@ def test_an_address_where_nothing_listens_is_one_line_at_once(tmp_path, closed_p
     assert done.stderr == (
         f"error: --ray {address}: nothing answers at {address} (Connection refused); start the cluster "
         "(`ray start --head`) or check the address\n"
-    )
-
-
-def test_a_ray_client_address_where_nothing_listens_is_one_line(cli, tmp_path, closed_port):
-    pytest.importorskip("ray")
-    frames_dir = make_frames(tmp_path, shades=(10,))
-    address = f"ray://127.0.0.1:{closed_port}"
-    result = cli("extract", frames_dir, "-o", tmp_path / "f.json", "--ray", address)
-    assert (result.exit_code, result.stderr) == (
-        1,
-        f"error: --ray {address}: nothing answers at 127.0.0.1:{closed_port} (Connection refused); start the "
-        "cluster (`ray start --head`) or check the address\n",
-    )
-
-
-def test_an_address_with_a_port_that_is_no_number_is_one_line(cli, tmp_path):
-    pytest.importorskip("ray")
-    frames_dir = make_frames(tmp_path, shades=(10,))
-    result = cli("extract", frames_dir, "-o", tmp_path / "f.json", "--ray", "10.0.0.5:63a9")
-    assert (result.exit_code, result.stderr) == (
-        1,
-        "error: --ray 10.0.0.5:63a9: give HOST:PORT, e.g. 10.0.0.5:6379, or ray://HOST:10001\n",
     )
 
 

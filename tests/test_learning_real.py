@@ -71,20 +71,22 @@ def test_the_default_eval_by_stream_reports_events_every_video_and_an_interval(k
     assert streams["n_streams"] == 55 and streams["onset"]["n"] == 27 and streams["offset"]["n"] == 28
     # The onset targets (median within 1.5 s, at most 1 offer in 12 missed), also over the offers the
     # decision was off for; its false-start target (1.0 per minute) is not reached: this bounds what the defaults
-    # reach (1.6 per minute, 2.3 before the event cost counted false alarms; see docs/training.md)
+    # reach on seed 0 (2.5 per minute since holds count each frame's span, 1.6 before; pooled over seeds 0-4 2.39
+    # [1.34, 3.37] against 2.26 [1.37, 3.06], inside each other's interval: docs/training.md)
     assert streams["onset"]["median_s"] <= 1.5 and streams["onset"]["misses"] <= streams["onset"]["n"] / 12
     assert streams["onset"]["fresh_median_s"] <= 2.0
     # (3 of 28 ends never followed since the inner folds are drawn apart from these: 2 against 3 lies well inside
     # the interval over recordings, docs/training.md)
-    assert streams["false_starts_per_minute"] <= 1.8 and streams["offset"]["misses"] <= 3
+    assert streams["false_starts_per_minute"] <= 2.6 and streams["offset"]["misses"] <= 3
     alarms = (streams["false_starts"] + streams["offset"]["misses"]) / streams["negative_minutes"]
     assert (
         alarms == pytest.approx(decisions.false_alarms_per_minute(StreamSummary.model_validate(streams)))
-        and alarms <= 1.9
+        and alarms <= 2.6
     )
-    # video 13's real end (frame 540) is followed: frames without the apple count once it is gone for 1 s
-    assert [(t["video"], t["kind"]) for t in streams["real"]] == [("video_13_ml.json", "offset")]
-    assert streams["real"][0]["delay_s"] is not None
+    # video 13's real end (frame 540, 18.0 s) is judged. Since holds count each frame's span it is not followed
+    # within the video on seed 0 (before, the decision ended at 23.7 s, only once the object had been gone for
+    # missing_s); one end resolves nothing (docs/training.md)
+    assert [(t["video"], t["kind"], t["at_s"]) for t in streams["real"]] == [("video_13_ml.json", "offset", 18.0)]
     assert (tmp_path / "streams.png").is_file()
     # the trivial baselines: always on, never on and toggling, on the same streams, score below the defaults
     events = streams["events"]

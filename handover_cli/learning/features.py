@@ -139,10 +139,17 @@ def get_representation(name: str) -> Representation:
 _COMPOSED: dict[str, Representation] = {}
 
 
+# What the image methods record as their representation: they read the frames' pixels, no feature columns.
+IMAGE_REPRESENTATION = "image"
+
+
 def check_fields(representation: str, records: Sequence[FrameRecord], source: str) -> None:
     """The store fields a representation's extras read are in `records` (those of `source`, a store) where they
     hold a person: else one line naming the store, the field and how to get it. A store of an older profile has
-    none of them; one where nobody was found gives each extra its presence flag 0, as it should."""
+    none of them; one where nobody was found gives each extra its presence flag 0, as it should. The image
+    methods' representation reads pixels, no field."""
+    if representation == IMAGE_REPRESENTATION:
+        return
     rep = get_representation(representation)
     people = [record.keypoint_detection for record in records if record.keypoint_detection.pred_keypoints]
     for field in rep.fields:

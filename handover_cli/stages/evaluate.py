@@ -20,7 +20,7 @@ from handover_cli.config import EvalConfig, EvalOptions, ascii_digits, default_m
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
-from handover_cli.learning.features import REPRESENTATIONS, check_fields, get_representation
+from handover_cli.learning.features import IMAGE_REPRESENTATION, REPRESENTATIONS, check_fields, get_representation
 from handover_cli.learning.methods import IMAGE_METHODS, METHODS
 from handover_cli.learning.metrics import (
     SCORINGS,
@@ -67,7 +67,6 @@ from handover_cli.stages.train import check_run_folder, usable_frames
 
 PROTOCOLS = ("frame", "video")
 SPLIT_BY = ("frame", "video", "paper", "both", "stream")
-IMAGE_REPRESENTATION = "image"
 
 
 @dataclass
