@@ -105,7 +105,7 @@ def test_a_worker_deaf_to_sigterm_is_killed_when_another_fit_breaks(tmp_path, mo
 
     monkeypatch.setitem(BARE_FITS, "logreg", deaf_or_broken)
     with pytest.raises(RuntimeError, match="a bug in a fit"):
-        evaluate(store, tmp_path / "run", methods=["logreg"], overrides={"window": 1}, n_jobs=2)
+        evaluate(store, tmp_path / "run", EvalOptions(method=["logreg"], jobs=2), overrides={"window": 1})
     assert deaf.exists() and not finished.exists()  # stopped, not waited for
 
 
