@@ -139,18 +139,11 @@ def train_cmd(
 retired("train-mlp", "it trained the default method, not an MLP: run `handover train --method mlp`")
 
 
-@command("eval", aliases=("evaluate",))
-@signatures.groups(training=options.training, rule=options.rule)
-def eval_cmd(
-    ctx: typer.Context,
-    feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
-    output: Annotated[
-        Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="splits.json, metrics.json, ... here.")
-    ],
+def eval_protocol(
     splits: Annotated[
         str,
         typer.Option("--splits", metavar="N|loo", help="Number of splits (folds by video); loo: leave one video out."),
-    ] = str(signatures.default_of(EvalConfig, "splits")),
+    ] = str(signatures.default_of(EvalOptions, "splits")),
     split_by: Annotated[
         str | None,
         typer.Option(
@@ -160,15 +153,48 @@ def eval_cmd(
             "split (each class of video 80/20); both: frame and video; stream: by video, then each fold's test "
             "videos spliced into streams and judged by onset delay and false starts, as predict decides.",
         ),
-    ] = signatures.default_of(EvalConfig, "split_by"),
+    ] = signatures.default_of(EvalOptions, "split_by"),
     representation: Annotated[
         list[str], typer.Option("--representation", "-r", metavar="NAME[,NAME]|all", help=_REPRESENTATION_HELP)
-    ] = (TrainConfig.model_fields["representation"].default,),
-    method: Annotated[list[str], typer.Option("--method", metavar="NAME[,NAME]|all", help=_METHOD_HELP)] = (),
+    ] = signatures.default_of(EvalOptions, "representation"),
+    method: Annotated[
+        list[str], typer.Option("--method", metavar="NAME[,NAME]|all", help=_METHOD_HELP)
+    ] = signatures.default_of(EvalOptions, "method"),
     seed: Annotated[
         int,
         typer.Option("--seed", metavar="N", help="Seed of the splits and of every fit.", rich_help_panel=options.MODEL),
-    ] = TrainConfig.model_fields["seed"].default,
+    ] = signatures.default_of(EvalConfig, "seed"),
+    splits_file: Annotated[
+        Path | None,
+        typer.Option("--splits-file", metavar="SPLITS_JSON", help="Reuse the splits a previous eval saved."),
+    ] = signatures.default_of(EvalOptions, "splits_file"),
+    test_fraction: Annotated[
+        float, typer.Option("--test-fraction", metavar="F", help="By frame: the test share.")
+    ] = signatures.default_of(EvalOptions, "test_fraction"),
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs",
+            "-j",
+            metavar="N",
+            help="Fit the splits side by side in N processes (0: one per CPU); the numbers are the same for any N.",
+        ),
+    ] = signatures.default_of(EvalOptions, "jobs"),
+    frame_rate: options.FrameRate = signatures.default_of(EvalOptions, "frame_rate"),
+) -> None:
+    """`EvalOptions`' settings but the preset (the training group's), each named and defaulted as its field; `seed`
+    shows `EvalConfig`'s, the one used when not given."""
+
+
+@command("eval", aliases=("evaluate",))
+@signatures.groups(protocol=eval_protocol, training=options.training, rule=options.rule)
+def eval_cmd(
+    ctx: typer.Context,
+    feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
+    output: Annotated[
+        Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="splits.json, metrics.json, ... here.")
+    ],
+    protocol: dict = None,
     seeds: Annotated[
         str | None,
         typer.Option(
@@ -179,25 +205,8 @@ def eval_cmd(
             rich_help_panel=options.MODEL,
         ),
     ] = None,
-    splits_file: Annotated[
-        Path | None,
-        typer.Option("--splits-file", metavar="SPLITS_JSON", help="Reuse the splits a previous eval saved."),
-    ] = None,
-    test_fraction: Annotated[
-        float, typer.Option("--test-fraction", metavar="F", help="By frame: the test share.")
-    ] = signatures.default_of(EvalConfig, "test_fraction"),
-    jobs: Annotated[
-        int,
-        typer.Option(
-            "--jobs",
-            "-j",
-            metavar="N",
-            help="Fit the splits side by side in N processes (0: one per CPU); the numbers are the same for any N.",
-        ),
-    ] = signatures.default_of(EvalConfig, "jobs"),
     training: dict = None,
     rule: dict = None,
-    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Evaluate representations and methods over repeated, saved train/test splits.
 
@@ -211,12 +220,9 @@ def eval_cmd(
 
     given = signatures.given_options(ctx)
     overrides = _training(training, rule, given)
-    protocol = EvalOptions(
-        representation=representation, method=method, split_by=split_by, splits=splits,
-        seed=seed if "seed" in given else None, test_fraction=test_fraction, preset=overrides.pop("preset"),
-        splits_file=splits_file, frame_rate=frame_rate, jobs=jobs,
-    )  # fmt: skip
-    evaluate_each(feats, output, seeds, evaluate, protocol, overrides, reporter())
+    # a seed not given is None: --seeds refuses only a given one
+    chosen = {**protocol, "seed": protocol["seed"] if "seed" in given else None, "preset": overrides.pop("preset")}
+    evaluate_each(feats, output, seeds, evaluate, EvalOptions(**chosen), overrides, reporter())
 
 
 @command("predict")

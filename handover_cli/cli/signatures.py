@@ -6,6 +6,7 @@ stating a training default."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 import typing
@@ -58,7 +59,9 @@ def _parameters(func: Callable) -> list[inspect.Parameter]:
 
 
 def default_of(model, name: str):
-    """A config model's default for a field: the one place it is written."""
+    """A config model's (or options dataclass's) default for a field: the one place it is written."""
+    if dataclasses.is_dataclass(model):
+        return next(field.default for field in dataclasses.fields(model) if field.name == name)
     return model.model_fields[name].default
 
 
