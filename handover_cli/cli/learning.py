@@ -225,16 +225,7 @@ def eval_cmd(
     evaluate_each(feats, output, seeds, evaluate, EvalOptions(**chosen), overrides, reporter())
 
 
-@command("predict")
-@signatures.groups(rule=options.rule, perception=options.perception, live=options.live)
-def predict_cmd(
-    ctx: typer.Context,
-    inputs: Annotated[
-        list[Path],
-        typer.Argument(
-            metavar="INPUT", help="Images, frames folders, videos or feature stores (feats.json, legacy too)."
-        ),
-    ] = None,
+def predict_settings(
     model: Annotated[
         Path, typer.Option("--model", "-m", metavar="RUN_DIR", help="A run folder `handover train` wrote.")
     ] = ...,
@@ -291,7 +282,6 @@ def predict_cmd(
             rich_help_panel=options.DECISION,
         ),
     ] = None,
-    rule: dict = None,
     object_classes: Annotated[
         list[str] | None,
         typer.Option(
@@ -302,9 +292,38 @@ def predict_cmd(
             rich_help_panel=options.PERCEPTION,
         ),
     ] = None,
+    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
+) -> None:
+    """`PredictConfig`'s settings, each named as its field (its defaults stay here: the stage's module loads the
+    models, too slow for the command line's start); `smoothing` the rule's name, `object_classes` perception's."""
+
+
+def _predict_config(settings: dict, rule: dict, perception: dict, given: set[str]):
+    """The `PredictConfig` predict's option groups give (the profile's perception values where not given)."""
+    from handover_cli.stages.extract import profile_config
+    from handover_cli.stages.predict import PredictConfig
+
+    values = dict(settings)
+    classes = values.pop("object_classes")
+    smoothing = _smoothing(values.pop("smoothing"), rule, given, PREDICT_RULES)
+    chosen = {**perception, **({"object_classes": classes} if classes else {})}
+    return PredictConfig(**values, smoothing=smoothing, extract=profile_config(chosen, given))
+
+
+@command("predict")
+@signatures.groups(settings=predict_settings, rule=options.rule, perception=options.perception, live=options.live)
+def predict_cmd(
+    ctx: typer.Context,
+    inputs: Annotated[
+        list[Path],
+        typer.Argument(
+            metavar="INPUT", help="Images, frames folders, videos or feature stores (feats.json, legacy too)."
+        ),
+    ] = None,
+    settings: dict = None,
+    rule: dict = None,
     perception: dict = None,
     live: dict = None,
-    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Classify images, folders, videos or feature stores with a trained model; or a live camera or stream.
 
@@ -319,23 +338,17 @@ def predict_cmd(
     # run ends with its summary as it starts.
     with sigterm_stops() if live["camera"] is not None or live["source"] is not None else contextlib.nullcontext():
         from handover_cli.config import LiveOptions, build
-        from handover_cli.stages.extract import profile_config
         from handover_cli.stages.live.pipeline import check_live_options
-        from handover_cli.stages.predict import PredictConfig, predict
+        from handover_cli.stages.predict import predict
 
         given = signatures.given_options(ctx)
         is_live = check_live_options(given)
-        chosen = {**perception, **({"object_classes": object_classes} if object_classes else {})}
-        config = PredictConfig(
-            model=model, output=output, annotate=annotate, smoothing=_smoothing(smoothing, rule, given, PREDICT_RULES),
-            events=events, features=features, extract=profile_config(chosen, given), frame_rate=frame_rate,
-            keep_events=keep_events,
-        )  # fmt: skip
+        config = _predict_config(settings, rule, perception, given)
         if not is_live:
             predict(inputs or [], config, reporter=reporter())
             return
         from handover_cli.stages.live.pipeline import live_predict, source_opener
 
         live_options = build(LiveOptions, **{name: live[name] for name in LiveOptions.model_fields})
-        opener = source_opener(live["camera"], live["source"], live["realtime"], inputs or [], annotate)
+        opener = source_opener(live["camera"], live["source"], live["realtime"], inputs or [], settings["annotate"])
         live_predict(opener, config, live_options, reporter=reporter())
