@@ -139,18 +139,11 @@ def train_cmd(
 retired("train-mlp", "it trained the default method, not an MLP: run `handover train --method mlp`")
 
 
-@command("eval", aliases=("evaluate",))
-@signatures.groups(training=options.training, rule=options.rule)
-def eval_cmd(
-    ctx: typer.Context,
-    feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
-    output: Annotated[
-        Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="splits.json, metrics.json, ... here.")
-    ],
+def eval_protocol(
     splits: Annotated[
         str,
         typer.Option("--splits", metavar="N|loo", help="Number of splits (folds by video); loo: leave one video out."),
-    ] = str(signatures.default_of(EvalConfig, "splits")),
+    ] = str(signatures.default_of(EvalOptions, "splits")),
     split_by: Annotated[
         str | None,
         typer.Option(
@@ -160,15 +153,48 @@ def eval_cmd(
             "split (each class of video 80/20); both: frame and video; stream: by video, then each fold's test "
             "videos spliced into streams and judged by onset delay and false starts, as predict decides.",
         ),
-    ] = signatures.default_of(EvalConfig, "split_by"),
+    ] = signatures.default_of(EvalOptions, "split_by"),
     representation: Annotated[
         list[str], typer.Option("--representation", "-r", metavar="NAME[,NAME]|all", help=_REPRESENTATION_HELP)
-    ] = (TrainConfig.model_fields["representation"].default,),
-    method: Annotated[list[str], typer.Option("--method", metavar="NAME[,NAME]|all", help=_METHOD_HELP)] = (),
+    ] = signatures.default_of(EvalOptions, "representation"),
+    method: Annotated[
+        list[str], typer.Option("--method", metavar="NAME[,NAME]|all", help=_METHOD_HELP)
+    ] = signatures.default_of(EvalOptions, "method"),
     seed: Annotated[
         int,
         typer.Option("--seed", metavar="N", help="Seed of the splits and of every fit.", rich_help_panel=options.MODEL),
-    ] = TrainConfig.model_fields["seed"].default,
+    ] = signatures.default_of(EvalConfig, "seed"),
+    splits_file: Annotated[
+        Path | None,
+        typer.Option("--splits-file", metavar="SPLITS_JSON", help="Reuse the splits a previous eval saved."),
+    ] = signatures.default_of(EvalOptions, "splits_file"),
+    test_fraction: Annotated[
+        float, typer.Option("--test-fraction", metavar="F", help="By frame: the test share.")
+    ] = signatures.default_of(EvalOptions, "test_fraction"),
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs",
+            "-j",
+            metavar="N",
+            help="Fit the splits side by side in N processes (0: one per CPU); the numbers are the same for any N.",
+        ),
+    ] = signatures.default_of(EvalOptions, "jobs"),
+    frame_rate: options.FrameRate = signatures.default_of(EvalOptions, "frame_rate"),
+) -> None:
+    """`EvalOptions`' settings but the preset (the training group's), each named and defaulted as its field; `seed`
+    shows `EvalConfig`'s, the one used when not given."""
+
+
+@command("eval", aliases=("evaluate",))
+@signatures.groups(protocol=eval_protocol, training=options.training, rule=options.rule)
+def eval_cmd(
+    ctx: typer.Context,
+    feats: Annotated[Path, typer.Argument(metavar="FEATS_JSON", help="A labelled feature store (legacy layout too).")],
+    output: Annotated[
+        Path, typer.Option("--output", "-o", metavar="RUN_DIR", help="splits.json, metrics.json, ... here.")
+    ],
+    protocol: dict = None,
     seeds: Annotated[
         str | None,
         typer.Option(
@@ -179,25 +205,8 @@ def eval_cmd(
             rich_help_panel=options.MODEL,
         ),
     ] = None,
-    splits_file: Annotated[
-        Path | None,
-        typer.Option("--splits-file", metavar="SPLITS_JSON", help="Reuse the splits a previous eval saved."),
-    ] = None,
-    test_fraction: Annotated[
-        float, typer.Option("--test-fraction", metavar="F", help="By frame: the test share.")
-    ] = signatures.default_of(EvalConfig, "test_fraction"),
-    jobs: Annotated[
-        int,
-        typer.Option(
-            "--jobs",
-            "-j",
-            metavar="N",
-            help="Fit the splits side by side in N processes (0: one per CPU); the numbers are the same for any N.",
-        ),
-    ] = signatures.default_of(EvalConfig, "jobs"),
     training: dict = None,
     rule: dict = None,
-    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Evaluate representations and methods over repeated, saved train/test splits.
 
@@ -211,24 +220,12 @@ def eval_cmd(
 
     given = signatures.given_options(ctx)
     overrides = _training(training, rule, given)
-    protocol = EvalOptions(
-        representation=representation, method=method, split_by=split_by, splits=splits,
-        seed=seed if "seed" in given else None, test_fraction=test_fraction, preset=overrides.pop("preset"),
-        splits_file=splits_file, frame_rate=frame_rate, jobs=jobs,
-    )  # fmt: skip
-    evaluate_each(feats, output, seeds, evaluate, protocol, overrides, reporter())
+    # a seed not given is None: --seeds refuses only a given one
+    chosen = {**protocol, "seed": protocol["seed"] if "seed" in given else None, "preset": overrides.pop("preset")}
+    evaluate_each(feats, output, seeds, evaluate, EvalOptions(**chosen), overrides, reporter())
 
 
-@command("predict")
-@signatures.groups(rule=options.rule, perception=options.perception, live=options.live)
-def predict_cmd(
-    ctx: typer.Context,
-    inputs: Annotated[
-        list[Path],
-        typer.Argument(
-            metavar="INPUT", help="Images, frames folders, videos or feature stores (feats.json, legacy too)."
-        ),
-    ] = None,
+def predict_settings(
     model: Annotated[
         Path, typer.Option("--model", "-m", metavar="RUN_DIR", help="A run folder `handover train` wrote.")
     ] = ...,
@@ -285,7 +282,6 @@ def predict_cmd(
             rich_help_panel=options.DECISION,
         ),
     ] = None,
-    rule: dict = None,
     object_classes: Annotated[
         list[str] | None,
         typer.Option(
@@ -296,9 +292,38 @@ def predict_cmd(
             rich_help_panel=options.PERCEPTION,
         ),
     ] = None,
+    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
+) -> None:
+    """`PredictConfig`'s settings, each named as its field (its defaults stay here: the stage's module loads the
+    models, too slow for the command line's start); `smoothing` the rule's name, `object_classes` perception's."""
+
+
+def _predict_config(settings: dict, rule: dict, perception: dict, given: set[str]):
+    """The `PredictConfig` predict's option groups give (the profile's perception values where not given)."""
+    from handover_cli.stages.extract import profile_config
+    from handover_cli.stages.predict import PredictConfig
+
+    values = dict(settings)
+    classes = values.pop("object_classes")
+    smoothing = _smoothing(values.pop("smoothing"), rule, given, PREDICT_RULES)
+    chosen = {**perception, **({"object_classes": classes} if classes else {})}
+    return PredictConfig(**values, smoothing=smoothing, extract=profile_config(chosen, given))
+
+
+@command("predict")
+@signatures.groups(settings=predict_settings, rule=options.rule, perception=options.perception, live=options.live)
+def predict_cmd(
+    ctx: typer.Context,
+    inputs: Annotated[
+        list[Path],
+        typer.Argument(
+            metavar="INPUT", help="Images, frames folders, videos or feature stores (feats.json, legacy too)."
+        ),
+    ] = None,
+    settings: dict = None,
+    rule: dict = None,
     perception: dict = None,
     live: dict = None,
-    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
 ) -> None:
     """Classify images, folders, videos or feature stores with a trained model; or a live camera or stream.
 
@@ -313,23 +338,17 @@ def predict_cmd(
     # run ends with its summary as it starts.
     with sigterm_stops() if live["camera"] is not None or live["source"] is not None else contextlib.nullcontext():
         from handover_cli.config import LiveOptions, build
-        from handover_cli.stages.extract import profile_config
         from handover_cli.stages.live.pipeline import check_live_options
-        from handover_cli.stages.predict import PredictConfig, predict
+        from handover_cli.stages.predict import predict
 
         given = signatures.given_options(ctx)
         is_live = check_live_options(given)
-        chosen = {**perception, **({"object_classes": object_classes} if object_classes else {})}
-        config = PredictConfig(
-            model=model, output=output, annotate=annotate, smoothing=_smoothing(smoothing, rule, given, PREDICT_RULES),
-            events=events, features=features, extract=profile_config(chosen, given), frame_rate=frame_rate,
-            keep_events=keep_events,
-        )  # fmt: skip
+        config = _predict_config(settings, rule, perception, given)
         if not is_live:
             predict(inputs or [], config, reporter=reporter())
             return
         from handover_cli.stages.live.pipeline import live_predict, source_opener
 
         live_options = build(LiveOptions, **{name: live[name] for name in LiveOptions.model_fields})
-        opener = source_opener(live["camera"], live["source"], live["realtime"], inputs or [], annotate)
+        opener = source_opener(live["camera"], live["source"], live["realtime"], inputs or [], settings["annotate"])
         live_predict(opener, config, live_options, reporter=reporter())
