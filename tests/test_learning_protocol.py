@@ -32,6 +32,7 @@ from handover_cli.learning import choices, features, sklearn_methods
 from handover_cli.learning.body_features import INVARIANT_NAMES
 from handover_cli.learning.extra_features import EXTRAS
 from handover_cli.learning.features import ANGLE_SENTINEL, feature_matrix, training_labels
+from handover_cli.learning.fitting import fit_method
 from handover_cli.learning.inputs import classifier_inputs, input_names, link_videos, mirror_record, mirrored
 from handover_cli.learning.methods import BARE_FITS, METHODS, decided, load_predictor
 from handover_cli.learning.metrics import rank_auc, record_labels, score
@@ -42,7 +43,6 @@ from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
-from handover_cli.stages.train import fit_method
 
 
 def usable(store) -> list[FrameRecord]:

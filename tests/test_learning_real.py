@@ -11,11 +11,11 @@ import pytest
 from handover_cli.config import EvalOptions, SmoothingConfig
 from handover_cli.console import QUIET
 from handover_cli.learning import decisions
+from handover_cli.learning.fitting import usable_frames
 from handover_cli.learning.stream_scores import event_scores
 from handover_cli.learning.streams import plan_streams, splice, stream_outcome, video_kind
 from handover_cli.schemas import SplitsFile, StreamSummary
 from handover_cli.stages.evaluate import evaluate
-from handover_cli.stages.train import usable_frames
 
 KWAN2020 = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "kwan2020" / "post_processing.json"
 VIDEOS = [f"video_{index}_ml.json" for index in range(1, 26)]

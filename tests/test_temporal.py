@@ -9,6 +9,7 @@ import pytest
 from handover_cli.config import build
 from handover_cli.console import QUIET
 from handover_cli.errors import ConfigError
+from handover_cli.learning.fitting import usable_frames
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import BARE_FITS
 from handover_cli.learning.option_values import make_config
@@ -23,7 +24,6 @@ from handover_cli.learning.temporal import (
     onset_events,
 )
 from handover_cli.learning.windows import evidence_weight, is_evidence, window_means
-from handover_cli.stages.train import usable_frames
 
 
 def test_ema_exact_sequence():

@@ -19,6 +19,7 @@ from handover_cli.errors import InputError
 from handover_cli.learning import mlp
 from handover_cli.learning.detections import has_object
 from handover_cli.learning.features import feature_matrix
+from handover_cli.learning.fitting import training_frames
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import LOADERS, METHODS, load_predictor
 from handover_cli.learning.metrics import score
@@ -33,7 +34,7 @@ from handover_cli.schemas import (
     load_feature_store,
 )
 from handover_cli.stages import train as train_stage
-from handover_cli.stages.train import train, training_frames
+from handover_cli.stages.train import train
 
 FAST = ["--method", "mlp", "--epochs", "40", "--hidden", "32,16", "--val-fraction", "0.15", "--patience", "20"]
 

@@ -18,6 +18,7 @@ from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import ConfigError
 from handover_cli.learning import decisions
 from handover_cli.learning.decisions import choose_decision
+from handover_cli.learning.fitting import fit_method
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import BARE_FITS, load_predictor
 from handover_cli.learning.mlp import History
@@ -27,7 +28,7 @@ from handover_cli.learning.windows import WindowedPredictor, evidence_weight, in
 from handover_cli.schemas import Decided, FeatureStore, FrameRecord, RunConfig, TrainConfig
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.predict_session import PredictConfig, PredictSession
-from handover_cli.stages.train import fit_method, train
+from handover_cli.stages.train import train
 
 
 def record(video: str, index: int, label: int, with_object: bool = True, fps: float = 3.0) -> FrameRecord:

@@ -21,6 +21,7 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
 from handover_cli.learning.features import REPRESENTATIONS, check_fields, get_representation
+from handover_cli.learning.fitting import check_run_folder, usable_frames
 from handover_cli.learning.methods import IMAGE_METHODS, METHODS
 from handover_cli.learning.metrics import (
     SCORINGS,
@@ -63,7 +64,6 @@ from handover_cli.stages.evaluate_streams import (
     real_changes_line,
     stream_table,
 )
-from handover_cli.stages.train import check_run_folder, usable_frames
 
 PROTOCOLS = ("frame", "video")
 SPLIT_BY = ("frame", "video", "paper", "both", "stream")

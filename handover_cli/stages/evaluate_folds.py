@@ -19,11 +19,11 @@ import numpy as np
 
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
+from handover_cli.learning.fitting import fit_method
 from handover_cli.learning.methods import IMAGE_METHODS
 from handover_cli.learning.windows import WindowedPredictor
 from handover_cli.schemas import BudgetChoice, FrameRecord, SplitsFile, StreamOutcome, TrainConfig
 from handover_cli.stages.evaluate_streams import Trace, budget_streams, fold_streams
-from handover_cli.stages.train import fit_method
 
 # Leaving whole videos out: these results also get a per-video table and a bootstrap interval over videos.
 BY_VIDEO = ("video", "stream")
