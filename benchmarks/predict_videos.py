@@ -1,6 +1,6 @@
 """Per-frame cost of `PredictSession.classify_next` (the live path, and predict of images and videos) as the number
 of videos seen grows: it should stay flat, since a frame walks only its own video's chain and at most
-`predict_session.MAX_VIDEOS` videos keep a state.
+`session.classify.MAX_VIDEOS` videos keep a state.
 
 An hgb model with a 10-frame window over a 2-frame context is trained on a synthetic store; then videos of
 `--frames` frames each are fed one frame at a time, and the mean time of a frame is printed each time the number of
@@ -29,7 +29,7 @@ from handover_cli.console import QUIET  # noqa: E402
 from handover_cli.dev.synthetic import synthetic_store  # noqa: E402
 from handover_cli.learning.fitting import fit_method  # noqa: E402
 from handover_cli.learning.option_values import make_config  # noqa: E402
-from handover_cli.stages.predict_session import PredictConfig, PredictSession  # noqa: E402
+from handover_cli.session.classify import PredictConfig, PredictSession  # noqa: E402
 
 MARKS = (1000, 2000, 4000, 8000)
 

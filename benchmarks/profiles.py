@@ -45,9 +45,9 @@ from handover_cli.dev.synthetic import synthetic_store, write_store  # noqa: E40
 from handover_cli.devices import resolve_precision  # noqa: E402
 from handover_cli.perception.profiles import PROFILES  # noqa: E402
 from handover_cli.schemas import FrameRecord  # noqa: E402
+from handover_cli.session.classify import PredictConfig, PredictSession, load_model  # noqa: E402
 from handover_cli.stages.extract import load_modules, profile_config  # noqa: E402
 from handover_cli.stages.live.pipeline import run_live  # noqa: E402
-from handover_cli.stages.predict_session import PredictConfig, PredictSession, load_model  # noqa: E402
 from handover_cli.stages.train import train  # noqa: E402
 
 STAGES = ("decode", "object", "keypoints", "headpose", "classify")

@@ -36,7 +36,7 @@ from handover_cli.learning.detections import (
     upper_body_points,
 )
 from handover_cli.learning.windows import in_window, oldest_needed
-from handover_cli.stages import predict_session
+from handover_cli.session import classify
 
 SMALL_TREES = {"max_leaf_nodes": 8, "min_samples_leaf": 50}
 BAGS, BAG_FRACTION = 10, 0.7
@@ -168,7 +168,7 @@ def cleaned():
 def still():
     with (
         mock.patch.object(sklearn_methods, "classifier_inputs", inputs_with_stillness),
-        mock.patch.object(predict_session, "oldest_needed", needed_with_stillness),
+        mock.patch.object(classify, "oldest_needed", needed_with_stillness),
     ):
         yield
 

@@ -279,7 +279,7 @@ def evaluate(
 
 
 def _predict_config(model: PathLike, settings: dict[str, Any], **paths: PathLike | None):
-    from handover_cli.stages.predict_session import PredictConfig
+    from handover_cli.session.classify import PredictConfig
 
     _rule_setting(settings, auto=False)
     given = _take(settings, PREDICT_FIELDS)
@@ -324,7 +324,7 @@ class _Lines:
         self.stopped = threading.Event()
 
     def __call__(self, line: BaseModel) -> None:
-        from handover_cli.stages.predict_output import ReaderGone
+        from handover_cli.session.output import ReaderGone
 
         if self.stopped.is_set():
             raise ReaderGone

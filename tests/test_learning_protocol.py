@@ -41,8 +41,8 @@ from handover_cli.learning.option_values import make_config
 from handover_cli.learning.sklearn_methods import fit_hgb
 from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
+from handover_cli.session.classify import PredictConfig, PredictSession
 from handover_cli.stages.evaluate import evaluate
-from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 
 def usable(store) -> list[FrameRecord]:

@@ -32,13 +32,13 @@ from handover_cli.errors import InputError
 from handover_cli.loopback import foreign_host, foreign_origin
 from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine, load_feature_store
+from handover_cli.session.classify import PredictConfig, PredictSession
 from handover_cli.stages import extract
 from handover_cli.stages.live import pipeline, sources
 from handover_cli.stages.live.pipeline import LiveOptions, run_live
 from handover_cli.stages.live.preview import Preview
 from handover_cli.stages.live.sources import Captured, Ended, Latest, SourceFault, Stalled
 from handover_cli.stages.live.stops import Terminated, sigterm_stops
-from handover_cli.stages.predict_session import PredictConfig, PredictSession
 
 
 @pytest.fixture(autouse=True)

@@ -32,11 +32,11 @@ from handover_cli.schemas import (
     TrainConfig,
     load_feature_store,
 )
+from handover_cli.session import classify as session_module
+from handover_cli.session.classify import PredictConfig, PredictSession, PredictSummary
+from handover_cli.session.keep_events import KEEP_AFTER_S, KEEP_BEFORE_S
 from handover_cli.stages import predict as predict_stage
-from handover_cli.stages import predict_session as session_module
-from handover_cli.stages.keep_events import KEEP_AFTER_S, KEEP_BEFORE_S
 from handover_cli.stages.predict import _store_images, in_video_order, predict
-from handover_cli.stages.predict_session import PredictConfig, PredictSession, PredictSummary
 from handover_cli.stages.train import train
 
 
@@ -460,7 +460,7 @@ def test_real_modules_with_stand_in_weights(cli, trained, standin_torch_home, as
 
 
 def test_an_image_method_model_is_refused_in_one_line(trained, tmp_path, monkeypatch):
-    from handover_cli.stages import predict_session as stage
+    from handover_cli.session import classify as stage
 
     image_model = type("ImageModel", (), {"config": make_config(method="e2e-alexnet")})()
     monkeypatch.setattr(stage, "load_predictor", lambda run_dir: image_model)

@@ -38,9 +38,9 @@ from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_si
 from handover_cli.perception.mediapipe_hands import hands_from_result
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_store
+from handover_cli.session.classify import PredictConfig
+from handover_cli.session.extract_options import perception_config
 from handover_cli.stages.extract import ExtractConfig
-from handover_cli.stages.predict import perception_config
-from handover_cli.stages.predict_session import PredictConfig
 from handover_cli.vocab import COCO_CATEGORIES
 
 needs_yolo = pytest.mark.skipif(not yolo_available(), reason="the optional ultralytics package is not installed")

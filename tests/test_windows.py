@@ -26,8 +26,8 @@ from handover_cli.learning.option_values import make_config
 from handover_cli.learning.temporal import Smoother
 from handover_cli.learning.windows import WindowedPredictor, evidence_weight, in_window, is_evidence, window_means
 from handover_cli.schemas import Decided, FeatureStore, FrameRecord, RunConfig, TrainConfig
+from handover_cli.session.classify import PredictConfig, PredictSession
 from handover_cli.stages.evaluate import evaluate
-from handover_cli.stages.predict_session import PredictConfig, PredictSession
 from handover_cli.stages.train import train
 
 

@@ -31,7 +31,7 @@ from handover_cli.schemas import (
     PredictionLine,
     StreamOutcome,
 )
-from handover_cli.stages.predict_session import PredictConfig, PredictSession
+from handover_cli.session.classify import PredictConfig, PredictSession
 
 # streams.png shows this many streams of the first split (each kind of splice, and a recording with a real change).
 FIGURE_STREAMS = 4

@@ -3,7 +3,7 @@
 One JSON line per frame (a `PredictionLine`) goes to stdout or `-o FILE`, in input order; a video's (or a
 store's) frames are classified in frame order, each video of each input with its own state (context, window,
 smoothing), and an `OnsetEvent` line follows the frame where a video's decision changes. Progress and notices go
-to stderr only. This module turns the inputs into records; `predict_session` classifies them and `predict_output`
+to stderr only. This module turns the inputs into records; `session.classify` classifies them and `session.output`
 writes the results.
 """
 
@@ -13,7 +13,7 @@ import dataclasses
 import itertools
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -27,24 +27,19 @@ from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.labels.book import open_store
 from handover_cli.learning.features import check_fields
 from handover_cli.learning.timeline import check_frame_rate, times_notice
-from handover_cli.perception.objects import resolve_classes
 from handover_cli.perception.profiles import realtime_setup, recorded_profile
 from handover_cli.schemas import FrameRecord
-from handover_cli.stages.predict_output import Annotator, ReaderGone, output_stream
-from handover_cli.stages.predict_session import (
+from handover_cli.session.classify import (
     PredictConfig,
     PredictSession,
     PredictSummary,
     check_object_classes,
     load_model,
-    trained_setup,
     warn_other_profile,
     warn_other_setup,
 )
-from handover_cli.vocab import COCO_CATEGORIES
-
-if TYPE_CHECKING:
-    from handover_cli.stages.extract import ExtractConfig
+from handover_cli.session.extract_options import perception_config
+from handover_cli.session.output import Annotator, ReaderGone, output_stream
 
 InputKind = Literal["store", "image", "folder", "video"]
 
@@ -113,24 +108,6 @@ def _store_images(
             yield None
         else:
             yield cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-def perception_config(
-    config: PredictConfig, trained: Sequence[str], reporter: Reporter, trained_profile: str | None = None
-) -> ExtractConfig:
-    """The extraction options for pixels: the model's object classes (`trained`) unless --object-classes was given;
-    one warning line when `--profile` is not the one the model's training store was extracted with."""
-    from handover_cli.stages.extract import ExtractConfig
-
-    extract = config.extract or ExtractConfig()
-    if trained and "object_classes" not in extract.model_fields_set:
-        extract = extract.model_copy(update={"object_classes": list(trained)})
-    requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
-    check_object_classes(requested, trained, "--object-classes", reporter)
-    warn_other_profile(extract.profile, trained_profile, None, reporter)
-    if extract.profile == "realtime" and config.model is not None:
-        warn_other_setup(realtime_setup(extract.model_dump()), trained_setup(config.model), None, reporter)
-    return extract
 
 
 def _predict_media(

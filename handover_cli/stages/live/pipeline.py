@@ -26,6 +26,15 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, first_line
 from handover_cli.render.drawing import annotate_frame, draw_status
 from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
+from handover_cli.session.classify import (
+    PredictConfig,
+    PredictSession,
+    load_model,
+    trained_object_classes,
+    trained_profile,
+)
+from handover_cli.session.extract_options import perception_config
+from handover_cli.session.output import ReaderGone, output_stream
 from handover_cli.stages.live.preview import Preview
 from handover_cli.stages.live.sources import (
     Captured,
@@ -39,15 +48,6 @@ from handover_cli.stages.live.sources import (
     open_stream,
 )
 from handover_cli.stages.live.stops import SigtermStops, Terminated, sigterm_stops
-from handover_cli.stages.predict import perception_config
-from handover_cli.stages.predict_output import ReaderGone, output_stream
-from handover_cli.stages.predict_session import (
-    PredictConfig,
-    PredictSession,
-    load_model,
-    trained_object_classes,
-    trained_profile,
-)
 
 # Latency percentiles are over the most recent frames, so a run of days holds bounded memory.
 LATENCY_WINDOW = 100_000

@@ -33,11 +33,11 @@ from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, fill_times
 from handover_cli.learning.windows import evidence_weight, is_evidence, oldest_needed
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, StoreMeta, TrainConfig
-from handover_cli.stages.keep_events import EventKeeper
+from handover_cli.session.keep_events import EventKeeper
 
 if TYPE_CHECKING:
-    from handover_cli.stages.extract import ExtractConfig
-    from handover_cli.stages.predict_output import Annotator
+    from handover_cli.config import ExtractConfig
+    from handover_cli.session.output import Annotator
 
 
 # Videos whose state is kept; past it the least recently seen is dropped. Inputs come video by video (a store

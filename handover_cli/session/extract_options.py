@@ -1,0 +1,35 @@
+"""The extraction options `predict` and live perceive a model's pixels with. Apart from `classify` because it needs
+`perception.objects`, whose torchvision `eval`, which judges streams through a session, must not import."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from handover_cli.config import ExtractConfig
+from handover_cli.console import Reporter
+from handover_cli.perception.objects import resolve_classes
+from handover_cli.perception.profiles import realtime_setup
+from handover_cli.session.classify import (
+    PredictConfig,
+    check_object_classes,
+    trained_setup,
+    warn_other_profile,
+    warn_other_setup,
+)
+from handover_cli.vocab import COCO_CATEGORIES
+
+
+def perception_config(
+    config: PredictConfig, trained: Sequence[str], reporter: Reporter, trained_profile: str | None = None
+) -> ExtractConfig:
+    """The extraction options for pixels: the model's object classes (`trained`) unless --object-classes was given;
+    one warning line when `--profile` is not the one the model's training store was extracted with."""
+    extract = config.extract or ExtractConfig()
+    if trained and "object_classes" not in extract.model_fields_set:
+        extract = extract.model_copy(update={"object_classes": list(trained)})
+    requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
+    check_object_classes(requested, trained, "--object-classes", reporter)
+    warn_other_profile(extract.profile, trained_profile, None, reporter)
+    if extract.profile == "realtime" and config.model is not None:
+        warn_other_setup(realtime_setup(extract.model_dump()), trained_setup(config.model), None, reporter)
+    return extract
