@@ -1,7 +1,7 @@
 """The package's layout holds: no module imports another that (directly or not) imports it back, lazy imports
-inside functions included; every module imports in a fresh interpreter; no module reaches for another's private
-(`_name`) names; the lists several modules need (precisions, image suffixes) are each written once; and every
-loader reads weights as data."""
+inside functions included; no stage imports another; every module imports in a fresh interpreter; no module
+reaches for another's private (`_name`) names; the lists several modules need (precisions, image suffixes) are each
+written once; and every loader reads weights as data."""
 
 from __future__ import annotations
 
@@ -55,6 +55,31 @@ def test_no_import_cycles():
     for name in sorted(graph):
         visit(name, [])
     assert "handover_cli.labels.book" in graph["handover_cli.labels.server"]
+
+
+def stage_of(name: str) -> str | None:
+    """The stage a module under `stages/` is part of: its package (`stages/extract/`), or for a flat module the
+    first word of its name, under which a stage keeps its parts (`evaluate_folds` is `evaluate`'s)."""
+    parts = name.split(".")
+    if parts[:2] != ["handover_cli", "stages"] or len(parts) < 3:
+        return None
+    return parts[2].split("_")[0]
+
+
+# predict and live perceive through extract's loop, which stays extract's (ARCHITECTURE.md says why).
+THROUGH_EXTRACT = {("predict", "extract"), ("live", "extract")}
+
+
+def test_no_stage_imports_another():
+    known = modules()
+    found = []
+    for name, path in sorted(known.items()):
+        mine = stage_of(name)
+        for other in sorted(imports(name, path, known)) if mine is not None else []:
+            theirs = stage_of(other)
+            if theirs not in (None, mine) and (mine, theirs) not in THROUGH_EXTRACT:
+                found.append(f"{name} imports {other}")
+    assert not found, "\n".join(f"{use}: move what they share below stages/ (session/, learning/)" for use in found)
 
 
 def private_uses(name: str, path: Path, known: dict[str, Path]) -> list[str]:
