@@ -37,9 +37,10 @@ from handover_cli.schemas import (
     LabelsAudit,
     load_feature_store,
 )
+from handover_cli.session.classify import PredictConfig
 from handover_cli.stages.extract import extract, merge_stores
 from handover_cli.stages.label import run_label
-from handover_cli.stages.predict import PredictConfig, predict
+from handover_cli.stages.predict import predict
 from handover_cli.stages.render_skeleton import render_skeleton_images
 from handover_cli.stages.train import train
 

@@ -313,9 +313,10 @@ def predict_cmd(
     # run ends with its summary as it starts.
     with sigterm_stops() if live["camera"] is not None or live["source"] is not None else contextlib.nullcontext():
         from handover_cli.config import LiveOptions, build
+        from handover_cli.session.classify import PredictConfig
         from handover_cli.stages.extract import profile_config
         from handover_cli.stages.live.pipeline import check_live_options
-        from handover_cli.stages.predict import PredictConfig, predict
+        from handover_cli.stages.predict import predict
 
         given = signatures.given_options(ctx)
         is_live = check_live_options(given)
