@@ -300,8 +300,8 @@ def predict_settings(
 
 def _predict_config(settings: dict, rule: dict, perception: dict, given: set[str]):
     """The `PredictConfig` predict's option groups give (the profile's perception values where not given)."""
+    from handover_cli.session.classify import PredictConfig
     from handover_cli.stages.extract import profile_config
-    from handover_cli.stages.predict import PredictConfig
 
     values = dict(settings)
     classes = values.pop("object_classes")
