@@ -12,7 +12,6 @@ from handover_cli.perception.profiles import realtime_setup
 from handover_cli.session.classify import (
     PredictConfig,
     check_object_classes,
-    trained_setup,
     warn_other_profile,
     warn_other_setup,
 )
@@ -20,16 +19,21 @@ from handover_cli.vocab import COCO_CATEGORIES
 
 
 def perception_config(
-    config: PredictConfig, trained: Sequence[str], reporter: Reporter, trained_profile: str | None = None
+    config: PredictConfig,
+    trained: Sequence[str],
+    reporter: Reporter,
+    trained_profile: str | None = None,
+    trained_setup: dict | None = None,
 ) -> ExtractConfig:
     """The extraction options for pixels: the model's object classes (`trained`) unless --object-classes was given;
-    one warning line when `--profile` is not the one the model's training store was extracted with."""
+    one warning line when `--profile` is not the one the model's training store was extracted with, and one per
+    realtime setting (`--objects`, `--hands`) not the one it was trained with (`trained_setup`)."""
     extract = config.extract or ExtractConfig()
     if trained and "object_classes" not in extract.model_fields_set:
         extract = extract.model_copy(update={"object_classes": list(trained)})
     requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
     check_object_classes(requested, trained, "--object-classes", reporter)
     warn_other_profile(extract.profile, trained_profile, None, reporter)
-    if extract.profile == "realtime" and config.model is not None:
-        warn_other_setup(realtime_setup(extract.model_dump()), trained_setup(config.model), None, reporter)
+    if extract.profile == "realtime":
+        warn_other_setup(realtime_setup(extract.model_dump()), trained_setup or {}, None, reporter)
     return extract

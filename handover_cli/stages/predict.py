@@ -117,7 +117,9 @@ def _predict_media(
     records have the video file as their `file`, which is how they are told from images."""
     from handover_cli.stages.extract import iter_extract
 
-    extract = perception_config(config, session.trained_classes, reporter, session.trained_profile)
+    extract = perception_config(
+        config, session.trained_classes, reporter, session.trained_profile, session.trained_setup
+    )
     annotate = session.wants_images
     frames = iter_extract(paths, extract, modules=modules, base_dir=session.base, reporter=reporter)
     for record, image in frames:
