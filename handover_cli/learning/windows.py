@@ -35,7 +35,7 @@ def in_window(record: FrameRecord, window: int | str) -> list[FrameRecord]:
     seconds = window_seconds(window)
     if seconds is None:
         return lookback(record, window)
-    start = record.time_s + own_step(record) - seconds
+    start = _window_start(record, seconds)
     chain = [record]
     while (earlier := chain[-1].previous) is not None and chain[-1].time_s - start > TIME_SLACK:
         chain.append(earlier)
@@ -49,10 +49,14 @@ def window_weights(record: FrameRecord, window: int | str) -> list[tuple[FrameRe
     seconds = window_seconds(window)
     if seconds is None:
         return [(r, 1.0) for r in chain]
-    step = own_step(record)
-    start = record.time_s + step - seconds
+    start = _window_start(record, seconds)
     later = zip(chain, chain[1:], strict=False)
-    return [(record, min(step, seconds))] + [(r, nxt.time_s - max(r.time_s, start)) for nxt, r in later]
+    return [(record, min(own_step(record), seconds))] + [(r, nxt.time_s - max(r.time_s, start)) for nxt, r in later]
+
+
+def _window_start(record: FrameRecord, seconds: float) -> float:
+    """Where a window of `seconds` ending with `record`'s own span begins."""
+    return record.time_s + own_step(record) - seconds
 
 
 def evidence_weight(record: FrameRecord, window: int | str, no_object_rule: bool) -> float:
