@@ -27,6 +27,7 @@ import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -39,7 +40,7 @@ from rich.console import Console
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.schemas import load_feature_store
-from handover_cli.stages.extract import ExtractConfig, RayOptions, extract, extract_on_ray
+from handover_cli.stages.extract import ExtractConfig, RayOptions, extract, extract_on_ray, ray_connect
 from handover_cli.stages.extract.ray_runner import fit_pool, fit_workers
 from handover_cli.stages.extract.resume import sidecar_path
 
@@ -81,6 +82,7 @@ def ray_cluster():
         "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}",
     ]  # fmt: skip
     env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": token, "PYTHONPATH": TEST_PATH}
+    env["RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S"] = "180"  # a driver's server starts in 20-50 s on 2 loaded cores
     with log.open("w") as out:
         head = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
@@ -372,14 +374,14 @@ def test_token_mode_with_a_wrong_or_no_token_is_one_line(tmp_path, ray_cluster, 
     )
 
 
-# Slow: the client server starts a Python process per connection, 20-50 s on 2 loaded cores, and on a busy
-# machine it gave up ("Initialization failure from server") once in three full runs.
+# Slow: the client server starts a Python process per connection, 20-50 s on 2 loaded cores; Ray's own wait for it
+# (30 s) is raised on the head above, as it gave up ("Initialization failure from server") on CI's machine.
 @pytest.mark.slow
 def test_a_ray_client_address_runs_with_the_extra_and_prints_only_the_summary(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:2])
     argv = ["-q", "extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.client]
     driver = _driver("run_cli", "fakes", argv)
-    out, err = driver.communicate(timeout=120)
+    out, err = driver.communicate(timeout=300)
     assert driver.returncode == 0, err
     assert json.loads(out)["frames"] == 2 and out.count("\n") == 1
 
@@ -423,6 +425,23 @@ def test_an_address_that_accepts_but_never_answers_is_one_line_after_the_timeout
     # One line, and none of Ray's "Failed to connect to GCS" warnings (one every few seconds, for 20 tries of 40 s).
     assert err.startswith(f"--ray {address}: cannot connect (Failed to connect to Ray cluster at ")
     assert err.endswith("); check the address\n") and err.count("\n") == 1, err
+
+
+def test_a_client_server_that_cannot_start_the_drivers_server_is_one_line_naming_its_logs():
+    def init(**_):
+        raise ConnectionAbortedError(
+            "Initialization failure from server:\nTraceback (most recent call last):\n"
+            "RuntimeError: Proxy failed to Connect to backend!"
+        )
+
+    fake_ray = SimpleNamespace(init=init, exceptions=SimpleNamespace(RayError=RuntimeError))
+    with pytest.raises(InputError) as raised:
+        ray_connect._init(fake_ray, "ray://head:10001", "ray://head:10001")
+    assert str(raised.value) == (
+        "--ray ray://head:10001: the head's Ray Client server could not start a server for this driver; its "
+        "ray_client_server*.err logs say why (a loaded head may need RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S "
+        "above 30 there)"
+    )
 
 
 def connect_only(address: str, timeout: float) -> None:

@@ -30,6 +30,8 @@ CONNECT_TIMEOUT_S = 30.0
 AUTH_REFUSALS = ("InvalidAuthToken", "Unauthenticated", "Invalid or missing authentication token")
 # What Ray says when RAY_AUTH_MODE=token and it finds no token to send.
 NO_TOKEN = "no authentication token was found"
+# What a Ray Client driver gets when the head's client server could not start this driver's server in time.
+CLIENT_SERVER_FAILED = "Initialization failure from server"
 WHERE_TOKEN = "the head's token (`ray get-auth-token` there) in RAY_AUTH_TOKEN or ~/.ray/auth_token"
 # Ray Client's logger: its connection tries are logged there, at debug level.
 CLIENT_LOGGER = "ray.util.client.worker"
@@ -66,6 +68,12 @@ def _init(ray, where: str, address: str | None, logged: Callable[[], str] = str)
             ) from err
         if any(sign in said for sign in AUTH_REFUSALS):
             raise InputError(_auth_line(where)) from err
+        if CLIENT_SERVER_FAILED in said:
+            raise InputError(
+                f"--ray {where}: the head's Ray Client server could not start a server for this driver; its "
+                "ray_client_server*.err logs say why (a loaded head may need RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S "
+                "above 30 there)"
+            ) from err
         raise InputError(f"--ray {where}: cannot connect ({first_line(err)}); check the address") from err
 
 
