@@ -4,7 +4,7 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: install install-yolo test test-slow test-yolo lint bench demo docs clean
+.PHONY: install install-yolo test test-slow test-all test-yolo lint bench demo docs clean
 
 install: $(VENV)/.installed
 
@@ -28,6 +28,9 @@ test: install
 
 test-slow: install
 	$(PY) -m pytest -q -m slow
+
+# Both halves, as CI runs them (it adds `make docs` and `make test-yolo`).
+test-all: test test-slow
 
 # --profile yolo's tests, which `make test` skips while ultralytics is not installed (a weights file read as data
 # among them): with it installed

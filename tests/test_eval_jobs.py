@@ -34,11 +34,11 @@ def results(path: Path) -> list[dict]:
 )
 def test_any_number_of_jobs_gives_the_same_metrics(tmp_path, split_by, methods, overrides):
     store = write_store(synthetic_store(8, 15, seed=3), tmp_path / "feats.json")
-    for jobs in (1, 2, 3):
+    for jobs in (1, 3):  # in order, and a worker per fold (more than the 2 cores CI has)
         options = EvalOptions(split_by=split_by, splits=3, method=methods, jobs=jobs)
         evaluate(store, tmp_path / f"j{jobs}", options, overrides=overrides)
     one = results(tmp_path / "j1" / "metrics.json")
-    assert one and all(results(tmp_path / f"j{jobs}" / "metrics.json") == one for jobs in (2, 3))
+    assert one and results(tmp_path / "j3" / "metrics.json") == one
     if split_by == "stream":
         assert one[1]["streams"]["n_streams"] > 0
         assert (tmp_path / "j2" / "streams.png").is_file()
@@ -132,6 +132,7 @@ def _gone(pid: int) -> bool:
 
 @needs_fork
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads a process's children from Linux's /proc")
+@pytest.mark.slow  # a subprocess eval whose workers start and are stopped: ~13 s
 def test_ctrl_c_stops_the_workers_and_says_interrupted(tmp_path):
     store = write_store(synthetic_store(30, 40, seed=2), tmp_path / "feats.json")
     argv = ["eval", str(store), "-o", str(tmp_path / "run"), "--split-by", "stream", "--splits", "10", "--jobs", "2"]

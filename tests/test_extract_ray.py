@@ -278,6 +278,7 @@ def test_a_worker_that_dies_too_often_is_one_line_and_resumable(tmp_path, ray_cl
     assert sidecar_path(tmp_path / "ray.json").exists()
 
 
+@pytest.mark.slow  # a driver killed and run again, each starting its Ray workers: ~20 s on 2 cores
 def test_a_killed_driver_resumes_on_ray_to_the_same_store(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES)
     output = tmp_path / "ray.json"
@@ -310,6 +311,7 @@ def _noticed(run) -> list[str]:
     return [line for line in out.getvalue().splitlines() if line.startswith("ray: ")]
 
 
+@pytest.mark.slow  # three workers start on two CPUs: ~15 s
 def test_more_workers_than_cpus_share_them_instead_of_waiting_for_ever(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:6])
     options = RayOptions(workers=3, block_size=1, modules=fakes)
@@ -386,6 +388,7 @@ def test_a_ray_client_address_runs_with_the_extra_and_prints_only_the_summary(tm
     assert json.loads(out)["frames"] == 2 and out.count("\n") == 1
 
 
+@pytest.mark.slow  # a driver subprocess whose worker dies and is restarted: ~13 s
 def test_stdout_stays_the_summary_when_a_worker_dies(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:4])
     argv = ["extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.address]
@@ -397,6 +400,7 @@ def test_stdout_stays_the_summary_when_a_worker_dies(tmp_path, ray_cluster):
     assert json.loads(out)["frames"] == 4 and out.count("\n") == 1, out
 
 
+@pytest.mark.slow  # a driver subprocess starting its own Ray: ~20 s
 def test_ctrl_c_leaves_stdout_empty_and_says_interrupted(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES * 3)
     output = tmp_path / "f.json"
@@ -411,6 +415,7 @@ def test_ctrl_c_leaves_stdout_empty_and_says_interrupted(tmp_path, ray_cluster):
     assert err.endswith("interrupted\n")
 
 
+@pytest.mark.slow  # Ray's bounded waits run out: ~10 s
 def test_an_address_that_accepts_but_never_answers_is_one_line_after_the_timeout(tmp_path):
     pytest.importorskip("ray")
     with socket.socket() as silent:

@@ -180,6 +180,7 @@ def test_skeleton_method_runs_on_a_legacy_store_given_the_frame_size(store):
     assert IMAGE_FITS["skeleton-resnet50"](legacy, sized, root, QUIET).predict_proba(legacy).shape == (8,)
 
 
+@pytest.mark.slow  # every image method fitted in both protocols: ~30-45 s
 def test_all_methods_through_the_eval_command(cli, store, tmp_path):
     root, _ = store
     records = tiny_records(16)

@@ -30,6 +30,7 @@ def kwan2020() -> Path:
     return KWAN2020
 
 
+@pytest.mark.slow  # 20 MLP fits on 2,358 frames: ~25-40 s
 def test_the_default_mlp_beats_the_paper_by_frame(kwan2020, tmp_path):
     # The issue's target: 5 splits, seed 0, rule scoring. Split 0 alone gives 0.932 / 0.958, below the
     # absolute target: the target is a mean over splits, as the paper's is.
@@ -44,6 +45,7 @@ def test_the_default_mlp_beats_the_paper_by_frame(kwan2020, tmp_path):
     assert all(stored[name] < accuracy[name] for name in accuracy)
 
 
+@pytest.mark.slow  # the default eval on kwan2020: ~45-70 s
 def test_the_default_eval_by_stream_reports_events_every_video_and_an_interval(kwan2020, cli, tmp_path):
     # One eval gives both: by stream the by-video folds' test videos are spliced into streams after fitting, so
     # its frame scores are those of `--split-by video`.
