@@ -454,8 +454,9 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
         (["eval", "{tmp}/f.json", "-o", "{tmp}", "--splits", "100000"], "--splits 100000: must be at most 1000"),
         (
             ["eval", "{tmp}/f.json", "-o", "{tmp}", "--test-fraction", "nan"],
-            "--test-fraction nan: must be between 0 and 1",
+            "--test-fraction nan: must be a finite number",
         ),
+        (["eval", "{tmp}/f.json", "-o", "{tmp}", "--test-fraction", "1"], "--test-fraction 1: must be in (0, 1)"),
         (["eval", "{tmp}/f.json", "-o", "{tmp}", "--lr", "-1"], "--lr -1: must be positive"),
         (
             ["label", "{tmp}/f.json", "--serve", "--port", "70000"],

@@ -171,7 +171,7 @@ def test_fewer_videos_than_folds_is_one_clear_line(cli, tmp_path):
     [
         (["-r", "relative,pixels"], "error: unknown representation 'pixels'; choose from geometry, invariant, "
          "relative, absolute, relative-kwan2020, absolute-kwan2020, normalised, all"),
-        (["--split-by", "room"], "error: --split-by 'room': choose from frame, video, paper, both, stream"),
+        (["--split-by", "room"], "error: --split-by 'room': must be 'frame', 'video', 'paper', 'both' or 'stream'"),
         (["--splits", "0"], "error: --splits 0: must be at least 1"),
     ],
 )  # fmt: skip

@@ -41,7 +41,7 @@ def test_any_number_of_jobs_gives_the_same_metrics(tmp_path, split_by, methods, 
     assert one and results(tmp_path / "j3" / "metrics.json") == one
     if split_by == "stream":
         assert one[1]["streams"]["n_streams"] > 0
-        assert (tmp_path / "j2" / "streams.png").is_file()
+        assert (tmp_path / "j3" / "streams.png").is_file()
 
 
 @needs_fork
@@ -113,7 +113,7 @@ def test_negative_jobs_is_one_line(tmp_path, cli):
     store = write_store(synthetic_store(4, 5), tmp_path / "feats.json")
     result = cli("eval", store, "-o", tmp_path / "run", "--jobs", "-1")
     assert result.exit_code == 1
-    assert result.stderr.strip().splitlines() == ["error: --jobs -1: must be 0 (one process per CPU) or more"]
+    assert result.stderr.strip().splitlines() == ["error: --jobs -1: must not be negative"]
     assert not (tmp_path / "run").exists()
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -19,6 +19,8 @@ from handover_cli.devices import DeviceName
 MAX_EPOCHS = 1_000_000
 MAX_BATCH = 1_000_000
 MAX_WIDTH = 65_536
+# Splits (folds) of one eval: a fold per video of the largest store anyone labels.
+MAX_SPLITS = 1000
 # Adam's weight decay: past 1 it only shrinks the weights to 0, and past float32's range (3.4e38) the loss is NaN.
 MAX_WEIGHT_DECAY = 1000.0
 # A false-alarm budget above one a second is no budget.
@@ -208,10 +210,12 @@ class ImageSettings(Strict):
 
 
 class EvalConfig(Strict):
-    """`handover eval`'s protocol, the defaults the command, `stages.evaluate` and the Python API share (its fits
-    take a TrainConfig; `evaluate` checks the values, its lines naming the options)."""
+    """`handover eval`'s protocol, its defaults and bounds, which the command, `stages.evaluate` and the Python API
+    share: `evaluate` validates its options through it (its fits take a TrainConfig)."""
 
-    splits: int | Literal["loo"] = Field(default=5, description="splits (folds by video); loo: one video out each")
+    splits: Annotated[int, Field(ge=1, le=MAX_SPLITS)] | Literal["loo"] = Field(
+        default=5, description="splits (folds by video); loo: one video out each"
+    )
     split_by: Literal["frame", "video", "paper", "both", "stream"] | None = Field(
         default=None, description="None: by frame, or what the splits file holds"
     )
@@ -225,9 +229,8 @@ class EvalConfig(Strict):
 @dataclass(frozen=True)
 class EvalOptions:
     """`handover eval`'s protocol options, named as the command's and held as given: the CLI and the API build
-    it, `stages.evaluate` takes it and checks each value before the store is read, its lines naming the option
-    (so no bounds here; `EvalConfig` declares the defaults and types). `seed` None: not given, `EvalConfig`'s
-    (`--seeds` refuses a seed given)."""
+    it, `stages.evaluate` takes it and validates it through `EvalConfig` (the defaults and bounds) before the store
+    is read. `seed` None: not given, `EvalConfig`'s (`--seeds` refuses a seed given)."""
 
     representation: Sequence[str] = (TrainConfig.model_fields["representation"].default,)
     method: Sequence[str] = ()

@@ -13,14 +13,11 @@ import numpy as np
 from handover_cli.errors import InputError
 from handover_cli.schemas import FrameRecord, Split, SplitsFile
 
-MAX_SPLITS = 1000
-
-
 def make_splits(
     records: Sequence[FrameRecord], split_by: str, n_splits: int, seed: int, test_fraction: float = 0.2
 ) -> SplitsFile:
-    """`records` are the usable (status ok, labelled) frames; the result names them by key."""
-    check_split_options(n_splits, test_fraction)
+    """`records` are the usable (status ok, labelled) frames; the result names them by key. `n_splits` and
+    `test_fraction` are `EvalConfig`'s, validated there."""
     if split_by == "frame":
         splits = frame_splits(records, n_splits, seed, test_fraction)
     elif split_by == "paper":
@@ -31,15 +28,6 @@ def make_splits(
     else:
         raise InputError(f"--split-by {split_by!r}: choose frame, video or paper")
     return SplitsFile(split_by=split_by, n_splits=n_splits, seed=seed, test_fraction=test_fraction, splits=splits)
-
-
-def check_split_options(n_splits: int, test_fraction: float) -> None:
-    if n_splits < 1:
-        raise InputError(f"--splits {n_splits}: must be at least 1")
-    if n_splits > MAX_SPLITS:
-        raise InputError(f"--splits {n_splits}: must be at most {MAX_SPLITS}")
-    if not 0 < test_fraction < 1:
-        raise InputError(f"--test-fraction {test_fraction}: must be between 0 and 1")
 
 
 def frame_splits(records: Sequence[FrameRecord], n_splits: int, seed: int, test_fraction: float) -> list[Split]:

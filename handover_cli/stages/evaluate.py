@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from handover_cli.config import EvalConfig, EvalOptions, ascii_digits, default_method
+from handover_cli.config import MAX_SPLITS, EvalConfig, EvalOptions, ascii_digits, build, default_method
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
@@ -34,7 +34,7 @@ from handover_cli.learning.metrics import (
     video_bootstrap,
 )
 from handover_cli.learning.option_values import expand_choices, make_config
-from handover_cli.learning.splits import MAX_SPLITS, check_split_options, check_splits, make_splits, n_videos
+from handover_cli.learning.splits import check_splits, make_splits, n_videos
 from handover_cli.learning.stream_scores import RESAMPLES
 from handover_cli.learning.streams import summarise_streams
 from handover_cli.learning.temporal import describe, model_rule
@@ -53,7 +53,7 @@ from handover_cli.schemas import (
     check_schema_version,
     input_file,
 )
-from handover_cli.stages.evaluate_folds import BY_VIDEO, Plan, check_jobs, run_folds
+from handover_cli.stages.evaluate_folds import BY_VIDEO, Plan, run_folds
 from handover_cli.stages.evaluate_streams import (
     Trace,
     draw_operating_points,
@@ -66,7 +66,6 @@ from handover_cli.stages.evaluate_streams import (
 )
 
 PROTOCOLS = ("frame", "video")
-SPLIT_BY = ("frame", "video", "paper", "both", "stream")
 
 
 @dataclass
@@ -110,7 +109,7 @@ def parse_splits(value: str | int) -> int | str:
         raise InputError(
             f"--splits {text}: must be {'at least 1' if text.startswith('-') else f'at most {MAX_SPLITS}'}"
         )
-    return int(text)  # check_split_options checks the range
+    return int(text)  # EvalConfig checks the range
 
 
 def load_splits(path: Path) -> SplitsFile:
@@ -135,23 +134,26 @@ def evaluate(
     stream, each fold's model decides with its own window and rule (`overrides` "window" and "smoothing" set them,
     as `train` would); frames without a time get frame / `frame_rate`; `jobs` processes fit side by side (0: one
     per CPU), with the same numbers as one."""
-    store_path, out_dir, split_by = Path(store_path), Path(out_dir), options.split_by
-    seed = EvalConfig.model_fields["seed"].default if options.seed is None else options.seed
+    store_path, out_dir = Path(store_path), Path(out_dir)
     representations = expand_choices(
         options.representation, list(REPRESENTATIONS), "representation", lambda name: get_representation(name).name
     )
     methods = expand_choices(list(options.method) or [default_method(options.preset)], list(METHODS), "method")
-    n_splits = parse_splits(options.splits)
-    if split_by is not None and split_by not in SPLIT_BY:
-        raise InputError(f"--split-by {split_by!r}: choose from {', '.join(SPLIT_BY)}")
+    eval_config = build(
+        EvalConfig,
+        splits=parse_splits(options.splits),
+        split_by=options.split_by,
+        test_fraction=options.test_fraction,
+        jobs=options.jobs,
+        **({} if options.seed is None else {"seed": options.seed}),
+    )
+    split_by, n_splits, seed = eval_config.split_by, eval_config.splits, eval_config.seed
     if n_splits == "loo" and split_by not in (None, "video"):
         raise InputError(f"--splits loo holds out one video per split: use it with --split-by video, not {split_by}")
     overrides = {name: value for name, value in (overrides or {}).items() if value is not None}
     # Every option is checked before the store is read.
     configs = _configs(representations, methods, options.preset, overrides, seed)
-    check_split_options(1 if n_splits == "loo" else n_splits, options.test_fraction)
     check_frame_rate(options.frame_rate)
-    check_jobs(options.jobs)
     check_run_folder(out_dir, "eval")
     _, records, excluded = usable_frames(store_path, reporter, options.frame_rate)
     for name in representations:
@@ -174,7 +176,7 @@ def evaluate(
             split_by, n_splits = "video", n_videos(records)
         protocols = PROTOCOLS if split_by == "both" else (split_by or "frame",)
         plan = {
-            protocol: _make_splits(records, protocol, n_splits, seed, options.test_fraction) for protocol in protocols
+            protocol: _make_splits(records, protocol, n_splits, seed, eval_config.test_fraction) for protocol in protocols
         }
 
     settings = {
@@ -190,7 +192,7 @@ def evaluate(
     for protocol, splits in plan.items():
         jobs = [Job(config) for config in configs]
         folder = ensure_dir(out_dir / protocol if len(plan) > 1 else out_dir)
-        _run(jobs, Plan(configs, splits, by_key, store_path), options.jobs, reporter)
+        _run(jobs, Plan(configs, splits, by_key, store_path), eval_config.jobs, reporter)
         meta = ArtifactMeta(config={**settings, "split_by": protocol}, inputs=list(inputs))
         metrics = _write(folder, splits, jobs, meta)
         reporter.print(_table(metrics, jobs, folder))

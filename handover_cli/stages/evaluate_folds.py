@@ -61,11 +61,6 @@ def available_cpus() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def check_jobs(jobs: int) -> None:
-    if jobs < 0:
-        raise InputError(f"--jobs {jobs}: must be 0 (one process per CPU) or more")
-
-
 def run_folds(plan: Plan, jobs: int, reporter: Reporter) -> list[list[Fold]]:
     """Every fit of `plan`, as folds[config][split]. `jobs` processes (0: one per CPU); fits that train on torch
     with more than one thread or on a GPU (the image methods, `--device` other than cpu) stay in this process."""
