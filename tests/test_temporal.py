@@ -260,8 +260,9 @@ def test_kwan2020_streams_decide_alike_at_3_10_and_30_fps_and_onsets_hold_at_1_f
     by_video = {name: sorted((r for r in records if r.video_name == name), key=lambda r: r.frame) for name in videos}
     pairs = [(f"video_{14 + i}_ml.json", f"video_{1 + i}_ml.json") for i in range(12)] + [("video_13_ml.json",)]
     same, close, matched, on_time = dict.fromkeys((10.0, 30.0), 0), 0, 0, []
-    for names in pairs:
-        stream = splice([by_video[name] for name in names], "s")
+    for index, names in enumerate(pairs):
+        # a name of its own: the probabilities are keyed by record key, which holds the stream's name
+        stream = splice([by_video[name] for name in names], f"stream{index}")
         sources = [r for name in names for r in by_video[name]]
         probability.update((r.key, probability[src.key]) for r, src in zip(stream, sources, strict=True))
         base = decided(stream, probability, 3.0)
@@ -275,9 +276,7 @@ def test_kwan2020_streams_decide_alike_at_3_10_and_30_fps_and_onsets_hold_at_1_f
         on_time += [
             a is not None and b is not None and abs(a - b) <= 1.0 for a, b in zip(onsets(base), dropped, strict=True)
         ]
-    # measured (here): the same events on 13 of 13 streams at 10 and at 30 fps, 157 of their 160 events within one
-    # original frame, 11 of 13 onsets within 1 s at 1 fps (short of 9 in 10). The same fits run outside pytest give
-    # other probabilities: 12 of 13 at 10 fps (its copies stand for 0.3 or 0.4 s of a third of a second), 13 of 13
-    # at 30 fps, 287 of 288 within one frame, 12 of 13 onsets
-    assert same[30.0] == 13 and same[10.0] >= 12 and close >= 0.98 * matched
+    # measured: the same events on 13 of 13 streams at 10 and at 30 fps, 157 of their 160 events within one original
+    # frame, 11 of 13 onsets within 1 s at 1 fps (short of 9 in 10)
+    assert same == {10.0: 13, 30.0: 13} and close >= 0.98 * matched
     assert sum(on_time) >= 11 and len(on_time) == 13
