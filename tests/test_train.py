@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import random
 from pathlib import Path
 
 import numpy as np
@@ -142,6 +143,23 @@ def test_results_do_not_depend_on_the_callers_thread_count(store_path, unseen):
     finally:
         torch.set_num_threads(previous)
     np.testing.assert_array_equal(one, two)
+
+
+@pytest.mark.parametrize("method", ["hgb", "mlp"])
+def test_a_fit_and_its_decision_do_not_depend_on_the_global_random_state(tmp_path, unseen, method):
+    """Every draw of a fit (inner folds, streams, the model's own) takes the config's seed: reseeding Python's,
+    numpy's and torch's global generators between two fits (as a test runner's plugin may) changes nothing."""
+    records = [record for record in synthetic_store(6, 20, seed=0).frames if record.ok]
+    config = make_config(method=method, epochs=5, hidden=[16])
+    fits = []
+    for seed in (1, 2):
+        random.seed(seed)
+        np.random.seed(seed)
+        torch.manual_seed(seed)
+        fits.append(METHODS[method](records, config, tmp_path, QUIET))
+    first, second = fits
+    assert first.decision == second.decision
+    np.testing.assert_array_equal(first.predict_proba(unseen), second.predict_proba(unseen))
 
 
 def test_legacy_layout_trains(cli, tmp_path):
