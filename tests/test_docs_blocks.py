@@ -199,7 +199,7 @@ def template(tmp_path_factory) -> Path:
 @pytest.fixture
 def workspace(template, tmp_path, monkeypatch) -> Path:
     """A copy of the template, the current folder; the perception models are fakes."""
-    import handover_cli.stages.extract.loop as extract_loop
+    import handover_cli.perception.loop as extract_loop
 
     shutil.copytree(template, tmp_path / "docs", symlinks=True)
     monkeypatch.chdir(tmp_path / "docs" / "work")

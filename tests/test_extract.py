@@ -16,6 +16,7 @@ from handover_cli.devices import resolve_device
 from handover_cli.errors import InputError, MissingWeightsError, OutputError
 from handover_cli.io import images, store
 from handover_cli.io.store import Sidecar
+from handover_cli.perception import loop as extract_loop
 from handover_cli.perception.headpose import HeadPoseEstimator, Hopenet
 from handover_cli.schemas import (
     ModelInfo,
@@ -23,7 +24,6 @@ from handover_cli.schemas import (
     load_feature_store,
 )
 from handover_cli.stages.extract import ExtractConfig, extract, iter_extract
-from handover_cli.stages.extract import loop as extract_loop
 from handover_cli.stages.extract.resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]

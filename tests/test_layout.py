@@ -66,10 +66,6 @@ def stage_of(name: str) -> str | None:
     return parts[2].split("_")[0]
 
 
-# predict and live perceive through extract's loop, which stays extract's (ARCHITECTURE.md says why).
-THROUGH_EXTRACT = {("predict", "extract"), ("live", "extract")}
-
-
 def test_no_stage_imports_another():
     known = modules()
     found = []
@@ -77,9 +73,11 @@ def test_no_stage_imports_another():
         mine = stage_of(name)
         for other in sorted(imports(name, path, known)) if mine is not None else []:
             theirs = stage_of(other)
-            if theirs not in (None, mine) and (mine, theirs) not in THROUGH_EXTRACT:
+            if theirs not in (None, mine):
                 found.append(f"{name} imports {other}")
-    assert not found, "\n".join(f"{use}: move what they share below stages/ (session/, learning/)" for use in found)
+    assert not found, "\n".join(
+        f"{use}: move what they share below stages/ (session/, learning/, perception/)" for use in found
+    )
 
 
 def private_uses(name: str, path: Path, known: dict[str, Path]) -> list[str]:

@@ -30,10 +30,10 @@ from handover_cli import api
 from handover_cli.config import PROFILE_NAMES, ExtractConfig
 from handover_cli.errors import InputError
 from handover_cli.loopback import foreign_host, foreign_origin
+from handover_cli.perception import loop as perception_loop
 from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine, load_feature_store
 from handover_cli.session.classify import PredictConfig, PredictSession
-from handover_cli.stages import extract
 from handover_cli.stages.live import pipeline, sources
 from handover_cli.stages.live.pipeline import LiveOptions, run_live
 from handover_cli.stages.live.preview import Preview
@@ -235,8 +235,8 @@ def live_cli(cli, monkeypatch, tmp_path):
     def invoke(source, script, *options, stop_at=None):
         clock = FakeClock()
         monkeypatch.setattr(pipeline, "load_model", lambda path: FakePredictor())
-        monkeypatch.setattr(extract, "load_modules", lambda config, modules=None, reporter=None: {})
-        monkeypatch.setattr(extract, "detect_frame", stepping(source, clock, script, stop_at=stop_at))
+        monkeypatch.setattr(perception_loop, "load_modules", lambda config, modules=None, reporter=None: {})
+        monkeypatch.setattr(perception_loop, "detect_frame", stepping(source, clock, script, stop_at=stop_at))
         if source is not None:
             monkeypatch.setattr(pipeline, "open_camera", lambda index: source)
         out = tmp_path / "out.jsonl"
@@ -609,8 +609,8 @@ def live_source(cli, monkeypatch, tmp_path):
         nonlocal stop
         stop = stop_at
         monkeypatch.setattr(pipeline, "load_model", lambda path: FakePredictor())
-        monkeypatch.setattr(extract, "load_modules", lambda config, modules=None, reporter=None: {})
-        monkeypatch.setattr(extract, "detect_frame", perceive)
+        monkeypatch.setattr(perception_loop, "load_modules", lambda config, modules=None, reporter=None: {})
+        monkeypatch.setattr(perception_loop, "detect_frame", perceive)
         out = tmp_path / "out.jsonl"
         result = cli("predict", "--source", video, "--model", tmp_path, "-o", out, "--no-features")
         lines = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else None

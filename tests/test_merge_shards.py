@@ -14,11 +14,11 @@ from hypothesis import strategies as st
 from handover_cli import __version__
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.frame_sources import plan_frames
+from handover_cli.perception.run_settings import slice_options
+from handover_cli.perception.shards import parse_shard, shard_of_key, shard_plan
 from handover_cli.schemas import load_feature_store
 from handover_cli.stages.extract import extract, extract_config, merge_stores
 from handover_cli.stages.extract.merge import TOLERANCE
-from handover_cli.stages.extract.settings import slice_options
-from handover_cli.stages.extract.shards import parse_shard, shard_of_key, shard_plan
 
 SHADES = tuple(range(10, 130, 10))  # 12 frames
 

@@ -367,7 +367,7 @@ def test_an_undecodable_image_gets_a_line_without_decision(trained, lookup, tmp_
 def test_extraction_uses_the_model_object_classes_unless_told_and_warns_when_they_differ(
     trained, lookup, tmp_path, capsys, monkeypatch
 ):
-    from handover_cli.stages import extract
+    from handover_cli.perception import loop as perception_loop
 
     run_dir = tmp_path / "run"
     shutil.copytree(trained["run_dir"], run_dir)
@@ -375,13 +375,13 @@ def test_extraction_uses_the_model_object_classes_unless_told_and_warns_when_the
     run["meta"]["config"]["object_classes"] = ["banana"]
     (run_dir / "config.json").write_text(json.dumps(run))
     seen = []
-    real = extract.iter_extract
+    real = perception_loop.iter_extract
 
     def spy(paths, config, **kwargs):
         seen.append(config.object_classes)
         return real(paths, config, **kwargs)
 
-    monkeypatch.setattr(extract, "iter_extract", spy)
+    monkeypatch.setattr(perception_loop, "iter_extract", spy)
     image = write_image(tmp_path / "one.png", 255)
     for options in (extraction(), extraction().model_copy(update={"object_classes": ["cup"]})):
         config = PredictConfig(model=run_dir, output=tmp_path / "p.jsonl", extract=options)

@@ -13,6 +13,7 @@ import numpy as np
 from handover_cli.errors import InputError
 from handover_cli.schemas import FrameRecord, Split, SplitsFile
 
+
 def make_splits(
     records: Sequence[FrameRecord], split_by: str, n_splits: int, seed: int, test_fraction: float = 0.2
 ) -> SplitsFile:

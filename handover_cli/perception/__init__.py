@@ -4,8 +4,10 @@ are Faster R-CNN, Keypoint R-CNN and MTCNN + Hopenet; `accel.py` prepares their 
 fixes, and the speed-ups `HANDOVER_NO_ACCEL=1` switches off); `profiles.py` holds the `--profile`s and the
 models each runs, `mediapipe_body.py` realtime's BlazePose and hand proxy, `mediapipe_hands.py` its opt-in hands,
 `yolo.py` yolo's YOLO11n modules and `keypoint_headpose.py` their head pose from face keypoints; `weights.py` is
-the weight registry and `catalog.py` builds, lists and fetches the models. The names below are importable from
-here."""
+the weight registry and `catalog.py` builds, lists and fetches the models. `loop.py` runs them over frames in
+batches (what `extract`, `predict` and live share, so no stage imports another), with `run_settings.py` (the
+options as an `ExtractConfig`, and what they resolve to for one run) and `shards.py` (`--shard K/N`, Ray's blocks).
+The names below are importable from here."""
 
 import importlib
 

@@ -176,7 +176,8 @@ def evaluate(
             split_by, n_splits = "video", n_videos(records)
         protocols = PROTOCOLS if split_by == "both" else (split_by or "frame",)
         plan = {
-            protocol: _make_splits(records, protocol, n_splits, seed, eval_config.test_fraction) for protocol in protocols
+            protocol: _make_splits(records, protocol, n_splits, seed, eval_config.test_fraction)
+            for protocol in protocols
         }
 
     settings = {

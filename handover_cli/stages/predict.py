@@ -115,7 +115,7 @@ def _predict_media(
 ) -> None:
     """One extraction run over consecutive image/folder/video inputs, so the models load once. A video's
     records have the video file as their `file`, which is how they are told from images."""
-    from handover_cli.stages.extract import iter_extract
+    from handover_cli.perception.loop import iter_extract
 
     extract = perception_config(
         config, session.trained_classes, reporter, session.trained_profile, session.trained_setup

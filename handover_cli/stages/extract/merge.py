@@ -24,9 +24,9 @@ from handover_cli.io.frame_sources import relative_file
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
 from handover_cli.perception.profiles import recorded_profile
+from handover_cli.perception.shards import folder_hash
 from handover_cli.schemas import FeatureStore, FrameRecord, InputFile, StoreMeta, Strict
 from handover_cli.stages.extract.resume import RESUME_IGNORES
-from handover_cli.stages.extract.shards import folder_hash
 from handover_cli.stages.extract.summary import folder_prefix
 
 # Settings that may differ between the parts of one run: which part, and what changes speed only.

@@ -26,11 +26,11 @@ from handover_cli.console import QUIET, Reporter, plural
 from handover_cli.devices import resolve_device
 from handover_cli.errors import HandoverError, InputError, OutputError, first_line
 from handover_cli.io.frame_sources import FramePlan
+from handover_cli.perception.loop import Item, default_modules, process
+from handover_cli.perception.run_settings import ExtractConfig, Setup
+from handover_cli.perception.shards import blocks
 from handover_cli.schemas import FrameRecord
-from handover_cli.stages.extract.loop import Item, default_modules, process
 from handover_cli.stages.extract.ray_connect import CONNECT_TIMEOUT_S, connect
-from handover_cli.stages.extract.settings import ExtractConfig, Setup
-from handover_cli.stages.extract.shards import blocks
 from handover_cli.stages.extract.stage import extract
 from handover_cli.stages.extract.summary import ExtractSummary
 

@@ -15,8 +15,8 @@ from pydantic import ValidationError
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import Sidecar
+from handover_cli.perception.run_settings import ExtractConfig, Setup
 from handover_cli.schemas import FrameRecord
-from handover_cli.stages.extract.settings import ExtractConfig, Setup
 
 SIDECAR_KIND = "extract_sidecar"
 SIDECAR_VERSION = 1

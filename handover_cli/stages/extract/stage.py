@@ -14,10 +14,10 @@ from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
 from handover_cli.labels.journal import store_id_of
+from handover_cli.perception.loop import Runner, load_models, prepare, process
+from handover_cli.perception.run_settings import ExtractConfig
 from handover_cli.schemas import FeatureStore, FrameRecord
-from handover_cli.stages.extract.loop import Runner, load_models, prepare, process
 from handover_cli.stages.extract.resume import open_sidecar, resume_settings
-from handover_cli.stages.extract.settings import ExtractConfig
 from handover_cli.stages.extract.summary import ExtractSummary, store_meta, summarise, summary_table
 
 

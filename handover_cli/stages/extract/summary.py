@@ -13,9 +13,9 @@ from pydantic import Field
 from rich.table import Table
 
 from handover_cli.io.frame_sources import MANIFEST_NAME, FramePlan, relative_file
+from handover_cli.perception.run_settings import ExtractConfig, Setup
+from handover_cli.perception.shards import folder_hash
 from handover_cli.schemas import FrameRecord, InputFile, StoreMeta, Strict, input_file
-from handover_cli.stages.extract.settings import ExtractConfig, Setup
-from handover_cli.stages.extract.shards import folder_hash
 
 
 class ExtractSummary(Strict):

@@ -271,7 +271,7 @@ def _live_predict(
 ) -> LiveSummary:
     try:  # loading takes seconds: a stop meanwhile ends the run as one during it would
         stops.arm()
-        from handover_cli.stages.extract import detect_frame, load_modules
+        from handover_cli.perception.loop import detect_frame, load_modules
 
         predictor = load_model(config.model)
         extract = perception_config(

@@ -25,7 +25,7 @@ from handover_cli.perception.profiles import (
     TAKEN_WITH_OBJECTS,
     profile_options,
 )
-from handover_cli.stages.extract.shards import parse_shard
+from handover_cli.perception.shards import parse_shard
 
 
 def extract_config(**options: Any) -> ExtractConfig:

@@ -21,6 +21,8 @@ from handover_cli.console import QUIET, Reporter
 from handover_cli.devices import precision_line, resolve_device, resolve_precision
 from handover_cli.errors import HandoverError, MissingWeightsError, first_line
 from handover_cli.io.frame_sources import Frame, FramePlan, iter_frames, plan_frames
+from handover_cli.perception.run_settings import ExtractConfig, Setup, slice_options
+from handover_cli.perception.shards import plan_order, shard_plan
 from handover_cli.schemas import (
     FrameRecord,
     HeadPose,
@@ -29,8 +31,6 @@ from handover_cli.schemas import (
     ObjectDetection,
 )
 from handover_cli.selection import largest_index, select_face
-from handover_cli.stages.extract.settings import ExtractConfig, Setup, slice_options
-from handover_cli.stages.extract.shards import plan_order, shard_plan
 
 # A batch also closes after this many frames that need no model (already done, or failed to decode),
 # so a long resumed stretch still reports progress and memory stays bounded.
