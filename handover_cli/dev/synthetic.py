@@ -43,6 +43,24 @@ def _arm(
     return shoulder + scale * elbow, shoulder + scale * wrist
 
 
+def _skeleton(neck: np.ndarray, side: float, extension: float, scale: float, rng: np.random.Generator) -> np.ndarray:
+    """The 17 COCO joints (pixels, jittered) of a person facing the camera, the arm on `side` reaching out
+    by `extension`, the other relaxed."""
+    joints = np.zeros((17, 2))
+    joints[:5] = neck + scale * np.array(HEAD)
+    shoulders = [neck + scale * np.array([0.5 * side, 0.0]), neck + scale * np.array([-0.5 * side, 0.0])]
+    elbow, wrist = _arm(shoulders[0], side, extension, scale, rng)
+    other_elbow, other_wrist = _arm(shoulders[1], -side, 0.0, scale, rng)
+    handing = {5: shoulders[0], 7: elbow, 9: wrist}
+    other = {6: shoulders[1], 8: other_elbow, 10: other_wrist}
+    if side < 0:  # the person hands with their right arm: swap the COCO left/right indices
+        handing, other = ({k + 1: v for k, v in handing.items()}, {k - 1: v for k, v in other.items()})
+    for joint, point in {**handing, **other}.items():
+        joints[joint] = point
+    joints[11:] = neck + scale * np.array(LEGS)
+    return joints + rng.normal(0, 0.03 * scale, joints.shape)
+
+
 def _video(index: int, n_frames: int, seed: int, rates: dict[str, float], labelled: bool) -> list[dict]:
     rng = np.random.default_rng([seed, index])
     scale = rng.uniform(55, 130)
@@ -74,19 +92,7 @@ def _video(index: int, n_frames: int, seed: int, rates: dict[str, float], labell
         label = int(in_hand and extended)
         reach = give_reach if extended else rest_reach
         extension = float(np.clip(reach + rng.normal(0, 0.08), 0.0, 1.0))
-        joints = np.zeros((17, 2))
-        joints[:5] = neck + scale * np.array(HEAD)
-        shoulders = [neck + scale * np.array([0.5 * side, 0.0]), neck + scale * np.array([-0.5 * side, 0.0])]
-        elbow, wrist = _arm(shoulders[0], side, extension, scale, rng)
-        other_elbow, other_wrist = _arm(shoulders[1], -side, 0.0, scale, rng)
-        handing = {5: shoulders[0], 7: elbow, 9: wrist}
-        other = {6: shoulders[1], 8: other_elbow, 10: other_wrist}
-        if side < 0:  # the person hands with their right arm: swap the COCO left/right indices
-            handing, other = ({k + 1: v for k, v in handing.items()}, {k - 1: v for k, v in other.items()})
-        for joint, point in {**handing, **other}.items():
-            joints[joint] = point
-        joints[11:] = neck + scale * np.array(LEGS)
-        joints += rng.normal(0, 0.03 * scale, joints.shape)
+        joints = _skeleton(neck, side, extension, scale, rng)
         scores = rng.normal(8 + score0, 1.5, 17)
         hand = joints[9 if side > 0 else 10]
         if in_hand:
@@ -112,6 +118,19 @@ def _video(index: int, n_frames: int, seed: int, rates: dict[str, float], labell
     return frames
 
 
+def _people(
+    joints: np.ndarray, scores: np.ndarray, scale: float, rng: np.random.Generator, rates: dict[str, float]
+) -> tuple[list, list]:
+    """Keypoints and boxes of the person, and now and then of a smaller distractor farther off."""
+    keypoints = [[[float(x), float(y), float(s)] for (x, y), s in zip(joints, scores, strict=True)]]
+    person_boxes = [_person_box(joints, scale)]
+    if rng.random() < rates["distractor"]:
+        far = joints * 0.4 + rng.uniform(0, 0.5) * np.array([WIDTH, HEIGHT])
+        keypoints.append([[float(x), float(y), float(s)] for (x, y), s in zip(far, scores - 3, strict=True)])
+        person_boxes.append(_person_box(far, 0.4 * scale))
+    return keypoints, person_boxes
+
+
 def _detections(frame: dict, label: int, rng: np.random.Generator, rates: dict[str, float]) -> dict:
     """Detector outputs for one frame: the true object, person and face, distractors, and misses."""
     scale = frame["scale"]
@@ -122,12 +141,7 @@ def _detections(frame: dict, label: int, rng: np.random.Generator, rates: dict[s
         objects.append([x, y, x + 0.15 * scale, y + 0.15 * scale])
         object_scores.append(float(rng.uniform(0.5, 0.8)))
     joints = frame["people"][0]
-    keypoints = [[[float(x), float(y), float(s)] for (x, y), s in zip(joints, frame["scores"], strict=True)]]
-    person_boxes = [_person_box(joints, scale)]
-    if rng.random() < rates["distractor"]:
-        far = joints * 0.4 + rng.uniform(0, 0.5) * np.array([WIDTH, HEIGHT])
-        keypoints.append([[float(x), float(y), float(s)] for (x, y), s in zip(far, frame["scores"] - 3, strict=True)])
-        person_boxes.append(_person_box(far, 0.4 * scale))
+    keypoints, person_boxes = _people(joints, frame["scores"], scale, rng, rates)
     nose = joints[0]
     face_box = [nose[0] - 0.35 * scale, nose[1] - 0.45 * scale, nose[0] + 0.35 * scale, nose[1] + 0.4 * scale]
     faces = [{"yaw": frame["face"][0], "pitch": frame["face"][1], "roll": frame["face"][2], "box": face_box}]
