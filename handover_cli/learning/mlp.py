@@ -291,30 +291,17 @@ def _batch_loss(
     return nn.functional.binary_cross_entropy_with_logits(logits, y, weight=weights[batch])
 
 
-def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter) -> MLPPredictor:
-    """Train on `records` (status ok, labelled). Same config and records -> the same weights, bit for bit."""
-    del store_dir  # features live in the records; image methods need the folder
-    y = training_labels(records, config.no_object_rule)
-    if len(np.unique(y)) < 2:
-        raise InputError("the training frames hold one class only (after the no-object rule); label both classes")
-    device = resolve_device(config.device)
-    videos = [record.video_name for record in records]
-    # With few videos, holding one out for early stopping costs more training data than it saves.
-    by_video = config.val_split_by == "video" and len(set(videos)) >= MIN_VIDEOS_TO_VALIDATE_BY_VIDEO
-    groups = videos if by_video else None
-    val = validation_part(y, config.val_fraction, config.seed, groups)
-    # Augmented copies join the fitted part only: early stopping is judged on real frames.
-    fitted = training_records([record for record, held in zip(records, val, strict=True) if not held], config)
-    x_fit, names = classifier_inputs(fitted, config)
-    x_val, _ = classifier_inputs([record for record, held in zip(records, val, strict=True) if held], config)
-    y_fit, y_val = training_labels(fitted, config.no_object_rule), y[val]
-    weights = training_weights(fitted)
-    standardiser = Standardiser.fit(x_fit) if config.standardize else None
-    if standardiser is not None:
-        x_fit, x_val = standardiser.transform(x_fit), standardiser.transform(x_val)
-    history = History(val_keys=[record.key for record, held in zip(records, val, strict=True) if held])
-    check_memory(x_fit.shape[1], config, device)
-
+def _train_network(
+    config: TrainConfig,
+    device: torch.device,
+    fit: tuple[np.ndarray, np.ndarray, np.ndarray | None],
+    val: tuple[np.ndarray, np.ndarray],
+    history: History,
+    reporter: Reporter,
+) -> MLP:
+    """The seeded epochs over the fitted part (x, y, weights), early-stopped on the held-out part (x, y) where
+    there is one and `patience` is set: the best epoch's weights, the losses recorded in `history`."""
+    (x_fit, y_fit, weights), (x_val, y_val) = fit, val
     with fixed_threads():
         torch.manual_seed(config.seed)
         generator = torch.Generator().manual_seed(config.seed)
@@ -359,4 +346,31 @@ def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path
                         break
         if best_state is not None:
             model.load_state_dict(best_state)
+    return model
+
+
+def fit_mlp(records: Sequence[FrameRecord], config: TrainConfig, store_dir: Path, reporter: Reporter) -> MLPPredictor:
+    """Train on `records` (status ok, labelled). Same config and records -> the same weights, bit for bit."""
+    del store_dir  # features live in the records; image methods need the folder
+    y = training_labels(records, config.no_object_rule)
+    if len(np.unique(y)) < 2:
+        raise InputError("the training frames hold one class only (after the no-object rule); label both classes")
+    device = resolve_device(config.device)
+    videos = [record.video_name for record in records]
+    # With few videos, holding one out for early stopping costs more training data than it saves.
+    by_video = config.val_split_by == "video" and len(set(videos)) >= MIN_VIDEOS_TO_VALIDATE_BY_VIDEO
+    groups = videos if by_video else None
+    val = validation_part(y, config.val_fraction, config.seed, groups)
+    # Augmented copies join the fitted part only: early stopping is judged on real frames.
+    fitted = training_records([record for record, held in zip(records, val, strict=True) if not held], config)
+    x_fit, names = classifier_inputs(fitted, config)
+    x_val, _ = classifier_inputs([record for record, held in zip(records, val, strict=True) if held], config)
+    y_fit, y_val = training_labels(fitted, config.no_object_rule), y[val]
+    weights = training_weights(fitted)
+    standardiser = Standardiser.fit(x_fit) if config.standardize else None
+    if standardiser is not None:
+        x_fit, x_val = standardiser.transform(x_fit), standardiser.transform(x_val)
+    history = History(val_keys=[record.key for record, held in zip(records, val, strict=True) if held])
+    check_memory(x_fit.shape[1], config, device)
+    model = _train_network(config, device, (x_fit, y_fit, weights), (x_val, y_val), history, reporter)
     return MLPPredictor(config, model.cpu(), names, standardiser, history)
