@@ -142,10 +142,7 @@ def evaluate(
     )
     methods = expand_choices(list(options.method) or [default_method(options.preset)], list(METHODS), "method")
     n_splits = parse_splits(options.splits)
-    if split_by is not None and split_by not in SPLIT_BY:
-        raise InputError(f"--split-by {split_by!r}: choose from {', '.join(SPLIT_BY)}")
-    if n_splits == "loo" and split_by not in (None, "video"):
-        raise InputError(f"--splits loo holds out one video per split: use it with --split-by video, not {split_by}")
+    _check_protocol(split_by, n_splits)
     overrides = {name: value for name, value in (overrides or {}).items() if value is not None}
     # Every option is checked before the store is read.
     configs = _configs(representations, methods, options.preset, overrides, seed)
@@ -157,26 +154,8 @@ def evaluate(
     for name in representations:
         check_fields(name, records, str(store_path))
     by_key = {record.key: record for record in records}
-
-    inputs = [input_file(store_path)]
-    splits_file = options.splits_file
-    if splits_file is not None:
-        saved = load_splits(splits_file)
-        check_splits(saved, by_key, splits_file, store_path)
-        if split_by == "stream" and saved.split_by == "video":  # streams are spliced from by-video folds
-            saved = saved.model_copy(update={"split_by": "stream"})
-        if split_by not in (None, saved.split_by):
-            raise InputError(f"--split-by {split_by} but {splits_file} holds {saved.split_by} splits; drop one of them")
-        plan = {saved.split_by: saved}
-        inputs.append(input_file(splits_file))
-    else:
-        if n_splits == "loo":
-            split_by, n_splits = "video", n_videos(records)
-        protocols = PROTOCOLS if split_by == "both" else (split_by or "frame",)
-        plan = {
-            protocol: _make_splits(records, protocol, n_splits, seed, options.test_fraction) for protocol in protocols
-        }
-
+    plan = _split_plan(options, records, by_key, store_path, n_splits, seed)
+    inputs = [input_file(path) for path in (store_path, options.splits_file) if path is not None]
     settings = {
         "store": str(store_path),
         "n_frames": len(records),
@@ -200,6 +179,38 @@ def evaluate(
     if len(results) > 1:
         reporter.print(_contrast(results["frame"], results["video"]))
     return results
+
+
+def _check_protocol(split_by: str | None, n_splits: int | str) -> None:
+    """`--split-by` one of the protocols, and `--splits loo` only by video."""
+    if split_by is not None and split_by not in SPLIT_BY:
+        raise InputError(f"--split-by {split_by!r}: choose from {', '.join(SPLIT_BY)}")
+    if n_splits == "loo" and split_by not in (None, "video"):
+        raise InputError(f"--splits loo holds out one video per split: use it with --split-by video, not {split_by}")
+
+
+def _split_plan(
+    options: EvalOptions,
+    records: list[FrameRecord],
+    by_key: dict[str, FrameRecord],
+    store_path: Path,
+    n_splits: int | str,
+    seed: int,
+) -> dict[str, SplitsFile]:
+    """The splits of each protocol to run: those `--splits-file` holds, checked against the store, or made here."""
+    split_by, splits_file = options.split_by, options.splits_file
+    if splits_file is not None:
+        saved = load_splits(splits_file)
+        check_splits(saved, by_key, splits_file, store_path)
+        if split_by == "stream" and saved.split_by == "video":  # streams are spliced from by-video folds
+            saved = saved.model_copy(update={"split_by": "stream"})
+        if split_by not in (None, saved.split_by):
+            raise InputError(f"--split-by {split_by} but {splits_file} holds {saved.split_by} splits; drop one of them")
+        return {saved.split_by: saved}
+    if n_splits == "loo":
+        split_by, n_splits = "video", n_videos(records)
+    protocols = PROTOCOLS if split_by == "both" else (split_by or "frame",)
+    return {protocol: _make_splits(records, protocol, n_splits, seed, options.test_fraction) for protocol in protocols}
 
 
 def _make_splits(
