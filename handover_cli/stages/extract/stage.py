@@ -6,16 +6,16 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from handover_cli.console import QUIET, Reporter, plural
 from handover_cli.errors import InputError, OutputError
-from handover_cli.io.store import atomic_write_json, ensure_dir
+from handover_cli.io.store import Sidecar, atomic_write_json, ensure_dir
 from handover_cli.labels.book import open_store
 from handover_cli.labels.journal import store_id_of
 from handover_cli.schemas import FeatureStore, FrameRecord
-from handover_cli.stages.extract.loop import Runner, load_models, prepare, process
+from handover_cli.stages.extract.loop import Item, Runner, load_models, prepare, process
 from handover_cli.stages.extract.resume import open_sidecar, resume_settings
 from handover_cli.stages.extract.settings import ExtractConfig
 from handover_cli.stages.extract.summary import ExtractSummary, store_meta, summarise, summary_table
@@ -52,22 +52,7 @@ def extract(
         batches = process(setup, config, base_dir, reporter, done)
     else:
         batches = runner.batches(setup, config, base_dir, reporter, done)
-    records: list[FrameRecord] = []
-    resumed = modelled = 0
-    model_seconds = 0.0
-    batch_started = time.perf_counter()
-    try:
-        with contextlib.closing(batches):
-            for batch in batches:
-                sidecar.append([{"record": item.record.model_dump(mode="json")} for item in batch if item.fresh])
-                records.extend(item.record for item in batch)
-                resumed += sum(1 for item in batch if not item.fresh)
-                modelled += sum(1 for item in batch if item.modelled)
-                model_seconds += time.perf_counter() - batch_started
-                batch_started = time.perf_counter()
-    except KeyboardInterrupt:
-        reporter.notice(f"stopped: {len(records)} frames are kept in {sidecar.path}; run the same command to resume")
-        raise
+    records, resumed, modelled, model_seconds = _collect(batches, sidecar, reporter)
     # A runner hands blocks back as they finish; the store keeps the plan's order.
     position = {key: i for i, key in enumerate(setup.plan.keys())}
     records.sort(key=lambda record: position[record.key])
@@ -91,3 +76,27 @@ def extract(
         reporter.notice(f"{plural(len(failed), 'frame')} failed (e.g. {failed[0].file}: {failed[0].status})")
     reporter.print(summary_table(summary))
     return summary
+
+
+def _collect(
+    batches: Iterator[list[Item]], sidecar: Sidecar, reporter: Reporter
+) -> tuple[list[FrameRecord], int, int, float]:
+    """Every batch's fresh records appended to the sidecar as they come (a stop keeps them for the resume):
+    the records, how many were resumed, how many the models ran on, and the seconds the batches took."""
+    records: list[FrameRecord] = []
+    resumed = modelled = 0
+    model_seconds = 0.0
+    batch_started = time.perf_counter()
+    try:
+        with contextlib.closing(batches):
+            for batch in batches:
+                sidecar.append([{"record": item.record.model_dump(mode="json")} for item in batch if item.fresh])
+                records.extend(item.record for item in batch)
+                resumed += sum(1 for item in batch if not item.fresh)
+                modelled += sum(1 for item in batch if item.modelled)
+                model_seconds += time.perf_counter() - batch_started
+                batch_started = time.perf_counter()
+    except KeyboardInterrupt:
+        reporter.notice(f"stopped: {len(records)} frames are kept in {sidecar.path}; run the same command to resume")
+        raise
+    return records, resumed, modelled, model_seconds
