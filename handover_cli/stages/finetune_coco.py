@@ -42,6 +42,20 @@ def _field(path: Path, item: dict, where: str, name: str):
     return item[name]
 
 
+def _chosen_categories(coco_path: Path, listed: list, categories: Sequence[str]) -> list[dict]:
+    """The file's category entries of the names in `categories`, in their order, each named once and present."""
+    by_name = {}
+    for index, category in enumerate(listed):
+        by_name.setdefault(str(_field(coco_path, category, f"categories[{index}]", "name")), category)
+        _field(coco_path, category, f"categories[{index}]", "id")
+    for name in categories:
+        if name not in by_name:
+            raise InputError(f"{coco_path}: category {name!r} is not in it; available: {', '.join(by_name)}")
+    if len(set(categories)) != len(categories):
+        raise InputError(f"--categories: {', '.join(categories)}: each category once")
+    return [by_name[name] for name in categories]
+
+
 def load_coco_subset(coco_path: Path, images_dir: Path, categories: Sequence[str]) -> CocoSubset:
     """The images holding at least one box of `categories`, with those boxes; every problem as one line."""
     coco_path, images_dir = Path(coco_path), Path(images_dir)
@@ -54,16 +68,7 @@ def load_coco_subset(coco_path: Path, images_dir: Path, categories: Sequence[str
             f"{coco_path}: not a COCO annotation file (missing {', '.join(repr(key) for key in missing_keys)}); "
             "give an instances_*.json with images, annotations and categories"
         )
-    by_name = {}
-    for index, category in enumerate(data["categories"]):
-        by_name.setdefault(str(_field(coco_path, category, f"categories[{index}]", "name")), category)
-        _field(coco_path, category, f"categories[{index}]", "id")
-    for name in categories:
-        if name not in by_name:
-            raise InputError(f"{coco_path}: category {name!r} is not in it; available: {', '.join(by_name)}")
-    if len(set(categories)) != len(categories):
-        raise InputError(f"--categories: {', '.join(categories)}: each category once")
-    chosen = [by_name[name] for name in categories]
+    chosen = _chosen_categories(coco_path, data["categories"], categories)
     label_of = {category["id"]: index + 1 for index, category in enumerate(chosen)}
 
     images = {}
