@@ -6,6 +6,7 @@ cross-site fetch gets 403 (`handover_cli.loopback`, shared with the labeller).""
 from __future__ import annotations
 
 import threading
+from email.message import Message
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
@@ -75,6 +76,19 @@ class Preview:
         self.server.server_close()
 
 
+def _refusal(headers: Message) -> str | None:
+    """Why another site's page may not have this request answered, or None."""
+    host = foreign_host(headers, HOST)
+    if host is not None:
+        return f"Host {host!r} is not this preview"
+    origin = foreign_origin(headers)
+    if origin is not None:
+        return f"requests from {origin} are not answered"
+    if (headers.get("Sec-Fetch-Site") or "").strip().lower() == "cross-site":
+        return "the camera is not shown to other sites"
+    return None
+
+
 def _handler(preview: Preview) -> type[BaseHTTPRequestHandler]:
     class Handler(BaseHTTPRequestHandler):
         def log_message(self, *args) -> None:  # stderr is for the pipeline's notices
@@ -82,7 +96,7 @@ def _handler(preview: Preview) -> type[BaseHTTPRequestHandler]:
 
         def do_GET(self) -> None:
             path = self.path.split("?", 1)[0]
-            refused = self._refused()
+            refused = _refusal(self.headers)
             if refused is not None:
                 self._send(HTTPStatus.FORBIDDEN, "text/plain", f"{refused}; open {preview.url}\n".encode())
             elif path == "/":
@@ -97,18 +111,6 @@ def _handler(preview: Preview) -> type[BaseHTTPRequestHandler]:
                 self._stream()
             else:
                 self._send(HTTPStatus.NOT_FOUND, "text/plain", b"not found\n")
-
-        def _refused(self) -> str | None:
-            """Why another site's page may not have this request answered, or None."""
-            host = foreign_host(self.headers, HOST)
-            if host is not None:
-                return f"Host {host!r} is not this preview"
-            origin = foreign_origin(self.headers)
-            if origin is not None:
-                return f"requests from {origin} are not answered"
-            if (self.headers.get("Sec-Fetch-Site") or "").strip().lower() == "cross-site":
-                return "the camera is not shown to other sites"
-            return None
 
         def _send(self, status: HTTPStatus, kind: str, body: bytes) -> None:
             self.send_response(status)
