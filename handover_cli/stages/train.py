@@ -25,6 +25,7 @@ from handover_cli.schemas import (
     ArtifactMeta,
     Decided,
     DecisionChoice,
+    FeatureStore,
     RunConfig,
     SplitMetrics,
     TrainConfig,
@@ -48,19 +49,7 @@ def train(
     check_fields(config.representation, records, str(store_path))
     ensure_dir(out_dir)
     predictor = fit_method(records, config, store_path, reporter)
-    profile = recorded_profile(store.meta.config, [model.name for model in store.meta.models])
-    meta = {
-        "store": str(store_path),
-        **({"clip_stores": [str(path) for path in paths[1:]]} if len(paths) > 1 else {}),
-        "object_classes": list(store.meta.object_classes),
-        # what made the detections it learnt from: predict warns when it meets another profile's
-        "profile": profile,
-        **(realtime_setup(store.meta.config) if profile == "realtime" else {}),
-        "perception_models": [model.name for model in store.meta.models],
-        "n_frames": len(records),
-        "n_excluded": excluded,
-        "frame_rate": frame_rate,
-    }
+    meta = _learnt_from(paths, store, len(records), excluded, frame_rate)
     # Scored before anything is written: a run that fails leaves no model.pt behind to be used.
     history = predictor.history
     held = set(history.val_keys)
@@ -97,6 +86,23 @@ def train(
         if over is not None:
             reporter.notice(over)
     return metrics
+
+
+def _learnt_from(paths: list[Path], store: FeatureStore, n_frames: int, excluded: int, frame_rate: float) -> dict:
+    """What the run learnt from, as its config.json and metrics.json record it."""
+    profile = recorded_profile(store.meta.config, [model.name for model in store.meta.models])
+    return {
+        "store": str(paths[0]),
+        **({"clip_stores": [str(path) for path in paths[1:]]} if len(paths) > 1 else {}),
+        "object_classes": list(store.meta.object_classes),
+        # what made the detections it learnt from: predict warns when it meets another profile's
+        "profile": profile,
+        **(realtime_setup(store.meta.config) if profile == "realtime" else {}),
+        "perception_models": [model.name for model in store.meta.models],
+        "n_frames": n_frames,
+        "n_excluded": excluded,
+        "frame_rate": frame_rate,
+    }
 
 
 def _meta(store_paths: Sequence[Path], config: dict) -> ArtifactMeta:
