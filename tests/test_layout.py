@@ -9,6 +9,7 @@ import ast
 import pkgutil
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import handover_cli
@@ -286,3 +287,62 @@ def test_test_modules_share_helpers_through_conftest_or_helpers_never_through_ea
             names = [alias.name for alias in node.names] if isinstance(node, ast.Import) else []
             names += [node.module or ""] if isinstance(node, ast.ImportFrom) else []
             assert not [name for name in names if name.startswith("test_")], f"{path.name} imports a test module"
+
+
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 450, 60
+
+
+def test_no_module_is_over_450_lines():
+    sizes = {name: len(path.read_text().splitlines()) for name, path in sorted(modules().items())}
+    assert {name: n for name, n in sizes.items() if n > MAX_MODULE_LINES} == {}
+
+
+def long_functions(tree: ast.AST, options_are_signature: bool) -> list[str]:
+    """`name (N lines)` of each function (methods and nested ones as `Outer.name`) over `MAX_FUNCTION_LINES`,
+    counted from its `def` line to its last line, decorators left out. Where `options_are_signature` (a module of
+    `handover_cli/cli/`), a function with a parameter declared `Annotated[...]` (a typer command, an option group)
+    counts from its first body statement: its signature is option declarations, its body the code."""
+
+    def visit(node: ast.AST, prefix: str) -> list[str]:
+        found = []
+        for child in ast.iter_child_nodes(node):
+            name = f"{prefix}{getattr(child, 'name', '')}"
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                args = [*child.args.posonlyargs, *child.args.args, *child.args.kwonlyargs]
+                options = options_are_signature and any(
+                    isinstance(a.annotation, ast.Subscript) and ast.unparse(a.annotation.value) == "Annotated"
+                    for a in args
+                )
+                lines = child.end_lineno - (child.body[0].lineno if options else child.lineno) + 1
+                found += [f"{name} ({lines} lines)"] if lines > MAX_FUNCTION_LINES else []
+            found += visit(child, f"{name}." if isinstance(child, ast.FunctionDef | ast.ClassDef) else prefix)
+        return found
+
+    return visit(tree, "")
+
+
+def test_no_function_is_over_60_lines():
+    found = [
+        f"{path.relative_to(ROOT.parent)}::{function}"
+        for _, path in sorted(modules().items())
+        for function in long_functions(ast.parse(path.read_text()), path.parent.name == "cli")
+    ]
+    assert not found, "\n".join(f"{long}: split it along a seam that names what each part does" for long in found)
+
+
+def test_the_long_function_finder_counts_each_kind():
+    body = "".join(f"    x{i} = {i}\n" for i in range(59))  # 59 lines: with its def line, a function of 60
+    text = (
+        f"def short():\n{body}\n"
+        f"def long():\n{body}    return 1\n\n"
+        f"class C:\n    def method(self):\n{textwrap.indent(body, '    ')}        return 1\n\n"
+        f"def command(\n    a: Annotated[int, typer.Option()] = 1,\n):\n{body}    return 1\n\n"
+        f"def outer():\n    def inner():\n{textwrap.indent(body, '    ')}        return 1\n"
+    )
+    assert long_functions(ast.parse(text), options_are_signature=True) == [
+        "long (61 lines)",
+        "C.method (61 lines)",
+        "outer (62 lines)",
+        "outer.inner (61 lines)",
+    ]
+    assert "command (63 lines)" in long_functions(ast.parse(text), options_are_signature=False)
