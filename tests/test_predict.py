@@ -738,6 +738,15 @@ def test_a_config_json_from_before_decided_predicts_the_same(cli, trained_hgb, t
     assert _lines(cli("-q", "predict", feats, "-m", old)) == _lines(cli("-q", "predict", feats, "-m", run))
 
 
+def test_a_session_reads_the_runs_config_json_once_for_all_it_takes_from_it(trained, monkeypatch):
+    reads = []
+    read = session_module.read_json
+    monkeypatch.setattr(session_module, "read_json", lambda path, *args: reads.append(path) or read(path, *args))
+    session = PredictSession(trained["predictor"], PredictConfig(model=trained["run_dir"]), None, None)
+    assert reads == [trained["run_dir"] / "config.json"]
+    assert session.trained == session_module.TrainedOn(classes=["apple"], profile="accurate", setup={})
+
+
 class _FakePredictor:
     def __init__(self, window: int = 1):
         self.config = SimpleNamespace(threshold=0.5, method="mlp", context=0, window=window)

@@ -38,7 +38,7 @@ from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_si
 from handover_cli.perception.mediapipe_hands import hands_from_result
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_store
-from handover_cli.session.classify import PredictConfig, trained_setup
+from handover_cli.session.classify import PredictConfig, TrainedOn, trained_on
 from handover_cli.session.extract_options import perception_config
 from handover_cli.stages.extract import ExtractConfig
 from handover_cli.vocab import COCO_CATEGORIES
@@ -388,7 +388,7 @@ def test_predict_warns_once_when_detections_of_another_profile_meet_the_model(cl
 def test_the_profile_warning_for_frames_this_run_extracts_reads_as_a_sentence():
     said = io.StringIO()
     config = PredictConfig(model=Path("run"), extract=ExtractConfig(profile="realtime"))
-    perception_config(config, [], Reporter(console=Console(file=said, width=500)), trained_profile="accurate")
+    perception_config(config, TrainedOn(profile="accurate"), Reporter(console=Console(file=said, width=500)))
     assert said.getvalue() == (
         "warning: the model was trained on --profile accurate detections and this run extracts --profile realtime "
         "ones; predictions may be unreliable (extract the training store with --profile realtime and train again)\n"
@@ -844,7 +844,7 @@ def test_predict_warns_once_per_realtime_setting_the_model_was_not_trained_with(
     said = io.StringIO()
     config = PredictConfig(model=tmp_path / "run", extract=ExtractConfig(profile="realtime"))
     reporter = Reporter(console=Console(file=said, width=500))
-    perception_config(config, [], reporter, trained_profile="realtime", trained_setup=trained_setup(tmp_path / "run"))
+    perception_config(config, TrainedOn(profile="realtime", setup=trained_on(tmp_path / "run").setup), reporter)
     assert said.getvalue() == (
         "warning: the model was trained on detections made with --hands and this run extracts without --hands; "
         "predictions may be unreliable (extract with --hands, or train on a store extracted without --hands)\n"

@@ -95,7 +95,10 @@ def load_model(run_dir: Path) -> Predictor:
             f"{run_dir}: method {predictor.config.method} classifies pixels, not features; "
             "`handover predict` takes feature models (--method mlp)"
         )
-    trained_object_classes(run_dir, predictor.config)
+    run = run_config(run_dir)
+    if run is not None:
+        _object_classes(run_dir / "config.json", run)
+        _check_agrees(run_dir / "config.json", run, predictor.config)
     return predictor
 
 
@@ -114,34 +117,36 @@ def run_config(run_dir: Path) -> RunConfig | None:
         raise InputError(f"{err}; {_RESTORE}") from err
 
 
-def trained_object_classes(run_dir: Path, checkpoint: TrainConfig | None = None) -> list[str]:
-    """The object classes a model was trained on, as its run's config.json records them; [] when the folder has
-    none. A config.json whose settings are not the checkpoint's (`checkpoint`) is refused in one line."""
-    run = run_config(run_dir)
+@dataclass(frozen=True)
+class TrainedOn:
+    """What a model's run folder records of the detections it was trained on: their object classes, the
+    perception profile (a run from before profiles: accurate's) and `--objects`/`--hands` of a realtime store
+    (`profiles.realtime_setup`; {} for another profile's or a run from before they were recorded). Empty for a
+    folder without config.json, or a model fitted in this process."""
+
+    classes: list[str] = field(default_factory=list)
+    profile: str | None = None
+    setup: dict = field(default_factory=dict)
+
+
+def trained_on(run_dir: Path | None) -> TrainedOn:
+    """The run's config.json, read once, as `TrainedOn`; a damaged one refused in one line."""
+    run = None if run_dir is None else run_config(run_dir)
     if run is None:
-        return []
-    path = Path(run_dir) / "config.json"
+        return TrainedOn()
+    recorded = run.meta.config
+    return TrainedOn(
+        classes=_object_classes(Path(run_dir) / "config.json", run),
+        profile=recorded_profile(recorded, recorded.get("perception_models", [])),
+        setup={name: recorded[name] for name in ("objects", "hands") if name in recorded},
+    )
+
+
+def _object_classes(path: Path, run: RunConfig) -> list[str]:
     classes = run.meta.config.get("object_classes", [])
     if not isinstance(classes, list) or not all(isinstance(name, str) and name for name in classes):
         raise InputError(f"{path}: meta.config.object_classes is not a list of class names; {_RESTORE}")
-    if checkpoint is not None:
-        _check_agrees(path, run, checkpoint)
     return list(classes)
-
-
-def trained_profile(run_dir: Path) -> str | None:
-    """The perception profile whose detections a model was trained on (a run from before profiles: accurate's);
-    None when the folder has no config.json."""
-    run = run_config(run_dir)
-    return None if run is None else recorded_profile(run.meta.config, run.meta.config.get("perception_models", []))
-
-
-def trained_setup(run_dir: Path) -> dict:
-    """`--objects` and `--hands` of the realtime store a model was trained on (`profiles.realtime_setup`); {} for
-    another profile's, a run from before they were recorded, or a folder without config.json."""
-    run = run_config(run_dir)
-    recorded = {} if run is None else run.meta.config
-    return {name: recorded[name] for name in ("objects", "hands") if name in recorded}
 
 
 _RESTORE = "restore the config.json `handover train` wrote beside this model.pt, or train again"
@@ -212,16 +217,13 @@ class PredictSession:
     ):
         """Lines go to `out` as JSON text (stdout, -o FILE) and, as their models, to `emit` where given."""
         self.predictor = predictor
-        run = config.model
-        self.trained_classes = trained_object_classes(run) if run is not None else []
+        self.trained = trained_on(config.model)
         self.given_smoothing = config.smoothing is not None
         rule = config.smoothing if config.smoothing is not None else model_rule(predictor.config)
         self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})
         self.window = getattr(predictor.config, "window", 1)
         self.ramps = window_seconds(self.window) is not None
         self.frame_rate = config.frame_rate
-        self.trained_profile = trained_profile(run) if run is not None else None
-        self.trained_setup = trained_setup(run) if run is not None else {}
         self.features = config.features
         self.events = config.events
         self.out, self.emit = out, emit

@@ -77,11 +77,11 @@ def in_video_order(records: Iterable[FrameRecord]) -> list[FrameRecord]:
 def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> None:
     store = open_store(path, notice=reporter.notice)
     session.next_input(str(path), store.meta)
-    check_object_classes(store.meta.object_classes, session.trained_classes, str(path), reporter)
+    check_object_classes(store.meta.object_classes, session.trained.classes, str(path), reporter)
     profile = recorded_profile(store.meta.config, [m.name for m in store.meta.models])
-    warn_other_profile(profile, session.trained_profile, path, reporter)
+    warn_other_profile(profile, session.trained.profile, path, reporter)
     if profile == "realtime":
-        warn_other_setup(realtime_setup(store.meta.config), session.trained_setup, path, reporter)
+        warn_other_setup(realtime_setup(store.meta.config), session.trained.setup, path, reporter)
     check_fields(session.predictor.config.representation, store.frames, str(path))
     records = in_video_order(store.frames)
     sources = [path.parent / record.file if record.file else None for record in records]
@@ -117,9 +117,7 @@ def _predict_media(
     records have the video file as their `file`, which is how they are told from images."""
     from handover_cli.stages.extract import iter_extract
 
-    extract = perception_config(
-        config, session.trained_classes, reporter, session.trained_profile, session.trained_setup
-    )
+    extract = perception_config(config, session.trained, reporter)
     annotate = session.wants_images
     frames = iter_extract(paths, extract, modules=modules, base_dir=session.base, reporter=reporter)
     for record, image in frames:

@@ -30,9 +30,7 @@ from handover_cli.session.classify import (
     PredictConfig,
     PredictSession,
     load_model,
-    trained_object_classes,
-    trained_profile,
-    trained_setup,
+    trained_on,
 )
 from handover_cli.session.extract_options import perception_config
 from handover_cli.session.output import ReaderGone, output_stream
@@ -274,13 +272,7 @@ def _live_predict(
         from handover_cli.stages.extract import detect_frame, load_modules
 
         predictor = load_model(config.model)
-        extract = perception_config(
-            config,
-            trained_object_classes(config.model),
-            reporter,
-            trained_profile(config.model),
-            trained_setup(config.model),
-        )
+        extract = perception_config(config, trained_on(config.model), reporter)
         modules = load_modules(extract, modules=modules, reporter=reporter)
     except KeyboardInterrupt as stop:
         summary = LiveSummary().stop(stop)
