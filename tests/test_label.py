@@ -4,6 +4,7 @@ audit trail and its crash ordering, and which journal is a store's."""
 from __future__ import annotations
 
 import functools
+import inspect
 import json
 import os
 import shutil
@@ -26,7 +27,7 @@ from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.store import atomic_write_json, lock_path, sha256_file
 from handover_cli.labels import book as label_book
-from handover_cli.labels.assignments import ranges_layer
+from handover_cli.labels.assignments import plan_labels, ranges_layer
 from handover_cli.labels.book import Assignment, FrameEntry, LabelBook, journal_path, open_store
 from handover_cli.labels.journal import reconcile, replay
 from handover_cli.learning.option_values import make_config
@@ -1045,3 +1046,10 @@ def test_a_write_between_reading_the_store_and_its_journal_restores_nothing(monk
     book = LabelBook.open(feats, notice=notices.append)
     assert notices == []
     assert book.labels == stored_labels(feats) == unlabelled(cam2_0=1, cam2_10=1, cam2_20=1, cam2_30=1)
+
+
+def test_plan_labels_takes_each_source_by_the_name_of_its_option():
+    # run_label passes `options.<name>` as `<name>=`: a renamed parameter would be one more name to map
+    sources = set(inspect.signature(plan_labels).parameters) - {"book", "notice"}
+    assert sources == {"csv_path", "video", "ranges", "clear", "source"}
+    assert sources <= set(LabelOptions.model_fields)

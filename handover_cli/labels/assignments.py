@@ -212,7 +212,7 @@ def plan_labels(
     book: LabelBook,
     *,
     csv_path: Path | None = None,
-    videos: Iterable[str] = (),
+    video: Iterable[str] = (),
     ranges: Iterable[str] = (),
     clear: bool = False,
     source: Path | None = None,
@@ -225,7 +225,7 @@ def plan_labels(
         layers.append(({entry.key: Assignment(entry.key, None, "clear") for entry in book.entries}, []))
     if source is not None:
         layers.append(from_layer(source, book, notice or QUIET.notice))
-    layers.append(video_layer(videos, book))
+    layers.append(video_layer(video, book))
     layers.append(ranges_layer(ranges, book))
     if csv_path is not None:
         layers.append(csv_layer(csv_path, book))

@@ -47,7 +47,7 @@ def run_label(target: Path, options: LabelOptions, *, reporter: Reporter = QUIET
         assignments, problems = plan_labels(
             book,
             csv_path=options.csv_path,
-            videos=options.video,
+            video=options.video,
             ranges=options.ranges,
             clear=options.clear,
             source=options.source,
