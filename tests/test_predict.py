@@ -33,10 +33,10 @@ from handover_cli.schemas import (
     load_feature_store,
 )
 from handover_cli.session import classify as session_module
-from handover_cli.session.classify import PredictConfig, PredictSession, PredictSummary
+from handover_cli.session.classify import PredictConfig, PredictSession
 from handover_cli.session.keep_events import KEEP_AFTER_S, KEEP_BEFORE_S
 from handover_cli.stages import predict as predict_stage
-from handover_cli.stages.predict import _store_images, in_video_order, predict
+from handover_cli.stages.predict import in_video_order, predict
 from handover_cli.stages.train import train
 
 
@@ -564,13 +564,15 @@ def test_keep_events_keeps_each_start_as_a_labellable_clip_with_its_images(cli, 
     assert "clip" not in (tmp_path / "feats.json").read_text()
 
 
-def test_predict_refuses_to_draw_a_store_frame_on_an_image_with_another_hash(tmp_path):
+def test_predict_refuses_to_draw_a_store_frame_on_an_image_with_another_hash(cli, trained, tmp_path):
     image = write_png(tmp_path / "cam" / "b.png")
-    record = FrameRecord(video_name="cam", frame=0, name="b.png", file="cam/b.png", sha256="0" * 64)
-    with pytest.raises(InputError) as caught:
-        list(_store_images([record], [image], PredictSummary()))
-    assert str(caught.value) == (
-        f"{image}: is not the image of frame cam/b.png in the store (its sha256 differs); "
+    first, *others = in_video_order(trained["store"].frames)
+    record = first.model_copy(update={"file": "cam/b.png", "sha256": "0" * 64})
+    feats = tmp_path / "feats.json"
+    atomic_write_json(feats, FeatureStore(meta=trained["store"].meta, frames=[record, *others]))
+    result = cli("predict", feats, "-m", trained["run_dir"], "--annotate", tmp_path / "annotated")
+    assert one_error_line(result) == (
+        f"error: {image}: is not the image of frame {first.key} in the store (its sha256 differs); "
         "restore the frames the store was extracted from, or re-extract it"
     )
 
