@@ -38,6 +38,7 @@ from handover_cli.config import (
     TrainConfig,
     UnshapedRule,
     build,
+    check_profile,
     decision_rule,
     option_error,
 )
@@ -130,7 +131,10 @@ def _perception(settings: dict[str, Any]):
     from handover_cli.stages.extract import profile_config
 
     # a weights file may be a Path, as on the command line (`extract_config` turns it into the field's text)
-    _check({name: str(value) if isinstance(value, Path) else value for name, value in settings.items()}, ExtractConfig)
+    values = {name: str(value) if isinstance(value, Path) else value for name, value in settings.items()}
+    # the profile is text here, as it is to typer; `profile_config` checks its name in the command's words
+    _check(_take(values, ["profile"]), check_profile)
+    _check(values, ExtractConfig)
     return profile_config(settings, settings)
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import typer
 from fake_perception import fake_modules, make_frames
-from helpers import app_command, write_csv
+from helpers import app_command, one_error_line, write_csv
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -147,6 +147,17 @@ def test_settings_are_checked_by_the_commands_models(workspace, tmp_path):
     with pytest.raises(InputError) as err:
         api.extract(tmp_path, tmp_path / "f.json", ray_workers=2, progress=False)
     assert str(err.value) == "--ray-workers: only with --ray; add --ray local (or auto, or the cluster's address)"
+
+
+def test_a_profile_of_no_name_is_the_commands_line(cli, workspace, tmp_path):
+    line = "--profile bogus: unknown profile; choose one of accurate, fast, realtime, yolo"
+    with pytest.raises(InputError) as err:
+        api.extract(tmp_path, tmp_path / "f.json", profile="bogus", progress=False)
+    assert str(err.value) == line
+    with pytest.raises(InputError) as err:
+        api.predict(workspace["store"], workspace["run"], profile="bogus", progress=False)
+    assert str(err.value) == line
+    assert one_error_line(cli("extract", tmp_path, "-o", tmp_path / "f.json", "--profile", "bogus")) == f"error: {line}"
 
 
 # --- the command line's names and defaults ------------------------------------------------------------------
