@@ -139,17 +139,8 @@ def evaluate(
         options.representation, list(REPRESENTATIONS), "representation", lambda name: get_representation(name).name
     )
     methods = expand_choices(list(options.method) or [default_method(options.preset)], list(METHODS), "method")
-    eval_config = build(
-        EvalConfig,
-        splits=parse_splits(options.splits),
-        split_by=options.split_by,
-        test_fraction=options.test_fraction,
-        jobs=options.jobs,
-        **({} if options.seed is None else {"seed": options.seed}),
-    )
-    split_by, n_splits, seed = eval_config.split_by, eval_config.splits, eval_config.seed
-    if n_splits == "loo" and split_by not in (None, "video"):
-        raise InputError(f"--splits loo holds out one video per split: use it with --split-by video, not {split_by}")
+    eval_config = _protocol(options)
+    seed = eval_config.seed
     overrides = {name: value for name, value in (overrides or {}).items() if value is not None}
     # Every option is checked before the store is read.
     configs = _configs(representations, methods, options.preset, overrides, seed)
@@ -159,27 +150,8 @@ def evaluate(
     for name in representations:
         check_fields(name, records, str(store_path))
     by_key = {record.key: record for record in records}
-
-    inputs = [input_file(store_path)]
-    splits_file = options.splits_file
-    if splits_file is not None:
-        saved = load_splits(splits_file)
-        check_splits(saved, by_key, splits_file, store_path)
-        if split_by == "stream" and saved.split_by == "video":  # streams are spliced from by-video folds
-            saved = saved.model_copy(update={"split_by": "stream"})
-        if split_by not in (None, saved.split_by):
-            raise InputError(f"--split-by {split_by} but {splits_file} holds {saved.split_by} splits; drop one of them")
-        plan = {saved.split_by: saved}
-        inputs.append(input_file(splits_file))
-    else:
-        if n_splits == "loo":
-            split_by, n_splits = "video", n_videos(records)
-        protocols = PROTOCOLS if split_by == "both" else (split_by or "frame",)
-        plan = {
-            protocol: _make_splits(records, protocol, n_splits, seed, eval_config.test_fraction)
-            for protocol in protocols
-        }
-
+    plan = _split_plan(eval_config, options.splits_file, records, by_key, store_path)
+    inputs = [input_file(path) for path in (store_path, options.splits_file) if path is not None]
     settings = {
         "store": str(store_path),
         "n_frames": len(records),
@@ -203,6 +175,48 @@ def evaluate(
     if len(results) > 1:
         reporter.print(_contrast(results["frame"], results["video"]))
     return results
+
+
+def _protocol(options: EvalOptions) -> EvalConfig:
+    """The protocol options validated by `EvalConfig` (its bounds), and `--splits loo` only by video."""
+    protocol = build(
+        EvalConfig,
+        splits=parse_splits(options.splits),
+        split_by=options.split_by,
+        test_fraction=options.test_fraction,
+        jobs=options.jobs,
+        **({} if options.seed is None else {"seed": options.seed}),
+    )
+    if protocol.splits == "loo" and protocol.split_by not in (None, "video"):
+        raise InputError(
+            f"--splits loo holds out one video per split: use it with --split-by video, not {protocol.split_by}"
+        )
+    return protocol
+
+
+def _split_plan(
+    protocol: EvalConfig,
+    splits_file: Path | None,
+    records: list[FrameRecord],
+    by_key: dict[str, FrameRecord],
+    store_path: Path,
+) -> dict[str, SplitsFile]:
+    """The splits of each protocol to run: those `--splits-file` holds, checked against the store, or made here."""
+    split_by, n_splits, seed = protocol.split_by, protocol.splits, protocol.seed
+    if splits_file is not None:
+        saved = load_splits(splits_file)
+        check_splits(saved, by_key, splits_file, store_path)
+        if split_by == "stream" and saved.split_by == "video":  # streams are spliced from by-video folds
+            saved = saved.model_copy(update={"split_by": "stream"})
+        if split_by not in (None, saved.split_by):
+            raise InputError(f"--split-by {split_by} but {splits_file} holds {saved.split_by} splits; drop one of them")
+        return {saved.split_by: saved}
+    if n_splits == "loo":
+        split_by, n_splits = "video", n_videos(records)
+    return {
+        name: _make_splits(records, name, n_splits, seed, protocol.test_fraction)
+        for name in (PROTOCOLS if split_by == "both" else (split_by or "frame",))
+    }
 
 
 def _make_splits(
