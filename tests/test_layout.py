@@ -344,3 +344,22 @@ def test_the_long_function_finder_counts_each_kind():
         "outer.inner (61 lines)",
     ]
     assert "command (63 lines)" in long_functions(ast.parse(text), options_are_signature=False)
+
+
+def test_no_module_but_the_registry_decides_by_a_profiles_name():
+    """What a profile runs, takes and records is its `perception.profiles.PROFILES` entry: a comparison with a
+    profile's name anywhere else (`profile == "realtime"`, `in ("realtime", "yolo")`) special-cases it."""
+    from handover_cli.config import PROFILE_NAMES
+
+    def names(node: ast.expr) -> set[str]:
+        items = node.elts if isinstance(node, ast.Tuple | ast.List | ast.Set) else [node]
+        return {item.value for item in items if isinstance(item, ast.Constant) and item.value in PROFILE_NAMES}
+
+    found = []
+    for name, path in sorted(modules().items()):
+        if name == "handover_cli.perception.profiles":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Compare) and any(names(side) for side in [node.left, *node.comparators]):
+                found.append(f"{path.relative_to(ROOT.parent)}:{node.lineno}")
+    assert not found, f"decide it by the profile's PROFILES entry: {', '.join(found)}"

@@ -29,7 +29,7 @@ from handover_cli.perception.keypoint_headpose import KeypointHeadPose
 from handover_cli.perception.keypoints import KeypointDetector
 from handover_cli.perception.mediapipe_body import BlazePoseDetector, HandProxy, blazepose_status
 from handover_cli.perception.objects import ObjectDetector, resolve_classes
-from handover_cli.perception.profiles import YOLO_SIZE
+from handover_cli.perception.profiles import PROFILES, YOLO_SIZE
 from handover_cli.perception.yolo import YoloObjectDetector, YoloPoseDetector, load_yolo
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -53,11 +53,12 @@ def build_modules(
     800 / 1333), realtime's BlazePose (with MediaPipe Hands if `hands`) and the hand proxy (or the detector
     `objects` names), or yolo's pair at `max_size` (default 512); both of these read head pose off the face
     keypoints."""
-    if profile in ("realtime", "yolo"):
+    chosen = PROFILES[profile]
+    if chosen.objects is not None:
         imgsz = max_size or YOLO_SIZE
-        realtime = profile == "realtime"
-        keypoints = BlazePoseDetector(person_score, hands) if realtime else YoloPoseDetector(person_score, imgsz)
-        objects = objects or ("hand" if profile == "realtime" else "yolo11n")
+        blazepose = chosen.pose == "blazepose"
+        keypoints = BlazePoseDetector(person_score, hands) if blazepose else YoloPoseDetector(person_score, imgsz)
+        objects = objects or chosen.objects
         if objects == "hand":
             source = HandProxy(object_score)
         elif objects == "yolo11n":

@@ -19,12 +19,7 @@ from handover_cli.config import DEFAULT_PROFILE, ExtractConfig, option_error
 from handover_cli.errors import InputError
 from handover_cli.io.frame_sources import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
-from handover_cli.perception.profiles import (
-    DETECTOR_OF,
-    NOT_TAKEN,
-    TAKEN_WITH_OBJECTS,
-    profile_options,
-)
+from handover_cli.perception.profiles import PROFILES, TAKEN_WITH_OBJECTS, WITH_SETUP, Profile, profile_options
 from handover_cli.perception.shards import parse_shard
 
 
@@ -41,15 +36,16 @@ def extract_config(**options: Any) -> ExtractConfig:
         parse_shard(config.shard)
     if config.min_size is not None and config.max_size is not None and config.min_size > config.max_size:
         raise InputError(f"--min-size {config.min_size}: must not exceed --max-size {config.max_size}")
-    if config.hands and config.profile != "realtime":
-        raise InputError(f"--hands: only with --profile realtime (MediaPipe Hands; this is --profile {config.profile})")
-    if config.objects is not None and config.profile != "realtime":
+    profile = PROFILES[config.profile]
+    if config.hands and not profile.setup:
+        raise InputError(f"--hands: only with {WITH_SETUP} (MediaPipe Hands; this is --profile {config.profile})")
+    if config.objects is not None and not profile.setup:
         raise InputError(
-            f"--objects {config.objects}: only with --profile realtime (--profile {config.profile} runs its own "
+            f"--objects {config.objects}: only with {WITH_SETUP} (--profile {config.profile} runs its own "
             "detector; choose it with --detector or --profile)"
         )
-    if config.profile in NOT_TAKEN:
-        _check_taken(config)
+    if profile.not_taken:
+        _check_taken(config, profile)
     return config
 
 
@@ -66,15 +62,15 @@ def slice_options(config: ExtractConfig) -> SliceOptions:
     return SliceOptions(every=config.every, fps=config.fps, start=config.start, end=config.end)
 
 
-def _check_taken(config: ExtractConfig) -> None:
+def _check_taken(config: ExtractConfig, profile: Profile) -> None:
     """One line for an option the profile's models do not take."""
-    taken = TAKEN_WITH_OBJECTS.get(config.objects or "hand", set())
-    for name, why in NOT_TAKEN[config.profile].items():
+    taken = TAKEN_WITH_OBJECTS.get(config.objects or profile.objects, set())
+    for name, why in profile.not_taken.items():
         if getattr(config, name) is not None and name not in taken:
             raise InputError(f"--{name.replace('_', '-')}: not with --profile {config.profile} ({why})")
     if config.detector != "resnet50":
         raise InputError(
-            f"--detector {config.detector}: not with --profile {config.profile} (it runs {DETECTOR_OF[config.profile]})"
+            f"--detector {config.detector}: not with --profile {config.profile} (it runs {profile.objects_named})"
         )
 
 

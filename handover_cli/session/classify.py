@@ -121,7 +121,7 @@ def run_config(run_dir: Path) -> RunConfig | None:
 class TrainedOn:
     """What a model's run folder records of the detections it was trained on: their object classes, the
     perception profile (a run from before profiles: accurate's) and `--objects`/`--hands` of a realtime store
-    (`profiles.realtime_setup`; {} for another profile's or a run from before they were recorded). Empty for a
+    (`profiles.recorded_setup`; {} for another profile's or a run from before they were recorded). Empty for a
     folder without config.json, or a model fitted in this process."""
 
     classes: list[str] = field(default_factory=list)

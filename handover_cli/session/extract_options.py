@@ -6,7 +6,7 @@ from __future__ import annotations
 from handover_cli.config import ExtractConfig
 from handover_cli.console import Reporter
 from handover_cli.perception.objects import resolve_classes
-from handover_cli.perception.profiles import realtime_setup
+from handover_cli.perception.profiles import recorded_setup
 from handover_cli.session.classify import (
     PredictConfig,
     TrainedOn,
@@ -27,6 +27,5 @@ def perception_config(config: PredictConfig, trained: TrainedOn, reporter: Repor
     requested = resolve_classes(extract.object_classes, COCO_CATEGORIES)  # `any` -> the class names it stands for
     check_object_classes(requested, trained.classes, "--object-classes", reporter)
     warn_other_profile(extract.profile, trained.profile, None, reporter)
-    if extract.profile == "realtime":
-        warn_other_setup(realtime_setup(extract.model_dump()), trained.setup, None, reporter)
+    warn_other_setup(recorded_setup(extract.profile, extract.model_dump()), trained.setup, None, reporter)
     return extract

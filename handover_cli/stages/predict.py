@@ -27,7 +27,7 @@ from handover_cli.io.video import VIDEO_EXTENSIONS as VIDEO_SUFFIXES
 from handover_cli.labels.book import open_store
 from handover_cli.learning.features import check_fields
 from handover_cli.learning.timeline import check_frame_rate, times_notice
-from handover_cli.perception.profiles import realtime_setup, recorded_profile
+from handover_cli.perception.profiles import recorded_profile, recorded_setup
 from handover_cli.schemas import FrameRecord
 from handover_cli.session.classify import (
     PredictConfig,
@@ -80,8 +80,7 @@ def _predict_store(path: Path, session: PredictSession, reporter: Reporter) -> N
     check_object_classes(store.meta.object_classes, session.trained.classes, str(path), reporter)
     profile = recorded_profile(store.meta.config, [m.name for m in store.meta.models])
     warn_other_profile(profile, session.trained.profile, path, reporter)
-    if profile == "realtime":
-        warn_other_setup(realtime_setup(store.meta.config), session.trained.setup, path, reporter)
+    warn_other_setup(recorded_setup(profile, store.meta.config), session.trained.setup, path, reporter)
     check_fields(session.predictor.config.representation, store.frames, str(path))
     records = in_video_order(store.frames)
     sources = [path.parent / record.file if record.file else None for record in records]

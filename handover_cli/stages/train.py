@@ -19,7 +19,7 @@ from handover_cli.learning.metrics import score, split_metrics
 from handover_cli.learning.streams import seconds_text
 from handover_cli.learning.temporal import describe
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE
-from handover_cli.perception.profiles import realtime_setup, recorded_profile
+from handover_cli.perception.profiles import recorded_profile, recorded_setup
 from handover_cli.render.plots import training_curves
 from handover_cli.schemas import (
     ArtifactMeta,
@@ -97,7 +97,7 @@ def _learnt_from(paths: list[Path], store: FeatureStore, n_frames: int, excluded
         "object_classes": list(store.meta.object_classes),
         # what made the detections it learnt from: predict warns when it meets another profile's
         "profile": profile,
-        **(realtime_setup(store.meta.config) if profile == "realtime" else {}),
+        **recorded_setup(profile, store.meta.config),
         "perception_models": [model.name for model in store.meta.models],
         "n_frames": n_frames,
         "n_excluded": excluded,
