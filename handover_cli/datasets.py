@@ -101,8 +101,9 @@ def status(root: Path = DEFAULT_ROOT) -> list[DatasetStatus]:
 TSV_COLUMNS = ("name", "file", "size_bytes", "sha256", "status", "path", "url", "description")
 
 
-def list_datasets(as_json: bool = False, root: Path = DEFAULT_ROOT, reporter: Reporter = QUIET) -> str:
-    """What `handover datasets list` prints on stdout: TSV with a header (or JSON); a table for humans on stderr."""
+def list_datasets(root: Path = DEFAULT_ROOT, reporter: Reporter = QUIET) -> list[DatasetStatus]:
+    """Each known dataset, where it goes and whether it is present (`handover datasets list`); a table for humans
+    on stderr."""
     rows = status(root)
     table = Table(title="datasets")
     table.add_column("dataset", no_wrap=True)
@@ -115,6 +116,11 @@ def list_datasets(as_json: bool = False, root: Path = DEFAULT_ROOT, reporter: Re
         state = f"[{colour[row.status]}]{row.status}[/{colour[row.status]}]"
         table.add_row(row.name, state, f"{row.size_bytes / 2**20:.1f}", row.path, row.description)
     reporter.print(table)
+    return rows
+
+
+def datasets_text(rows: Sequence[DatasetStatus], as_json: bool = False) -> str:
+    """What `handover datasets list` prints on stdout: TSV with a header (or JSON)."""
     if as_json:
         return json.dumps([asdict(row) for row in rows], indent=2) + "\n"
     lines = ["\t".join(TSV_COLUMNS)]

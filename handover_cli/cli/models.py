@@ -10,7 +10,8 @@ import typer
 
 from handover_cli.cli import options, signatures
 from handover_cli.cli.main import Group, app, command, reporter
-from handover_cli.config import FinetuneConfig
+from handover_cli.config import SKELETON_SIZE, FinetuneConfig
+from handover_cli.datasets import DEFAULT_DEADLINE_S, DEFAULT_ROOT
 
 models_app = typer.Typer(
     help="List and fetch the pretrained weights the perception modules use.", no_args_is_help=True, cls=Group
@@ -35,9 +36,9 @@ def models_list_cmd(
     stdout: tab-separated `name role file size_mib status path` with a header line (or `--json`);
     a table for humans on stderr.
     """
-    from handover_cli.perception import list_models
+    from handover_cli.perception import list_models, models_text
 
-    typer.echo(list_models(as_json, headpose_weights, reporter()), nl=False)
+    typer.echo(models_text(list_models(headpose_weights, reporter()), as_json), nl=False)
 
 
 @command("fetch", target=models_app)
@@ -75,16 +76,16 @@ def models_fetch_cmd(
 @command("list", target=datasets_app)
 def datasets_list_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="JSON on stdout instead of TSV.")] = False,
-    root: options.DatasetsRoot = Path("datasets"),
+    root: options.DatasetsRoot = DEFAULT_ROOT,
 ) -> None:
     """Each known dataset, where it goes, and whether it is present (sha256 checked).
 
     stdout: tab-separated `name file size_bytes sha256 status path url description` with a header line
     (or `--json`); status is present, missing or mismatch. A table for humans on stderr.
     """
-    from handover_cli.datasets import list_datasets
+    from handover_cli.datasets import datasets_text, list_datasets
 
-    typer.echo(list_datasets(as_json, root, reporter()), nl=False)
+    typer.echo(datasets_text(list_datasets(root, reporter()), as_json), nl=False)
 
 
 @command("fetch", target=datasets_app)
@@ -92,13 +93,13 @@ def datasets_fetch_cmd(
     name: Annotated[
         str, typer.Argument(metavar="NAME", help="A dataset `handover datasets list` names, e.g. kwan2020.")
     ],
-    root: options.DatasetsRoot = Path("datasets"),
+    root: options.DatasetsRoot = DEFAULT_ROOT,
     url: Annotated[
         str | None, typer.Option("--url", metavar="URL", help="A mirror; the pinned sha256 still applies.")
     ] = None,
     deadline: Annotated[
         float, typer.Option("--deadline", metavar="S", help="Give up when the download is not done after S seconds.")
-    ] = 600.0,
+    ] = DEFAULT_DEADLINE_S,
 ) -> None:
     """Download a dataset to DIR/<name>/ (needs the network), checked against its pinned sha256.
 
@@ -116,7 +117,7 @@ def render_skeleton_cmd(
     output: Annotated[
         Path, typer.Option("--output", "-o", metavar="DIR", help="Folder for the PNGs: <video>/<frame>.png.")
     ],
-    size: Annotated[int, typer.Option("--size", metavar="PX", help="Image side in pixels.")] = 224,
+    size: Annotated[int, typer.Option("--size", metavar="PX", help="Image side in pixels.")] = SKELETON_SIZE,
     source_size: Annotated[
         str | None,
         typer.Option(
@@ -125,9 +126,9 @@ def render_skeleton_cmd(
     ] = None,
 ) -> None:
     """Draw each frame's skeleton, object box and head direction on black (the skeleton baseline's input)."""
-    from handover_cli.stages.render_skeleton import parse_source_size, render_skeleton_images
+    from handover_cli.stages.render_skeleton import render_skeleton_images
 
-    render_skeleton_images(feats, output, size, parse_source_size(source_size), reporter())
+    render_skeleton_images(feats, output, size, source_size, reporter())
 
 
 def finetune_settings(
@@ -192,8 +193,7 @@ def finetune_detector_cmd(
     settings: dict = None,
 ) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""
-    from handover_cli.stages.finetune_detector import finetune_config, finetune_detector, parse_arch
+    from handover_cli.stages.finetune_detector import finetune_config, finetune_detector
 
-    chosen = {**settings, "arch": parse_arch(settings["arch"])}
-    config = finetune_config(coco=coco, images=images, categories=categories, **chosen)
+    config = finetune_config(coco=coco, images=images, categories=categories, **settings)
     finetune_detector(config, output, reporter())

@@ -18,6 +18,8 @@ DETECTOR_MIN_SIZE, DETECTOR_MAX_SIZE = 800, 1333
 MAX_ITERATIONS = 10_000_000
 # Slicing's defaults (`slice`; `EVERY` is also extract's for video inputs): every frame, as JPEG of quality 95.
 EVERY, SLICE_FORMAT, SLICE_QUALITY = 1, "jpg", 95
+# `render-skeleton`'s image side: the skeleton baseline's input, as the paper drew it.
+SKELETON_SIZE = 224
 # A day: beyond it a wait overflows the platform's timeout (threading.TIMEOUT_MAX) and no source is that slow.
 MAX_STALL_S = 86_400.0
 # The paper's perception (the accurate profile's): the defaults of extract's options, and of each module built

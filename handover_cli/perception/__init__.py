@@ -20,6 +20,7 @@ _WHERE = {
     "build_modules": "catalog",
     "fetch_models": "catalog",
     "list_models": "catalog",
+    "models_text": "catalog",
 }
 __all__ = sorted(_WHERE)
 

@@ -76,8 +76,9 @@ def build_modules(
 TSV_COLUMNS = ("name", "role", "file", "size_mib", "status", "path")
 
 
-def list_models(as_json: bool = False, hopenet_path: Path | None = None, reporter: Reporter = QUIET) -> str:
-    """What `handover models list` prints on stdout: TSV with a header (or JSON); a table for humans on stderr."""
+def list_models(hopenet_path: Path | None = None, reporter: Reporter = QUIET) -> list[weights.WeightStatus]:
+    """Each model's weights, where they are looked up and whether they are present (`handover models list`); a
+    table for humans on stderr."""
     rows = [*weights.status(hopenet_path), blazepose_status()]
     table = Table(title="weights")
     table.add_column("model", no_wrap=True)
@@ -89,6 +90,11 @@ def list_models(as_json: bool = False, hopenet_path: Path | None = None, reporte
         state = "[green]present[/green]" if row.present else "[red]missing[/red]"
         table.add_row(row.name, state, size, row.path)
     reporter.print(table)
+    return rows
+
+
+def models_text(rows: Sequence[weights.WeightStatus], as_json: bool = False) -> str:
+    """What `handover models list` prints on stdout: TSV with a header (or JSON)."""
     if as_json:
         return json.dumps([asdict(row) for row in rows], indent=2) + "\n"
     lines = ["\t".join(TSV_COLUMNS)]

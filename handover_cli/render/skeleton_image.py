@@ -21,6 +21,7 @@ import math
 import cv2
 import numpy as np
 
+from handover_cli.config import SKELETON_SIZE
 from handover_cli.errors import InputError
 from handover_cli.schemas import FrameRecord
 from handover_cli.vocab import COCO_KEYPOINT_NAMES, COCO_SKELETON
@@ -69,7 +70,9 @@ def source_size_of(record: FrameRecord, source_size: tuple[int, int] | None = No
     )
 
 
-def render_skeleton(record: FrameRecord, size: int = 224, source_size: tuple[int, int] | None = None) -> np.ndarray:
+def render_skeleton(
+    record: FrameRecord, size: int = SKELETON_SIZE, source_size: tuple[int, int] | None = None
+) -> np.ndarray:
     """The record's skeleton image: an RGB uint8 array of shape (size, size, 3)."""
     width, height = source_size_of(record, source_size)
     sx, sy = size / width, size / height

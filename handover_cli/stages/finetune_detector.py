@@ -36,7 +36,10 @@ LOSS_WINDOW = 50
 
 
 def finetune_config(**options: Any) -> FinetuneConfig:
-    """A checked FinetuneConfig from command-line values; a bad value is a ConfigError naming the field."""
+    """A checked FinetuneConfig from command-line values (those not given: the field's default); a bad value is a
+    ConfigError naming the field."""
+    if "arch" in options:
+        parse_arch(options["arch"])
     values = {name: str(value) if isinstance(value, Path) else value for name, value in options.items()}
     return build(FinetuneConfig, **values)
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from PIL import Image
 
+from handover_cli.config import SKELETON_SIZE
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_bytes, ensure_dir
@@ -41,27 +42,29 @@ def parse_source_size(text: str | None) -> tuple[int, int] | None:
 def render_skeleton_images(
     feats: Path,
     out_dir: Path,
-    size: int = 224,
-    source_size: tuple[int, int] | None = None,
+    size: int = SKELETON_SIZE,
+    source_size: str | None = None,
     reporter: Reporter = QUIET,
 ) -> list[Path]:
-    """Render every frame of the store into `out_dir`; returns the written paths, in store order."""
+    """Render every frame of the store into `out_dir` (`source_size`: `--source-size`, WIDTHxHEIGHT); returns the
+    written paths, in store order."""
     if size < 16:
         raise InputError(f"--size {size}: too small to draw on; use at least 16 pixels")
     if size > MAX_SIZE:
         raise InputError(f"--size {size}: too large; use at most {MAX_SIZE} pixels")
+    frame_size = parse_source_size(source_size)
     store = open_store(Path(feats), reporter.notice)
     if not store.frames:
         raise InputError(f"{feats}: the feature store has no frames; nothing to render")
     for record in store.frames:  # fail before writing anything
-        source_size_of(record, source_size)
+        source_size_of(record, frame_size)
         skeleton_png_path(out_dir, record)
     ensure_dir(out_dir)
     written = []
     for record in reporter.track(store.frames, len(store.frames), "rendering skeletons"):
         path = skeleton_png_path(out_dir, record)
         buffer = io.BytesIO()
-        Image.fromarray(render_skeleton(record, size, source_size)).save(buffer, format="PNG")
+        Image.fromarray(render_skeleton(record, size, frame_size)).save(buffer, format="PNG")
         atomic_write_bytes(path, buffer.getvalue())
         written.append(path)
     reporter.notice(f"wrote {len(written)} skeleton images ({size}x{size}) under {out_dir}")
