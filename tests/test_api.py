@@ -4,7 +4,9 @@ and the same settings as the command when none is given."""
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import inspect
+import json
 import typing
 from pathlib import Path
 
@@ -19,11 +21,22 @@ from hypothesis import strategies as st
 
 from handover_cli import api
 from handover_cli.cli.main import app
-from handover_cli.config import EvalOptions, LabelOptions, LiveOptions, SmoothingConfig, TrainConfig
+from handover_cli.config import (
+    EvalOptions,
+    FinetuneConfig,
+    LabelOptions,
+    LiveOptions,
+    SmoothingConfig,
+    TrainConfig,
+)
+from handover_cli.datasets import DatasetStatus, FetchResult
+from handover_cli.dev.reference import root_command, walk
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import ConfigError, InputError
 from handover_cli.schemas import (
+    DetectorMetrics,
     FeatureStore,
+    FramesManifest,
     LabelEvent,
     LiveOnsetEvent,
     LivePredictionLine,
@@ -32,7 +45,7 @@ from handover_cli.schemas import (
     PredictionLine,
     TrainMetrics,
 )
-from handover_cli.stages.extract import ExtractConfig, ExtractSummary
+from handover_cli.stages.extract import ExtractConfig, ExtractSummary, MergeSummary
 
 # Cheap fits: a fixed window and rule skip the choice on streams of training videos (seconds per fit).
 QUICK = {"method": "logreg", "window": 1, "smoothing": {"method": "hysteresis"}}
@@ -131,6 +144,83 @@ def test_closing_the_live_iterator_stops_the_loop(workspace, tmp_path):
     assert first.frame == 0
 
 
+def test_slice_videos_returns_the_manifest_it_writes(tmp_path):
+    clip = _video(tmp_path / "clip.avi", 6)
+    manifest = api.slice_videos(clip, tmp_path / "frames", every=2, fmt="png", progress=False)
+    assert isinstance(manifest, FramesManifest)
+    assert [frame.index for frame in manifest.videos[0].frames] == [0, 2, 4]
+    assert FramesManifest.model_validate_json((tmp_path / "frames" / "frames.json").read_text()) == manifest
+
+
+def test_merge_returns_the_summary_of_the_shards_it_joins(tmp_path):
+    frames = make_frames(tmp_path)
+    parts = [tmp_path / f"part{k}.json" for k in (1, 2)]
+    for k, part in enumerate(parts, 1):
+        api.extract(frames, part, shard=f"{k}/2", modules=fake_modules(), progress=False, **PIXELS)
+    summary = api.merge(parts, tmp_path / "all.json", progress=False)
+    assert isinstance(summary, MergeSummary)
+    assert [record.key for record in api.read_store(tmp_path / "all.json", progress=False).frames] == [
+        f"clip/{i}" for i in range(5)
+    ]
+
+
+def test_render_skeleton_returns_the_images_in_store_order(workspace, tmp_path):
+    written = api.render_skeleton(workspace["store"], tmp_path / "png", size=32, progress=False)
+    assert written[:2] == [tmp_path / "png" / "video00" / "0.png", tmp_path / "png" / "video00" / "5.png"]
+    assert len(written) == 80 and all(path.is_file() for path in written)
+
+
+def _coco(tmp_path: Path) -> tuple[Path, Path]:
+    """Three 64x64 images, each with one apple box."""
+    from PIL import Image
+
+    images = tmp_path / "images"
+    images.mkdir()
+    rows = {"images": [], "annotations": [], "categories": [{"id": 53, "name": "apple"}]}
+    for index in range(3):
+        pixels = np.zeros((64, 64, 3), np.uint8)
+        pixels[10:30, 20:44] = (220, 30, 30)
+        Image.fromarray(pixels).save(images / f"{index}.jpg")
+        rows["images"].append({"id": index, "file_name": f"{index}.jpg", "width": 64, "height": 64})
+        rows["annotations"].append(
+            {"id": index, "image_id": index, "category_id": 53, "bbox": [20, 10, 24, 20], "area": 480, "iscrowd": 0}
+        )
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps(rows))
+    return path, images
+
+
+def test_finetune_detector_returns_the_metrics_it_writes(tmp_path):
+    coco, images = _coco(tmp_path)
+    tiny = {"arch": "mobilenet", "min_size": 64, "max_size": 64, "iterations": 1, "rois_per_image": 16}
+    metrics = api.finetune_detector(
+        coco, images, "apple", tmp_path / "run", from_scratch=True, device="cpu", progress=False, **tiny
+    )
+    assert isinstance(metrics, DetectorMetrics)
+    assert (metrics.categories, metrics.iterations, metrics.arch) == (["apple"], 1, "mobilenet")
+    assert DetectorMetrics.model_validate_json((tmp_path / "run" / "metrics.json").read_text()) == metrics
+
+
+def test_models_list_and_fetch_return_rows_and_files(tmp_path):
+    hopenet = tmp_path / "hopenet.pkl"
+    rows = api.models_list(headpose_weights=hopenet, progress=False)
+    assert {"fasterrcnn_resnet50_fpn_v2", "hopenet"} <= {row.name for row in rows}
+    assert next(row for row in rows if row.name == "hopenet").path == str(hopenet)
+    assert not any(row.present for row in rows if row.name == "hopenet")
+    assert api.models_fetch(profile="realtime", progress=False) == []  # its models are inside the wheel
+
+
+def test_datasets_list_and_fetch_return_the_registrys_rows(file_server, pin_kwan2020, tmp_path):
+    payload = b"[]\n"
+    pin_kwan2020(payload, file_server.serve("/post_processing.json", payload))
+    (row,) = api.datasets_list(root=tmp_path, progress=False)
+    assert isinstance(row, DatasetStatus) and (row.name, row.status) == ("kwan2020", "missing")
+    path = tmp_path / "kwan2020" / "post_processing.json"
+    assert api.datasets_fetch("kwan2020", root=tmp_path, progress=False) == FetchResult("kwan2020", path, "fetched")
+    assert path.read_bytes() == payload
+    assert [row.status for row in api.datasets_list(root=str(tmp_path), progress=False)] == ["present"]
+
+
 def test_settings_are_checked_by_the_commands_models(workspace, tmp_path):
     with pytest.raises(ConfigError) as err:
         api.train(workspace["store"], tmp_path / "x", epochs=0, progress=False)
@@ -165,20 +255,38 @@ def test_a_profile_of_no_name_is_the_commands_line(cli, workspace, tmp_path):
 # The API's arguments no command has: progress (the CLI's --quiet), perception modules (fakes), and the TrainConfig
 # fields the command line leaves at their defaults or sets by other options (extra: --image-option); per command, the
 # config fields its command does not offer (eval sets val_split_by by protocol, and reads one store, so no kept clips
-# to weigh; predict's perception is ExtractConfig, whose shard only extract offers).
+# to weigh; predict's perception is ExtractConfig, whose shard only extract offers; finetune-detector leaves SGD's
+# momentum, weight decay and warm-up at the paper's). The options only the command line has: `--json`, how the
+# listing commands print the rows their function returns.
 API_ONLY = {"progress", "modules", "standardize", "threshold", "extra"}
-UNOFFERED = {"eval": {"val_split_by", "hard_negative_weight"}, "predict": {"shard"}}
+UNOFFERED = {
+    "eval": {"val_split_by", "hard_negative_weight"},
+    "predict": {"shard"},
+    "finetune-detector": {"momentum", "weight_decay", "warmup_iterations"},
+}
+CLI_ONLY = {"as_json"}
 FUNCTIONS = {
+    "slice": [(api.slice_videos, [])],
     "extract": [(api.extract, [ExtractConfig])],
+    "merge": [(api.merge, [])],
     "label": [(api.label, [LabelOptions])],
     "train": [(api.train, [TrainConfig])],
     "eval": [(api.evaluate, [TrainConfig])],
     "predict": [(api.predict, [ExtractConfig]), (api.live, [ExtractConfig, LiveOptions])],
+    "render-skeleton": [(api.render_skeleton, [])],
+    "finetune-detector": [(api.finetune_detector, [FinetuneConfig])],
+    "models list": [(api.models_list, [])],
+    "models fetch": [(api.models_fetch, [])],
+    "datasets list": [(api.datasets_list, [])],
+    "datasets fetch": [(api.datasets_fetch, [])],
 }
 
 
 def _cli_names(command: str) -> set[str]:
-    return {param.name for param in app_command().commands[command].params}
+    found = app_command()
+    for name in command.split():
+        found = found.commands[name]
+    return {param.name for param in found.params}
 
 
 def _api_names(function, models) -> set[str]:
@@ -201,10 +309,22 @@ def _api_names(function, models) -> set[str]:
 def test_each_function_takes_its_commands_option_names(command):
     cli = _cli_names(command)
     taken = set().union(*(_api_names(function, models) for function, models in FUNCTIONS[command]))
-    missing = sorted(cli - taken)
+    missing = sorted(cli - taken - CLI_ONLY)
     assert not missing, f"{command}: options {missing} have no keyword in the API"
     extra = sorted(taken - cli - API_ONLY - UNOFFERED.get(command, set()))
     assert not extra, f"{command}: the API takes {extra}, which `handover {command}` has no option for"
+
+
+def test_every_command_has_its_function():
+    commands = {
+        " ".join(path)
+        for path, command in walk(root_command())
+        if path and not hasattr(command, "commands") and not (command.help or "").startswith("Alias of")
+    }
+    assert commands == set(FUNCTIONS)
+    assert {function.__name__ for functions in FUNCTIONS.values() for function, _ in functions} | {"read_store"} == {
+        name for name in api.__all__ if name.islower()
+    }
 
 
 class Stop(Exception):
@@ -222,6 +342,7 @@ def _stopping(monkeypatch, module, name: str) -> list[dict]:
         calls.append({key: value for key, value in bound.arguments.items() if key not in ("reporter", "open_source")})
         raise Stop
 
+    record.__signature__ = signature  # so that replacing it again records the stage's arguments by name
     monkeypatch.setattr(module, name, record)
     return calls
 
@@ -271,6 +392,87 @@ def test_no_settings_are_the_commands_defaults(cli, monkeypatch, workspace, tmp_
         if module in (predict, pipeline):  # the API is handed the lines' models where the command prints them
             assert by_cli.pop("emit") is None and by_api.pop("emit") is not None
         assert by_cli == by_api, name
+
+
+def _stage_calls(tmp_path: Path, store: Path) -> list[tuple]:
+    """(stage module, function, a command line, the same call of the API) for the commands around the pipeline,
+    each once with no option and once with every option."""
+    clip, out, hopenet, url = tmp_path / "c.mp4", tmp_path / "out", tmp_path / "h.pkl", "http://127.0.0.1:9/f"
+    coco, images = tmp_path / "coco.json", tmp_path / "images"
+    tune = ["--arch", "mobilenet", "--iterations", "5", "--batch-size", "1", "--lr", "0.01", "--val-fraction", "0.5"]
+    tune += ["--min-size", "64", "--max-size", "128", "--rois-per-image", "8", "--from-scratch", "--device", "cpu"]
+    tuned = {"arch": "mobilenet", "iterations": 5, "batch_size": 1, "lr": 0.01, "val_fraction": 0.5, "min_size": 64}
+    tuned |= {"max_size": 128, "rois_per_image": 8, "from_scratch": True, "device": "cpu", "seed": 3}
+    needs = ["--coco", coco, "--images", images, "--categories", "apple", "--categories", "pear", "-o", out]
+    slicing = ["--every", "3", "--fps", "5", "--start", "0.5", "--end", "2", "--format", "png", "--quality", "80"]
+    return [
+        ("stages.slice", "slice_videos", ["slice", clip, "-o", out], lambda: api.slice_videos(clip, out)),
+        (
+            "stages.slice", "slice_videos", ["slice", clip, "-o", out, *slicing, "--overwrite"],
+            lambda: api.slice_videos(
+                [clip], out, every=3, fps=5.0, start=0.5, end=2.0, fmt="png", quality=80, overwrite=True
+            ),
+        ),
+        ("stages.extract", "merge_stores", ["merge", store, "-o", out], lambda: api.merge(store, out)),
+        (
+            "stages.extract", "merge_stores", ["merge", store, clip, "-o", out, "--overwrite"],
+            lambda: api.merge([store, str(clip)], out, overwrite=True),
+        ),
+        (
+            "stages.render_skeleton", "render_skeleton_images", ["render-skeleton", store, "-o", out],
+            lambda: api.render_skeleton(store, out),
+        ),
+        (
+            "stages.render_skeleton", "render_skeleton_images",
+            ["render-skeleton", store, "-o", out, "--size", "64", "--source-size", "640x480"],
+            lambda: api.render_skeleton(store, out, size=64, source_size="640x480"),
+        ),
+        (
+            "stages.finetune_detector", "finetune_detector", ["finetune-detector", *needs],
+            lambda: api.finetune_detector(coco, images, ["apple", "pear"], out),
+        ),
+        (
+            "stages.finetune_detector", "finetune_detector", ["finetune-detector", *needs, *tune, "--seed", "3"],
+            lambda: api.finetune_detector(str(coco), images, ["apple", "pear"], out, **tuned),
+        ),
+        ("perception", "list_models", ["models", "list"], lambda: api.models_list()),
+        (
+            "perception", "list_models", ["models", "list", "--json", "--headpose-weights", hopenet],
+            lambda: api.models_list(headpose_weights=hopenet),
+        ),
+        ("perception", "fetch_models", ["models", "fetch"], lambda: api.models_fetch()),
+        (
+            "perception", "fetch_models", ["models", "fetch", "hopenet", "--url", url, "--headpose-weights", hopenet],
+            lambda: api.models_fetch("hopenet", url=url, headpose_weights=str(hopenet)),
+        ),
+        (
+            "perception", "fetch_models", ["models", "fetch", "--profile", "fast"],
+            lambda: api.models_fetch(profile="fast"),
+        ),
+        ("datasets", "list_datasets", ["datasets", "list"], lambda: api.datasets_list()),
+        (
+            "datasets", "list_datasets", ["datasets", "list", "--json", "--root", tmp_path],
+            lambda: api.datasets_list(root=tmp_path),
+        ),
+        ("datasets", "fetch", ["datasets", "fetch", "kwan2020"], lambda: api.datasets_fetch("kwan2020")),
+        (
+            "datasets", "fetch", ["datasets", "fetch", "kwan2020", "--root", tmp_path, "--url", url, "--deadline", "5"],
+            lambda: api.datasets_fetch("kwan2020", root=str(tmp_path), url=url, deadline=5),
+        ),
+    ]  # fmt: skip
+
+
+def test_the_commands_around_the_pipeline_and_their_functions_call_the_stage_alike(
+    cli, monkeypatch, workspace, tmp_path
+):
+    for module, name, args, call in _stage_calls(tmp_path, workspace["store"]):
+        calls = _stopping(monkeypatch, importlib.import_module(f"handover_cli.{module}"), name)
+        with pytest.raises(Stop):
+            cli(*args)
+        with pytest.raises(Stop):
+            call()
+        by_cli, by_api = calls
+        assert by_cli == by_api, args
 
 
 def test_label_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, workspace, tmp_path):

@@ -1,34 +1,22 @@
-"""The Python API: one function per command, for notebooks and scripts (`from handover_cli import api`).
-
-Each function takes the command's inputs and outputs as arguments and its settings as keyword arguments named as
-the command's options are (`--object-score` -> `object_score`), validated by the config model the command builds
-(`ExtractConfig`, `LabelOptions`, `TrainConfig`, `SmoothingConfig`, `LiveOptions`), so a setting left out has the
-command's default; then it calls the stage function the command calls and returns the artifact's model. Every
-argument is first checked, strictly, against the type declared where it goes (this module's signatures, the config
-models, the stage functions): "2" is no number, 2.0 no whole number, "no" no bool. `progress=False` silences the
-progress bars and notices the command prints on stderr. Errors are the command's one-line `HandoverError`s
-(`ConfigError` naming the setting).
-
-    store = api.read_store("feats.json")
-    metrics = api.train("feats.json", "runs/mine", method="hgb")
-    lines = api.predict(["clip.mp4"], "runs/mine", smoothing={"method": "hysteresis"})
-    for line in api.live("runs/mine", camera=0): ...
-"""
+"""The pipeline's commands: `extract`, `label`, `train`, `evaluate` (`eval`), `predict`, `live` (`predict
+--camera/--source`), `slice_videos` (`slice`), `merge`, and `read_store`."""
 
 from __future__ import annotations
 
 import dataclasses
-import functools
-import inspect
 import queue
 import threading
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from pydantic import BaseModel, ConfigDict, ValidationError, create_model
+from pydantic import BaseModel
 
+from handover_cli.api.checks import PathLike, as_paths, check, reporter_of, typed
 from handover_cli.config import (
+    EVERY,
+    SLICE_FORMAT,
+    SLICE_QUALITY,
     EvalConfig,
     EvalOptions,
     ExtractConfig,
@@ -40,12 +28,11 @@ from handover_cli.config import (
     build,
     check_profile,
     decision_rule,
-    option_error,
 )
-from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import ConfigError, InputError
 from handover_cli.schemas import (
     FeatureStore,
+    FramesManifest,
     LiveOnsetEvent,
     LivePredictionLine,
     Metrics,
@@ -55,63 +42,17 @@ from handover_cli.schemas import (
 )
 
 if TYPE_CHECKING:  # the stages load torch: imported when called
-    from handover_cli.stages.extract import ExtractSummary
+    from handover_cli.stages.extract import ExtractSummary, MergeSummary
     from handover_cli.stages.label import LabelOutcome
 
-PathLike = str | Path
 # predict's and live's settings that are `PredictConfig` fields (the rest are perception's, `ExtractConfig`).
 PREDICT_FIELDS = ("smoothing", "events", "features", "frame_rate")
 # The rule's shape, given flat as on the command line (`ema_tau=2.0` for `--ema-tau 2`) or inside `smoothing`.
 RULE = ("ema_alpha", "ema_tau", "on", "off", "min_frames", "min_duration")
 # The image baselines' settings as on the command line (`image_option=["resolution=96"]`), or as the dict `extra`.
 IMAGE = ("image_option", "no_pretrained")
-# pydantic's lax mode takes "2" and 2.0 for a whole number and "no" for True; the API takes what is declared.
-STRICTLY = ConfigDict(strict=True, arbitrary_types_allowed=True)
 # How long closing a live iterator waits for its loop to see the next frame and stop.
 LIVE_STOP_S = 10.0
-
-
-def _reporter(progress: bool) -> Reporter:
-    return Reporter() if progress else QUIET
-
-
-@functools.cache
-def _declared(declaration: Any, names: frozenset[str]) -> type[BaseModel]:
-    """A strict model of the fields or parameters `names` of a config model, dataclass or function, typed as it
-    annotates them (in its module's names); the value constraints stay with the declaration itself."""
-    annotations = inspect.get_annotations(declaration)
-    fields: Any = {name: (annotations[name], None) for name in names}
-    return create_model(declaration.__name__, __config__=STRICTLY, __module__=declaration.__module__, **fields)
-
-
-def _check(values: Mapping[str, Any], declaration: Any) -> None:
-    """The `values` that `declaration` declares checked against their declared types, strictly; a wrong type is the
-    `ConfigError` naming the setting."""
-    annotations = inspect.get_annotations(declaration)
-    names = [name for name in values if name in annotations and name != "return"]
-    model = _declared(declaration, frozenset(names))
-    for name in names:
-        try:
-            value = getattr(model.model_validate({name: values[name]}), name)
-            if isinstance(value, Iterator):  # pydantic checks an Iterable's items as they are read
-                list(value)
-        except ValidationError as err:
-            error = option_error(err)
-            raise ConfigError(name, error.problem, error.value) from None
-
-
-def _typed(function):
-    """`function` with its named arguments checked against its own annotations (`_check`) before it runs."""
-    signature = inspect.signature(function)
-    named = [name for name, param in signature.parameters.items() if param.kind != param.VAR_KEYWORD]
-
-    @functools.wraps(function)
-    def checked(*args, **kwargs):
-        arguments = signature.bind_partial(*args, **kwargs).arguments
-        _check({name: arguments[name] for name in named if name in arguments}, function)
-        return function(*args, **kwargs)
-
-    return checked
 
 
 def _take(settings: dict[str, Any], names: Sequence[str]) -> dict:
@@ -133,8 +74,8 @@ def _perception(settings: dict[str, Any]):
     # a weights file may be a Path, as on the command line (`extract_config` turns it into the field's text)
     values = {name: str(value) if isinstance(value, Path) else value for name, value in settings.items()}
     # the profile is text here, as it is to typer; `profile_config` checks its name in the command's words
-    _check(_take(values, ["profile"]), check_profile)
-    _check(values, ExtractConfig)
+    check(_take(values, ["profile"]), check_profile)
+    check(values, ExtractConfig)
     return profile_config(settings, settings)
 
 
@@ -144,11 +85,11 @@ def _rule(
     """The decision rule `smoothing` (a `SmoothingConfig`, its fields as a dict, or a method name: "hysteresis")
     shaped by the `RULE` settings, which it takes out of `settings` (`config.decision_rule`); with `auto` (train
     and eval), "auto" stays: chosen on training videos."""
-    _check({"smoothing": smoothing}, _rule)
+    check({"smoothing": smoothing}, _rule)
     shape = _take(settings, RULE)
     if isinstance(smoothing, Mapping):
-        _check(smoothing, SmoothingConfig)
-    _check(shape, SmoothingConfig)
+        check(smoothing, SmoothingConfig)
+    check(shape, SmoothingConfig)
     try:
         return decision_rule(smoothing, shape, auto)
     except UnshapedRule as err:
@@ -168,22 +109,57 @@ def _training(settings: dict[str, Any]) -> None:
     _rule_setting(settings, auto=True)
     image = _take(settings, IMAGE)
     if image:
-        _check(image, image_extra)
+        check(image, image_extra)
         if "extra" in settings:
             raise ConfigError(next(iter(image)), "give the image settings as extra or as image_option, not both")
         settings["extra"] = image_extra(**image)
-    _check(settings, TrainConfig)
+    check(settings, TrainConfig)
 
 
-@_typed
+@typed
 def read_store(path: PathLike, *, progress: bool = True) -> FeatureStore:
     """A feature store (the legacy layout too) with its label journal rolled forward, as every command opens it."""
     from handover_cli.labels.book import open_store
 
-    return open_store(Path(path), notice=_reporter(progress).notice)
+    return open_store(Path(path), notice=reporter_of(progress).notice)
 
 
-@_typed
+@typed
+def slice_videos(
+    inputs: PathLike | Sequence[PathLike],
+    output: PathLike,
+    *,
+    every: int = EVERY,
+    fps: float | None = None,
+    start: float | None = None,
+    end: float | None = None,
+    fmt: str = SLICE_FORMAT,
+    quality: int = SLICE_QUALITY,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> FramesManifest:
+    """`handover slice`: the frames of `inputs` (videos, folders of videos) into `output`/<video>/, every `every`th
+    or `fps` a second (`fmt`: `--format`); returns the `FramesManifest` written to `output`/frames.json."""
+    from handover_cli.stages.slice import slice_videos as run_slice
+
+    return run_slice(
+        as_paths(inputs), Path(output), every=every, fps=fps, start=start, end=end, fmt=fmt, quality=quality,
+        overwrite=overwrite, reporter=reporter_of(progress),
+    )  # fmt: skip
+
+
+@typed
+def merge(
+    stores: PathLike | Sequence[PathLike], output: PathLike, *, overwrite: bool = False, progress: bool = True
+) -> MergeSummary:
+    """`handover merge`: the stores of one extract run's parts (`--shard K/N`) as one store `output`; returns its
+    `MergeSummary`."""
+    from handover_cli.stages.extract import merge_stores
+
+    return merge_stores(as_paths(stores), Path(output), overwrite=overwrite, reporter=reporter_of(progress))
+
+
+@typed
 def extract(
     inputs: PathLike | Sequence[PathLike],
     output: PathLike,
@@ -203,19 +179,19 @@ def extract(
     from handover_cli.stages.extract import extract as run_extract
     from handover_cli.stages.extract import extract_on_ray, ray_options
 
-    paths = [Path(inputs)] if isinstance(inputs, str | Path) else [Path(path) for path in inputs]
+    paths = as_paths(inputs)
     config = _perception(settings)
     on_ray = ray_options(ray, ray_workers, ray_gpus_per_worker)
     if on_ray is None:
         return run_extract(
-            paths, Path(output), config, overwrite=overwrite, reporter=_reporter(progress), modules=modules
+            paths, Path(output), config, overwrite=overwrite, reporter=reporter_of(progress), modules=modules
         )
     if modules is not None:
         on_ray = dataclasses.replace(on_ray, modules=lambda _config: modules)
-    return extract_on_ray(paths, Path(output), config, on_ray, overwrite=overwrite, reporter=_reporter(progress))
+    return extract_on_ray(paths, Path(output), config, on_ray, overwrite=overwrite, reporter=reporter_of(progress))
 
 
-@_typed
+@typed
 def label(target: PathLike, *, progress: bool = True, **settings: Any) -> LabelOutcome | None:
     """`handover label`: labels onto a feature store or frames folder from `csv_path`, `video` ("cam1=1"
     strings), `ranges` ("cam1:0-120=1"), `source` (`--from`: another store, journal or frames folder), `clear`;
@@ -232,11 +208,11 @@ def label(target: PathLike, *, progress: bool = True, **settings: Any) -> LabelO
     for name in ("video", "ranges"):
         if isinstance(settings.get(name), str | Iterable):  # one or many, read once (a generator too)
             settings[name] = [settings[name]] if isinstance(settings[name], str) else list(settings[name])
-    _check(settings, LabelOptions)
-    return run_label(Path(target), build(LabelOptions, **settings), reporter=_reporter(progress))
+    check(settings, LabelOptions)
+    return run_label(Path(target), build(LabelOptions, **settings), reporter=reporter_of(progress))
 
 
-@_typed
+@typed
 def train(
     feats: PathLike | Sequence[PathLike], output: PathLike, *, progress: bool = True, **settings: Any
 ) -> TrainMetrics:
@@ -251,13 +227,13 @@ def train(
     from handover_cli.stages.train import train as run_train
 
     stage = _take(settings, ["frame_rate"])
-    _check(stage, run_train)
+    check(stage, run_train)
     _training(settings)
-    paths = [Path(feats)] if isinstance(feats, str | Path) else [Path(path) for path in feats]
-    return run_train(paths, Path(output), make_config(**settings), _reporter(progress), **stage)
+    paths = as_paths(feats)
+    return run_train(paths, Path(output), make_config(**settings), reporter_of(progress), **stage)
 
 
-@_typed
+@typed
 def evaluate(
     feats: PathLike, output: PathLike, *, seeds: str | None = None, progress: bool = True, **settings: Any
 ) -> dict[str, Metrics]:
@@ -269,17 +245,17 @@ def evaluate(
     from handover_cli.stages.evaluate import evaluate as run_evaluate
     from handover_cli.stages.evaluate_seeds import evaluate_each
 
-    _check(settings, EvalConfig)
+    check(settings, EvalConfig)
     given = _take(settings, [field.name for field in dataclasses.fields(EvalOptions)])
     for name in ("representation", "method"):
         if isinstance(given.get(name), str):
             given[name] = [given[name]]
     if isinstance(given.get("splits_file"), str):
         given["splits_file"] = Path(given["splits_file"])
-    _check(given, EvalOptions)
+    check(given, EvalOptions)
     _training(settings)
     options = EvalOptions(**given)
-    return evaluate_each(Path(feats), Path(output), seeds, run_evaluate, options, settings, _reporter(progress))
+    return evaluate_each(Path(feats), Path(output), seeds, run_evaluate, options, settings, reporter_of(progress))
 
 
 def _predict_config(model: PathLike, settings: dict[str, Any], **paths: PathLike | None):
@@ -287,12 +263,12 @@ def _predict_config(model: PathLike, settings: dict[str, Any], **paths: PathLike
 
     _rule_setting(settings, auto=False)
     given = _take(settings, PREDICT_FIELDS)
-    _check(given, PredictConfig)
+    check(given, PredictConfig)
     paths = {name: None if path is None else Path(path) for name, path in paths.items()}
     return PredictConfig(model=Path(model), extract=_perception(settings), **paths, **given)
 
 
-@_typed
+@typed
 def predict(
     inputs: PathLike | Sequence[PathLike],
     model: PathLike,
@@ -312,10 +288,10 @@ def predict(
     `features`, `frame_rate`, and for pixels the perception settings of `extract`."""
     from handover_cli.stages.predict import predict as run_predict
 
-    paths = [Path(inputs)] if isinstance(inputs, str | Path) else [Path(path) for path in inputs]
+    paths = as_paths(inputs)
     config = _predict_config(model, settings, output=output, annotate=annotate, keep_events=keep_events)
     lines: list[PredictionLine | OnsetEvent] = []
-    run_predict(paths, config, modules=modules, reporter=_reporter(progress), emit=lines.append)
+    run_predict(paths, config, modules=modules, reporter=reporter_of(progress), emit=lines.append)
     return lines
 
 
@@ -338,7 +314,7 @@ class _Lines:
 _END = object()
 
 
-@_typed
+@typed
 def live(
     model: PathLike,
     *,
@@ -359,12 +335,12 @@ def live(
     if not check_live_options({name for name, value in (("camera", camera), ("source", source)) if value is not None}):
         raise InputError("live: give camera=N (a local camera) or source=URL (a stream, or a video file)")
     live_settings = _take(settings, list(LiveOptions.model_fields))
-    _check(live_settings, LiveOptions)
+    check(live_settings, LiveOptions)
     options = build(LiveOptions, **live_settings)
     config = _predict_config(model, settings, keep_events=keep_events)
     opener = source_opener(camera, source, realtime, [], None)
     lines = _Lines()
-    reporter = _reporter(progress)
+    reporter = reporter_of(progress)
 
     def run() -> None:
         try:
