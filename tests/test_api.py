@@ -591,7 +591,11 @@ def test_a_wrong_type_is_a_config_error_naming_the_setting(workspace, tmp_path):
 
 def _option_kinds(command: str) -> dict[str, tuple[type, bool]]:
     """Each option of the command as its declaration types it: (the scalar type, whether None is a value)."""
-    callback = next(info.callback for info in app.registered_commands if info.name == command)
+    *groups, name = command.split()
+    found = app
+    for group in groups:
+        found = next(info.typer_instance for info in found.registered_groups if info.name == group)
+    callback = next(info.callback for info in found.registered_commands if info.name == name)
     kinds = {}
     for name, hint in typing.get_type_hints(callback).items():
         args = [arg for arg in typing.get_args(hint) if arg is not type(None)] or [hint]
@@ -616,11 +620,23 @@ def _wrong_calls(workspace) -> list[tuple]:
         (api.evaluate, "eval", {"feats": store, "output": folder / "e"}),
         (api.predict, "predict", {"inputs": store, "model": run}),
         (api.live, "predict", {"model": run, "source": "nowhere.mp4", "modules": fake_modules(), **PIXELS}),
+        (api.slice_videos, "slice", {"inputs": folder / "none.mp4", "output": folder / "sliced"}),
+        (api.merge, "merge", {"stores": [store], "output": folder / "merged.json"}),
+        (api.render_skeleton, "render-skeleton", {"feats": folder / "none.json", "output": folder / "png"}),
+        (
+            api.finetune_detector,
+            "finetune-detector",
+            {"coco": folder / "none.json", "images": folder, "categories": ["apple"], "output": folder / "d"},
+        ),
+        (api.models_list, "models list", {}),
+        (api.models_fetch, "models fetch", {"names": ["nothing"]}),
+        (api.datasets_list, "datasets list", {"root": folder / "none"}),
+        (api.datasets_fetch, "datasets fetch", {"name": "nothing", "root": folder / "none"}),
     ]
     calls = []
     for function, command, base in bases:
         for name, (scalar, optional) in _option_kinds(command).items():
-            if name in ("ctx", "return"):
+            if name in ("ctx", "return", *CLI_ONLY):
                 continue
             values = [2.5] if name in NUMBERS_TOO else list(WRONG[scalar])
             shaped = {"smoothing": "ema" if name.startswith("ema") else "hysteresis"} if name in api.RULE else {}
