@@ -442,6 +442,4 @@ FrameRate = Annotated[
     ),
 ]
 # `datasets list` and `datasets fetch`.
-DatasetsRoot = Annotated[
-    Path, typer.Option("--root", metavar="DIR", help="Datasets live in DIR/<name>/ (default: ./datasets).")
-]
+DatasetsRoot = Annotated[Path, typer.Option("--root", metavar="DIR", help="Datasets live in DIR/<name>/.")]
