@@ -47,6 +47,7 @@ nav:
       - Running on a cluster: cluster.md
       - Datasets: datasets.md
       - Python API: api.md
+      - Extending: extending.md
   - Reliability: reliability.md
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
