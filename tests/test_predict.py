@@ -702,6 +702,10 @@ RESTORE = "restore the config.json `handover train` wrote beside this model.pt, 
         (_recorded("decided.window", 5), "decided.window is 5 but model.pt was trained with 10"),
         (_recorded("meta.config.object_classes", 7), "meta.config.object_classes is not a list of class names"),
         (_recorded("meta.config.object_classes", [""]), "meta.config.object_classes is not a list of class names"),
+        (_recorded("meta.config.perception_models", 5), "meta.config.perception_models is not a list of model names"),
+        (_recorded("meta.config.profile", 7), "meta.config.profile is not a profile name"),
+        (_recorded("meta.config.objects", ["hand"]), "meta.config.objects is not an object source's name"),
+        (_recorded("meta.config.hands", "yes"), "meta.config.hands is not true or false"),
         (
             _recorded("train.threshold", "high"),
             "field 'train.threshold': Input should be a valid number, unable to parse string as a number",
@@ -709,7 +713,7 @@ RESTORE = "restore the config.json `handover train` wrote beside this model.pt, 
     ],
     ids=(
         "not-json not-object other-kind representation no-object-rule window decided-window classes empty-class "
-        "threshold"
+        "models profile objects hands threshold"
     ).split(),
 )
 def test_a_config_json_that_is_damaged_or_disagrees_is_one_line(cli, trained_hgb, tmp_path, change, problem):

@@ -16,7 +16,7 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 from pydantic import BaseModel
@@ -97,7 +97,7 @@ def load_model(run_dir: Path) -> Predictor:
         )
     run = run_config(run_dir)
     if run is not None:
-        _object_classes(run_dir / "config.json", run)
+        _recorded(run_dir / "config.json", run.meta.config)
         _check_agrees(run_dir / "config.json", run, predictor.config)
     return predictor
 
@@ -134,19 +134,39 @@ def trained_on(run_dir: Path | None) -> TrainedOn:
     run = None if run_dir is None else run_config(run_dir)
     if run is None:
         return TrainedOn()
-    recorded = run.meta.config
+    recorded = _recorded(Path(run_dir) / "config.json", run.meta.config)
     return TrainedOn(
-        classes=_object_classes(Path(run_dir) / "config.json", run),
+        classes=list(recorded.get("object_classes", [])),
         profile=recorded_profile(recorded, recorded.get("perception_models", [])),
         setup={name: recorded[name] for name in ("objects", "hands") if name in recorded},
     )
 
 
-def _object_classes(path: Path, run: RunConfig) -> list[str]:
-    classes = run.meta.config.get("object_classes", [])
-    if not isinstance(classes, list) or not all(isinstance(name, str) and name for name in classes):
-        raise InputError(f"{path}: meta.config.object_classes is not a list of class names; {_RESTORE}")
-    return list(classes)
+def _names(value: Any) -> bool:
+    return isinstance(value, list) and all(isinstance(name, str) and name for name in value)
+
+
+def _name_or_none(value: Any) -> bool:
+    return value is None or (isinstance(value, str) and bool(value))
+
+
+# What `trained_on` reads of config.json's meta.config (free-form, and a hand-edited file may hold anything there):
+# each field's check and what it must be.
+_RECORDED: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "object_classes": (_names, "a list of class names"),
+    "perception_models": (_names, "a list of model names"),
+    "profile": (_name_or_none, "a profile name"),
+    "objects": (_name_or_none, "an object source's name"),
+    "hands": (lambda value: isinstance(value, bool), "true or false"),
+}
+
+
+def _recorded(path: Path, config: dict) -> dict:
+    """`config` (meta.config), each field `trained_on` reads refused in one line when it is not what train wrote."""
+    for name, (valid, what) in _RECORDED.items():
+        if name in config and not valid(config[name]):
+            raise InputError(f"{path}: meta.config.{name} is not {what}; {_RESTORE}")
+    return config
 
 
 _RESTORE = "restore the config.json `handover train` wrote beside this model.pt, or train again"
