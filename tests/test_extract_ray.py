@@ -55,6 +55,12 @@ AUTH_ENV = ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")
 class Cluster:
     address: str  # HOST:PORT of its GCS
     client: str  # ray://HOST:PORT of its Ray Client server
+    temp: Path  # its --temp-dir: session_latest/logs/ holds every Ray process's log
+
+    def client_server_logs(self) -> str:
+        """The end of each Ray Client server log, for a failure message: why it could not serve a driver."""
+        logs = sorted((self.temp / "session_latest" / "logs").glob("ray_client_server*"))
+        return "".join(f"\n--- {log.name}:\n{log.read_text(errors='replace')[-2000:]}" for log in logs)
 
 
 def _free_port() -> int:
@@ -96,7 +102,7 @@ def ray_cluster():
             # Ray read RAY_AUTH_MODE when it was imported; re-read it, as Ray does when it turns auth on itself.
             ray._raylet.Config.initialize("")
             ray.init(address=f"127.0.0.1:{port}", logging_level=logging.WARNING, log_to_driver=False)
-            yield Cluster(f"127.0.0.1:{port}", f"ray://127.0.0.1:{client_port}")
+            yield Cluster(f"127.0.0.1:{port}", f"ray://127.0.0.1:{client_port}", temp)
             ray.shutdown()
         ray._raylet.Config.initialize("")
     finally:
@@ -384,7 +390,7 @@ def test_a_ray_client_address_runs_with_the_extra_and_prints_only_the_summary(tm
     argv = ["-q", "extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.client]
     driver = _driver("run_cli", "fakes", argv)
     out, err = driver.communicate(timeout=300)
-    assert driver.returncode == 0, err
+    assert driver.returncode == 0, err + ray_cluster.client_server_logs()
     assert json.loads(out)["frames"] == 2 and out.count("\n") == 1
 
 
