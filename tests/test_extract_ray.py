@@ -207,6 +207,7 @@ def test_an_address_with_a_port_that_is_no_number_is_one_line(cli, tmp_path):
     )
 
 
+@pytest.mark.slow  # on the module's Ray cluster: every test of it runs under `make test-slow`
 def test_ray_store_equals_the_local_store_on_standin_weights(tmp_path, standin_torch_home, ray_cluster, astronaut_path):
     """Textured frames (crops of the astronaut), so that the stand-ins' detections are not near-ties; compared as
     sets within float32's tolerance, since a Ray worker's threads need not sum in the local run's order."""
@@ -260,6 +261,7 @@ def test_realtime_with_hands_on_ray_is_the_local_store(tmp_path, ray_cluster, co
         np.testing.assert_allclose(people.hand_points, expected.hand_points, atol=1e-3)
 
 
+@pytest.mark.slow  # on the module's Ray cluster: every test of it runs under `make test-slow`
 def test_a_worker_that_dies_has_its_frames_redone(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES)
     marker = tmp_path / "died"
@@ -271,6 +273,7 @@ def test_a_worker_that_dies_has_its_frames_redone(tmp_path, ray_cluster):
     assert (summary.frames, summary.resumed) == (len(SHADES), 0)
 
 
+@pytest.mark.slow  # on the module's Ray cluster: every test of it runs under `make test-slow`
 def test_a_worker_that_dies_too_often_is_one_line_and_resumable(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:4])
     marker = tmp_path / "died"
@@ -336,6 +339,7 @@ def test_more_workers_than_cpus_share_them_instead_of_waiting_for_ever(tmp_path,
     assert len(frames_of(tmp_path / "ray.json")) == 6
 
 
+@pytest.mark.slow  # on the module's Ray cluster: every test of it runs under `make test-slow`
 def test_a_short_plan_is_one_block_of_its_frames_on_one_worker(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:2])
     config = CONFIG.model_copy(update={"batch_size": 4})
@@ -348,6 +352,7 @@ def _without_token() -> dict:
     return {name: value for name, value in os.environ.items() if name not in AUTH_ENV}
 
 
+@pytest.mark.slow  # on the module's Ray cluster: every test of it runs under `make test-slow`
 def test_a_token_cluster_without_the_token_is_one_line_saying_what_to_set(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:1])
     argv = ["extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.address]
@@ -361,6 +366,7 @@ def test_a_token_cluster_without_the_token_is_one_line_saying_what_to_set(tmp_pa
     )
 
 
+@pytest.mark.slow  # on the module's Ray cluster: every test of it runs under `make test-slow`
 @pytest.mark.parametrize(
     "token, line",
     [
