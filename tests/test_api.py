@@ -3,10 +3,12 @@ and the same settings as the command when none is given."""
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import importlib
 import inspect
 import json
+import re
 import typing
 from pathlib import Path
 
@@ -652,3 +654,18 @@ def test_every_option_of_every_function_refuses_a_wrong_type(workspace, data):
         result = function(**{**base, name: value})
         next(result) if function is api.live else None
     assert err.value.field == name
+
+
+def test_the_docs_table_gives_each_functions_defaults_as_its_signature_has_them():
+    table = (Path(__file__).resolve().parents[1] / "docs" / "api.md").read_text()
+    checked = 0
+    for name, arguments in re.findall(r"^\| `api\.(\w+)\((.*?)\)`", table, flags=re.MULTILINE):
+        parameters = inspect.signature(getattr(api, name)).parameters
+        for argument in (part.strip() for part in arguments.split(",")):
+            setting, _, written = argument.partition("=")
+            if not written or setting not in parameters or written.startswith("N or"):
+                continue  # positional, **settings, or live's "camera=N or source=URL"
+            default = parameters[setting].default
+            assert ast.literal_eval(written) == (str(default) if isinstance(default, Path) else default), argument
+            checked += 1
+    assert checked >= 8
