@@ -32,8 +32,9 @@ import numpy as np
 import torch
 from standins import Camera, cpu_line, detection_counts, load_standin_helper
 
+from handover_cli.config import PredictConfig
 from handover_cli.perception.profiles import PROFILES
-from handover_cli.session.classify import PredictConfig, PredictSession
+from handover_cli.session.classify import PredictSession
 from handover_cli.stages.extract import detect_frame, load_modules, profile_config
 from handover_cli.stages.live.pipeline import LiveOptions, run_live
 

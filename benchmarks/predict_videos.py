@@ -25,11 +25,12 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from handover_cli.config import PredictConfig  # noqa: E402
 from handover_cli.console import QUIET  # noqa: E402
 from handover_cli.dev.synthetic import synthetic_store  # noqa: E402
 from handover_cli.learning.fitting import fit_method  # noqa: E402
 from handover_cli.learning.option_values import make_config  # noqa: E402
-from handover_cli.session.classify import PredictConfig, PredictSession  # noqa: E402
+from handover_cli.session.classify import PredictSession  # noqa: E402
 
 MARKS = (1000, 2000, 4000, 8000)
 

@@ -39,13 +39,13 @@ from standins import Camera, cpu_line, load_standin_helper
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from handover_cli.config import LiveOptions, TrainConfig  # noqa: E402
+from handover_cli.config import LiveOptions, PredictConfig, TrainConfig  # noqa: E402
 from handover_cli.console import QUIET  # noqa: E402
 from handover_cli.dev.synthetic import synthetic_store, write_store  # noqa: E402
 from handover_cli.devices import resolve_precision  # noqa: E402
 from handover_cli.perception.profiles import PROFILES  # noqa: E402
 from handover_cli.schemas import FrameRecord  # noqa: E402
-from handover_cli.session.classify import PredictConfig, PredictSession, load_model  # noqa: E402
+from handover_cli.session.classify import PredictSession, load_model  # noqa: E402
 from handover_cli.stages.extract import load_modules, profile_config  # noqa: E402
 from handover_cli.stages.live.pipeline import run_live  # noqa: E402
 from handover_cli.stages.train import train  # noqa: E402

@@ -221,7 +221,7 @@ def test_the_paper_preset_is_the_same_rule_from_python_and_the_command_line(monk
 
 
 def test_predict_and_extract_with_no_options_use_the_default_extract_config(monkeypatch, tmp_path):
-    from handover_cli.session.classify import PredictConfig
+    from handover_cli.config import PredictConfig
     from handover_cli.stages.extract import ExtractConfig
 
     seen: dict = {}

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from PIL import Image
 from rich.console import Console
 
-from handover_cli.config import LabelOptions
+from handover_cli.config import LabelOptions, PredictConfig
 from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError, OutputError
@@ -38,7 +38,6 @@ from handover_cli.schemas import (
     LabelsAudit,
     load_feature_store,
 )
-from handover_cli.session.classify import PredictConfig
 from handover_cli.stages.extract import extract, merge_stores
 from handover_cli.stages.label import run_label
 from handover_cli.stages.predict import predict

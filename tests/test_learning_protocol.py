@@ -23,7 +23,7 @@ from sklearn.metrics import roc_auc_score
 from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
 
 from handover_cli import __version__
-from handover_cli.config import EvalOptions, SmoothingConfig, TrainConfig
+from handover_cli.config import EvalOptions, PredictConfig, SmoothingConfig, TrainConfig
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import InputError
@@ -41,7 +41,7 @@ from handover_cli.learning.option_values import make_config
 from handover_cli.learning.sklearn_methods import fit_hgb
 from handover_cli.learning.splits import make_splits
 from handover_cli.schemas import FeatureStore, FrameRecord, Metrics, Split, SplitsFile, load_feature_store
-from handover_cli.session.classify import PredictConfig, PredictSession
+from handover_cli.session.classify import PredictSession
 from handover_cli.stages.evaluate import evaluate
 
 

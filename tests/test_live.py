@@ -27,13 +27,13 @@ import pytest
 from helpers import app_command, one_error_line, write_video
 
 from handover_cli import api
-from handover_cli.config import PROFILE_NAMES, ExtractConfig
+from handover_cli.config import PROFILE_NAMES, ExtractConfig, PredictConfig
 from handover_cli.errors import InputError
 from handover_cli.loopback import foreign_host, foreign_origin
 from handover_cli.perception import loop as perception_loop
 from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine, load_feature_store
-from handover_cli.session.classify import PredictConfig, PredictSession
+from handover_cli.session.classify import PredictSession
 from handover_cli.stages.live import pipeline, sources
 from handover_cli.stages.live.pipeline import LiveOptions, run_live
 from handover_cli.stages.live.preview import Preview

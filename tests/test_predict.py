@@ -13,6 +13,7 @@ from fake_perception import write_png
 from helpers import Cli, one_error_line
 from rich.console import Console
 
+from handover_cli.config import PredictConfig
 from handover_cli.console import QUIET, Reporter
 from handover_cli.dev.synthetic import legacy_items, synthetic_store, write_store
 from handover_cli.errors import InputError
@@ -33,7 +34,7 @@ from handover_cli.schemas import (
     load_feature_store,
 )
 from handover_cli.session import classify as session_module
-from handover_cli.session.classify import PredictConfig, PredictSession
+from handover_cli.session.classify import PredictSession
 from handover_cli.session.keep_events import KEEP_AFTER_S, KEEP_BEFORE_S
 from handover_cli.stages import predict as predict_stage
 from handover_cli.stages.predict import in_video_order, predict

@@ -26,6 +26,7 @@ from rich.console import Console
 from standin_weights import YOLO_RELEASE_KEYS, calibrate_yolo, save_yolo, scene, yolo_available
 
 from handover_cli import devices
+from handover_cli.config import PredictConfig
 from handover_cli.console import Reporter
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.devices import CpuCapability
@@ -38,7 +39,7 @@ from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_si
 from handover_cli.perception.mediapipe_hands import hands_from_result
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_store
-from handover_cli.session.classify import PredictConfig, TrainedOn, trained_on
+from handover_cli.session.classify import TrainedOn, trained_on
 from handover_cli.session.extract_options import perception_config
 from handover_cli.stages.extract import ExtractConfig
 from handover_cli.vocab import COCO_CATEGORIES

@@ -12,7 +12,14 @@ from helpers import BOX, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from handover_cli.config import EvalOptions, SmoothingConfig, check_window, decision_defaults, parse_window
+from handover_cli.config import (
+    EvalOptions,
+    PredictConfig,
+    SmoothingConfig,
+    check_window,
+    decision_defaults,
+    parse_window,
+)
 from handover_cli.console import QUIET
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.errors import ConfigError
@@ -26,7 +33,7 @@ from handover_cli.learning.option_values import make_config
 from handover_cli.learning.temporal import Smoother
 from handover_cli.learning.windows import WindowedPredictor, evidence_weight, in_window, is_evidence, window_means
 from handover_cli.schemas import Decided, FeatureStore, FrameRecord, RunConfig, TrainConfig
-from handover_cli.session.classify import PredictConfig, PredictSession
+from handover_cli.session.classify import PredictSession
 from handover_cli.stages.evaluate import evaluate
 from handover_cli.stages.train import train
 

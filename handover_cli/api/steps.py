@@ -259,7 +259,7 @@ def evaluate(
 
 
 def _predict_config(model: PathLike, settings: dict[str, Any], **paths: PathLike | None):
-    from handover_cli.session.classify import PredictConfig
+    from handover_cli.config import PredictConfig
 
     _rule_setting(settings, auto=False)
     given = _take(settings, PREDICT_FIELDS)

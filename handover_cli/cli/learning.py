@@ -16,6 +16,7 @@ from handover_cli.config import (
     MAX_HARD_NEGATIVE_WEIGHT,
     EvalConfig,
     EvalOptions,
+    PredictConfig,
     TrainConfig,
 )
 from handover_cli.learning import choices
@@ -261,7 +262,7 @@ def predict_settings(
         typer.Option(
             "--features/--no-features", help="Include each frame's feature values.", rich_help_panel=options.OUTPUT
         ),
-    ] = True,
+    ] = signatures.default_of(PredictConfig, "features"),
     keep_events: Annotated[
         Path | None,
         typer.Option(
@@ -292,15 +293,14 @@ def predict_settings(
             rich_help_panel=options.PERCEPTION,
         ),
     ] = None,
-    frame_rate: options.FrameRate = DEFAULT_FRAME_RATE,
+    frame_rate: options.FrameRate = signatures.default_of(PredictConfig, "frame_rate"),
 ) -> None:
-    """`PredictConfig`'s settings, each named as its field (its defaults stay here: the stage's module loads the
-    models, too slow for the command line's start); `smoothing` the rule's name, `object_classes` perception's."""
+    """`PredictConfig`'s settings, each named as its field, with its defaults; `smoothing` the rule's name,
+    `object_classes` perception's."""
 
 
 def _predict_config(settings: dict, rule: dict, perception: dict, given: set[str]):
     """The `PredictConfig` predict's option groups give (the profile's perception values where not given)."""
-    from handover_cli.session.classify import PredictConfig
     from handover_cli.stages.extract import profile_config
 
     values = dict(settings)

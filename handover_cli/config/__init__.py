@@ -9,7 +9,7 @@ theirs from these models. Importable without torch, so `--help` stays fast.
 
 One module per concern, each name importable from here: `strict` (the base model, the bounds several configs share,
 the error translation), `decision` (a model's window and rule), `training` (train and eval), `perception`
-(extract, live, finetune-detector) and `labelling` (label).
+(extract, live, finetune-detector), `prediction` (predict) and `labelling` (label).
 """
 
 from handover_cli.config.decision import (
@@ -51,6 +51,7 @@ from handover_cli.config.perception import (
     ProfileName,
     check_profile,
 )
+from handover_cli.config.prediction import PredictConfig
 from handover_cli.config.strict import (
     DEFAULT_FRAME_RATE,
     MAX_FRAME_RATE,
@@ -132,6 +133,7 @@ __all__ = [
     "PAPER",
     "PAPER_EPOCHS",
     "PRESETS",
+    "PredictConfig",
     "PROFILE_NAMES",
     "ProfileName",
     "REPLACED_BY",

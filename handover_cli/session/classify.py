@@ -21,47 +21,27 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 from pydantic import BaseModel
 
-from handover_cli.config import window_seconds
+from handover_cli.config import PredictConfig, window_seconds
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import dump_json, read_json, validate
 from handover_cli.learning.detections import has_object
 from handover_cli.learning.inputs import classifier_inputs
 from handover_cli.learning.methods import IMAGE_METHODS, Predictor, load_predictor
-from handover_cli.learning.temporal import OnsetDetector, Smoother, SmoothingConfig, model_rule
-from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, fill_times
+from handover_cli.learning.temporal import OnsetDetector, Smoother, model_rule
+from handover_cli.learning.timeline import fill_times
 from handover_cli.learning.windows import evidence_weight, is_evidence, oldest_needed
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import FrameRecord, OnsetEvent, PredictionLine, RunConfig, StoreMeta, TrainConfig
 from handover_cli.session.keep_events import EventKeeper
 
 if TYPE_CHECKING:
-    from handover_cli.config import ExtractConfig
     from handover_cli.session.output import Annotator
 
 
 # Videos whose state is kept; past it the least recently seen is dropped. Inputs come video by video (a store
 # in video order, a live source as one video), so a dropped video is one that is over.
 MAX_VIDEOS = 256
-
-
-@dataclass(frozen=True)
-class PredictConfig:
-    """Everything `predict` needs besides its inputs. `smoothing` replaces the model's decision rule (None: the
-    model's, per frame for a model without one); its threshold is replaced by the model's. `events=None` means: on
-    for video inputs and whenever smoothing is given. Frames without a time get frame / `frame_rate`. `model` None: a
-    model fitted in this process (eval's folds), with no run folder to read its object classes and profile from.
-    `keep_events`: the folder each handover_start's clip is kept in (`keep_events.EventKeeper`)."""
-
-    model: Path | None
-    output: Path | None = None
-    annotate: Path | None = None
-    smoothing: SmoothingConfig | None = None
-    events: bool | None = None
-    features: bool = True
-    extract: ExtractConfig | None = None
-    frame_rate: float = DEFAULT_FRAME_RATE
-    keep_events: Path | None = None
 
 
 @dataclass

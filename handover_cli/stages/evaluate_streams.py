@@ -14,6 +14,7 @@ from pathlib import Path
 
 from rich.table import Table
 
+from handover_cli.config import PredictConfig
 from handover_cli.learning.decisions import with_decision
 from handover_cli.learning.methods import Predictor
 from handover_cli.learning.stream_scores import RESAMPLES, event_scores
@@ -31,7 +32,7 @@ from handover_cli.schemas import (
     PredictionLine,
     StreamOutcome,
 )
-from handover_cli.session.classify import PredictConfig, PredictSession
+from handover_cli.session.classify import PredictSession
 
 # streams.png shows this many streams of the first split (each kind of splice, and a recording with a real change).
 FIGURE_STREAMS = 4
