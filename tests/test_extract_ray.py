@@ -88,7 +88,7 @@ def ray_cluster():
         "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}",
     ]  # fmt: skip
     env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": token, "PYTHONPATH": TEST_PATH}
-    env["RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S"] = "180"  # a driver's server starts in 20-50 s on 2 loaded cores
+    env["RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S"] = "90"  # a driver's server starts in 20-50 s on 2 loaded cores
     with log.open("w") as out:
         head = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     try:
@@ -389,14 +389,21 @@ def test_token_mode_with_a_wrong_or_no_token_is_one_line(tmp_path, ray_cluster, 
 
 
 # Slow: the client server starts a Python process per connection, 20-50 s on 2 loaded cores; Ray's own wait for it
-# (30 s) is raised on the head above, as it gave up ("Initialization failure from server") on CI's machine.
+# (30 s) is raised on the head above, as it gave up ("Initialization failure from server") on CI's machine. That
+# process also died at its start there once in two runs, its own log empty ("SpecificServer startup failed" in the
+# client server's): Ray's, not the driver's, so the driver gets up to three connections, each failure's logs kept.
 @pytest.mark.slow
 def test_a_ray_client_address_runs_with_the_extra_and_prints_only_the_summary(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:2])
     argv = ["-q", "extract", str(frames_dir), "-o", str(tmp_path / "f.json"), "--ray", ray_cluster.client]
-    driver = _driver("run_cli", "fakes", argv)
-    out, err = driver.communicate(timeout=300)
-    assert driver.returncode == 0, err + ray_cluster.client_server_logs()
+    failures = ""
+    for _ in range(3):
+        driver = _driver("run_cli", "fakes", argv)
+        out, err = driver.communicate(timeout=240)
+        if driver.returncode == 0 or "could not start a server for this driver" not in err:
+            break
+        failures += err + ray_cluster.client_server_logs()
+    assert driver.returncode == 0, failures + err + ray_cluster.client_server_logs()
     assert json.loads(out)["frames"] == 2 and out.count("\n") == 1
 
 
