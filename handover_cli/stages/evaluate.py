@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from handover_cli.config import MAX_SPLITS, EvalConfig, EvalOptions, ascii_digits, build, default_method
+from handover_cli.config import EvalConfig, EvalOptions, ascii_digits, build, default_method
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.store import atomic_write_json, ensure_dir, read_json, validate
@@ -105,10 +105,6 @@ def parse_splits(value: str | int) -> int | str:
     digits = text.removeprefix("-")
     if not ascii_digits(digits):
         raise InputError(f"--splits {value!r}: give a number of splits, or loo (leave one video out)")
-    if len(digits.lstrip("0")) > len(str(MAX_SPLITS)):  # out of range, and maybe too long for int(): as given
-        raise InputError(
-            f"--splits {text}: must be {'at least 1' if text.startswith('-') else f'at most {MAX_SPLITS}'}"
-        )
     return int(text)  # EvalConfig checks the range
 
 
