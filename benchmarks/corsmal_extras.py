@@ -57,8 +57,8 @@ def stores(workdir: Path) -> dict[str, Path]:
 def measure(train: Path, test: Path, representation: str, method: str, run: Path) -> tuple:
     """On `test`: the first handover_start's time (None: none), the accuracy of the model's decisions (its window
     and rule) and of P >= 0.5 frame by frame, the first frame with P >= 0.5 (None: none) and the ROC-AUC of P."""
-    api.train(train, run, representation=representation, method=method, progress=False)
-    lines = api.predict(test, run, events=True, progress=False)
+    api.train(train, run, api.TrainConfig(representation=representation, method=method), progress=False)
+    lines = api.predict(test, api.PredictConfig(model=run, events=True), progress=False)
     starts = [line.time for line in lines if getattr(line, "event", None) == "handover_start"]
     frames = [line for line in lines if getattr(line, "decision", None) is not None]
     truth = [int(line.frame >= START_FRAME) for line in frames]

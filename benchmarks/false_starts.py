@@ -64,11 +64,11 @@ def by_video(records: list[FrameRecord]) -> dict[str, list[FrameRecord]]:
 def keep_false_starts(store: FeatureStore, model: Path, halves: dict[str, list[FrameRecord]], folder: Path) -> list:
     """The deployed model over the first halves; each clip it keeps labelled 0, as a person would mark it."""
     first = write(store, [r for frames in halves.values() for r in frames], folder / "first_halves.json")
-    api.predict(first, model, keep_events=folder / "clips", progress=False, features=False)
+    api.predict(first, api.PredictConfig(model=model, keep_events=folder / "clips", features=False), progress=False)
     clips = sorted((folder / "clips").glob("*.json"))
     for clip in clips:
         video = FeatureStore.model_validate_json(clip.read_text()).meta.clip.video_name
-        api.label(clip, ranges=[f"{video}:0-10000000=0"], progress=False)
+        api.label(clip, api.LabelOptions(ranges=[f"{video}:0-10000000=0"]), progress=False)
     return clips
 
 
@@ -99,12 +99,12 @@ def fold(store, records, split, seed, weights, folder: Path) -> tuple[dict[str, 
     seconds = {name: frames[len(frames) // 2 :] for name, frames in negatives.items()}
     base = write(store, [r for r in records if r.key not in test], folder / "train.json")
     before = folder / "before"
-    api.train(base, before, progress=False, seed=seed)
+    api.train(base, before, api.TrainConfig(seed=seed), progress=False)
     clips = keep_false_starts(store, before, firsts, folder)
     outcomes = {"before": judge(before, seconds, positives, split.index)}
     for weight in weights:
         after = folder / f"after-{weight:g}"
-        api.train([base, *clips], after, progress=False, seed=seed, hard_negative_weight=weight)
+        api.train([base, *clips], after, api.TrainConfig(seed=seed, hard_negative_weight=weight), progress=False)
         outcomes[f"after, weight {weight:g}"] = judge(after, seconds, positives, split.index)
     return outcomes, len(clips)
 

@@ -54,7 +54,7 @@ def main() -> None:
         atomic_write_json(base, FeatureStore(meta=store.meta, frames=[r for r in records if r.video_name != VIDEO]))
         traces = []
         for seed in args.seeds:
-            api.train(base, Path(scratch) / f"seed{seed}", progress=False, seed=seed)
+            api.train(base, Path(scratch) / f"seed{seed}", api.TrainConfig(seed=seed), progress=False)
             trace = classify_stream(load_predictor(Path(scratch) / f"seed{seed}"), video, [VIDEO] * len(video))
             traces.append(trace)
             ends = [trace.times[i] for i in trace.ends if trace.times[i] > end - 1e-6]

@@ -1,5 +1,6 @@
-"""The Python API (`handover_cli.api`): every function on synthetic data, the same names as its command's options,
-and the same settings as the command when none is given."""
+"""The Python API (`handover_cli.api`): every function on synthetic data, taking its command's settings as the config
+models the command builds (each option a parameter or a model's field), the same settings as the command when none
+is given, and the command calling it."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 import typer
 from fake_perception import fake_modules, make_frames
-from helpers import app_command, one_error_line, write_csv
+from helpers import app_command, write_csv
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -28,6 +29,7 @@ from handover_cli.config import (
     FinetuneConfig,
     LabelOptions,
     LiveOptions,
+    PredictConfig,
     SmoothingConfig,
     TrainConfig,
 )
@@ -50,9 +52,9 @@ from handover_cli.schemas import (
 from handover_cli.stages.extract import ExtractConfig, ExtractSummary, MergeSummary
 
 # Cheap fits: a fixed window and rule skip the choice on streams of training videos (seconds per fit).
-QUICK = {"method": "logreg", "window": 1, "smoothing": {"method": "hysteresis"}}
+QUICK = {"method": "logreg", "window": 1, "smoothing": SmoothingConfig(method="hysteresis")}
 # Settings for pixels that run the fakes on this CPU as they are.
-PIXELS = {"device": "cpu", "precision": "fp32", "workers": 0}
+PIXELS = ExtractConfig(device="cpu", precision="fp32", workers=0)
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +62,7 @@ def workspace(tmp_path_factory):
     folder = tmp_path_factory.mktemp("api")
     store = write_store(synthetic_store(n_videos=4, frames_per_video=20, seed=1), folder / "feats.json")
     run = folder / "runs" / "mine"
-    metrics = api.train(store, run, progress=False, **QUICK)
+    metrics = api.train(store, run, TrainConfig(**QUICK), progress=False)
     return {"folder": folder, "store": store, "run": run, "metrics": metrics}
 
 
@@ -74,7 +76,9 @@ def test_train_returns_the_metrics_it_writes(workspace):
 
 
 def test_evaluate_returns_the_metrics_per_protocol(workspace, tmp_path):
-    results = api.evaluate(workspace["store"], tmp_path / "eval", splits=2, progress=False, **QUICK)
+    protocol = EvalOptions(splits=2, method=["logreg"])
+    fits = TrainConfig(window=1, smoothing=QUICK["smoothing"])
+    results = api.evaluate(workspace["store"], tmp_path / "eval", protocol, fits, progress=False)
     assert list(results) == ["frame"]
     assert isinstance(results["frame"], Metrics)
     assert {(result.representation, result.method) for result in results["frame"].results} == {("geometry", "logreg")}
@@ -83,17 +87,20 @@ def test_evaluate_returns_the_metrics_per_protocol(workspace, tmp_path):
 
 def test_predict_returns_the_lines_of_a_store_in_order(workspace, tmp_path):
     out = tmp_path / "p.jsonl"
-    lines = api.predict(workspace["store"], workspace["run"], output=out, events=True, progress=False)
+    config = PredictConfig(model=workspace["run"], output=out, events=True)
+    lines = api.predict(workspace["store"], config, progress=False)
     frames = [line for line in lines if isinstance(line, PredictionLine)]
     assert len(frames) == 80
     assert all(isinstance(line, PredictionLine | OnsetEvent) for line in lines)
     assert len(out.read_text().splitlines()) == len(lines)
-    assert api.predict([workspace["store"]], workspace["run"], events=True, progress=False) == lines
+    again = PredictConfig(model=workspace["run"], events=True)
+    assert api.predict([workspace["store"]], again, progress=False) == lines
 
 
 def test_label_applies_and_summarises(workspace, tmp_path):
     store = write_store(synthetic_store(n_videos=2, frames_per_video=5, seed=2, labelled=False), tmp_path / "f.json")
-    outcome = api.label(store, video="video00=1", ranges=["video01:0-10=0"], user="me", progress=False)
+    options = LabelOptions(video=["video00=1"], ranges=["video01:0-10=0"], user="me")
+    outcome = api.label(store, options, progress=False)
     assert [event.key for event in outcome.events] == [f"video00/{i}" for i in range(0, 25, 5)] + [
         "video01/0",
         "video01/5",
@@ -101,8 +108,8 @@ def test_label_applies_and_summarises(workspace, tmp_path):
     ]
     assert all(isinstance(event, LabelEvent) and event.user == "me" for event in outcome.events)
     csv = write_csv(tmp_path, "frame,label\nvideo01/15,1\n")
-    assert len(api.label(store, csv_path=csv, progress=False).events) == 1
-    summary = api.label(store, summary=True, progress=False).summary
+    assert len(api.label(store, LabelOptions(csv_path=csv), progress=False).events) == 1
+    summary = api.label(store, LabelOptions(summary=True), progress=False).summary
     assert (summary["frames"], summary["unlabelled"]) == (10, 1)
     read = api.read_store(store, progress=False)
     assert isinstance(read, FeatureStore)
@@ -111,13 +118,14 @@ def test_label_applies_and_summarises(workspace, tmp_path):
 
 def test_extract_then_predict_frames_with_fake_modules(workspace, tmp_path):
     frames = make_frames(tmp_path)
-    summary = api.extract(frames, tmp_path / "new.json", modules=fake_modules(), progress=False, **PIXELS)
+    summary = api.extract(frames, tmp_path / "new.json", PIXELS, modules=fake_modules(), progress=False)
     assert isinstance(summary, ExtractSummary)
     assert (summary.frames, summary.ok) == (5, 5)
     assert [record.key for record in api.read_store(tmp_path / "new.json", progress=False).frames] == [
         f"clip/{i}" for i in range(5)
     ]
-    lines = api.predict(frames, workspace["run"], modules=fake_modules(), events=False, progress=False, **PIXELS)
+    config = PredictConfig(model=workspace["run"], events=False, extract=PIXELS)
+    lines = api.predict(frames, config, modules=fake_modules(), progress=False)
     assert [line.key for line in lines] == [f"clip/{i}" for i in range(5)]
 
 
@@ -131,7 +139,8 @@ def _video(path, n: int):
 
 def test_live_yields_each_line_as_its_frame_is_decided(workspace, tmp_path):
     clip = _video(tmp_path / "clip.avi", 6)
-    lines = list(api.live(workspace["run"], source=str(clip), modules=fake_modules(), progress=False, **PIXELS))
+    config = PredictConfig(model=workspace["run"], extract=PIXELS)
+    lines = list(api.live(config, source=str(clip), modules=fake_modules(), progress=False))
     frames = [line for line in lines if isinstance(line, LivePredictionLine)]
     assert [line.frame for line in frames] == list(range(6))
     assert all(isinstance(line, LivePredictionLine | LiveOnsetEvent) for line in lines)
@@ -140,7 +149,8 @@ def test_live_yields_each_line_as_its_frame_is_decided(workspace, tmp_path):
 
 def test_closing_the_live_iterator_stops_the_loop(workspace, tmp_path):
     clip = _video(tmp_path / "clip.avi", 40)
-    lines = api.live(workspace["run"], source=str(clip), modules=fake_modules(), progress=False, **PIXELS)
+    config = PredictConfig(model=workspace["run"], extract=PIXELS)
+    lines = api.live(config, source=str(clip), modules=fake_modules(), progress=False)
     first = next(lines)
     lines.close()
     assert first.frame == 0
@@ -158,7 +168,8 @@ def test_merge_returns_the_summary_of_the_shards_it_joins(tmp_path):
     frames = make_frames(tmp_path)
     parts = [tmp_path / f"part{k}.json" for k in (1, 2)]
     for k, part in enumerate(parts, 1):
-        api.extract(frames, part, shard=f"{k}/2", modules=fake_modules(), progress=False, **PIXELS)
+        config = PIXELS.model_copy(update={"shard": f"{k}/2"})
+        api.extract(frames, part, config, modules=fake_modules(), progress=False)
     summary = api.merge(parts, tmp_path / "all.json", progress=False)
     assert isinstance(summary, MergeSummary)
     assert [record.key for record in api.read_store(tmp_path / "all.json", progress=False).frames] == [
@@ -195,9 +206,10 @@ def _coco(tmp_path: Path) -> tuple[Path, Path]:
 def test_finetune_detector_returns_the_metrics_it_writes(tmp_path):
     coco, images = _coco(tmp_path)
     tiny = {"arch": "mobilenet", "min_size": 64, "max_size": 64, "iterations": 1, "rois_per_image": 16}
-    metrics = api.finetune_detector(
-        coco, images, "apple", tmp_path / "run", from_scratch=True, device="cpu", progress=False, **tiny
+    config = FinetuneConfig(
+        coco=str(coco), images=str(images), categories=["apple"], from_scratch=True, device="cpu", **tiny
     )
+    metrics = api.finetune_detector(config, tmp_path / "run", progress=False)
     assert isinstance(metrics, DetectorMetrics)
     assert (metrics.categories, metrics.iterations, metrics.arch) == (["apple"], 1, "mobilenet")
     assert DetectorMetrics.model_validate_json((tmp_path / "run" / "metrics.json").read_text()) == metrics
@@ -223,58 +235,79 @@ def test_datasets_list_and_fetch_return_the_registrys_rows(file_server, pin_kwan
     assert [row.status for row in api.datasets_list(root=str(tmp_path), progress=False)] == ["present"]
 
 
-def test_settings_are_checked_by_the_commands_models(workspace, tmp_path):
-    with pytest.raises(ConfigError) as err:
-        api.train(workspace["store"], tmp_path / "x", epochs=0, progress=False)
-    assert str(err.value) == "epochs 0: must be 1 to 1000000"
-    with pytest.raises(ConfigError) as err:
-        api.train(workspace["store"], tmp_path / "x", bogus=1, progress=False)
-    assert str(err.value) == "bogus 1: Extra inputs are not permitted"
+def test_settings_are_checked_as_the_command_checks_them(workspace, tmp_path):
     with pytest.raises(InputError) as err:
-        api.label(workspace["store"], bogus=1, progress=False)
-    assert str(err.value).startswith("label: no setting 'bogus'; the settings are clear, csv_path, frames, host, ")
-    with pytest.raises(InputError) as err:
-        next(api.live(workspace["run"], progress=False))
+        next(api.live(PredictConfig(model=workspace["run"]), progress=False))
     assert str(err.value) == "live: give camera=N (a local camera) or source=URL (a stream, or a video file)"
     with pytest.raises(InputError) as err:
         api.extract(tmp_path, tmp_path / "f.json", ray_workers=2, progress=False)
     assert str(err.value) == "--ray-workers: only with --ray; add --ray local (or auto, or the cluster's address)"
+    with pytest.raises(InputError) as err:
+        api.train(workspace["store"], tmp_path / "x", TrainConfig(method="mlp", false_alarms_per_hour=30))
+    assert str(err.value).startswith("--false-alarms-per-hour 30: a budget the decision is chosen within; ")
+    with pytest.raises(ConfigError) as err:
+        api.evaluate(workspace["store"], tmp_path / "e", training=TrainConfig(method="mlp"), progress=False)
+    assert str(err.value) == "method: is the protocol's: give it as EvalOptions(method=...)"
+    with pytest.raises(InputError) as err:
+        api.extract(tmp_path, tmp_path / "f.json", ExtractConfig(profile="realtime", detector_weights="d.pt"))
+    assert one_error_line_of(err) == "--detector-weights: not with --profile realtime"
 
 
-def test_a_profile_of_no_name_is_the_commands_line(cli, workspace, tmp_path):
-    line = "--profile bogus: unknown profile; choose one of accurate, fast, realtime, yolo"
-    with pytest.raises(InputError) as err:
-        api.extract(tmp_path, tmp_path / "f.json", profile="bogus", progress=False)
-    assert str(err.value) == line
-    with pytest.raises(InputError) as err:
-        api.predict(workspace["store"], workspace["run"], profile="bogus", progress=False)
-    assert str(err.value) == line
-    assert one_error_line(cli("extract", tmp_path, "-o", tmp_path / "f.json", "--profile", "bogus")) == f"error: {line}"
+def one_error_line_of(err) -> str:
+    """The part of an error's line before its reason in brackets."""
+    return str(err.value).split(" (")[0]
+
+
+def test_a_config_given_brings_its_profile_for_the_fields_it_was_not_given():
+    fast = api.resolved(ExtractConfig(profile="fast", object_score=0.5))
+    assert (fast.detector, fast.object_score) == ("mobilenet", 0.5)
+    assert api.resolved(fast) == fast
+    assert api.resolved(None) == api.resolved(ExtractConfig()) == ExtractConfig()
+
+
+def test_a_fit_given_to_eval_is_the_fields_it_was_given(cli, monkeypatch, workspace, tmp_path):
+    import handover_cli.stages.evaluate as evaluate
+
+    calls = _stopping(monkeypatch, evaluate, "evaluate")
+    with pytest.raises(Stop):
+        cli("eval", workspace["store"], "-o", tmp_path, "--epochs", "7", "--window", "2")
+    with pytest.raises(Stop):
+        api.evaluate(workspace["store"], tmp_path, training=TrainConfig(epochs=7, window=2))
+    assert [call["overrides"] for call in calls] == [{"epochs": 7, "window": 2}] * 2
 
 
 # --- the command line's names and defaults ------------------------------------------------------------------
 
-# The API's arguments no command has: progress (the CLI's --quiet), perception modules (fakes), and the TrainConfig
-# fields the command line leaves at their defaults or sets by other options (extra: --image-option); per command, the
-# config fields its command does not offer (eval sets val_split_by by protocol, and reads one store, so no kept clips
-# to weigh; predict's perception is ExtractConfig, whose shard only extract offers; finetune-detector leaves SGD's
-# momentum, weight decay and warm-up at the paper's). The options only the command line has: `--json`, how the
-# listing commands print the rows their function returns.
-API_ONLY = {"progress", "modules", "standardize", "threshold", "extra"}
+# The API's arguments no command has: progress (the CLI's --quiet), perception modules (fakes), where live's lines
+# go (emit), predict's returned lines (collect), the label server's announcer, the config models themselves, and the
+# config fields the command line leaves at their defaults or names otherwise (extra: --image-option and
+# --no-pretrained; the rule's `method`: --smoothing; `missing_s`, how long an unseen object keeps a rule's
+# state); per command, the config fields its command does not offer (eval
+# sets val_split_by by protocol, and reads one store, so no kept clips to weigh; predict's perception is
+# ExtractConfig, whose shard only extract offers; finetune-detector leaves SGD's momentum, weight decay and warm-up at
+# the paper's). The options only the command line has: `--json`, how the listing commands print the rows their
+# function returns; train's and eval's --image-option and --no-pretrained (`TrainConfig.extra`), eval's
+# (EvalOptions') preset.
+API_ONLY = {"progress", "modules", "emit", "collect", "announce", "standardize", "threshold", "extra", "config"}
+API_ONLY |= {"options", "protocol", "training", "extract", "method", "missing_s"}
 UNOFFERED = {
     "eval": {"val_split_by", "hard_negative_weight"},
     "predict": {"shard"},
     "finetune-detector": {"momentum", "weight_decay", "warmup_iterations"},
 }
-CLI_ONLY = {"as_json"}
+CLI_ONLY = {"as_json", "image_option", "no_pretrained", "ctx"}
 FUNCTIONS = {
     "slice": [(api.slice_videos, [])],
     "extract": [(api.extract, [ExtractConfig])],
     "merge": [(api.merge, [])],
     "label": [(api.label, [LabelOptions])],
-    "train": [(api.train, [TrainConfig])],
-    "eval": [(api.evaluate, [TrainConfig])],
-    "predict": [(api.predict, [ExtractConfig]), (api.live, [ExtractConfig, LiveOptions])],
+    "train": [(api.train, [TrainConfig, SmoothingConfig])],
+    "eval": [(api.evaluate, [TrainConfig, SmoothingConfig, EvalOptions])],
+    "predict": [
+        (api.predict, [PredictConfig, ExtractConfig, SmoothingConfig]),
+        (api.live, [PredictConfig, ExtractConfig, SmoothingConfig, LiveOptions]),
+        (api.run_live, [PredictConfig, ExtractConfig, SmoothingConfig, LiveOptions]),
+    ],
     "render-skeleton": [(api.render_skeleton, [])],
     "finetune-detector": [(api.finetune_detector, [FinetuneConfig])],
     "models list": [(api.models_list, [])],
@@ -291,19 +324,16 @@ def _cli_names(command: str) -> set[str]:
     return {param.name for param in found.params}
 
 
+def _fields(model) -> set[str]:
+    if dataclasses.is_dataclass(model):
+        return {field.name for field in dataclasses.fields(model)}
+    return set(model.model_fields)
+
+
 def _api_names(function, models) -> set[str]:
-    """What a function takes: its named parameters, and the settings its `**settings` hands to the stage or to the
-    commands' config models."""
-    names = {name for name, param in inspect.signature(function).parameters.items() if param.kind != param.VAR_KEYWORD}
-    names |= {name for model in models for name in model.model_fields}
-    if function is api.evaluate:
-        names |= {field.name for field in dataclasses.fields(EvalOptions)}
-    if function in (api.train, api.evaluate):
-        names |= {"frame_rate", *api.IMAGE}
-    if function in (api.predict, api.live):
-        names |= set(api.PREDICT_FIELDS)
-    if function in (api.train, api.evaluate, api.predict, api.live):
-        names |= set(api.RULE)
+    """What a function takes: its parameters, and the fields of the config models it takes."""
+    names = set(inspect.signature(function).parameters)
+    names |= {name for model in models for name in _fields(model)}
     return names
 
 
@@ -312,9 +342,16 @@ def test_each_function_takes_its_commands_option_names(command):
     cli = _cli_names(command)
     taken = set().union(*(_api_names(function, models) for function, models in FUNCTIONS[command]))
     missing = sorted(cli - taken - CLI_ONLY)
-    assert not missing, f"{command}: options {missing} have no keyword in the API"
+    assert not missing, f"{command}: options {missing} are neither a parameter nor a field of a config the API takes"
     extra = sorted(taken - cli - API_ONLY - UNOFFERED.get(command, set()))
     assert not extra, f"{command}: the API takes {extra}, which `handover {command}` has no option for"
+
+
+def test_no_function_takes_settings_it_does_not_name():
+    for name in api.__all__:
+        if name.islower():
+            parameters = inspect.signature(getattr(api, name)).parameters.values()
+            assert all(param.kind != param.VAR_KEYWORD for param in parameters), name
 
 
 def test_every_command_has_its_function():
@@ -324,9 +361,10 @@ def test_every_command_has_its_function():
         if path and not hasattr(command, "commands") and not (command.help or "").startswith("Alias of")
     }
     assert commands == set(FUNCTIONS)
-    assert {function.__name__ for functions in FUNCTIONS.values() for function, _ in functions} | {"read_store"} == {
-        name for name in api.__all__ if name.islower()
-    }
+    assert {function.__name__ for functions in FUNCTIONS.values() for function, _ in functions} | {
+        "read_store",
+        "resolved",
+    } == {name for name in api.__all__ if name.islower()}
 
 
 class Stop(Exception):
@@ -379,8 +417,13 @@ def test_no_settings_are_the_commands_defaults(cli, monkeypatch, workspace, tmp_
         (train, "train", ["train", store, "-o", tmp_path], lambda: api.train(store, tmp_path)),
         (evaluate, "evaluate", ["eval", store, "-o", tmp_path], lambda: api.evaluate(store, tmp_path)),
         (extract, "extract", ["extract", frames, "-o", feats], lambda: api.extract(frames, feats)),
-        (predict, "predict", ["predict", store, "-m", run], lambda: api.predict(store, run)),
-        (pipeline, "live_predict", ["predict", "--camera", "0", "-m", run], lambda: next(api.live(run, camera=0))),
+        (predict, "predict", ["predict", store, "-m", run], lambda: api.predict(store, PredictConfig(model=run))),
+        (
+            pipeline,
+            "live_predict",
+            ["predict", "--camera", "0", "-m", run],
+            lambda: next(api.live(PredictConfig(model=run), camera=0)),
+        ),
     ]
     for module, name, args, call in cases:
         calls = _stopping(monkeypatch, module, name)
@@ -406,6 +449,7 @@ def _stage_calls(tmp_path: Path, store: Path) -> list[tuple]:
     tuned = {"arch": "mobilenet", "iterations": 5, "batch_size": 1, "lr": 0.01, "val_fraction": 0.5, "min_size": 64}
     tuned |= {"max_size": 128, "rois_per_image": 8, "from_scratch": True, "device": "cpu", "seed": 3}
     needs = ["--coco", coco, "--images", images, "--categories", "apple", "--categories", "pear", "-o", out]
+    pair = ["apple", "pear"]
     slicing = ["--every", "3", "--fps", "5", "--start", "0.5", "--end", "2", "--format", "png", "--quality", "80"]
     return [
         ("stages.slice", "slice_videos", ["slice", clip, "-o", out], lambda: api.slice_videos(clip, out)),
@@ -431,11 +475,13 @@ def _stage_calls(tmp_path: Path, store: Path) -> list[tuple]:
         ),
         (
             "stages.finetune_detector", "finetune_detector", ["finetune-detector", *needs],
-            lambda: api.finetune_detector(coco, images, ["apple", "pear"], out),
+            lambda: api.finetune_detector(FinetuneConfig(coco=str(coco), images=str(images), categories=pair), out),
         ),
         (
             "stages.finetune_detector", "finetune_detector", ["finetune-detector", *needs, *tune, "--seed", "3"],
-            lambda: api.finetune_detector(str(coco), images, ["apple", "pear"], out, **tuned),
+            lambda: api.finetune_detector(
+                FinetuneConfig(coco=str(coco), images=str(images), categories=pair, **tuned), out
+            ),
         ),
         ("perception", "list_models", ["models", "list"], lambda: api.models_list()),
         (
@@ -491,7 +537,7 @@ def test_label_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, 
         lambda: cli("label", store),
         lambda: api.label(store),
         lambda: cli("label", store, *flags),
-        lambda: api.label(store, csv_path=str(csv), video=iter(["a=1", "b=0"]), ranges="c:0-4=u", **options),
+        lambda: api.label(store, LabelOptions(csv_path=csv, video=["a=1", "b=0"], ranges=["c:0-4=u"], **options)),
     ):
         with pytest.raises(Stop):
             call()
@@ -511,10 +557,10 @@ def test_eval_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, w
     with pytest.raises(Stop):
         cli("eval", store, "-o", tmp_path / "e", *flags)
     with pytest.raises(Stop):
-        api.evaluate(
-            store, tmp_path / "e", representation=["geometry", "relative"], method="logreg", splits=3,
-            splits_file=str(splits), **options,
-        )  # fmt: skip
+        protocol = EvalOptions(
+            representation=["geometry", "relative"], method=["logreg"], splits=3, splits_file=splits, **options
+        )
+        api.evaluate(store, tmp_path / "e", protocol)
     by_cli, by_api = (_same_eval(call)["options"] for call in calls)
     given = EvalOptions(
         representation=["geometry", "relative"], method=["logreg"], splits=3, splits_file=splits, **options
@@ -522,73 +568,85 @@ def test_eval_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, w
     assert by_cli == by_api == given
 
 
-def test_the_rule_and_image_options_are_taken_flat_as_on_the_command_line(cli, monkeypatch, workspace, tmp_path):
+def test_the_rule_and_image_options_are_the_configs_fields(cli, monkeypatch, workspace, tmp_path):
     import handover_cli.stages.predict as predict
     import handover_cli.stages.train as train
 
     store, run = workspace["store"], workspace["run"]
     calls = _stopping(monkeypatch, train, "train")
+    ema = SmoothingConfig(method="ema", ema_tau=1.5)
     for call in (
         lambda: cli("train", store, "-o", tmp_path, "--smoothing", "ema", "--ema-tau", "1.5"),
-        lambda: api.train(store, tmp_path, smoothing="ema", ema_tau=1.5),
-        lambda: api.train(store, tmp_path, smoothing={"method": "ema"}, ema_tau=1.5),
+        lambda: api.train(store, tmp_path, TrainConfig(smoothing=ema)),
+        lambda: cli("train", store, "-o", tmp_path, "--image-option", "resolution=96", "--no-pretrained"),
+        lambda: api.train(store, tmp_path, TrainConfig(extra={"resolution": 96, "pretrained": False})),
     ):
         with pytest.raises(Stop):
             call()
-    assert [call["config"].smoothing for call in calls] == [SmoothingConfig(method="ema", ema_tau=1.5)] * 3
-    calls.clear()
-    with pytest.raises(Stop):
-        cli("train", store, "-o", tmp_path, "--image-option", "resolution=96", "--no-pretrained")
-    with pytest.raises(Stop):
-        api.train(store, tmp_path, image_option=["resolution=96"], no_pretrained=True)
-    assert [call["config"].extra for call in calls] == [{"resolution": 96, "pretrained": False}] * 2
+    assert [call["config"].smoothing for call in calls[:2]] == [ema] * 2
+    assert [call["config"].extra for call in calls[2:]] == [{"resolution": 96, "pretrained": False}] * 2
     calls = _stopping(monkeypatch, predict, "predict")
+    rule = SmoothingConfig(method="hysteresis", min_frames=2)
     with pytest.raises(Stop):
         cli("predict", store, "-m", run, "--smoothing", "hysteresis", "--min-frames", "2")
     with pytest.raises(Stop):
-        api.predict(store, run, smoothing=SmoothingConfig(method="hysteresis", on=0.7), min_frames=2)
-    assert [call["config"].smoothing for call in calls] == [
-        SmoothingConfig(method="hysteresis", min_frames=2),
-        SmoothingConfig(method="hysteresis", on=0.7, min_frames=2),
-    ]
+        api.predict(store, PredictConfig(model=run, smoothing=rule))
+    assert [call["config"].smoothing for call in calls] == [rule] * 2
+
+
+def test_every_command_calls_its_function(cli, monkeypatch, workspace, tmp_path):
+    """The command line is a layer over the API: each command parses its options and calls its function."""
+    store, run, clip, out = workspace["store"], workspace["run"], tmp_path / "c.mp4", tmp_path / "out"
+    coco = ["--coco", tmp_path / "coco.json", "--images", tmp_path, "--categories", "apple"]
+    commands = {
+        "slice_videos": ["slice", clip, "-o", out],
+        "extract": ["extract", tmp_path, "-o", out],
+        "merge": ["merge", store, "-o", out],
+        "label": ["label", store, "--summary"],
+        "train": ["train", store, "-o", out],
+        "evaluate": ["eval", store, "-o", out],
+        "predict": ["predict", store, "-m", run],
+        "run_live": ["predict", "--camera", "0", "-m", run],
+        "render_skeleton": ["render-skeleton", store, "-o", out],
+        "finetune_detector": ["finetune-detector", *coco, "-o", out],
+        "models_list": ["models", "list"],
+        "models_fetch": ["models", "fetch"],
+        "datasets_list": ["datasets", "list"],
+        "datasets_fetch": ["datasets", "fetch", "kwan2020"],
+    }
+    for name, args in commands.items():
+        calls = _stopping(monkeypatch, api, name)
+        with pytest.raises(Stop):
+            cli(*args)
+        assert len(calls) == 1, name
+    assert set(commands) | {"live", "read_store", "resolved"} == {name for name in api.__all__ if name.islower()}
 
 
 def test_a_wrong_type_is_a_config_error_naming_the_setting(workspace, tmp_path):
     store, run = workspace["store"], workspace["run"]
+    config = PredictConfig(model=run)
     cases = [
-        (lambda: api.evaluate(store, tmp_path, jobs="2"), "jobs '2': Input should be a valid integer"),
-        (lambda: next(api.live(run, camera="0")), "camera '0': Input should be a valid integer"),
+        (lambda: api.evaluate(store, tmp_path, jobs=2), None),
+        (lambda: next(api.live(config, camera="0")), "camera '0': Input should be a valid integer"),
         (lambda: api.train(store, tmp_path, frame_rate="30"), "frame_rate '30': Input should be a valid number"),
         (
-            lambda: api.train(store, tmp_path, smoothing=3),
-            "smoothing 3: Input should be a valid dictionary or instance of SmoothingConfig",
+            lambda: api.train(store, tmp_path, {"method": "hgb"}),
+            "config: Input should be an instance of TrainConfig",
         ),
         (lambda: api.train(123, tmp_path), "feats 123: Input should be a valid string"),
+        (lambda: api.predict(store, run), f"config {run!r}: Input should be an instance of PredictConfig"),
+        (lambda: api.predict(store, config, collect="no"), "collect 'no': Input should be a valid boolean"),
+        (lambda: api.label(store, {"port": 80}), "options: Input should be an instance of LabelOptions"),
         (
-            lambda: api.train(store, tmp_path, ema_tau=1.0),
-            "ema_tau 1.0: shapes a rule; give smoothing='ema' or 'hysteresis' with it",
-        ),
-        (
-            lambda: api.predict(store, run, ema_tau=1.0),
-            "ema_tau 1.0: shapes a rule; give smoothing='ema' or 'hysteresis' with it",
-        ),
-        (
-            lambda: api.predict(store, run, smoothing="ema", ema_tau="1"),
-            "ema_tau '1': Input should be a valid number",
-        ),
-        (lambda: api.predict(store, run, events="no"), "events 'no': Input should be a valid boolean"),
-        (lambda: api.train(store, tmp_path, epochs=2.0), "epochs 2.0: Input should be a valid integer"),
-        (lambda: api.label(store, port="80"), "port '80': Input should be a valid integer"),
-        (lambda: api.label(store, video=[3]), "video 3: Input should be a valid string"),
-        (
-            lambda: api.extract(tmp_path, tmp_path / "f.json", detector_weights=3),
-            "detector_weights 3: Input should be a valid string",
+            lambda: api.extract(tmp_path, tmp_path / "f.json", ray_workers=2.0),
+            "ray_workers 2.0: Input should be a valid integer",
         ),
     ]
     for call, line in cases:
-        with pytest.raises(ConfigError) as err:
+        with pytest.raises(TypeError if line is None else ConfigError) as err:
             call()
-        assert str(err.value) == line
+        if line is not None:
+            assert str(err.value) == line
 
 
 def _option_kinds(command: str) -> dict[str, tuple[type, bool]]:
@@ -613,23 +671,21 @@ NUMBERS_TOO = {"window", "splits"}
 
 
 def _wrong_calls(workspace) -> list[tuple]:
-    """(function, its base arguments, option, wrong value) for every option of every function's command."""
+    """(function, its base arguments, parameter, wrong value) for every parameter of every function that is one of
+    its command's options (the rest are the config models' fields, which the models check)."""
     store, run, folder = workspace["store"], workspace["run"], workspace["folder"]
+    tune = FinetuneConfig(coco=str(folder / "none.json"), images=str(folder), categories=["apple"])
     bases = [
-        (api.extract, "extract", {"inputs": folder, "output": folder / "f.json", "modules": fake_modules(), **PIXELS}),
+        (api.extract, "extract", {"inputs": folder, "output": folder / "f.json", "config": PIXELS}),
         (api.label, "label", {"target": store}),
         (api.train, "train", {"feats": store, "output": folder / "t"}),
         (api.evaluate, "eval", {"feats": store, "output": folder / "e"}),
-        (api.predict, "predict", {"inputs": store, "model": run}),
-        (api.live, "predict", {"model": run, "source": "nowhere.mp4", "modules": fake_modules(), **PIXELS}),
+        (api.predict, "predict", {"inputs": store, "config": PredictConfig(model=run)}),
+        (api.live, "predict", {"config": PredictConfig(model=run), "source": "nowhere.mp4"}),
         (api.slice_videos, "slice", {"inputs": folder / "none.mp4", "output": folder / "sliced"}),
         (api.merge, "merge", {"stores": [store], "output": folder / "merged.json"}),
         (api.render_skeleton, "render-skeleton", {"feats": folder / "none.json", "output": folder / "png"}),
-        (
-            api.finetune_detector,
-            "finetune-detector",
-            {"coco": folder / "none.json", "images": folder, "categories": ["apple"], "output": folder / "d"},
-        ),
+        (api.finetune_detector, "finetune-detector", {"config": tune, "output": folder / "d"}),
         (api.models_list, "models list", {}),
         (api.models_fetch, "models fetch", {"names": ["nothing"]}),
         (api.datasets_list, "datasets list", {"root": folder / "none"}),
@@ -637,12 +693,12 @@ def _wrong_calls(workspace) -> list[tuple]:
     ]
     calls = []
     for function, command, base in bases:
+        parameters = inspect.signature(function).parameters
         for name, (scalar, optional) in _option_kinds(command).items():
-            if name in ("ctx", "return", *CLI_ONLY):
+            if name in ("ctx", "return", *CLI_ONLY) or name not in parameters:
                 continue
             values = [2.5] if name in NUMBERS_TOO else list(WRONG[scalar])
-            shaped = {"smoothing": "ema" if name.startswith("ema") else "hysteresis"} if name in api.RULE else {}
-            calls += [(function, {**base, **shaped}, name, value) for value in values + ([] if optional else [None])]
+            calls += [(function, base, name, value) for value in values + ([] if optional else [None])]
     return calls
 
 
@@ -664,7 +720,7 @@ def test_the_docs_table_gives_each_functions_defaults_as_its_signature_has_them(
         for argument in (part.strip() for part in arguments.split(",")):
             setting, _, written = argument.partition("=")
             if not written or setting not in parameters or written.startswith("N or"):
-                continue  # positional, **settings, or live's "camera=N or source=URL"
+                continue  # positional, or live's "camera=N or source=URL"
             default = parameters[setting].default
             assert ast.literal_eval(written) == (str(default) if isinstance(default, Path) else default), argument
             checked += 1

@@ -166,6 +166,15 @@ def test_train_with_no_options_fits_the_default_train_config(monkeypatch, tmp_pa
     assert seen["frame_rate"] == DEFAULT_FRAME_RATE
 
 
+def test_a_train_config_knows_the_fields_it_was_given_from_the_defaults_they_brought():
+    mlp = TrainConfig(method="mlp")
+    assert (mlp.window, mlp.smoothing, mlp.model_fields_set) == (1, None, {"method"})
+    paper = TrainConfig.model_validate({"preset": "paper", "representation": "absolute"})
+    assert (paper.method, paper.epochs, paper.model_fields_set) == ("mlp", 100, {"preset", "representation"})
+    assert TrainConfig().model_fields_set == set()
+    assert TrainConfig.stored(TrainConfig(seed=3).model_dump()) == TrainConfig(seed=3)
+
+
 def test_eval_with_no_options_fits_the_default_train_config(monkeypatch, tmp_path):
     built: list = []
     real = evaluate_stage.make_config

@@ -177,15 +177,16 @@ def template(tmp_path_factory) -> Path:
     (root / "authors").mkdir()
     atomic_write_json(root / "authors" / "feats_legacy.json", legacy_items(store))
     atomic_write_json(work / "legacy.json", legacy_items(synthetic_store(n_videos=1, frames_per_video=10, seed=1)))
-    api.train(work / "feats.json", work / "runs" / "mine", method="logreg", window=1, smoothing="hysteresis",
-              progress=False)  # fmt: skip
+    rule = api.SmoothingConfig(method="hysteresis")
+    config = api.TrainConfig(method="logreg", window=1, smoothing=rule)
+    api.train(work / "feats.json", work / "runs" / "mine", config, progress=False)
     for index in range(4):
         image = np.full((60, 80, 3), 40 * (index + 1), np.uint8)
         (work / "frames" / "cam1").mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(work / "frames" / "cam1" / f"cam1_{index * FRAME_STEP:06d}.png"), image)
         (work / "photos").mkdir(exist_ok=True)
         cv2.imwrite(str(work / "photos" / f"photo{index}.jpg"), image)
-    api.label(work / "frames", video="cam1=1", progress=False)
+    api.label(work / "frames", api.LabelOptions(video=["cam1=1"]), progress=False)
     _video(work / "clip.mp4")
     _video(work / "videos" / "take1.mp4")
     _video(work / "datasets" / "mine" / "videos" / "cam1.mp4")

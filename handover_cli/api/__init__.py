@@ -1,25 +1,23 @@
-"""The Python API: one function per command, for notebooks and scripts (`from handover_cli import api`).
+"""The Python API: one function per command, for notebooks and scripts (`from handover_cli import api`); the
+command line parses its options into the same config models and calls these functions.
 
-Each function takes the command's inputs and outputs as arguments and its settings as keyword arguments named as
-the command's options are (`--object-score` -> `object_score`), validated by the config model the command builds
-(`ExtractConfig`, `LabelOptions`, `TrainConfig`, `SmoothingConfig`, `LiveOptions`, `FinetuneConfig`), so a setting
-left out has the command's default; then it calls the stage function the command calls and returns the artifact's
-model. Every argument is first checked, strictly, against the type declared where it goes (the functions'
-signatures, the config models, the stage functions; `checks.py`): "2" is no number, 2.0 no whole number, "no" no
-bool. `progress=False` silences the progress bars and notices the command prints on stderr. Errors are the
-command's one-line `HandoverError`s (`ConfigError` naming the setting). `steps.py` holds the pipeline's commands
-(slice to predict and live), `tools.py` those around it (render-skeleton, finetune-detector, models, datasets).
+Each function takes the command's inputs and outputs as arguments and its settings as the config model the
+command builds (`ExtractConfig`, `LabelOptions`, `TrainConfig`, `EvalOptions`, `PredictConfig`, `LiveOptions`,
+`FinetuneConfig`, each importable from here), so a field left out has the command's default; it returns the
+artifact's model. Every argument is checked, strictly, against its annotation (`checks.py`): "2" is no number, a
+dict no config. `progress=False` silences the progress bars and notices the command prints on stderr. Errors are
+the command's one-line `HandoverError`s (`ConfigError` naming the setting). `steps.py` holds the pipeline's
+commands (slice to predict and live), `tools.py` those around it (render-skeleton, finetune-detector, models,
+datasets).
 
     store = api.read_store("feats.json")
-    metrics = api.train("feats.json", "runs/mine", method="hgb")
-    lines = api.predict(["clip.mp4"], "runs/mine", smoothing={"method": "hysteresis"})
-    for line in api.live("runs/mine", camera=0): ...
+    metrics = api.train("feats.json", "runs/mine", api.TrainConfig(method="hgb"))
+    rule = api.SmoothingConfig(method="hysteresis")
+    lines = api.predict(["clip.mp4"], api.PredictConfig(model="runs/mine", smoothing=rule))
+    for line in api.live(api.PredictConfig(model="runs/mine"), camera=0): ...
 """
 
 from handover_cli.api.steps import (
-    IMAGE,
-    PREDICT_FIELDS,
-    RULE,
     evaluate,
     extract,
     label,
@@ -27,6 +25,8 @@ from handover_cli.api.steps import (
     merge,
     predict,
     read_store,
+    resolved,
+    run_live,
     slice_videos,
     train,
 )
@@ -38,11 +38,26 @@ from handover_cli.api.tools import (
     models_list,
     render_skeleton,
 )
+from handover_cli.config import (
+    EvalOptions,
+    ExtractConfig,
+    FinetuneConfig,
+    LabelOptions,
+    LiveOptions,
+    PredictConfig,
+    SmoothingConfig,
+    TrainConfig,
+)
 
 __all__ = [
-    "IMAGE",
-    "PREDICT_FIELDS",
-    "RULE",
+    "EvalOptions",
+    "ExtractConfig",
+    "FinetuneConfig",
+    "LabelOptions",
+    "LiveOptions",
+    "PredictConfig",
+    "SmoothingConfig",
+    "TrainConfig",
     "datasets_fetch",
     "datasets_list",
     "evaluate",
@@ -55,7 +70,9 @@ __all__ = [
     "models_list",
     "predict",
     "read_store",
+    "resolved",
     "render_skeleton",
+    "run_live",
     "slice_videos",
     "train",
 ]

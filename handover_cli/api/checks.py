@@ -47,6 +47,8 @@ def check(values: Mapping[str, Any], declaration: Any) -> None:
         except ValidationError as err:
             error = option_error(err)
             raise ConfigError(name, error.problem, error.value) from None
+        if isinstance(value, BaseModel) and not isinstance(values[name], BaseModel):  # strict still builds one
+            raise ConfigError(name, f"Input should be an instance of {type(value).__name__}")
 
 
 def typed(function):

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from handover_cli import datasets
-from handover_cli.api.checks import PathLike, check, reporter_of, typed
+from handover_cli.api.checks import PathLike, reporter_of, typed
 from handover_cli.config import SKELETON_SIZE, FinetuneConfig
 from handover_cli.datasets import DEFAULT_DEADLINE_S, DEFAULT_ROOT, DatasetStatus, FetchResult
 
@@ -39,23 +39,15 @@ def render_skeleton(
 
 
 @typed
-def finetune_detector(
-    coco: PathLike,
-    images: PathLike,
-    categories: str | Sequence[str],
-    output: PathLike,
-    *,
-    progress: bool = True,
-    **settings: Any,
-) -> DetectorMetrics:
-    """`handover finetune-detector`: the object detector fine-tuned on the COCO-format subset `coco` (its images in
-    `images`) of `categories`, written as the run folder `output` (detector.pt, config.json, metrics.json);
-    returns its `DetectorMetrics`. Settings: `FinetuneConfig`'s fields (`arch`, `iterations`, `batch_size`, ...)."""
+def finetune_detector(config: FinetuneConfig, output: PathLike, *, progress: bool = True) -> DetectorMetrics:
+    """`handover finetune-detector`: the object detector fine-tuned as `config` says (`FinetuneConfig(coco=FILE,
+    images=DIR, categories=["apple"], iterations=...)`: the COCO-format subset of `categories`), written as the
+    run folder `output` (detector.pt, config.json, metrics.json); returns its `DetectorMetrics`."""
     from handover_cli.stages.finetune_detector import finetune_config
     from handover_cli.stages.finetune_detector import finetune_detector as run_finetune
 
-    check(settings, FinetuneConfig)
-    config = finetune_config(coco=coco, images=images, categories=_names(categories), **settings)
+    # checked as the command's options are (the architecture's name in its words)
+    config = finetune_config(**config.model_dump())
     return run_finetune(config, Path(output), reporter_of(progress))
 
 

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli import options, signatures
-from handover_cli.cli.main import command, reporter
+from handover_cli.cli.main import command, progress
 from handover_cli.config import EVERY, SLICE_FORMAT, SLICE_QUALITY, ExtractConfig
 
 
@@ -40,20 +40,13 @@ def slice_cmd(
 
     Re-running skips frames already written. Prints the manifest's path on stdout.
     """
-    from handover_cli.stages.slice import MANIFEST_NAME, slice_videos
+    from handover_cli import api
+    from handover_cli.stages.slice import MANIFEST_NAME
 
-    slice_videos(
-        inputs,
-        output,
-        every=every,
-        fps=fps,
-        start=start,
-        end=end,
-        fmt=fmt,
-        quality=quality,
-        overwrite=overwrite,
-        reporter=reporter(),
-    )
+    api.slice_videos(
+        inputs, output, every=every, fps=fps, start=start, end=end, fmt=fmt, quality=quality, overwrite=overwrite,
+        progress=progress(),
+    )  # fmt: skip
     typer.echo(output / MANIFEST_NAME)
 
 
@@ -122,15 +115,15 @@ def extract_cmd(
     Resumable: re-running the same command after an interruption continues where it stopped.
     Prints a one-line JSON summary on stdout.
     """
-    from handover_cli.stages.extract import extract, extract_on_ray, profile_config, ray_options
+    from handover_cli import api
+    from handover_cli.stages.extract import profile_config
 
     chosen = {**perception, "object_classes": object_classes, "shard": shard}
     config = profile_config(chosen, signatures.given_options(ctx))
-    on_ray = ray_options(ray, ray_workers, ray_gpus_per_worker)
-    if on_ray is None:
-        summary = extract(inputs, output, config, overwrite=overwrite, reporter=reporter())
-    else:
-        summary = extract_on_ray(inputs, output, config, on_ray, overwrite=overwrite, reporter=reporter())
+    summary = api.extract(
+        inputs, output, config, overwrite=overwrite, ray=ray, ray_workers=ray_workers,
+        ray_gpus_per_worker=ray_gpus_per_worker, progress=progress(),
+    )  # fmt: skip
     typer.echo(summary.model_dump_json())
 
 
@@ -147,7 +140,7 @@ def merge_cmd(
     Refuses stores made with other models, weights, settings or object classes, and a frame two stores
     disagree on; labels are kept. Prints a one-line JSON summary on stdout.
     """
-    from handover_cli.stages.extract import merge_stores
+    from handover_cli import api
 
-    summary = merge_stores(stores, output, overwrite=overwrite, reporter=reporter())
+    summary = api.merge(stores, output, overwrite=overwrite, progress=progress())
     typer.echo(summary.model_dump_json())

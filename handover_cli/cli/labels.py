@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli import signatures
-from handover_cli.cli.main import command, reporter
+from handover_cli.cli.main import command, progress
 from handover_cli.config import LabelOptions, build
 
 
@@ -82,8 +82,8 @@ def label_cmd(
     Frames are matched by key (video/frame), never by position; nothing is written unless every row applies
     (see --partial). Every change is also recorded in the store's journal beside it, FEATS.labels.json.
     """
-    from handover_cli.stages.label import label
+    from handover_cli import api
 
-    outcome = label(target, build(LabelOptions, **settings), announce=typer.echo, reporter=reporter())
+    outcome = api.label(target, build(LabelOptions, **settings), announce=typer.echo, progress=progress())
     if outcome is not None and outcome.stdout() is not None:
         typer.echo(outcome.stdout())

@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli import options, signatures
-from handover_cli.cli.main import command, reporter, retired
+from handover_cli.cli.main import command, progress, retired
 from handover_cli.config import (
     HARD_NEGATIVE_WEIGHT,
     MAX_HARD_NEGATIVE_WEIGHT,
@@ -124,9 +124,9 @@ def train_cmd(
 
     Writes RUN_DIR/model.pt, config.json, metrics.json (training and validation scores) and curves.png.
     """
+    from handover_cli import api
     from handover_cli.learning.features import get_representation
     from handover_cli.learning.option_values import make_config
-    from handover_cli.stages.train import train
 
     name = get_representation(representation).name
     values = _training(training, rule, signatures.given_options(ctx))
@@ -134,7 +134,7 @@ def train_cmd(
         representation=name, method=method, seed=seed, val_split_by=val_split_by,
         hard_negative_weight=hard_negative_weight, **values,
     )  # fmt: skip
-    train(feats, output, config, reporter(), frame_rate=frame_rate)
+    api.train(feats, output, config, frame_rate=frame_rate, progress=progress())
 
 
 retired("train-mlp", "it trained the default method, not an MLP: run `handover train --method mlp`")
@@ -216,14 +216,15 @@ def eval_cmd(
     scored twice: rule (a frame without a detected object counts as label 0, the paper's) and stored (the
     stored label, end to end).
     """
-    from handover_cli.stages.evaluate import evaluate
-    from handover_cli.stages.evaluate_seeds import evaluate_each
+    from handover_cli import api
+    from handover_cli.config import build
 
     given = signatures.given_options(ctx)
     overrides = _training(training, rule, given)
     # a seed not given is None: --seeds refuses only a given one
     chosen = {**protocol, "seed": protocol["seed"] if "seed" in given else None, "preset": overrides.pop("preset")}
-    evaluate_each(feats, output, seeds, evaluate, EvalOptions(**chosen), overrides, reporter())
+    fits = build(TrainConfig, **{name: value for name, value in overrides.items() if value is not None})
+    api.evaluate(feats, output, EvalOptions(**chosen), fits, seeds=seeds, progress=progress())
 
 
 def predict_settings(
@@ -337,18 +338,21 @@ def predict_cmd(
     # A live run's SIGTERM handler comes before the imports, which take seconds: a stop meanwhile is held, and the
     # run ends with its summary as it starts.
     with sigterm_stops() if live["camera"] is not None or live["source"] is not None else contextlib.nullcontext():
+        from handover_cli import api
         from handover_cli.config import LiveOptions, build
+        from handover_cli.errors import InputError
         from handover_cli.stages.live.pipeline import check_live_options
-        from handover_cli.stages.predict import predict
 
         given = signatures.given_options(ctx)
         is_live = check_live_options(given)
         config = _predict_config(settings, rule, perception, given)
         if not is_live:
-            predict(inputs or [], config, reporter=reporter())
+            api.predict(inputs or [], config, collect=False, progress=progress())
             return
-        from handover_cli.stages.live.pipeline import live_predict, source_opener
-
         live_options = build(LiveOptions, **{name: live[name] for name in LiveOptions.model_fields})
-        opener = source_opener(live["camera"], live["source"], live["realtime"], inputs or [], settings["annotate"])
-        live_predict(opener, config, live_options, reporter=reporter())
+        if inputs:
+            raise InputError(f"{inputs[0]}: INPUT is not taken with --camera/--source; give one or the other")
+        api.run_live(
+            config, camera=live["camera"], source=live["source"], realtime=live["realtime"], options=live_options,
+            progress=progress(),
+        )  # fmt: skip

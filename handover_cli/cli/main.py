@@ -16,7 +16,6 @@ import typer
 from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from handover_cli import __version__
-from handover_cli.console import Reporter
 from handover_cli.errors import ConfigError, HandoverError
 
 # ctx.meta key: each option's text as the user typed it, by parameter name, for its error line (`Command`).
@@ -98,8 +97,9 @@ app = typer.Typer(
 _state = {"quiet": False, "debug": False}
 
 
-def reporter() -> Reporter:
-    return Reporter(quiet=_state["quiet"])
+def progress() -> bool:
+    """The API's `progress` the command's `--quiet` gives."""
+    return not _state["quiet"]
 
 
 def fail(message: str, code: int = 1) -> None:

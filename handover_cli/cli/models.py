@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from handover_cli.cli import options, signatures
-from handover_cli.cli.main import Group, app, command, reporter
+from handover_cli.cli.main import Group, app, command, progress
 from handover_cli.config import SKELETON_SIZE, FinetuneConfig
 from handover_cli.datasets import DEFAULT_DEADLINE_S, DEFAULT_ROOT
 
@@ -36,9 +36,10 @@ def models_list_cmd(
     stdout: tab-separated `name role file size_mib status path` with a header line (or `--json`);
     a table for humans on stderr.
     """
-    from handover_cli.perception import list_models, models_text
+    from handover_cli import api
+    from handover_cli.perception import models_text
 
-    typer.echo(models_text(list_models(headpose_weights, reporter()), as_json), nl=False)
+    typer.echo(models_text(api.models_list(headpose_weights=headpose_weights, progress=progress()), as_json), nl=False)
 
 
 @command("fetch", target=models_app)
@@ -67,9 +68,12 @@ def models_fetch_cmd(
     ] = None,
 ) -> None:
     """Download weights into torch's hub cache (needs the network). Prints each file fetched on stdout."""
-    from handover_cli.perception import fetch_models
+    from handover_cli import api
 
-    for path in fetch_models(names or [], url, headpose_weights, reporter(), profile=profile):
+    fetched = api.models_fetch(
+        names or [], url=url, headpose_weights=headpose_weights, profile=profile, progress=progress()
+    )
+    for path in fetched:
         typer.echo(str(path))
 
 
@@ -83,9 +87,10 @@ def datasets_list_cmd(
     stdout: tab-separated `name file size_bytes sha256 status path url description` with a header line
     (or `--json`); status is present, missing or mismatch. A table for humans on stderr.
     """
-    from handover_cli.datasets import datasets_text, list_datasets
+    from handover_cli import api
+    from handover_cli.datasets import datasets_text
 
-    typer.echo(datasets_text(list_datasets(root, reporter()), as_json), nl=False)
+    typer.echo(datasets_text(api.datasets_list(root=root, progress=progress()), as_json), nl=False)
 
 
 @command("fetch", target=datasets_app)
@@ -106,9 +111,9 @@ def datasets_fetch_cmd(
     A file already there is checked and kept; one with another hash is refused, never overwritten.
     Prints the file's path on stdout.
     """
-    from handover_cli.datasets import fetch
+    from handover_cli import api
 
-    typer.echo(str(fetch(name, root, url, reporter=reporter(), deadline=deadline).path))
+    typer.echo(str(api.datasets_fetch(name, root=root, url=url, deadline=deadline, progress=progress()).path))
 
 
 @command("render-skeleton")
@@ -126,9 +131,9 @@ def render_skeleton_cmd(
     ] = None,
 ) -> None:
     """Draw each frame's skeleton, object box and head direction on black (the skeleton baseline's input)."""
-    from handover_cli.stages.render_skeleton import render_skeleton_images
+    from handover_cli import api
 
-    render_skeleton_images(feats, output, size, source_size, reporter())
+    api.render_skeleton(feats, output, size=size, source_size=source_size, progress=progress())
 
 
 def finetune_settings(
@@ -193,7 +198,8 @@ def finetune_detector_cmd(
     settings: dict = None,
 ) -> None:
     """Fine-tune the Faster R-CNN object detector on a COCO-format subset."""
-    from handover_cli.stages.finetune_detector import finetune_config, finetune_detector
+    from handover_cli import api
+    from handover_cli.stages.finetune_detector import finetune_config
 
     config = finetune_config(coco=coco, images=images, categories=categories, **settings)
-    finetune_detector(config, output, reporter())
+    api.finetune_detector(config, output, progress=progress())

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, ModelWrapValidatorHandler, field_validator, model_validator
 
 from handover_cli.config.decision import SmoothingConfig, check_window, ignored_options
 from handover_cli.config.strict import DEFAULT_FRAME_RATE, MAX_SEED, Strict
@@ -151,10 +151,15 @@ class TrainConfig(Strict):
         "this; None: the lowest event cost (`learning.decisions`)",
     )
 
-    @model_validator(mode="before")
+    @model_validator(mode="wrap")
     @classmethod
-    def _defaults(cls, data: Any) -> Any:
-        return {**train_defaults(data), **data} if isinstance(data, Mapping) else data
+    def _defaults(cls, data: Any, handler: ModelWrapValidatorHandler[TrainConfig]) -> TrainConfig:
+        if not isinstance(data, Mapping):
+            return handler(data)
+        config = handler({**train_defaults(data), **data})
+        # what was given, not the defaults it brought: `eval` fits each method with the settings given only
+        config.__pydantic_fields_set__ = set(data) & set(cls.model_fields)
+        return config
 
     @classmethod
     def stored(cls, data: Any) -> TrainConfig:

@@ -18,7 +18,11 @@ def make_config(
     if preset is not None and preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     given = dict(preset=preset, representation=representation, method=method, **overrides)
-    config = build(TrainConfig, **{name: value for name, value in given.items() if value is not None})
+    return check_budget(build(TrainConfig, **{name: value for name, value in given.items() if value is not None}))
+
+
+def check_budget(config: TrainConfig) -> TrainConfig:
+    """`config`, if a false-alarm budget it holds has a decision to choose."""
     if config.false_alarms_per_hour is not None and "auto" not in (config.window, config.smoothing):
         raise InputError(
             f"--false-alarms-per-hour {config.false_alarms_per_hour:g}: a budget the decision is chosen within; "

@@ -13,7 +13,7 @@ from __future__ import annotations
 import collections
 import functools
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,12 +79,8 @@ def check_live_options(given: set[str]) -> bool:
     return bool(sources)
 
 
-def source_opener(
-    camera: int | None, url: str | None, realtime: bool, inputs: Sequence[Path], annotate: Path | None
-) -> Callable[[], Source]:
+def source_opener(camera: int | None, url: str | None, realtime: bool, annotate: Path | None) -> Callable[[], Source]:
     """What opens the live source, once the options are checked (one line each)."""
-    if inputs:
-        raise InputError(f"{inputs[0]}: INPUT is not taken with --camera/--source; give one or the other")
     if annotate is not None:
         raise InputError("--annotate: not for live input; watch a live run with --preview PORT")
     if camera is not None:
