@@ -147,6 +147,16 @@ def test_live_yields_each_line_as_its_frame_is_decided(workspace, tmp_path):
     assert all(line.latency_s >= 0 for line in lines)
 
 
+def test_run_live_hands_each_line_to_emit_and_returns_the_summary(workspace, tmp_path):
+    clip = _video(tmp_path / "clip.avi", 6)
+    lines: list = []
+    config = PredictConfig(model=workspace["run"], extract=PIXELS)
+    summary = api.run_live(config, source=str(clip), modules=fake_modules(), emit=lines.append, progress=False)
+    frames = [line.frame for line in lines if isinstance(line, LivePredictionLine)]
+    assert (summary.processed, summary.interrupted, frames) == (6, False, list(range(6)))
+    assert summary.events == sum(isinstance(line, LiveOnsetEvent) for line in lines)
+
+
 def test_closing_the_live_iterator_stops_the_loop(workspace, tmp_path):
     clip = _video(tmp_path / "clip.avi", 40)
     config = PredictConfig(model=workspace["run"], extract=PIXELS)
