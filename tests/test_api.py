@@ -268,6 +268,13 @@ def one_error_line_of(err) -> str:
     return str(err.value).split(" (")[0]
 
 
+def test_one_representation_or_method_named_is_a_list_of_one():
+    assert (EvalOptions(method="logreg").method, EvalOptions(representation="relative").representation) == (
+        ["logreg"],
+        ["relative"],
+    )
+
+
 def test_a_config_given_brings_its_profile_for_the_fields_it_was_not_given():
     fast = api.resolved(ExtractConfig(profile="fast", object_score=0.5))
     assert (fast.detector, fast.object_score) == ("mobilenet", 0.5)

@@ -247,3 +247,8 @@ class EvalOptions:
     splits_file: Path | None = None
     frame_rate: float = DEFAULT_FRAME_RATE
     jobs: int = EvalConfig.model_fields["jobs"].default
+
+    def __post_init__(self) -> None:
+        for name in ("representation", "method"):  # one name is a list of one, not of its letters
+            if isinstance(getattr(self, name), str):
+                object.__setattr__(self, name, [getattr(self, name)])
