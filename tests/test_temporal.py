@@ -276,7 +276,7 @@ def test_kwan2020_streams_decide_alike_at_3_10_and_30_fps_and_onsets_hold_at_1_f
         on_time += [
             a is not None and b is not None and abs(a - b) <= 1.0 for a, b in zip(onsets(base), dropped, strict=True)
         ]
-    # measured: the same events on 13 of 13 streams at 10 and at 30 fps, 157 of their 160 events within one original
-    # frame, 11 of 13 onsets within 1 s at 1 fps (short of 9 in 10)
-    assert same == {10.0: 13, 30.0: 13} and close >= 0.98 * matched
+    # measured: the same events on 13 of 13 streams at 10 and at 30 fps, 159 of their 160 events within one original
+    # frame (the other a 10-fps copy's 0.3/0.4-s spans), 11 of 13 onsets within 1 s at 1 fps (short of 9 in 10)
+    assert same == {10.0: 13, 30.0: 13} and close >= matched - 1
     assert sum(on_time) >= 11 and len(on_time) == 13

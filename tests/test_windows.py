@@ -378,3 +378,25 @@ def test_config_json_records_the_window_and_rule_as_asked_and_as_chosen(tmp_path
     assert given.decided == Decided(window="1s", smoothing=rule) and given.train.smoothing == rule
     del saved["decided"]
     assert RunConfig.model_validate(saved).decided is None
+
+
+@pytest.mark.parametrize("repeat", [3, 10])
+def test_a_crossing_in_a_videos_second_frame_is_where_a_copy_sees_it(repeat):
+    # 0.7, then 0.9: the 1-s mean moves from 0.7 (the first frame alone, over the 1/3 s it has stood for when the
+    # second arrives) to 0.8 and crosses 0.75 at 4/9 s, so a 0.3-s hold is met at 0.744 s: at 3 fps by the frame
+    # of 2/3 s (its span reaches it), not by the frame of 1/3 s as though the mean crossed where its span began
+    rule = SmoothingConfig(method="hysteresis", on=0.75, off=0.3, min_duration=0.3)
+    signal = [0.7, 0.9, 0.9, 0.9]
+
+    def first_on(repeat: int) -> float:
+        rows = linked([record("a", i, 1, fps=3.0 * repeat) for i in range(len(signal) * repeat)])
+        means = window_means(rows, "1s", {id(r): signal[i // repeat] for i, r in enumerate(rows)}, True)
+        smoother = Smoother(rule, ramps=True)
+        decided = [
+            (smoother.update(float(m), r.time_s, True, evidence_weight(r, "1s", True))[1], r.time_s)
+            for r, m in zip(rows, means, strict=True)
+        ]
+        return next(t for d, t in decided if d)
+
+    assert first_on(1) == pytest.approx(2 / 3)
+    assert abs(first_on(repeat) - first_on(1)) < 1 / 3

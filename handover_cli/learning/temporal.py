@@ -70,9 +70,11 @@ class Smoother:
                 if self._held(held_until):
                     self._switch()
             if evidence and config.min_duration is not None:
-                self._timed(probability, before, (start, time_s + step), (self._before_weight, weight))
+                # a video's first frame's window has no time; at this span's start it has stood for the step
+                before_weight = step if self._before_weight is None else self._before_weight
+                self._timed(probability, before, (start, time_s + step), (before_weight, weight))
             if evidence:
-                self._before, self._before_weight = probability, weight
+                self._before, self._before_weight = probability, weight if step else None
             return None, self._state
         return None, int(probability >= config.threshold)
 
