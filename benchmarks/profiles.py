@@ -127,12 +127,17 @@ def classifier(work: Path) -> Path:
     return work / "run"
 
 
+def _session(run_dir: Path) -> PredictSession:
+    predictor, trained = load_model(run_dir)
+    return PredictSession(predictor, PredictConfig(model=run_dir, features=False), io.StringIO(), None, trained=trained)
+
+
 def measure(profile: str, frames: list[bytes], run_dir: Path, args: argparse.Namespace) -> dict:
     config = profile_config({"profile": profile, "device": "cpu", "precision": "auto"}, ())
     loaded = time.perf_counter()
     modules = load_modules(config)
     loaded = time.perf_counter() - loaded
-    session = PredictSession(load_model(run_dir), PredictConfig(model=run_dir, features=False), io.StringIO(), None)
+    session = _session(run_dir)
     stages = Stages(modules, session)
     started = time.perf_counter()
     stages.frame(0, frames[0])  # warm-up: first calls allocate and tune kernels
@@ -146,7 +151,7 @@ def measure(profile: str, frames: list[bytes], run_dir: Path, args: argparse.Nam
     per_stage = {stage: total / count for stage, total in stages.seconds.items()}
     counts = np.array(stages.counts)
     live_seconds = max(args.live_seconds, min(3 * seconds / count, args.budget))
-    live = PredictSession(load_model(run_dir), PredictConfig(model=run_dir, features=False), io.StringIO(), None)
+    live = _session(run_dir)
     camera = Camera(frames, live_seconds, decode=lambda data: cv2.imdecode(np.frombuffer(data, np.uint8), 1))
     summary = run_live(camera, live, stages.perceive, LiveOptions(stall_timeout=60))
     latencies = np.array(summary.latencies) if summary.latencies else np.zeros(1)

@@ -33,7 +33,8 @@ from handover_cli.loopback import foreign_host, foreign_origin
 from handover_cli.perception import loop as perception_loop
 from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine, load_feature_store
-from handover_cli.session.classify import PredictSession
+from handover_cli.session import classify
+from handover_cli.session.classify import PredictSession, TrainedOn
 from handover_cli.stages.live import pipeline, sources
 from handover_cli.stages.live.pipeline import LiveOptions, run_live
 from handover_cli.stages.live.preview import Preview
@@ -234,7 +235,7 @@ def live_cli(cli, monkeypatch, tmp_path):
 
     def invoke(source, script, *options, stop_at=None):
         clock = FakeClock()
-        monkeypatch.setattr(pipeline, "load_model", lambda path: FakePredictor())
+        monkeypatch.setattr(pipeline, "load_model", lambda path: (FakePredictor(), TrainedOn()))
         monkeypatch.setattr(perception_loop, "load_modules", lambda config, modules=None, reporter=None: {})
         monkeypatch.setattr(perception_loop, "detect_frame", stepping(source, clock, script, stop_at=stop_at))
         if source is not None:
@@ -608,7 +609,7 @@ def live_source(cli, monkeypatch, tmp_path):
     def invoke(video: Path, stop_at: int | None = None):
         nonlocal stop
         stop = stop_at
-        monkeypatch.setattr(pipeline, "load_model", lambda path: FakePredictor())
+        monkeypatch.setattr(pipeline, "load_model", lambda path: (FakePredictor(), TrainedOn()))
         monkeypatch.setattr(perception_loop, "load_modules", lambda config, modules=None, reporter=None: {})
         monkeypatch.setattr(perception_loop, "detect_frame", perceive)
         out = tmp_path / "out.jsonl"
@@ -654,6 +655,19 @@ def test_a_whole_video_source_still_ends_normally(live_source, tmp_path):
     result, lines = live_source(_write_avi(tmp_path / "clip.avi", 6))
     assert result.exit_code == 0 and result.stderr.startswith("source ended: 6 frames processed")
     assert len(lines) == 6
+
+
+def test_a_live_run_reads_the_models_config_json_once(cli, tmp_path, monkeypatch):
+    reads = []
+    read = classify.run_config
+    monkeypatch.setattr(classify, "run_config", lambda run_dir: reads.append(run_dir) or read(run_dir))
+    monkeypatch.setattr(classify, "load_predictor", lambda run_dir: FakePredictor())
+    monkeypatch.setattr(perception_loop, "load_modules", lambda config, modules=None, reporter=None: {})
+    monkeypatch.setattr(perception_loop, "detect_frame", lambda record, rgb, modules=None: record)
+    video = _write_avi(tmp_path / "clip.avi", 3)
+    result = cli("predict", "--source", video, "--model", tmp_path, "-o", tmp_path / "out.jsonl", "--no-features")
+    assert result.exit_code == 0, result.stderr
+    assert reads == [tmp_path]
 
 
 @pytest.mark.parametrize(

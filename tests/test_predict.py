@@ -587,7 +587,7 @@ class _NanPredictor:
 
 def test_predict_never_writes_a_nan_probability(tmp_path, monkeypatch):
     feats = write_store(synthetic_store(1, 6, seed=0), tmp_path / "feats.json")
-    monkeypatch.setattr(predict_stage, "load_model", lambda run_dir: _NanPredictor())
+    monkeypatch.setattr(predict_stage, "load_model", lambda run_dir: (_NanPredictor(), session_module.TrainedOn()))
     out = tmp_path / "predictions.jsonl"
     with pytest.raises(InputError) as caught:
         predict_stage.predict([feats], predict_stage.PredictConfig(model=tmp_path, output=out))
@@ -745,13 +745,18 @@ def test_a_config_json_from_before_decided_predicts_the_same(cli, trained_hgb, t
     assert _lines(cli("-q", "predict", feats, "-m", old)) == _lines(cli("-q", "predict", feats, "-m", run))
 
 
-def test_a_session_reads_the_runs_config_json_once_for_all_it_takes_from_it(trained, monkeypatch):
+def test_predict_reads_the_runs_config_json_once_for_the_check_and_all_it_takes_from_it(
+    trained, cli, tmp_path, monkeypatch
+):
     reads = []
     read = session_module.read_json
     monkeypatch.setattr(session_module, "read_json", lambda path, *args: reads.append(path) or read(path, *args))
-    session = PredictSession(trained["predictor"], PredictConfig(model=trained["run_dir"]), None, None)
+    result = cli("-q", "predict", trained["store_path"], "-m", trained["run_dir"], "-o", tmp_path / "p.jsonl")
+    assert result.exit_code == 0, result.stderr
     assert reads == [trained["run_dir"] / "config.json"]
-    assert session.trained == session_module.TrainedOn(classes=["apple"], profile="accurate", setup={})
+    reads.clear()
+    _predictor, on = session_module.load_model(trained["run_dir"])
+    assert (reads, on) == ([trained["run_dir"] / "config.json"], session_module.TrainedOn(["apple"], "accurate", {}))
 
 
 class _FakePredictor:

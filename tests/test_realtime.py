@@ -39,7 +39,7 @@ from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_si
 from handover_cli.perception.mediapipe_hands import hands_from_result
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_store
-from handover_cli.session.classify import TrainedOn, trained_on
+from handover_cli.session.classify import TrainedOn, load_model
 from handover_cli.session.extract_options import perception_config
 from handover_cli.stages.extract import ExtractConfig
 from handover_cli.vocab import COCO_CATEGORIES
@@ -845,7 +845,7 @@ def test_predict_warns_once_per_realtime_setting_the_model_was_not_trained_with(
     said = io.StringIO()
     config = PredictConfig(model=tmp_path / "run", extract=ExtractConfig(profile="realtime"))
     reporter = Reporter(console=Console(file=said, width=500))
-    perception_config(config, TrainedOn(profile="realtime", setup=trained_on(tmp_path / "run").setup), reporter)
+    perception_config(config, TrainedOn(profile="realtime", setup=load_model(tmp_path / "run")[1].setup), reporter)
     assert said.getvalue() == (
         "warning: the model was trained on detections made with --hands and this run extracts without --hands; "
         "predictions may be unreliable (extract with --hands, or train on a store extracted without --hands)\n"

@@ -62,8 +62,9 @@ class _VideoState:
     last: FrameRecord | None = None  # its latest frame, which the next one follows
 
 
-def load_model(run_dir: Path) -> Predictor:
-    """The run folder's feature model, its config.json checked against it (one line where they disagree)."""
+def load_model(run_dir: Path) -> tuple[Predictor, TrainedOn]:
+    """The run folder's feature model and what it was trained on, its config.json read once and checked against
+    it (one line where they disagree)."""
     run_dir = Path(run_dir)
     if not run_dir.exists():
         raise InputError(f"{run_dir}: no such model folder; give the folder `handover train -o` wrote")
@@ -76,10 +77,11 @@ def load_model(run_dir: Path) -> Predictor:
             "`handover predict` takes feature models (--method mlp)"
         )
     run = run_config(run_dir)
-    if run is not None:
-        _recorded(run_dir / "config.json", run.meta.config)
-        _check_agrees(run_dir / "config.json", run, predictor.config)
-    return predictor
+    if run is None:
+        return predictor, TrainedOn()
+    trained = _trained_on(run_dir / "config.json", run)
+    _check_agrees(run_dir / "config.json", run, predictor.config)
+    return predictor, trained
 
 
 def run_config(run_dir: Path) -> RunConfig | None:
@@ -109,12 +111,9 @@ class TrainedOn:
     setup: dict = field(default_factory=dict)
 
 
-def trained_on(run_dir: Path | None) -> TrainedOn:
-    """The run's config.json, read once, as `TrainedOn`; a damaged one refused in one line."""
-    run = None if run_dir is None else run_config(run_dir)
-    if run is None:
-        return TrainedOn()
-    recorded = _recorded(Path(run_dir) / "config.json", run.meta.config)
+def _trained_on(path: Path, run: RunConfig) -> TrainedOn:
+    """`TrainedOn` from the run config read from `path`; a damaged field refused in one line."""
+    recorded = _recorded(path, run.meta.config)
     return TrainedOn(
         classes=list(recorded.get("object_classes", [])),
         profile=recorded_profile(recorded, recorded.get("perception_models", [])),
@@ -130,7 +129,7 @@ def _name_or_none(value: Any) -> bool:
     return value is None or (isinstance(value, str) and bool(value))
 
 
-# What `trained_on` reads of config.json's meta.config (free-form, and a hand-edited file may hold anything there):
+# What `_trained_on` reads of config.json's meta.config (free-form, and a hand-edited file may hold anything there):
 # each field's check and what it must be.
 _RECORDED: dict[str, tuple[Callable[[Any], bool], str]] = {
     "object_classes": (_names, "a list of class names"),
@@ -142,7 +141,7 @@ _RECORDED: dict[str, tuple[Callable[[Any], bool], str]] = {
 
 
 def _recorded(path: Path, config: dict) -> dict:
-    """`config` (meta.config), each field `trained_on` reads refused in one line when it is not what train wrote."""
+    """`config` (meta.config), each field `_trained_on` reads refused in one line when it is not what train wrote."""
     for name, (valid, what) in _RECORDED.items():
         if name in config and not valid(config[name]):
             raise InputError(f"{path}: meta.config.{name} is not {what}; {_RESTORE}")
@@ -214,10 +213,12 @@ class PredictSession:
         out: TextIO | None,
         annotator: Annotator | None,
         emit: Callable[[BaseModel], None] | None = None,
+        trained: TrainedOn | None = None,
     ):
-        """Lines go to `out` as JSON text (stdout, -o FILE) and, as their models, to `emit` where given."""
+        """Lines go to `out` as JSON text (stdout, -o FILE) and, as their models, to `emit` where given. `trained`:
+        what `load_model` read of the model's run folder (none for a model fitted in this process)."""
         self.predictor = predictor
-        self.trained = trained_on(config.model)
+        self.trained = trained if trained is not None else TrainedOn()
         self.given_smoothing = config.smoothing is not None
         rule = config.smoothing if config.smoothing is not None else model_rule(predictor.config)
         self.smoothing = rule.model_copy(update={"threshold": predictor.config.threshold})

@@ -145,10 +145,10 @@ def predict(
         annotate=None if config.annotate is None else Path(config.annotate),
         keep_events=None if config.keep_events is None else Path(config.keep_events),
     )
-    predictor = load_model(config.model)
+    predictor, trained = load_model(config.model)
     annotator = Annotator(config.annotate) if config.annotate is not None else None
     with output_stream(config.output, stdout=emit is None) as out:
-        session = PredictSession(predictor, config, out, annotator, emit)
+        session = PredictSession(predictor, config, out, annotator, emit, trained)
         try:
             for is_store, group in itertools.groupby(kinds, key=lambda item: item[1] == "store"):
                 paths = [path for path, _kind in group]

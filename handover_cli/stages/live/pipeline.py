@@ -30,7 +30,6 @@ from handover_cli.session.classify import (
     PredictConfig,
     PredictSession,
     load_model,
-    trained_on,
 )
 from handover_cli.session.extract_options import perception_config
 from handover_cli.session.output import ReaderGone, output_stream
@@ -271,8 +270,8 @@ def _live_predict(
         stops.arm()
         from handover_cli.perception.loop import detect_frame, load_modules
 
-        predictor = load_model(config.model)
-        extract = perception_config(config, trained_on(config.model), reporter)
+        predictor, trained = load_model(config.model)
+        extract = perception_config(config, trained, reporter)
         modules = load_modules(extract, modules=modules, reporter=reporter)
     except KeyboardInterrupt as stop:
         summary = LiveSummary().stop(stop)
@@ -284,7 +283,7 @@ def _live_predict(
     fault: SourceFault | None = None
     try:
         with output_stream(config.output, stdout=emit is None) as lines:
-            session = PredictSession(predictor, config, lines, None, emit)
+            session = PredictSession(predictor, config, lines, None, emit, trained)
             source = open_source()  # a missing camera leaves no -o file: the error leaves the block
             try:
                 perceive = functools.partial(detect_frame, modules=modules)
