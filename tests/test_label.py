@@ -30,6 +30,7 @@ from handover_cli.labels import book as label_book
 from handover_cli.labels.assignments import plan_labels, ranges_layer
 from handover_cli.labels.book import Assignment, FrameEntry, LabelBook, journal_path, open_store
 from handover_cli.labels.journal import reconcile, replay
+from handover_cli.labels.names import MAX_FRAME_DIGITS
 from handover_cli.learning.option_values import make_config
 from handover_cli.schemas import (
     FeatureStore,
@@ -163,6 +164,24 @@ def test_bad_options_are_named_exactly(cli, feats):
         "neither applies",
         "error: --ranges cam1=1: expected NAME:START-END=0|1|u, e.g. cam1:100-250=1",
         "error: nothing written: 7 problems; fix them, or add --partial to apply the other 3 labels",
+    ]
+
+
+def test_an_option_wrong_twice_is_named_for_its_first_fault(cli, feats):
+    """A malformed value, then a bad label, then what the value names: each --video or --ranges gets one line."""
+    long = "1" * (MAX_FRAME_DIGITS + 1)
+    result = cli(
+        "label", feats, "--video", "cam9=2", "--ranges", f"cam9:{long}-1=1", "--ranges", "cam9:40-20=2",
+        "--ranges", "cam9:40-20=1", "--ranges", "cam9:0-20=1",
+    )  # fmt: skip
+    assert result.exit_code == 1
+    assert result.stderr.splitlines() == [
+        "error: --video cam9=2: label '2' is not 0, 1 or u",
+        f"error: --ranges cam9:{long}-1=1: frame numbers have at most {MAX_FRAME_DIGITS} digits",
+        "error: --ranges cam9:40-20=2: label '2' is not 0, 1 or u",
+        "error: --ranges cam9:40-20=1: start 40 is after end 20",
+        "error: --ranges cam9:0-20=1: no video 'cam9' in feats.json (videos: cam1, cam2)",
+        "error: nothing written: 5 problems; fix them, or add --partial to apply the other 0 labels",
     ]
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import csv
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -126,65 +126,70 @@ def csv_layer(path: Path, book: LabelBook) -> tuple[dict[str, Assignment], list[
     return layer.finish()
 
 
-def _option_label(option: str, text: str) -> tuple[Label | None, Problem | None]:
-    if text not in OPTION_LABELS:
-        return None, Problem(option, f"label {shown(text)} is not 0, 1 or u")
-    return OPTION_LABELS[text], None
-
-
 def _unknown_video(book: LabelBook, video: str) -> str:
     return f"no video {shown(video)} in {book.target.name} (videos: {sample(book.videos(), 6)})"
 
 
-def video_layer(values: Iterable[str], book: LabelBook) -> tuple[dict[str, Assignment], list[Problem]]:
-    """`NAME=0|1|u`: every frame of a video."""
+# An option value's parse: why it is malformed, or the text of its label and the keys of the frames it names (or,
+# where it names none, why).
+_Parsed = str | tuple[str, list[str] | str]
+
+
+def _option_layer(
+    kind: str, values: Iterable[str], book: LabelBook, parse: Callable[[str, LabelBook], _Parsed]
+) -> tuple[dict[str, Assignment], list[Problem]]:
+    """`--KIND VALUE` options as a layer: each value parsed, its label checked, then its frames given the label."""
     layer = _Layer()
     for value in values:
-        option = f"--video {value}"
-        if "=" not in value:
-            layer.report(option, "expected NAME=0, NAME=1 or NAME=u")
+        option = f"--{kind} {value}"
+        parsed = parse(value, book)
+        if isinstance(parsed, str):
+            layer.report(option, parsed)
             continue
-        video, text = value.rsplit("=", 1)
-        label, problem = _option_label(option, text.strip())
-        keys = [entry.key for entry in book.entries if entry.video == video]
-        if problem is None and not keys:
-            problem = Problem(option, _unknown_video(book, video))
-        if problem is not None:
-            layer.problems.append(problem)
-            continue
-        for key in keys:
-            layer.add(key, label, f"video:{value}", option, f"--video {value}")
+        text, keys = parsed
+        label = text.strip()
+        if label not in OPTION_LABELS:
+            layer.report(option, f"label {shown(label)} is not 0, 1 or u")
+        elif isinstance(keys, str):
+            layer.report(option, keys)
+        else:
+            for key in keys:
+                layer.add(key, OPTION_LABELS[label], f"{kind}:{value}", option, option)
     return layer.finish()
+
+
+def _video_frames(value: str, book: LabelBook) -> _Parsed:
+    if "=" not in value:
+        return "expected NAME=0, NAME=1 or NAME=u"
+    video, text = value.rsplit("=", 1)
+    keys = [entry.key for entry in book.entries if entry.video == video]
+    return text, keys or _unknown_video(book, video)
+
+
+def _range_frames(value: str, book: LabelBook) -> _Parsed:
+    match = _RANGE.match(value)
+    if not match:
+        return "expected NAME:START-END=0|1|u, e.g. cam1:100-250=1"
+    if max(len(match["start"]), len(match["end"])) > MAX_FRAME_DIGITS:
+        return f"frame numbers have at most {MAX_FRAME_DIGITS} digits"
+    video, start, end = match["video"], int(match["start"]), int(match["end"])
+    if start > end:
+        return match["label"], f"start {start} is after end {end}"
+    in_video = [entry for entry in book.entries if entry.video == video]
+    if not in_video:
+        return match["label"], _unknown_video(book, video)
+    keys = [entry.key for entry in in_video if start <= entry.frame <= end]
+    return match["label"], keys or f"no frame of {shown(video)} has an index in {start}-{end}"
+
+
+def video_layer(values: Iterable[str], book: LabelBook) -> tuple[dict[str, Assignment], list[Problem]]:
+    """`NAME=0|1|u`: every frame of a video."""
+    return _option_layer("video", values, book, _video_frames)
 
 
 def ranges_layer(values: Iterable[str], book: LabelBook) -> tuple[dict[str, Assignment], list[Problem]]:
     """`NAME:START-END=0|1|u`: the frames of a video whose index lies in START..END, both included."""
-    layer = _Layer()
-    for value in values:
-        option = f"--ranges {value}"
-        match = _RANGE.match(value)
-        if not match:
-            layer.report(option, "expected NAME:START-END=0|1|u, e.g. cam1:100-250=1")
-            continue
-        if max(len(match["start"]), len(match["end"])) > MAX_FRAME_DIGITS:
-            layer.report(option, f"frame numbers have at most {MAX_FRAME_DIGITS} digits")
-            continue
-        video, start, end = match["video"], int(match["start"]), int(match["end"])
-        label, problem = _option_label(option, match["label"].strip())
-        if problem is None and start > end:
-            problem = Problem(option, f"start {start} is after end {end}")
-        in_video = [entry for entry in book.entries if entry.video == video]
-        if problem is None and not in_video:
-            problem = Problem(option, _unknown_video(book, video))
-        keys = [entry.key for entry in in_video if start <= entry.frame <= end]
-        if problem is None and not keys:
-            problem = Problem(option, f"no frame of {shown(video)} has an index in {start}-{end}")
-        if problem is not None:
-            layer.problems.append(problem)
-            continue
-        for key in keys:
-            layer.add(key, label, f"ranges:{value}", option, f"--ranges {value}")
-    return layer.finish()
+    return _option_layer("ranges", values, book, _range_frames)
 
 
 def from_layer(other: Path, book: LabelBook, notice) -> tuple[dict[str, Assignment], list[Problem]]:
