@@ -19,15 +19,14 @@ import urllib.request
 from email.message import Message
 from pathlib import Path
 from types import SimpleNamespace
-from typing import get_args
 
 import cv2
 import numpy as np
 import pytest
-from helpers import app_command, one_error_line, write_video
+from helpers import one_error_line, write_video
 
 from handover_cli import api
-from handover_cli.config import PROFILE_NAMES, ExtractConfig, PredictConfig
+from handover_cli.config import PredictConfig
 from handover_cli.errors import InputError
 from handover_cli.loopback import foreign_host, foreign_origin
 from handover_cli.perception import loop as perception_loop
@@ -331,20 +330,6 @@ def test_profiles_fill_only_the_options_not_given():
     assert profiles.profile_options("accurate", options, given=set()) == {**options, "profile": "accurate"}
     with pytest.raises(InputError):
         profiles.profile_options("turbo", options, given=set())
-
-
-def test_a_profile_is_named_once_and_refused_in_the_same_words_everywhere(cli, tmp_path):
-    # ExtractConfig's type holds the names; the profiles' values, --profile's help and the one check read them
-    assert tuple(profiles.PROFILES) == PROFILE_NAMES == get_args(ExtractConfig.model_fields["profile"].annotation)
-    commands = app_command().commands
-    for command in (commands["extract"], commands["predict"], commands["models"].commands["fetch"]):
-        assert [p.metavar for p in command.params if p.name == "profile"] == ["accurate|fast|realtime|yolo"]
-    line = "error: --profile turbo: unknown profile; choose one of accurate, fast, realtime, yolo\n"
-    store = tmp_path / "feats.json"
-    for args in (("models", "fetch", "--profile", "turbo"), ("extract", tmp_path, "-o", store, "--profile", "turbo")):
-        result = cli(*args)
-        assert (result.exit_code, result.stderr) == (1, line), args
-    assert not store.exists()
 
 
 # --- the preview -----------------------------------------------------------------------------------

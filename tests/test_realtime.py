@@ -15,25 +15,26 @@ import subprocess
 import sys
 from pathlib import Path
 from types import SimpleNamespace
+from typing import get_args
 
 import numpy as np
 import pytest
 import torch
-from helpers import Cli
+from helpers import Cli, app_command
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rich.console import Console
 from standin_weights import YOLO_RELEASE_KEYS, calibrate_yolo, save_yolo, scene, yolo_available
 
 from handover_cli import devices
-from handover_cli.config import PredictConfig
+from handover_cli.config import PROFILE_NAMES, PredictConfig
 from handover_cli.console import Reporter
 from handover_cli.dev.synthetic import synthetic_store, write_store
 from handover_cli.devices import CpuCapability
 from handover_cli.errors import InputError
 from handover_cli.learning.extra_features import REACH_NAMES
 from handover_cli.learning.features import feature_matrix
-from handover_cli.perception import build_modules, weights
+from handover_cli.perception import build_modules, profiles, weights
 from handover_cli.perception.keypoint_headpose import KeypointHeadPose, head_angles
 from handover_cli.perception.mediapipe_body import HIDDEN, HandProxy, holding_side, person_from_landmarks
 from handover_cli.perception.mediapipe_hands import hands_from_result
@@ -349,6 +350,20 @@ def test_extract_yolo_without_its_weights_names_them(cli, tmp_path):
 def test_options_yolo_does_not_take_are_one_line(cli, tmp_path, option, line):
     result = cli("extract", tmp_path, "-o", tmp_path / "rt.json", "--profile", "yolo", *option)
     assert (result.exit_code, result.stderr) == (1, line)
+
+
+def test_a_profile_is_named_once_and_refused_in_the_same_words_everywhere(cli, tmp_path):
+    # ExtractConfig's type holds the names; the profiles' values, --profile's help and the one check read them
+    assert tuple(profiles.PROFILES) == PROFILE_NAMES == get_args(ExtractConfig.model_fields["profile"].annotation)
+    commands = app_command().commands
+    for command in (commands["extract"], commands["predict"], commands["models"].commands["fetch"]):
+        assert [p.metavar for p in command.params if p.name == "profile"] == ["accurate|fast|realtime|yolo"]
+    line = "error: --profile turbo: unknown profile; choose one of accurate, fast, realtime, yolo\n"
+    store = tmp_path / "feats.json"
+    for args in (("models", "fetch", "--profile", "turbo"), ("extract", tmp_path, "-o", store, "--profile", "turbo")):
+        result = cli(*args)
+        assert (result.exit_code, result.stderr) == (1, line), args
+    assert not store.exists()
 
 
 def profiled_store(path, profile: str | None, seed=0):
