@@ -40,8 +40,8 @@ from rich.console import Console
 from handover_cli.console import Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.schemas import load_feature_store
-from handover_cli.stages.extract import ExtractConfig, RayOptions, extract, extract_on_ray, ray_connect
-from handover_cli.stages.extract.ray_runner import fit_pool, fit_workers
+from handover_cli.stages.extract import ExtractConfig, RayOptions, extract, extract_on_ray, ray_connect, ray_runner
+from handover_cli.stages.extract.ray_runner import RayRunner, fit_pool, fit_workers
 from handover_cli.stages.extract.resume import sidecar_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -391,7 +391,8 @@ def test_token_mode_with_a_wrong_or_no_token_is_one_line(tmp_path, ray_cluster, 
 # Slow: the client server starts a Python process per connection, 20-50 s on 2 loaded cores; Ray's own wait for it
 # (30 s) is raised on the head above, as it gave up ("Initialization failure from server") on CI's machine. That
 # process also died at its start there once in two runs, its own log empty ("SpecificServer startup failed" in the
-# client server's): Ray's, not the driver's, so the driver gets up to three connections, each failure's logs kept.
+# client server's): Ray's, not the driver's. The command now connects again itself then (up to three connections);
+# the test still runs it up to three times, each failure's logs kept, as a flaky CI run costs more than the overlap.
 @pytest.mark.slow
 def test_a_ray_client_address_runs_with_the_extra_and_prints_only_the_summary(tmp_path, ray_cluster):
     frames_dir = make_frames(tmp_path, shades=SHADES[:2])
@@ -466,6 +467,102 @@ def test_a_client_server_that_cannot_start_the_drivers_server_is_one_line_naming
         "ray_client_server*.err logs say why (a loaded head may need RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S "
         "above 30 there)"
     )
+
+
+# What a driver is told when the head's client server lost the process it started for it (Ray 2.60's words).
+SERVER_DIED = (
+    "Initialization failure from server:\nTraceback (most recent call last):\n"
+    "RuntimeError: Starting Ray client server failed. See ray_client_server_23000.err for detailed logs."
+)
+
+
+class FlakyRay:
+    """A Ray whose `init` fails with `failures` in turn, then connects; a one-CPU cluster."""
+
+    def __init__(self, *failures: Exception):
+        self.failures, self.inits = list(failures), 0
+        self.exceptions = SimpleNamespace(RayError=RuntimeError)
+
+    def is_initialized(self) -> bool:
+        return False
+
+    def init(self, **_):
+        self.inits += 1
+        if self.failures:
+            raise self.failures.pop(0)
+
+    def nodes(self) -> list[dict]:
+        return [{"Alive": True, "Resources": {"CPU": 1.0}}]
+
+    def shutdown(self) -> None:
+        pass
+
+
+@pytest.fixture
+def listening():
+    """A ray:// address where something listens (the TCP check passes; nothing answers)."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.listen()
+        yield f"ray://127.0.0.1:{sock.getsockname()[1]}"
+
+
+def _connect(fake: FlakyRay, address: str, monkeypatch) -> list[str]:
+    """What `extract --ray ADDRESS` tells the user while it connects to `fake`, line by line."""
+    monkeypatch.setattr(ray_runner, "import_ray", lambda: fake)
+    out = io.StringIO()
+    with RayRunner(RayOptions(address=address), Reporter(console=Console(file=out, width=500))):
+        pass
+    return out.getvalue().splitlines()
+
+
+def test_a_ray_client_server_that_loses_the_drivers_server_at_its_start_is_connected_to_again(listening, monkeypatch):
+    fake = FlakyRay(ConnectionAbortedError(SERVER_DIED), ConnectionAbortedError(SERVER_DIED))
+    notices = _connect(fake, listening, monkeypatch)
+    assert fake.inits == 3
+    assert notices == [
+        f"--ray {listening}: the head's Ray Client server lost the process it started for this driver; connecting "
+        f"again ({attempt} of 3)"
+        for attempt in (2, 3)
+    ]
+
+
+def test_a_ray_client_server_that_loses_it_three_times_is_the_one_line(listening, monkeypatch):
+    fake = FlakyRay(*(ConnectionAbortedError(SERVER_DIED) for _ in range(3)))
+    with pytest.raises(InputError) as raised:
+        _connect(fake, listening, monkeypatch)
+    assert fake.inits == 3
+    assert str(raised.value) == (
+        f"--ray {listening}: the head's Ray Client server could not start a server for this driver; its "
+        "ray_client_server*.err logs say why (a loaded head may need RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S "
+        "above 30 there)"
+    )
+
+
+@pytest.mark.parametrize(
+    "failure, line",
+    [
+        (
+            ConnectionAbortedError("Initialization failure from server:\nRuntimeError: Proxy failed to Connect"),
+            "the head's Ray Client server could not start a server for this driver; its ray_client_server*.err logs "
+            "say why (a loaded head may need RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S above 30 there)",
+        ),
+        (
+            ConnectionError("ray client connection timeout"),
+            "cannot connect (ray client connection timeout); check the address",
+        ),
+        (
+            RuntimeError("Version mismatch: The cluster was started with: Ray: 2.59.0 ..."),
+            "cannot connect (Version mismatch: The cluster was started with: Ray: 2.59.0 ...); check the address",
+        ),
+    ],
+    ids=["no-channel", "no-answer", "version"],
+)
+def test_other_ray_client_failures_are_not_tried_again(listening, monkeypatch, failure, line):
+    fake = FlakyRay(failure)
+    with pytest.raises(InputError) as raised:
+        _connect(fake, listening, monkeypatch)
+    assert (fake.inits, str(raised.value)) == (1, f"--ray {listening}: {line}")
 
 
 def connect_only(address: str, timeout: float) -> None:

@@ -5,7 +5,8 @@ printing a GCS warning every few seconds; and Ray 2.60 never sends a token to an
 cluster from `ray start --head` with token authentication on (the default once a token exists on the head)
 fails the same way. Here an address is first reached by TCP (nothing listening: one line at once), Ray's own
 waits are bounded to about `timeout` seconds, its connection warnings are kept off the terminal and read, and
-a refusal for want of a token says what to set.
+a refusal for want of a token says what to set. A Ray Client connection whose server, started by the head for
+this driver, dies as it starts is made again, up to `CLIENT_TRIES` in all.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from collections.abc import Callable, Iterator
 from typing import IO
 from urllib.parse import urlsplit
 
+from handover_cli.console import QUIET
 from handover_cli.errors import InputError, first_line
 
 # Seconds to reach a cluster at an address before one error line.
@@ -32,14 +34,26 @@ AUTH_REFUSALS = ("InvalidAuthToken", "Unauthenticated", "Invalid or missing auth
 NO_TOKEN = "no authentication token was found"
 # What a Ray Client driver gets when the head's client server could not start this driver's server in time.
 CLIENT_SERVER_FAILED = "Initialization failure from server"
+# What it says besides when that server died as it started (the head's client server logs "SpecificServer startup
+# failed", the server's own log empty): Ray's fault, not the driver's, which a new connection gets past, so up to
+# CLIENT_TRIES connections are made before the error line.
+CLIENT_SERVER_DIED = "Starting Ray client server failed"
+CLIENT_TRIES = 3
 WHERE_TOKEN = "the head's token (`ray get-auth-token` there) in RAY_AUTH_TOKEN or ~/.ray/auth_token"
 # Ray Client's logger: its connection tries are logged there, at debug level.
 CLIENT_LOGGER = "ray.util.client.worker"
 INIT_OPTIONS = {"include_dashboard": False, "logging_level": logging.WARNING, "log_to_driver": False}
 
 
-def connect(ray, address: str | None, timeout: float = CONNECT_TIMEOUT_S) -> None:
-    """`ray.init` for `address` (None: a local Ray started for this command), or one InputError line."""
+class _ServerDied(InputError):
+    """The head's Ray Client server lost the process it started for this driver as that process started."""
+
+
+def connect(
+    ray, address: str | None, timeout: float = CONNECT_TIMEOUT_S, notice: Callable[[str], None] = QUIET.notice
+) -> None:
+    """`ray.init` for `address` (None: a local Ray started for this command), or one InputError line; `notice`
+    says when a connection whose server died at its start is made again."""
     where = address or "local"
     if address is None:
         _init(ray, where, None)
@@ -47,6 +61,21 @@ def connect(ray, address: str | None, timeout: float = CONNECT_TIMEOUT_S) -> Non
     endpoint = _endpoint(address)
     if endpoint is not None:
         _reach(where, *endpoint, timeout)
+    for attempt in range(2, CLIENT_TRIES + 1):
+        try:
+            _init_at(ray, where, address, timeout)
+            return
+        except _ServerDied:
+            notice(
+                f"--ray {where}: the head's Ray Client server lost the process it started for this driver; "
+                f"connecting again ({attempt} of {CLIENT_TRIES})"
+            )
+    _init_at(ray, where, address, timeout)
+
+
+def _init_at(ray, where: str, address: str, timeout: float) -> None:
+    """`ray.init` for a cluster's `address`, Ray's waits bounded, and what it logs (this try's) kept to word a
+    failure with."""
     with (
         _bounded_waits(ray, timeout),
         _stderr_kept() as log,
@@ -69,7 +98,8 @@ def _init(ray, where: str, address: str | None, logged: Callable[[], str] = str)
         if any(sign in said for sign in AUTH_REFUSALS):
             raise InputError(_auth_line(where)) from err
         if CLIENT_SERVER_FAILED in said:
-            raise InputError(
+            refusal = _ServerDied if CLIENT_SERVER_DIED in said else InputError
+            raise refusal(
                 f"--ray {where}: the head's Ray Client server could not start a server for this driver; its "
                 "ray_client_server*.err logs say why (a loaded head may need RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S "
                 "above 30 there)"

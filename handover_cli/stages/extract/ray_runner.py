@@ -105,8 +105,9 @@ class RayRunner:
     """The `extract` runner on Ray; a context manager that connects (or starts a local Ray) and shuts down
     only what it started."""
 
-    def __init__(self, options: RayOptions = RayOptions()):
+    def __init__(self, options: RayOptions = RayOptions(), reporter: Reporter = QUIET):
         self.options = options
+        self.reporter = reporter
         self.ray = import_ray()
         self.started = False
         self.gpus = 0.0
@@ -118,7 +119,7 @@ class RayRunner:
         self._stdout.__enter__()
         try:
             if not self.ray.is_initialized():
-                connect(self.ray, self.options.address, self.options.connect_timeout)
+                connect(self.ray, self.options.address, self.options.connect_timeout, self.reporter.notice)
                 self.started = True
             self._size_workers()
         except BaseException:
@@ -295,6 +296,6 @@ def extract_on_ray(
     reporter: Reporter = QUIET,
 ) -> ExtractSummary:
     """`extract` with the models on Ray workers; the store, sidecar and summary are a local run's."""
-    with RayRunner(options) as runner:
+    with RayRunner(options, reporter) as runner:
         modules = options.modules(config)  # the driver checks their weights and records them, unloaded
         return extract(inputs, output, config, overwrite=overwrite, reporter=reporter, modules=modules, runner=runner)
