@@ -24,15 +24,6 @@ from hypothesis import strategies as st
 
 from handover_cli import api
 from handover_cli.cli.main import app
-from handover_cli.config import (
-    EvalOptions,
-    FinetuneConfig,
-    LabelOptions,
-    LiveOptions,
-    PredictConfig,
-    SmoothingConfig,
-    TrainConfig,
-)
 from handover_cli.datasets import DatasetStatus, FetchResult
 from handover_cli.dev.reference import root_command, walk
 from handover_cli.dev.synthetic import synthetic_store, write_store
@@ -49,12 +40,12 @@ from handover_cli.schemas import (
     PredictionLine,
     TrainMetrics,
 )
-from handover_cli.stages.extract import ExtractConfig, ExtractSummary, MergeSummary
+from handover_cli.stages.extract import ExtractSummary, MergeSummary
 
 # Cheap fits: a fixed window and rule skip the choice on streams of training videos (seconds per fit).
-QUICK = {"method": "logreg", "window": 1, "smoothing": SmoothingConfig(method="hysteresis")}
+QUICK = {"method": "logreg", "window": 1, "smoothing": api.SmoothingConfig(method="hysteresis")}
 # Settings for pixels that run the fakes on this CPU as they are.
-PIXELS = ExtractConfig(device="cpu", precision="fp32", workers=0)
+PIXELS = api.ExtractConfig(device="cpu", precision="fp32", workers=0)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +53,7 @@ def workspace(tmp_path_factory):
     folder = tmp_path_factory.mktemp("api")
     store = write_store(synthetic_store(n_videos=4, frames_per_video=20, seed=1), folder / "feats.json")
     run = folder / "runs" / "mine"
-    metrics = api.train(store, run, TrainConfig(**QUICK), progress=False)
+    metrics = api.train(store, run, api.TrainConfig(**QUICK), progress=False)
     return {"folder": folder, "store": store, "run": run, "metrics": metrics}
 
 
@@ -76,8 +67,8 @@ def test_train_returns_the_metrics_it_writes(workspace):
 
 
 def test_evaluate_returns_the_metrics_per_protocol(workspace, tmp_path):
-    protocol = EvalOptions(splits=2, method=["logreg"])
-    fits = TrainConfig(window=1, smoothing=QUICK["smoothing"])
+    protocol = api.EvalOptions(splits=2, method=["logreg"])
+    fits = api.TrainConfig(window=1, smoothing=QUICK["smoothing"])
     results = api.evaluate(workspace["store"], tmp_path / "eval", protocol, fits, progress=False)
     assert list(results) == ["frame"]
     assert isinstance(results["frame"], Metrics)
@@ -87,19 +78,19 @@ def test_evaluate_returns_the_metrics_per_protocol(workspace, tmp_path):
 
 def test_predict_returns_the_lines_of_a_store_in_order(workspace, tmp_path):
     out = tmp_path / "p.jsonl"
-    config = PredictConfig(model=workspace["run"], output=out, events=True)
+    config = api.PredictConfig(model=workspace["run"], output=out, events=True)
     lines = api.predict(workspace["store"], config, progress=False)
     frames = [line for line in lines if isinstance(line, PredictionLine)]
     assert len(frames) == 80
     assert all(isinstance(line, PredictionLine | OnsetEvent) for line in lines)
     assert len(out.read_text().splitlines()) == len(lines)
-    again = PredictConfig(model=workspace["run"], events=True)
+    again = api.PredictConfig(model=workspace["run"], events=True)
     assert api.predict([workspace["store"]], again, progress=False) == lines
 
 
 def test_label_applies_and_summarises(workspace, tmp_path):
     store = write_store(synthetic_store(n_videos=2, frames_per_video=5, seed=2, labelled=False), tmp_path / "f.json")
-    options = LabelOptions(video=["video00=1"], ranges=["video01:0-10=0"], user="me")
+    options = api.LabelOptions(video=["video00=1"], ranges=["video01:0-10=0"], user="me")
     outcome = api.label(store, options, progress=False)
     assert [event.key for event in outcome.events] == [f"video00/{i}" for i in range(0, 25, 5)] + [
         "video01/0",
@@ -108,8 +99,8 @@ def test_label_applies_and_summarises(workspace, tmp_path):
     ]
     assert all(isinstance(event, LabelEvent) and event.user == "me" for event in outcome.events)
     csv = write_csv(tmp_path, "frame,label\nvideo01/15,1\n")
-    assert len(api.label(store, LabelOptions(csv_path=csv), progress=False).events) == 1
-    summary = api.label(store, LabelOptions(summary=True), progress=False).summary
+    assert len(api.label(store, api.LabelOptions(csv_path=csv), progress=False).events) == 1
+    summary = api.label(store, api.LabelOptions(summary=True), progress=False).summary
     assert (summary["frames"], summary["unlabelled"]) == (10, 1)
     read = api.read_store(store, progress=False)
     assert isinstance(read, FeatureStore)
@@ -124,7 +115,7 @@ def test_extract_then_predict_frames_with_fake_modules(workspace, tmp_path):
     assert [record.key for record in api.read_store(tmp_path / "new.json", progress=False).frames] == [
         f"clip/{i}" for i in range(5)
     ]
-    config = PredictConfig(model=workspace["run"], events=False, extract=PIXELS)
+    config = api.PredictConfig(model=workspace["run"], events=False, extract=PIXELS)
     lines = api.predict(frames, config, modules=fake_modules(), progress=False)
     assert [line.key for line in lines] == [f"clip/{i}" for i in range(5)]
 
@@ -139,8 +130,8 @@ def _video(path, n: int):
 
 def test_live_yields_each_line_as_its_frame_is_decided(workspace, tmp_path):
     clip = _video(tmp_path / "clip.avi", 6)
-    config = PredictConfig(model=workspace["run"], extract=PIXELS)
-    lines = list(api.live(config, source=str(clip), modules=fake_modules(), progress=False))
+    config = api.PredictConfig(model=workspace["run"], extract=PIXELS)
+    lines = list(api.live(config, api.LiveOptions(source=str(clip)), modules=fake_modules(), progress=False))
     frames = [line for line in lines if isinstance(line, LivePredictionLine)]
     assert [line.frame for line in frames] == list(range(6))
     assert all(isinstance(line, LivePredictionLine | LiveOnsetEvent) for line in lines)
@@ -150,8 +141,9 @@ def test_live_yields_each_line_as_its_frame_is_decided(workspace, tmp_path):
 def test_run_live_hands_each_line_to_emit_and_returns_the_summary(workspace, tmp_path):
     clip = _video(tmp_path / "clip.avi", 6)
     lines: list = []
-    config = PredictConfig(model=workspace["run"], extract=PIXELS)
-    summary = api.run_live(config, source=str(clip), modules=fake_modules(), emit=lines.append, progress=False)
+    config = api.PredictConfig(model=workspace["run"], extract=PIXELS)
+    options = api.LiveOptions(source=str(clip))
+    summary = api.run_live(config, options, emit=lines.append, modules=fake_modules(), progress=False)
     frames = [line.frame for line in lines if isinstance(line, LivePredictionLine)]
     assert (summary.processed, summary.interrupted, frames) == (6, False, list(range(6)))
     assert summary.events == sum(isinstance(line, LiveOnsetEvent) for line in lines)
@@ -159,8 +151,8 @@ def test_run_live_hands_each_line_to_emit_and_returns_the_summary(workspace, tmp
 
 def test_closing_the_live_iterator_stops_the_loop(workspace, tmp_path):
     clip = _video(tmp_path / "clip.avi", 40)
-    config = PredictConfig(model=workspace["run"], extract=PIXELS)
-    lines = api.live(config, source=str(clip), modules=fake_modules(), progress=False)
+    config = api.PredictConfig(model=workspace["run"], extract=PIXELS)
+    lines = api.live(config, api.LiveOptions(source=str(clip)), modules=fake_modules(), progress=False)
     first = next(lines)
     lines.close()
     assert first.frame == 0
@@ -216,7 +208,7 @@ def _coco(tmp_path: Path) -> tuple[Path, Path]:
 def test_finetune_detector_returns_the_metrics_it_writes(tmp_path):
     coco, images = _coco(tmp_path)
     tiny = {"arch": "mobilenet", "min_size": 64, "max_size": 64, "iterations": 1, "rois_per_image": 16}
-    config = FinetuneConfig(
+    config = api.FinetuneConfig(
         coco=str(coco), images=str(images), categories=["apple"], from_scratch=True, device="cpu", **tiny
     )
     metrics = api.finetune_detector(config, tmp_path / "run", progress=False)
@@ -247,19 +239,19 @@ def test_datasets_list_and_fetch_return_the_registrys_rows(file_server, pin_kwan
 
 def test_settings_are_checked_as_the_command_checks_them(workspace, tmp_path):
     with pytest.raises(InputError) as err:
-        next(api.live(PredictConfig(model=workspace["run"]), progress=False))
+        next(api.live(api.PredictConfig(model=workspace["run"]), api.LiveOptions(), progress=False))
     assert str(err.value) == "live: give camera=N (a local camera) or source=URL (a stream, or a video file)"
     with pytest.raises(InputError) as err:
         api.extract(tmp_path, tmp_path / "f.json", ray_workers=2, progress=False)
     assert str(err.value) == "--ray-workers: only with --ray; add --ray local (or auto, or the cluster's address)"
     with pytest.raises(InputError) as err:
-        api.train(workspace["store"], tmp_path / "x", TrainConfig(method="mlp", false_alarms_per_hour=30))
+        api.train(workspace["store"], tmp_path / "x", api.TrainConfig(method="mlp", false_alarms_per_hour=30))
     assert str(err.value).startswith("--false-alarms-per-hour 30: a budget the decision is chosen within; ")
     with pytest.raises(ConfigError) as err:
-        api.evaluate(workspace["store"], tmp_path / "e", training=TrainConfig(method="mlp"), progress=False)
+        api.evaluate(workspace["store"], tmp_path / "e", training=api.TrainConfig(method="mlp"), progress=False)
     assert str(err.value) == "method: is the protocol's: give it as EvalOptions(method=...)"
     with pytest.raises(InputError) as err:
-        api.extract(tmp_path, tmp_path / "f.json", ExtractConfig(profile="realtime", detector_weights="d.pt"))
+        api.extract(tmp_path, tmp_path / "f.json", api.ExtractConfig(profile="realtime", detector_weights="d.pt"))
     assert one_error_line_of(err) == "--detector-weights: not with --profile realtime"
 
 
@@ -269,17 +261,17 @@ def one_error_line_of(err) -> str:
 
 
 def test_one_representation_or_method_named_is_a_list_of_one():
-    assert (EvalOptions(method="logreg").method, EvalOptions(representation="relative").representation) == (
+    assert (api.EvalOptions(method="logreg").method, api.EvalOptions(representation="relative").representation) == (
         ["logreg"],
         ["relative"],
     )
 
 
 def test_a_config_given_brings_its_profile_for_the_fields_it_was_not_given():
-    fast = api.resolved(ExtractConfig(profile="fast", object_score=0.5))
+    fast = api.resolved(api.ExtractConfig(profile="fast", object_score=0.5))
     assert (fast.detector, fast.object_score) == ("mobilenet", 0.5)
     assert api.resolved(fast) == fast
-    assert api.resolved(None) == api.resolved(ExtractConfig()) == ExtractConfig()
+    assert api.resolved(None) == api.resolved(api.ExtractConfig()) == api.ExtractConfig()
 
 
 def test_a_fit_given_to_eval_is_the_fields_it_was_given(cli, monkeypatch, workspace, tmp_path):
@@ -289,7 +281,7 @@ def test_a_fit_given_to_eval_is_the_fields_it_was_given(cli, monkeypatch, worksp
     with pytest.raises(Stop):
         cli("eval", workspace["store"], "-o", tmp_path, "--epochs", "7", "--window", "2")
     with pytest.raises(Stop):
-        api.evaluate(workspace["store"], tmp_path, training=TrainConfig(epochs=7, window=2))
+        api.evaluate(workspace["store"], tmp_path, training=api.TrainConfig(epochs=7, window=2))
     assert [call["overrides"] for call in calls] == [{"epochs": 7, "window": 2}] * 2
 
 
@@ -315,18 +307,18 @@ UNOFFERED = {
 CLI_ONLY = {"as_json", "image_option", "no_pretrained", "ctx"}
 FUNCTIONS = {
     "slice": [(api.slice_videos, [])],
-    "extract": [(api.extract, [ExtractConfig])],
+    "extract": [(api.extract, [api.ExtractConfig])],
     "merge": [(api.merge, [])],
-    "label": [(api.label, [LabelOptions])],
-    "train": [(api.train, [TrainConfig, SmoothingConfig])],
-    "eval": [(api.evaluate, [TrainConfig, SmoothingConfig, EvalOptions])],
+    "label": [(api.label, [api.LabelOptions])],
+    "train": [(api.train, [api.TrainConfig, api.SmoothingConfig])],
+    "eval": [(api.evaluate, [api.TrainConfig, api.SmoothingConfig, api.EvalOptions])],
     "predict": [
-        (api.predict, [PredictConfig, ExtractConfig, SmoothingConfig]),
-        (api.live, [PredictConfig, ExtractConfig, SmoothingConfig, LiveOptions]),
-        (api.run_live, [PredictConfig, ExtractConfig, SmoothingConfig, LiveOptions]),
+        (api.predict, [api.PredictConfig, api.ExtractConfig, api.SmoothingConfig]),
+        (api.live, [api.PredictConfig, api.ExtractConfig, api.SmoothingConfig, api.LiveOptions]),
+        (api.run_live, [api.PredictConfig, api.ExtractConfig, api.SmoothingConfig, api.LiveOptions]),
     ],
     "render-skeleton": [(api.render_skeleton, [])],
-    "finetune-detector": [(api.finetune_detector, [FinetuneConfig])],
+    "finetune-detector": [(api.finetune_detector, [api.FinetuneConfig])],
     "models list": [(api.models_list, [])],
     "models fetch": [(api.models_fetch, [])],
     "datasets list": [(api.datasets_list, [])],
@@ -434,12 +426,12 @@ def test_no_settings_are_the_commands_defaults(cli, monkeypatch, workspace, tmp_
         (train, "train", ["train", store, "-o", tmp_path], lambda: api.train(store, tmp_path)),
         (evaluate, "evaluate", ["eval", store, "-o", tmp_path], lambda: api.evaluate(store, tmp_path)),
         (extract, "extract", ["extract", frames, "-o", feats], lambda: api.extract(frames, feats)),
-        (predict, "predict", ["predict", store, "-m", run], lambda: api.predict(store, PredictConfig(model=run))),
+        (predict, "predict", ["predict", store, "-m", run], lambda: api.predict(store, api.PredictConfig(model=run))),
         (
             pipeline,
             "live_predict",
             ["predict", "--camera", "0", "-m", run],
-            lambda: next(api.live(PredictConfig(model=run), camera=0)),
+            lambda: next(api.live(api.PredictConfig(model=run), api.LiveOptions(camera=0))),
         ),
     ]
     for module, name, args, call in cases:
@@ -492,12 +484,12 @@ def _stage_calls(tmp_path: Path, store: Path) -> list[tuple]:
         ),
         (
             "stages.finetune_detector", "finetune_detector", ["finetune-detector", *needs],
-            lambda: api.finetune_detector(FinetuneConfig(coco=str(coco), images=str(images), categories=pair), out),
+            lambda: api.finetune_detector(api.FinetuneConfig(coco=str(coco), images=str(images), categories=pair), out),
         ),
         (
             "stages.finetune_detector", "finetune_detector", ["finetune-detector", *needs, *tune, "--seed", "3"],
             lambda: api.finetune_detector(
-                FinetuneConfig(coco=str(coco), images=str(images), categories=pair, **tuned), out
+                api.FinetuneConfig(coco=str(coco), images=str(images), categories=pair, **tuned), out
             ),
         ),
         ("perception", "list_models", ["models", "list"], lambda: api.models_list()),
@@ -554,13 +546,13 @@ def test_label_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, 
         lambda: cli("label", store),
         lambda: api.label(store),
         lambda: cli("label", store, *flags),
-        lambda: api.label(store, LabelOptions(csv_path=csv, video=["a=1", "b=0"], ranges=["c:0-4=u"], **options)),
+        lambda: api.label(store, api.LabelOptions(csv_path=csv, video=["a=1", "b=0"], ranges=["c:0-4=u"], **options)),
     ):
         with pytest.raises(Stop):
             call()
     assert [call.pop("announce") for call in calls] == [typer.echo, print, typer.echo, print]
-    given = LabelOptions(csv_path=csv, video=["a=1", "b=0"], ranges=["c:0-4=u"], **options)
-    assert calls == [{"target": store, "options": LabelOptions()}] * 2 + [{"target": store, "options": given}] * 2
+    given = api.LabelOptions(csv_path=csv, video=["a=1", "b=0"], ranges=["c:0-4=u"], **options)
+    assert calls == [{"target": store, "options": api.LabelOptions()}] * 2 + [{"target": store, "options": given}] * 2
 
 
 def test_eval_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, workspace, tmp_path):
@@ -574,12 +566,12 @@ def test_eval_hands_the_stage_the_options_the_command_builds(cli, monkeypatch, w
     with pytest.raises(Stop):
         cli("eval", store, "-o", tmp_path / "e", *flags)
     with pytest.raises(Stop):
-        protocol = EvalOptions(
+        protocol = api.EvalOptions(
             representation=["geometry", "relative"], method=["logreg"], splits=3, splits_file=splits, **options
         )
         api.evaluate(store, tmp_path / "e", protocol)
     by_cli, by_api = (_same_eval(call)["options"] for call in calls)
-    given = EvalOptions(
+    given = api.EvalOptions(
         representation=["geometry", "relative"], method=["logreg"], splits=3, splits_file=splits, **options
     )
     assert by_cli == by_api == given
@@ -591,23 +583,23 @@ def test_the_rule_and_image_options_are_the_configs_fields(cli, monkeypatch, wor
 
     store, run = workspace["store"], workspace["run"]
     calls = _stopping(monkeypatch, train, "train")
-    ema = SmoothingConfig(method="ema", ema_tau=1.5)
+    ema = api.SmoothingConfig(method="ema", ema_tau=1.5)
     for call in (
         lambda: cli("train", store, "-o", tmp_path, "--smoothing", "ema", "--ema-tau", "1.5"),
-        lambda: api.train(store, tmp_path, TrainConfig(smoothing=ema)),
+        lambda: api.train(store, tmp_path, api.TrainConfig(smoothing=ema)),
         lambda: cli("train", store, "-o", tmp_path, "--image-option", "resolution=96", "--no-pretrained"),
-        lambda: api.train(store, tmp_path, TrainConfig(extra={"resolution": 96, "pretrained": False})),
+        lambda: api.train(store, tmp_path, api.TrainConfig(extra={"resolution": 96, "pretrained": False})),
     ):
         with pytest.raises(Stop):
             call()
     assert [call["config"].smoothing for call in calls[:2]] == [ema] * 2
     assert [call["config"].extra for call in calls[2:]] == [{"resolution": 96, "pretrained": False}] * 2
     calls = _stopping(monkeypatch, predict, "predict")
-    rule = SmoothingConfig(method="hysteresis", min_frames=2)
+    rule = api.SmoothingConfig(method="hysteresis", min_frames=2)
     with pytest.raises(Stop):
         cli("predict", store, "-m", run, "--smoothing", "hysteresis", "--min-frames", "2")
     with pytest.raises(Stop):
-        api.predict(store, PredictConfig(model=run, smoothing=rule))
+        api.predict(store, api.PredictConfig(model=run, smoothing=rule))
     assert [call["config"].smoothing for call in calls] == [rule] * 2
 
 
@@ -641,10 +633,13 @@ def test_every_command_calls_its_function(cli, monkeypatch, workspace, tmp_path)
 
 def test_a_wrong_type_is_a_config_error_naming_the_setting(workspace, tmp_path):
     store, run = workspace["store"], workspace["run"]
-    config = PredictConfig(model=run)
+    config = api.PredictConfig(model=run)
     cases = [
         (lambda: api.evaluate(store, tmp_path, jobs=2), None),
-        (lambda: next(api.live(config, camera="0")), "camera '0': Input should be a valid integer"),
+        (
+            lambda: next(api.live(config, {"camera": 0})),
+            "options: Input should be an instance of LiveOptions",
+        ),
         (lambda: api.train(store, tmp_path, frame_rate="30"), "frame_rate '30': Input should be a valid number"),
         (
             lambda: api.train(store, tmp_path, {"method": "hgb"}),
@@ -691,14 +686,14 @@ def _wrong_calls(workspace) -> list[tuple]:
     """(function, its base arguments, parameter, wrong value) for every parameter of every function that is one of
     its command's options (the rest are the config models' fields, which the models check)."""
     store, run, folder = workspace["store"], workspace["run"], workspace["folder"]
-    tune = FinetuneConfig(coco=str(folder / "none.json"), images=str(folder), categories=["apple"])
+    tune = api.FinetuneConfig(coco=str(folder / "none.json"), images=str(folder), categories=["apple"])
     bases = [
         (api.extract, "extract", {"inputs": folder, "output": folder / "f.json", "config": PIXELS}),
         (api.label, "label", {"target": store}),
         (api.train, "train", {"feats": store, "output": folder / "t"}),
         (api.evaluate, "eval", {"feats": store, "output": folder / "e"}),
-        (api.predict, "predict", {"inputs": store, "config": PredictConfig(model=run)}),
-        (api.live, "predict", {"config": PredictConfig(model=run), "source": "nowhere.mp4"}),
+        (api.predict, "predict", {"inputs": store, "config": api.PredictConfig(model=run)}),
+        (api.live, "predict", {"config": api.PredictConfig(model=run), "options": api.LiveOptions(source="none.mp4")}),
         (api.slice_videos, "slice", {"inputs": folder / "none.mp4", "output": folder / "sliced"}),
         (api.merge, "merge", {"stores": [store], "output": folder / "merged.json"}),
         (api.render_skeleton, "render-skeleton", {"feats": folder / "none.json", "output": folder / "png"}),
@@ -736,8 +731,8 @@ def test_the_docs_table_gives_each_functions_defaults_as_its_signature_has_them(
         parameters = inspect.signature(getattr(api, name)).parameters
         for argument in (part.strip() for part in arguments.split(",")):
             setting, _, written = argument.partition("=")
-            if not written or setting not in parameters or written.startswith("N or"):
-                continue  # positional, or live's "camera=N or source=URL"
+            if not written or setting not in parameters:
+                continue  # positional
             default = parameters[setting].default
             assert ast.literal_eval(written) == (str(default) if isinstance(default, Path) else default), argument
             checked += 1

@@ -251,7 +251,7 @@ def test_live_with_no_options_uses_the_default_live_options(monkeypatch, tmp_pat
     _capture(monkeypatch, "handover_cli.stages.live.pipeline.live_predict", "live", seen)
     with pytest.raises(_Stop):
         Cli()("predict", "--camera", "0", "-m", tmp_path / "run")
-    assert seen["args"][2] == LiveOptions()
+    assert seen["args"][2] == LiveOptions(camera=0)
 
 
 def test_the_rule_flags_show_the_smoothing_configs_defaults():

@@ -407,7 +407,7 @@ def test_a_missing_source_file_is_refused_before_any_model_loads(cli, tmp_path, 
 
     assert (result.exit_code, result.stderr) == (4, f"error: {line}\n")
     with pytest.raises(SourceFault) as raised:
-        next(api.live(api.PredictConfig(model=tmp_path), source=str(missing)))
+        next(api.live(api.PredictConfig(model=tmp_path), api.LiveOptions(source=str(missing))))
     assert str(raised.value) == line
 
 

@@ -224,27 +224,23 @@ def predict(
 @typed
 def run_live(
     config: PredictConfig,
+    options: LiveOptions,
     *,
-    camera: int | None = None,
-    source: str | None = None,
-    realtime: bool = False,
-    options: LiveOptions | None = None,
-    modules: dict | None = None,
     emit: Callable[[LivePredictionLine | LiveOnsetEvent], None] | None = None,
+    modules: dict | None = None,
     progress: bool = True,
 ) -> LiveSummary:
-    """`handover predict --camera N | --source URL`: the live loop, until the source ends (a file), fails (its
-    one-line `SourceFault`), Ctrl-C or SIGTERM; each line to `emit` as its frame is decided (None: to stdout or
-    `config.output`, as the command writes them). `options`: `LiveOptions` (`max_latency`, `stall_timeout`,
-    `events_only`, `preview`). Returns its `LiveSummary`; `live` is this loop as an iterator."""
+    """`handover predict --camera N | --source URL`: the live loop on `options`' source (`LiveOptions(camera=0)`,
+    `LiveOptions(source=URL, max_latency=1.0)`), until the source ends (a file), fails (its one-line
+    `SourceFault`), Ctrl-C or SIGTERM; each line to `emit` as its frame is decided (None: to stdout or
+    `config.output`, as the command writes them). Returns its `LiveSummary`; `live` is this loop as an iterator."""
     from handover_cli.stages.live.pipeline import live_predict, source_opener
 
-    if (camera is None) == (source is None):
+    if (options.camera is None) == (options.source is None):
         raise InputError("live: give camera=N (a local camera) or source=URL (a stream, or a video file)")
     config = dataclasses.replace(config, extract=resolved(config.extract))
-    opener = source_opener(camera, source, realtime, config.annotate)
-    reporter = reporter_of(progress)
-    return live_predict(opener, config, options or LiveOptions(), modules=modules, reporter=reporter, emit=emit)
+    opener = source_opener(options.camera, options.source, options.realtime, config.annotate)
+    return live_predict(opener, config, options, modules=modules, reporter=reporter_of(progress), emit=emit)
 
 
 class _Lines:
@@ -268,14 +264,7 @@ _END = object()
 
 @typed
 def live(
-    config: PredictConfig,
-    *,
-    camera: int | None = None,
-    source: str | None = None,
-    realtime: bool = False,
-    options: LiveOptions | None = None,
-    modules: dict | None = None,
-    progress: bool = True,
+    config: PredictConfig, options: LiveOptions, *, modules: dict | None = None, progress: bool = True
 ) -> Iterator[LivePredictionLine | LiveOnsetEvent]:
     """`run_live` as an iterator: yields each `LivePredictionLine` and `LiveOnsetEvent` as its frame is decided,
     until the source ends (a file), fails (its one-line `SourceFault` is raised) or the loop over it stops
@@ -284,10 +273,7 @@ def live(
 
     def run() -> None:
         try:
-            run_live(
-                config, camera=camera, source=source, realtime=realtime, options=options, modules=modules,
-                emit=lines, progress=progress,
-            )  # fmt: skip
+            run_live(config, options, emit=lines, modules=modules, progress=progress)
         except BaseException as err:  # handed to the iterator, which raises it in the caller's thread
             lines.lines.put(err)
         finally:

@@ -352,7 +352,4 @@ def predict_cmd(
         live_options = build(LiveOptions, **{name: live[name] for name in LiveOptions.model_fields})
         if inputs:
             raise InputError(f"{inputs[0]}: INPUT is not taken with --camera/--source; give one or the other")
-        api.run_live(
-            config, camera=live["camera"], source=live["source"], realtime=live["realtime"], options=live_options,
-            progress=progress(),
-        )  # fmt: skip
+        api.run_live(config, live_options, progress=progress())

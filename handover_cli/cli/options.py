@@ -382,7 +382,7 @@ def live(
     camera: Annotated[
         int | None,
         typer.Option("--camera", metavar="N", help="Live: the local camera N (OpenCV).", rich_help_panel=LIVE),
-    ] = None,
+    ] = default_of(LiveOptions, "camera"),
     source: Annotated[
         str | None,
         typer.Option(
@@ -391,11 +391,11 @@ def live(
             help="Live: an RTSP/HTTP stream, or a video file (see --realtime).",
             rich_help_panel=LIVE,
         ),
-    ] = None,
+    ] = default_of(LiveOptions, "source"),
     realtime: Annotated[
         bool,
         typer.Option("--realtime", help="Live: play a --source file at its own frame rate.", rich_help_panel=LIVE),
-    ] = False,
+    ] = default_of(LiveOptions, "realtime"),
     max_latency: Annotated[
         float | None,
         typer.Option(

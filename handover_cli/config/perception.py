@@ -84,11 +84,15 @@ class ExtractConfig(Strict):
 
 
 class LiveOptions(Strict):
-    """`predict --camera/--source`: how stale a frame may be, how long a silent source is waited for, the output,
-    the preview's port (`preview`; the older name `preview_port` is read too)."""
+    """`predict --camera/--source`: the live source (a camera, or a stream or video file), how stale a frame may
+    be, how long a silent source is waited for, the output, the preview's port (`preview`; the older name
+    `preview_port` is read too)."""
 
     model_config = ConfigDict(frozen=True)
 
+    camera: int | None = Field(default=None, description="a local camera's index (OpenCV); its range is the opener's")
+    source: str | None = Field(default=None, description="an RTSP/HTTP stream's URL, or a video file")
+    realtime: bool = Field(default=False, description="a source file played at its own frame rate")
     max_latency: float | None = Field(default=None, gt=0, description="seconds; older frames are skipped")
     stall_timeout: float = Field(
         default=5.0, gt=0, le=MAX_STALL_S, description="seconds without a frame before giving up"
