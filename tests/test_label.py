@@ -181,7 +181,7 @@ def test_an_option_wrong_twice_is_named_for_its_first_fault(cli, feats):
         "error: --ranges cam9:40-20=2: label '2' is not 0, 1 or u",
         "error: --ranges cam9:40-20=1: start 40 is after end 20",
         "error: --ranges cam9:0-20=1: no video 'cam9' in feats.json (videos: cam1, cam2)",
-        "error: nothing written: 5 problems; fix them, or add --partial to apply the other 0 labels",
+        "error: nothing written: 5 problems; fix them",
     ]
 
 
@@ -837,7 +837,7 @@ def test_a_frame_number_of_5000_digits_is_one_line_not_a_traceback(cli, tmp_path
     result = cli("label", feats, "--ranges", f"cam1:0-{DIGITS}=1")
     assert result.stderr.splitlines() == [
         f"error: --ranges cam1:0-{DIGITS}=1: frame numbers have at most 18 digits",
-        "error: nothing written: 1 problem; fix them, or add --partial to apply the other 0 labels",
+        "error: nothing written: 1 problem; fix them",
     ]
     csv = write_csv(tmp_path, f"cam1/{DIGITS},1\ncam1,{DIGITS},1\n")
     result = cli("label", feats, "--csv", csv)
@@ -845,7 +845,7 @@ def test_a_frame_number_of_5000_digits_is_one_line_not_a_traceback(cli, tmp_path
     assert result.stderr.splitlines() == [
         f"error: {csv}:1: unknown frame {shown} (not in feats.json)",
         f"error: {csv}:2: expected 2 columns like the first row, got 3",
-        "error: nothing written: 2 problems; fix them, or add --partial to apply the other 0 labels",
+        "error: nothing written: 2 problems; fix them",
     ]
     three = write_csv(tmp_path, f"cam1,{DIGITS},1\ncam1,10,{DIGITS}\n", "three.csv")
     assert cli("label", feats, "--csv", three).stderr.splitlines()[:2] == [

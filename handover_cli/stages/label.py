@@ -54,15 +54,10 @@ def run_label(target: Path, options: LabelOptions, *, reporter: Reporter = QUIET
             notice=reporter.notice,
         )
         if problems and not options.partial:
-            raise InputError(
-                "\n".join(
-                    [
-                        *problem_lines(problems),
-                        f"nothing written: {count(len(problems), 'problem')}; fix them, "
-                        f"or add --partial to apply the other {count(len(assignments), 'label')}",
-                    ]
-                )
-            )
+            # --partial is no way out where no label would apply
+            rest = f", or add --partial to apply the other {count(len(assignments), 'label')}" if assignments else ""
+            summary = f"nothing written: {count(len(problems), 'problem')}; fix them{rest}"
+            raise InputError("\n".join([*problem_lines(problems), summary]))
         for line in problem_lines(problems):
             reporter.console.print(f"skipped: {line}", markup=False, highlight=False, soft_wrap=True)
         skipped = problems
