@@ -27,10 +27,8 @@ from helpers import one_error_line, write_video
 
 from handover_cli import api
 from handover_cli.config import PredictConfig
-from handover_cli.errors import InputError
 from handover_cli.loopback import foreign_host, foreign_origin
 from handover_cli.perception import loop as perception_loop
-from handover_cli.perception import profiles
 from handover_cli.schemas import LiveOnsetEvent, LivePredictionLine, load_feature_store
 from handover_cli.session import classify
 from handover_cli.session.classify import PredictSession, TrainedOn
@@ -321,15 +319,6 @@ def test_live_options_are_checked_up_front_in_one_line(cli, tmp_path):
     for options, line in cases.items():
         result = cli("predict", "--model", tmp_path, *options)
         assert (result.exit_code, result.stderr) == (1, line), options
-
-
-def test_profiles_fill_only_the_options_not_given():
-    options = {"detector": "resnet50", "min_size": None, "max_size": 640}
-    fast = profiles.profile_options("fast", options, given={"max_size"})
-    assert fast == {"detector": "mobilenet", "min_size": 320, "max_size": 640, "profile": "fast"}
-    assert profiles.profile_options("accurate", options, given=set()) == {**options, "profile": "accurate"}
-    with pytest.raises(InputError):
-        profiles.profile_options("turbo", options, given=set())
 
 
 # --- the preview -----------------------------------------------------------------------------------

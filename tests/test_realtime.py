@@ -366,6 +366,15 @@ def test_a_profile_is_named_once_and_refused_in_the_same_words_everywhere(cli, t
     assert not store.exists()
 
 
+def test_profiles_fill_only_the_options_not_given():
+    options = {"detector": "resnet50", "min_size": None, "max_size": 640}
+    fast = profiles.profile_options("fast", options, given={"max_size"})
+    assert fast == {"detector": "mobilenet", "min_size": 320, "max_size": 640, "profile": "fast"}
+    assert profiles.profile_options("accurate", options, given=set()) == {**options, "profile": "accurate"}
+    with pytest.raises(InputError):
+        profiles.profile_options("turbo", options, given=set())
+
+
 def profiled_store(path, profile: str | None, seed=0):
     store = synthetic_store(4, 12, seed=seed)
     if profile is not None:
