@@ -387,6 +387,13 @@ def _no_model(path):
     raise AssertionError("a model loaded")
 
 
+def test_an_input_beside_a_live_source_is_one_line_before_any_model_loads(cli, tmp_path, monkeypatch):
+    monkeypatch.setattr(pipeline, "load_model", _no_model)
+    line = f"{tmp_path}: INPUT is not taken with --camera/--source; give one or the other"
+    result = cli("predict", tmp_path, "--camera", "0", "--model", tmp_path)
+    assert (result.exit_code, result.stderr) == (1, f"error: {line}\n")
+
+
 def test_a_missing_source_file_is_refused_before_any_model_loads(cli, tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline, "load_model", _no_model)
     missing = tmp_path / "clip.mp4"
