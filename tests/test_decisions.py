@@ -309,7 +309,8 @@ def _valid(times: list) -> bool:
     return finite and all(later > earlier for earlier, later in itertools.pairwise(times))
 
 
-@pytest.mark.parametrize("command", ["predict", "eval", "train"])
+# eval's examples each run a whole eval (10 s together): behind `slow`, as eval's other end-to-end runs are
+@pytest.mark.parametrize("command", ["predict", pytest.param("eval", marks=pytest.mark.slow), "train"])
 @settings(max_examples=8, deadline=None)
 @given(times=FRAME_TIMES, order=st.permutations(range(N_FRAMES)))
 def test_any_frame_times_give_finite_times_or_one_error_line(trained, command, times, order):
