@@ -221,6 +221,8 @@ def test_intervals_are_drawn_over_recordings_so_replicated_streams_add_nothing()
     assert four.distinct_negative_minutes == pytest.approx(2 * 6.0 / 60)
 
 
+# two whole evals by stream (8 s): behind `slow`, as eval's other end-to-end runs are
+@pytest.mark.slow
 def test_eval_seeds_pools_each_seeds_streams_with_intervals_over_recordings(tmp_path, cli):
     path = pure_store(tmp_path)
     args = ("eval", path, "-o", tmp_path / "eval", "--split-by", "stream", "--splits", "2", "--window", "3")
@@ -275,6 +277,8 @@ def test_a_stream_summary_written_before_the_headline_still_loads():
     assert summary.streams[0].transitions[0].start_s is None
 
 
+# an eval by stream choosing a rule per budget in every fold (8 s): behind `slow`
+@pytest.mark.slow
 def test_eval_by_stream_reports_each_budgets_operating_point_chosen_inside_each_fold(tmp_path, cli):
     path = pure_store(tmp_path)
     args = ("eval", path, "-o", tmp_path / "eval", "--split-by", "stream", "--splits", "2", "--method", "logreg")
