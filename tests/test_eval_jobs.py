@@ -27,11 +27,11 @@ def results(path: Path) -> list[dict]:
     return [result.model_dump() for result in Metrics.model_validate_json(path.read_text()).results]
 
 
+# whole evals in 1 and 3 processes (15 s for both protocols): behind `slow`, as eval's other end-to-end runs are
+@pytest.mark.slow
 @needs_fork
 @pytest.mark.parametrize(
-    "split_by,methods,overrides",
-    # the stream protocol's jobs fit every fold's inner streams too (9 s): behind `slow`
-    [pytest.param("stream", ["hgb"], {}, marks=pytest.mark.slow), ("frame", ["mlp", "logreg"], {"epochs": 5})],
+    "split_by,methods,overrides", [("stream", ["hgb"], {}), ("frame", ["mlp", "logreg"], {"epochs": 5})]
 )
 def test_any_number_of_jobs_gives_the_same_metrics(tmp_path, split_by, methods, overrides):
     store = write_store(synthetic_store(8, 15, seed=3), tmp_path / "feats.json")

@@ -12,6 +12,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 import handover_cli
 
 ROOT = Path(handover_cli.__file__).parent
@@ -262,6 +264,8 @@ def test_the_unsafe_load_finder_reads_every_form():
     ]
 
 
+# a fresh interpreter importing every module, torch and torchvision included (8 s): behind `slow`
+@pytest.mark.slow
 def test_every_module_imports_in_a_fresh_interpreter():
     # __main__ runs the app when imported; the static walk above covers the order-dependence of one interpreter.
     names = sorted(set(modules()) - {"handover_cli.__main__"})
@@ -270,6 +274,8 @@ def test_every_module_imports_in_a_fresh_interpreter():
     assert (result.returncode, result.stderr) == (0, "")
 
 
+# fresh interpreters running the store-reading commands (5 s): behind `slow`
+@pytest.mark.slow
 def test_the_commands_that_read_a_feature_store_never_import_torchvision():
     # torchvision (and the torch._dynamo its ops pull in) took about 3 s of every train and eval before
     stages = ["handover_cli.cli", "handover_cli.stages.train", "handover_cli.stages.evaluate", "handover_cli.api"]
