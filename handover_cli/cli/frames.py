@@ -116,10 +116,12 @@ def extract_cmd(
     Prints a one-line JSON summary on stdout.
     """
     from handover_cli import api
-    from handover_cli.stages.extract import profile_config
+    from handover_cli.stages.extract import extract_config
 
     chosen = {**perception, "object_classes": object_classes, "shard": shard}
-    config = profile_config(chosen, signatures.given_options(ctx))
+    given = signatures.given_options(ctx)
+    # the options given only: the API fills the rest from the profile (`api.resolved`)
+    config = extract_config(**{name: value for name, value in chosen.items() if name in given})
     summary = api.extract(
         inputs, output, config, overwrite=overwrite, ray=ray, ray_workers=ray_workers,
         ray_gpus_per_worker=ray_gpus_per_worker, progress=progress(),

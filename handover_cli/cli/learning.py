@@ -301,14 +301,16 @@ def predict_settings(
 
 
 def _predict_config(settings: dict, rule: dict, perception: dict, given: set[str]):
-    """The `PredictConfig` predict's option groups give (the profile's perception values where not given)."""
-    from handover_cli.stages.extract import profile_config
+    """The `PredictConfig` predict's option groups give, its perception the options given only (the API fills the
+    rest from the profile, `api.resolved`)."""
+    from handover_cli.stages.extract import extract_config
 
     values = dict(settings)
     classes = values.pop("object_classes")
     smoothing = _smoothing(values.pop("smoothing"), rule, given, PREDICT_RULES)
-    chosen = {**perception, **({"object_classes": classes} if classes else {})}
-    return PredictConfig(**values, smoothing=smoothing, extract=profile_config(chosen, given))
+    chosen = {**perception, "object_classes": classes}
+    extract = extract_config(**{name: value for name, value in chosen.items() if name in given})
+    return PredictConfig(**values, smoothing=smoothing, extract=extract)
 
 
 @command("predict")

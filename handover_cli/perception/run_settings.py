@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from pydantic import ValidationError
 
-from handover_cli.config import DEFAULT_PROFILE, ExtractConfig, option_error
+from handover_cli.config import DEFAULT_PROFILE, ExtractConfig, check_profile, option_error
 from handover_cli.errors import InputError
 from handover_cli.io.frame_sources import FramePlan, SliceOptions
 from handover_cli.io.video import check_selection
@@ -26,6 +26,8 @@ from handover_cli.perception.shards import parse_shard
 def extract_config(**options: Any) -> ExtractConfig:
     """An ExtractConfig from command-line values; a bad value is one line naming the option."""
     values = {name: str(value) if isinstance(value, Path) else value for name, value in options.items()}
+    if "profile" in values:  # a profile of no name in its own words, as --help lists them
+        check_profile(values["profile"])
     try:
         config = ExtractConfig(**values)
     except ValidationError as err:
