@@ -59,7 +59,8 @@ Perceive = Callable[[FrameRecord, np.ndarray], FrameRecord]
 MAX_CAMERA = 2**31 - 1
 
 LIVE_SOURCES = ("camera", "source")
-LIVE_ONLY = ("realtime", "max_latency", "stall_timeout", "events_only", "preview")
+# the rest of LiveOptions: how a live source runs, nothing without one
+LIVE_ONLY = tuple(name for name in LiveOptions.model_fields if name not in LIVE_SOURCES)
 
 
 def _option(name: str) -> str:
