@@ -285,6 +285,22 @@ def test_a_fit_given_to_eval_is_the_fields_it_was_given(cli, monkeypatch, worksp
     assert [call["overrides"] for call in calls] == [{"epochs": 7, "window": 2}] * 2
 
 
+def test_a_field_given_as_none_to_eval_is_given(monkeypatch, workspace, tmp_path):
+    from handover_cli.learning.methods import METHODS
+
+    original, rules = METHODS["hgb"], []
+
+    def spy(records, config, store_dir, reporter):
+        rules.append(config.smoothing)
+        return original(records, config, store_dir, reporter)
+
+    monkeypatch.setitem(METHODS, "hgb", spy)
+    protocol = api.EvalOptions(split_by="video", splits=2, jobs=1)
+    api.evaluate(workspace["store"], tmp_path, protocol, api.TrainConfig(window=1, smoothing=None), progress=False)
+    # smoothing None is per frame, as `eval --smoothing none` decides: no inner fit chooses a rule
+    assert rules == [None, None]
+
+
 # --- the command line's names and defaults ------------------------------------------------------------------
 
 # The API's arguments no command has: progress (the CLI's --quiet), perception modules (fakes), where live's lines

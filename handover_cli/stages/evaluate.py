@@ -33,7 +33,7 @@ from handover_cli.learning.metrics import (
     summarise,
     video_bootstrap,
 )
-from handover_cli.learning.option_values import expand_choices, make_config
+from handover_cli.learning.option_values import check_budget, expand_choices
 from handover_cli.learning.splits import check_splits, make_splits, n_videos
 from handover_cli.learning.stream_scores import RESAMPLES
 from handover_cli.learning.streams import summarise_streams
@@ -137,7 +137,7 @@ def evaluate(
     methods = expand_choices(list(options.method) or [default_method(options.preset)], list(METHODS), "method")
     eval_config = _protocol(options)
     seed = eval_config.seed
-    overrides = {name: value for name, value in (overrides or {}).items() if value is not None}
+    overrides = dict(overrides or {})
     # Every option is checked before the store is read.
     configs = _configs(representations, methods, options.preset, overrides, seed)
     check_frame_rate(options.frame_rate)
@@ -247,11 +247,13 @@ def _decisions(job: Job) -> str:
 def _configs(
     representations: Sequence[str], methods: Sequence[str], preset: str, overrides: dict[str, Any], seed: int
 ) -> list[TrainConfig]:
-    """Configs built (and so validated) before any fitting starts."""
+    """Configs built (and so validated) before any fitting starts; each of `overrides` is a value given, None too
+    (`smoothing` None: per frame)."""
     configs = []
     for method in methods:
         names = [IMAGE_REPRESENTATION] if method in IMAGE_METHODS else representations
-        configs += [make_config(preset, name, method, **{**overrides, "seed": seed}) for name in names]
+        given = {"preset": preset, "method": method, **overrides, "seed": seed}
+        configs += [check_budget(build(TrainConfig, representation=name, **given)) for name in names]
     return configs
 
 
