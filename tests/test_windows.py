@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 from helpers import BOX, frame
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from handover_cli.config import (
@@ -267,6 +267,8 @@ def test_a_bad_window_is_one_line(cli, tmp_path, command, value, message):
 
 
 @given(st.text(alphabet="0123456789.s auto²,", max_size=8))
+@example("0.0011s")  # once spelled to the millisecond: 0.001s
+@example("600.00s")
 @settings(max_examples=300, deadline=None)
 def test_a_window_typed_is_read_as_the_config_reads_it(text):
     # One reading of a window's spelling: what --window takes is what a config holds, bounded by the config alone.

@@ -57,7 +57,8 @@ def check_window(window: Any) -> int | str:
     if spelled == "auto":
         return spelled
     if isinstance(spelled, float) and MIN_SPAN_S <= spelled <= MAX_SPAN_S:
-        return f"{spelled:.3f}".rstrip("0").rstrip(".") + "s"
+        text = repr(spelled)  # the shortest that reads back as the same float: 0.0011s stays 0.0011s
+        return (text[:-2] if text.endswith(".0") else text) + "s"
     raise ValueError(WINDOW_SPANS)
 
 
