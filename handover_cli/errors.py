@@ -19,6 +19,11 @@ class SchemaError(InputError):
     """An artifact that does not validate; the message names the file and the field."""
 
 
+def flag_of(field: str) -> str:
+    """The option a config field comes from: every option is named as the field it sets (`cli/options.py`)."""
+    return "--" + field.replace("_", "-")
+
+
 # ConfigError's value when the problem is not one value's (a missing field, a whole section).
 NO_VALUE: Any = object()
 

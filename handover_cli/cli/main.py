@@ -16,7 +16,7 @@ import typer
 from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from handover_cli import __version__
-from handover_cli.errors import ConfigError, HandoverError
+from handover_cli.errors import ConfigError, HandoverError, flag_of
 
 # ctx.meta key: each option's text as the user typed it, by parameter name, for its error line (`Command`).
 TYPED = "handover.typed"
@@ -105,11 +105,6 @@ def progress() -> bool:
 def fail(message: str, code: int = 1) -> None:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
-
-
-def flag_of(field: str) -> str:
-    """The option a config field comes from: every option is named as the field it sets (`cli/options.py`)."""
-    return "--" + field.replace("_", "-")
 
 
 def command(

@@ -23,7 +23,7 @@ from pydantic import BaseModel
 
 from handover_cli.config import LiveOptions
 from handover_cli.console import QUIET, Reporter
-from handover_cli.errors import InputError, first_line
+from handover_cli.errors import InputError, first_line, flag_of
 from handover_cli.render.drawing import annotate_frame, draw_status
 from handover_cli.schemas import FrameRecord, LiveOnsetEvent, LivePredictionLine
 from handover_cli.session.classify import (
@@ -63,10 +63,6 @@ LIVE_SOURCES = ("camera", "source")
 LIVE_ONLY = tuple(name for name in LiveOptions.model_fields if name not in LIVE_SOURCES)
 
 
-def _option(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
 def check_live_options(given: set[str]) -> bool:
     """Whether the run is live (`given`: the options on the command line); one line for a live-only option
     without a live source, or both sources."""
@@ -75,7 +71,7 @@ def check_live_options(given: set[str]) -> bool:
         raise InputError("--camera and --source: give one live source, not both")
     stray = next((name for name in LIVE_ONLY if name in given), None)
     if not sources and stray is not None:
-        raise InputError(f"{_option(stray)}: only for live input; add --camera N or --source URL")
+        raise InputError(f"{flag_of(stray)}: only for live input; add --camera N or --source URL")
     return bool(sources)
 
 
