@@ -669,12 +669,35 @@ def test_a_wrong_type_is_a_config_error_naming_the_setting(workspace, tmp_path):
             lambda: api.extract(tmp_path, tmp_path / "f.json", ray_workers=2.0),
             "ray_workers 2.0: Input should be a valid integer",
         ),
+        # a config that is a dataclass has its fields checked too: before, these ran into an AttributeError or
+        # were taken as true
+        (
+            lambda: api.predict(store, api.PredictConfig(model=run, smoothing={"method": "ema"})),
+            "smoothing: Input should be an instance of SmoothingConfig",
+        ),
+        (
+            lambda: api.predict(store, api.PredictConfig(model=run, events="yes")),
+            "events 'yes': Input should be a valid boolean",
+        ),
+        (
+            lambda: api.evaluate(store, tmp_path, api.EvalOptions(jobs="1")),
+            "jobs '1': Input should be a valid integer",
+        ),
     ]
     for call, line in cases:
         with pytest.raises(TypeError if line is None else ConfigError) as err:
             call()
         if line is not None:
             assert str(err.value) == line
+
+
+def test_a_configs_paths_may_be_text_as_every_path_the_api_takes(workspace, tmp_path):
+    out = tmp_path / "predictions.jsonl"
+    config = api.PredictConfig(model=str(workspace["run"]), output=str(out))
+    assert (config.model, config.output) == (workspace["run"], out)
+    lines = api.predict(workspace["store"], config, progress=False)
+    assert len(out.read_text().splitlines()) == len(lines) > 0
+    assert api.EvalOptions(splits_file="splits.json").splits_file == Path("splits.json")
 
 
 def _option_kinds(command: str) -> dict[str, tuple[type, bool]]:

@@ -3,6 +3,7 @@ the reporter `progress` chooses."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 from collections.abc import Iterator, Mapping, Sequence
@@ -49,6 +50,8 @@ def check(values: Mapping[str, Any], declaration: Any) -> None:
             raise ConfigError(name, error.problem, error.value) from None
         if isinstance(value, BaseModel) and not isinstance(values[name], BaseModel):  # strict still builds one
             raise ConfigError(name, f"Input should be an instance of {type(value).__name__}")
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):  # pydantic takes one's fields unread
+            check({field.name: getattr(value, field.name) for field in dataclasses.fields(value)}, type(value))
 
 
 def typed(function):

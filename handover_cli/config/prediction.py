@@ -8,7 +8,7 @@ from pathlib import Path
 
 from handover_cli.config.decision import SmoothingConfig
 from handover_cli.config.perception import ExtractConfig
-from handover_cli.config.strict import DEFAULT_FRAME_RATE
+from handover_cli.config.strict import DEFAULT_FRAME_RATE, paths_as_given
 
 
 @dataclass(frozen=True)
@@ -28,3 +28,6 @@ class PredictConfig:
     extract: ExtractConfig | None = None
     frame_rate: float = DEFAULT_FRAME_RATE
     keep_events: Path | None = None
+
+    def __post_init__(self) -> None:
+        paths_as_given(self, "model", "output", "annotate", "keep_events")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, TypeVar
 
 import annotated_types
@@ -55,6 +56,13 @@ def ascii_digits(text: str) -> bool:
     and `int` refuses more digits than `sys.get_int_max_str_digits()` (4300; 0 is no limit)."""
     limit = sys.get_int_max_str_digits()
     return text.isascii() and text.isdigit() and (limit == 0 or len(text) <= limit)
+
+
+def paths_as_given(options: Any, *names: str) -> None:
+    """A frozen dataclass's path fields given as text made paths, as every path the API takes may be."""
+    for name in names:
+        if isinstance(getattr(options, name), str):
+            object.__setattr__(options, name, Path(getattr(options, name)))
 
 
 def build(model: type[M], /, **values: Any) -> M:

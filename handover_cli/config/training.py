@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, ModelWrapValidatorHandler, field_validator, model_validator
 
 from handover_cli.config.decision import SmoothingConfig, check_window, ignored_options
-from handover_cli.config.strict import DEFAULT_FRAME_RATE, MAX_SEED, Strict
+from handover_cli.config.strict import DEFAULT_FRAME_RATE, MAX_SEED, Strict, paths_as_given
 from handover_cli.devices import DeviceName
 
 # Upper bounds of the numeric options, far beyond any useful value: past them a run never ends or cannot allocate.
@@ -252,3 +252,4 @@ class EvalOptions:
         for name in ("representation", "method"):  # one name is a list of one, not of its letters
             if isinstance(getattr(self, name), str):
                 object.__setattr__(self, name, [getattr(self, name)])
+        paths_as_given(self, "splits_file")
