@@ -166,6 +166,20 @@ def test_fewer_videos_than_folds_is_one_clear_line(cli, tmp_path):
     )
 
 
+@pytest.mark.parametrize("splits,videos", [("1", 4), ("loo", 1)])
+def test_one_fold_by_video_is_one_clear_line(cli, tmp_path, splits, videos):
+    """One fold by video tests every video and leaves nothing to train on: said as such, not as a fit that found
+    one class."""
+    store = write_store(synthetic_store(videos, 10), tmp_path / "feats.json")
+    result = cli("eval", store, "-o", tmp_path / "run", "--split-by", "video", "--splits", splits)
+    assert result.exit_code == 1
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"error: {'1 video' if videos == 1 else '4 videos'} in 1 fold by video: that fold tests every video and "
+        "trains on none; give --splits 2 or more (and a store of 2 or more videos), or --split-by frame"
+    )
+    assert not (tmp_path / "run").exists()
+
+
 @pytest.mark.parametrize(
     "args,message",
     [

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handover_cli.console import plural
 from handover_cli.errors import InputError
 from handover_cli.schemas import FrameRecord, Split, SplitsFile
 
@@ -84,6 +85,11 @@ def video_splits(records: Sequence[FrameRecord], n_splits: int, seed: int | Sequ
         raise InputError(
             f"{len(frames)} videos but --splits {n_splits} holds out whole videos: need at least {n_splits} videos; "
             "use fewer splits or --split-by frame"
+        )
+    if n_splits < 2:
+        raise InputError(
+            f"{plural(len(frames), 'video')} in 1 fold by video: that fold tests every video and trains on none; "
+            "give --splits 2 or more (and a store of 2 or more videos), or --split-by frame"
         )
     rng = np.random.default_rng(seed)
     dealt: list[str] = []
