@@ -404,7 +404,8 @@ def test_predict_warns_once_when_detections_of_another_profile_meet_the_model(cl
     warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
     assert warnings == [
         f"warning: the model was trained on --profile accurate detections and {other} holds --profile yolo "
-        "ones; predictions may be unreliable (extract the training store with --profile yolo and train again)"
+        "ones; predictions may be unreliable (extract it with --profile accurate, or train on a store extracted "
+        "with --profile yolo)"
     ]
     same = cli("predict", trained, "--model", tmp_path / "run", "-o", tmp_path / "q.jsonl")
     assert "warning:" not in same.stderr
@@ -416,7 +417,8 @@ def test_the_profile_warning_for_frames_this_run_extracts_reads_as_a_sentence():
     perception_config(config, TrainedOn(profile="accurate"), Reporter(console=Console(file=said, width=500)))
     assert said.getvalue() == (
         "warning: the model was trained on --profile accurate detections and this run extracts --profile realtime "
-        "ones; predictions may be unreliable (extract the training store with --profile realtime and train again)\n"
+        "ones; predictions may be unreliable (predict with --profile accurate, or train on a store extracted with "
+        "--profile realtime)\n"
     )
 
 

@@ -169,11 +169,11 @@ def warn_other_profile(profile: str, trained: str | None, store: Path | None, re
     """One line when detections of one profile meet a model trained on another's (other models, other scores):
     those `store` holds, or (None) those this run extracts."""
     if trained is not None and profile != trained:
-        holds = f"{store} holds" if store is not None else "this run extracts"
+        holds, remedy = (f"{store} holds", "extract it") if store is not None else ("this run extracts", "predict")
         reporter.notice(
             f"warning: the model was trained on --profile {trained} detections and {holds} --profile {profile} "
-            f"ones; predictions may be unreliable (extract the training store with --profile {profile} and train "
-            "again)"
+            f"ones; predictions may be unreliable ({remedy} with --profile {trained}, or train on a store "
+            f"extracted with --profile {profile})"
         )
 
 
