@@ -288,6 +288,16 @@ def test_a_port_in_use_is_one_clear_error(served):
     )
 
 
+def test_a_host_not_of_this_machine_is_one_clear_error_naming_host(served):
+    """192.0.2.1 (TEST-NET-1) is no address of this machine: the fix is --host, not --port."""
+    with pytest.raises(OutputError) as err:
+        make_server(served.book, host="192.0.2.1", port=0)
+    assert str(err.value) == (
+        "cannot listen on 192.0.2.1:0 (Cannot assign requested address); "
+        "choose another --host (a name or address of this machine)"
+    )
+
+
 def test_serve_prints_the_url_on_stdout_and_stops_cleanly(cli, dataset, monkeypatch):
     def interrupted(self):
         raise KeyboardInterrupt

@@ -13,6 +13,7 @@ change with a foreign `Origin` is refused (`handover_cli.loopback`, shared with 
 
 from __future__ import annotations
 
+import errno
 import json
 import socket
 import threading
@@ -87,9 +88,11 @@ def make_server(
     try:
         return LabellerServer(book, (host, port), user or current_user(), notice or (lambda message: None))
     except OSError as err:
-        raise OutputError(
-            f"cannot listen on {host}:{port} ({err.strerror or err}); choose another --port (0 picks a free one)"
-        ) from err
+        # An unknown name, or an address of another machine, is the host's fault; the rest (in use, a port below
+        # 1024) the port's.
+        foreign = isinstance(err, socket.gaierror) or err.errno == errno.EADDRNOTAVAIL
+        fix = "--host (a name or address of this machine)" if foreign else "--port (0 picks a free one)"
+        raise OutputError(f"cannot listen on {host}:{port} ({err.strerror or err}); choose another {fix}") from err
 
 
 class LabellerHandler(BaseHTTPRequestHandler):
