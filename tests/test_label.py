@@ -167,6 +167,16 @@ def test_bad_options_are_named_exactly(cli, feats):
     ]
 
 
+@pytest.mark.parametrize("where", ["nope", "feats.json"])
+def test_frames_that_is_no_folder_is_named_as_the_option(cli, feats, where):
+    result = cli("label", feats, "--frames", feats.parent / where, "--summary")
+    assert result.exit_code == 1
+    problem = "is a file" if where == "feats.json" else "no such folder"
+    assert result.stderr == (
+        f"error: --frames {feats.parent / where}: {problem}; give the folder that holds the store's images\n"
+    )
+
+
 def test_an_option_wrong_twice_is_named_for_its_first_fault(cli, feats):
     """A malformed value, then a bad label, then what the value names: each --video or --ranges gets one line."""
     long = "1" * (MAX_FRAME_DIGITS + 1)

@@ -385,6 +385,9 @@ def _open_store(path: Path, output: Path | None, frames: Path | None, notice) ->
                 record.file = Path(os.path.relpath(store_dir / record.file, store_path.parent)).as_posix()
         store_dir = store_path.parent
     root = Path(frames) if frames is not None else store_dir
+    if frames is not None and not root.is_dir():
+        problem = "is a file" if root.exists() else "no such folder"
+        raise InputError(f"--frames {frames}: {problem}; give the folder that holds the store's images")
     found = _folder_images(root, notice) if frames is not None else {}
     entries = []
     for record in sorted(store.frames, key=lambda r: (r.video_name, r.frame)):
