@@ -279,6 +279,20 @@ def test_a_file_of_another_kind_is_not_a_feature_store(tmp_path):
     )
 
 
+@pytest.mark.parametrize(
+    "text,what",
+    [('{"a": 1}', "an object with no kind or schema_version"), ("null", "a JSON null"), ("3", "a JSON number"),
+     ('"feats"', "a JSON string"), ("true", "a JSON true")],
+)  # fmt: skip
+def test_json_that_is_no_artifact_is_not_a_feature_store(tmp_path, text, what):
+    """Not 'schema_version None is not supported ... re-create the file with this version', nor 'kind NoneType'."""
+    path = tmp_path / "feats.json"
+    path.write_text(text)
+    with pytest.raises(SchemaError) as caught:
+        load_feature_store(path)
+    assert str(caught.value) == f"{path}: not a feature store ({what}); give the JSON that `handover extract` wrote"
+
+
 def test_frames_manifest_loader(tmp_path):
     path = tmp_path / "frames.json"
     atomic_write_json(path, examples()["frames_manifest"])

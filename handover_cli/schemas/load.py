@@ -44,9 +44,10 @@ def load_feature_store(path: Path, notice=None) -> FeatureStore:
         if notice is not None:
             notice(f"{path}: legacy list layout (authors' release), normalised on load: {len(store.frames)} frames")
         return _in_frame_order(path, store, notice)
-    if not isinstance(data, dict) or data.get("kind", "feature_store") != "feature_store":
-        kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
-        raise SchemaError(f"{path}: not a feature store (kind {kind!r}); give the JSON that `handover extract` wrote")
+    # A store from before `kind` has its schema_version; an object with neither is no artifact of this toolkit.
+    is_store = isinstance(data, dict) and data.get("kind", "feature_store") == "feature_store"
+    if not is_store or not data.keys() & {"kind", "schema_version"}:
+        raise SchemaError(f"{path}: not a feature store ({_what(data)}); give the JSON that `handover extract` wrote")
     check_schema_version(path, data, STORE_SCHEMA_VERSIONS)
     return _in_frame_order(path, _validate_store(path, data), notice)
 
@@ -107,6 +108,18 @@ def _validate_store(path: Path, data: dict) -> FeatureStore:
         raise SchemaError(validation_message(path, err)) from err
 
 
+_JSON_TYPES = {type(None): "null", int: "number", float: "number", str: "string", list: "array"}
+
+
+def _what(data: object) -> str:
+    """What a JSON file that is not the artifact asked for holds, as its message says it: its kind, or its type."""
+    if isinstance(data, dict):
+        return f"kind {data['kind']!r}" if "kind" in data else "an object with no kind or schema_version"
+    if isinstance(data, bool):
+        return f"a JSON {str(data).lower()}"
+    return f"a JSON {_JSON_TYPES.get(type(data), type(data).__name__)}"
+
+
 def check_schema_version(path: Path, data: dict, accepted: tuple[int, ...] = (SCHEMA_VERSION,)) -> None:
     version = data.get("schema_version")
     if version not in accepted:
@@ -124,8 +137,7 @@ def load_frames_manifest(path: Path) -> FramesManifest:
     give = "give the frames.json `handover slice` wrote"
     data = read_json(path, "frames manifest", give)
     if not isinstance(data, dict) or data.get("kind") != "frames_manifest":
-        kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
-        raise SchemaError(f"{path}: not a frames manifest (kind {kind!r}); {give}")
+        raise SchemaError(f"{path}: not a frames manifest ({_what(data)}); {give}")
     check_schema_version(path, data)
     manifest = validate(path, FramesManifest, data)
     owners: dict[str, str] = {}
