@@ -128,6 +128,23 @@ def test_reused_splits_file_gives_the_same_numbers(both, store_path, tmp_path, c
     assert again["splits"] == first["splits"] and again["mean"] == first["mean"]
 
 
+def test_a_splits_file_is_checked_before_the_store_is_read(cli, tmp_path):
+    """As every option is: the store's notice (frames left out) never comes before the splits file's error."""
+    store = write_store(synthetic_store(4, 10, seed=0, p_bad=0.3), tmp_path / "feats.json")
+    frame_splits = tmp_path / "splits.json"
+    frame_splits.write_text(make_splits(records({"v": [0, 1, 0, 1]}), "frame", 1, 0).model_dump_json())
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    for args, line in [
+        (["--splits-file", folder], f"error: {folder}: is a folder, expected a splits file (JSON); give the "
+         "splits.json that `handover eval` wrote"),
+        (["--splits-file", frame_splits, "--split-by", "video"], f"error: --split-by video but {frame_splits} "
+         "holds frame splits; drop one of them"),
+    ]:  # fmt: skip
+        result = cli("eval", store, "-o", tmp_path / "run", *args)
+        assert (result.exit_code, result.stderr) == (1, line + "\n")
+
+
 def test_splits_file_naming_frames_the_store_lacks(store_path, tmp_path):
     splits = make_splits(records({"elsewhere": [0, 1, 0, 1]}), "frame", 1, 0)
     path = tmp_path / "splits.json"

@@ -142,11 +142,12 @@ def evaluate(
     configs = _configs(representations, methods, options.preset, overrides, seed)
     check_frame_rate(options.frame_rate)
     check_run_folder(out_dir, "eval")
+    saved = _saved_splits(eval_config, options.splits_file)
     _, records, excluded = usable_frames(store_path, reporter, options.frame_rate)
     for name in representations:
         check_fields(name, records, str(store_path))
     by_key = {record.key: record for record in records}
-    plan = _split_plan(eval_config, options.splits_file, records, by_key, store_path)
+    plan = _split_plan(eval_config, saved, options.splits_file, records, by_key, store_path)
     inputs = [input_file(path) for path in (store_path, options.splits_file) if path is not None]
     settings = {
         "store": str(store_path),
@@ -190,8 +191,23 @@ def _protocol(options: EvalOptions) -> EvalConfig:
     return protocol
 
 
+def _saved_splits(protocol: EvalConfig, splits_file: Path | None) -> SplitsFile | None:
+    """`--splits-file`, read and checked against `--split-by` before the store is read."""
+    if splits_file is None:
+        return None
+    saved = load_splits(splits_file)
+    if protocol.split_by == "stream" and saved.split_by == "video":  # streams are spliced from by-video folds
+        saved = saved.model_copy(update={"split_by": "stream"})
+    if protocol.split_by not in (None, saved.split_by):
+        raise InputError(
+            f"--split-by {protocol.split_by} but {splits_file} holds {saved.split_by} splits; drop one of them"
+        )
+    return saved
+
+
 def _split_plan(
     protocol: EvalConfig,
+    saved: SplitsFile | None,
     splits_file: Path | None,
     records: list[FrameRecord],
     by_key: dict[str, FrameRecord],
@@ -199,13 +215,8 @@ def _split_plan(
 ) -> dict[str, SplitsFile]:
     """The splits of each protocol to run: those `--splits-file` holds, checked against the store, or made here."""
     split_by, n_splits, seed = protocol.split_by, protocol.splits, protocol.seed
-    if splits_file is not None:
-        saved = load_splits(splits_file)
+    if saved is not None:
         check_splits(saved, by_key, splits_file, store_path)
-        if split_by == "stream" and saved.split_by == "video":  # streams are spliced from by-video folds
-            saved = saved.model_copy(update={"split_by": "stream"})
-        if split_by not in (None, saved.split_by):
-            raise InputError(f"--split-by {split_by} but {splits_file} holds {saved.split_by} splits; drop one of them")
         return {saved.split_by: saved}
     if n_splits == "loo":
         split_by, n_splits = "video", n_videos(records)
