@@ -737,3 +737,18 @@ def test_the_docs_table_gives_each_functions_defaults_as_its_signature_has_them(
             assert ast.literal_eval(written) == (str(default) if isinstance(default, Path) else default), argument
             checked += 1
     assert checked >= 8
+
+
+def test_every_call_in_the_api_docstring_binds_to_its_function():
+    """The package docstring's examples are calls a reader copies: each `api.NAME(...)` takes those arguments."""
+    example = "\n".join(line[4:] for line in api.__doc__.splitlines() if line.startswith("    "))
+    calls = [
+        node
+        for node in ast.walk(ast.parse(example))
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and ast.unparse(node.func.value) == "api"
+    ]
+    for call in calls:
+        keywords = {keyword.arg: None for keyword in call.keywords}
+        signature = inspect.signature(getattr(api, call.func.attr))
+        signature.bind(*call.args, **keywords)  # a TypeError names the argument it does not take
+    assert len(calls) >= 6

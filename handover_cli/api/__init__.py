@@ -14,7 +14,7 @@ datasets).
     metrics = api.train("feats.json", "runs/mine", api.TrainConfig(method="hgb"))
     rule = api.SmoothingConfig(method="hysteresis")
     lines = api.predict(["clip.mp4"], api.PredictConfig(model="runs/mine", smoothing=rule))
-    for line in api.live(api.PredictConfig(model="runs/mine"), camera=0): ...
+    for line in api.live(api.PredictConfig(model="runs/mine"), api.LiveOptions(camera=0)): ...
 """
 
 from handover_cli.api.steps import (
