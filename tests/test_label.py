@@ -75,6 +75,12 @@ def test_csv_matches_keys_and_file_names_and_journals_each_change(cli, tmp_path,
     assert len(audit_of(feats).events) == 4
 
 
+def test_the_closing_line_counts_one_label_and_one_event_in_the_singular(cli, feats):
+    result = cli("label", feats, "--ranges", "cam1:0-0=1")
+    assert result.exit_code == 0, result.stderr
+    assert result.stderr == (f"{feats}: 1 label changed, 0 already so; audit trail {feats}.labels.json (1 event)\n")
+
+
 BAD_CSV = "frame,label\ncam1/0,1\ncam9/0,1\ncam1/10,2\ncam1/0,1\ncam1/20,1\ncam1/20,0\ncam1/30\n"
 
 

@@ -64,9 +64,9 @@ def run_label(target: Path, options: LabelOptions, *, reporter: Reporter = QUIET
         events = book.apply(assignments, user=options.user)
         written = book.store_path or book.audit_path
         reporter.notice(
-            f"{written}: {len(events)} labels changed, {len(assignments) - len(events)} already so"
+            f"{written}: {count(len(events), 'label')} changed, {len(assignments) - len(events)} already so"
             + (f", {len(problems)} skipped" if problems else "")
-            + f"; audit trail {book.audit_path} ({len(book.audit.events)} events)"
+            + f"; audit trail {book.audit_path} ({count(len(book.audit.events), 'event')})"
         )
     result = book.summary() if options.summary else None
     if result is not None:
