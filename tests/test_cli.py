@@ -134,6 +134,20 @@ def test_train_mlp_is_gone_in_one_line_naming_the_mlp(cli, args):
     )
 
 
+@pytest.mark.parametrize(
+    "args,flag,path",
+    [(("label", "feats.json", "--summary", "--quiet"), "--quiet", "label"), (("train", "-q"), "-q", "train"),
+     (("models", "list", "--debug"), "--debug", "models list")],
+)  # fmt: skip
+def test_an_app_flag_after_the_command_says_where_it_goes(cli, args, flag, path):
+    """Not typer's `No such option: --quiet (Possible options: --user)` box: one line saying to move it."""
+    result = cli(*args)
+    assert (result.exit_code, result.stdout) == (2, "")
+    assert result.stderr == (
+        f"error: {flag} is handover's own option: give it before the command (handover {flag} {path} ...)\n"
+    )
+
+
 def _parametrized(function: ast.FunctionDef) -> dict[str, list[str]]:
     """Each `pytest.mark.parametrize` argument name of `function` -> the literal strings it takes."""
     values: dict[str, list[str]] = {}

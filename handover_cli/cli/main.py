@@ -54,8 +54,23 @@ class _Metavars:
         return params
 
 
+# The app's own flags, which go before the command: after it they would be an unknown option of the command.
+APP_FLAGS = ("--quiet", "-q", "--debug")
+
+
 class Command(_Metavars, TyperCommand):
     """A command under the one error guard: a user-caused error is one line on stderr and an exit code."""
+
+    def parse_args(self, ctx, args):
+        try:
+            return super().parse_args(ctx, args)
+        except Exception as err:  # typer's own copy of click's NoSuchOption: only its option_name is read
+            flag = getattr(err, "option_name", None)
+            if flag not in APP_FLAGS:
+                raise
+            typer.echo(f"error: {flag} is handover's own option: give it before the command (handover {flag} "
+                       f"{ctx.command_path.partition(' ')[2]} ...)", err=True)  # fmt: skip
+            raise typer.Exit(2) from None
 
     def invoke(self, ctx):
         try:
