@@ -407,6 +407,21 @@ def test_a_missing_source_file_is_refused_before_any_model_loads(cli, tmp_path, 
     assert str(raised.value) == line
 
 
+def test_a_folder_as_source_is_refused_as_a_folder(cli, tmp_path, monkeypatch):
+    monkeypatch.setattr(pipeline, "load_model", _no_model)
+    result = cli("predict", "--source", tmp_path, "--model", tmp_path)
+    line = f"error: --source {tmp_path}: is a folder; give a video file or a stream URL\n"
+    assert (result.exit_code, result.stderr) == (4, line)
+
+
+def test_a_camera_that_does_not_open_leaves_opencvs_warnings_out(capfd):
+    """OpenCV's own lines on fd 2 ("can't open camera by index") would come before the one error line."""
+    with pytest.raises(SourceFault) as raised:
+        sources.open_camera(97)
+    assert str(raised.value) == "--camera 97: no camera opens at this index; check that it is plugged in and free"
+    assert capfd.readouterr().err == ""
+
+
 def _unhandled(signum, frame):
     raise AssertionError("SIGTERM reached the test: the live run did not handle it")
 

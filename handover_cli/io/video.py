@@ -77,14 +77,20 @@ def truncation(decoded: int, frame_count: int) -> str:
     return f"video is truncated or corrupt: only {decoded} of its {frame_count} frames decode"
 
 
-def _open(path: Path) -> cv2.VideoCapture:
-    # FFmpeg only: the fallback backends (OpenCV's own AVI reader, image sequences) print to fd 2 and would
-    # take a still image for a video. OpenCV's warning on a failed open is silenced: our error line says it.
+def open_capture(*source) -> cv2.VideoCapture:
+    """`cv2.VideoCapture(*source)` with OpenCV's own warnings on a failed open (lines on fd 2) silenced: the
+    caller's error line says what failed."""
     previous = cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     try:
-        capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+        return cv2.VideoCapture(*source)
     finally:
         cv2.utils.logging.setLogLevel(previous)
+
+
+def _open(path: Path) -> cv2.VideoCapture:
+    # FFmpeg only: the fallback backends (OpenCV's own AVI reader, image sequences) print to fd 2 and would
+    # take a still image for a video.
+    capture = open_capture(str(path), cv2.CAP_FFMPEG)
     if not capture.isOpened():
         capture.release()
         raise InputError(f"{path}: cannot be read as a video (corrupt, or not a video file); check or re-encode it")

@@ -93,7 +93,8 @@ def source_opener(camera: int | None, url: str | None, realtime: bool, annotate:
         if realtime:
             raise InputError("--realtime: plays a --source video file at its own rate; a stream is live already")
     elif not Path(url).is_file():  # before the models load: a stream is reached only when the run starts
-        raise SourceFault(f"--source {url}: no such video file; give a video file or a stream URL")
+        problem = "is a folder" if Path(url).is_dir() else "no such video file"
+        raise SourceFault(f"--source {url}: {problem}; give a video file or a stream URL")
     return lambda: open_stream(url, realtime)
 
 

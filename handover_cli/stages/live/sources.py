@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from handover_cli.errors import HandoverError, first_line
-from handover_cli.io.video import COUNT_TOLERANCE, truncation
+from handover_cli.io.video import COUNT_TOLERANCE, open_capture, truncation
 
 Kind = Literal["camera", "stream", "file"]
 # How long the end of a run waits for the reader thread's read in flight (a camera delivers within a frame).
@@ -88,7 +88,7 @@ class CaptureSource:
 
 
 def open_camera(index: int) -> CaptureSource:
-    capture = cv2.VideoCapture(index)
+    capture = open_capture(index)
     if not capture.isOpened():
         raise SourceFault(f"--camera {index}: no camera opens at this index; check that it is plugged in and free")
     return CaptureSource(capture, f"--camera {index}", f"camera{index}", "camera")
@@ -97,7 +97,7 @@ def open_camera(index: int) -> CaptureSource:
 def open_stream(url: str, realtime: bool = False) -> CaptureSource:
     """An RTSP/HTTP stream, or a video file (played at its own frame rate with `realtime`)."""
     is_file = "://" not in url
-    capture = cv2.VideoCapture(url)
+    capture = open_capture(url)
     if not capture.isOpened():
         what = "no such video file, or not one OpenCV reads" if is_file else "cannot connect; check the URL"
         raise SourceFault(f"--source {url}: {what}")
