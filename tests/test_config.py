@@ -386,9 +386,9 @@ outside_time = st.one_of(
 def test_slice_refuses_any_fps_out_of_range_in_one_line(tmp_path_factory, fps):
     line = one_error_line(Cli()("slice", "clip.mp4", "-o", tmp_path_factory.mktemp("frames"), "--fps", repr(fps)))
     if math.isnan(fps) or fps <= 0 or math.isinf(fps):
-        assert line == f"error: --fps must be a positive number (got {fps})"
+        assert line == f"error: --fps {fps!r}: must be a positive number"
     else:
-        assert line == f"error: --fps must be between 0.0001 and 1000 frames per second (got {fps})"
+        assert line == f"error: --fps {fps!r}: must be between 0.0001 and 1000 frames per second"
 
 
 @settings(max_examples=40, deadline=None)
@@ -396,9 +396,9 @@ def test_slice_refuses_any_fps_out_of_range_in_one_line(tmp_path_factory, fps):
 def test_slice_refuses_any_start_out_of_range_in_one_line(tmp_path_factory, start):
     line = one_error_line(Cli()("slice", "clip.mp4", "-o", tmp_path_factory.mktemp("frames"), "--start", repr(start)))
     if math.isnan(start) or start < 0:
-        assert line == f"error: --start must be at least 0 seconds (got {start})"
+        assert line == f"error: --start {start!r}: must be at least 0 seconds"
     else:
-        assert line == f"error: --start must be at most 1e+07 seconds (got {start})"
+        assert line == f"error: --start {start!r}: must be at most 1e+07 seconds"
 
 
 outside_seed = st.one_of(st.integers(max_value=-1), st.integers(min_value=2**32))
@@ -428,15 +428,15 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
     [
         (
             ["slice", "clip.mp4", "-o", "{tmp}", "--fps", "1e308"],
-            "--fps must be between 0.0001 and 1000 frames per second (got 1e+308)",
+            "--fps 1e308: must be between 0.0001 and 1000 frames per second",
         ),
         (
             ["slice", "clip.mp4", "-o", "{tmp}", "--fps", "1e-308"],
-            "--fps must be between 0.0001 and 1000 frames per second (got 1e-308)",
+            "--fps 1e-308: must be between 0.0001 and 1000 frames per second",
         ),
-        (["slice", "clip.mp4", "-o", "{tmp}", "--start", "inf"], "--start must be at most 1e+07 seconds (got inf)"),
-        (["slice", "clip.mp4", "-o", "{tmp}", "--end", "inf"], "--end must be at most 1e+07 seconds (got inf)"),
-        (["slice", "clip.mp4", "-o", "{tmp}", "--every", "10000001"], "--every must be at most 1000000 (got 10000001)"),
+        (["slice", "clip.mp4", "-o", "{tmp}", "--start", "inf"], "--start inf: must be at most 1e+07 seconds"),
+        (["slice", "clip.mp4", "-o", "{tmp}", "--end", "inf"], "--end inf: must be at most 1e+07 seconds"),
+        (["slice", "clip.mp4", "-o", "{tmp}", "--every", "10000001"], "--every 10000001: must be at most 1000000"),
         (
             ["extract", "{tmp}", "-o", "{tmp}/f.json", "--max-size", "1"],
             "--max-size 1: must be 32 to 8192",
@@ -449,7 +449,7 @@ def test_extract_refuses_any_detector_size_out_of_range_before_loading_models(tm
             ["extract", "{tmp}", "-o", "{tmp}/f.json", "--fps", "inf"],
             "--fps inf: must be a finite number",
         ),
-        (["predict", "{tmp}", "-m", "{tmp}", "--start", "1e300"], "--start must be at most 1e+07 seconds (got 1e+300)"),
+        (["predict", "{tmp}", "-m", "{tmp}", "--start", "1e300"], "--start 1e300: must be at most 1e+07 seconds"),
         (
             ["extract", "{tmp}", "-o", "{tmp}/f.json", "--batch-size", "100000"],
             "--batch-size 100000: must be 1 to 1024",

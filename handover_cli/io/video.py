@@ -26,7 +26,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from handover_cli.config import EVERY, MIN_FRAME_RATE  # noqa: E402
-from handover_cli.errors import InputError  # noqa: E402
+from handover_cli.errors import ConfigError, InputError  # noqa: E402
 
 VIDEO_EXTENSIONS = frozenset(
     {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv", ".3gp", ".ts", ".mts", ".ogv"}
@@ -138,25 +138,25 @@ def check_selection(every: int = EVERY, fps: float | None = None, start: float |
     the frame arithmetic finite: a huge --fps makes endless ticks per frame, a tiny one or an infinite time
     overflows."""
     if every < 1:
-        raise InputError(f"--every must be at least 1 (got {every})")
+        raise ConfigError("every", "must be at least 1", every)
     if every > MAX_EVERY:
-        raise InputError(f"--every must be at most {MAX_EVERY} (got {every})")
+        raise ConfigError("every", f"must be at most {MAX_EVERY}", every)
     if fps is not None:
         if not (math.isfinite(fps) and fps > 0):
-            raise InputError(f"--fps must be a positive number (got {fps})")
+            raise ConfigError("fps", "must be a positive number", fps)
         if not MIN_FPS <= fps <= MAX_FPS:
-            raise InputError(f"--fps must be between {MIN_FPS:g} and {MAX_FPS:g} frames per second (got {fps})")
+            raise ConfigError("fps", f"must be between {MIN_FPS:g} and {MAX_FPS:g} frames per second", fps)
         if every != 1:
             raise InputError(
                 "--every and --fps cannot be combined: --every keeps every Nth frame, --fps resamples by time"
             )
     if start is not None and not start >= 0:
-        raise InputError(f"--start must be at least 0 seconds (got {start})")
-    for option, value in (("--start", start), ("--end", end)):
+        raise ConfigError("start", "must be at least 0 seconds", start)
+    for option, value in (("start", start), ("end", end)):
         if value is not None and value > MAX_SECONDS:
-            raise InputError(f"{option} must be at most {MAX_SECONDS:g} seconds (got {value})")
+            raise ConfigError(option, f"must be at most {MAX_SECONDS:g} seconds", value)
     if end is not None and not end > (start or 0.0):
-        raise InputError(f"--end ({end}) must be after --start ({start or 0.0})")
+        raise ConfigError("end", f"must be after --start ({start or 0.0:g})", end)
 
 
 def _index_stream(

@@ -18,7 +18,7 @@ import numpy as np
 
 from handover_cli.config import EVERY, SLICE_FORMAT, SLICE_QUALITY
 from handover_cli.console import QUIET, Reporter
-from handover_cli.errors import InputError, OutputError
+from handover_cli.errors import ConfigError, InputError, OutputError
 from handover_cli.io.store import atomic_write_bytes, atomic_write_json, ensure_dir, sha256_bytes, sha256_file
 from handover_cli.io.video import (
     VIDEO_EXTENSIONS,
@@ -72,9 +72,9 @@ def collect_videos(inputs: list[Path]) -> list[Path]:
 def _check_format(fmt: str, quality: int) -> str:
     fmt = fmt.lower()
     if fmt not in _TRAILERS:
-        raise InputError(f"--format must be jpg or png (got {fmt!r})")
+        raise ConfigError("format", "must be jpg or png", fmt)
     if not 1 <= quality <= 100:
-        raise InputError(f"--quality must be between 1 and 100 (got {quality})")
+        raise ConfigError("quality", "must be between 1 and 100", quality)
     return fmt
 
 
