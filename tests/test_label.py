@@ -400,6 +400,17 @@ def test_a_frames_folder_whose_labels_json_is_a_stores_says_what_to_rename(cli, 
     )
 
 
+def test_o_a_folder_asks_for_the_new_stores_file_path(cli, tmp_path):
+    legacy = legacy_file(tmp_path / "legacy.json", {"cam1/0": None})
+    folder = tmp_path / "labelled"
+    folder.mkdir()
+    result = cli("label", legacy, "--video", "cam1=1", "-o", folder)
+    assert result.exit_code == 1
+    assert result.stderr.splitlines()[-1] == (
+        f"error: {folder}: is a folder; give the feature store's file path, e.g. {folder / 'feats.json'}"
+    )
+
+
 def test_o_refuses_a_journal_an_earlier_store_of_that_name_left(cli, tmp_path):
     legacy = tmp_path / "legacy.json"
     legacy.write_text(json.dumps([{"video_name": "v", "frame": 0, "label": None}]))

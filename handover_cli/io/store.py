@@ -135,6 +135,12 @@ def _close_quietly(handle: IO) -> None:
         pass
 
 
+def refuse_folder_for_store(path: Path) -> None:
+    """A new feature store's path (`extract -o`, `label -o`) that is a folder: one line giving a file path in it."""
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder; give the feature store's file path, e.g. {path / 'feats.json'}")
+
+
 @contextmanager
 def atomic_open(path: Path, mode: str = "wb") -> Iterator[IO]:
     """A handle on a temp file in `path`'s folder; on a clean exit it is fsynced and renamed over `path`

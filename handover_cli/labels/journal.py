@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Protocol
 
 from handover_cli.errors import InputError, OutputError
-from handover_cli.io.store import load_artifact, read_json
+from handover_cli.io.store import load_artifact, read_json, refuse_folder_for_store
 from handover_cli.schemas import Label, LabelEvent, LabelsAudit
 
 AUDIT_NAME = "labels.json"  # a frames folder's journal; every store's, in its folder, before per-store journals
@@ -87,6 +87,7 @@ def not_its_own(path: Path, audit: LabelsAudit, owner: str, store_id: str | None
 def refuse_existing_output(store_path: Path) -> None:
     """`-o` makes a new store with its own journal; it never takes over an existing one (nor an old journal left
     by an earlier store of that name)."""
+    refuse_folder_for_store(store_path)
     if store_path.exists():
         raise OutputError(
             f"{store_path}: exists; label it in place (handover label {store_path} ...) or choose a new -o path"

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from handover_cli.console import QUIET, Reporter, plural
 from handover_cli.errors import InputError, OutputError
-from handover_cli.io.store import Sidecar, atomic_write_json, ensure_dir
+from handover_cli.io.store import Sidecar, atomic_write_json, ensure_dir, refuse_folder_for_store
 from handover_cli.labels.book import open_store
 from handover_cli.labels.journal import store_id_of
 from handover_cli.perception.loop import Item, Runner, load_models, prepare, process
@@ -36,8 +36,7 @@ def extract(
     started = time.perf_counter()
     output = Path(output)
     setup = prepare(inputs, config, modules, runner)
-    if output.is_dir():
-        raise OutputError(f"{output}: is a folder; give the feature store's file path, e.g. {output / 'feats.json'}")
+    refuse_folder_for_store(output)
     if output.exists() and not overwrite:
         raise OutputError(f"{output}: exists; pass --overwrite to replace it")
     if setup.plan.skipped:
