@@ -395,6 +395,20 @@ def test_train_refuses_an_output_folder_holding_eval_results(cli, store_path, tm
     assert cli("train", store_path, "-o", tmp_path / "run", *quick).exit_code == 0
 
 
+@pytest.mark.parametrize("command", ["train", "eval"])
+def test_an_output_that_is_a_file_is_refused_before_the_store_is_read(cli, tmp_path, command):
+    """Before: the store's notice (frames left out) came first, then this line."""
+    store = write_store(synthetic_store(4, 10, seed=0, p_bad=0.3), tmp_path / "feats.json")
+    taken = tmp_path / "notes.txt"
+    taken.write_text("mine")
+    result = cli(command, store, "-o", taken)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {taken}: exists and is a file, not a folder; choose another output path\n",
+    )
+    assert taken.read_text() == "mine"
+
+
 # --- a base store and kept clips ------------------------------------------------------------------
 
 QUICK = ["--method", "logreg", "--window", "1", "--smoothing", "none"]

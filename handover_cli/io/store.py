@@ -43,11 +43,16 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def refuse_file_for_folder(path: Path) -> None:
+    """An output folder's path that is a file, in one line: also checked before a command reads its inputs."""
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{path}: exists and is a file, not a folder; choose another output path")
+
+
 def ensure_dir(path: Path) -> Path:
     """Create `path` as a folder or explain in one line why it cannot be."""
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise OutputError(f"{path}: exists and is a file, not a folder; choose another output path")
+    refuse_file_for_folder(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from handover_cli.console import Reporter, plural
 from handover_cli.errors import InputError, OutputError
+from handover_cli.io.store import refuse_file_for_folder
 from handover_cli.labels.book import open_store
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import CHECKPOINT, METHODS, Predictor
@@ -21,7 +22,9 @@ RUN_MARKS = {"train": CHECKPOINT, "eval": "splits.json"}
 
 
 def check_run_folder(out_dir: Path, command: str) -> None:
-    """Refuse an -o folder that holds another command's output (a folder of the command's own is written again)."""
+    """Refuse an -o that is a file, or a folder that holds another command's output (a folder of the command's own
+    is written again): before the store is read."""
+    refuse_file_for_folder(out_dir)
     for other, mark in RUN_MARKS.items():
         if other != command and (out_dir / mark).exists():
             raise OutputError(f"{out_dir}: holds `handover {other}`'s {mark}; give {command} another -o folder")
