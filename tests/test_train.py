@@ -409,6 +409,15 @@ def test_an_output_that_is_a_file_is_refused_before_the_store_is_read(cli, tmp_p
     assert taken.read_text() == "mine"
 
 
+def test_an_unknown_method_is_refused_before_the_store_is_read(cli, tmp_path):
+    store = write_store(synthetic_store(4, 10, seed=0, p_bad=0.3), tmp_path / "feats.json")
+    result = cli("train", store, "-o", tmp_path / "run", "--method", "svm")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "error: unknown method 'svm'; choose from mlp, logreg, hgb, e2e-alexnet, e2e-resnet50, skeleton-resnet50\n",
+    )
+
+
 # --- a base store and kept clips ------------------------------------------------------------------
 
 QUICK = ["--method", "logreg", "--window", "1", "--smoothing", "none"]

@@ -122,7 +122,11 @@ def _check_same(record: FrameRecord, path: Path, earlier: FrameRecord, earlier_p
         )
 
 
+def check_method(method: str) -> None:
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+
+
 def fit_method(records: Sequence[FrameRecord], config: TrainConfig, store_path: Path, reporter: Reporter) -> Predictor:
-    if config.method not in METHODS:
-        raise InputError(f"unknown method {config.method!r}; choose from {', '.join(METHODS)}")
+    check_method(config.method)
     return METHODS[config.method](records, config, Path(store_path).parent, reporter)

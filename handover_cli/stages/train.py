@@ -14,7 +14,7 @@ from handover_cli.console import Reporter
 from handover_cli.io.store import atomic_write_json, ensure_dir
 from handover_cli.learning.decisions import TOO_FEW_VIDEOS, over_budget_line
 from handover_cli.learning.features import check_fields
-from handover_cli.learning.fitting import check_run_folder, fit_method, training_frames
+from handover_cli.learning.fitting import check_method, check_run_folder, fit_method, training_frames
 from handover_cli.learning.metrics import score, split_metrics
 from handover_cli.learning.streams import seconds_text
 from handover_cli.learning.temporal import describe
@@ -45,6 +45,7 @@ def train(
     paths = [Path(store_path)] if isinstance(store_path, str | Path) else [Path(path) for path in store_path]
     store_path, out_dir = paths[0], Path(out_dir)
     check_run_folder(out_dir, "train")
+    check_method(config.method)
     store, records, excluded = training_frames(paths, reporter, frame_rate, config.hard_negative_weight)
     check_fields(config.representation, records, str(store_path))
     ensure_dir(out_dir)
