@@ -75,6 +75,12 @@ def test_csv_matches_keys_and_file_names_and_journals_each_change(cli, tmp_path,
     assert len(audit_of(feats).events) == 4
 
 
+def test_the_closing_line_counts_one_label_and_one_event_in_the_singular(cli, feats):
+    result = cli("label", feats, "--ranges", "cam1:0-0=1")
+    assert result.exit_code == 0, result.stderr
+    assert result.stderr == (f"{feats}: 1 label changed, 0 already so; audit trail {feats}.labels.json (1 event)\n")
+
+
 BAD_CSV = "frame,label\ncam1/0,1\ncam9/0,1\ncam1/10,2\ncam1/0,1\ncam1/20,1\ncam1/20,0\ncam1/30\n"
 
 
@@ -165,6 +171,16 @@ def test_bad_options_are_named_exactly(cli, feats):
         "error: --ranges cam1=1: expected NAME:START-END=0|1|u, e.g. cam1:100-250=1",
         "error: nothing written: 7 problems; fix them, or add --partial to apply the other 3 labels",
     ]
+
+
+@pytest.mark.parametrize("where", ["nope", "feats.json"])
+def test_frames_that_is_no_folder_is_named_as_the_option(cli, feats, where):
+    result = cli("label", feats, "--frames", feats.parent / where, "--summary")
+    assert result.exit_code == 1
+    problem = "is a file" if where == "feats.json" else "no such folder"
+    assert result.stderr == (
+        f"error: --frames {feats.parent / where}: {problem}; give the folder that holds the store's images\n"
+    )
 
 
 def test_an_option_wrong_twice_is_named_for_its_first_fault(cli, feats):
@@ -381,6 +397,17 @@ def test_a_frames_folder_whose_labels_json_is_a_stores_says_what_to_rename(cli, 
     assert result.stderr.splitlines()[-1] == (
         f"error: {old}: is the label journal of 'feats.json', not '.'; "
         "rename it feats.json.labels.json (its store's own journal), then label this folder"
+    )
+
+
+def test_o_a_folder_asks_for_the_new_stores_file_path(cli, tmp_path):
+    legacy = legacy_file(tmp_path / "legacy.json", {"cam1/0": None})
+    folder = tmp_path / "labelled"
+    folder.mkdir()
+    result = cli("label", legacy, "--video", "cam1=1", "-o", folder)
+    assert result.exit_code == 1
+    assert result.stderr.splitlines()[-1] == (
+        f"error: {folder}: is a folder; give the feature store's file path, e.g. {folder / 'feats.json'}"
     )
 
 

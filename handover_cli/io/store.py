@@ -43,11 +43,16 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def refuse_file_for_folder(path: Path) -> None:
+    """An output folder's path that is a file, in one line: also checked before a command reads its inputs."""
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{path}: exists and is a file, not a folder; choose another output path")
+
+
 def ensure_dir(path: Path) -> Path:
     """Create `path` as a folder or explain in one line why it cannot be."""
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise OutputError(f"{path}: exists and is a file, not a folder; choose another output path")
+    refuse_file_for_folder(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -133,6 +138,12 @@ def _close_quietly(handle: IO) -> None:
         handle.close()
     except OSError:  # closing flushes again; the error that ended the write is the one reported
         pass
+
+
+def refuse_folder_for_store(path: Path) -> None:
+    """A new feature store's path (`extract -o`, `label -o`) that is a folder: one line giving a file path in it."""
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder; give the feature store's file path, e.g. {path / 'feats.json'}")
 
 
 @contextmanager
