@@ -238,7 +238,8 @@ def test_predict_and_extract_with_no_options_use_the_default_extract_config(monk
     with pytest.raises(_Stop):
         Cli()("predict", tmp_path / "a.jpg", "-m", tmp_path / "run")
     config = seen["args"][1]
-    assert config == PredictConfig(model=tmp_path / "run", extract=ExtractConfig())
+    # no perception option: the stage takes the model's training store's, then the profile's (`perception_config`)
+    assert config == PredictConfig(model=tmp_path / "run")
     extracted: dict = {}
     _capture(monkeypatch, "handover_cli.stages.extract.extract", "extract", extracted)
     with pytest.raises(_Stop):

@@ -17,6 +17,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import get_args
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -26,7 +27,7 @@ from hypothesis import strategies as st
 from rich.console import Console
 from standin_weights import YOLO_RELEASE_KEYS, calibrate_yolo, save_yolo, scene, yolo_available
 
-from handover_cli import devices
+from handover_cli import api, devices
 from handover_cli.config import PROFILE_NAMES, PredictConfig
 from handover_cli.console import Reporter
 from handover_cli.dev.synthetic import synthetic_store, write_store
@@ -41,7 +42,7 @@ from handover_cli.perception.mediapipe_hands import hands_from_result
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.schemas import KeypointDetection, ModelInfo, load_feature_store
 from handover_cli.session.classify import TrainedOn, load_model
-from handover_cli.session.extract_options import perception_config
+from handover_cli.session.extract_options import perception_config, warn_perception
 from handover_cli.stages.extract import ExtractConfig
 from handover_cli.vocab import COCO_CATEGORIES
 
@@ -411,10 +412,27 @@ def test_predict_warns_once_when_detections_of_another_profile_meet_the_model(cl
     assert "warning:" not in same.stderr
 
 
+def test_pixels_are_perceived_as_the_models_training_store_was_where_no_option_says_otherwise():
+    trained = TrainedOn(["cup"], "realtime", {"objects": "mobilenet", "hands": True})
+    unsaid = perception_config(PredictConfig(model=Path("run")), trained)
+    assert unsaid == api.resolved(
+        ExtractConfig(profile="realtime", objects="mobilenet", hands=True, object_classes=["cup"])
+    )
+    given = PredictConfig(model=Path("run"), extract=ExtractConfig(profile="accurate", object_classes=["apple"]))
+    assert perception_config(given, trained) == api.resolved(
+        ExtractConfig(profile="accurate", object_classes=["apple"])
+    )
+    # a model with no record of its store (fitted in this process): the default profile's
+    assert perception_config(PredictConfig(model=None), TrainedOn()) == api.resolved(ExtractConfig())
+
+
 def test_the_profile_warning_for_frames_this_run_extracts_reads_as_a_sentence():
     said = io.StringIO()
-    config = PredictConfig(model=Path("run"), extract=ExtractConfig(profile="realtime"))
-    perception_config(config, TrainedOn(profile="accurate"), Reporter(console=Console(file=said, width=500)))
+    config, trained = (
+        PredictConfig(model=Path("run"), extract=ExtractConfig(profile="realtime")),
+        TrainedOn(profile="accurate"),
+    )
+    warn_perception(perception_config(config, trained), trained, Reporter(console=Console(file=said, width=500)))
     assert said.getvalue() == (
         "warning: the model was trained on --profile accurate detections and this run extracts --profile realtime "
         "ones; predictions may be unreliable (predict with --profile accurate, or train on a store extracted with "
@@ -869,13 +887,35 @@ def test_predict_warns_once_per_realtime_setting_the_model_was_not_trained_with(
     same = cli("predict", trained, "--model", tmp_path / "run", "-o", tmp_path / "q.jsonl")
     assert "warning:" not in same.stderr
     said = io.StringIO()
-    config = PredictConfig(model=tmp_path / "run", extract=ExtractConfig(profile="realtime"))
-    reporter = Reporter(console=Console(file=said, width=500))
-    perception_config(config, TrainedOn(profile="realtime", setup=load_model(tmp_path / "run")[1].setup), reporter)
+    on = TrainedOn(profile="realtime", setup=load_model(tmp_path / "run")[1].setup)
+    # the model's --hands where none is given; the warning where another is
+    assert perception_config(PredictConfig(model=tmp_path / "run", extract=ExtractConfig(profile="realtime")), on).hands
+    config = PredictConfig(model=tmp_path / "run", extract=ExtractConfig(profile="realtime", hands=False))
+    warn_perception(perception_config(config, on), on, Reporter(console=Console(file=said, width=500)))
     assert said.getvalue() == (
         "warning: the model was trained on detections made with --hands and this run extracts without --hands; "
         "predictions may be unreliable (extract with --hands, or train on a store extracted without --hands)\n"
     )
+
+
+def test_predict_perceives_pixels_with_the_profile_the_model_was_trained_on(cli, monkeypatch, tmp_path):
+    import handover_cli.perception.loop as loop
+
+    store = realtime_store(tmp_path / "hand.json", hands=True)
+    assert cli("-q", "train", store, "-o", tmp_path / "run", "--method", "logreg").exit_code == 0
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), np.zeros((32, 32, 3), np.uint8))
+    seen = []
+
+    def recorded(paths, config, **_):
+        seen.append(config)
+        return iter(())
+
+    monkeypatch.setattr(loop, "iter_extract", recorded)
+    # before, an image without --profile was perceived with accurate's models, whose weights a realtime user lacks
+    assert cli("predict", image, "--model", tmp_path / "run").exit_code == 0
+    assert cli("predict", image, "--model", tmp_path / "run", "--profile", "fast").exit_code == 0
+    assert [(config.profile, config.hands) for config in seen] == [("realtime", True), ("fast", False)]
 
 
 @needs_mediapipe

@@ -208,15 +208,14 @@ def predict(
     progress: bool = True,
 ) -> list[PredictionLine | OnsetEvent]:
     """`handover predict`: every frame of `inputs` (images, folders, videos, feature stores) classified as `config`
-    says (`PredictConfig(model=RUN_DIR, smoothing=..., extract=ExtractConfig(...))`; its perception resolved as
-    `extract`'s); returns the lines, `PredictionLine`s and `OnsetEvent`s, also written to `config.output` when it
-    is set. `collect=False`: the lines go to stdout (or `config.output`) only, as they are decided, as the
-    command writes them, and the list returned is empty."""
+    says (`PredictConfig(model=RUN_DIR, smoothing=..., extract=ExtractConfig(...))`; a perception field not
+    given is the model's training store's, then its profile's); returns the lines, `PredictionLine`s and
+    `OnsetEvent`s, also written to `config.output` when it is set. `collect=False`: the lines go to stdout (or
+    `config.output`) only, as they are decided, as the command writes them, and the list returned is empty."""
     from handover_cli.stages.predict import predict as run_predict
 
     lines: list[PredictionLine | OnsetEvent] = []
     emit = lines.append if collect else None
-    config = dataclasses.replace(config, extract=resolved(config.extract))
     run_predict(as_paths(inputs), config, modules=modules, reporter=reporter_of(progress), emit=emit)
     return lines
 
@@ -238,7 +237,6 @@ def run_live(
 
     if (options.camera is None) == (options.source is None):
         raise InputError("live: give camera=N (a local camera) or source=URL (a stream, or a video file)")
-    config = dataclasses.replace(config, extract=resolved(config.extract))
     opener = source_opener(options.camera, options.source, options.realtime, config.annotate)
     return live_predict(opener, config, options, modules=modules, reporter=reporter_of(progress), emit=emit)
 

@@ -301,15 +301,16 @@ def predict_settings(
 
 
 def _predict_config(settings: dict, rule: dict, perception: dict, given: set[str]):
-    """The `PredictConfig` predict's option groups give, its perception the options given only (the API fills the
-    rest from the profile, `api.resolved`)."""
+    """The `PredictConfig` predict's option groups give, its perception the options given only (None: none; the
+    stage fills the rest from the model's training store and the profile, `session.extract_options`)."""
     from handover_cli.stages.extract import extract_config
 
     values = dict(settings)
     classes = values.pop("object_classes")
     smoothing = _smoothing(values.pop("smoothing"), rule, given, PREDICT_RULES)
     chosen = {**perception, "object_classes": classes}
-    extract = extract_config(**{name: value for name, value in chosen.items() if name in given})
+    taken = {name: value for name, value in chosen.items() if name in given}
+    extract = extract_config(**taken) if taken else None
     return PredictConfig(**values, smoothing=smoothing, extract=extract)
 
 

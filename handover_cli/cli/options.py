@@ -154,7 +154,7 @@ def perception(
             "--profile",
             metavar=PROFILE_METAVAR,
             help="Perception models: the paper's, smaller, MediaPipe for live use, or YOLO (AGPL, optional); "
-            "options given still win.",
+            "options given still win. predict: default the profile of the model's training store.",
             rich_help_panel=PERCEPTION,
         ),
     ] = default_of(ExtractConfig, "profile"),

@@ -9,7 +9,6 @@ writes the results.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
@@ -19,6 +18,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel
 
+from handover_cli.config import ExtractConfig
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError
 from handover_cli.io.images import IMAGE_EXTENSIONS as IMAGE_SUFFIXES
@@ -38,7 +38,7 @@ from handover_cli.session.classify import (
     warn_other_profile,
     warn_other_setup,
 )
-from handover_cli.session.extract_options import perception_config
+from handover_cli.session.extract_options import perception_config, warn_perception
 from handover_cli.session.output import Annotator, ReaderGone, output_stream
 
 InputKind = Literal["store", "image", "folder", "video"]
@@ -110,13 +110,13 @@ def _store_images(
 
 
 def _predict_media(
-    paths: Sequence[Path], session: PredictSession, config: PredictConfig, reporter: Reporter, modules: dict | None
+    paths: Sequence[Path], session: PredictSession, extract: ExtractConfig, reporter: Reporter, modules: dict | None
 ) -> None:
     """One extraction run over consecutive image/folder/video inputs, so the models load once. A video's
     records have the video file as their `file`, which is how they are told from images."""
     from handover_cli.perception.loop import iter_extract
 
-    extract = perception_config(config, session.trained, reporter)
+    warn_perception(extract, session.trained, reporter)
     annotate = session.wants_images
     frames = iter_extract(paths, extract, modules=modules, base_dir=session.base, reporter=reporter)
     for record, image in frames:
@@ -138,14 +138,8 @@ def predict(
         raise InputError("no INPUT given; give images, folders, videos or feature stores")
     check_frame_rate(config.frame_rate)
     kinds = [(Path(path), input_kind(Path(path))) for path in inputs]
-    config = dataclasses.replace(
-        config,
-        model=Path(config.model),
-        output=None if config.output is None else Path(config.output),
-        annotate=None if config.annotate is None else Path(config.annotate),
-        keep_events=None if config.keep_events is None else Path(config.keep_events),
-    )
     predictor, trained = load_model(config.model)
+    extract = perception_config(config, trained)  # its options checked before any input is read
     annotator = Annotator(config.annotate) if config.annotate is not None else None
     with output_stream(config.output, stdout=emit is None) as out:
         session = PredictSession(predictor, config, out, annotator, emit, trained)
@@ -158,7 +152,7 @@ def predict(
                 else:
                     # one extraction run: its video names are unique (frames.plan_frames)
                     session.next_input(", ".join(str(path) for path in paths))
-                    _predict_media(paths, session, config, reporter, modules)
+                    _predict_media(paths, session, extract, reporter, modules)
         except ReaderGone:
             reporter.notice("stdout was closed by its reader; stopped")
         finally:

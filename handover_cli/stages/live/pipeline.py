@@ -31,7 +31,7 @@ from handover_cli.session.classify import (
     PredictSession,
     load_model,
 )
-from handover_cli.session.extract_options import perception_config
+from handover_cli.session.extract_options import perception_config, warn_perception
 from handover_cli.session.output import ReaderGone, output_stream
 from handover_cli.stages.live.preview import Preview
 from handover_cli.stages.live.sources import (
@@ -265,7 +265,8 @@ def _live_predict(
         from handover_cli.perception.loop import detect_frame, load_modules
 
         predictor, trained = load_model(config.model)
-        extract = perception_config(config, trained, reporter)
+        extract = perception_config(config, trained)
+        warn_perception(extract, trained, reporter)
         modules = load_modules(extract, modules=modules, reporter=reporter)
     except KeyboardInterrupt as stop:
         summary = LiveSummary().stop(stop)
