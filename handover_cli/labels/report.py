@@ -45,10 +45,6 @@ def sample(keys: list[str], n: int = 3) -> str:
     return listed + (f", … {len(keys) - n} more" if len(keys) > n else "")
 
 
-def count(n: int, noun: str) -> str:
-    return f"{n} {noun}{'s' * (n != 1)}"
-
-
 def problem_lines(problems: list[Problem]) -> list[str]:
     lines = [str(problem) for problem in problems[:MAX_SHOWN_PROBLEMS]]
     if len(problems) > MAX_SHOWN_PROBLEMS:

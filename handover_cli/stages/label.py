@@ -10,11 +10,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from handover_cli.config import LabelOptions
-from handover_cli.console import QUIET, Reporter
+from handover_cli.console import QUIET, Reporter, plural
 from handover_cli.errors import InputError
 from handover_cli.labels.assignments import plan_labels
 from handover_cli.labels.book import LabelBook
-from handover_cli.labels.report import Problem, count, problem_lines, summary_table
+from handover_cli.labels.report import Problem, problem_lines, summary_table
 from handover_cli.labels.server import make_server
 from handover_cli.schemas import LabelEvent
 
@@ -55,8 +55,8 @@ def run_label(target: Path, options: LabelOptions, *, reporter: Reporter = QUIET
         )
         if problems and not options.partial:
             # --partial is no way out where no label would apply
-            rest = f", or add --partial to apply the other {count(len(assignments), 'label')}" if assignments else ""
-            summary = f"nothing written: {count(len(problems), 'problem')}; fix them{rest}"
+            rest = f", or add --partial to apply the other {plural(len(assignments), 'label')}" if assignments else ""
+            summary = f"nothing written: {plural(len(problems), 'problem')}; fix them{rest}"
             raise InputError("\n".join([*problem_lines(problems), summary]))
         for line in problem_lines(problems):
             reporter.console.print(f"skipped: {line}", markup=False, highlight=False, soft_wrap=True)
@@ -64,9 +64,9 @@ def run_label(target: Path, options: LabelOptions, *, reporter: Reporter = QUIET
         events = book.apply(assignments, user=options.user)
         written = book.store_path or book.audit_path
         reporter.notice(
-            f"{written}: {count(len(events), 'label')} changed, {len(assignments) - len(events)} already so"
+            f"{written}: {plural(len(events), 'label')} changed, {len(assignments) - len(events)} already so"
             + (f", {len(problems)} skipped" if problems else "")
-            + f"; audit trail {book.audit_path} ({count(len(book.audit.events), 'event')})"
+            + f"; audit trail {book.audit_path} ({plural(len(book.audit.events), 'event')})"
         )
     result = book.summary() if options.summary else None
     if result is not None:
