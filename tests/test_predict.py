@@ -219,6 +219,16 @@ def test_not_a_run_folder(cli, trained, tmp_path):
     )
 
 
+def test_an_eval_folder_as_the_model_is_named_as_evals(cli, trained, tmp_path):
+    (tmp_path / "splits.json").write_text("{}")
+    result = cli("predict", trained["store_path"], "--model", tmp_path)
+    assert result.exit_code == 1
+    assert result.stderr == (
+        f"error: {tmp_path}: holds `handover eval`'s splits.json, not a trained model; give the -o folder of "
+        "`handover train`\n"
+    )
+
+
 def test_corrupt_checkpoint(cli, trained, tmp_path):
     (tmp_path / "model.pt").write_bytes(b"not a checkpoint")
     result = cli("predict", trained["store_path"], "--model", tmp_path)

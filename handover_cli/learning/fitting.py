@@ -13,12 +13,13 @@ from handover_cli.io.store import refuse_file_for_folder
 from handover_cli.labels.book import open_store
 from handover_cli.learning.inputs import link_videos
 from handover_cli.learning.methods import CHECKPOINT, METHODS, Predictor
+from handover_cli.learning.splits import SPLITS_FILE
 from handover_cli.learning.timeline import DEFAULT_FRAME_RATE, check_frame_rate, fill_times, times_notice
 from handover_cli.schemas import FeatureStore, FrameRecord, TrainConfig
 
 # The file that marks a folder as each command's output: a folder holding one is refused as the other's -o, whose
 # metrics.json would replace its own.
-RUN_MARKS = {"train": CHECKPOINT, "eval": "splits.json"}
+RUN_MARKS = {"train": CHECKPOINT, "eval": SPLITS_FILE}
 
 
 def check_run_folder(out_dir: Path, command: str) -> None:

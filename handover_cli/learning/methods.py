@@ -25,6 +25,7 @@ from handover_cli.learning.decisions import fit_decided
 from handover_cli.learning.image_settings import SPECS as IMAGE_SPECS
 from handover_cli.learning.mlp import CHECKPOINT, History, MLPPredictor, fit_mlp
 from handover_cli.learning.sklearn_methods import SKLEARN_FITS, SKLEARN_LOADERS
+from handover_cli.learning.splits import SPLITS_FILE
 from handover_cli.learning.windows import windowed
 from handover_cli.schemas import CHECKPOINT_FORMAT, CheckpointHeader, DecisionChoice, FrameRecord, TrainConfig
 
@@ -90,6 +91,11 @@ def load_predictor(run_dir: Path) -> Predictor:
     run_dir = Path(run_dir)
     path = run_dir / CHECKPOINT
     if not path.is_file():
+        if (run_dir / SPLITS_FILE).is_file():
+            raise InputError(
+                f"{run_dir}: holds `handover eval`'s {SPLITS_FILE}, not a trained model; give the -o folder of "
+                "`handover train`"
+            )
         raise InputError(f"{path}: no trained model here; train one with `handover train FEATS -o {run_dir}`")
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)

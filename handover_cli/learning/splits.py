@@ -14,6 +14,9 @@ from handover_cli.console import plural
 from handover_cli.errors import InputError
 from handover_cli.schemas import FrameRecord, Split, SplitsFile
 
+# `eval`'s record of its folds, in its -o folder: what marks a folder as eval's.
+SPLITS_FILE = "splits.json"
+
 
 def make_splits(
     records: Sequence[FrameRecord], split_by: str, n_splits: int, seed: int, test_fraction: float = 0.2

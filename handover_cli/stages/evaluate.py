@@ -34,7 +34,7 @@ from handover_cli.learning.metrics import (
     video_bootstrap,
 )
 from handover_cli.learning.option_values import check_budget, expand_choices
-from handover_cli.learning.splits import check_splits, make_splits, n_videos
+from handover_cli.learning.splits import SPLITS_FILE, check_splits, make_splits, n_videos
 from handover_cli.learning.stream_scores import RESAMPLES
 from handover_cli.learning.streams import summarise_streams
 from handover_cli.learning.temporal import describe, model_rule
@@ -316,7 +316,7 @@ def _write(folder: Path, splits: SplitsFile, jobs: list[Job], meta: ArtifactMeta
         split_by=splits.split_by, n_splits=len(splits.splits), seed=splits.seed, results=results, meta=meta
     )
     splits_meta = meta.model_copy(update={"inputs": meta.inputs[:1]})
-    atomic_write_json(folder / "splits.json", splits.model_copy(update={"meta": splits_meta}))
+    atomic_write_json(folder / SPLITS_FILE, splits.model_copy(update={"meta": splits_meta}))
     atomic_write_json(folder / "metrics.json", metrics)
     title = f"by {splits.split_by}, {len(splits.splits)} splits pooled"
     curves = [
