@@ -242,6 +242,17 @@ def test_from_copies_by_key_from_a_legacy_store(cli, tmp_path, feats):
     assert {e.source for e in audit_of(feats).events} == {f"from:{legacy}"}
 
 
+def test_from_a_file_of_another_kind_says_it_holds_no_labels(cli, tmp_path, feats):
+    splits = tmp_path / "splits.json"
+    splits.write_text('{"kind": "splits", "schema_version": 1, "splits": []}')
+    result = cli("label", feats, "--from", splits)
+    assert result.exit_code == 1
+    assert result.stderr == (
+        f"error: --from {splits}: holds 'splits', not labels; give a feature store, a labels journal or a frames "
+        "folder\n"
+    )
+
+
 def test_a_frames_folder_keeps_labels_in_its_labels_json_which_from_copies(cli, tmp_path):
     make_dataset(tmp_path, images=True)
     frames = tmp_path / "frames"

@@ -201,6 +201,11 @@ def from_layer(other: Path, book: LabelBook, notice) -> tuple[dict[str, Assignme
     data = read_json(
         other, "feature store or label journal", "give a feature store, a labels journal or a frames folder"
     )
+    if isinstance(data, dict) and data.get("kind") not in (None, "feature_store", "labels"):
+        raise InputError(
+            f"--from {other}: holds {data['kind']!r}, not labels; give a feature store, a labels journal or a frames "
+            "folder"
+        )
     if isinstance(data, dict) and data.get("kind") == "labels":
         labels = {key: label for key, label in replay(validate(other, LabelsAudit, data)).items() if label is not None}
     else:
