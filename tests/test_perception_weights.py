@@ -410,6 +410,70 @@ def test_models_fetch_hopenet_that_is_no_checkpoint_is_removed(cli, monkeypatch,
     assert not target.exists()
 
 
+def test_a_bad_hopenet_download_leaves_the_file_there_as_it_was(cli, monkeypatch, tmp_path):
+    monkeypatch.setattr(torch.hub, "download_url_to_file", lambda url, dst, *a, **k: open(dst, "w").write("<html>"))
+    target = tmp_path / "h.pkl"
+    target.write_bytes(b"the Hopenet file already there")
+    result = cli("models", "fetch", "hopenet", "--headpose-weights", target)
+    assert result.exit_code == 1
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert errors[0].startswith(f"error: {target}: cannot be read as a Hopenet checkpoint (")
+    assert errors[0].endswith(
+        "); the download was removed and the file there left as it was: fetch it by hand and pass --url or copy it"
+    )
+    assert target.read_bytes() == b"the Hopenet file already there"
+    assert [path.name for path in tmp_path.iterdir()] == ["h.pkl"]  # no temp file left
+
+
+def test_a_failed_hopenet_download_leaves_no_partial_file_under_its_name(cli, monkeypatch, tmp_path):
+    def cut_off(url, dst, *args, **kwargs):
+        open(dst, "wb").write(b"half a checkpoint")
+        raise ConnectionResetError("Connection reset by peer")
+
+    monkeypatch.setattr(torch.hub, "download_url_to_file", cut_off)
+    target = tmp_path / "h.pkl"
+    result = cli("models", "fetch", "hopenet", "--url", "https://example.org/h.pkl", "--headpose-weights", target)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        "hopenet: downloading to " + str(target) + "\n"
+        "error: cannot download hopenet from https://example.org/h.pkl (Connection reset by peer); check the network, "
+        f"or copy h.pkl to {target} by hand\n",
+    )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_quiet_fetch_shows_no_download_progress(cli, monkeypatch, standin_weights, tmp_path):
+    shown = []
+
+    def fake_download(url, dst, hash_prefix=None, progress=True):
+        shown.append(progress)
+        shutil.copy(standin_weights.hopenet, dst)
+
+    monkeypatch.setattr(torch.hub, "download_url_to_file", fake_download)
+    assert cli("-q", "models", "fetch", "hopenet", "--headpose-weights", tmp_path / "h.pkl").exit_code == 0
+    assert cli("models", "fetch", "hopenet", "--headpose-weights", tmp_path / "h.pkl").exit_code == 0
+    assert shown == [False, True]
+
+
+def test_a_hopenet_path_under_a_file_names_the_file_before_downloading(cli, tmp_path):
+    (tmp_path / "weights").write_text("")
+    result = cli("models", "fetch", "hopenet", "--headpose-weights", tmp_path / "weights" / "h.pkl")
+    assert (result.exit_code, result.stderr.splitlines()[-1]) == (
+        1,
+        f"error: {tmp_path / 'weights'}: exists and is a file, not a folder; choose another output path",
+    )
+
+
+@pytest.mark.parametrize("names", [["alexnet"], ["--profile", "yolo"]])
+def test_url_without_hopenet_among_the_models_is_refused(cli, names):
+    result = cli("models", "fetch", *names, "--url", "https://example.org/h.pkl")
+    assert (result.exit_code, result.stdout, result.stderr) == (
+        1,
+        "",
+        "error: --url is for hopenet only, which is not among the models to fetch; name hopenet or leave --url out\n",
+    )
+
+
 def test_plain_fetch_leaves_the_baselines_backbones_alone(cli, standin_torch_home):
     result = cli("models", "fetch")
     assert result.exit_code == 0 and result.stdout == ""

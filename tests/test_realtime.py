@@ -474,8 +474,7 @@ def test_models_fetch_picks_a_profiles_models(monkeypatch, tmp_path):
     from handover_cli.perception import catalog
 
     fetched = []
-    monkeypatch.setattr(catalog.weights, "fetch", lambda name, url, hopenet_path: fetched.append(name))
-    monkeypatch.setattr(catalog, "_check_download", lambda item, path: None)
+    monkeypatch.setattr(catalog.weights, "fetch", lambda name, url, hopenet_path, **kwargs: fetched.append(name))
     catalog.fetch_models(profile="yolo")
     assert fetched == ["yolo11n", "yolo11n-pose"]
     fetched.clear()

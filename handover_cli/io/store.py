@@ -146,36 +146,47 @@ def refuse_folder_for_store(path: Path) -> None:
         raise OutputError(f"{path}: is a folder; give the feature store's file path, e.g. {path / 'feats.json'}")
 
 
+def _temp_beside(path: Path) -> tuple[int, str]:
+    """A new temp file in `path`'s folder, named so that `remove_stale_temps` knows it (those that killed writes
+    of `path` left behind are removed first): its descriptor and name."""
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder; give a file path")
+    ensure_dir(path.parent)
+    remove_stale_temps(path)
+    try:
+        return tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp")
+    except OSError as err:
+        raise OutputError(f"{path}: cannot write ({err.strerror}); choose a writable location") from err
+
+
+def _commit(fd: int, tmp: str, path: Path) -> None:
+    """The temp file's contents made durable, then renamed over `path`, then the rename made durable."""
+    with _naming(path):
+        os.fchmod(fd, FILE_MODE)
+        os.fsync(fd)
+        os.replace(tmp, path)
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
+
 @contextmanager
 def atomic_open(path: Path, mode: str = "wb") -> Iterator[IO]:
     """A handle on a temp file in `path`'s folder; on a clean exit it is fsynced and renamed over `path`
     (then the folder is fsynced), on any error removed: readers see the old file or the new one, never half.
     Temp files that killed writes of `path` left behind are removed first; OS errors name `path`."""
     path = Path(path)
-    if path.is_dir():
-        raise OutputError(f"{path}: is a folder; give a file path")
-    ensure_dir(path.parent)
-    remove_stale_temps(path)
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp")
-    except OSError as err:
-        raise OutputError(f"{path}: cannot write ({err.strerror}); choose a writable location") from err
+    fd, tmp = _temp_beside(path)
     handle = None
     try:
         handle = os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"}))
-        with _naming(path):
-            os.fchmod(handle.fileno(), FILE_MODE)
         yield _Writer(handle, path)
         with _naming(path):
             handle.flush()
-            os.fsync(handle.fileno())
-            handle.close()
-            os.replace(tmp, path)
-            dir_fd = os.open(path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
+        _commit(handle.fileno(), tmp, path)
+        handle.close()
     except BaseException:
         if handle is not None:
             _close_quietly(handle)
@@ -183,6 +194,26 @@ def atomic_open(path: Path, mode: str = "wb") -> Iterator[IO]:
             os.close(fd)
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """`atomic_open` for a writer that takes a file name rather than a handle (torch.hub's downloads): the temp
+    file's path, which the block writes or replaces; on a clean exit it is renamed over `path`, on any error
+    removed, so `path` keeps its old contents until the block has succeeded."""
+    path = Path(path)
+    fd, tmp = _temp_beside(path)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        with _naming(path):
+            fd = os.open(tmp, os.O_RDONLY)
+        try:
+            _commit(fd, tmp, path)
+        finally:
+            os.close(fd)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
 
 
 def lock_path(path: Path) -> Path:

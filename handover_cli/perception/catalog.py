@@ -4,6 +4,7 @@ paper's three modules (not loaded yet), `list_models` reports which weights are 
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -120,6 +121,10 @@ def fetch_models(
     specs = [weights.spec(name) for name in names] or [
         item for item in weights.SPECS.values() if set(item.profiles) & set(wanted)
     ]
+    if url is not None and weights.HOPENET not in specs:
+        raise InputError(
+            "--url is for hopenet only, which is not among the models to fetch; name hopenet or leave --url out"
+        )
     fetched = []
     for item in specs:
         path = item.path(hopenet_path if item is weights.HOPENET else None)
@@ -127,20 +132,28 @@ def fetch_models(
             reporter.notice(f"{item.name}: present at {path}")
             continue
         reporter.notice(f"{item.name}: downloading to {path}")
-        weights.fetch(item.name, url if item is weights.HOPENET else None, hopenet_path)
-        if item.weights is None:
-            _check_download(item, path)
+        weights.fetch(
+            item.name,
+            url if item is weights.HOPENET else None,
+            hopenet_path,
+            check=functools.partial(_check_download, item, path=path),
+            progress=not reporter.quiet,
+        )
         fetched.append(path)
     return fetched
 
 
-def _check_download(item: weights.WeightSpec, path: Path) -> None:
-    """A download that is not a loadable checkpoint (e.g. a web page) is removed rather than left to fail later."""
+def _check_download(item: weights.WeightSpec, download: Path, path: Path) -> None:
+    """A download that is not a loadable checkpoint (e.g. a web page) is refused rather than left to fail later;
+    the file at `path`, if any, is left as it was."""
     try:
         if item is weights.HOPENET:
-            load_hopenet_state(Hopenet(), path)
+            load_hopenet_state(Hopenet(), download)
         else:
-            load_yolo(item.name, path)
+            load_yolo(item.name, download)
     except HandoverError as err:
-        path.unlink(missing_ok=True)
-        raise HandoverError(f"{err}; the download was removed: fetch it by hand and pass --url or copy it") from err
+        problem = str(err).removeprefix(f"{download}: ")
+        kept = " and the file there left as it was" if path.is_file() else ""
+        raise HandoverError(
+            f"{path}: {problem}; the download was removed{kept}: fetch it by hand and pass --url or copy it"
+        ) from err

@@ -32,6 +32,7 @@ from torchvision.models.detection import (
 from torchvision.ops import FrozenBatchNorm2d
 
 from handover_cli.errors import HandoverError, InputError, MissingWeightsError, first_line
+from handover_cli.io.store import atomic_path
 
 HOPENET_FILE = "hopenet_robust_alpha1.pkl"
 HOPENET_ENV = "HANDOVER_HOPENET_WEIGHTS"
@@ -304,25 +305,41 @@ def status(hopenet_path: Path | None = None) -> list[WeightStatus]:
     return rows
 
 
-def fetch(name: str, url: str | None = None, hopenet_path: Path | None = None) -> Path:
+def fetch(
+    name: str,
+    url: str | None = None,
+    hopenet_path: Path | None = None,
+    *,
+    check: Callable[[Path], None] = lambda download: None,
+    progress: bool = True,
+) -> Path:
     """Download one model's weights to its lookup path. torchvision files go through torchvision's weights API,
-    which checks the hash in the file name; Hopenet comes from `url` (default: the official release)."""
+    which checks the hash in the file name; Hopenet (from `url`, default: the official release) and YOLO are
+    downloaded beside the target and `check`ed there, so a failed or bad download leaves the file in place as
+    it was."""
     item = spec(name)
     if url is not None and item is not HOPENET:
         raise InputError(f"--url is for hopenet only; {name} is fetched from torchvision's own URL")
     path = item.path(hopenet_path if item is HOPENET else None)
     source = url or item.url
+    if item.weights is not None:
+        _download(item, source, path, lambda: item.weights.get_state_dict(
+            progress=progress, check_hash=True, weights_only=True, map_location="cpu"
+        ))  # fmt: skip
+        return path
+    with atomic_path(path) as download:
+        _download(item, source, path, lambda: torch.hub.download_url_to_file(source, str(download), progress=progress))
+        check(download)
+    return path
+
+
+def _download(item: WeightSpec, source: str, path: Path, get: Callable[[], object]) -> None:
     try:
         # torch.hub announces downloads on stdout; stdout is kept for machine-readable output.
         with contextlib.redirect_stdout(sys.stderr):
-            if item.weights is None:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                torch.hub.download_url_to_file(source, str(path), progress=True)
-            else:
-                item.weights.get_state_dict(progress=True, check_hash=True, weights_only=True, map_location="cpu")
+            get()
     except Exception as err:  # the network fails in many ways (URLError, timeouts, SSL, hash mismatch)
         raise HandoverError(
-            f"cannot download {name} from {source} ({first_line(err)}); check the network, "
+            f"cannot download {item.name} from {source} ({first_line(err)}); check the network, "
             f"or copy {path.name} to {path} by hand"
         ) from err
-    return path
