@@ -152,6 +152,20 @@ def test_merge_refuses_other_models_and_an_existing_output(tmp_path):
     assert str(err.value) == f"{first}: exists; pass --overwrite to replace it"
 
 
+@pytest.mark.parametrize("overwrite", [[], ["--overwrite"]])
+def test_merge_into_a_folder_asks_for_a_file_path_in_it(tmp_path, cli, overwrite):
+    frames_dir = make_frames(tmp_path, shades=SHADES[:2])
+    (first,) = _shards(tmp_path, frames_dir, 1)
+    folder = tmp_path / "merged"
+    folder.mkdir()
+    result = cli("merge", first, "-o", folder, *overwrite)
+    assert (result.exit_code, result.stdout, result.stderr) == (
+        1,
+        "",
+        f"error: {folder}: is a folder; give the feature store's file path, e.g. {folder / 'feats.json'}\n",
+    )
+
+
 def test_an_empty_shard_writes_an_empty_store_that_merges(tmp_path):
     frames_dir = make_frames(tmp_path, shades=SHADES[:1])
     extract([frames_dir], tmp_path / "whole.json", CONFIG, modules=fake_modules())

@@ -21,7 +21,7 @@ from pydantic import Field
 from handover_cli.console import QUIET, Reporter
 from handover_cli.errors import InputError, OutputError
 from handover_cli.io.frame_sources import relative_file
-from handover_cli.io.store import atomic_write_json, ensure_dir
+from handover_cli.io.store import atomic_write_json, ensure_dir, refuse_folder_for_store
 from handover_cli.labels.book import open_store
 from handover_cli.perception.profiles import recorded_profile
 from handover_cli.perception.shards import folder_hash
@@ -126,6 +126,7 @@ def merge_stores(
     paths: Sequence[Path], output: Path, *, overwrite: bool = False, reporter: Reporter = QUIET
 ) -> MergeSummary:
     output = Path(output)
+    refuse_folder_for_store(output)
     if output.exists() and not overwrite:
         raise OutputError(f"{output}: exists; pass --overwrite to replace it")
     paths = [Path(p) for p in paths]
