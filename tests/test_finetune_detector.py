@@ -172,3 +172,33 @@ def test_bad_inputs_give_one_line(cli, coco, tmp_path):
         "error: --val-fraction 1.5: must be in [0, 1)\n"
     )
     assert not run.exists()
+
+
+BAD_BBOX = "annotations[0]: bbox must be [x, y, width, height], four finite numbers"
+
+
+@pytest.mark.parametrize(
+    "where, value, message",
+    [
+        ("images", 5, "'images' must be a list, not int"),
+        ("annotations", {"id": 1}, "'annotations' must be a list, not dict"),
+        ("images.0.width", "64px", "images[0]: field 'width' must be a finite number, not '64px'"),
+        ("images.0.height", None, "images[0]: field 'height' must be a finite number, not None"),
+        ("annotations.0.bbox", ["a", 10, 24, 20], BAD_BBOX),
+        ("annotations.0.bbox", [20, 10, float("nan"), 20], BAD_BBOX),
+        ("annotations.0.bbox", [20, 10, True, 20], BAD_BBOX),
+        ("annotations.0.area", "big", "annotations[0]: field 'area' must be a finite number, not 'big'"),
+    ],
+)  # fmt: skip
+def test_a_value_of_the_wrong_type_is_one_line_naming_its_field(cli, coco, tmp_path, where, value, message):
+    annotations, images_dir = coco
+    data = json.loads(annotations.read_text())
+    *parents, last = where.split(".")
+    target = data
+    for key in parents:
+        target = target[int(key)] if isinstance(target, list) else target[key]
+    target[int(last) if isinstance(target, list) else last] = value
+    annotations.write_text(json.dumps(data))
+    result = cli("finetune-detector", "--coco", annotations, "--images", images_dir, "--category", "apple",
+                 "-o", tmp_path / "run", *TINY)  # fmt: skip
+    assert (result.exit_code, result.stdout, result.stderr) == (1, "", f"error: {annotations}: {message}\n")

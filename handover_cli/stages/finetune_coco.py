@@ -5,6 +5,7 @@ as one line naming where; a seeded held-out part; and images read as the detecto
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +43,17 @@ def _field(path: Path, item: dict, where: str, name: str):
     return item[name]
 
 
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _number(path: Path, item: dict, where: str, name: str) -> float:
+    value = _field(path, item, where, name)
+    if not _is_number(value):
+        raise InputError(f"{path}: {where}: field {name!r} must be a finite number, not {value!r}")
+    return value
+
+
 def _chosen_categories(coco_path: Path, listed: list, categories: Sequence[str]) -> list[dict]:
     """The file's category entries of the names in `categories`, in their order, each named once and present."""
     by_name = {}
@@ -68,6 +80,9 @@ def load_coco_subset(coco_path: Path, images_dir: Path, categories: Sequence[str
             f"{coco_path}: not a COCO annotation file (missing {', '.join(repr(key) for key in missing_keys)}); "
             "give an instances_*.json with images, annotations and categories"
         )
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(data[key], list):
+            raise InputError(f"{coco_path}: {key!r} must be a list, not {type(data[key]).__name__}")
     chosen = _chosen_categories(coco_path, data["categories"], categories)
     label_of = {category["id"]: index + 1 for index, category in enumerate(chosen)}
 
@@ -76,8 +91,8 @@ def load_coco_subset(coco_path: Path, images_dir: Path, categories: Sequence[str
         where = f"images[{index}]"
         images[_field(coco_path, image, where, "id")] = (
             str(_field(coco_path, image, where, "file_name")),
-            int(_field(coco_path, image, where, "width")),
-            int(_field(coco_path, image, where, "height")),
+            int(_number(coco_path, image, where, "width")),
+            int(_number(coco_path, image, where, "height")),
         )
     samples: dict[int, Sample] = {}
     for index, annotation in enumerate(data["annotations"]):
@@ -89,12 +104,13 @@ def load_coco_subset(coco_path: Path, images_dir: Path, categories: Sequence[str
         bbox = _field(coco_path, annotation, where, "bbox")
         if image_id not in images:
             raise InputError(f"{coco_path}: {where}: image_id {image_id!r} is not in 'images'")
-        if not (isinstance(bbox, list) and len(bbox) == 4):
-            raise InputError(f"{coco_path}: {where}: bbox must be [x, y, width, height]")
+        if not (isinstance(bbox, list) and len(bbox) == 4 and all(_is_number(value) for value in bbox)):
+            raise InputError(f"{coco_path}: {where}: bbox must be [x, y, width, height], four finite numbers")
         file_name, width, height = images[image_id]
         sample = samples.setdefault(image_id, Sample(image_id, images_dir / file_name, width, height))
         x, y, w, h = (float(v) for v in bbox)
-        sample.annotations.append({**annotation, "area": float(annotation.get("area", w * h))})
+        area = _number(coco_path, annotation, where, "area") if "area" in annotation else w * h
+        sample.annotations.append({**annotation, "area": float(area)})
         if not annotation.get("iscrowd", 0) and w > 1 and h > 1:
             sample.boxes.append([x, y, x + w, y + h])
             sample.labels.append(label_of[category_id])
