@@ -1,6 +1,6 @@
 """How far the RPN anchors of each detector move under bf16/fp16 autocast, against float32, in pixels.
 
-    PYTHONPATH=. python benchmarks/anchor_precision.py [--max-size 1333]
+    PYTHONPATH=. .venv/bin/python benchmarks/anchor_precision.py [--height 800] [--width 1344]
 
 Builds each architecture with random weights (no download), prepares it as extraction does, and runs its
 anchor generator on feature maps of the autocast dtype for one padded input of the given size.
@@ -51,9 +51,9 @@ def report(height: int, width: int, precision: str, fixed: bool) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--height", type=int, default=800)
-    parser.add_argument("--width", type=int, default=1344)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--height", type=int, default=800, help="The padded input's height in pixels.")
+    parser.add_argument("--width", type=int, default=1344, help="The padded input's width in pixels.")
     args = parser.parse_args()
     for precision in DTYPES:
         for fixed in (False, True):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import ast
 import pkgutil
+import re
 import subprocess
 import sys
 import textwrap
@@ -369,3 +370,33 @@ def test_no_module_but_the_registry_decides_by_a_profiles_name():
             if isinstance(node, ast.Compare) and any(names(side) for side in [node.left, *node.comparators]):
                 found.append(f"{path.relative_to(ROOT.parent)}:{node.lineno}")
     assert not found, f"decide it by the profile's PROFILES entry: {', '.join(found)}"
+
+
+def documented_options(path: Path) -> set[str]:
+    """The options of the command lines in a benchmark's docstring (`.venv/bin/python benchmarks/x.py [--frames 2]`)."""
+    doc = ast.get_docstring(ast.parse(path.read_text())) or ""
+    lines = [line for line in doc.splitlines() if f"benchmarks/{path.name}" in line]
+    return set(re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*)", "\n".join(lines)))
+
+
+def declared_options(path: Path) -> set[str]:
+    """Every string literal starting `--` in the benchmark and the benchmark modules it imports (`standins`)."""
+    tree = ast.parse(path.read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            imported |= {alias.name for alias in node.names} | {getattr(node, "module", None)}
+    sources = [path] + [
+        BENCHMARKS / f"{name}.py" for name in imported if name and (BENCHMARKS / f"{name}.py").is_file()
+    ]
+    return {
+        node.value
+        for source in sources
+        for node in ast.walk(ast.parse(source.read_text()))
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("--")
+    }
+
+
+@pytest.mark.parametrize("path", sorted(BENCHMARKS.glob("*.py")), ids=lambda path: path.name)
+def test_every_option_a_benchmarks_docstring_shows_is_one_it_takes(path):
+    assert documented_options(path) - declared_options(path) == set()
