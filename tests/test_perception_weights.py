@@ -474,6 +474,19 @@ def test_url_without_hopenet_among_the_models_is_refused(cli, names):
     )
 
 
+def test_a_model_named_twice_is_fetched_once(cli, monkeypatch, standin_weights, tmp_path):
+    downloads = []
+
+    def fake_download(url, dst, *args, **kwargs):
+        downloads.append(url)
+        shutil.copy(standin_weights.hopenet, dst)
+
+    monkeypatch.setattr(torch.hub, "download_url_to_file", fake_download)
+    target = tmp_path / "h.pkl"
+    result = cli("-q", "models", "fetch", "hopenet", "hopenet", "--headpose-weights", target)
+    assert (result.exit_code, result.stdout, len(downloads)) == (0, f"{target}\n", 1)
+
+
 def test_plain_fetch_leaves_the_baselines_backbones_alone(cli, standin_torch_home):
     result = cli("models", "fetch")
     assert result.exit_code == 0 and result.stdout == ""

@@ -118,7 +118,7 @@ def fetch_models(
     if names and profile is not None:
         raise InputError("--profile: names its models; give either model names or --profile")
     wanted = ("accurate", "fast") if profile is None else (check_profile(profile),)
-    specs = [weights.spec(name) for name in names] or [
+    specs = [weights.spec(name) for name in dict.fromkeys(names)] or [  # each once, as named
         item for item in weights.SPECS.values() if set(item.profiles) & set(wanted)
     ]
     if url is not None and weights.HOPENET not in specs:
