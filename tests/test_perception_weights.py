@@ -6,6 +6,7 @@ import importlib.util
 import json
 import os
 import shutil
+import socket
 from pathlib import Path
 
 import pytest
@@ -23,6 +24,7 @@ from handover_cli.perception.objects import resolve_classes
 from handover_cli.vocab import COCO_CATEGORIES
 
 CPU = torch.device("cpu")
+TORCH_DOWNLOAD = torch.hub.download_url_to_file  # the real one, before conftest refuses downloads
 FILES = {
     "fasterrcnn_resnet50_fpn_v2": "fasterrcnn_resnet50_fpn_v2_coco-dd69338a.pth",
     "fasterrcnn_mobilenet_v3_large_fpn": "fasterrcnn_mobilenet_v3_large_fpn-fb6a3cc7.pth",
@@ -485,6 +487,26 @@ def test_a_model_named_twice_is_fetched_once(cli, monkeypatch, standin_weights, 
     target = tmp_path / "h.pkl"
     result = cli("-q", "models", "fetch", "hopenet", "hopenet", "--headpose-weights", target)
     assert (result.exit_code, result.stdout, len(downloads)) == (0, f"{target}\n", 1)
+
+
+def test_a_server_that_never_answers_is_given_up_on(cli, monkeypatch, tmp_path):
+    monkeypatch.setattr(torch.hub, "download_url_to_file", TORCH_DOWNLOAD)
+    monkeypatch.setattr(weights, "DOWNLOAD_WAIT_S", 0.2)
+    for name in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
+        monkeypatch.delenv(name, raising=False)
+    target = tmp_path / "h.pkl"
+    with socket.socket() as silent:  # accepts connections (the backlog) and never answers
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(1)
+        url = f"http://127.0.0.1:{silent.getsockname()[1]}/h.pkl"
+        result = cli("-q", "models", "fetch", "hopenet", "--url", url, "--headpose-weights", target)
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: cannot download hopenet from {url} (timed out); check the network, "
+        f"or copy h.pkl to {target} by hand\n",
+    )
+    assert list(tmp_path.iterdir()) == []
+    assert socket.getdefaulttimeout() is None
 
 
 def test_plain_fetch_leaves_the_baselines_backbones_alone(cli, standin_torch_home):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import socket
 import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -36,6 +37,8 @@ from handover_cli.io.store import atomic_path
 
 HOPENET_FILE = "hopenet_robust_alpha1.pkl"
 HOPENET_ENV = "HANDOVER_HOPENET_WEIGHTS"
+# The longest `models fetch` waits for a server to answer or send more (as `datasets fetch`'s urllib timeout).
+DOWNLOAD_WAIT_S = 60.0
 # The official deep-head-pose release (natanielruiz/deep-head-pose README) is this Google Drive file.
 HOPENET_URL = (
     "https://drive.usercontent.google.com/download?id=1m25PrSE7g9D2q2XJVMR6IA7RaCvWSzCR&export=download&confirm=t"
@@ -334,6 +337,10 @@ def fetch(
 
 
 def _download(item: WeightSpec, source: str, path: Path, get: Callable[[], object]) -> None:
+    # torch.hub opens its URLs without a timeout, so a server that accepts and never answers would hang the fetch
+    # for ever: each wait for the server is bounded by the socket default, for the download only.
+    previous = socket.getdefaulttimeout()
+    socket.setdefaulttimeout(DOWNLOAD_WAIT_S)
     try:
         # torch.hub announces downloads on stdout; stdout is kept for machine-readable output.
         with contextlib.redirect_stdout(sys.stderr):
@@ -343,3 +350,5 @@ def _download(item: WeightSpec, source: str, path: Path, get: Callable[[], objec
             f"cannot download {item.name} from {source} ({first_line(err)}); check the network, "
             f"or copy {path.name} to {path} by hand"
         ) from err
+    finally:
+        socket.setdefaulttimeout(previous)
