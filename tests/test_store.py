@@ -112,6 +112,20 @@ def test_read_json_errors(tmp_path, content, message):
     assert str(caught.value) == message.format(path=path)
 
 
+def test_read_json_of_a_binary_file_says_it_is_not_that_file_and_what_to_do(tmp_path, cli):
+    video = tmp_path / "clip.mp4"
+    video.write_bytes(b"\x00\x00\x00\x18ftypmp42\xb3")
+    with pytest.raises(InputError) as caught:
+        read_json(video, "thing", "make one")
+    assert str(caught.value) == f"{video}: not a thing: not UTF-8 text (byte 0xb3 at offset 12); make one"
+    result = cli("merge", video, "-o", tmp_path / "all.json")
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {video}: not a feature store: not UTF-8 text (byte 0xb3 at offset 12); "
+        "write one with `handover extract FRAMES -o FILE`\n",
+    )
+
+
 def test_read_json_on_a_folder(tmp_path):
     with pytest.raises(InputError) as caught:
         read_json(tmp_path, "feature store")

@@ -277,7 +277,11 @@ def read_json(path: Path, what: str = "file", fix: str = ""):
         raise InputError(f"{path}: is a folder, expected a {what} (JSON){then}")
     try:
         text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
+    except UnicodeDecodeError as err:  # a video or a checkpoint given for a JSON file
+        raise InputError(
+            f"{path}: not a {what}: not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start}){then}"
+        ) from err
+    except OSError as err:
         raise InputError(f"{path}: cannot read {what} ({err})") from err
     try:
         return json.loads(text)
