@@ -405,12 +405,18 @@ def test_bad_options(cli, videos, tmp_path, options, message):
     assert not out.exists()
 
 
-def test_folder_without_videos(cli, videos, tmp_path):
+@pytest.mark.parametrize("in_a_sub_folder", [False, True], ids=["a text file", "and a video in a sub-folder"])
+def test_folder_without_videos_says_what_to_give_instead(cli, videos, tmp_path, in_a_sub_folder):
     folder = tmp_path / "docs"
     copy(videos["text"], folder)
+    if in_a_sub_folder:
+        copy(videos["avi"], folder / "inner")
     result = cli("slice", folder, "-o", tmp_path / "frames")
-    assert result.exit_code == 1
-    assert result.stderr == f"error: {folder}: folder holds no video files ({EXTS})\n"
+    assert (result.exit_code, result.stderr) == (
+        1,
+        f"error: {folder}: folder holds no video files ({EXTS}); give the videos, "
+        "or the folder holding them (its sub-folders are not searched)\n",
+    )
 
 
 def test_ffmpeg_and_opencv_stay_quiet_on_fd_2(videos, tmp_path):

@@ -51,7 +51,10 @@ def collect_videos(inputs: list[Path]) -> list[Path]:
         if item.is_dir():
             found = sorted(p for p in item.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
             if not found:
-                raise InputError(f"{item}: folder holds no video files ({', '.join(sorted(VIDEO_EXTENSIONS))})")
+                raise InputError(
+                    f"{item}: folder holds no video files ({', '.join(sorted(VIDEO_EXTENSIONS))}); give the videos, "
+                    "or the folder holding them (its sub-folders are not searched)"
+                )
             videos += found
         else:
             videos.append(item)
