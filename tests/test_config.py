@@ -177,8 +177,8 @@ def test_a_train_config_knows_the_fields_it_was_given_from_the_defaults_they_bro
 
 def test_eval_with_no_options_fits_the_default_train_config(monkeypatch, tmp_path):
     built: list = []
-    real = evaluate_stage.check_budget  # each fit's config passes it once built
-    monkeypatch.setattr(evaluate_stage, "check_budget", lambda config: built.append(real(config)) or built[-1])
+    real = evaluate_stage.given_config
+    monkeypatch.setattr(evaluate_stage, "given_config", lambda given: built.append(real(given)) or built[-1])
     monkeypatch.setattr(evaluate_stage, "usable_frames", lambda *a, **k: (_ for _ in ()).throw(_Stop()))
     with pytest.raises(_Stop):
         Cli()("eval", tmp_path / "feats.json", "-o", tmp_path / "run")

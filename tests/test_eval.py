@@ -183,6 +183,16 @@ def test_fewer_videos_than_folds_is_one_clear_line(cli, tmp_path):
     )
 
 
+def test_an_unknown_preset_is_named_as_train_names_it(cli, tmp_path):
+    store = write_store(synthetic_store(2, 10), tmp_path / "feats.json")
+    result = cli("eval", store, "-o", tmp_path / "run", "--preset", "fast")
+    assert (result.exit_code, result.stderr) == (1, "error: unknown preset 'fast'; choose from default, paper\n")
+    with pytest.raises(InputError) as err:
+        evaluate(store, tmp_path / "run", EvalOptions(preset="fast"))
+    assert str(err.value) == "unknown preset 'fast'; choose from default, paper"
+    assert not (tmp_path / "run").exists()
+
+
 @pytest.mark.parametrize("splits,videos", [("1", 4), ("loo", 1)])
 def test_one_fold_by_video_is_one_clear_line(cli, tmp_path, splits, videos):
     """One fold by video tests every video and leaves nothing to train on: said as such, not as a fit that found

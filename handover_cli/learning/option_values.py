@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 from handover_cli.config import PRESETS, TrainConfig, ascii_digits, build
@@ -15,10 +15,17 @@ def make_config(
 ) -> TrainConfig:
     """A TrainConfig of the values given; None is "not given" (the preset's, method's or field's default, by
     `config.train_defaults`)."""
+    given = dict(preset=preset, representation=representation, method=method, **overrides)
+    return given_config({name: value for name, value in given.items() if value is not None})
+
+
+def given_config(given: Mapping[str, Any]) -> TrainConfig:
+    """A TrainConfig of the fields `given`, None among them a value (`smoothing` None: per frame); the fields not
+    given are the preset's, method's or field's default."""
+    preset = given.get("preset")
     if preset is not None and preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-    given = dict(preset=preset, representation=representation, method=method, **overrides)
-    return check_budget(build(TrainConfig, **{name: value for name, value in given.items() if value is not None}))
+    return check_budget(build(TrainConfig, **given))
 
 
 def check_budget(config: TrainConfig) -> TrainConfig:

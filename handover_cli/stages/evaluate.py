@@ -33,7 +33,7 @@ from handover_cli.learning.metrics import (
     summarise,
     video_bootstrap,
 )
-from handover_cli.learning.option_values import check_budget, expand_choices
+from handover_cli.learning.option_values import expand_choices, given_config
 from handover_cli.learning.splits import SPLITS_FILE, check_splits, make_splits, n_videos
 from handover_cli.learning.stream_scores import RESAMPLES
 from handover_cli.learning.streams import summarise_streams
@@ -264,7 +264,7 @@ def _configs(
     for method in methods:
         names = [IMAGE_REPRESENTATION] if method in IMAGE_METHODS else representations
         given = {"preset": preset, "method": method, **overrides, "seed": seed}
-        configs += [check_budget(build(TrainConfig, representation=name, **given)) for name in names]
+        configs += [given_config({**given, "representation": name}) for name in names]
     return configs
 
 
